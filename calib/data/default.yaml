@@ -1,0 +1,79 @@
+# Built-in default: the electrified utility van of the thesis (Table 2), with the
+# values the thesis does not give filled in. Units are SI throughout.
+# Every key is documented in the README's config reference.
+
+# Used as file stem and as prefix of every generated C symbol: a C identifier.
+name: thesis_van
+
+vehicle:
+  J_m: 0.1462            # kg m^2, motor + gearbox (Table 2)
+  J_w0: 203.48           # kg m^2, wheels + vehicle at mass_nominal (Table 2)
+  k: 10556.0             # N m/rad, half-shaft stiffness (Table 2)
+  c: 90.0                # N m s/rad, half-shaft damping (Table 2)
+  alpha: 0.05            # rad, HALF backlash gap (Table 2 gives 2 x 0.05)
+  gear_ratio: 8.658      # -, nominal fixed ratio (Table 2)
+  # Not in the thesis. A loaded dynamic radius of 0.33 m is typical of 16"
+  # van tyres; with it, J_w0 = 203.48 kg m^2 is m r^2 for m = 1800 kg plus
+  # 7.5 kg m^2 of wheels and axles, so 1800 kg is taken as the nominal mass.
+  wheel_radius: 0.33     # m
+  mass_nominal: 1800.0   # kg, mass at which J_w = J_w0
+
+road_load:
+  # Not in the thesis (it names rolling, grade and aerodynamic resistance
+  # only). Typical light-commercial values.
+  rolling_coefficient: 0.010   # -, rolling resistance coefficient
+  grade: 0.0                   # rad, road slope (positive uphill)
+  drag_area: 2.2               # m^2, c_d * A_front (c_d ~0.37, A ~6 m^2)
+  air_density: 1.2             # kg/m^3
+  gravity: 9.81                # m/s^2
+
+motor:
+  # Not in the thesis. The thesis requests up to 200 N m; a van traction
+  # motor of ~80 kW has about 250 N m peak, regenerating symmetrically.
+  torque_min: -250.0     # N m, most negative motor torque (regeneration)
+  torque_max: 250.0      # N m
+
+controller:
+  # Np and Nc from the thesis (chapter VI). With Np = 30, ts = 10 ms spans
+  # 0.3 s, about 1.5 periods of the 5.07 Hz shuffle mode, and is a common
+  # ECU task rate.
+  ts: 0.01               # s, sample time
+  Np: 30                 # -, prediction horizon (samples)
+  Nc: 10                 # -, control horizon (samples)
+  # Weights of Eq. 35 on e = r - x = [twist error (rad), twist-rate error
+  # (rad/s)] and on the change of feedback torque (N m). The thesis does
+  # not give them. The twist weight sets how hard the static twist is held
+  # (it must be > 0 for the eMPC's integral action to settle); the rate weight
+  # is what damps the shuffle; R trades damping against responsiveness.
+  Q: [[1000.0, 0.0], [0.0, 10.0]]
+  R: 0.001
+
+observer:
+  # Luenberger observer, predictor form (Eq. 45). With poles: null the poles
+  # are derived from the plant at every operating point: the shuffle mode's
+  # continuous poles with bandwidth_factor x its natural frequency and the
+  # given damping, mapped by z = exp(s ts). Faster than the plant so the
+  # estimate converges within one shuffle period after contact is regained.
+  poles: null            # or two poles: numbers, or [re, im] conjugate pairs
+  bandwidth_factor: 2.0  # -, observer / plant natural frequency
+  damping: 0.7           # -, observer damping ratio
+
+feedforward:
+  # Eq. 21: |rate| = K_ff * sqrt(max(|d|, d_min)). Not given in the thesis;
+  # chosen so the ramp times match the ones it reports: the 200 N m tip-in
+  # from a -20 N m regenerative request takes 220/(60*sqrt(200)) = 0.26 s,
+  # the 80 N m tip-in from 10 N m 0.13 s (thesis: 0.15 s).
+  K_ff: 60.0             # N m^0.5 / s
+  d_min: 60.0            # N m, floor of |d| in the rate (keeps small requests responsive)
+
+grid:
+  # Curb (1650 kg) to gross (3150 kg) weight of the van, 150 kg steps so the
+  # nominal 1800 kg is a breakpoint.
+  mass: {start: 1650.0, stop: 3150.0, count: 11}   # kg
+  # Single-speed EV reductions around the thesis' 8.658 (a breakpoint).
+  gear_ratio: [6.5, 7.5, 8.658, 9.5, 10.5, 12.0]   # -
+
+verification:
+  # A closed loop (plant + observer + controller) passes when its spectral
+  # radius is below 1 - stability_margin.
+  stability_margin: 0.001
