@@ -26,13 +26,14 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command registered."""
-    from calib.cli import design_cmd
+    from calib.cli import design_cmd, sweep_cmd
 
     parser = _Parser(prog="calib", description="Anti-jerk eMPC calibration toolchain.")
     parser.add_argument("--version", action="version", version=f"calib {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     design_cmd.register(sub)
+    sweep_cmd.register(sub)
     return parser
 
 

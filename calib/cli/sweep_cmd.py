@@ -1,0 +1,114 @@
+"""``calib sweep``: verified gain maps over mass x gear ratio as C headers."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from calib.cli.progress import ProgressBar
+from calib.config import load_config
+from calib.errors import CalibError
+from calib.sweep import map_dataset, sweep
+
+__all__ = ["register", "run", "summary_table"]
+
+#: Grids at least this large get a progress bar (on a TTY).
+PROGRESS_MIN_POINTS = 2000
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="design, verify and write gain maps over mass x gear ratio",
+        description="Sweep the config's mass x gear-ratio grid, verify every grid point and cell "
+        "midpoint, and write <name>.h, <name>.c, aj_map.h and <name>.json to OUTDIR.",
+    )
+    p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
+    p.add_argument("-o", "--output", default="maps", metavar="OUTDIR", help="output directory (default: maps/)")
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="write a map that fails verification (with a warning in the header)")
+    p.add_argument("--plot", action="store_true", help="also write PNG heatmaps of every gain")
+    p.add_argument("--check", action="store_true",
+                   help="write nothing; exit 1 if the files in OUTDIR differ from what the sweep generates")
+    p.set_defaults(run=run)
+
+
+def _range(arr) -> str:
+    return f"{np.min(arr): .6g} .. {np.max(arr): .6g}"
+
+
+def summary_table(result, written) -> str:
+    """Plain-text summary of a sweep: grid, gain ranges, worst radius, files."""
+    d = result.design
+    worst = result.worst_radius()
+    rows = [
+        ("grid", f"{result.mass_axis.size} masses x {result.gear_axis.size} gear ratios = {d.K.shape[0] * d.K.shape[1]} points"),
+        ("mass", f"{result.mass_axis[0]:g} .. {result.mass_axis[-1]:g} kg"),
+        ("gear ratio", f"{result.gear_axis[0]:g} .. {result.gear_axis[-1]:g}"),
+        ("eMPC K[0]", _range(d.K[..., 0]) + "  N m/rad"),
+        ("eMPC K[1]", _range(d.K[..., 1]) + "  N m s/rad"),
+        ("eMPC gamma", _range(d.gamma) + f"  (filter pole {_range(d.filter_pole)})"),
+        ("observer L[0]", _range(d.L[..., 0]) + "  s (predictor form)"),
+        ("observer L[1]", _range(d.L[..., 1]) + "  -"),
+        ("LQR K[0]", _range(d.K_lqr[..., 0]) + "  N m/rad"),
+        ("LQR K[1]", _range(d.K_lqr[..., 1]) + "  N m s/rad"),
+        ("radius eMPC", _range(d.cl_radius_empc) + f"  (midpoints {_range(result.mid_radius_empc)})"),
+        ("radius LQR", _range(d.cl_radius_lqr) + f"  (midpoints {_range(result.mid_radius_lqr)})"),
+        ("worst radius", f"{worst[0]:.6f} ({worst[1]}, {worst[4]} mass {worst[2]:g} kg, gear {worst[3]:g})"),
+        ("limit", f"< {1 - result.config.verification.stability_margin:g} (1 - stability_margin)"),
+        ("verification", "passed" if result.ok else f"FAILED ({len(result.violations)} checks)"),
+    ]
+    if written:
+        rows.append(("written", ", ".join(str(p) for p in written)))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _outputs(config, result, allow_unstable, plot):
+    from codegen.render import render_map
+
+    dataset = map_dataset(result, allow_unstable=allow_unstable)
+    try:
+        files = render_map(dataset)
+        if plot:
+            from codegen.plots import heatmaps_png
+
+            files.update(heatmaps_png(dataset))
+    except ValueError as exc:
+        raise CalibError(f"cannot write the map: {exc}") from None
+    return files
+
+
+def run(args) -> int:
+    from codegen.files import write_files_atomic
+
+    config = load_config(args.config)
+    n_points = config.grid.mass_values().size * config.grid.gear_values().size
+    bar = ProgressBar("sweep", enabled=n_points >= PROGRESS_MIN_POINTS)
+    result = sweep(config, progress=bar)
+    outdir = Path(args.output)
+    if not result.ok:
+        worst = result.violations[0]
+        more = len(result.violations) - 1
+        detail = f"{worst}" + (f" [and {more} more failed check{'s' if more > 1 else ''}]" if more else "")
+        if not args.allow_unstable:
+            print(summary_table(result, []), file=sys.stderr)
+            raise CalibError(f"map verification failed: {detail}; nothing written (--allow-unstable writes anyway)")
+        print(f"calib: warning: writing a map that failed verification: {detail}", file=sys.stderr)
+    files = _outputs(config, result, args.allow_unstable, args.plot)
+    if args.check:
+        stale = [n for n, data in files.items() if not (outdir / n).is_file() or (outdir / n).read_bytes() != data]
+        if stale:
+            print(f"calib: stale: {', '.join(str(outdir / n) for n in stale)} differ from a fresh sweep "
+                  f"(run: calib sweep{' ' + args.config if args.config else ''} -o {outdir})", file=sys.stderr)
+            return 1
+        print(f"{outdir}: up to date ({len(files)} files)")
+        return 0
+    try:
+        written = write_files_atomic(outdir, files)
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write the map ({exc.strerror or exc}); nothing written") from None
+    print(summary_table(result, written))
+    return 0

@@ -1,0 +1,242 @@
+"""Gain maps over vehicle mass x gear ratio, verified before they are written.
+
+The sweep designs at every grid point in one vectorised call (the same code
+as the single-point design), then verifies
+
+* every grid point: closed loop of plant + observer + controller (eMPC and
+  LQR) with spectral radius below ``1 - stability_margin``, filter pole
+  ``1 + gamma`` in (-1, 1);
+* every cell midpoint: the gains (K, gamma, L, and the observer's A, B)
+  bilinearly interpolated from the four corners, exactly as the ECU
+  interpolates them, against the exact plant at the midpoint.
+
+The result is a map dataset (plain arrays plus the resolved config) that
+``codegen`` turns into files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from calib import __version__
+from calib.closedloop import closed_loop_matrix, spectral_radius
+from calib.config import Config
+from calib.design import Design, design_batch
+from calib.model import continuous_matrices, discretize_zoh, load_inertia
+
+__all__ = ["SweepResult", "Violation", "sweep", "map_dataset", "midpoint_radii"]
+
+#: Per-point arrays of the map dataset, with their index order.
+MAP_ARRAYS = ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "cl_radius_empc", "cl_radius_lqr")
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One failed check, with where it failed.
+
+    Attributes
+    ----------
+    check : str
+        What failed, e.g. ``"eMPC spectral radius at grid point"``.
+    mass, gear_ratio : float
+        Operating point (a grid point or a cell midpoint), kg and -.
+    value : float
+        The offending radius or filter pole.
+    limit : str
+        The rule, e.g. ``"< 0.999"``.
+    """
+
+    check: str
+    mass: float
+    gear_ratio: float
+    value: float
+    limit: str
+
+    def __str__(self) -> str:
+        return (
+            f"{self.check} at mass {self.mass:g} kg, gear ratio {self.gear_ratio:g}: "
+            f"{self.value:.9g} (must be {self.limit})"
+        )
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Designs over the grid and their verification.
+
+    Attributes
+    ----------
+    config : Config
+    mass_axis, gear_axis : ndarray
+        Breakpoints, kg and -.
+    design : Design
+        Arrays of shape (n_mass, n_gear, ...).
+    mid_radius_empc, mid_radius_lqr : ndarray, (n_mass - 1, n_gear - 1)
+        Closed-loop spectral radii at the cell midpoints with interpolated gains.
+    violations : list of Violation
+        Worst first; empty when the map passes.
+    """
+
+    config: Config
+    mass_axis: np.ndarray
+    gear_axis: np.ndarray
+    design: Design
+    mid_radius_empc: np.ndarray
+    mid_radius_lqr: np.ndarray
+    violations: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """True when every check passed."""
+        return not self.violations
+
+    def worst_radius(self):
+        """``(radius, controller, mass, gear_ratio, where)`` of the largest
+        closed-loop spectral radius over grid points and midpoints."""
+        mm, gm = _midpoints(self.mass_axis), _midpoints(self.gear_axis)
+        cands = []
+        for label, grid, mid in (
+            ("eMPC", self.design.cl_radius_empc, self.mid_radius_empc),
+            ("LQR", self.design.cl_radius_lqr, self.mid_radius_lqr),
+        ):
+            a, b = np.unravel_index(int(np.argmax(grid)), grid.shape)
+            cands.append((float(grid[a, b]), label, float(self.mass_axis[a]), float(self.gear_axis[b]), "grid point"))
+            if mid.size:
+                a, b = np.unravel_index(int(np.argmax(mid)), mid.shape)
+                cands.append((float(mid[a, b]), label, float(mm[a]), float(gm[b]), "cell midpoint"))
+        return max(cands, key=lambda c: c[0])
+
+
+def _midpoints(axis):
+    return 0.5 * (axis[:-1] + axis[1:])
+
+
+def _corner_mean(arr):
+    """Bilinear interpolation at the cell centres: the mean of 4 corners."""
+    return 0.25 * (arr[:-1, :-1] + arr[1:, :-1] + arr[:-1, 1:] + arr[1:, 1:])
+
+
+def midpoint_radii(config: Config, mass_axis, gear_axis, design: Design):
+    """Spectral radii at cell midpoints with bilinearly interpolated tables.
+
+    Returns
+    -------
+    radius_empc, radius_lqr : ndarray, (n_mass - 1, n_gear - 1)
+    """
+    veh, ctl = config.vehicle, config.controller
+    mm, gm = np.meshgrid(_midpoints(mass_axis), _midpoints(gear_axis), indexing="ij")
+    J_w = load_inertia(mm, veh.J_w0, veh.mass_nominal, veh.wheel_radius)
+    A_c, B_c = continuous_matrices(veh.J_m, J_w, veh.k, veh.c, gm)
+    A, B = discretize_zoh(A_c, B_c, ctl.ts)
+    A_o, B_o, L = _corner_mean(design.A), _corner_mean(design.B), _corner_mean(design.L)
+    g = 1.0 + _corner_mean(design.gamma)
+    r_empc = spectral_radius(closed_loop_matrix(A, B, _corner_mean(design.K), g, L, A_o, B_o))
+    r_lqr = spectral_radius(closed_loop_matrix(A, B, _corner_mean(design.K_lqr), np.zeros(g.shape), L, A_o, B_o))
+    return r_empc, r_lqr
+
+
+def _violations(config, mass_axis, gear_axis, design, mid_empc, mid_lqr):
+    limit = 1.0 - config.verification.stability_margin
+    out = []
+    mm, gm = _midpoints(mass_axis), _midpoints(gear_axis)
+    checks = [
+        ("eMPC spectral radius at grid point", design.cl_radius_empc, mass_axis, gear_axis),
+        ("LQR spectral radius at grid point", design.cl_radius_lqr, mass_axis, gear_axis),
+        ("eMPC spectral radius at cell midpoint", mid_empc, mm, gm),
+        ("LQR spectral radius at cell midpoint", mid_lqr, mm, gm),
+    ]
+    for name, radius, ax_m, ax_g in checks:
+        for a, b in zip(*np.nonzero(~(radius < limit))):
+            out.append(Violation(name, float(ax_m[a]), float(ax_g[b]), float(radius[a, b]), f"< {limit:.9g}"))
+    pole = design.filter_pole
+    for a, b in zip(*np.nonzero(~((pole > -1.0) & (pole < 1.0)))):
+        out.append(Violation("eMPC filter pole 1 + gamma at grid point", float(mass_axis[a]),
+                             float(gear_axis[b]), float(pole[a, b]), "in (-1, 1)"))
+    # Worst first: by distance past the limit.
+    return sorted(out, key=lambda v: -(abs(v.value) - (limit if "radius" in v.check else 1.0)))
+
+
+def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None) -> SweepResult:
+    """Design and verify the whole grid of ``config``.
+
+    Parameters
+    ----------
+    config : Config
+    progress : callable, optional
+        Called as ``progress(done_rows, total_rows)`` while mass rows are
+        processed (in chunks, so the heavy work stays vectorised).
+
+    Returns
+    -------
+    SweepResult
+        Check ``result.ok`` / ``result.violations`` before writing a map.
+
+    Raises
+    ------
+    DesignError
+        A point cannot be designed (non-finite result, non-physical inertia);
+        the message names the point.
+    """
+    mass_axis, gear_axis = config.grid.mass_values(), config.grid.gear_values()
+    n_m = mass_axis.size
+    # Chunks of ~2000 points keep the batched linear algebra in cache and
+    # give the progress bar something to report on big grids.
+    rows = max(1, 2000 // gear_axis.size)
+    parts = []
+    for start in range(0, n_m, rows):
+        stop = min(n_m, start + rows)
+        parts.append(design_batch(config, mass_axis[start:stop, None], gear_axis[None, :]))
+        if progress is not None:
+            progress(stop, n_m)
+    design = parts[0] if len(parts) == 1 else Design(
+        **{f: np.concatenate([getattr(p, f) for p in parts], axis=0) for f in Design.__dataclass_fields__}
+    )
+    mid_empc, mid_lqr = midpoint_radii(config, mass_axis, gear_axis, design)
+    violations = _violations(config, mass_axis, gear_axis, design, mid_empc, mid_lqr)
+    return SweepResult(config, mass_axis, gear_axis, design, mid_empc, mid_lqr, violations)
+
+
+def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> dict:
+    """The map as plain data for ``codegen``: resolved config, axes, tables.
+
+    Index order of every per-point array: ``[mass][gear_ratio]`` then the
+    array's own indices (``A`` [2][2], ``B``/``F0``/``K``/``L``/``K_lqr`` [2]).
+
+    Parameters
+    ----------
+    result : SweepResult
+    allow_unstable : bool
+        Record that the map was written although it failed verification.
+    """
+    cfg = result.config
+    d = result.design
+    worst = result.worst_radius()
+    return {
+        "name": cfg.name,
+        "tool_version": __version__,
+        "config": cfg.resolved(),
+        "axes": {"mass": result.mass_axis, "gear_ratio": result.gear_axis},
+        **{name: getattr(d, name) for name in MAP_ARRAYS},
+        "scalars": {
+            "ts": cfg.controller.ts,
+            "torque_min": cfg.motor.torque_min,
+            "torque_max": cfg.motor.torque_max,
+            "K_ff": cfg.feedforward.K_ff,
+            "d_min": cfg.feedforward.d_min,
+        },
+        "verification": {
+            "passed": result.ok,
+            "allow_unstable": bool(allow_unstable and not result.ok),
+            "stability_margin": cfg.verification.stability_margin,
+            "worst_radius": worst[0],
+            "worst_controller": worst[1],
+            "worst_mass": worst[2],
+            "worst_gear_ratio": worst[3],
+            "worst_where": worst[4],
+            "mid_radius_empc": result.mid_radius_empc,
+            "mid_radius_lqr": result.mid_radius_lqr,
+            "violations": [str(v) for v in result.violations],
+        },
+    }

@@ -1,0 +1,88 @@
+"""Render a map dataset into C sources and the JSON sidecar.
+
+The list of templates is code, not a glob (as in acados): adding a template
+is a reviewed change. The Jinja2 environment is strict (StrictUndefined) and
+whitespace-stable (trim_blocks, lstrip_blocks, keep_trailing_newline), so the
+same dataset always renders to the same bytes.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import jinja2
+
+from codegen.literals import c_double, c_float, c_real
+from codegen.serialize import content_hash, sidecar_text, to_plain
+
+__all__ = ["TEMPLATES", "render_map", "environment"]
+
+#: (template, output file name pattern) - ``{name}`` is the map's name.
+TEMPLATES = (
+    ("aj_map.h.j2", "aj_map.h"),
+    ("map.h.j2", "{name}.h"),
+    ("map.c.j2", "{name}.c"),
+)
+
+
+def environment() -> jinja2.Environment:
+    """The Jinja2 environment over the installed ``templates/``."""
+    loader = jinja2.FunctionLoader(
+        lambda t: resources.files("codegen.templates").joinpath(t).read_text(encoding="utf-8")
+    )
+    env = jinja2.Environment(
+        loader=loader,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+    env.filters["real"] = c_real
+    env.filters["f32"] = c_float
+    env.filters["f64"] = c_double
+    return env
+
+
+def render_map(dataset: dict) -> dict[str, bytes]:
+    """All files of one map, by file name.
+
+    Parameters
+    ----------
+    dataset : dict
+        From :func:`calib.sweep.map_dataset`: ``name``, ``tool_version``,
+        ``config``, ``axes``, the per-point arrays, ``scalars`` and
+        ``verification``.
+
+    Returns
+    -------
+    dict
+        ``{"aj_map.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.json": ...}``.
+
+    Raises
+    ------
+    ValueError
+        A NaN or Inf anywhere (named), or a value that overflows float32.
+    """
+    plain = to_plain(dataset)
+    digest = content_hash(plain)
+    name = plain["name"]
+    context = {
+        "name": name,
+        "NAME": name.upper(),
+        "hash": digest,
+        "tool_version": plain["tool_version"],
+        "n_mass": len(plain["axes"]["mass"]),
+        "n_gear": len(plain["axes"]["gear_ratio"]),
+        "axes": plain["axes"],
+        "t": {k: plain[k] for k in ("A", "B", "F0", "K", "gamma", "L", "K_lqr")},
+        "s": plain["scalars"],
+        "v": plain["verification"],
+        "config": plain["config"],
+    }
+    env = environment()
+    files = {}
+    for template, pattern in TEMPLATES:
+        files[pattern.format(name=name)] = env.get_template(template).render(**context).encode("utf-8")
+    files[f"{name}.json"] = sidecar_text(plain).encode("utf-8")
+    return files

@@ -1,0 +1,96 @@
+"""Generated headers compile under strict gcc flags and hold the sidecar's values."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.cli.main import main
+
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wconversion", "-Wdouble-promotion",
+          "-Wshadow", "-Wstrict-prototypes", "-Wmissing-prototypes"]
+
+PRINTER = r"""
+#include <stdio.h>
+#include "thesis_van.h"
+#include "thesis_van.h" /* include guard */
+static void put(const char *tag, const aj_real_t *v, unsigned n) {
+    unsigned j;
+    printf("%s", tag);
+    for (j = 0; j < n; ++j) printf(" %.17g", (double)v[j]);
+    printf("\n");
+}
+int main(void) {
+    const aj_map_t *m = &thesis_van_empc_map;
+    unsigned n = m->n_mass * m->n_gear;
+    put("mass", m->mass_axis, m->n_mass);
+    put("gear_ratio", m->gear_axis, m->n_gear);
+    put("A", m->A, 4u * n); put("B", m->B, 2u * n); put("F0", m->F0, 2u * n);
+    put("K", m->K, 2u * n); put("gamma", m->gamma, n); put("L", m->L, 2u * n);
+    put("K_lqr", thesis_van_lqr_map.K, 2u * n); put("gamma_lqr", thesis_van_lqr_map.gamma, n);
+    printf("hash %s\n", m->hash);
+    printf("scalars %.17g %.17g %.17g %.17g %.17g %u\n", (double)m->ts, (double)m->torque_min,
+           (double)m->torque_max, (double)m->K_ff, (double)m->d_min, (unsigned)m->verified);
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen")
+    assert main(["sweep", "-o", str(out)]) == 0
+    (out / "printer.c").write_text(PRINTER)
+    return out
+
+
+def _run_printer(folder: Path, double: bool):
+    exe = folder / ("printer_d" if double else "printer_f")
+    flags = STRICT + (["-DAJ_REAL_IS_DOUBLE"] if double else [])
+    subprocess.run(["gcc", *flags, "-I", str(folder), str(folder / "printer.c"), str(folder / "thesis_van.c"),
+                    "-o", str(exe)], check=True, capture_output=True, text=True)
+    lines = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.splitlines()
+    out = {}
+    for line in lines:
+        tag, *vals = line.split()
+        out[tag] = vals if tag == "hash" else np.array([float(v) for v in vals])
+    return out
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
+@pytest.mark.parametrize("double", [False, True], ids=["float", "double"])
+def test_tables_compile_and_match_sidecar(generated, double):
+    side = json.loads((generated / "thesis_van.json").read_text())
+    got = _run_printer(generated, double)
+    cast = (lambda a: np.asarray(a, dtype=np.float64)) if double else (
+        lambda a: np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(got["mass"], cast(side["axes"]["mass"]))
+    np.testing.assert_array_equal(got["gear_ratio"], cast(side["axes"]["gear_ratio"]))
+    for key in ("A", "B", "F0", "K", "gamma", "L", "K_lqr"):
+        # Exactly the float32 (or double) nearest the sidecar's float64.
+        np.testing.assert_array_equal(got[key], cast(np.ravel(side[key])), err_msg=key)
+    np.testing.assert_array_equal(got["gamma_lqr"], -np.ones(got["gamma"].size))
+    assert got["hash"] == [side["hash"]]
+    cfg = side["config"]
+    np.testing.assert_array_equal(
+        got["scalars"],
+        [*cast([cfg["controller"]["ts"], cfg["motor"]["torque_min"], cfg["motor"]["torque_max"],
+                cfg["feedforward"]["K_ff"], cfg["feedforward"]["d_min"]]), 1.0],
+    )
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
+def test_two_calibrations_link_into_one_image(generated, tmp_path, default_data, write_config):
+    """Prefixed symbols: two maps with different names link together."""
+    default_data["name"] = "other_van"
+    assert main(["sweep", str(write_config(default_data)), "-o", str(generated)]) == 0
+    (tmp_path / "two.c").write_text(
+        '#include "thesis_van.h"\n#include "other_van.h"\n'
+        "int main(void) { return (int)(thesis_van_empc_map.n_mass - other_van_lqr_map.n_mass); }\n")
+    exe = tmp_path / "two"
+    subprocess.run(["gcc", *STRICT, "-I", str(generated), str(tmp_path / "two.c"), str(generated / "thesis_van.c"),
+                    str(generated / "other_van.c"), "-o", str(exe)], check=True, capture_output=True)
+    assert subprocess.run([str(exe)]).returncode == 0

@@ -1,0 +1,245 @@
+"""``calib sweep``: grid designs, verification, outputs and bad input."""
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.cli.main import main
+from calib.config import load_config
+from calib.design import design_point
+from calib.sweep import sweep
+from codegen.serialize import content_hash
+
+from conftest import config_with
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def snapshot(folder: Path):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())} if folder.exists() else None
+
+
+@pytest.fixture(scope="module")
+def default_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("maps")
+    assert main(["sweep", "-o", str(out)]) == 0
+    return out
+
+
+def test_every_grid_point_equals_single_point_design(default_config):
+    res = sweep(default_config)
+    d = res.design
+    for a, m in enumerate(res.mass_axis):
+        for b, i in enumerate(res.gear_axis):
+            p = design_point(default_config, m, i)
+            for f in ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "cl_radius_empc", "cl_radius_lqr"):
+                np.testing.assert_allclose(getattr(d, f)[a, b], getattr(p, f), rtol=1e-12, atol=0, err_msg=f)
+
+
+def test_default_grid_has_thesis_point_and_passes(default_config):
+    res = sweep(default_config)
+    assert 8.658 in res.gear_axis.tolist()
+    assert default_config.vehicle.mass_nominal in res.mass_axis.tolist()
+    assert 8 <= res.mass_axis.size <= 16
+    assert res.ok and res.violations == []
+
+
+def test_midpoint_check_uses_interpolated_gains(default_config):
+    """At a cell midpoint, rebuild the loop by hand from the four corners."""
+    from calib.closedloop import closed_loop_matrix, spectral_radius
+
+    res = sweep(default_config)
+    d = res.design
+    a, b = 3, 2
+    m = 0.5 * (res.mass_axis[a] + res.mass_axis[a + 1])
+    i = 0.5 * (res.gear_axis[b] + res.gear_axis[b + 1])
+    exact = design_point(default_config, m, i)
+
+    def corners(x):
+        return 0.25 * (x[a, b] + x[a + 1, b] + x[a, b + 1] + x[a + 1, b + 1])
+
+    M = closed_loop_matrix(exact.A, exact.B, corners(d.K), 1 + corners(d.gamma), corners(d.L), corners(d.A), corners(d.B))
+    assert res.mid_radius_empc[a, b] == pytest.approx(float(spectral_radius(M)), rel=1e-12)
+
+
+def test_sidecar_content_and_hash(default_sweep, default_config):
+    side = json.loads((default_sweep / "thesis_van.json").read_text())
+    assert side["hash"] == content_hash(side)
+    header = (default_sweep / "thesis_van.h").read_text()
+    assert side["hash"] in header and side["hash"] in (default_sweep / "thesis_van.c").read_text()
+    n_m, n_g = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
+    assert np.asarray(side["A"]).shape == (n_m, n_g, 2, 2)
+    for key in ("B", "F0", "K", "L", "K_lqr"):
+        assert np.asarray(side[key]).shape == (n_m, n_g, 2), key
+    for key in ("gamma", "cl_radius_empc", "cl_radius_lqr"):
+        assert np.asarray(side[key]).shape == (n_m, n_g), key
+    assert side["config"]["name"] == "thesis_van" and side["config"]["controller"]["Np"] == 30
+    p = design_point(default_config, side["axes"]["mass"][1], side["axes"]["gear_ratio"][2])
+    assert side["K"][1][2] == p.K.tolist()  # float64, exact
+
+
+def test_two_runs_are_byte_identical(default_sweep, tmp_path, capsys):
+    code, _, _ = run_cli(capsys, "sweep", "-o", tmp_path)
+    assert code == 0
+    assert snapshot(tmp_path) == snapshot(default_sweep)
+    # No timestamps or paths of this machine in the outputs.
+    for name, data in snapshot(tmp_path).items():
+        assert str(tmp_path).encode() not in data, name
+
+
+def test_repository_maps_are_fresh(capsys):
+    """maps/ must hold what `calib sweep` generates for the built-in default."""
+    code, _, err = run_cli(capsys, "sweep", "--check", "-o", REPO / "maps")
+    assert code == 0, f"maps/ is stale; regenerate with `calib sweep`: {err}"
+
+
+def test_stale_detection_notices_a_changed_file(default_sweep, tmp_path, capsys):
+    shutil.copytree(default_sweep, tmp_path / "m")
+    assert run_cli(capsys, "sweep", "--check", "-o", tmp_path / "m")[0] == 0
+    c = tmp_path / "m" / "thesis_van.c"
+    c.write_text(c.read_text().replace("AJ_R(6.5f, 6.5)", "AJ_R(6.6f, 6.6)"))
+    code, _, err = run_cli(capsys, "sweep", "--check", "-o", tmp_path / "m")
+    assert code == 1 and "thesis_van.c" in err and "stale" in err
+
+
+def test_summary_table(capsys, tmp_path):
+    code, out, _ = run_cli(capsys, "sweep", "-o", tmp_path)
+    assert code == 0
+    assert "66 points" in out and "worst radius" in out and "verification   passed" in out
+
+
+def test_plot_writes_heatmaps(capsys, tmp_path):
+    code, _, _ = run_cli(capsys, "sweep", "--plot", "-o", tmp_path)
+    assert code == 0
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert "thesis_van_K_theta.png" in pngs and "thesis_van_gamma.png" in pngs and len(pngs) == 8
+    assert (tmp_path / "thesis_van_gamma.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---- bad input: clear error, exit 2, OUTDIR as it was -----------------------------------
+
+@pytest.fixture()
+def populated(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "thesis_van.h").write_text("/* an older map */\n")
+    (out / "keep.txt").write_text("unrelated\n")
+    return out
+
+
+@pytest.mark.parametrize(
+    "dotted,value,msg",
+    [
+        ("grid.mass", [1650.0, 2000.0, 1900.0], "grid.mass: breakpoints must be strictly increasing"),
+        ("grid.mass", [1650.0], "grid.mass: needs at least 2 breakpoints"),
+        ("grid.gear_ratio", [8.0, 8.0], "grid.gear_ratio: breakpoints must be strictly increasing"),
+        ("grid.gear_ratio", {"start": 9.0, "stop": 8.0, "count": 3}, "stop must be greater than start"),
+        ("grid.gear_ratio", {"start": 8.0, "stop": 9.0, "count": 1}, "count"),
+        ("grid.mass", [-1.0, 2000.0], "grid.mass: breakpoints must be positive"),
+        ("name", "van\";int main(void){return 0;}//", "name: must be a C identifier"),
+        ("name", "2van", "name: must be a C identifier"),
+        ("name", "int", "name: must be a C identifier"),
+        ("name", "_van", "name: must be a C identifier"),
+    ],
+)
+def test_bad_grid_or_name(capsys, default_data, write_config, populated, dotted, value, msg):
+    node = default_data
+    *head, last = dotted.split(".")
+    for k in head:
+        node = node[k]
+    node[last] = value
+    before = snapshot(populated)
+    code, out, err = run_cli(capsys, "sweep", write_config(default_data), "-o", populated)
+    assert code == 2
+    assert msg in err and err.count("\n") == 1, err
+    assert snapshot(populated) == before
+
+
+def test_unstable_weights_name_the_worst_point(capsys, default_data, write_config, populated):
+    default_data["controller"]["Q"] = [[0.0, 0.0], [0.0, 10.0]]  # only the torsion rate
+    before = snapshot(populated)
+    code, _, err = run_cli(capsys, "sweep", write_config(default_data), "-o", populated)
+    assert code == 2
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("calib: error: map verification failed: eMPC spectral radius at")
+    assert "mass" in last and "gear ratio" in last and "nothing written" in last
+    assert snapshot(populated) == before
+
+
+def test_allow_unstable_writes_with_warning(capsys, default_data, write_config, tmp_path):
+    default_data["controller"]["Q"] = [[0.0, 0.0], [0.0, 10.0]]
+    code, _, err = run_cli(capsys, "sweep", write_config(default_data), "-o", tmp_path, "--allow-unstable")
+    assert code == 0 and "warning" in err
+    header = (tmp_path / "thesis_van.h").read_text()
+    assert "WARNING: THIS MAP FAILED VERIFICATION" in header and "THESIS_VAN_VERIFIED 0u" in header
+    assert json.loads((tmp_path / "thesis_van.json").read_text())["verification"]["passed"] is False
+
+
+def _make_read_only(folder: Path):
+    """A directory nobody can write to, also for root (immutable attribute)."""
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        return lambda: folder.chmod(0o755)
+    if shutil.which("chattr") and subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode == 0:
+        return lambda: subprocess.run(["chattr", "-i", str(folder)], check=True)
+    pytest.skip("cannot make a read-only directory as root here (no chattr support)")
+
+
+def test_read_only_output_directory(capsys, populated):
+    before = snapshot(populated)
+    undo = _make_read_only(populated)
+    try:
+        code, _, err = run_cli(capsys, "sweep", "-o", populated)
+    finally:
+        undo()
+    assert code == 2
+    assert str(populated) in err and "cannot write the map" in err and err.count("\n") == 1
+    assert snapshot(populated) == before
+
+
+def test_failure_midway_leaves_no_partial_files(monkeypatch, capsys, populated):
+    """A write that fails after some temp files exist removes them all."""
+    import codegen.files as files
+
+    real = files.os.fdopen
+    calls = {"n": 0}
+
+    def flaky(fd, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            os.close(fd)
+            raise OSError(28, "No space left on device")
+        return real(fd, *a, **k)
+
+    monkeypatch.setattr(files.os, "fdopen", flaky)
+    before = snapshot(populated)
+    code, _, err = run_cli(capsys, "sweep", "-o", populated)
+    assert code == 2 and "No space left" in err
+    assert snapshot(populated) == before
+
+
+def test_nan_is_never_written():
+    from codegen.literals import c_float
+    from codegen.render import render_map
+
+    with pytest.raises(ValueError, match="cannot be written"):
+        c_float(float("nan"))
+    res = sweep(load_config())
+    from calib.sweep import map_dataset
+
+    ds = map_dataset(res)
+    ds["K"] = ds["K"].copy()
+    ds["K"][2, 3, 1] = np.inf
+    with pytest.raises(ValueError, match=r"K\[2\]\[3\]\[1\] is inf"):
+        render_map(ds)
