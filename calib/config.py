@@ -362,7 +362,7 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     return "".join(parts) or "<top level>"
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
+def format_validation_error(err: ValidationError, source: str) -> str:
     errors = err.errors(include_url=False)
     # A union reports one error per member; the most specific is the deepest.
     first = max(errors, key=lambda e: len(e["loc"])) if errors else None
@@ -409,7 +409,7 @@ def parse_config(data: Any, source: str = "config") -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_validation_error(err, source)) from None
+        raise ConfigError(format_validation_error(err, source)) from None
 
 
 def default_config_text() -> str:

@@ -41,12 +41,15 @@ controller:
   Np: 30                 # -, prediction horizon (samples)
   Nc: 10                 # -, control horizon (samples)
   # Weights of Eq. 35 on e = r - x = [twist error (rad), twist-rate error
-  # (rad/s)] and on the change of feedback torque (N m). The thesis does
-  # not give them. The twist weight sets how hard the static twist is held
-  # (it must be > 0 for the eMPC's integral action to settle); the rate weight
-  # is what damps the shuffle; R trades damping against responsiveness.
-  Q: [[1000.0, 0.0], [0.0, 10.0]]
-  R: 0.001
+  # (rad/s)] and on the change of feedback torque (N m); the LQR uses the
+  # same Q, and R on the feedback torque. The thesis does not give them. The
+  # twist weight must be > 0 (else the eMPC's integral action has a mode on
+  # the unit circle); the rate weight damps the shuffle; R trades damping
+  # against responsiveness. These values come from a scan over the thesis
+  # scenario (README, "Choice of Q and R"): FF+eMPC settles each event
+  # within about one shuffle period, with closed-loop radius ~0.89.
+  Q: [[300.0, 0.0], [0.0, 1.0]]
+  R: 0.01
 
 observer:
   # Luenberger observer, predictor form (Eq. 45). With poles: null the poles

@@ -1,0 +1,252 @@
+"""Python float64 reference of the ECU anti-jerk loop (what the C loop does).
+
+One call per sample with explicit state; arrays carry a leading batch
+dimension so many vehicles run at once. Each sample:
+
+1. validate inputs: a non-finite (or implausible) motor speed, wheel speed,
+   request, mass or gear ratio sets ``FLAG_FAULT``; the output is then the
+   rate-limited request alone, and the observer and filter are reset
+   (``xh = F0 d_ff``, ``u(k-1) = 0``); the loop resumes once inputs are valid;
+2. clip the request to the motor limits, and mass and gear ratio to the map's
+   axes (flagged), then interpolate every table bilinearly (prelookup: index
+   and fraction per axis);
+3. feedforward rate limiter (Eq. 21): ``|rate| = K_ff sqrt(max(|d|, d_min))``;
+4. reference ``r = F0 d_ff``; measurement ``y = omega_m / i - omega_w``;
+5. control law ``u = K (r - xh) + (1 + gamma) u(k-1)``;
+6. total torque ``T = d_ff + u`` saturated to the motor limits; anti-windup:
+   the stored ``u(k-1)`` is ``T_sat - d_ff``, consistent with the command;
+7. observer, predictor form (Eq. 45): ``xh+ = A xh + B T_sat + L (y - xh_2)``.
+
+Controllers: ``none`` (request passed through, clipped to the motor limits),
+``ff`` (feedforward only), ``lqr`` (FF + LQR table, ``1 + gamma = 0``),
+``empc`` (FF + eMPC).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+__all__ = [
+    "MapTables", "EcuState", "EcuOutput", "ReferenceLoop", "CONTROLLERS",
+    "FLAG_FAULT", "FLAG_MASS_CLIPPED", "FLAG_GEAR_CLIPPED", "FLAG_REQUEST_CLIPPED", "FLAG_SATURATED",
+    "MAX_MOTOR_SPEED", "MAX_WHEEL_SPEED", "prelookup",
+]
+
+CONTROLLERS = ("none", "ff", "lqr", "empc")
+
+FLAG_FAULT = 1 << 0            # an input was non-finite or implausible: safe output
+FLAG_MASS_CLIPPED = 1 << 1     # vehicle mass outside the map's axis
+FLAG_GEAR_CLIPPED = 1 << 2     # gear ratio outside the map's axis
+FLAG_REQUEST_CLIPPED = 1 << 3  # torque request beyond the motor limits
+FLAG_SATURATED = 1 << 4        # d_ff + u beyond the motor limits (anti-windup active)
+
+#: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
+MAX_MOTOR_SPEED = 3000.0
+MAX_WHEEL_SPEED = 500.0
+
+
+@dataclass(frozen=True)
+class MapTables:
+    """Calibration tables for the loop (float64).
+
+    Attributes
+    ----------
+    mass_axis, gear_axis : ndarray
+        Breakpoints, kg and -.
+    A (n_m, n_g, 2, 2), B, F0, K, L (n_m, n_g, 2), gamma (n_m, n_g) : ndarray
+        As in the map sidecar; an LQR map has ``gamma = -1``.
+    ts, torque_min, torque_max, K_ff, d_min : float
+    """
+
+    mass_axis: np.ndarray
+    gear_axis: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    F0: np.ndarray
+    K: np.ndarray
+    gamma: np.ndarray
+    L: np.ndarray
+    ts: float
+    torque_min: float
+    torque_max: float
+    K_ff: float
+    d_min: float
+
+    @classmethod
+    def from_dataset(cls, dataset: dict, controller: str = "empc") -> "MapTables":
+        """Tables from a map dataset or sidecar dict; ``controller`` picks the
+        eMPC gains or the LQR gains (with ``gamma = -1``)."""
+        arr = lambda k: np.asarray(dataset[k], dtype=float)  # noqa: E731
+        s = dataset["scalars"]
+        if controller == "lqr":
+            K, gamma = arr("K_lqr"), -np.ones_like(arr("gamma"))
+        else:
+            K, gamma = arr("K"), arr("gamma")
+        return cls(
+            mass_axis=np.asarray(dataset["axes"]["mass"], dtype=float),
+            gear_axis=np.asarray(dataset["axes"]["gear_ratio"], dtype=float),
+            A=arr("A"), B=arr("B"), F0=arr("F0"), K=K, gamma=gamma, L=arr("L"),
+            ts=float(s["ts"]), torque_min=float(s["torque_min"]), torque_max=float(s["torque_max"]),
+            K_ff=float(s["K_ff"]), d_min=float(s["d_min"]),
+        )
+
+
+@dataclass
+class EcuState:
+    """Loop state per vehicle (arrays of shape (n,), ``xh`` (n, 2)).
+
+    Attributes
+    ----------
+    d_ff : rate-limited request of the previous sample, N m.
+    u_prev : feedback torque of the previous sample, N m (after anti-windup).
+    xh : observer state ``[theta_d, dtheta_d]`` estimate for this sample.
+    mass, gear : last valid (clipped) scheduling inputs, kg and -.
+    """
+
+    d_ff: np.ndarray
+    u_prev: np.ndarray
+    xh: np.ndarray
+    mass: np.ndarray
+    gear: np.ndarray
+
+
+@dataclass(frozen=True)
+class EcuOutput:
+    """Outputs of one sample.
+
+    Attributes
+    ----------
+    torque : motor torque command, N m (within the motor limits).
+    d_ff : rate-limited request, N m.
+    u : feedback torque after anti-windup, N m.
+    xh : observer estimate used this sample, (n, 2).
+    flags : bit set of ``FLAG_*``.
+    """
+
+    torque: np.ndarray
+    d_ff: np.ndarray
+    u: np.ndarray
+    xh: np.ndarray
+    flags: np.ndarray
+
+
+def prelookup(axis: np.ndarray, x: np.ndarray):
+    """Index and fraction of ``x`` on a strictly increasing axis, clipped.
+
+    Returns
+    -------
+    j : ndarray of int
+        Lower breakpoint, ``0 <= j <= len(axis) - 2``.
+    f : ndarray
+        Fraction in [0, 1] between ``axis[j]`` and ``axis[j + 1]``.
+    clipped : ndarray of bool
+        ``x`` was outside ``[axis[0], axis[-1]]``.
+    """
+    clipped = (x < axis[0]) | (x > axis[-1])
+    xc = np.clip(x, axis[0], axis[-1])
+    j = np.clip(np.searchsorted(axis, xc, side="right") - 1, 0, axis.size - 2)
+    f = (xc - axis[j]) / (axis[j + 1] - axis[j])
+    return j, f, clipped
+
+
+def _bilinear(table, jm, fm, jg, fg):
+    w = lambda f: f.reshape(f.shape + (1,) * (table.ndim - 2))  # noqa: E731
+    t00, t10 = table[jm, jg], table[jm + 1, jg]
+    t01, t11 = table[jm, jg + 1], table[jm + 1, jg + 1]
+    fm_, fg_ = w(fm), w(fg)
+    return (1 - fm_) * ((1 - fg_) * t00 + fg_ * t01) + fm_ * ((1 - fg_) * t10 + fg_ * t11)
+
+
+class ReferenceLoop:
+    """The ECU loop in float64 for a batch of vehicles.
+
+    Parameters
+    ----------
+    tables : MapTables
+    controller : {"none", "ff", "lqr", "empc"}
+        ``lqr`` expects tables built with ``controller="lqr"``.
+    """
+
+    def __init__(self, tables: MapTables, controller: str = "empc"):
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
+        self.t = tables
+        self.controller = controller
+        # All tables side by side, so one bilinear interpolation serves them all:
+        # A (4), B (2), F0 (2), K (2), L (2), gamma (1).
+        nm, ng = tables.gamma.shape
+        self._packed = np.concatenate(
+            [tables.A.reshape(nm, ng, 4), tables.B, tables.F0, tables.K, tables.L, tables.gamma[..., None]], axis=-1)
+
+    def init(self, n: int, request, mass, gear) -> EcuState:
+        """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``."""
+        t = self.t
+        mass = np.broadcast_to(np.asarray(mass, dtype=float), (n,)).copy()
+        gear = np.broadcast_to(np.asarray(gear, dtype=float), (n,)).copy()
+        mass = np.clip(np.nan_to_num(mass, nan=t.mass_axis[0]), t.mass_axis[0], t.mass_axis[-1])
+        gear = np.clip(np.nan_to_num(gear, nan=t.gear_axis[0]), t.gear_axis[0], t.gear_axis[-1])
+        d = np.clip(np.broadcast_to(np.asarray(request, dtype=float), (n,)), t.torque_min, t.torque_max).copy()
+        jm, fm, _ = prelookup(t.mass_axis, mass)
+        jg, fg, _ = prelookup(t.gear_axis, gear)
+        F0 = _bilinear(t.F0, jm, fm, jg, fg)
+        return EcuState(d_ff=d, u_prev=np.zeros(n), xh=F0 * d[:, None], mass=mass, gear=gear)
+
+    def step(self, state: EcuState, omega_m, omega_w, request, mass, gear):
+        """One sample. Returns ``(EcuOutput, new EcuState)``; ``state`` is not modified."""
+        t = self.t
+        omega_m, omega_w, request, mass, gear = (np.asarray(a, dtype=float) for a in (omega_m, omega_w, request, mass, gear))
+        flags = np.zeros(omega_m.shape, dtype=np.int64)
+        finite = np.isfinite(omega_m) & np.isfinite(omega_w) & np.isfinite(request) & np.isfinite(mass) & np.isfinite(gear)
+        plausible = finite & (np.abs(omega_m) <= MAX_MOTOR_SPEED) & (np.abs(omega_w) <= MAX_WHEEL_SPEED)
+        fault = ~plausible
+        flags |= np.where(fault, FLAG_FAULT, 0)
+
+        # Scheduling: the last valid (clipped) point while inputs are faulty.
+        m_in = np.where(np.isfinite(mass), mass, state.mass)
+        g_in = np.where(np.isfinite(gear), gear, state.gear)
+        jm, fm, cm = prelookup(t.mass_axis, m_in)
+        jg, fg, cg = prelookup(t.gear_axis, g_in)
+        flags |= np.where(cm, FLAG_MASS_CLIPPED, 0) | np.where(cg, FLAG_GEAR_CLIPPED, 0)
+        m_used = np.clip(m_in, t.mass_axis[0], t.mass_axis[-1])
+        g_used = np.clip(g_in, t.gear_axis[0], t.gear_axis[-1])
+
+        # Request: clipped to what the motor can give; a faulty one holds d_ff.
+        d = np.where(np.isfinite(request), request, state.d_ff)
+        flags |= np.where((d < t.torque_min) | (d > t.torque_max), FLAG_REQUEST_CLIPPED, 0)
+        d = np.clip(d, t.torque_min, t.torque_max)
+
+        # Feedforward rate limiter (Eq. 21).
+        if self.controller == "none":
+            d_ff = d
+        else:
+            step_max = t.K_ff * np.sqrt(np.maximum(np.abs(d), t.d_min)) * t.ts
+            d_ff = state.d_ff + np.clip(d - state.d_ff, -step_max, step_max)
+
+        P = _bilinear(self._packed, jm, fm, jg, fg)
+        A, B, F0, K, L = P[:, 0:4].reshape(-1, 2, 2), P[:, 4:6], P[:, 6:8], P[:, 8:10], P[:, 10:12]
+        feedback = self.controller in ("lqr", "empc")
+        if feedback:
+            g = 1.0 + P[:, 12]
+            r = F0 * d_ff[:, None]
+            u = np.einsum("ni,ni->n", K, r - state.xh) + g * state.u_prev
+            u = np.where(fault, 0.0, u)
+        else:
+            u = np.zeros_like(d_ff)
+        total = d_ff + u
+        flags |= np.where(feedback & ((total < t.torque_min) | (total > t.torque_max)), FLAG_SATURATED, 0)
+        torque = np.clip(total, t.torque_min, t.torque_max)
+        u = torque - d_ff  # anti-windup: what was actually applied
+
+        if feedback:
+            y = omega_m / np.where(fault, 1.0, gear) - omega_w
+            xh_next = (np.einsum("nij,nj->ni", A, state.xh) + B * torque[:, None]
+                       + L * (y - state.xh[:, 1])[:, None])
+            xh_next = np.where(fault[:, None], F0 * d_ff[:, None], xh_next)
+        else:
+            xh_next = state.xh
+        new = EcuState(d_ff=d_ff, u_prev=np.where(fault, 0.0, u), xh=xh_next,
+                       mass=np.where(fault & ~np.isfinite(mass), state.mass, m_used),
+                       gear=np.where(fault & ~np.isfinite(gear), state.gear, g_used))
+        return EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=state.xh, flags=flags), new

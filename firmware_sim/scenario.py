@@ -1,0 +1,146 @@
+"""Driving scenarios: a request profile of named events, read from YAML.
+
+A scenario starts settled at ``initial_request`` (quasi-steady contact) and
+``initial_speed``; each event sets a new torque request at its time (a
+step, or a linear ramp over ``ramp`` seconds). Built-in scenarios (``thesis``,
+``tip_in_80``, ``tip_out``, ``tip_in_200``) ship with the package.
+"""
+
+from __future__ import annotations
+
+import re
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Optional
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from calib.config import format_validation_error, load_yaml_text
+from calib.errors import ConfigError
+
+__all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS"]
+
+BUILTIN_SCENARIOS = ("thesis", "tip_in_80", "tip_out", "tip_in_200")
+_EVENT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class ScenarioEvent(_Strict):
+    """A change of torque request.
+
+    Attributes
+    ----------
+    name : str
+        Identifier, used as key in ``metrics.json``.
+    time : float
+        s, > 0.
+    request : float
+        New request, N m.
+    ramp : float
+        Duration of a linear ramp to the new request, s (0: a step).
+    """
+
+    name: str
+    time: Annotated[float, Field(gt=0)]
+    request: float
+    ramp: Annotated[float, Field(ge=0)] = 0.0
+
+    @field_validator("name")
+    @classmethod
+    def _ident(cls, v: str) -> str:
+        if not _EVENT_NAME.match(v):
+            raise ValueError("must be an identifier: a letter, then letters, digits or '_'")
+        return v
+
+
+class Scenario(_Strict):
+    """A whole scenario.
+
+    Attributes
+    ----------
+    name : str
+    duration : float
+        s.
+    initial_speed : float
+        Vehicle speed at t = 0, m/s.
+    initial_request : float
+        N m, the plant starts settled under it.
+    mass : float, optional
+        Vehicle mass, kg (default: the config's nominal mass).
+    gear_ratio : float, optional
+        Gear ratio (default: the config's nominal ratio).
+    events : list of ScenarioEvent
+        Strictly increasing times inside (0, duration); unique names.
+    """
+
+    name: str
+    duration: Annotated[float, Field(gt=0, le=3600)]
+    initial_speed: float = 5.0
+    initial_request: float = 10.0
+    mass: Optional[Annotated[float, Field(gt=0)]] = None
+    gear_ratio: Optional[Annotated[float, Field(gt=0)]] = None
+    events: list[ScenarioEvent]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "Scenario":
+        if not self.events:
+            raise ValueError("events: at least one event is needed")
+        names = [e.name for e in self.events]
+        if len(set(names)) != len(names):
+            raise ValueError("events: names must be unique")
+        times = [e.time for e in self.events]
+        for a, b, e in zip(times, times[1:], self.events[1:]):
+            if not b > a:
+                raise ValueError(f"events: times must be strictly increasing ({e.name} at {b:g} s)")
+        for e in self.events:
+            if not e.time + e.ramp < self.duration:
+                raise ValueError(f"events: {e.name} at {e.time:g} s does not end before duration {self.duration:g} s")
+        return self
+
+    def request(self, t):
+        """Torque request (N m) at times ``t`` (s); a step takes effect at its time."""
+        t = np.asarray(t, dtype=float)
+        d = np.full(t.shape, self.initial_request)
+        prev = self.initial_request
+        for e in self.events:
+            # Samples land on k * ts; a hair of tolerance keeps 10.0 at 10.0.
+            tt = t - e.time + 1e-9
+            if e.ramp > 0:
+                frac = np.clip(tt / e.ramp, 0.0, 1.0)
+                d = np.where(tt >= 0, prev + frac * (e.request - prev), d)
+            else:
+                d = np.where(tt >= 0, e.request, d)
+            prev = e.request
+        return d
+
+
+def load_scenario(spec: str) -> Scenario:
+    """A built-in scenario by name, or a YAML file by path.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file and field.
+    """
+    if spec in BUILTIN_SCENARIOS:
+        source = f"built-in scenario {spec}"
+        text = resources.files("firmware_sim.scenarios").joinpath(f"{spec}.yaml").read_text(encoding="utf-8")
+    else:
+        source = spec
+        try:
+            text = Path(spec).read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ConfigError(f"{spec}: no such scenario file (built-in: {', '.join(BUILTIN_SCENARIOS)})") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{spec}: cannot read: {exc}") from None
+    data = load_yaml_text(text, source)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the top level must be a mapping of keys")
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
