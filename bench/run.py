@@ -56,7 +56,39 @@ def bench_sweep(quick: bool) -> list[dict]:
     }]
 
 
-BENCHES = {"sweep": bench_sweep}
+def bench_plant(quick: bool) -> list[dict]:
+    """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles."""
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.closed_loop import simulate
+    from firmware_sim.ecu_ref import MapTables
+    from firmware_sim.ivp_reference import IvpPlant
+    from firmware_sim.plant import PlantParams
+    from firmware_sim.scenario import load_scenario
+
+    cfg = load_config()
+    tables = MapTables.from_dataset(map_dataset(sweep(cfg)))
+    sc = load_scenario("tip_in_80" if quick else "thesis")
+    t_ours = _best_of(lambda: simulate(cfg, sc, "empc", tables), 1 if quick else 3)
+    t_ivp = _best_of(lambda: simulate(cfg, sc, "empc", tables, plant_factory=IvpPlant), 1)
+    n = 20 if quick else 1000
+    rng = np.random.default_rng(0)
+    params = PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n),
+                                     k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
+                                     c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
+    t_batch = _best_of(lambda: simulate(cfg, sc, "empc", tables, params=params), 1)
+    return [
+        {"name": "plant", "what": f"{sc.name} scenario ({sc.duration:g} s), FF+eMPC, Python loop, one vehicle",
+         "ours": t_ours, "ours_label": "exact-step hybrid plant, s",
+         "reference": t_ivp, "reference_label": "solve_ivp DOP853 rtol 1e-10 with events, s",
+         "ratio": t_ivp / t_ours},
+        {"name": "batch", "what": f"{sc.name} scenario, {n} vehicles (mass, k, c spread) in one batch",
+         "ours": t_batch, "ours_label": f"batch of {n}, s",
+         "reference": t_ours * n, "reference_label": f"{n} x one-vehicle run, s",
+         "ratio": t_ours * n / t_batch},
+    ]
+
+
+BENCHES = {"sweep": bench_sweep, "plant": bench_plant}
 
 
 def main(argv=None) -> int:

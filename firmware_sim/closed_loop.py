@@ -74,6 +74,7 @@ def simulate(
     loop_factory: Optional[Callable] = None,
     progress: Optional[Callable[[int, int], None]] = None,
     substeps: int = 4,
+    plant_factory: Optional[Callable] = None,
 ) -> SimResult:
     """Run a scenario in closed loop.
 
@@ -95,6 +96,9 @@ def simulate(
         ``progress(k, n_samples)``.
     substeps : int
         Plant sub-intervals per sample.
+    plant_factory : callable, optional
+        ``plant_factory(params, ts, substeps)``; default :class:`HybridPlant`
+        (``IvpPlant`` runs the solve_ivp reference instead).
 
     Returns
     -------
@@ -106,7 +110,7 @@ def simulate(
         params = PlantParams.from_config(config, mass=mass, gear_ratio=gear)
     n = params.n
     ts = config.controller.ts
-    plant = HybridPlant(params, ts, substeps=substeps)
+    plant = (plant_factory or HybridPlant)(params, ts, substeps)
     loop = (loop_factory or ReferenceLoop)(tables, controller)
     n_samples = int(round(scenario.duration / ts))
     t_samples = np.arange(n_samples) * ts
@@ -124,7 +128,7 @@ def simulate(
     # Inputs in zero-order-hold convention: row j holds what is applied over
     # [t_j, t_j + h) (the last row repeats the last command).
     held = np.empty((n_log, 3, n))
-    z_log[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_s], axis=-1)
+    z_log[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_b], axis=-1)
     mode_log[0] = state.mode
     flags = np.zeros((n_samples, n), dtype=np.int64)
     events: list[Event] = []

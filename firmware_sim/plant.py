@@ -3,21 +3,25 @@
 Thesis Eqs. 6-20. States per vehicle (all on the wheel side of the gear
 except ``omega_m``)::
 
-    z = [theta_d, omega_m, omega_w, theta_s]     + inputs [T_m, T_l]
+    z = [theta_d, omega_m, omega_w, theta_b]     + inputs [T_m, T_l]
 
 * ``theta_d = theta_m / i - theta_w`` (rad), displacement angle (Eq. 2);
 * ``omega_m`` motor speed, ``omega_w`` wheel speed (rad/s);
-* ``theta_s = theta_d - theta_b`` (rad), shaft twist (Eq. 5), so the backlash
-  position is ``theta_b = theta_d - theta_s`` in ``[-alpha, alpha]``.
+* ``theta_b`` (rad), backlash position in ``[-alpha, alpha]``; the shaft
+  twist is ``theta_s = theta_d - theta_b`` (Eq. 5).
 
-The shaft torque is ``T_s = k theta_s + c dtheta_s`` in every mode (Eq. 13).
-Three modes are held as a discrete variable ``mode`` in {-1, 0, +1}:
+The shaft torque is ``T_s = k (theta_d - theta_b) + c (dtheta_d - dtheta_b)``
+in every mode (Eq. 13). Three modes are held as a discrete variable ``mode``
+in {-1, 0, +1}:
 
 * contact (+1 at ``theta_b = +alpha``, -1 at ``-alpha``): ``theta_b`` is
-  constant, so ``dtheta_s = dtheta_d`` and ``T_s = k theta_s + c dtheta_d``
+  constant (its row of the transition matrix is the identity, so it stays
+  bit-exactly on the stop) and ``T_s = k (theta_d - theta_b) + c dtheta_d``
   (Eqs. 15-16);
-* gap (0): the physical backlash model (Eq. 11) makes ``T_s = 0``, i.e.
-  ``dtheta_s = -(k/c) theta_s``; motor and wheel are decoupled (Eqs. 18-19).
+* gap (0): the physical backlash model, Eq. 11,
+  ``dtheta_b = dtheta_d + (k/c)(theta_d - theta_b)``, makes ``T_s = 0``;
+  motor and wheel are decoupled (Eqs. 18-19). With ``c = 0`` the massless
+  shaft end follows the motor, ``theta_b = theta_d``.
 
 Switching (Fig. 5): contact +1 is left when ``T_s`` would turn negative,
 contact -1 when it would turn positive; the gap is left when ``theta_b``
@@ -139,7 +143,7 @@ class PlantState:
     ----------
     t : float
         Time, s.
-    theta_d, omega_m, omega_w, theta_s : ndarray
+    theta_d, omega_m, omega_w, theta_b : ndarray
         See the module docstring.
     mode : ndarray of int8
         -1 negative contact, 0 gap, +1 positive contact.
@@ -149,17 +153,17 @@ class PlantState:
     theta_d: np.ndarray
     omega_m: np.ndarray
     omega_w: np.ndarray
-    theta_s: np.ndarray
+    theta_b: np.ndarray
     mode: np.ndarray
 
     def copy(self) -> "PlantState":
         return replace(self, theta_d=self.theta_d.copy(), omega_m=self.omega_m.copy(),
-                       omega_w=self.omega_w.copy(), theta_s=self.theta_s.copy(), mode=self.mode.copy())
+                       omega_w=self.omega_w.copy(), theta_b=self.theta_b.copy(), mode=self.mode.copy())
 
     @property
-    def theta_b(self) -> np.ndarray:
-        """Backlash position ``theta_d - theta_s``, rad."""
-        return self.theta_d - self.theta_s
+    def theta_s(self) -> np.ndarray:
+        """Shaft twist ``theta_d - theta_b``, rad."""
+        return self.theta_d - self.theta_b
 
 
 @dataclass(frozen=True)
@@ -186,7 +190,7 @@ class Event:
 
 
 def _mode_matrices(p: PlantParams):
-    """Continuous 6x6 matrices of z = [theta_d, omega_m, omega_w, theta_s, T_m, T_l]
+    """Continuous 6x6 matrices of z = [theta_d, omega_m, omega_w, theta_b, T_m, T_l]
     for contact and gap, shape (n, 2, 6, 6): index 0 contact, 1 gap."""
     n = p.n
     M = np.zeros((n, 2, 6, 6))
@@ -196,19 +200,27 @@ def _mode_matrices(p: PlantParams):
         M[:, m, 0, 2] = -1.0
         M[:, m, 1, 4] = 1.0 / p.J_m
         M[:, m, 2, 5] = -1.0 / p.J_w
-    # contact: T_s = k theta_s + c (omega_m / i - omega_w)
-    M[:, 0, 1, 3] = -p.k / (p.i * p.J_m)
-    M[:, 0, 1, 1] = -p.c * inv_i / (p.i * p.J_m)
-    M[:, 0, 1, 2] = p.c / (p.i * p.J_m)
-    M[:, 0, 2, 3] = p.k / p.J_w
-    M[:, 0, 2, 1] = p.c * inv_i / p.J_w
-    M[:, 0, 2, 2] = -p.c / p.J_w
-    M[:, 0, 3, 1] = inv_i
-    M[:, 0, 3, 2] = -1.0
-    # gap: k theta_s + c dtheta_s = 0; with c = 0 the twist is already zero.
-    with np.errstate(divide="ignore"):
-        M[:, 1, 3, 3] = np.where(p.c > 0, -p.k / np.where(p.c > 0, p.c, 1.0), 0.0)
+    # contact: T_s = k (theta_d - theta_b) + c (omega_m / i - omega_w); theta_b constant
+    Ts = _shaft_torque_row(p)
+    M[:, 0, 1, :4] = -Ts[:, :4] / (p.i * p.J_m)[:, None]
+    M[:, 0, 2, :4] = Ts[:, :4] / p.J_w[:, None]
+    # gap: dtheta_b = dtheta_d + (k/c) (theta_d - theta_b), so T_s = 0
+    M[:, 1, 3, 1] = inv_i
+    M[:, 1, 3, 2] = -1.0
+    kc = np.where(p.c > 0, p.k / np.where(p.c > 0, p.c, 1.0), 0.0)
+    M[:, 1, 3, 0] = kc
+    M[:, 1, 3, 3] = -kc
     return M
+
+
+def _shaft_torque_row(p: PlantParams):
+    """``T_s = row . z`` in contact, shape (n, 6)."""
+    row = np.zeros((p.n, 6))
+    row[:, 0] = p.k
+    row[:, 3] = -p.k
+    row[:, 1] = p.c / p.i
+    row[:, 2] = -p.c
+    return row
 
 
 def _switch_functions(p: PlantParams):
@@ -217,17 +229,14 @@ def _switch_functions(p: PlantParams):
     n = p.n
     W = np.zeros((n, 3, 2, 6))
     w0 = np.full((n, 3, 2), -1.0)  # unused second function: never positive
-    Ts = np.zeros((n, 6))
-    Ts[:, 3] = p.k
-    Ts[:, 1] = p.c / p.i
-    Ts[:, 2] = -p.c
+    Ts = _shaft_torque_row(p)
     W[:, 0, 0] = Ts      # negative contact left when T_s > 0
     w0[:, 0, 0] = 0.0
     W[:, 2, 0] = -Ts     # positive contact left when T_s < 0
     w0[:, 2, 0] = 0.0
-    W[:, 1, 0, 0], W[:, 1, 0, 3] = 1.0, -1.0   # gap: theta_b - alpha > 0 -> +1
+    W[:, 1, 0, 3] = 1.0  # gap: theta_b - alpha > 0 -> +1
     w0[:, 1, 0] = -p.alpha
-    W[:, 1, 1, 0], W[:, 1, 1, 3] = -1.0, 1.0   # gap: -theta_b - alpha > 0 -> -1
+    W[:, 1, 1, 3] = -1.0  # gap: -theta_b - alpha > 0 -> -1
     w0[:, 1, 1] = -p.alpha
     return W, w0
 
@@ -257,14 +266,16 @@ class HybridPlant:
         while True:
             h = self.ts / self.substeps
             self.Phi = expm(self.M * h)  # (n, 2, 6, 6)
+            # In contact theta_b is constant: exactly, not to rounding.
+            self.Phi[:, 0, 3, :] = 0.0
+            self.Phi[:, 0, 3, 3] = 1.0
             if self._taylor_error(h) <= 1e-12 or self.substeps >= 4096:
                 break
             self.substeps *= 2
         self.h = self.ts / self.substeps
         self._fact = np.array([1.0 / math.factorial(k) for k in range(self.TAYLOR_ORDER + 1)])
         self.chatter_holds = np.zeros(params.n, dtype=np.int64)
-        # Shaft torque as a row on z: k theta_s + c (omega_m / i - omega_w).
-        self._ts_rows = self.W[:, 0, 0].copy()
+        self._ts_rows = _shaft_torque_row(params)
         self._ts_row = self._ts_rows[0].copy()
 
     def _taylor_error(self, h):
@@ -290,14 +301,14 @@ class HybridPlant:
         acc = (p.i * request - T_l) / (p.J_w + p.i**2 * p.J_m)
         T_s = p.J_w * acc + T_l
         mode = np.where(T_s >= 0, POS_CONTACT, NEG_CONTACT).astype(np.int8)
-        theta_s = T_s / p.k
-        theta_d = theta_s + mode * p.alpha
-        return PlantState(0.0, theta_d, p.i * omega_w, omega_w, theta_s, mode)
+        theta_b = mode * p.alpha
+        theta_d = T_s / p.k + theta_b
+        return PlantState(0.0, theta_d, p.i * omega_w, omega_w, theta_b, mode)
 
     def shaft_torque(self, s: PlantState) -> np.ndarray:
-        """Shaft torque, N m: ``k theta_s + c (omega_m / i - omega_w)`` in contact, 0 in the gap."""
+        """Shaft torque, N m: ``k (theta_d - theta_b) + c (omega_m / i - omega_w)`` in contact, 0 in the gap."""
         p = self.p
-        Ts = p.k * s.theta_s + p.c * (s.omega_m / p.i - s.omega_w)
+        Ts = p.k * (s.theta_d - s.theta_b) + p.c * (s.omega_m / p.i - s.omega_w)
         return np.where(s.mode == GAP, 0.0, Ts)
 
     def acceleration(self, s: PlantState) -> np.ndarray:
@@ -316,7 +327,7 @@ class HybridPlant:
         T_m : array_like, shape (n,)
             Motor torque, N m.
         log_z : ndarray, shape (substeps, n, 6), optional
-            Filled with ``[theta_d, omega_m, omega_w, theta_s, T_m, T_l]`` at the
+            Filled with ``[theta_d, omega_m, omega_w, theta_b, T_m, T_l]`` at the
             end of every sub-interval.
         log_mode : ndarray, shape (substeps, n), optional
             Filled with the mode at the end of every sub-interval.
@@ -330,7 +341,7 @@ class HybridPlant:
         p = self.p
         n = p.n
         z = np.empty((n, 6))
-        z[:, 0], z[:, 1], z[:, 2], z[:, 3] = s.theta_d, s.omega_m, s.omega_w, s.theta_s
+        z[:, 0], z[:, 1], z[:, 2], z[:, 3] = s.theta_d, s.omega_m, s.omega_w, s.theta_b
         z[:, 4] = T_m
         z[:, 5] = p.road_load(s.omega_w)  # frozen over the sample
         mode = s.mode.copy()
@@ -344,7 +355,7 @@ class HybridPlant:
                 z_new = np.einsum("nij,nj->ni", Phi_c, z)
             # Leaving the mode's domain: g = W z + w0 > 0 (see _switch_functions).
             Ts = z_new @ self._ts_row if n == 1 else np.einsum("nj,nj->n", self._ts_rows, z_new)
-            theta_b = z_new[:, 0] - z_new[:, 3]
+            theta_b = z_new[:, 3]
             out = np.where(mode == POS_CONTACT, Ts < 0,
                            np.where(mode == NEG_CONTACT, Ts > 0, np.abs(theta_b) > p.alpha))
             if out.any():
@@ -367,10 +378,10 @@ class HybridPlant:
             ``shaft_torque`` (N m), ``theta_b`` (rad), ``accel`` (m/s^2).
         """
         p = self.p
-        Ts = np.where(mode == GAP, 0.0, p.k * z[..., 3] + p.c * (z[..., 1] / p.i - z[..., 2]))
+        Ts = np.where(mode == GAP, 0.0, p.k * (z[..., 0] - z[..., 3]) + p.c * (z[..., 1] / p.i - z[..., 2]))
         return {
             "shaft_torque": Ts,
-            "theta_b": z[..., 0] - z[..., 3],
+            "theta_b": z[..., 3],
             "accel": p.r_w * (Ts - p.road_load(z[..., 2])) / p.J_w,
         }
 
@@ -405,9 +416,9 @@ class HybridPlant:
             if outside.size == 0 or switches >= MAX_SWITCHES_PER_SUBSTEP:
                 if outside.size and mode == GAP:
                     # Chattering at the stop: hold the contact it keeps returning to.
-                    mode = POS_CONTACT if z[0] - z[3] > 0 else NEG_CONTACT
+                    mode = POS_CONTACT if z[3] > 0 else NEG_CONTACT
                     z = z.copy()
-                    z[3] = z[0] - mode * p.alpha[v]
+                    z[3] = mode * p.alpha[v]
                     self.chatter_holds[v] += 1
                     continue
                 if outside.size:
@@ -432,7 +443,7 @@ class HybridPlant:
             old = mode
             if mode == GAP:
                 mode = POS_CONTACT if gfun == 0 else NEG_CONTACT
-                zs[3] = zs[0] - mode * p.alpha[v]  # theta_b exactly on the stop
+                zs[3] = mode * p.alpha[v]  # theta_b exactly on the stop
             else:
                 mode = GAP
             if events is not None:

@@ -13,7 +13,7 @@ def test_bench_quick_runs(tmp_path, capsys):
     out = tmp_path / "b.json"
     assert main(["--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert {r["name"] for r in rows} >= {"sweep"}
+    assert {r["name"] for r in rows} >= {"sweep", "plant", "batch"}
     for r in rows:
         assert r["ours"] > 0 and r["reference"] > 0 and r["ratio"] == r["reference"] / r["ours"]
     assert "ratio" in capsys.readouterr().out

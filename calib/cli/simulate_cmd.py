@@ -1,0 +1,75 @@
+"""``calib simulate``: closed-loop runs of a scenario with the reference plant."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from calib.cli.progress import ProgressBar
+from calib.config import load_config
+from calib.design import design_point
+from calib.errors import CalibError
+from calib.sweep import map_dataset, sweep
+
+__all__ = ["register", "run"]
+
+CHOICES = ("none", "ff", "lqr", "empc")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="run a scenario in closed loop with the hybrid reference plant",
+        description="Simulate a scenario with the hybrid backlash plant and the ECU loop; write "
+        "OUTDIR/metrics.json, a CSV time series per controller and PNG figures.",
+    )
+    p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
+    p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
+                   help="built-in scenario (thesis, tip_in_80, tip_out, tip_in_200) or a YAML file")
+    p.add_argument("--controller", default="all", choices=CHOICES + ("all",),
+                   help="controller to run (default: all)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from codegen.files import write_files_atomic
+    from firmware_sim.closed_loop import simulate
+    from firmware_sim.ecu_ref import MapTables
+    from firmware_sim.metrics import event_metrics
+    from firmware_sim.outputs import comparison_table, event_figures_png, metrics_json, timeseries_csv
+    from firmware_sim.scenario import load_scenario
+
+    config = load_config(args.config)
+    scenario = load_scenario(args.scenario)
+    outdir = Path(args.output)
+    if outdir.exists() and not outdir.is_dir():
+        raise CalibError(f"{outdir}: exists and is not a directory")
+    result = sweep(config)
+    if not result.ok and not args.allow_unstable:
+        raise CalibError(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
+    dataset = map_dataset(result, allow_unstable=args.allow_unstable)
+    hz = float(design_point(config).shuffle_hz)
+    controllers = CHOICES if args.controller == "all" else (args.controller,)
+    results, metrics = {}, {}
+    for ctl in controllers:
+        bar = ProgressBar(f"simulate {ctl:>4}")
+        tables = MapTables.from_dataset(dataset, "lqr" if ctl == "lqr" else "empc")
+        res = simulate(config, scenario, ctl, tables, progress=bar)
+        results[ctl] = res
+        metrics[ctl] = event_metrics(res, scenario, hz)
+    files = {"metrics.json": metrics_json(metrics)}
+    for ctl, res in results.items():
+        files[f"{ctl}.csv"] = timeseries_csv(res)
+    if not args.no_plots:
+        files.update(event_figures_png(results, scenario))
+    try:
+        write_files_atomic(outdir, files)
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc}); nothing written") from None
+    print(comparison_table(metrics))
+    print(f"\nwritten to {outdir}: {', '.join(sorted(files))}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,112 @@
+"""Hybrid plant against scipy solve_ivp with events, and its invariants."""
+
+import numpy as np
+import pytest
+
+from calib.design import design_point
+from calib.sweep import map_dataset, sweep
+from firmware_sim.closed_loop import simulate
+from firmware_sim.ecu_ref import MapTables
+from firmware_sim.ivp_reference import IvpPlant
+from firmware_sim.metrics import event_metrics
+from firmware_sim.plant import GAP, HybridPlant, PlantParams
+from firmware_sim.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def setup(default_config):
+    ds = map_dataset(sweep(default_config))
+    return default_config, ds, load_scenario("thesis"), float(design_point(default_config).shuffle_hz)
+
+
+@pytest.mark.parametrize("controller", ["none", "ff", "empc"])
+def test_exact_plant_matches_solve_ivp_on_thesis_manoeuvres(setup, controller):
+    """Peak shaft torque, gap traversal time and impact speed within 0.1 % of
+    DOP853 at rtol 1e-10 with exact road load and located events."""
+    cfg, ds, sc, hz = setup
+    tables = MapTables.from_dataset(ds, controller)
+    ours = simulate(cfg, sc, controller, tables)
+    ref = simulate(cfg, sc, controller, tables, plant_factory=IvpPlant)
+    m_ours, m_ref = event_metrics(ours, sc, hz), event_metrics(ref, sc, hz)
+    traversals = 0
+    for ev in m_ref:
+        a, b = m_ours[ev], m_ref[ev]
+        assert a["peak_shaft_torque"] == pytest.approx(b["peak_shaft_torque"], rel=1e-3), ev
+        assert a["gap_openings"] == b["gap_openings"], ev
+        for key in ("traversal_time", "impact_speed"):
+            assert (a[key] is None) == (b[key] is None), (ev, key)
+            if b[key] is not None:
+                traversals += 1
+                assert a[key] == pytest.approx(b[key], rel=1e-3), (ev, key)
+    assert traversals >= 4  # both gap traversals of the scenario were compared
+    assert len(ours.events) == len(ref.events)
+    for e, f in zip(ours.events, ref.events):
+        assert (e.old, e.new) == (f.old, f.new) and e.t == pytest.approx(f.t, abs=1e-6)
+
+
+def test_backlash_position_is_exactly_on_the_stop_in_contact(setup):
+    cfg, ds, sc, _ = setup
+    res = simulate(cfg, sc, "none", MapTables.from_dataset(ds))
+    mode, theta_b = res.signals["mode"][:, 0], res.signals["theta_b"][:, 0]
+    alpha = cfg.vehicle.alpha
+    assert np.all(theta_b[mode == 1] == alpha) and np.all(theta_b[mode == -1] == -alpha)
+    assert np.all(np.abs(theta_b) <= alpha)
+    # Inside the gap the shaft carries no torque.
+    assert np.all(res.signals["shaft_torque"][mode == GAP, 0] == 0.0)
+    assert (mode == GAP).any() and (mode == -1).any()
+
+
+def test_gap_dynamics_decouple_motor_and_wheel(default_config):
+    """In the gap the motor accelerates at T_m / J_m and the shaft twist decays at k/c."""
+    p = PlantParams.from_config(default_config)
+    plant = HybridPlant(p, 0.01)
+    s = plant.settled_state(0.0, 10.0)
+    s.theta_b[:] = 0.0  # middle of the gap, twist 0.02 rad
+    s.theta_d[:] = 0.02
+    s.mode[:] = GAP
+    s2 = plant.step(s, 5.0)
+    assert s2.mode[0] == GAP
+    assert s2.omega_m[0] - s.omega_m[0] == pytest.approx(5.0 / p.J_m[0] * 0.01, rel=1e-12)
+    twist = s2.theta_d[0] - s2.theta_b[0]
+    assert twist == pytest.approx(0.02 * np.exp(-p.k[0] / p.c[0] * 0.01), rel=1e-9)
+
+
+def test_batch_equals_single_vehicles(setup):
+    cfg, ds, sc, _ = setup
+    masses, ks = np.array([1700.0, 2500.0, 3100.0]), np.array([9000.0, 10556.0, 12000.0])
+    params = PlantParams.from_config(cfg, mass=masses, k=ks)
+    tables = MapTables.from_dataset(ds)
+    batch = simulate(cfg, load_scenario("tip_out"), "empc", tables, params=params)
+    for v in range(3):
+        one = simulate(cfg, load_scenario("tip_out"), "empc", tables,
+                       params=PlantParams.from_config(cfg, mass=masses[v], k=ks[v]))
+        for key in ("shaft_torque", "omega_m", "theta_b", "motor_torque"):
+            np.testing.assert_array_equal(batch.signals[key][:, v], one.signals[key][:, 0])
+    # Each vehicle has its own dynamics.
+    assert not np.allclose(batch.signals["shaft_torque"][:, 0], batch.signals["shaft_torque"][:, 2])
+
+
+def test_chattering_at_zero_shaft_torque_does_not_stall(default_config):
+    """Held exactly at zero shaft torque, then pushed slowly across zero."""
+    p = PlantParams.from_config(default_config, mass=[1800.0, 1800.0])
+    plant = HybridPlant(p, 0.01)
+    T_l = p.road_load(np.full(2, 10.0))
+    balance = -p.i * p.J_m * T_l / p.J_w  # motor torque giving T_s = 0 exactly
+    s = plant.settled_state(balance, 10.0)
+    events = []
+    for k in range(300):
+        ramp = balance + np.array([0.0, 1.0]) * max(2.0 - k / 15.0, -10.0)
+        s = plant.step(s, ramp, events=events)
+        assert np.all(np.isfinite(s.theta_d)) and np.all(np.abs(s.theta_b) <= p.alpha + 1e-15)
+    # A bounded number of switches (no Zeno loop), and vehicle 1 did cross the gap.
+    assert len(events) < 50
+    assert s.mode[1] == -1
+
+
+def test_road_load_terms(default_config):
+    p = PlantParams.from_config(default_config)
+    rl = default_config.road_load
+    v = 20.0
+    expected = p.r_w * (p.mass * rl.gravity * rl.rolling_coefficient * np.tanh(v / 0.1)
+                        + 0.5 * rl.air_density * rl.drag_area * v * v)
+    np.testing.assert_allclose(p.road_load(np.array([v / p.r_w[0]])), expected, rtol=1e-14)

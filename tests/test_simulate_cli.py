@@ -1,0 +1,88 @@
+"""``calib simulate``: output files and bad scenario input."""
+
+import csv
+import json
+
+import pytest
+
+from calib.cli.main import main
+from firmware_sim.metrics import METRIC_NAMES
+
+
+def run_cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_single_event_scenario_writes_everything(capsys, tmp_path):
+    out = tmp_path / "sim"
+    code, stdout, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "-o", out)
+    assert code == 0, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"none", "ff", "lqr", "empc"}
+    assert set(metrics["empc"]["tip_in_80"]) == set(METRIC_NAMES)
+    for ctl in metrics:
+        rows = list(csv.reader((out / f"{ctl}.csv").open()))
+        assert rows[0][:4] == ["t [s]", "request [N m]", "d_ff [N m]", "motor_torque [N m]"]
+        assert len(rows) == 1 + 4 * 400 + 1  # 4 s at 10 ms, 4 sub-intervals, plus t = 0
+    for png in ("tip_in_80.png", "overview.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert "peak_shaft_torque" in stdout and "empc" in stdout
+
+
+def test_one_controller(capsys, tmp_path):
+    code, _, _ = run_cli(capsys, "simulate", "--scenario", "tip_out", "--controller", "ff", "--no-plots",
+                         "-o", tmp_path / "s")
+    assert code == 0
+    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == ["ff.csv", "metrics.json"]
+
+
+SCENARIO = """name: s
+duration: 3.0
+initial_speed: 5.0
+initial_request: 10.0
+events:
+  - {name: a, time: 1.0, request: 80.0}
+"""
+
+
+@pytest.mark.parametrize(
+    "text,msg",
+    [
+        (SCENARIO.replace("duration: 3.0", "duration: abc"), "duration: Input should be a valid number"),
+        (SCENARIO.replace("duration: 3.0", "duration: -3"), "duration: Input should be greater than 0"),
+        (SCENARIO.replace("request: 80.0", "request: .nan"), "events[0].request: Input should be a finite number"),
+        (SCENARIO.replace("time: 1.0", "time: 5.0"), "does not end before duration"),
+        (SCENARIO + "  - {name: b, time: 0.5, request: 0.0}\n", "times must be strictly increasing"),
+        (SCENARIO + "  - {name: a, time: 2.0, request: 0.0}\n", "names must be unique"),
+        (SCENARIO.replace("name: a,", "name: 'a b',"), "events[0].name: must be an identifier"),
+        (SCENARIO + "colour: red\n", "colour: unknown key"),
+        (SCENARIO.replace("events:\n  - {name: a, time: 1.0, request: 80.0}\n", "events: []\n"), "at least one event"),
+        ("name: [\n", "YAML syntax error"),
+    ],
+)
+def test_bad_scenario(capsys, tmp_path, text, msg):
+    path = tmp_path / "scenario.yaml"
+    path.write_text(text)
+    out = tmp_path / "results"
+    code, stdout, err = run_cli(capsys, "simulate", "--scenario", path, "-o", out)
+    assert code == 2 and stdout == ""
+    assert msg in err and str(path) in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_missing_scenario_and_existing_results_untouched(capsys, tmp_path):
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")
+    code, _, err = run_cli(capsys, "simulate", "--scenario", tmp_path / "nope.yaml", "-o", out)
+    assert code == 2 and "no such scenario file" in err
+    assert [p.name for p in out.iterdir()] == ["metrics.json"] and (out / "metrics.json").read_text() == "{}"
+
+
+def test_output_is_a_file(capsys, tmp_path):
+    f = tmp_path / "f"
+    f.write_text("x")
+    code, _, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "-o", f)
+    assert code == 2 and "not a directory" in err
