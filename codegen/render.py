@@ -9,6 +9,7 @@ same dataset always renders to the same bytes.
 from __future__ import annotations
 
 from importlib import resources
+from pathlib import Path
 
 import jinja2
 
@@ -25,11 +26,19 @@ TEMPLATES = (
 )
 
 
+def _template_dir():
+    """The installed ``codegen.templates`` package; in a source checkout the
+    top-level ``templates/`` beside ``codegen/`` (never the working directory)."""
+    try:
+        return resources.files("codegen.templates")
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "templates"
+
+
 def environment() -> jinja2.Environment:
     """The Jinja2 environment over the installed ``templates/``."""
-    loader = jinja2.FunctionLoader(
-        lambda t: resources.files("codegen.templates").joinpath(t).read_text(encoding="utf-8")
-    )
+    folder = _template_dir()
+    loader = jinja2.FunctionLoader(lambda t: folder.joinpath(t).read_text(encoding="utf-8"))
     env = jinja2.Environment(
         loader=loader,
         undefined=jinja2.StrictUndefined,

@@ -1,17 +1,24 @@
 """Smoke test of bench/: it runs with tiny sizes and prints ratios (no timing asserted)."""
 
+import importlib.util
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "run.py"
 
-from bench.run import main  # noqa: E402
+
+def _bench_main():
+    # bench/ is not installed: load it from its file, leaving sys.path alone so
+    # the rest of the suite keeps testing the installed packages.
+    spec = importlib.util.spec_from_file_location("bench_run", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
 
 
 def test_bench_quick_runs(tmp_path, capsys):
     out = tmp_path / "b.json"
-    assert main(["--quick", "--json", str(out)]) == 0
+    assert _bench_main()(["--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
     assert {r["name"] for r in rows} >= {"sweep", "plant", "batch"}
     for r in rows:
