@@ -88,7 +88,107 @@ def bench_plant(quick: bool) -> list[dict]:
     ]
 
 
-BENCHES = {"sweep": bench_sweep, "plant": bench_plant}
+def _c_bench_build(folder):
+    """Build bench/c_step.c with the loop and the default map; return the exe path."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from calib.sweep import map_dataset, sweep
+    from codegen.render import render_map
+    from firmware_sim.build import CFLAGS, stage_sources
+
+    files = render_map(map_dataset(sweep(load_config())))
+    src = stage_sources(files, folder)
+    shutil.copy(Path(__file__).with_name("c_step.c"), src / "c_step.c")
+    flags = [f for f in CFLAGS if f not in ("-fPIC", "-Wmissing-prototypes")]
+    subprocess.run(["gcc", *flags, "-o", "c_step", "c_step.c", "aj_loop.c", "thesis_van.c", "-lm"],
+                   cwd=src, check=True, capture_output=True, text=True)
+    for name in ("aj_loop.c", "thesis_van.c"):
+        subprocess.run(["gcc", *CFLAGS, "-c", name], cwd=src, check=True, capture_output=True, text=True)
+    return src
+
+
+def _section_sizes(obj):
+    import subprocess
+
+    out = subprocess.run(["size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout
+    sizes = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[0].startswith((".text", ".rodata", ".data.rel.ro")):
+            key = ".rodata" if parts[0].startswith((".rodata", ".data.rel.ro")) else ".text"
+            sizes[key] = sizes.get(key, 0) + int(parts[1])
+    return sizes
+
+
+def bench_cstep(quick: bool) -> list[dict]:
+    """C step: callgrind instructions, ns per step; vs the Python reference loop; sizes."""
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.ecu_ref import MapTables, ReferenceLoop
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        src = _c_bench_build(tmp)
+        exe = str(src / "c_step")
+        n_timed = 20000 if quick else 20_000_000
+        ns = min(float(subprocess.run([exe, str(n_timed), "timed"], check=True, capture_output=True,
+                                      text=True).stdout.split()[1]) for _ in range(1 if quick else 3))
+        # Python reference loop, one vehicle, same kind of inputs.
+        ref = ReferenceLoop(MapTables.from_dataset(map_dataset(sweep(load_config()))), "empc")
+        st = ref.init(1, 10.0, 1800.0, 8.658)
+        n_py = 300 if quick else 5000
+        t0 = time.perf_counter()
+        for k in range(n_py):
+            ph = k % 1000
+            w, g = 20.0 + 0.001 * ph, 7.9 + 0.0005 * ph
+            _, st = ref.step(st, [g * w], [w], [80.0 if ph < 500 else -20.0], [1700.0 + ph], [g])
+        py_ns = (time.perf_counter() - t0) / n_py * 1e9
+        rows.append({"name": "cstep", "what": "one ECU step incl. interpolation (float, -O2), wall clock",
+                     "ours": ns, "ours_label": "C aj_step, ns/step",
+                     "reference": py_ns, "reference_label": "Python float64 reference loop, ns/step",
+                     "ratio": py_ns / ns})
+        if shutil.which("valgrind"):
+            # Count only inside aj_step (and what it calls): the driver is excluded.
+            n_cg = 2000
+            out_file = Path(tmp) / "cg.out"
+            subprocess.run(["valgrind", "--tool=callgrind", "--toggle-collect=aj_step",
+                            f"--callgrind-out-file={out_file}", exe, str(n_cg)],
+                           check=True, capture_output=True, text=True)
+            summary = [l for l in out_file.read_text().splitlines() if l.startswith(("summary:", "totals:"))]
+            per_step = int(summary[-1].split()[1]) / n_cg
+            rows.append({"name": "callgrind", "what": "instructions per aj_step, float build, x86-64 -O2 (goal <= 300)",
+                         "ours": per_step, "ours_label": "instructions/step (callgrind, aj_step inclusive)",
+                         "reference": 300.0, "reference_label": "goal",
+                         "ratio": 300.0 / per_step})
+        sizes = {name: _section_sizes(src / f"{name}.o") for name in ("aj_loop", "thesis_van")}
+        import ctypes  # noqa: F401
+        ctx_bytes = _ctx_size(src)
+        rows.append({"name": "size", "what": (
+            f"aj_loop.o .text {sizes['aj_loop'].get('.text', 0)} B, .rodata {sizes['aj_loop'].get('.rodata', 0)} B; "
+            f"thesis_van.o .text {sizes['thesis_van'].get('.text', 0)} B, .rodata {sizes['thesis_van'].get('.rodata', 0)} B; "
+            f"RAM: aj_ctx_t {ctx_bytes} B"),
+            "ours": float(sizes["thesis_van"].get(".rodata", 0)), "ours_label": "map .rodata, B",
+            "reference": float(sizes["aj_loop"].get(".text", 0)), "reference_label": "loop .text, B",
+            "ratio": float(sizes["aj_loop"].get(".text", 0)) / max(1.0, float(sizes["thesis_van"].get(".rodata", 0)))})
+    return rows
+
+
+def _ctx_size(src):
+    import subprocess
+
+    (src / "ctx_size.c").write_text('#include <stdio.h>\n#include "aj_loop.h"\n'
+                                    'int main(void) { printf("%u\\n", (unsigned)sizeof(aj_ctx_t)); return 0; }\n')
+    subprocess.run(["gcc", "-std=c99", "-o", "ctx_size", "ctx_size.c"], cwd=src, check=True, capture_output=True)
+    return int(subprocess.run([str(src / "ctx_size")], check=True, capture_output=True, text=True).stdout)
+
+
+BENCHES = {"sweep": bench_sweep, "plant": bench_plant, "cstep": bench_cstep}
 
 
 def main(argv=None) -> int:

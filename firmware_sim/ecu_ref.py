@@ -152,11 +152,12 @@ def prelookup(axis: np.ndarray, x: np.ndarray):
 
 
 def _bilinear(table, jm, fm, jg, fg):
+    """``(w00 t00 + w10 t10) + (w01 t01 + w11 t11)``, the C loop's order of operations."""
     w = lambda f: f.reshape(f.shape + (1,) * (table.ndim - 2))  # noqa: E731
-    t00, t10 = table[jm, jg], table[jm + 1, jg]
-    t01, t11 = table[jm, jg + 1], table[jm + 1, jg + 1]
     fm_, fg_ = w(fm), w(fg)
-    return (1 - fm_) * ((1 - fg_) * t00 + fg_ * t01) + fm_ * ((1 - fg_) * t10 + fg_ * t11)
+    w00, w10 = (1.0 - fm_) * (1.0 - fg_), fm_ * (1.0 - fg_)
+    w01, w11 = (1.0 - fm_) * fg_, fm_ * fg_
+    return (w00 * table[jm, jg] + w10 * table[jm + 1, jg]) + (w01 * table[jm, jg + 1] + w11 * table[jm + 1, jg + 1])
 
 
 class ReferenceLoop:
@@ -246,7 +247,6 @@ class ReferenceLoop:
             xh_next = np.where(fault[:, None], F0 * d_ff[:, None], xh_next)
         else:
             xh_next = state.xh
-        new = EcuState(d_ff=d_ff, u_prev=np.where(fault, 0.0, u), xh=xh_next,
-                       mass=np.where(fault & ~np.isfinite(mass), state.mass, m_used),
-                       gear=np.where(fault & ~np.isfinite(gear), state.gear, g_used))
+        # A non-finite mass or gear already fell back to the stored value.
+        new = EcuState(d_ff=d_ff, u_prev=np.where(fault, 0.0, u), xh=xh_next, mass=m_used, gear=g_used)
         return EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=state.xh, flags=flags), new

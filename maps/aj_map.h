@@ -20,15 +20,33 @@ typedef float aj_real_t;
 #endif
 
 /*
- * One calibration: gains over vehicle mass x gear ratio.
- * Per-point tables are row-major [n_mass][n_gear] followed by the table's
- * own indices: A [2][2], B, F0, K, L [2], gamma scalar.
+ * One grid point: every value the loop interpolates, in one record, so the
+ * four corners of a cell are four contiguous blocks (one vectorisable blend).
+ * v[] holds, in this order (AJ_P_* are the offsets):
+ *   A[2][2] row-major  discrete state matrix: -, s; 1/s, -
+ *   B[2]               input vector, rad/N m, rad/s/N m
+ *   F0[2]              reference gain (I - A)^-1 B, rad/N m, rad/s/N m
+ *   K[2]               feedback gain on r - xh, N m/rad, N m s/rad
+ *   L[2]               observer gain, PREDICTOR form (Eq. 45), s, -
+ *   gamma              filter constant, pole 1 + gamma (-1 in an LQR map)
+ *   3 zeros            padding to 16 values
  * States x = [theta_d (rad), dtheta_d (rad/s)], theta_d = theta_m / i - theta_w.
- * Observer gain L is for the PREDICTOR form (thesis Eq. 45):
- *   xh(k+1) = A xh(k) + B (u(k) + d(k)) + L (y(k) - xh_2(k)),  y = omega_m / i - omega_w.
- * Control law: u(k) = K (F0 d_ff(k) - xh(k)) + (1 + gamma) u(k-1);
- * an LQR map has gamma = -1 everywhere.
+ * Observer (predictor form): xh(k+1) = A xh(k) + B (u(k) + d(k)) + L (y(k) - xh_2(k)),
+ * y = omega_m / i - omega_w. Control law: u(k) = K (F0 d_ff(k) - xh(k)) + (1 + gamma) u(k-1).
  */
+#define AJ_POINT_LEN 16u
+#define AJ_P_A 0u
+#define AJ_P_B 4u
+#define AJ_P_F0 6u
+#define AJ_P_K 8u
+#define AJ_P_L 10u
+#define AJ_P_GAMMA 12u
+
+typedef struct aj_point {
+    aj_real_t v[AJ_POINT_LEN];
+} aj_point_t;
+
+/* One calibration: gains over vehicle mass x gear ratio. */
 typedef struct aj_map {
     const char *name;            /* calibration name (C identifier) */
     const char *hash;            /* SHA-256 of the sidecar JSON content */
@@ -36,12 +54,7 @@ typedef struct aj_map {
     uint32_t n_gear;             /* breakpoints on the gear-ratio axis, >= 2 */
     const aj_real_t *mass_axis;  /* [n_mass] kg, strictly increasing */
     const aj_real_t *gear_axis;  /* [n_gear] -, strictly increasing */
-    const aj_real_t *A;          /* [n_mass][n_gear][2][2] discrete state matrix, - and s */
-    const aj_real_t *B;          /* [n_mass][n_gear][2] rad/N m, rad/s/N m */
-    const aj_real_t *F0;         /* [n_mass][n_gear][2] reference gain (I-A)^-1 B, rad/N m, rad/s/N m */
-    const aj_real_t *K;          /* [n_mass][n_gear][2] feedback gain, N m/rad, N m s/rad */
-    const aj_real_t *gamma;      /* [n_mass][n_gear] filter constant, pole 1 + gamma */
-    const aj_real_t *L;          /* [n_mass][n_gear][2] observer gain (predictor form), s, - */
+    const aj_point_t *points;    /* [n_mass][n_gear] row-major */
     aj_real_t ts;                /* s, sample time the tables were designed for */
     aj_real_t torque_min;        /* N m, motor torque limits */
     aj_real_t torque_max;        /* N m */

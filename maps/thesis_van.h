@@ -4,8 +4,9 @@
  * Content hash (SHA-256 of thesis_van.json without "hash"): 46402b7f548ede8d0cd1fa97f4158f1023f015ff97a62bb74df2ea663417b448
  *
  * Axes: mass 11 breakpoints, kg; gear ratio 6 breakpoints, -.
- * Tables are indexed [mass][gear] then the table's own indices; see aj_map.h
- * for states, units and the control law. Observer gains are PREDICTOR form.
+ * Tables are indexed [mass][gear]; each point is one aj_point_t record
+ * (A, B, F0, K, L, gamma; see aj_map.h for order, units and the control
+ * law). Observer gains are PREDICTOR form.
  */
 #ifndef THESIS_VAN_H
 #define THESIS_VAN_H
@@ -26,14 +27,10 @@
 
 extern const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS];  /* kg */
 extern const aj_real_t thesis_van_gear_axis[THESIS_VAN_N_GEAR];  /* - */
-extern const aj_real_t thesis_van_A[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR][2][2];
-extern const aj_real_t thesis_van_B[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR][2];
-extern const aj_real_t thesis_van_F0[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR][2];
-extern const aj_real_t thesis_van_K[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR][2];
-extern const aj_real_t thesis_van_gamma[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
-extern const aj_real_t thesis_van_L[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR][2];
-extern const aj_real_t thesis_van_K_lqr[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR][2];
-extern const aj_real_t thesis_van_gamma_lqr[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+/* Per grid point [mass][gear]: A, B, F0, K, L, gamma (see aj_point_t in aj_map.h). */
+extern const aj_point_t thesis_van_empc_points[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+/* The same with the LQR gain and gamma = -1. */
+extern const aj_point_t thesis_van_lqr_points[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
 
 /* FF + eMPC, and FF + LQR through the same loop (gamma = -1). */
 extern const aj_map_t thesis_van_empc_map;

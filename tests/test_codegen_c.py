@@ -23,14 +23,27 @@ static void put(const char *tag, const aj_real_t *v, unsigned n) {
     for (j = 0; j < n; ++j) printf(" %.17g", (double)v[j]);
     printf("\n");
 }
+static void field(const char *tag, const aj_map_t *m, unsigned offset, unsigned width) {
+    unsigned p, j;
+    printf("%s", tag);
+    for (p = 0; p < m->n_mass * m->n_gear; ++p)
+        for (j = 0; j < width; ++j) printf(" %.17g", (double)m->points[p].v[offset + j]);
+    printf("\n");
+}
 int main(void) {
     const aj_map_t *m = &thesis_van_empc_map;
-    unsigned n = m->n_mass * m->n_gear;
+    const aj_map_t *q = &thesis_van_lqr_map;
+    unsigned p;
     put("mass", m->mass_axis, m->n_mass);
     put("gear_ratio", m->gear_axis, m->n_gear);
-    put("A", m->A, 4u * n); put("B", m->B, 2u * n); put("F0", m->F0, 2u * n);
-    put("K", m->K, 2u * n); put("gamma", m->gamma, n); put("L", m->L, 2u * n);
-    put("K_lqr", thesis_van_lqr_map.K, 2u * n); put("gamma_lqr", thesis_van_lqr_map.gamma, n);
+    field("A", m, AJ_P_A, 4u); field("B", m, AJ_P_B, 2u); field("F0", m, AJ_P_F0, 2u);
+    field("K", m, AJ_P_K, 2u); field("gamma", m, AJ_P_GAMMA, 1u); field("L", m, AJ_P_L, 2u);
+    field("K_lqr", q, AJ_P_K, 2u); field("gamma_lqr", q, AJ_P_GAMMA, 1u);
+    field("A_lqr", q, AJ_P_A, 4u); field("L_lqr", q, AJ_P_L, 2u); field("F0_lqr", q, AJ_P_F0, 2u);
+    field("pad", m, AJ_P_GAMMA + 1u, 3u);
+    /* The [mass][gear] array and the map's pointer are the same records. */
+    for (p = 0; p < m->n_mass * m->n_gear; ++p)
+        if (&thesis_van_empc_points[p / THESIS_VAN_N_GEAR][p % THESIS_VAN_N_GEAR] != &m->points[p]) return 3;
     printf("hash %s\n", m->hash);
     printf("scalars %.17g %.17g %.17g %.17g %.17g %u\n", (double)m->ts, (double)m->torque_min,
            (double)m->torque_max, (double)m->K_ff, (double)m->d_min, (unsigned)m->verified);
@@ -73,6 +86,9 @@ def test_tables_compile_and_match_sidecar(generated, double):
         # Exactly the float32 (or double) nearest the sidecar's float64.
         np.testing.assert_array_equal(got[key], cast(np.ravel(side[key])), err_msg=key)
     np.testing.assert_array_equal(got["gamma_lqr"], -np.ones(got["gamma"].size))
+    for key in ("A", "L", "F0"):  # the LQR records share the model and observer
+        np.testing.assert_array_equal(got[f"{key}_lqr"], got[key])
+    assert not got["pad"].any()
     assert got["hash"] == [side["hash"]]
     cfg = side["config"]
     np.testing.assert_array_equal(

@@ -86,3 +86,16 @@ def test_output_is_a_file(capsys, tmp_path):
     f.write_text("x")
     code, _, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "-o", f)
     assert code == 2 and "not a directory" in err
+
+
+def test_engine_c_matches_engine_python(capsys, tmp_path):
+    """`--engine c` runs the C loop (float build) in the same closed loop."""
+    assert run_cli(capsys, "simulate", "--scenario", "tip_out", "--controller", "empc", "--no-plots",
+                   "-o", tmp_path / "py")[0] == 0
+    assert run_cli(capsys, "simulate", "--scenario", "tip_out", "--controller", "empc", "--no-plots",
+                   "--engine", "c", "-o", tmp_path / "c")[0] == 0
+    py = json.loads((tmp_path / "py" / "metrics.json").read_text())["empc"]["tip_out"]
+    c = json.loads((tmp_path / "c" / "metrics.json").read_text())["empc"]["tip_out"]
+    assert c["gap_openings"] == py["gap_openings"]
+    assert c["peak_shaft_torque"] == pytest.approx(py["peak_shaft_torque"], rel=1e-3)
+    assert c["peak_shaft_torque"] != py["peak_shaft_torque"]  # float32 arithmetic: really the C loop

@@ -29,6 +29,10 @@ def register(sub) -> None:
     p.add_argument("--controller", default="all", choices=CHOICES + ("all",),
                    help="controller to run (default: all)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--engine", default="python", choices=("python", "c"),
+                   help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc")
+    p.add_argument("--precision", default="float", choices=("float", "double"),
+                   help="real type of the C loop with --engine c (default: float)")
     p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.set_defaults(run=run)
@@ -52,12 +56,19 @@ def run(args) -> int:
         raise CalibError(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
     dataset = map_dataset(result, allow_unstable=args.allow_unstable)
     hz = float(design_point(config).shuffle_hz)
+    loop_factory = None
+    if args.engine == "c":
+        from codegen.render import render_map
+        from firmware_sim.cloop import CLibrary, CLoop
+
+        library = CLibrary(render_map(dataset), config.name, args.precision)
+        loop_factory = lambda tables, ctl: CLoop(library, ctl)  # noqa: E731
     controllers = CHOICES if args.controller == "all" else (args.controller,)
     results, metrics = {}, {}
     for ctl in controllers:
         bar = ProgressBar(f"simulate {ctl:>4}")
         tables = MapTables.from_dataset(dataset, "lqr" if ctl == "lqr" else "empc")
-        res = simulate(config, scenario, ctl, tables, progress=bar)
+        res = simulate(config, scenario, ctl, tables, progress=bar, loop_factory=loop_factory)
         results[ctl] = res
         metrics[ctl] = event_metrics(res, scenario, hz)
     files = {"metrics.json": metrics_json(metrics)}

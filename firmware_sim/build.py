@@ -1,0 +1,92 @@
+"""Build the C ECU loop plus a generated map with gcc.
+
+Every build goes to a fresh directory with a unique library file name, so a
+process never asks ``dlopen`` for a path it has loaded before (a rebuilt
+library at the same path would silently not be reloaded).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import shutil
+import subprocess
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+from calib.errors import CalibError
+
+__all__ = ["CFLAGS", "PRECISIONS", "c_sources", "build_shared", "compile_object", "stage_sources"]
+
+#: Warnings are errors: the loop must stay clean under all of them.
+CFLAGS = (
+    "-std=c99", "-O2", "-fPIC", "-ffp-contract=off",
+    "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wdouble-promotion", "-Wshadow",
+    "-Wfloat-equal", "-Wstrict-prototypes", "-Wmissing-prototypes", "-Werror",
+)
+PRECISIONS = ("float", "double")
+_counter = itertools.count()
+
+
+def c_sources() -> dict[str, bytes]:
+    """The loop's C sources shipped in the package: ``aj_loop.h``, ``aj_loop.c``."""
+    pkg = resources.files("firmware_sim.c")
+    return {name: pkg.joinpath(name).read_bytes() for name in ("aj_loop.h", "aj_loop.c")}
+
+
+def _gcc() -> str:
+    cc = os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        raise CalibError(f"C compiler {cc!r} not found (install gcc or set CC)")
+    return cc
+
+
+def stage_sources(map_files: dict[str, bytes], workdir=None) -> Path:
+    """Write the loop sources and the map files into a fresh directory."""
+    folder = Path(tempfile.mkdtemp(prefix="aj_build_", dir=workdir))
+    for name, data in {**c_sources(), **map_files}.items():
+        (folder / name).write_bytes(data)
+    return folder
+
+
+def _run(cmd, folder):
+    proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CalibError(f"gcc failed ({' '.join(cmd[:3])} ...): {proc.stderr.strip()}")
+
+
+def _defines(precision):
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS} (got {precision!r})")
+    return ["-DAJ_REAL_IS_DOUBLE"] if precision == "double" else []
+
+
+def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "float", workdir=None) -> Path:
+    """Compile ``aj_loop.c`` and ``<map_name>.c`` into a uniquely named shared library.
+
+    Parameters
+    ----------
+    map_files : dict
+        Output of :func:`codegen.render.render_map` (``aj_map.h``, ``<name>.h``, ``<name>.c``).
+    map_name : str
+    precision : {"float", "double"}
+    workdir : path, optional
+        Parent of the build directory (default: the system temp directory).
+
+    Returns
+    -------
+    Path of the ``.so``.
+    """
+    folder = stage_sources(map_files, workdir)
+    lib = folder / f"libaj_{map_name}_{precision}_{os.getpid()}_{next(_counter)}.so"
+    _run([_gcc(), *CFLAGS, *_defines(precision), "-shared", "-o", lib.name, "aj_loop.c", f"{map_name}.c", "-lm"],
+         folder)
+    return lib
+
+
+def compile_object(source: str, folder: Path, precision: str = "float") -> Path:
+    """Compile one staged source to a plain object file (no -shared)."""
+    obj = folder / (Path(source).stem + f"_{precision}.o")
+    _run([_gcc(), *CFLAGS, *_defines(precision), "-c", source, "-o", obj.name], folder)
+    return obj

@@ -1,0 +1,143 @@
+"""ctypes binding of the C ECU loop, with the Python reference loop's interface.
+
+Every function gets ``argtypes`` and ``restype``; the struct layouts are
+checked against the sizes and offsets the C code exports (``aj_abi_info``)
+when a library is loaded, so a mismatched build fails loudly, not silently.
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import shutil
+
+import numpy as np
+
+from firmware_sim.build import build_shared
+from firmware_sim.ecu_ref import CONTROLLERS, EcuOutput, EcuState
+
+__all__ = ["CLibrary", "CLoop", "CTRL"]
+
+CTRL = {"none": 0, "ff": 1, "lqr": 2, "empc": 2}
+
+
+def _structs(real):
+    class Inputs(ctypes.Structure):
+        _fields_ = [("omega_m", real), ("omega_w", real), ("request", real), ("mass", real), ("gear", real)]
+
+    class Outputs(ctypes.Structure):
+        _fields_ = [("torque", real), ("d_ff", real), ("u", real), ("xh", real * 2), ("flags", ctypes.c_uint32)]
+
+    class Map(ctypes.Structure):
+        _fields_ = [("name", ctypes.c_char_p), ("hash", ctypes.c_char_p), ("n_mass", ctypes.c_uint32),
+                    ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
+                        "mass_axis", "gear_axis", "points")] + [
+                    (f, real) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min")] + [
+                    ("verified", ctypes.c_uint32)]
+
+    class Ctx(ctypes.Structure):
+        _fields_ = [("map", ctypes.POINTER(Map)), ("ctrl", ctypes.c_uint32), ("d_ff", real), ("u_prev", real),
+                    ("xh", real * 2), ("mass", real), ("gear", real), ("mass_idx", ctypes.c_uint32),
+                    ("gear_idx", ctypes.c_uint32)]
+
+    return Inputs, Outputs, Map, Ctx
+
+
+class CLibrary:
+    """A loaded build of the loop and one map.
+
+    Parameters
+    ----------
+    map_files : dict
+        From :func:`codegen.render.render_map`.
+    map_name : str
+    precision : {"float", "double"}
+    """
+
+    def __init__(self, map_files: dict, map_name: str, precision: str = "float", workdir=None):
+        self.precision = precision
+        self.path = build_shared(map_files, map_name, precision, workdir)
+        self.lib = ctypes.CDLL(str(self.path))
+        # The mapping survives the file; remove the build directory at exit.
+        atexit.register(shutil.rmtree, self.path.parent, True)
+        self.real = ctypes.c_double if precision == "double" else ctypes.c_float
+        self.Inputs, self.Outputs, self.Map, self.Ctx = _structs(self.real)
+        lib, real = self.lib, self.real
+        lib.aj_abi_count.argtypes, lib.aj_abi_count.restype = [], ctypes.c_uint32
+        lib.aj_abi_info.argtypes, lib.aj_abi_info.restype = [ctypes.c_uint32], ctypes.c_uint32
+        lib.aj_init.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Map), ctypes.c_uint32, real, real, real]
+        lib.aj_init.restype = ctypes.c_int
+        lib.aj_reset.argtypes = [ctypes.POINTER(self.Ctx), real, real, real]
+        lib.aj_reset.restype = None
+        lib.aj_step.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Inputs), ctypes.POINTER(self.Outputs)]
+        lib.aj_step.restype = None
+        self._check_abi()
+        self.maps = {kind: self.Map.in_dll(lib, f"{map_name}_{kind}_map") for kind in ("empc", "lqr")}
+
+    def _check_abi(self, structs=None, real=None):
+        """Compare the ctypes layouts (default: this library's) with the C export."""
+        I, O, M, C = structs or (self.Inputs, self.Outputs, self.Map, self.Ctx)
+        expected = [1, ctypes.sizeof(real or self.real),
+                    ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
+                    ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
+                    ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
+                                                                       "mass_idx", "gear_idx")),
+                    ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), 16 * ctypes.sizeof(real or self.real),
+                    *(getattr(M, f).offset for f in ("ts", "d_min", "verified"))]
+        got = [self.lib.aj_abi_info(k) for k in range(self.lib.aj_abi_count())]
+        if got != expected:
+            raise RuntimeError(f"{self.path.name}: struct layout mismatch between C and ctypes: C {got}, Python {expected}")
+
+
+class CLoop:
+    """The C loop for a batch of vehicles, interface of :class:`~firmware_sim.ecu_ref.ReferenceLoop`.
+
+    Parameters
+    ----------
+    library : CLibrary
+    controller : {"none", "ff", "lqr", "empc"}
+        ``lqr`` runs the map's LQR tables (gamma = -1) through the same code.
+    """
+
+    def __init__(self, library: CLibrary, controller: str = "empc"):
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
+        self.L = library
+        self.controller = controller
+        self.map = library.maps["lqr" if controller == "lqr" else "empc"]
+        self.ctx = None
+        self._in = library.Inputs()
+        self._out = library.Outputs()
+
+    def init(self, n, request, mass, gear) -> EcuState:
+        """Initialise n contexts; returns a snapshot :class:`EcuState`."""
+        self.ctx = (self.L.Ctx * n)()
+        req, m, g = (np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (request, mass, gear))
+        for v in range(n):
+            rc = self.L.lib.aj_init(ctypes.byref(self.ctx[v]), ctypes.byref(self.map), CTRL[self.controller],
+                                    float(req[v]), float(m[v]), float(g[v]))
+            if rc != 0:
+                raise RuntimeError("aj_init rejected the map or controller")
+        return self.snapshot()
+
+    def snapshot(self) -> EcuState:
+        """The C contexts as an :class:`EcuState` (float64 copies)."""
+        c = self.ctx
+        return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
+                        xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
+                        gear=np.array([x.gear for x in c]))
+
+    def step(self, state, omega_m, omega_w, request, mass, gear):
+        """One sample for every vehicle. The C contexts hold the state; the
+        ``state`` argument is accepted for interface parity and ignored."""
+        n = len(self.ctx)
+        cols = [np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (omega_m, omega_w, request, mass, gear)]
+        out = np.empty((n, 6))
+        flags = np.empty(n, dtype=np.int64)
+        step, inp, o = self.L.lib.aj_step, self._in, self._out
+        for v in range(n):
+            inp.omega_m, inp.omega_w, inp.request, inp.mass, inp.gear = (float(c[v]) for c in cols)
+            step(ctypes.byref(self.ctx[v]), ctypes.byref(inp), ctypes.byref(o))
+            out[v] = (o.torque, o.d_ff, o.u, o.xh[0], o.xh[1], 0.0)
+            flags[v] = o.flags
+        return EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags), None

@@ -1,0 +1,231 @@
+"""C99 ECU loop back-to-back against the Python float64 reference loop.
+
+Tolerances: the double build runs the same operations in the same order as
+the reference, so outputs agree to rounding; 1e-9 N m leaves room for
+``sqrt`` and the libm. The float build stores the tables as float32 and
+computes in float32 (eps 6e-8): on torques of a few hundred N m, with gains
+of order 10-300 applied to estimates of order 0.1, rounding stays near
+1e-4 N m; 1e-3 N m is the bound asserted.
+"""
+
+import shutil
+
+import numpy as np
+import pytest
+
+from calib.design import design_point
+from calib.sweep import map_dataset, sweep
+from codegen.render import render_map
+from firmware_sim.build import c_sources, compile_object, stage_sources
+from firmware_sim.closed_loop import simulate
+from firmware_sim.cloop import CLibrary, CLoop, _structs
+from firmware_sim.ecu_ref import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
+                                  MapTables, ReferenceLoop)
+from firmware_sim.metrics import event_metrics
+from firmware_sim.scenario import load_scenario
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
+TOL = {"float": 1e-3, "double": 1e-9}
+
+
+@pytest.fixture(scope="module")
+def dataset(default_config):
+    return map_dataset(sweep(default_config))
+
+
+@pytest.fixture(scope="module")
+def libs(dataset, tmp_path_factory):
+    files = render_map(dataset)
+    work = tmp_path_factory.mktemp("cbuild")
+    return {p: CLibrary(files, "thesis_van", p, workdir=work) for p in ("float", "double")}
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_sources_compile_as_plain_objects(dataset, tmp_path, precision):
+    folder = stage_sources(render_map(dataset), tmp_path)
+    for src in ("aj_loop.c", "thesis_van.c"):
+        assert compile_object(src, folder, precision).stat().st_size > 0
+
+
+def test_only_allowed_headers_and_no_heap():
+    text = c_sources()["aj_loop.c"].decode() + c_sources()["aj_loop.h"].decode()
+    includes = {line.split()[1] for line in text.splitlines() if line.startswith("#include")}
+    assert includes <= {"<stddef.h>", "<stdint.h>", "<math.h>", '"aj_map.h"', '"aj_loop.h"'}
+    for banned in ("malloc", "calloc", "free(", "alloca", "printf"):
+        assert banned not in text
+
+
+def test_struct_layout_is_checked(libs):
+    import ctypes
+
+    lib = libs["float"]
+    with pytest.raises(RuntimeError, match="struct layout mismatch"):
+        lib._check_abi(_structs(ctypes.c_double), ctypes.c_double)  # a binding for the double build
+    lib._check_abi(_structs(ctypes.c_float), ctypes.c_float)
+
+
+def _replay(loop, inputs, init):
+    state = loop.init(1, *init)
+    rows = []
+    for omega_m, omega_w, request, mass, gear in inputs:
+        out, state = loop.step(state, [omega_m], [omega_w], [request], [mass], [gear])
+        rows.append([out.torque[0], out.d_ff[0], out.u[0], out.xh[0, 0], out.xh[0, 1], out.flags[0]])
+    return np.array(rows)
+
+
+def _compare(ref, got, tol, what):
+    for col, name in enumerate(("torque", "d_ff", "u")):
+        err = np.abs(ref[:, col] - got[:, col])
+        assert err.max() <= tol, f"{what}: {name} differs by {err.max():.3g} N m at step {err.argmax()}"
+    np.testing.assert_array_equal(ref[:, 5], got[:, 5], err_msg=f"{what}: flags")
+
+
+def _recorded_inputs(default_config, dataset, controller):
+    sc = load_scenario("thesis")
+    res = simulate(default_config, sc, controller, MapTables.from_dataset(dataset, controller))
+    sub = res.plant.substeps
+    k = np.arange(int(round(sc.duration / default_config.controller.ts))) * sub
+    s = res.signals
+    return np.column_stack([s["omega_m"][k, 0], s["omega_w"][k, 0], s["request"][k, 0],
+                            np.full(k.size, 1800.0), np.full(k.size, 8.658)])
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("controller", ["none", "ff", "lqr", "empc"])
+def test_replay_of_thesis_scenario(default_config, dataset, libs, precision, controller):
+    inputs = _recorded_inputs(default_config, dataset, controller)
+    init = (10.0, 1800.0, 8.658)
+    ref = _replay(ReferenceLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
+    got = _replay(CLoop(libs[precision], controller), inputs, init)
+    _compare(ref, got, TOL[precision], f"{controller}/{precision}")
+    assert np.abs(ref[:, 0]).max() > 150  # the replay did exercise big requests
+
+
+def _random_inputs(seed, n=3000):
+    """Steps and ramps on every input; mass and gear wander across and beyond the axes."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n)
+
+    def steps_and_ramps(lo, hi, n_seg):
+        knots = np.sort(rng.choice(n, n_seg, replace=False))
+        vals = rng.uniform(lo, hi, n_seg + 2)
+        out = np.empty(n)
+        prev = 0
+        for j, kk in enumerate(list(knots) + [n]):
+            if rng.random() < 0.5:
+                out[prev:kk] = vals[j]
+            else:
+                out[prev:kk] = np.linspace(vals[j], vals[j + 1], kk - prev)
+            prev = kk
+        return out
+
+    omega_w = 20.0 + 5.0 * np.sin(t / 300.0)
+    gear = steps_and_ramps(5.5, 13.0, 12)
+    omega_m = gear * omega_w + steps_and_ramps(-2.0, 2.0, 40)
+    request = steps_and_ramps(-300.0, 300.0, 30)
+    mass = steps_and_ramps(1400.0, 3500.0, 12)
+    # Exact breakpoints and axis ends too.
+    mass[100:150], gear[100:150] = 1650.0, 6.5
+    mass[150:200], gear[150:200] = 3150.0, 12.0
+    mass[200:250], gear[200:250] = 2400.0, 8.658
+    return np.column_stack([omega_m, omega_w, request, mass, gear])
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("controller", ["ff", "lqr", "empc"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_replay_of_random_sequences(dataset, libs, precision, controller, seed):
+    inputs = _random_inputs(seed)
+    init = (0.0, 2000.0, 8.0)
+    ref = _replay(ReferenceLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
+    got = _replay(CLoop(libs[precision], controller), inputs, init)
+    _compare(ref, got, TOL[precision], f"random {seed} {controller}/{precision}")
+    flags = ref[:, 5].astype(int)
+    assert (flags & FLAG_MASS_CLIPPED).any() and (flags & FLAG_GEAR_CLIPPED).any()
+    assert (flags & FLAG_REQUEST_CLIPPED).any() and not (flags & FLAG_FAULT).any()
+
+
+def test_interpolation_between_grid_points_uses_all_four_corners(default_config, dataset, libs):
+    """Halfway between breakpoints the C gains are the corner mean (double build)."""
+    d = design_point(default_config, 1725.0, 8.079)  # not a grid point
+    m = libs["double"].maps["empc"]
+    lib = libs["double"]
+    loop = CLoop(lib, "empc")
+    st = loop.init(1, 0.0, 1725.0, 8.079)  # xh = F0 * 0 = 0
+    out, _ = loop.step(st, [0.0], [0.0], [0.0], [1725.0], [8.079])
+    assert out.u[0] == 0.0  # zero error, zero history
+    ref = ReferenceLoop(MapTables.from_dataset(dataset), "empc")
+    rst = ref.init(1, 50.0, 1725.0, 8.079)
+    rout, _ = ref.step(rst, [8.079 * 20.0], [20.0], [50.0], [1725.0], [8.079])
+    st = loop.init(1, 50.0, 1725.0, 8.079)
+    cout, _ = loop.step(st, [8.079 * 20.0], [20.0], [50.0], [1725.0], [8.079])
+    assert cout.u[0] == pytest.approx(rout.u[0], abs=1e-9)
+    assert m.n_mass == 11 and m.n_gear == 6 and d.K.shape == (2,)
+
+
+def test_closed_loop_metrics_agree(default_config, dataset, libs):
+    """C loop (float build) + Python plant vs Python loop + plant: every metric within 1 %."""
+    sc = load_scenario("thesis")
+    hz = float(design_point(default_config).shuffle_hz)
+    for controller in ("lqr", "empc"):
+        tables = MapTables.from_dataset(dataset, controller)
+        py = event_metrics(simulate(default_config, sc, controller, tables), sc, hz)
+        c = event_metrics(simulate(default_config, sc, controller, tables,
+                                   loop_factory=lambda t, ctl: CLoop(libs["float"], ctl)), sc, hz)
+        for ev in py:
+            for name, ref in py[ev].items():
+                got = c[ev][name]
+                assert (ref is None) == (got is None), (controller, ev, name)
+                if ref is not None:
+                    # 1 % relative; sampled times may move by one 2.5 ms log step.
+                    assert got == pytest.approx(ref, rel=0.01, abs=0.0026 if "time" in name else 1e-6), (
+                        controller, ev, name, ref, got)
+
+
+BAD = [np.nan, np.inf, -np.inf, 1e30, -1e30]
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("field", range(5), ids=["omega_m", "omega_w", "request", "mass", "gear"])
+def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision, field):
+    t = MapTables.from_dataset(dataset)
+    good = np.array([8.658 * 20.0, 20.0, 120.0, 1800.0, 8.658])
+    seq = [good] * 20
+    for bad in BAD:
+        row = good.copy()
+        row[field] = bad
+        seq += [row] * 3 + [good] * 30
+    seq = np.array(seq)
+    init = (120.0, 1800.0, 8.658)
+    got = _replay(CLoop(libs[precision], "empc"), seq, init)
+    ref = _replay(ReferenceLoop(t, "empc"), seq, init)
+    assert np.all(np.isfinite(got[:, :5]))
+    assert np.all((got[:, 0] >= t.torque_min) & (got[:, 0] <= t.torque_max))
+    flags = got[:, 5].astype(int)
+    faulty = ~np.all(seq == good, axis=1)
+    expected = {0: FLAG_FAULT, 1: FLAG_FAULT, 2: FLAG_FAULT, 3: FLAG_FAULT, 4: FLAG_FAULT}[field]
+    for k in np.nonzero(faulty)[0]:
+        v = seq[k, field]
+        if np.isfinite(v) and field == 2:
+            assert flags[k] & FLAG_REQUEST_CLIPPED and not flags[k] & FLAG_FAULT
+        elif np.isfinite(v) and field == 3:
+            assert flags[k] & FLAG_MASS_CLIPPED and not flags[k] & FLAG_FAULT
+        elif np.isfinite(v) and field == 4:
+            assert flags[k] & FLAG_GEAR_CLIPPED and not flags[k] & FLAG_FAULT
+        else:
+            assert flags[k] & expected
+            assert got[k, 0] == pytest.approx(got[k, 1], abs=1e-6)  # the rate-limited request alone
+    # Recovered: after each fault the loop is back to fault-free operation.
+    assert flags[-1] == 0 and not (flags[~faulty] & FLAG_FAULT).any()
+    np.testing.assert_array_equal(flags, ref[:, 5].astype(int))
+    assert np.abs(got[:, 0] - ref[:, 0]).max() <= TOL[precision]
+
+
+def test_init_rejects_bad_arguments(libs):
+    import ctypes
+
+    lib = libs["float"]
+    ctx = lib.Ctx()
+    assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(lib.maps["empc"]), 7, 0.0, 1800.0, 8.658) == -1
+    assert lib.lib.aj_init(None, ctypes.byref(lib.maps["empc"]), 2, 0.0, 1800.0, 8.658) == -1
+    assert lib.lib.aj_init(ctypes.byref(ctx), None, 2, 0.0, 1800.0, 8.658) == -1
