@@ -153,6 +153,7 @@ def bench_cstep(quick: bool) -> list[dict]:
                      "ours": ns, "ours_label": "C aj_step, ns/step",
                      "reference": py_ns, "reference_label": "Python float64 reference loop, ns/step",
                      "ratio": py_ns / ns})
+        rows.extend(_impc_rows(ns, quick))
         if shutil.which("valgrind"):
             # Count only inside aj_step (and what it calls): the driver is excluded.
             n_cg = 2000
@@ -176,6 +177,30 @@ def bench_cstep(quick: bool) -> list[dict]:
             "ours": float(sizes["thesis_van"].get(".rodata", 0)), "ours_label": "map .rodata, B",
             "reference": float(sizes["aj_loop"].get(".text", 0)), "reference_label": "loop .text, B",
             "ratio": float(sizes["aj_loop"].get(".text", 0)) / max(1.0, float(sizes["thesis_van"].get(".rodata", 0)))})
+    return rows
+
+
+def _impc_rows(c_ns, quick):
+    """The same QP solved online (CasADi + qpOASES), per control step, vs the C step."""
+    from calib.design import design_point
+    from firmware_sim.impc import ImplicitMpc
+
+    cfg = load_config()
+    c, m = cfg.controller, cfg.motor
+    d = design_point(cfg)
+    rng = np.random.default_rng(0)
+    n = 50 if quick else 2000
+    cases = [(rng.normal(size=2) * [0.05, 1.0], rng.uniform(-240, 240), rng.normal() * 20) for _ in range(n)]
+    rows = []
+    for label, limits in (("unconstrained", None), ("motor limits as constraints", (m.torque_min, m.torque_max))):
+        mpc = ImplicitMpc(c.Np, c.Nc, c.Q, c.R, limits)
+        t0 = time.perf_counter()
+        for x, dd, up in cases:
+            mpc.first_move(d.A, d.B, d.F0, x, dd, up)
+        ns = (time.perf_counter() - t0) / n * 1e9
+        rows.append({"name": "impc", "what": f"implicit MPC, same QP (Np {c.Np}, Nc {c.Nc}), {label}, qpOASES via CasADi",
+                     "ours": c_ns, "ours_label": "C eMPC step, ns",
+                     "reference": ns, "reference_label": "one QP solve per step, ns", "ratio": ns / c_ns})
     return rows
 
 

@@ -308,17 +308,44 @@ class Grid(_Strict):
         return _axis_values(self.gear_ratio)
 
 
+Fraction = Annotated[float, Field(ge=0, lt=1)]
+
+
 class Verification(_Strict):
-    """Acceptance limits for designs and maps.
+    """Acceptance limits for designs and maps (``calib sweep``, ``calib verify``).
 
     Attributes
     ----------
     stability_margin : float
         A closed loop passes when its spectral radius is below
         ``1 - stability_margin``; in [0, 1).
+    robust_mass_fraction, robust_stiffness_fraction, robust_damping_fraction : float
+        Half-widths of the robustness box: the plant's mass, shaft stiffness
+        and damping off by up to these fractions from what the map assumes.
+    robust_stability_margin : float
+        Over the box the spectral radius must stay below ``1 - this``.
+    sample_vehicles : int
+        Vehicles drawn from the box for the closed-loop batch simulation.
+    seed : int
+        Seed of that draw (the same seed gives the same vehicles).
+    max_settling_time : float
+        s, worst case over the sampled vehicles and the scenario's events.
+    max_gap_openings : int
+        Worst case, per event.
+    max_overshoot_pct : float
+        %, worst case of the shaft-torque overshoot.
     """
 
-    stability_margin: Annotated[float, Field(ge=0, lt=1)] = 0.001
+    stability_margin: Fraction = 0.001
+    robust_mass_fraction: Fraction = 0.2
+    robust_stiffness_fraction: Fraction = 0.2
+    robust_damping_fraction: Fraction = 0.3
+    robust_stability_margin: Fraction = 0.0
+    sample_vehicles: Annotated[int, Field(ge=1, le=100000)] = 32
+    seed: Annotated[int, Field(ge=0)] = 0
+    max_settling_time: Positive = 1.0
+    max_gap_openings: Annotated[int, Field(ge=0)] = 2
+    max_overshoot_pct: Positive = 60.0
 
 
 class Config(_Strict):

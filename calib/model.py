@@ -16,6 +16,7 @@ import numpy as np
 from scipy.linalg import expm
 
 __all__ = [
+    "discrete_plant",
     "load_inertia",
     "continuous_matrices",
     "discretize_zoh",
@@ -129,3 +130,21 @@ def modal(A_c):
     A_c = np.asarray(A_c, dtype=float)
     wn = np.sqrt(-A_c[..., 1, 0])
     return wn / (2.0 * np.pi), -A_c[..., 1, 1] / (2.0 * wn)
+
+
+def discrete_plant(config, mass, gear_ratio, k_scale=1.0, c_scale=1.0):
+    """Exact discrete model ``A`` (..., 2, 2), ``B`` (..., 2) of a config's drivetrain.
+
+    Parameters
+    ----------
+    config : Config
+    mass : array_like
+        Vehicle mass, kg.
+    gear_ratio : array_like
+    k_scale, c_scale : array_like
+        Factors on the shaft stiffness and damping (robustness studies).
+    """
+    v = config.vehicle
+    J_w = load_inertia(mass, v.J_w0, v.mass_nominal, v.wheel_radius)
+    A_c, B_c = continuous_matrices(v.J_m, J_w, v.k * np.asarray(k_scale), v.c * np.asarray(c_scale), gear_ratio)
+    return discretize_zoh(A_c, B_c, config.controller.ts)

@@ -25,7 +25,7 @@ from calib import __version__
 from calib.closedloop import closed_loop_matrix, spectral_radius
 from calib.config import Config
 from calib.design import Design, design_batch
-from calib.model import continuous_matrices, discretize_zoh, load_inertia
+from calib.model import discrete_plant
 
 __all__ = ["SweepResult", "Violation", "sweep", "map_dataset", "midpoint_radii"]
 
@@ -118,18 +118,23 @@ def _corner_mean(arr):
     return 0.25 * (arr[:-1, :-1] + arr[1:, :-1] + arr[:-1, 1:] + arr[1:, 1:])
 
 
-def midpoint_radii(config: Config, mass_axis, gear_axis, design: Design):
+def midpoint_radii(config: Config, mass_axis, gear_axis, design):
     """Spectral radii at cell midpoints with bilinearly interpolated tables.
+
+    Parameters
+    ----------
+    config : Config
+    mass_axis, gear_axis : ndarray
+    design : Design, or any object with the table arrays ``A``, ``B``, ``K``,
+        ``gamma``, ``L``, ``K_lqr`` of shape (n_mass, n_gear, ...) (e.g. read
+        back from a map sidecar).
 
     Returns
     -------
     radius_empc, radius_lqr : ndarray, (n_mass - 1, n_gear - 1)
     """
-    veh, ctl = config.vehicle, config.controller
     mm, gm = np.meshgrid(_midpoints(mass_axis), _midpoints(gear_axis), indexing="ij")
-    J_w = load_inertia(mm, veh.J_w0, veh.mass_nominal, veh.wheel_radius)
-    A_c, B_c = continuous_matrices(veh.J_m, J_w, veh.k, veh.c, gm)
-    A, B = discretize_zoh(A_c, B_c, ctl.ts)
+    A, B = discrete_plant(config, mm, gm)
     A_o, B_o, L = _corner_mean(design.A), _corner_mean(design.B), _corner_mean(design.L)
     g = 1.0 + _corner_mean(design.gamma)
     r_empc = spectral_radius(closed_loop_matrix(A, B, _corner_mean(design.K), g, L, A_o, B_o))

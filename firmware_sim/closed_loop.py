@@ -75,6 +75,8 @@ def simulate(
     progress: Optional[Callable[[int, int], None]] = None,
     substeps: int = 4,
     plant_factory: Optional[Callable] = None,
+    ecu_mass=None,
+    ecu_gear=None,
 ) -> SimResult:
     """Run a scenario in closed loop.
 
@@ -99,6 +101,9 @@ def simulate(
     plant_factory : callable, optional
         ``plant_factory(params, ts, substeps)``; default :class:`HybridPlant`
         (``IvpPlant`` runs the solve_ivp reference instead).
+    ecu_mass, ecu_gear : array_like, optional
+        Scheduling inputs given to the ECU (kg, -); default the plant's own
+        mass and ratio. Robustness runs pass the mass the map assumes.
 
     Returns
     -------
@@ -115,8 +120,9 @@ def simulate(
     n_samples = int(round(scenario.duration / ts))
     t_samples = np.arange(n_samples) * ts
     requests = scenario.request(t_samples)
-    # The ECU is told the mass and ratio the plant has (within the map, clipped).
-    ecu_mass, ecu_gear = params.mass, params.i
+    # By default the ECU is told the mass and ratio the plant has (clipped to the map).
+    ecu_mass = params.mass if ecu_mass is None else np.broadcast_to(np.asarray(ecu_mass, dtype=float), (n,))
+    ecu_gear = params.i if ecu_gear is None else np.broadcast_to(np.asarray(ecu_gear, dtype=float), (n,))
 
     state = plant.settled_state(scenario.initial_request, scenario.initial_speed / params.r_w)
     ecu = loop.init(n, scenario.initial_request, ecu_mass, ecu_gear)

@@ -170,9 +170,13 @@ class ReferenceLoop:
         ``lqr`` expects tables built with ``controller="lqr"``.
     """
 
+    #: Controllers this class runs, and those of them with feedback.
+    ACCEPTS = CONTROLLERS
+    FEEDBACK = ("lqr", "empc")
+
     def __init__(self, tables: MapTables, controller: str = "empc"):
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
+        if controller not in self.ACCEPTS:
+            raise ValueError(f"controller must be one of {', '.join(self.ACCEPTS)} (got {controller!r})")
         self.t = tables
         self.controller = controller
         # All tables side by side, so one bilinear interpolation serves them all:
@@ -193,6 +197,13 @@ class ReferenceLoop:
         jg, fg, _ = prelookup(t.gear_axis, gear)
         F0 = _bilinear(t.F0, jm, fm, jg, fg)
         return EcuState(d_ff=d, u_prev=np.zeros(n), xh=F0 * d[:, None], mass=mass, gear=gear)
+
+    def _feedback(self, P, d_ff, state, valid):
+        """Feedback torque u (N m) from the interpolated record ``P`` (n, 13):
+        ``u = K (F0 d_ff - xh) + (1 + gamma) u(k-1)``. ``valid`` marks the
+        vehicles without a fault (the others' u is discarded)."""
+        K, F0, g = P[:, 8:10], P[:, 6:8], 1.0 + P[:, 12]
+        return np.einsum("ni,ni->n", K, F0 * d_ff[:, None] - state.xh) + g * state.u_prev
 
     def step(self, state: EcuState, omega_m, omega_w, request, mass, gear):
         """One sample. Returns ``(EcuOutput, new EcuState)``; ``state`` is not modified."""
@@ -226,13 +237,10 @@ class ReferenceLoop:
             d_ff = state.d_ff + np.clip(d - state.d_ff, -step_max, step_max)
 
         P = _bilinear(self._packed, jm, fm, jg, fg)
-        A, B, F0, K, L = P[:, 0:4].reshape(-1, 2, 2), P[:, 4:6], P[:, 6:8], P[:, 8:10], P[:, 10:12]
-        feedback = self.controller in ("lqr", "empc")
+        A, B, F0, L = P[:, 0:4].reshape(-1, 2, 2), P[:, 4:6], P[:, 6:8], P[:, 10:12]
+        feedback = self.controller in self.FEEDBACK
         if feedback:
-            g = 1.0 + P[:, 12]
-            r = F0 * d_ff[:, None]
-            u = np.einsum("ni,ni->n", K, r - state.xh) + g * state.u_prev
-            u = np.where(fault, 0.0, u)
+            u = np.where(fault, 0.0, self._feedback(P, d_ff, state, ~fault))
         else:
             u = np.zeros_like(d_ff)
         total = d_ff + u

@@ -21,7 +21,7 @@ from calib.errors import ConfigError
 
 __all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS"]
 
-BUILTIN_SCENARIOS = ("thesis", "tip_in_80", "tip_out", "tip_in_200")
+BUILTIN_SCENARIOS = ("thesis", "tip_in_80", "tip_out", "tip_in_200", "tip_in_limit")
 _EVENT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 
 

@@ -20,7 +20,7 @@ def test_bench_quick_runs(tmp_path, capsys):
     out = tmp_path / "b.json"
     assert _bench_main()(["--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert {r["name"] for r in rows} >= {"sweep", "plant", "batch", "cstep", "size"}
+    assert {r["name"] for r in rows} >= {"sweep", "plant", "batch", "cstep", "impc", "size"}
     for r in rows:
         assert r["ours"] > 0 and r["reference"] > 0 and r["ratio"] == r["reference"] / r["ours"]
     assert "ratio" in capsys.readouterr().out

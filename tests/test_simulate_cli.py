@@ -20,7 +20,7 @@ def test_single_event_scenario_writes_everything(capsys, tmp_path):
     code, stdout, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "-o", out)
     assert code == 0, err
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"none", "ff", "lqr", "empc"}
+    assert set(metrics) == {"none", "ff", "lqr", "empc", "impc"}
     assert set(metrics["empc"]["tip_in_80"]) == set(METRIC_NAMES)
     for ctl in metrics:
         rows = list(csv.reader((out / f"{ctl}.csv").open()))
@@ -28,7 +28,7 @@ def test_single_event_scenario_writes_everything(capsys, tmp_path):
         assert len(rows) == 1 + 4 * 400 + 1  # 4 s at 10 ms, 4 sub-intervals, plus t = 0
     for png in ("tip_in_80.png", "overview.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
-    assert "peak_shaft_torque" in stdout and "empc" in stdout
+    assert "peak_shaft_torque" in stdout and "empc" in stdout and "qpOASES" not in stdout
 
 
 def test_one_controller(capsys, tmp_path):

@@ -13,7 +13,7 @@ from calib.sweep import map_dataset, sweep
 
 __all__ = ["register", "run"]
 
-CHOICES = ("none", "ff", "lqr", "empc")
+CHOICES = ("none", "ff", "lqr", "empc", "impc")
 
 
 def register(sub) -> None:
@@ -27,7 +27,8 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
                    help="built-in scenario (thesis, tip_in_80, tip_out, tip_in_200) or a YAML file")
     p.add_argument("--controller", default="all", choices=CHOICES + ("all",),
-                   help="controller to run (default: all)")
+                   help="controller to run (default: all); impc is the implicit MPC benchmark, "
+                   "the same QP solved online with the motor limits as constraints (Python only)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
     p.add_argument("--engine", default="python", choices=("python", "c"),
                    help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc")
@@ -68,7 +69,13 @@ def run(args) -> int:
     for ctl in controllers:
         bar = ProgressBar(f"simulate {ctl:>4}")
         tables = MapTables.from_dataset(dataset, "lqr" if ctl == "lqr" else "empc")
-        res = simulate(config, scenario, ctl, tables, progress=bar, loop_factory=loop_factory)
+        factory = loop_factory
+        if ctl == "impc":
+            from firmware_sim.impc import ImplicitMpcLoop
+
+            c = config.controller
+            factory = lambda t, k: ImplicitMpcLoop(t, k, c.Np, c.Nc, c.Q, c.R)  # noqa: E731
+        res = simulate(config, scenario, ctl, tables, progress=bar, loop_factory=factory)
         results[ctl] = res
         metrics[ctl] = event_metrics(res, scenario, hz)
     files = {"metrics.json": metrics_json(metrics)}

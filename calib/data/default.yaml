@@ -80,3 +80,16 @@ verification:
   # A closed loop (plant + observer + controller) passes when its spectral
   # radius is below 1 - stability_margin.
   stability_margin: 0.001
+  # calib verify: the real plant differs from what the map assumes by up to
+  # +/-20 % in mass (payload, passengers), +/-20 % in shaft stiffness and
+  # +/-30 % in damping (ageing, temperature, part spread).
+  robust_mass_fraction: 0.2
+  robust_stiffness_fraction: 0.2
+  robust_damping_fraction: 0.3
+  robust_stability_margin: 0.0   # radius < 1 over the whole box
+  sample_vehicles: 32            # drawn from the box for the batch simulation
+  seed: 0
+  # Worst case over those vehicles and the scenario's events, FF + eMPC.
+  max_settling_time: 1.0         # s
+  max_gap_openings: 2
+  max_overshoot_pct: 60.0        # %
