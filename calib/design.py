@@ -19,7 +19,7 @@ from calib.config import Config
 from calib.empc import empc_gains
 from calib.errors import ConfigError, DesignError
 from calib.lqr import dlqr_gain
-from calib.model import continuous_matrices, discretize_zoh, load_inertia, modal
+from calib.model import continuous_plant, discretize_zoh, modal
 from calib.observer import default_observer_poles, place_observer
 
 __all__ = ["Design", "design_batch", "design_point", "check_operating_point"]
@@ -118,13 +118,12 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
         Non-physical point (non-positive load inertia), unobservable model,
         or a non-finite result.
     """
-    veh, ctl, obs = config.vehicle, config.controller, config.observer
+    ctl, obs = config.controller, config.observer
     mass, gear_ratio = np.broadcast_arrays(np.asarray(mass, dtype=float), np.asarray(gear_ratio, dtype=float))
-    J_w = load_inertia(mass, veh.J_w0, veh.mass_nominal, veh.wheel_radius)
+    J_w, A_c, B_c = continuous_plant(config, mass, gear_ratio)
     if np.any(J_w <= 0):
         m = float(mass[np.unravel_index(np.argmin(J_w), J_w.shape)])
         raise DesignError(f"load inertia J_w(m) = J_w0 + (m - mass_nominal) r_w^2 is not positive at mass {m:g} kg")
-    A_c, B_c = continuous_matrices(veh.J_m, J_w, veh.k, veh.c, gear_ratio)
     A, B = discretize_zoh(A_c, B_c, ctl.ts)
     Q = np.asarray(ctl.Q, dtype=float)
     g = empc_gains(A, B, ctl.Np, ctl.Nc, Q, ctl.R)

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.linalg import expm
 
 __all__ = [
+    "continuous_plant",
     "discrete_plant",
     "load_inertia",
     "continuous_matrices",
@@ -132,8 +133,8 @@ def modal(A_c):
     return wn / (2.0 * np.pi), -A_c[..., 1, 1] / (2.0 * wn)
 
 
-def discrete_plant(config, mass, gear_ratio, k_scale=1.0, c_scale=1.0):
-    """Exact discrete model ``A`` (..., 2, 2), ``B`` (..., 2) of a config's drivetrain.
+def continuous_plant(config, mass, gear_ratio, k_scale=1.0, c_scale=1.0):
+    """Load inertia and continuous model of a config's drivetrain.
 
     Parameters
     ----------
@@ -143,8 +144,22 @@ def discrete_plant(config, mass, gear_ratio, k_scale=1.0, c_scale=1.0):
     gear_ratio : array_like
     k_scale, c_scale : array_like
         Factors on the shaft stiffness and damping (robustness studies).
+
+    Returns
+    -------
+    J_w : ndarray
+        kg m^2.
+    A_c, B_c : ndarray
+        See :func:`continuous_matrices`.
     """
     v = config.vehicle
     J_w = load_inertia(mass, v.J_w0, v.mass_nominal, v.wheel_radius)
     A_c, B_c = continuous_matrices(v.J_m, J_w, v.k * np.asarray(k_scale), v.c * np.asarray(c_scale), gear_ratio)
+    return J_w, A_c, B_c
+
+
+def discrete_plant(config, mass, gear_ratio, k_scale=1.0, c_scale=1.0):
+    """Exact discrete model ``A`` (..., 2, 2), ``B`` (..., 2); arguments as
+    :func:`continuous_plant`."""
+    _, A_c, B_c = continuous_plant(config, mass, gear_ratio, k_scale, c_scale)
     return discretize_zoh(A_c, B_c, config.controller.ts)
