@@ -168,7 +168,6 @@ def bench_cstep(quick: bool) -> list[dict]:
                          "reference": 300.0, "reference_label": "goal",
                          "ratio": 300.0 / per_step})
         sizes = {name: _section_sizes(src / f"{name}.o") for name in ("aj_loop", "thesis_van")}
-        import ctypes  # noqa: F401
         ctx_bytes = _ctx_size(src)
         rows.append({"name": "size", "what": (
             f"aj_loop.o .text {sizes['aj_loop'].get('.text', 0)} B, .rodata {sizes['aj_loop'].get('.rodata', 0)} B; "

@@ -24,7 +24,7 @@ Controllers: ``none`` (request passed through, clipped to the motor limits),
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 

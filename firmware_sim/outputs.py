@@ -23,7 +23,7 @@ def metrics_json(metrics: dict) -> bytes:
 def timeseries_csv(result, vehicle: int = 0) -> bytes:
     """CSV with a header row ``t [s], request [N m], ...`` and one row per sub-interval."""
     cols = [result.t] + [result.signals[k][:, vehicle] for k in SIGNALS]
-    header = ",".join([f"t [s]"] + [f"{k} [{u}]" for k, u in SIGNALS.items()])
+    header = ",".join(["t [s]"] + [f"{k} [{u}]" for k, u in SIGNALS.items()])
     buf = io.StringIO()
     np.savetxt(buf, np.column_stack(cols), delimiter=",", fmt="%.10g", header=header, comments="")
     return buf.getvalue().encode()

@@ -15,7 +15,6 @@ from calib.design import design_point
 from calib.sweep import sweep
 from codegen.serialize import content_hash
 
-from conftest import config_with
 
 REPO = Path(__file__).resolve().parents[1]
 

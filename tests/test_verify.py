@@ -1,7 +1,6 @@
 """``calib verify``: stability, robustness box, batch simulation, exit codes."""
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
