@@ -19,11 +19,12 @@ from calib.errors import CalibError
 
 __all__ = ["CFLAGS", "PRECISIONS", "c_sources", "build_shared", "compile_object", "stage_sources"]
 
-#: Warnings are errors: the loop must stay clean under all of them.
+#: Warnings are errors: the loop must stay clean under all of them (-Wvla
+#: enforces the no-VLA rule on top of the issue's list).
 CFLAGS = (
     "-std=c99", "-O2", "-fPIC", "-ffp-contract=off",
     "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wdouble-promotion", "-Wshadow",
-    "-Wfloat-equal", "-Wstrict-prototypes", "-Wmissing-prototypes", "-Werror",
+    "-Wfloat-equal", "-Wstrict-prototypes", "-Wmissing-prototypes", "-Wvla", "-Werror",
 )
 PRECISIONS = ("float", "double")
 _counter = itertools.count()

@@ -229,3 +229,20 @@ def test_init_rejects_bad_arguments(libs):
     assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(lib.maps["empc"]), 7, 0.0, 1800.0, 8.658) == -1
     assert lib.lib.aj_init(None, ctypes.byref(lib.maps["empc"]), 2, 0.0, 1800.0, 8.658) == -1
     assert lib.lib.aj_init(ctypes.byref(ctx), None, 2, 0.0, 1800.0, 8.658) == -1
+
+
+def test_reset_resettles_like_init(libs):
+    import ctypes
+
+    lib = libs["double"]
+    loop = CLoop(lib, "empc")
+    loop.init(1, 40.0, 2400.0, 9.5)
+    fresh = loop.snapshot()
+    for k in range(50):
+        loop.step(None, [9.5 * 20.0 + 0.3 * np.sin(k)], [20.0], [150.0], [2400.0], [9.5])
+    moved = loop.snapshot()
+    assert not np.allclose(moved.xh, fresh.xh)
+    lib.lib.aj_reset(ctypes.byref(loop.ctx[0]), 40.0, 2400.0, 9.5)
+    again = loop.snapshot()
+    for f in ("d_ff", "u_prev", "xh", "mass", "gear"):
+        np.testing.assert_array_equal(getattr(again, f), getattr(fresh, f), err_msg=f)

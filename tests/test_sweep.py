@@ -46,6 +46,20 @@ def test_every_grid_point_equals_single_point_design(default_config):
                 np.testing.assert_allclose(getattr(d, f)[a, b], getattr(p, f), rtol=1e-12, atol=0, err_msg=f)
 
 
+def test_sidecar_point_equals_calib_design_json(capsys, default_sweep):
+    """The pinned CLI path: `calib design --json --mass M --gear I` at a sweep point."""
+    side = json.loads((default_sweep / "thesis_van.json").read_text())
+    a, b = 3, 4
+    m, i = side["axes"]["mass"][a], side["axes"]["gear_ratio"][b]
+    code, out, _ = run_cli(capsys, "design", "--json", "--mass", repr(m), "--gear", repr(i))
+    assert code == 0
+    rec = json.loads(out)
+    for key in ("A", "B", "F0", "K", "L", "K_lqr"):
+        np.testing.assert_allclose(side[key][a][b], rec[key], rtol=1e-12, atol=0, err_msg=key)
+    for key in ("gamma", "cl_radius_empc", "cl_radius_lqr"):
+        assert side[key][a][b] == pytest.approx(rec[key], rel=1e-12), key
+
+
 def test_default_grid_has_thesis_point_and_passes(default_config):
     res = sweep(default_config)
     assert 8.658 in res.gear_axis.tolist()
