@@ -19,11 +19,13 @@
 #define THESIS_VAN_HASH "d117e2eeb04ec5a152f5380e5ab68b969e5c836259310f89645b035ec0889eca"
 #define THESIS_VAN_VERIFIED 1u
 
-#define THESIS_VAN_TS AJ_R(0.00999999978f, 0.01)                 /* s */
-#define THESIS_VAN_TORQUE_MIN AJ_R(-250.0f, -250.0) /* N m */
-#define THESIS_VAN_TORQUE_MAX AJ_R(250.0f, 250.0) /* N m */
-#define THESIS_VAN_K_FF AJ_R(60.0f, 60.0)             /* N m^0.5/s */
-#define THESIS_VAN_D_MIN AJ_R(60.0f, 60.0)           /* N m */
+/* Sample time (s), motor torque limits (N m), feedforward rate gain
+ * (N m^0.5/s) and request floor (N m) the map was designed for. */
+#define THESIS_VAN_TS AJ_R(0.00999999978f, 0.01)
+#define THESIS_VAN_TORQUE_MIN AJ_R(-250.0f, -250.0)
+#define THESIS_VAN_TORQUE_MAX AJ_R(250.0f, 250.0)
+#define THESIS_VAN_K_FF AJ_R(60.0f, 60.0)
+#define THESIS_VAN_D_MIN AJ_R(60.0f, 60.0)
 
 extern const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS];  /* kg */
 extern const aj_real_t thesis_van_gear_axis[THESIS_VAN_N_GEAR];  /* - */
