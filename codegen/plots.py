@@ -42,7 +42,7 @@ def heatmaps_png(dataset: dict) -> dict[str, bytes]:
         fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=100)
         mesh = ax.pcolormesh(gear, mass, data, shading="gouraud", cmap="viridis")
         gg, mm = np.meshgrid(gear, mass)
-        ax.plot(gg.ravel(), mm.ravel(), "k.", markersize=3, label="breakpoints")
+        ax.plot(gg.ravel(), mm.ravel(), "k.", markersize=4, label="breakpoints", clip_on=False, zorder=3)
         ax.set_xlabel("gear ratio, -")
         ax.set_ylabel("vehicle mass, kg")
         ax.set_title(f"{dataset['name']}: {title}")
