@@ -61,8 +61,8 @@ def event_figures_png(results: dict, scenario, pre: float = 0.25, post: float = 
         first = next(iter(results.values()))
         w = (first.t >= t0) & (first.t <= t1)
         axes[0].step(first.t[w], first.signals["request"][w, 0], where="post", color="k", lw=0.8, label="request")
-        labels = ["torque, N m", "shaft torque, N m", "theta_d (solid), theta_b (dotted), rad",
-                  "omega_m/i (solid), omega_w (dotted), rad/s", "acceleration, m/s^2"]
+        labels = ["torque, N m", "shaft torque, N m", "rad\ntheta_d solid, theta_b dotted",
+                  "rad/s\nomega_m/i solid, omega_w dotted", "acceleration, m/s^2"]
         for ax, lab in zip(axes, labels):
             ax.set_ylabel(lab, fontsize=8)
             ax.grid(True, alpha=0.3)
