@@ -381,7 +381,7 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     for item in loc:
         if isinstance(item, int):
             parts.append(f"[{item}]")
-        elif item in ("AxisSpec", "list[float]", "float", "list[float]"):
+        elif item in ("AxisSpec", "list[float]", "float"):
             # pydantic names the union member it tried; that is noise to a user.
             continue
         else:

@@ -7,7 +7,7 @@ over ``[t_k, t_k + ts)``. The plant state is logged at every sub-interval.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
@@ -56,13 +56,7 @@ class SimResult:
     events: list
     plant: HybridPlant
     ts: float
-    flags: np.ndarray = field(default=None)
-
-    def vehicle(self, v: int) -> "SimResult":
-        """The run of vehicle ``v`` alone (arrays (n_t, 1))."""
-        return SimResult(self.controller, self.t, {k: a[:, v:v + 1] for k, a in self.signals.items()},
-                         [e for e in self.events if e.vehicle == v], self.plant, self.ts,
-                         None if self.flags is None else self.flags[:, v:v + 1])
+    flags: Optional[np.ndarray] = None
 
 
 def simulate(

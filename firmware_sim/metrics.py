@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter, sosfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi
 
 __all__ = ["event_metrics", "METRIC_NAMES", "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
            "SETTLE_BAND_MIN", "JERK_FILTER_HZ"]
@@ -76,8 +76,6 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
     dt = t[1] - t[0]
     sos = butter(2, JERK_FILTER_HZ, btype="low", fs=1.0 / dt, output="sos")
     # Start the filter settled on the initial acceleration (no start-up jerk).
-    from scipy.signal import sosfilt_zi
-
     acc_f, _ = sosfilt(sos, sig["accel"], zi=sosfilt_zi(sos) * sig["accel"][0])
     jerk = np.gradient(acc_f, dt)
     events = [e for e in result.events if e.vehicle == vehicle]

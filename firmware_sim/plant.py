@@ -160,11 +160,6 @@ class PlantState:
         return replace(self, theta_d=self.theta_d.copy(), omega_m=self.omega_m.copy(),
                        omega_w=self.omega_w.copy(), theta_b=self.theta_b.copy(), mode=self.mode.copy())
 
-    @property
-    def theta_s(self) -> np.ndarray:
-        """Shaft twist ``theta_d - theta_b``, rad."""
-        return self.theta_d - self.theta_b
-
 
 @dataclass(frozen=True)
 class Event:
@@ -304,17 +299,6 @@ class HybridPlant:
         theta_b = mode * p.alpha
         theta_d = T_s / p.k + theta_b
         return PlantState(0.0, theta_d, p.i * omega_w, omega_w, theta_b, mode)
-
-    def shaft_torque(self, s: PlantState) -> np.ndarray:
-        """Shaft torque, N m: ``k (theta_d - theta_b) + c (omega_m / i - omega_w)`` in contact, 0 in the gap."""
-        p = self.p
-        Ts = p.k * (s.theta_d - s.theta_b) + p.c * (s.omega_m / p.i - s.omega_w)
-        return np.where(s.mode == GAP, 0.0, Ts)
-
-    def acceleration(self, s: PlantState) -> np.ndarray:
-        """Vehicle acceleration ``r_w domega_w/dt``, m/s^2."""
-        p = self.p
-        return p.r_w * (self.shaft_torque(s) - p.road_load(s.omega_w)) / p.J_w
 
     # ----- stepping --------------------------------------------------------------------
     def step(self, s: PlantState, T_m, log_z=None, log_mode=None, events=None) -> PlantState:
