@@ -145,22 +145,31 @@ def test_replay_of_random_sequences(dataset, libs, precision, controller, seed):
     assert (flags & FLAG_REQUEST_CLIPPED).any() and not (flags & FLAG_FAULT).any()
 
 
-def test_interpolation_between_grid_points_uses_all_four_corners(default_config, dataset, libs):
-    """Halfway between breakpoints the C gains are the corner mean (double build)."""
-    d = design_point(default_config, 1725.0, 8.079)  # not a grid point
-    m = libs["double"].maps["empc"]
-    lib = libs["double"]
-    loop = CLoop(lib, "empc")
-    st = loop.init(1, 0.0, 1725.0, 8.079)  # xh = F0 * 0 = 0
-    out, _ = loop.step(st, [0.0], [0.0], [0.0], [1725.0], [8.079])
-    assert out.u[0] == 0.0  # zero error, zero history
-    ref = ReferenceLoop(MapTables.from_dataset(dataset), "empc")
-    rst = ref.init(1, 50.0, 1725.0, 8.079)
-    rout, _ = ref.step(rst, [8.079 * 20.0], [20.0], [50.0], [1725.0], [8.079])
-    st = loop.init(1, 50.0, 1725.0, 8.079)
-    cout, _ = loop.step(st, [8.079 * 20.0], [20.0], [50.0], [1725.0], [8.079])
-    assert cout.u[0] == pytest.approx(rout.u[0], abs=1e-9)
-    assert m.n_mass == 11 and m.n_gear == 6 and d.K.shape == (2,)
+@pytest.mark.parametrize("a,b", [(0, 0), (3, 2), (9, 4)])
+def test_cell_centre_uses_the_mean_of_the_four_corners(dataset, libs, a, b):
+    """At a cell centre bilinear interpolation is the corner mean: check the
+    double build's control law and observer update against gains averaged
+    here from the sidecar arrays, independently of either loop's code."""
+    mass = 0.5 * (dataset["axes"]["mass"][a] + dataset["axes"]["mass"][a + 1])
+    gear = 0.5 * (dataset["axes"]["gear_ratio"][b] + dataset["axes"]["gear_ratio"][b + 1])
+
+    def mean(key):
+        t = np.asarray(dataset[key], dtype=float)
+        return 0.25 * (t[a, b] + t[a + 1, b] + t[a, b + 1] + t[a + 1, b + 1])
+
+    K, F0, g, A, B, L = mean("K"), mean("F0"), 1 + mean("gamma"), mean("A"), mean("B"), mean("L")
+    loop = CLoop(libs["double"], "empc")
+    loop.init(1, 50.0, mass, gear)
+    d_ff, xh0 = 50.0, F0 * 50.0  # settled: xh = F0 d
+    np.testing.assert_allclose(loop.snapshot().xh[0], xh0, rtol=1e-12)
+    y = 0.3
+    out, _ = loop.step(None, [gear * (20.0 + y)], [20.0], [50.0], [mass], [gear])
+    assert out.d_ff[0] == d_ff and out.u[0] == pytest.approx(0.0, abs=1e-9)  # zero error, zero history
+    xh1 = A @ xh0 + B * out.torque[0] + L * (y - xh0[1])
+    np.testing.assert_allclose(loop.snapshot().xh[0], xh1, rtol=1e-10)
+    out, _ = loop.step(None, [gear * 20.0], [20.0], [50.0], [mass], [gear])
+    u = K @ (F0 * d_ff - xh1) + g * 0.0
+    assert out.u[0] == pytest.approx(u, rel=1e-9, abs=1e-9) and abs(u) > 1e-3
 
 
 def test_closed_loop_metrics_agree(default_config, dataset, libs):

@@ -99,3 +99,15 @@ def test_faulty_input_gives_safe_output_and_recovers(tables, field, bad):
         assert s.u_prev[0] == 0.0 and np.all(np.isfinite(s.xh))
     out, s = loop.step(s, **good)
     assert not out.flags[0] & FLAG_FAULT and np.isfinite(out.torque[0])
+
+
+@pytest.mark.parametrize("mass,gear", [(1687.5, 7.25), (2222.0, 8.1), (3100.0, 11.9), (2400.0, 8.658)])
+def test_interpolation_matches_scipy_regular_grid(tables, mass, gear):
+    """Bilinear interpolation off the cell centre against scipy's linear
+    RegularGridInterpolator on the same tables (via xh = F0(m, i) d at init)."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    t = tables["empc"]
+    ref = RegularGridInterpolator((t.mass_axis, t.gear_axis), t.F0, method="linear")([[mass, gear]])[0]
+    st = ReferenceLoop(t, "empc").init(1, 100.0, mass, gear)
+    np.testing.assert_allclose(st.xh[0], 100.0 * ref, rtol=1e-12)
