@@ -59,9 +59,9 @@ def bench_sweep(quick: bool) -> list[dict]:
 def bench_plant(quick: bool) -> list[dict]:
     """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles."""
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.closed_loop import simulate
-    from firmware_sim.ecu_ref import MapTables
-    from firmware_sim.ivp_reference import IvpPlant
+    from firmware_sim.simulate import simulate
+    from firmware_sim.spec_loop import MapTables
+    from firmware_sim.ivp_oracle import IvpPlant
     from firmware_sim.plant import PlantParams
     from firmware_sim.scenario import load_scenario
 
@@ -130,7 +130,7 @@ def bench_cstep(quick: bool) -> list[dict]:
     from pathlib import Path
 
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.ecu_ref import MapTables, ReferenceLoop
+    from firmware_sim.spec_loop import MapTables, SpecLoop
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -140,7 +140,7 @@ def bench_cstep(quick: bool) -> list[dict]:
         ns = min(float(subprocess.run([exe, str(n_timed), "timed"], check=True, capture_output=True,
                                       text=True).stdout.split()[1]) for _ in range(1 if quick else 3))
         # Python reference loop, one vehicle, same kind of inputs.
-        ref = ReferenceLoop(MapTables.from_dataset(map_dataset(sweep(load_config()))), "empc")
+        ref = SpecLoop(MapTables.from_dataset(map_dataset(sweep(load_config()))), "empc")
         st = ref.init(1, 10.0, 1800.0, 8.658)
         n_py = 300 if quick else 5000
         t0 = time.perf_counter()

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.closedloop import closed_loop_matrix
+from calib.loop_matrix import closed_loop_matrix
 from calib.config import Config
 from calib.empc import empc_gains
 from calib.errors import ConfigError, DesignError

@@ -22,7 +22,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from calib import __version__
-from calib.closedloop import closed_loop_matrix, spectral_radius
+from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.config import Config
 from calib.design import Design, design_batch
 from calib.model import discrete_plant

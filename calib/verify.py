@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from calib.closedloop import closed_loop_matrix, spectral_radius
+from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.config import Config
 from calib.model import discrete_plant
 from calib.sweep import midpoint_radii

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from firmware_sim.ecu_ref import CONTROLLERS, MapTables, ReferenceLoop
+from firmware_sim.spec_loop import CONTROLLERS, MapTables, SpecLoop
 
 __all__ = ["ImplicitMpc", "ImplicitMpcLoop"]
 
@@ -95,7 +95,7 @@ class ImplicitMpc:
         return float(self.solver(**args)["x"][0])
 
 
-class ImplicitMpcLoop(ReferenceLoop):
+class ImplicitMpcLoop(SpecLoop):
     """The reference loop with the control law replaced by the online QP.
 
     Parameters

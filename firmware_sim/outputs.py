@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from firmware_sim.closed_loop import SIGNALS
+from firmware_sim.simulate import SIGNALS
 
 __all__ = ["metrics_json", "timeseries_csv", "event_figures_png", "comparison_table"]
 

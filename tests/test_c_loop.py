@@ -17,10 +17,10 @@ from calib.design import design_point
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from firmware_sim.build import c_sources, compile_object, stage_sources
-from firmware_sim.closed_loop import simulate
-from firmware_sim.cloop import CLibrary, CLoop, _structs
-from firmware_sim.ecu_ref import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
-                                  MapTables, ReferenceLoop)
+from firmware_sim.simulate import simulate
+from firmware_sim.c_binding import CLibrary, CLoop, _structs
+from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
+                                  MapTables, SpecLoop)
 from firmware_sim.metrics import event_metrics
 from firmware_sim.scenario import load_scenario
 
@@ -95,7 +95,7 @@ def _recorded_inputs(default_config, dataset, controller):
 def test_replay_of_thesis_scenario(default_config, dataset, libs, precision, controller):
     inputs = _recorded_inputs(default_config, dataset, controller)
     init = (10.0, 1800.0, 8.658)
-    ref = _replay(ReferenceLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
+    ref = _replay(SpecLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
     got = _replay(CLoop(libs[precision], controller), inputs, init)
     _compare(ref, got, TOL[precision], f"{controller}/{precision}")
     assert np.abs(ref[:, 0]).max() > 150  # the replay did exercise big requests
@@ -137,7 +137,7 @@ def _random_inputs(seed, n=3000):
 def test_replay_of_random_sequences(dataset, libs, precision, controller, seed):
     inputs = _random_inputs(seed)
     init = (0.0, 2000.0, 8.0)
-    ref = _replay(ReferenceLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
+    ref = _replay(SpecLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
     got = _replay(CLoop(libs[precision], controller), inputs, init)
     _compare(ref, got, TOL[precision], f"random {seed} {controller}/{precision}")
     flags = ref[:, 5].astype(int)
@@ -207,7 +207,7 @@ def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision,
     seq = np.array(seq)
     init = (120.0, 1800.0, 8.658)
     got = _replay(CLoop(libs[precision], "empc"), seq, init)
-    ref = _replay(ReferenceLoop(t, "empc"), seq, init)
+    ref = _replay(SpecLoop(t, "empc"), seq, init)
     assert np.all(np.isfinite(got[:, :5]))
     assert np.all((got[:, 0] >= t.torque_min) & (got[:, 0] <= t.torque_max))
     flags = got[:, 5].astype(int)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib.cli.main import main
+from calib_cli.main import main
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wconversion", "-Wdouble-promotion",
           "-Wshadow", "-Wstrict-prototypes", "-Wmissing-prototypes"]

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from calib.cli.main import main
+from calib_cli.main import main
 from calib.design import design_point
 
 PINNED_KEYS = {
@@ -48,7 +48,7 @@ def test_table_is_default_and_readable(capsys):
 def test_console_script_reports_without_traceback(tmp_path):
     bad = tmp_path / "v.yaml"
     bad.write_text("name: [\n")
-    proc = subprocess.run([sys.executable, "-m", "calib.cli.main", "design", str(bad)], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "calib_cli.main", "design", str(bad)], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

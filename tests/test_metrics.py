@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from firmware_sim.closed_loop import SimResult
+from firmware_sim.simulate import SimResult
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import Event
 from firmware_sim.scenario import Scenario

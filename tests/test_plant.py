@@ -5,9 +5,9 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.closed_loop import simulate
-from firmware_sim.ecu_ref import MapTables
-from firmware_sim.ivp_reference import IvpPlant
+from firmware_sim.simulate import simulate
+from firmware_sim.spec_loop import MapTables
+from firmware_sim.ivp_oracle import IvpPlant
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import GAP, HybridPlant, PlantParams
 from firmware_sim.scenario import load_scenario

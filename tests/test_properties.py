@@ -5,7 +5,7 @@ from hypothesis import given, settings, strategies as st
 
 import yaml
 
-from calib.closedloop import closed_loop_matrix
+from calib.loop_matrix import closed_loop_matrix
 from calib.config import default_config_text
 from calib.design import design_batch
 

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from calib.cli.main import main
+from calib_cli.main import main
 from firmware_sim.metrics import METRIC_NAMES
 
 

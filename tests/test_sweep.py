@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib.cli.main import main
+from calib_cli.main import main
 from calib.config import load_config
 from calib.design import design_point
 from calib.sweep import sweep
@@ -70,7 +70,7 @@ def test_default_grid_has_thesis_point_and_passes(default_config):
 
 def test_midpoint_check_uses_interpolated_gains(default_config):
     """At a cell midpoint, rebuild the loop by hand from the four corners."""
-    from calib.closedloop import closed_loop_matrix, spectral_radius
+    from calib.loop_matrix import closed_loop_matrix, spectral_radius
 
     res = sweep(default_config)
     d = res.design

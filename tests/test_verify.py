@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib.cli.main import main
-from calib.closedloop import closed_loop_matrix, spectral_radius
+from calib_cli.main import main
+from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.model import discrete_plant
 from calib.verify import robustness_box, tables_from_sidecar
 from codegen.serialize import content_hash

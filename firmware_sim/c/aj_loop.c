@@ -1,7 +1,7 @@
 /*
  * aj_loop.c - anti-jerk ECU loop; see aj_loop.h.
  *
- * Per sample (the Python reference firmware_sim/ecu_ref.py does the same,
+ * Per sample (the Python reference firmware_sim/spec_loop.py does the same,
  * operation for operation, so the double build agrees to rounding):
  *  1. validate inputs (finite, speeds plausible) -> AJ_FLAG_FAULT;
  *  2. clip request to the motor limits, mass and gear to the axes; prelookup

@@ -14,7 +14,7 @@ import shutil
 import numpy as np
 
 from firmware_sim.build import build_shared
-from firmware_sim.ecu_ref import CONTROLLERS, EcuOutput, EcuState
+from firmware_sim.spec_loop import CONTROLLERS, EcuOutput, EcuState
 
 __all__ = ["CLibrary", "CLoop", "CTRL"]
 
@@ -90,7 +90,7 @@ class CLibrary:
 
 
 class CLoop:
-    """The C loop for a batch of vehicles, interface of :class:`~firmware_sim.ecu_ref.ReferenceLoop`.
+    """The C loop for a batch of vehicles, interface of :class:`~firmware_sim.spec_loop.SpecLoop`.
 
     Parameters
     ----------

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.cli.progress import ProgressBar
+from calib_cli.progress import ProgressBar
 from calib.config import load_config
 from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep

@@ -12,7 +12,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from firmware_sim.ecu_ref import MapTables, ReferenceLoop
+from firmware_sim.spec_loop import MapTables, SpecLoop
 from firmware_sim.plant import Event, HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
 
@@ -86,7 +86,7 @@ def simulate(
         and gear ratio.
     loop_factory : callable, optional
         ``loop_factory(tables, controller)`` returning an object with the
-        :class:`~firmware_sim.ecu_ref.ReferenceLoop` interface (``init``,
+        :class:`~firmware_sim.spec_loop.SpecLoop` interface (``init``,
         ``step``); default the Python reference loop.
     progress : callable, optional
         ``progress(k, n_samples)``.
@@ -110,7 +110,7 @@ def simulate(
     n = params.n
     ts = config.controller.ts
     plant = (plant_factory or HybridPlant)(params, ts, substeps)
-    loop = (loop_factory or ReferenceLoop)(tables, controller)
+    loop = (loop_factory or SpecLoop)(tables, controller)
     n_samples = int(round(scenario.duration / ts))
     t_samples = np.arange(n_samples) * ts
     requests = scenario.request(t_samples)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from calib.cli.progress import ProgressBar
+from calib_cli.progress import ProgressBar
 from calib.config import load_config
 from calib.design import design_point
 from calib.errors import CalibError
@@ -41,8 +41,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from codegen.files import write_files_atomic
-    from firmware_sim.closed_loop import simulate
-    from firmware_sim.ecu_ref import MapTables
+    from firmware_sim.simulate import simulate
+    from firmware_sim.spec_loop import MapTables
     from firmware_sim.metrics import event_metrics
     from firmware_sim.outputs import comparison_table, event_figures_png, metrics_json, timeseries_csv
     from firmware_sim.scenario import load_scenario
@@ -60,7 +60,7 @@ def run(args) -> int:
     loop_factory = None
     if args.engine == "c":
         from codegen.render import render_map
-        from firmware_sim.cloop import CLibrary, CLoop
+        from firmware_sim.c_binding import CLibrary, CLoop
 
         library = CLibrary(render_map(dataset), config.name, args.precision)
         loop_factory = lambda tables, ctl: CLoop(library, ctl)  # noqa: E731

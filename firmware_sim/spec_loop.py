@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "MapTables", "EcuState", "EcuOutput", "ReferenceLoop", "CONTROLLERS",
+    "MapTables", "EcuState", "EcuOutput", "SpecLoop", "CONTROLLERS",
     "FLAG_FAULT", "FLAG_MASS_CLIPPED", "FLAG_GEAR_CLIPPED", "FLAG_REQUEST_CLIPPED", "FLAG_SATURATED",
     "MAX_MOTOR_SPEED", "MAX_WHEEL_SPEED", "prelookup",
 ]
@@ -160,7 +160,7 @@ def _bilinear(table, jm, fm, jg, fg):
     return (w00 * table[jm, jg] + w10 * table[jm + 1, jg]) + (w01 * table[jm, jg + 1] + w11 * table[jm + 1, jg + 1])
 
 
-class ReferenceLoop:
+class SpecLoop:
     """The ECU loop in float64 for a batch of vehicles.
 
     Parameters

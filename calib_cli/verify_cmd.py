@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.cli.progress import ProgressBar
+from calib_cli.progress import ProgressBar
 from calib.config import load_config, parse_config
 from calib.design import design_point
 from calib.errors import CalibError, ConfigError
@@ -66,8 +66,8 @@ def load_map(source):
 
 
 def _simulation_checks(config, side, scenario_spec, n_vehicles, progress):
-    from firmware_sim.closed_loop import simulate
-    from firmware_sim.ecu_ref import MapTables
+    from firmware_sim.simulate import simulate
+    from firmware_sim.spec_loop import MapTables
     from firmware_sim.metrics import event_metrics
     from firmware_sim.plant import PlantParams
     from firmware_sim.scenario import load_scenario

@@ -5,8 +5,8 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.ecu_ref import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
-                                  FLAG_SATURATED, MapTables, ReferenceLoop, prelookup)
+from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
+                                  FLAG_SATURATED, MapTables, SpecLoop, prelookup)
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def test_prelookup_clips_and_interpolates():
 
 def test_rate_limiter_follows_eq_21(tables):
     t = tables["empc"]
-    loop = ReferenceLoop(t, "ff")
+    loop = SpecLoop(t, "ff")
     s = loop.init(1, 10.0, 1800.0, 8.658)
     seq = []
     for _ in range(30):
@@ -43,7 +43,7 @@ def test_rate_limiter_follows_eq_21(tables):
 def test_control_law_and_observer_at_a_grid_point(default_config, tables):
     """At a grid point the loop is exactly u = K(F0 d - xh) + (1+gamma) u_prev and Eq. 45."""
     d = design_point(default_config)
-    loop = ReferenceLoop(tables["empc"], "empc")
+    loop = SpecLoop(tables["empc"], "empc")
     s = loop.init(1, 50.0, 1800.0, 8.658)
     s.xh[:] = [[0.03, 0.2]]
     s.u_prev[:] = [4.0]
@@ -58,7 +58,7 @@ def test_control_law_and_observer_at_a_grid_point(default_config, tables):
 
 def test_lqr_table_has_no_filter(default_config, tables):
     d = design_point(default_config)
-    loop = ReferenceLoop(tables["lqr"], "lqr")
+    loop = SpecLoop(tables["lqr"], "lqr")
     s = loop.init(1, 50.0, 1800.0, 8.658)
     s.u_prev[:] = [7.0]  # must have no effect: 1 + gamma = 0
     out, _ = loop.step(s, [8.658 * 30.0], [30.0], [50.0], [1800.0], [8.658])
@@ -68,7 +68,7 @@ def test_lqr_table_has_no_filter(default_config, tables):
 def test_saturation_with_anti_windup(default_config, tables):
     t = tables["empc"]
     d = design_point(default_config)
-    loop = ReferenceLoop(t, "empc")
+    loop = SpecLoop(t, "empc")
     s = loop.init(1, t.torque_max, 1800.0, 8.658)
     # An estimate whose error asks for 500 N m more than the motor can give.
     s.xh[:] = d.F0 * t.torque_max - 500.0 * d.K / (d.K @ d.K)
@@ -82,7 +82,7 @@ def test_saturation_with_anti_windup(default_config, tables):
 @pytest.mark.parametrize("field", ["omega_m", "omega_w", "request", "mass", "gear"])
 def test_faulty_input_gives_safe_output_and_recovers(tables, field, bad):
     t = tables["empc"]
-    loop = ReferenceLoop(t, "empc")
+    loop = SpecLoop(t, "empc")
     good = dict(omega_m=[8.658 * 30.0], omega_w=[30.0], request=[80.0], mass=[1800.0], gear=[8.658])
     s = loop.init(1, 80.0, 1800.0, 8.658)
     out, s = loop.step(s, **good)
@@ -109,5 +109,5 @@ def test_interpolation_matches_scipy_regular_grid(tables, mass, gear):
 
     t = tables["empc"]
     ref = RegularGridInterpolator((t.mass_axis, t.gear_axis), t.F0, method="linear")([[mass, gear]])[0]
-    st = ReferenceLoop(t, "empc").init(1, 100.0, mass, gear)
+    st = SpecLoop(t, "empc").init(1, 100.0, mass, gear)
     np.testing.assert_allclose(st.xh[0], 100.0 * ref, rtol=1e-12)
