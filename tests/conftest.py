@@ -43,3 +43,44 @@ def config_with(data, **changes):
             node = node[key]
         node[last] = value
     return parse_config(data)
+
+
+# --- tools that CI must have -------------------------------------------------
+# A test that needs an external tool (clang, an emulator, a browser) skips with
+# the reason on a developer machine that lacks it, but fails under CI=true,
+# where .ci/run installs everything: a green CI must never hide a skipped check.
+
+import os
+import shutil
+
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+def require_tool(name, why=""):
+    """Path of executable `name`; skip (locally) or fail (CI=true) without it."""
+    path = shutil.which(name)
+    if path is None:
+        reason = f"{name} not found{': ' + why if why else ''}"
+        if IN_CI:
+            pytest.fail(f"{reason} (CI=true: .ci/run must install it)")
+        pytest.skip(reason)
+    return path
+
+
+# --- figures printed at the end of the run -------------------------------------
+# Checks that measure something (coverage, instruction counts, sizes) record the
+# figure here; it is printed in the terminal summary, so CI's log shows it.
+
+_FIGURES: list[tuple[str, str]] = []
+
+
+def record_figure(name, value):
+    """Print `name: value` in the summary at the end of the pytest run."""
+    _FIGURES.append((str(name), str(value)))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _FIGURES:
+        terminalreporter.section("figures")
+        for name, value in _FIGURES:
+            terminalreporter.write_line(f"{name}: {value}")
