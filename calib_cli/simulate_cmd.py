@@ -10,6 +10,7 @@ from calib.config import load_config
 from calib.design import design_point
 from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep
+from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run"]
 
@@ -21,7 +22,7 @@ def register(sub) -> None:
         "simulate",
         help="run a scenario in closed loop with the hybrid reference plant",
         description="Simulate a scenario with the hybrid backlash plant and the ECU loop; write "
-        "OUTDIR/metrics.json, a CSV time series per controller and PNG figures.",
+        "OUTDIR/metrics.json, a CSV time series per controller and figures (PNG, SVG or PDF).",
     )
     p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
@@ -35,7 +36,9 @@ def register(sub) -> None:
     p.add_argument("--precision", default="float", choices=("float", "double"),
                    help="real type of the C loop with --engine c (default: float)")
     p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--plot-format", default="png", choices=PLOT_FORMATS,
+                   help="file format of the figures (default: png)")
     p.set_defaults(run=run)
 
 
@@ -44,7 +47,7 @@ def run(args) -> int:
     from firmware_sim.simulate import simulate
     from firmware_sim.spec_loop import MapTables
     from firmware_sim.metrics import event_metrics
-    from firmware_sim.outputs import comparison_table, event_figures_png, metrics_json, timeseries_csv
+    from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
     from firmware_sim.scenario import load_scenario
 
     config = load_config(args.config)
@@ -82,7 +85,7 @@ def run(args) -> int:
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)
     if not args.no_plots:
-        files.update(event_figures_png(results, scenario))
+        files.update(event_figures(results, scenario, args.plot_format))
     try:
         write_files_atomic(outdir, files)
     except OSError as exc:

@@ -11,6 +11,7 @@ from calib_cli.progress import ProgressBar
 from calib.config import load_config
 from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep
+from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "summary_table"]
 
@@ -29,7 +30,10 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", default="maps", metavar="OUTDIR", help="output directory (default: maps/)")
     p.add_argument("--allow-unstable", action="store_true",
                    help="write a map that fails verification (with a warning in the header)")
-    p.add_argument("--plot", action="store_true", help="also write PNG heatmaps of every gain")
+    p.add_argument("--plot", action="store_true",
+                   help="also write figures of every table: heatmaps and lines vs mass per gear ratio")
+    p.add_argument("--plot-format", choices=PLOT_FORMATS,
+                   help="file format of the --plot figures (default: png)")
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 if the files in OUTDIR differ from what the sweep generates")
     p.set_defaults(run=run)
@@ -66,16 +70,16 @@ def summary_table(result, written) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _outputs(config, result, allow_unstable, plot):
+def _outputs(config, result, allow_unstable, plot, plot_format="png"):
     from codegen.render import render_map
 
     dataset = map_dataset(result, allow_unstable=allow_unstable)
     try:
         files = render_map(dataset)
         if plot:
-            from codegen.plots import heatmaps_png
+            from codegen.plots import gain_figures
 
-            files.update(heatmaps_png(dataset))
+            files.update(gain_figures(dataset, plot_format))
     except ValueError as exc:
         raise CalibError(f"cannot write the map: {exc}") from None
     return files
@@ -84,6 +88,8 @@ def _outputs(config, result, allow_unstable, plot):
 def run(args) -> int:
     from codegen.files import write_files_atomic
 
+    if args.plot_format is not None and not args.plot:
+        raise CalibError("--plot-format: only applies with --plot")
     config = load_config(args.config)
     n_points = config.grid.mass_values().size * config.grid.gear_values().size
     bar = ProgressBar("sweep", enabled=n_points >= PROGRESS_MIN_POINTS)
@@ -97,7 +103,7 @@ def run(args) -> int:
             print(summary_table(result, []), file=sys.stderr)
             raise CalibError(f"map verification failed: {detail}; nothing written (--allow-unstable writes anyway)")
         print(f"calib: warning: writing a map that failed verification: {detail}", file=sys.stderr)
-    files = _outputs(config, result, args.allow_unstable, args.plot)
+    files = _outputs(config, result, args.allow_unstable, args.plot, args.plot_format or "png")
     if args.check:
         stale = [n for n, data in files.items() if not (outdir / n).is_file() or (outdir / n).read_bytes() != data]
         if stale:

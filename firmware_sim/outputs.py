@@ -1,4 +1,4 @@
-"""Files of a simulation run: metrics JSON, CSV time series, PNG figures."""
+"""Files of a simulation run: metrics JSON, CSV time series, response figures."""
 
 from __future__ import annotations
 
@@ -9,10 +9,8 @@ import numpy as np
 
 from firmware_sim.simulate import SIGNALS
 
-__all__ = ["metrics_json", "timeseries_csv", "event_figures_png", "comparison_table"]
-
-_STYLE = {"none": ("tab:gray", "-"), "ff": ("tab:blue", "-"), "lqr": ("tab:green", "--"),
-          "empc": ("tab:red", "-"), "impc": ("tab:purple", ":")}
+__all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "event_figures",
+           "comparison_table"]
 
 
 def metrics_json(metrics: dict) -> bytes:
@@ -29,53 +27,119 @@ def timeseries_csv(result, vehicle: int = 0) -> bytes:
     return buf.getvalue().encode()
 
 
-def event_figures_png(results: dict, scenario, pre: float = 0.25, post: float = 2.0) -> dict:
-    """One PNG per event like the thesis figures, controllers overlaid.
+#: Colour of each controller (the same in every panel and figure).
+CONTROLLER_COLORS = {"none": "tab:gray", "ff": "tab:blue", "lqr": "tab:green", "empc": "tab:red",
+                     "impc": "tab:purple"}
 
-    Panels: request vs motor torque; shaft torque; theta_d and theta_b;
-    motor speed (on the wheel side, omega_m / i) and wheel speed; vehicle
-    acceleration. Files ``<event>.png`` and ``overview.png``.
+#: Controllers drawn as a wide translucent band under the others: the
+#: implicit MPC equals the eMPC wherever no constraint binds, and a thin line
+#: would be hidden exactly under it.
+_UNDERLAY = {"impc"}
+
+# (panel, signal, line style, legend text of the signal); panels with two
+# signals tell them apart by line style, the controllers by colour.
+_SIGNAL_STYLE = {
+    "motor_torque": ("-", "motor torque"),
+    "theta_d": ("-", r"$\theta_d$ shaft twist"),
+    "theta_b": ("--", r"$\theta_b$ backlash position"),
+    "omega_mi": ("-", r"$\omega_m / i$ motor (wheel side)"),
+    "omega_w": ("--", r"$\omega_w$ wheel"),
+}
+
+_YLABELS = ("torque, N m", "shaft torque, N m", "angle, rad", "speed, rad/s", r"acceleration, m/s$^2$")
+
+
+def _draw(ax, t, y, ctl, ls, step=False):
+    color = CONTROLLER_COLORS.get(ctl, "black")
+    kw = dict(color=color, ls=ls)
+    if ctl in _UNDERLAY:
+        kw.update(lw=4.5, alpha=0.35, zorder=1, solid_capstyle="butt")
+    else:
+        kw.update(lw=1.4, zorder=2)
+    if step:
+        ax.step(t, y, where="post", **kw)
+    else:
+        ax.plot(t, y, **kw)
+
+
+def _style_legend(ax, keys, extra=()):
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color="black", ls=_SIGNAL_STYLE[k][0], lw=1.4, label=_SIGNAL_STYLE[k][1]) for k in keys]
+    handles += list(extra)
+    ax.legend(handles=handles, loc="best", framealpha=0.85)
+
+
+def response_figure(plt, results: dict, title: str, t0: float, t1: float):
+    """Responses of several controllers over ``[t0, t1]`` (s), like the thesis figures.
+
+    Panels: request vs motor torque; shaft torque; ``theta_d`` and
+    ``theta_b``; motor speed on the wheel side (``omega_m / i``) and wheel
+    speed; vehicle acceleration. Each controller has one colour
+    (:data:`CONTROLLER_COLORS`, legend on top, ``impc`` as a wide band under
+    the others); within a panel the signals differ by line style (legend in
+    the panel). Vehicle 0 of each result is drawn. Returns the Figure.
+
+    Parameters
+    ----------
+    plt : module
+        ``matplotlib.pyplot``.
+    results : dict
+        Controller -> :class:`~firmware_sim.simulate.SimResult`.
     """
-    import matplotlib
+    from matplotlib.lines import Line2D
 
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(5, 1, figsize=(8.5, 12), sharex=True)
+    for ctl, res in results.items():
+        w = (res.t >= t0) & (res.t <= t1)
+        t, s = res.t[w], {k: v[w, 0] for k, v in res.signals.items()}
+        i = float(res.plant.p.i[0])
+        _draw(axes[0], t, s["motor_torque"], ctl, _SIGNAL_STYLE["motor_torque"][0], step=True)
+        _draw(axes[1], t, s["shaft_torque"], ctl, "-")
+        _draw(axes[2], t, s["theta_d"], ctl, _SIGNAL_STYLE["theta_d"][0])
+        _draw(axes[2], t, s["theta_b"], ctl, _SIGNAL_STYLE["theta_b"][0])
+        _draw(axes[3], t, s["omega_m"] / i, ctl, _SIGNAL_STYLE["omega_mi"][0])
+        _draw(axes[3], t, s["omega_w"], ctl, _SIGNAL_STYLE["omega_w"][0])
+        _draw(axes[4], t, s["accel"], ctl, "-")
+    first = next(iter(results.values()))
+    w = (first.t >= t0) & (first.t <= t1)
+    axes[0].step(first.t[w], first.signals["request"][w, 0], where="post", color="black", ls=":", lw=1.6, zorder=3)
+    req = Line2D([], [], color="black", ls=":", lw=1.6, label="request (driver)")
+    _style_legend(axes[0], ["motor_torque"], [req])
+    _style_legend(axes[2], ["theta_d", "theta_b"])
+    _style_legend(axes[3], ["omega_mi", "omega_w"])
+    for ax, lab in zip(axes, _YLABELS):
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time, s")
+    handles = [Line2D([], [], color=CONTROLLER_COLORS.get(c, "black"), lw=4.5 if c in _UNDERLAY else 2.0,
+                      alpha=0.35 if c in _UNDERLAY else 1.0, label=f"{c} (wide band)" if c in _UNDERLAY else c)
+               for c in results]
+    fig.suptitle(title, y=0.995)
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.975), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    return fig
 
-    out = {}
+
+def event_figures(results: dict, scenario, fmt: str = "png", pre: float = 0.25, post: float = 2.0) -> dict:
+    """One :func:`response_figure` per event and the whole run: ``<event>.<fmt>``, ``overview.<fmt>``.
+
+    Parameters
+    ----------
+    results : dict
+        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+    scenario : Scenario
+    fmt : {"png", "svg", "pdf"}
+    pre, post : float
+        Window around each event, s.
+    """
+    from codegen.figure_io import figure_bytes, style
+
     spans = [(e.name, e.time - pre, e.time + post) for e in scenario.events]
     spans.append(("overview", 0.0, scenario.duration))
-    for name, t0, t1 in spans:
-        fig, axes = plt.subplots(5, 1, figsize=(8, 11), sharex=True, dpi=90)
-        for ctl, res in results.items():
-            color, ls = _STYLE.get(ctl, ("black", "-"))
-            w = (res.t >= t0) & (res.t <= t1)
-            t, s = res.t[w], {k: v[w, 0] for k, v in res.signals.items()}
-            i = float(res.plant.p.i[0])
-            axes[0].step(t, s["motor_torque"], where="post", color=color, ls=ls, label=f"{ctl} motor torque")
-            axes[1].plot(t, s["shaft_torque"], color=color, ls=ls, label=ctl)
-            axes[2].plot(t, s["theta_d"], color=color, ls=ls, label=f"{ctl} theta_d")
-            axes[2].plot(t, s["theta_b"], color=color, ls=":", lw=0.8)
-            axes[3].plot(t, s["omega_m"] / i, color=color, ls=ls, label=f"{ctl} omega_m / i")
-            axes[3].plot(t, s["omega_w"], color=color, ls=":", lw=0.8)
-            axes[4].plot(t, s["accel"], color=color, ls=ls, label=ctl)
-        first = next(iter(results.values()))
-        w = (first.t >= t0) & (first.t <= t1)
-        axes[0].step(first.t[w], first.signals["request"][w, 0], where="post", color="k", lw=0.8, label="request")
-        labels = ["torque, N m", "shaft torque, N m", "rad\ntheta_d solid, theta_b dotted",
-                  "rad/s\nomega_m/i solid, omega_w dotted", "acceleration, m/s^2"]
-        for ax, lab in zip(axes, labels):
-            ax.set_ylabel(lab, fontsize=8)
-            ax.grid(True, alpha=0.3)
-        axes[0].legend(fontsize=7, ncol=3)
-        axes[1].legend(fontsize=7, ncol=5)
-        axes[-1].set_xlabel("time, s")
-        fig.suptitle(f"{scenario.name}: {name}")
-        fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", metadata={"Software": None})
-        plt.close(fig)
-        out[f"{name}.png"] = buf.getvalue()
-    return out
+    with style() as plt:
+        return {f"{name}.{fmt}": figure_bytes(response_figure(plt, results, f"{scenario.name}: {name}", t0, t1), fmt)
+                for name, t0, t1 in spans}
 
 
 def _fmt(v):

@@ -136,7 +136,8 @@ def test_plot_writes_heatmaps(capsys, tmp_path):
     code, _, _ = run_cli(capsys, "sweep", "--plot", "-o", tmp_path)
     assert code == 0
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
-    assert "thesis_van_K_theta.png" in pngs and "thesis_van_gamma.png" in pngs and len(pngs) == 8
+    assert "thesis_van_K_theta.png" in pngs and "thesis_van_gamma.png" in pngs and len(pngs) == 18
+    assert "thesis_van_radius_lqr.png" in pngs and "thesis_van_K_theta_vs_mass.png" in pngs
     assert (tmp_path / "thesis_van_gamma.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
