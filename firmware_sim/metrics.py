@@ -42,7 +42,7 @@ import math
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
-__all__ = ["event_metrics", "METRIC_NAMES", "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
+__all__ = ["event_metrics", "window_metrics", "event_windows", "StreamingMetrics", "METRIC_NAMES", "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
            "SETTLE_BAND_MIN", "JERK_FILTER_HZ"]
 
 WINDOW_MAX = 3.0          # s
@@ -57,6 +57,35 @@ METRIC_NAMES = ("peak_shaft_torque", "overshoot_pct", "settling_time", "gap_open
 
 def _none_if_nan(x):
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else float(x)
+
+
+def event_windows(scenario, t):
+    """Analysis window of every scenario event on the time grid ``t``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    t : ndarray, (n_t,)
+        s, the logged time grid.
+
+    Returns
+    -------
+    list of (event, previous_request, t0, t1, rows)
+        ``rows`` is the boolean mask of ``t`` in ``[t0, t1]`` (s), contiguous.
+    """
+    out = []
+    times = [e.time for e in scenario.events] + [scenario.duration]
+    prev_request = scenario.initial_request
+    for ev, t_next in zip(scenario.events, times[1:]):
+        t0, t1 = ev.time, min(t_next, ev.time + WINDOW_MAX)
+        out.append((ev, prev_request, t0, t1, (t >= t0 - 1e-9) & (t <= t1 + 1e-9)))
+        prev_request = ev.request
+    return out
+
+
+def jerk_filter(dt):
+    """Second-order sections of the jerk low-pass for sample spacing ``dt`` (s)."""
+    return butter(2, JERK_FILTER_HZ, btype="low", fs=1.0 / dt, output="sos")
 
 
 def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) -> dict:
@@ -74,74 +103,203 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
     t = result.t
     sig = {k: v[:, vehicle] for k, v in result.signals.items()}
     dt = t[1] - t[0]
-    sos = butter(2, JERK_FILTER_HZ, btype="low", fs=1.0 / dt, output="sos")
     # Start the filter settled on the initial acceleration (no start-up jerk).
+    sos = jerk_filter(dt)
     acc_f, _ = sosfilt(sos, sig["accel"], zi=sosfilt_zi(sos) * sig["accel"][0])
     jerk = np.gradient(acc_f, dt)
     events = [e for e in result.events if e.vehicle == vehicle]
     out = {}
-    times = [e.time for e in scenario.events] + [scenario.duration]
-    prev_request = scenario.initial_request
-    for ev, t_next in zip(scenario.events, times[1:]):
-        t0, t1 = ev.time, min(t_next, ev.time + WINDOW_MAX)
-        w = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
-        tw, Ts = t[w], sig["shaft_torque"][w]
-        direction = 1.0 if ev.request >= prev_request else -1.0
-        initial = Ts[0]
-        final = float(np.mean(Ts[tw >= t1 - FINAL_SPAN]))
-        peak = float(Ts.max() if direction > 0 else Ts.min())
-        step = final - initial
-        overshoot = 100.0 * (peak - final) / step if abs(step) > 1e-9 else float("nan")
-        band = max(SETTLE_BAND_REL * abs(step), SETTLE_BAND_MIN)
-        outside = np.nonzero(np.abs(Ts - final) > band)[0]
-        settling = float(tw[outside[-1] + 1] - t0) if outside.size and outside[-1] + 1 < tw.size else (
-            0.0 if not outside.size else float("nan"))
-        in_win = [e for e in events if t0 <= e.t <= t1]
-        openings = sum(1 for e in in_win if e.old != 0 and e.new == 0)
-        traversal, impact = float("nan"), float("nan")
-        for a, e in enumerate(in_win):
-            if e.new == 0:
-                close = next((c for c in in_win[a + 1:] if c.old == 0), None)
-                if close is not None:
-                    traversal, impact = close.t - e.t, abs(close.rel_speed)
-                break
-        tol = max(0.01 * abs(ev.request), 1.0)
-        reached = np.nonzero(np.abs(sig["motor_torque"][w] - ev.request) <= tol)[0]
-        to_demand = float(tw[reached[0]] - t0) if reached.size else float("nan")
-        p = (tw >= t0) & (tw <= t0 + 1.0 / design_shuffle_hz)
-        acc = sig["accel"][w][p]
-        p2p = float(acc.max() - acc.min())
-        jerk_rms = float(np.sqrt(np.mean(jerk[w] ** 2)))
-        # Oscillation frequency from upward crossings of Ts - final (with
-        # hysteresis): whole periods only, so an offset of the centre line
-        # does not bias it.
-        dev = Ts - final
-        hyst = max(0.02 * abs(step), 1.0)
-        state, ups = 0, []
-        for j, x in enumerate(dev):
-            s = 1 if x > hyst else (-1 if x < -hyst else 0)
-            if s != 0 and s != state:
-                if state == -1 and s == 1:
-                    # Locate the zero crossing before j, linearly between samples.
-                    q = j
-                    while q > 0 and dev[q - 1] >= 0:
-                        q -= 1
-                    if q > 0:
-                        ups.append(tw[q - 1] + (tw[q] - tw[q - 1]) * (-dev[q - 1]) / (dev[q] - dev[q - 1]))
-                state = s
-        # The median period is robust to a crossing lost in the decaying tail.
-        hz = 1.0 / float(np.median(np.diff(ups))) if len(ups) >= 2 else float("nan")
-        out[ev.name] = {
-            "peak_shaft_torque": peak,
-            "overshoot_pct": _none_if_nan(overshoot),
-            "settling_time": _none_if_nan(settling),
-            "gap_openings": int(openings),
-            "traversal_time": _none_if_nan(traversal),
-            "impact_speed": _none_if_nan(impact),
-            "time_to_demand": _none_if_nan(to_demand),
-            "accel_p2p": p2p,
-            "jerk_rms": jerk_rms,
-            "shuffle_hz": _none_if_nan(hz),
-        }
-        prev_request = ev.request
+    for ev, prev_request, t0, t1, w in event_windows(scenario, t):
+        out[ev.name] = window_metrics(ev, prev_request, t0, t1, t[w], sig["shaft_torque"][w],
+                                      sig["motor_torque"][w], sig["accel"][w], jerk[w], events,
+                                      design_shuffle_hz)
     return out
+
+
+def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events, design_shuffle_hz) -> dict:
+    """Metrics of one event from its window's samples (the definitions above).
+
+    Parameters
+    ----------
+    ev : ScenarioEvent
+    prev_request : float
+        Request before the event, N m.
+    t0, t1 : float
+        Window, s.
+    tw : ndarray, (m,)
+        Sample times in the window, s.
+    Ts, motor, accel, jerk : ndarray, (m,)
+        Shaft torque (N m), motor torque (N m), acceleration (m/s^2) and
+        filtered jerk (m/s^3) over the window, contiguous.
+    events : list of Event
+        This vehicle's mode switches (any time; the window's are picked).
+    design_shuffle_hz : float
+        Hz.
+
+    Returns
+    -------
+    dict
+        ``{metric: value}`` for :data:`METRIC_NAMES`.
+    """
+    direction = 1.0 if ev.request >= prev_request else -1.0
+    initial = Ts[0]
+    final = float(np.mean(Ts[tw >= t1 - FINAL_SPAN]))
+    peak = float(Ts.max() if direction > 0 else Ts.min())
+    step = final - initial
+    overshoot = 100.0 * (peak - final) / step if abs(step) > 1e-9 else float("nan")
+    band = max(SETTLE_BAND_REL * abs(step), SETTLE_BAND_MIN)
+    outside = np.nonzero(np.abs(Ts - final) > band)[0]
+    settling = float(tw[outside[-1] + 1] - t0) if outside.size and outside[-1] + 1 < tw.size else (
+        0.0 if not outside.size else float("nan"))
+    in_win = [e for e in events if t0 <= e.t <= t1]
+    openings = sum(1 for e in in_win if e.old != 0 and e.new == 0)
+    traversal, impact = float("nan"), float("nan")
+    for a, e in enumerate(in_win):
+        if e.new == 0:
+            close = next((c for c in in_win[a + 1:] if c.old == 0), None)
+            if close is not None:
+                traversal, impact = close.t - e.t, abs(close.rel_speed)
+            break
+    tol = max(0.01 * abs(ev.request), 1.0)
+    reached = np.nonzero(np.abs(motor - ev.request) <= tol)[0]
+    to_demand = float(tw[reached[0]] - t0) if reached.size else float("nan")
+    p = (tw >= t0) & (tw <= t0 + 1.0 / design_shuffle_hz)
+    acc = accel[p]
+    p2p = float(acc.max() - acc.min())
+    jerk_rms = float(np.sqrt(np.mean(jerk ** 2)))
+    # Oscillation frequency from upward crossings of Ts - final (with
+    # hysteresis): whole periods only, so an offset of the centre line
+    # does not bias it.
+    dev = Ts - final
+    hyst = max(0.02 * abs(step), 1.0)
+    state, ups = 0, []
+    for j, x in enumerate(dev):
+        s = 1 if x > hyst else (-1 if x < -hyst else 0)
+        if s != 0 and s != state:
+            if state == -1 and s == 1:
+                # Locate the zero crossing before j, linearly between samples.
+                q = j
+                while q > 0 and dev[q - 1] >= 0:
+                    q -= 1
+                if q > 0:
+                    ups.append(tw[q - 1] + (tw[q] - tw[q - 1]) * (-dev[q - 1]) / (dev[q] - dev[q - 1]))
+            state = s
+    # The median period is robust to a crossing lost in the decaying tail.
+    hz = 1.0 / float(np.median(np.diff(ups))) if len(ups) >= 2 else float("nan")
+    return {
+        "peak_shaft_torque": peak,
+        "overshoot_pct": _none_if_nan(overshoot),
+        "settling_time": _none_if_nan(settling),
+        "gap_openings": int(openings),
+        "traversal_time": _none_if_nan(traversal),
+        "impact_speed": _none_if_nan(impact),
+        "time_to_demand": _none_if_nan(to_demand),
+        "accel_p2p": p2p,
+        "jerk_rms": jerk_rms,
+        "shuffle_hz": _none_if_nan(hz),
+    }
+
+
+class StreamingMetrics:
+    """Event metrics of a batch computed while it is simulated.
+
+    Fed the plant log chunk by chunk (rows of the full-resolution grid in
+    order), it keeps only the running jerk-filter state and, while an event
+    window is open, that window's samples; each event's metrics are computed
+    by :func:`window_metrics` when its window closes, from arrays equal
+    element for element to the ones :func:`event_metrics` slices out of a
+    full trajectory, so both give identical values.
+
+    Parameters
+    ----------
+    plant : HybridPlant
+        Gives the derived signals (:meth:`HybridPlant.signals`).
+    t : ndarray, (n_t,)
+        s, the full log grid (``arange(n_t) * h``).
+    scenario : Scenario
+    design_shuffle_hz : float
+        Hz.
+    """
+
+    def __init__(self, plant, t, scenario, design_shuffle_hz: float):
+        self.plant = plant
+        self.n = plant.p.n
+        self.n_t = t.size
+        self.t = t
+        self.hz = float(design_shuffle_hz)
+        self.dt = t[1] - t[0]
+        self.sos = jerk_filter(self.dt)
+        self.zi = None
+        self.done = 0  # rows processed
+        self.windows = []
+        for ev, prev, t0, t1, w in event_windows(scenario, t):
+            rows = np.nonzero(w)[0]
+            a, b = int(rows[0]), int(rows[-1])
+            # The jerk at a row is a central difference: one filtered row either side.
+            self.windows.append({"ev": ev, "prev": prev, "t0": t0, "t1": t1, "a": a, "b": b,
+                                 "fa": max(a - 1, 0), "fb": min(b + 1, self.n_t - 1), "buf": None, "closed": False})
+        self.metrics = [dict() for _ in range(self.n)]
+
+    def feed(self, z, mode, motor, events):
+        """Process the next rows of the log.
+
+        Parameters
+        ----------
+        z : ndarray, (m, n, 6)
+            Plant states of the next ``m`` rows (see :meth:`HybridPlant.step`).
+        mode : ndarray, (m, n)
+        motor : ndarray, (m, n)
+            Motor torque held from each row, N m.
+        events : list of Event
+            Mode switches so far (every window that closes here is complete).
+        """
+        m = z.shape[0]
+        r0, r1 = self.done, self.done + m
+        sig = self.plant.signals(z, mode)
+        accel = sig["accel"]
+        if self.zi is None:
+            # Settled on the initial acceleration, as event_metrics starts it.
+            self.zi = sosfilt_zi(self.sos)[:, :, None] * accel[0][None, None, :]
+        acc_f, self.zi = sosfilt(self.sos, accel, axis=0, zi=self.zi)
+        for w in self.windows:
+            if w["closed"]:
+                continue
+            if w["buf"] is None and w["fa"] < r1 and w["fb"] >= r0:
+                L, F = w["b"] - w["a"] + 1, w["fb"] - w["fa"] + 1
+                w["buf"] = {"Ts": np.empty((L, self.n)), "motor": np.empty((L, self.n)),
+                            "accel": np.empty((L, self.n)), "acc_f": np.empty((F, self.n))}
+            if w["buf"] is None:
+                continue
+            buf = w["buf"]
+            lo, hi = max(w["a"], r0), min(w["b"] + 1, r1)
+            if lo < hi:
+                for key, src in (("Ts", sig["shaft_torque"]), ("motor", motor), ("accel", accel)):
+                    buf[key][lo - w["a"]:hi - w["a"]] = src[lo - r0:hi - r0]
+            lo, hi = max(w["fa"], r0), min(w["fb"] + 1, r1)
+            buf["acc_f"][lo - w["fa"]:hi - w["fa"]] = acc_f[lo - r0:hi - r0]
+            if w["fb"] < r1:
+                self._close(w, events)
+        self.done = r1
+
+    def _close(self, w, events):
+        buf, w["buf"], w["closed"] = w["buf"], None, True
+        # Rows a..b of the gradient over rows fa..fb: the same differences as
+        # over the whole log (one-sided only where the log itself ends).
+        jerk = np.gradient(buf["acc_f"], self.dt, axis=0)[w["a"] - w["fa"]:w["b"] - w["fa"] + 1]
+        tw = self.t[w["a"]:w["b"] + 1].copy()
+        by_vehicle = [[] for _ in range(self.n)]
+        for e in events:
+            by_vehicle[e.vehicle].append(e)
+        col = np.ascontiguousarray
+        for v in range(self.n):
+            self.metrics[v][w["ev"].name] = window_metrics(
+                w["ev"], w["prev"], w["t0"], w["t1"], tw, col(buf["Ts"][:, v]), col(buf["motor"][:, v]),
+                col(buf["accel"][:, v]), col(jerk[:, v]), by_vehicle[v], self.hz)
+
+    def result(self) -> list:
+        """Per-vehicle metrics, ``[{event_name: {metric: value}}]`` (every window closed)."""
+        open_ = [w["ev"].name for w in self.windows if not w["closed"]]
+        if open_ or self.done != self.n_t:
+            raise RuntimeError(f"log fed up to row {self.done} of {self.n_t}: windows {open_} still open")
+        # Events in scenario order, as event_metrics lists them.
+        return [{w["ev"].name: m[w["ev"].name] for w in self.windows} for m in self.metrics]

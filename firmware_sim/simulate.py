@@ -2,7 +2,10 @@
 
 Each controller sample ``t_k = k ts`` the ECU reads the motor and wheel
 speeds and the request, computes the motor torque, which the plant holds
-over ``[t_k, t_k + ts)``. The plant state is logged at every sub-interval.
+over ``[t_k, t_k + ts)``. The plant state is logged at every sub-interval:
+:func:`simulate` keeps the whole log; :func:`simulate_metrics` runs the same
+loop but hands the log to the event metrics chunk by chunk and keeps only the
+metrics, so its memory does not grow with the scenario's length.
 """
 
 from __future__ import annotations
@@ -12,11 +15,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from firmware_sim.metrics import StreamingMetrics
 from firmware_sim.spec_loop import MapTables, SpecLoop
 from firmware_sim.plant import Event, HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
 
-__all__ = ["SimResult", "simulate", "SIGNALS"]
+__all__ = ["SimResult", "simulate", "simulate_metrics", "SIGNALS"]
 
 #: Logged signals, with units (the CSV columns after ``t``).
 SIGNALS = {
@@ -103,6 +107,63 @@ def simulate(
     -------
     SimResult
     """
+    return _run(config, scenario, controller, tables, params, loop_factory, progress, substeps,
+                plant_factory, ecu_mass, ecu_gear, lambda plant, n_samples, state: _FullLog(
+                    controller, plant, n_samples, state))
+
+
+def simulate_metrics(
+    config,
+    scenario: Scenario,
+    controller: str,
+    tables: Optional[MapTables],
+    design_shuffle_hz: float,
+    params: Optional[PlantParams] = None,
+    loop_factory: Optional[Callable] = None,
+    progress: Optional[Callable[[int, int], None]] = None,
+    substeps: int = 4,
+    plant_factory: Optional[Callable] = None,
+    ecu_mass=None,
+    ecu_gear=None,
+    chunk_samples: int = 20,
+) -> list:
+    """Run a scenario in closed loop and keep only the event metrics.
+
+    The same simulation as :func:`simulate` (same arguments, same stepping),
+    but the full-resolution log is handed to
+    :class:`~firmware_sim.metrics.StreamingMetrics` every ``chunk_samples``
+    controller samples and dropped: memory is a few event windows per
+    vehicle instead of the whole run. The metrics are identical to
+    ``[event_metrics(simulate(...), scenario, design_shuffle_hz, vehicle=v)
+    for v in range(n)]``.
+
+    Parameters
+    ----------
+    config, scenario, controller, tables, params, loop_factory, progress, substeps, plant_factory, ecu_mass, ecu_gear
+        As :func:`simulate`.
+    design_shuffle_hz : float
+        Shuffle frequency of the design model, Hz (sets the accel_p2p span,
+        see :func:`~firmware_sim.metrics.event_metrics`).
+    chunk_samples : int
+        Controller samples per chunk of the log (memory vs per-chunk overhead).
+
+    Returns
+    -------
+    list of dict
+        One entry per vehicle of ``params``: ``{event_name: {metric: value}}``
+        with the keys of :data:`~firmware_sim.metrics.METRIC_NAMES`.
+    """
+    if chunk_samples < 1:
+        raise ValueError(f"chunk_samples: must be at least 1 (got {chunk_samples})")
+    return _run(config, scenario, controller, tables, params, loop_factory, progress, substeps,
+                plant_factory, ecu_mass, ecu_gear, lambda plant, n_samples, state: _MetricsLog(
+                    plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples))
+
+
+def _run(config, scenario, controller, tables, params, loop_factory, progress, substeps, plant_factory,
+         ecu_mass, ecu_gear, make_log):
+    """The closed loop shared by :func:`simulate` and :func:`simulate_metrics`;
+    ``make_log(plant, n_samples, state)`` says where the plant log goes."""
     mass = scenario.mass if scenario.mass is not None else config.vehicle.mass_nominal
     gear = scenario.gear_ratio if scenario.gear_ratio is not None else config.vehicle.gear_ratio
     if params is None:
@@ -120,36 +181,96 @@ def simulate(
 
     state = plant.settled_state(scenario.initial_request, scenario.initial_speed / params.r_w)
     ecu = loop.init(n, scenario.initial_request, ecu_mass, ecu_gear)
-
-    sub = plant.substeps
-    n_log = n_samples * sub + 1
-    z_log = np.empty((n_log, n, 6))
-    mode_log = np.empty((n_log, n), dtype=np.int8)
-    # Inputs in zero-order-hold convention: row j holds what is applied over
-    # [t_j, t_j + h) (the last row repeats the last command).
-    held = np.empty((n_log, 3, n))
-    z_log[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_b], axis=-1)
-    mode_log[0] = state.mode
-    flags = np.zeros((n_samples, n), dtype=np.int64)
+    log = make_log(plant, n_samples, state)
     events: list[Event] = []
     request_vec = np.empty(n)
     for k in range(n_samples):
         request_vec.fill(requests[k])
         out, ecu = loop.step(ecu, state.omega_m, state.omega_w, request_vec, ecu_mass, ecu_gear)
-        flags[k] = out.flags
-        rows = slice(1 + k * sub, 1 + (k + 1) * sub)
-        cmd = slice(k * sub, (k + 1) * sub)
-        held[cmd, 0], held[cmd, 1], held[cmd, 2] = request_vec, out.d_ff, out.torque
-        state = plant.step(state, out.torque, log_z=z_log[rows], log_mode=mode_log[rows], events=events)
+        log_z, log_mode = log.rows(k)
+        state = plant.step(state, out.torque, log_z=log_z, log_mode=log_mode, events=events)
+        log.record(k, request_vec, out, events)
         if progress is not None and (k % 100 == 0 or k == n_samples - 1):
             progress(k + 1, n_samples)
-    held[-1] = held[-2]
-    derived = plant.signals(z_log, mode_log)
-    log = {
-        "request": held[:, 0], "d_ff": held[:, 1], "motor_torque": held[:, 2],
-        "shaft_torque": derived["shaft_torque"], "theta_d": z_log[..., 0], "theta_b": derived["theta_b"],
-        "omega_m": z_log[..., 1], "omega_w": z_log[..., 2], "accel": derived["accel"],
-        "mode": mode_log.astype(float),
-    }
-    t_log = np.arange(n_log) * plant.h
-    return SimResult(controller, t_log, log, events, plant, ts, flags)
+    return log.finish(events)
+
+
+class _FullLog:
+    """Keeps every logged row; ends as a :class:`SimResult`."""
+
+    def __init__(self, controller, plant, n_samples, state):
+        n = plant.p.n
+        self.controller, self.plant, self.sub = controller, plant, plant.substeps
+        n_log = n_samples * self.sub + 1
+        self.z = np.empty((n_log, n, 6))
+        self.mode = np.empty((n_log, n), dtype=np.int8)
+        # Inputs in zero-order-hold convention: row j holds what is applied over
+        # [t_j, t_j + h) (the last row repeats the last command).
+        self.held = np.empty((n_log, 3, n))
+        self.z[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_b], axis=-1)
+        self.mode[0] = state.mode
+        self.flags = np.zeros((n_samples, n), dtype=np.int64)
+
+    def rows(self, k):
+        rows = slice(1 + k * self.sub, 1 + (k + 1) * self.sub)
+        return self.z[rows], self.mode[rows]
+
+    def record(self, k, request_vec, out, events):
+        self.flags[k] = out.flags
+        cmd = slice(k * self.sub, (k + 1) * self.sub)
+        self.held[cmd, 0], self.held[cmd, 1], self.held[cmd, 2] = request_vec, out.d_ff, out.torque
+
+    def finish(self, events):
+        held, z_log, mode_log = self.held, self.z, self.mode
+        held[-1] = held[-2]
+        derived = self.plant.signals(z_log, mode_log)
+        log = {
+            "request": held[:, 0], "d_ff": held[:, 1], "motor_torque": held[:, 2],
+            "shaft_torque": derived["shaft_torque"], "theta_d": z_log[..., 0], "theta_b": derived["theta_b"],
+            "omega_m": z_log[..., 1], "omega_w": z_log[..., 2], "accel": derived["accel"],
+            "mode": mode_log.astype(float),
+        }
+        t_log = np.arange(z_log.shape[0]) * self.plant.h
+        return SimResult(self.controller, t_log, log, events, self.plant, self.plant.ts, self.flags)
+
+
+class _MetricsLog:
+    """Keeps one chunk of rows (plus the row before it), feeds it to
+    :class:`StreamingMetrics`, and reuses the buffer."""
+
+    def __init__(self, plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples):
+        n = plant.p.n
+        self.sub, self.n_samples = plant.substeps, n_samples
+        self.chunk = min(int(chunk_samples), n_samples)
+        rows = self.chunk * self.sub + 1
+        # Row 0 of the buffer is the last row of the previous chunk (at first
+        # the initial state); its motor torque is known once the next chunk's
+        # first sample is.
+        self.z = np.empty((rows, n, 6))
+        self.mode = np.empty((rows, n), dtype=np.int8)
+        self.motor = np.empty((rows, n))
+        self.z[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_b], axis=-1)
+        self.mode[0] = state.mode
+        t = np.arange(n_samples * self.sub + 1) * plant.h
+        self.metrics = StreamingMetrics(plant, t, scenario, design_shuffle_hz)
+
+    def rows(self, k):
+        j = (k % self.chunk) * self.sub
+        return self.z[1 + j:1 + j + self.sub], self.mode[1 + j:1 + j + self.sub]
+
+    def record(self, k, request_vec, out, events):
+        j = (k % self.chunk) * self.sub
+        self.motor[j:j + self.sub] = out.torque
+        last = k == self.n_samples - 1
+        if (k + 1) % self.chunk == 0 or last:
+            m = j + self.sub
+            if last:
+                # The last row repeats the last command, and ends the log.
+                self.motor[m] = out.torque
+                m += 1
+            self.metrics.feed(self.z[:m], self.mode[:m], self.motor[:m], events)
+            if not last:
+                self.z[0], self.mode[0] = self.z[m], self.mode[m]
+
+    def finish(self, events):
+        return self.metrics.result()

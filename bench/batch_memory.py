@@ -1,0 +1,71 @@
+"""Peak memory of a batch simulation per simulated vehicle (run in a fresh process).
+
+    python bench/batch_memory.py {full,metrics} N [SCENARIO]
+
+Prints ``per_vehicle_mib X`` then the figures it comes from: the process's
+peak RSS (``ru_maxrss``) over its RSS just before the run (after the imports,
+the sweep and the map tables, which do not grow with the batch), divided by
+N; and the run's wall time. ``full`` runs :func:`simulate` (whole
+trajectories) and computes the metrics from them; ``metrics`` runs
+:func:`simulate_metrics` (metrics while stepping).
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def main(argv=None) -> int:
+    import numpy as np
+
+    from calib.config import load_config
+    from calib.design import design_point
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.metrics import event_metrics
+    from firmware_sim.plant import PlantParams
+    from firmware_sim.scenario import load_scenario
+    from firmware_sim.simulate import simulate, simulate_metrics
+    from firmware_sim.spec_loop import MapTables
+
+    argv = sys.argv[1:] if argv is None else argv
+    mode, n = argv[0], int(argv[1])
+    name = argv[2] if len(argv) > 2 else "thesis"
+    if mode not in ("full", "metrics") or n < 1:
+        print("usage: batch_memory.py {full,metrics} N [SCENARIO]", file=sys.stderr)
+        return 2
+    cfg = load_config()
+    tables = MapTables.from_dataset(map_dataset(sweep(cfg)))
+    sc = load_scenario(name)
+    rng = np.random.default_rng(0)
+    # The bench's batch: mass, stiffness and damping spread.
+    params = PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n),
+                                     k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
+                                     c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
+    hz = float(design_point(cfg).shuffle_hz)
+    base = _rss_kib()
+    t0 = time.perf_counter()
+    if mode == "metrics":
+        simulate_metrics(cfg, sc, "empc", tables, hz, params=params)
+    else:
+        res = simulate(cfg, sc, "empc", tables, params=params)
+        [event_metrics(res, sc, hz, vehicle=v) for v in range(n)]
+    wall = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    per_vehicle = (peak - base) / 1024.0 / n
+    print(f"per_vehicle_mib {per_vehicle:.6f} peak_kib {peak} base_kib {base} wall_s {wall:.4f} "
+          f"mode {mode} n {n} scenario {name}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
