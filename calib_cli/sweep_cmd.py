@@ -24,7 +24,8 @@ def register(sub) -> None:
         "sweep",
         help="design, verify and write gain maps over mass x gear ratio",
         description="Sweep the config's mass x gear-ratio grid, verify every grid point and cell "
-        "midpoint, and write <name>.h, <name>.c, aj_map.h and <name>.json to OUTDIR.",
+        "midpoint, and write the firmware bundle to OUTDIR: <name>.h, <name>.c, aj_map.h, <name>.json, "
+        "the loop sources aj_loop.c and aj_loop.h, aj_bundle.mk, CMakeLists.txt and aj_example.c.",
     )
     p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
     p.add_argument("-o", "--output", default="maps", metavar="OUTDIR", help="output directory (default: maps/)")
@@ -71,11 +72,15 @@ def summary_table(result, written) -> str:
 
 
 def _outputs(config, result, allow_unstable, plot, plot_format="png"):
+    from codegen.bundle import render_bundle
     from codegen.render import render_map
+    from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
     dataset = map_dataset(result, allow_unstable=allow_unstable)
     try:
-        files = render_map(dataset)
+        map_files = render_map(dataset)
+        files = render_bundle(map_files, c_sources(), dataset["config"], dataset["tool_version"],
+                              REQUIRED_CFLAGS, WARNING_CFLAGS)
         if plot:
             from codegen.plots import gain_figures
 

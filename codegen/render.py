@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jinja2
 
+from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
 from codegen.serialize import content_hash, sidecar_text, to_plain
 
@@ -53,7 +54,7 @@ def environment() -> jinja2.Environment:
     return env
 
 
-def render_map(dataset: dict) -> dict[str, bytes]:
+def render_map(dataset: dict, abi_version: int | None = None) -> dict[str, bytes]:
     """All files of one map, by file name.
 
     Parameters
@@ -62,6 +63,9 @@ def render_map(dataset: dict) -> dict[str, bytes]:
         From :func:`calib.sweep.map_dataset`: ``name``, ``tool_version``,
         ``config``, ``axes``, the per-point arrays, ``scalars`` and
         ``verification``.
+    abi_version : int, optional
+        Loop ABI version written into the map and its EPK string (default:
+        that of the shipped loop, :func:`codegen.epk.loop_abi_version`).
 
     Returns
     -------
@@ -76,7 +80,10 @@ def render_map(dataset: dict) -> dict[str, bytes]:
     plain = to_plain(dataset)
     digest = content_hash(plain)
     name = plain["name"]
+    abi = loop_abi_version() if abi_version is None else int(abi_version)
     context = {
+        "abi_version": abi,
+        "epk": epk_string(name, digest, plain["tool_version"], abi),
         "name": name,
         "NAME": name.upper(),
         "hash": digest,

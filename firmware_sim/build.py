@@ -17,15 +17,23 @@ from pathlib import Path
 
 from calib.errors import CalibError
 
-__all__ = ["CFLAGS", "PRECISIONS", "c_sources", "build_shared", "compile_object", "stage_sources"]
+__all__ = ["CFLAGS", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS", "c_sources",
+           "build_shared", "compile_object", "stage_sources"]
 
+#: Flags every build of the loop needs, also in the firmware (the bundle's
+#: build files list them): C99, and no contraction of a * b + c into a fused
+#: multiply-add, which rounds once instead of twice, so a compiler that fuses
+#: (GCC does by default outside ISO mode, on any FPU with FMA such as the
+#: Cortex-M4F's) computes different bits than the verified host build.
+REQUIRED_CFLAGS = ("-std=c99", "-ffp-contract=off")
 #: Warnings are errors: the loop must stay clean under all of them (-Wvla
 #: enforces the no-VLA rule on top of the issue's list).
-CFLAGS = (
-    "-std=c99", "-O2", "-fPIC", "-ffp-contract=off",
+WARNING_CFLAGS = (
     "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wdouble-promotion", "-Wshadow",
     "-Wfloat-equal", "-Wstrict-prototypes", "-Wmissing-prototypes", "-Wvla", "-Werror",
 )
+#: The host build of the tests and the ctypes binding.
+CFLAGS = (*REQUIRED_CFLAGS, "-O2", "-fPIC", *WARNING_CFLAGS)
 PRECISIONS = ("float", "double")
 _counter = itertools.count()
 

@@ -13,6 +13,7 @@ import shutil
 
 import numpy as np
 
+from codegen.epk import loop_abi_version
 from firmware_sim.build import build_shared
 from firmware_sim.spec_loop import CONTROLLERS, EcuOutput, EcuState
 
@@ -29,7 +30,8 @@ def _structs(real):
         _fields_ = [("torque", real), ("d_ff", real), ("u", real), ("xh", real * 2), ("flags", ctypes.c_uint32)]
 
     class Map(ctypes.Structure):
-        _fields_ = [("name", ctypes.c_char_p), ("hash", ctypes.c_char_p), ("n_mass", ctypes.c_uint32),
+        _fields_ = [("abi_version", ctypes.c_uint32), ("epk", ctypes.c_char_p),
+                    ("name", ctypes.c_char_p), ("hash", ctypes.c_char_p), ("n_mass", ctypes.c_uint32),
                     ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
                         "mass_axis", "gear_axis", "points")] + [
                     (f, real) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min")] + [
@@ -77,7 +79,7 @@ class CLibrary:
     def _check_abi(self, structs=None, real=None):
         """Compare the ctypes layouts (default: this library's) with the C export."""
         I, O, M, C = structs or (self.Inputs, self.Outputs, self.Map, self.Ctx)
-        expected = [1, ctypes.sizeof(real or self.real),
+        expected = [loop_abi_version(), ctypes.sizeof(real or self.real),
                     ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
                     ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
                     ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",

@@ -48,6 +48,9 @@ typedef struct aj_point {
 
 /* One calibration: gains over vehicle mass x gear ratio. */
 typedef struct aj_map {
+    uint32_t abi_version;        /* AJ_ABI_VERSION the map was generated for; aj_init refuses another.
+                                  * First, so it stays where the loop looks for it if the layout changes. */
+    const char *epk;             /* EPK version string, the map's <name>_epk */
     const char *name;            /* calibration name (C identifier) */
     const char *hash;            /* SHA-256 of the sidecar JSON content */
     uint32_t n_mass;             /* breakpoints on the mass axis, >= 2 */

@@ -5,6 +5,9 @@
  */
 #include "thesis_van.h"
 
+/* EPK version string (see thesis_van.h). */
+const char thesis_van_epk[sizeof(THESIS_VAN_EPK)] = THESIS_VAN_EPK;
+
 const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS] = {
     AJ_R(1650.0f, 1650.0),
     AJ_R(1800.0f, 1800.0),
@@ -1146,6 +1149,8 @@ const aj_point_t thesis_van_lqr_points[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR] = {
 };
 
 const aj_map_t thesis_van_empc_map = {
+    THESIS_VAN_ABI_VERSION,
+    thesis_van_epk,
     "thesis_van",
     THESIS_VAN_HASH,
     THESIS_VAN_N_MASS,
@@ -1162,6 +1167,8 @@ const aj_map_t thesis_van_empc_map = {
 };
 
 const aj_map_t thesis_van_lqr_map = {
+    THESIS_VAN_ABI_VERSION,
+    thesis_van_epk,
     "thesis_van",
     THESIS_VAN_HASH,
     THESIS_VAN_N_MASS,

@@ -18,6 +18,11 @@
 #define THESIS_VAN_N_GEAR 6u
 #define THESIS_VAN_HASH "d117e2eeb04ec5a152f5380e5ab68b969e5c836259310f89645b035ec0889eca"
 #define THESIS_VAN_VERIFIED 1u
+/* Loop ABI version the map is laid out for (aj_init refuses a mismatch) and
+ * the EPK version string: map name, content hash, tool version, ABI version.
+ * The same string is in memory as thesis_van_epk; compare the two at start-up. */
+#define THESIS_VAN_ABI_VERSION 2u
+#define THESIS_VAN_EPK "thesis_van;sha256=d117e2eeb04ec5a152f5380e5ab68b969e5c836259310f89645b035ec0889eca;calib=0.1.0;abi=2"
 
 /* Sample time (s), motor torque limits (N m), feedforward rate gain
  * (N m^0.5/s) and request floor (N m) the map was designed for. */
@@ -27,6 +32,8 @@
 #define THESIS_VAN_K_FF AJ_R(60.0f, 60.0)
 #define THESIS_VAN_D_MIN AJ_R(60.0f, 60.0)
 
+/* EPK version string in the calibration data (referenced by the A2L as ADDR_EPK). */
+extern const char thesis_van_epk[sizeof(THESIS_VAN_EPK)];
 extern const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS];  /* kg */
 extern const aj_real_t thesis_van_gear_axis[THESIS_VAN_N_GEAR];  /* - */
 /* Per grid point [mass][gear]: A, B, F0, K, L, gamma (see aj_point_t in aj_map.h). */

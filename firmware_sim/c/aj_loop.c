@@ -136,7 +136,9 @@ static void aj_settle(aj_ctx_t *ctx, aj_real_t d_ff)
 
 static int aj_map_usable(const aj_map_t *m)
 {
-    return m != NULL && m->n_mass >= 2u && m->n_gear >= 2u && m->mass_axis != NULL && m->gear_axis != NULL &&
+    /* The version first: another version's map may have another layout, so no
+     * other field of it is read. */
+    return m != NULL && m->abi_version == AJ_ABI_VERSION && m->n_mass >= 2u && m->n_gear >= 2u && m->mass_axis != NULL && m->gear_axis != NULL &&
            m->points != NULL && m->torque_min < m->torque_max;
 }
 

@@ -19,7 +19,10 @@
 
 #include "aj_map.h"
 
-#define AJ_ABI_VERSION 1u
+/* Version of the interface between loop, maps and bindings (the layout of
+ * aj_map_t and the public structs); every generated map carries the number
+ * it was generated for, and aj_init refuses a map with another. */
+#define AJ_ABI_VERSION 2u
 
 /* Controller structure (what runs on top of the torque limits). */
 #define AJ_CTRL_NONE 0u     /* request passed through (clipped to the motor limits) */
@@ -68,7 +71,9 @@ typedef struct aj_ctx {
 /*
  * Initialise ctx for a map, settled at a constant request (N m):
  * d_ff = request (clipped to the limits), xh = F0 d_ff, u(k-1) = 0.
- * Returns 0, or -1 for a NULL pointer, an unknown ctrl or an unusable map.
+ * Returns 0, or -1 for a NULL pointer, an unknown ctrl or an unusable map
+ * (map->abi_version other than AJ_ABI_VERSION, axes with fewer than 2
+ * breakpoints, missing tables, torque_min >= torque_max).
  */
 int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request, aj_real_t mass, aj_real_t gear);
 
