@@ -45,6 +45,19 @@ def _structs(real):
     return Inputs, Outputs, Map, Ctx
 
 
+def expected_abi(structs, real) -> list[int]:
+    """What ``aj_abi_info(k)`` must return for ctypes ``structs`` (Inputs,
+    Outputs, Map, Ctx) of real type ``real``: version, sizes and offsets."""
+    I, O, M, C = structs
+    return [loop_abi_version(), ctypes.sizeof(real),
+            ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
+            ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
+            ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
+                                                               "mass_idx", "gear_idx")),
+            ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), 16 * ctypes.sizeof(real),
+            *(getattr(M, f).offset for f in ("ts", "d_min", "verified"))]
+
+
 class CLibrary:
     """A loaded build of the loop and one map.
 
@@ -78,14 +91,7 @@ class CLibrary:
 
     def _check_abi(self, structs=None, real=None):
         """Compare the ctypes layouts (default: this library's) with the C export."""
-        I, O, M, C = structs or (self.Inputs, self.Outputs, self.Map, self.Ctx)
-        expected = [loop_abi_version(), ctypes.sizeof(real or self.real),
-                    ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
-                    ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
-                    ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
-                                                                       "mass_idx", "gear_idx")),
-                    ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), 16 * ctypes.sizeof(real or self.real),
-                    *(getattr(M, f).offset for f in ("ts", "d_min", "verified"))]
+        expected = expected_abi(structs or (self.Inputs, self.Outputs, self.Map, self.Ctx), real or self.real)
         got = [self.lib.aj_abi_info(k) for k in range(self.lib.aj_abi_count())]
         if got != expected:
             raise RuntimeError(f"{self.path.name}: struct layout mismatch between C and ctypes: C {got}, Python {expected}")
