@@ -32,10 +32,10 @@ def main(argv=None) -> int:
     from calib.design import design_point
     from calib.sweep import map_dataset, sweep
     from firmware_sim.metrics import event_metrics
-    from firmware_sim.plant import PlantParams
+    from firmware_sim.plant import HybridPlant, PlantParams
     from firmware_sim.scenario import load_scenario
     from firmware_sim.simulate import simulate, simulate_metrics
-    from firmware_sim.spec_loop import MapTables
+    from firmware_sim.spec_loop import SpecLoop
 
     argv = sys.argv[1:] if argv is None else argv
     mode, n = argv[0], int(argv[1])
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         print("usage: batch_memory.py {full,metrics} N [SCENARIO]", file=sys.stderr)
         return 2
     cfg = load_config()
-    tables = MapTables.from_dataset(map_dataset(sweep(cfg)))
+    tables = map_dataset(sweep(cfg)).tables("empc")
     sc = load_scenario(name)
     rng = np.random.default_rng(0)
     # The bench's batch: mass, stiffness and damping spread.
@@ -55,9 +55,9 @@ def main(argv=None) -> int:
     base = _rss_kib()
     t0 = time.perf_counter()
     if mode == "metrics":
-        simulate_metrics(cfg, sc, "empc", tables, hz, params=params)
+        simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts), hz)
     else:
-        res = simulate(cfg, sc, "empc", tables, params=params)
+        res = simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts))
         [event_metrics(res, sc, hz, vehicle=v) for v in range(n)]
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux

@@ -59,23 +59,25 @@ def bench_sweep(quick: bool) -> list[dict]:
 def bench_plant(quick: bool) -> list[dict]:
     """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles."""
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.simulate import simulate
-    from firmware_sim.spec_loop import MapTables
+    from firmware_sim.simulate import scenario_plant, simulate
+    from firmware_sim.spec_loop import SpecLoop
     from firmware_sim.ivp_oracle import IvpPlant
-    from firmware_sim.plant import PlantParams
+    from firmware_sim.plant import HybridPlant, PlantParams
     from firmware_sim.scenario import load_scenario
 
     cfg = load_config()
-    tables = MapTables.from_dataset(map_dataset(sweep(cfg)))
+    tables = map_dataset(sweep(cfg)).tables("empc")
     sc = load_scenario("tip_in_80" if quick else "thesis")
-    t_ours = _best_of(lambda: simulate(cfg, sc, "empc", tables), 1 if quick else 3)
-    t_ivp = _best_of(lambda: simulate(cfg, sc, "empc", tables, plant_factory=IvpPlant), 1)
+    one = scenario_plant(cfg, sc).params
+    t_ours = _best_of(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(one, cfg.controller.ts)),
+                      1 if quick else 3)
+    t_ivp = _best_of(lambda: simulate(sc, SpecLoop(tables, "empc"), IvpPlant(one, cfg.controller.ts)), 1)
     n = 20 if quick else 1000
     rng = np.random.default_rng(0)
     params = PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n),
                                      k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
                                      c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
-    t_batch = _best_of(lambda: simulate(cfg, sc, "empc", tables, params=params), 1)
+    t_batch = _best_of(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts)), 1)
     return [
         {"name": "plant", "what": f"{sc.name} scenario ({sc.duration:g} s), FF+eMPC, Python loop, one vehicle",
          "ours": t_ours, "ours_label": "exact-step hybrid plant, s",
@@ -130,7 +132,7 @@ def bench_cstep(quick: bool) -> list[dict]:
     from pathlib import Path
 
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.spec_loop import MapTables, SpecLoop
+    from firmware_sim.spec_loop import SpecLoop
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -140,7 +142,7 @@ def bench_cstep(quick: bool) -> list[dict]:
         ns = min(float(subprocess.run([exe, str(n_timed), "timed"], check=True, capture_output=True,
                                       text=True).stdout.split()[1]) for _ in range(1 if quick else 3))
         # Python reference loop, one vehicle, same kind of inputs.
-        ref = SpecLoop(MapTables.from_dataset(map_dataset(sweep(load_config()))), "empc")
+        ref = SpecLoop(map_dataset(sweep(load_config())).tables(), "empc")
         st = ref.init(1, 10.0, 1800.0, 8.658)
         n_py = 300 if quick else 5000
         t0 = time.perf_counter()

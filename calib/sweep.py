@@ -25,13 +25,10 @@ from calib import __version__
 from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.config import Config
 from calib.design import Design, design_batch
+from calib.map_dataset import RADIUS_KEYS, TABLE_KEYS, MapDataset, MapScalars
 from calib.model import discrete_plant
 
 __all__ = ["SweepResult", "Violation", "sweep", "map_dataset", "midpoint_radii"]
-
-#: Per-point arrays of the map dataset, with their index order.
-MAP_ARRAYS = ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "cl_radius_empc", "cl_radius_lqr")
-
 
 @dataclass(frozen=True)
 class Violation:
@@ -203,11 +200,8 @@ def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None)
     return SweepResult(config, mass_axis, gear_axis, design, mid_empc, mid_lqr, violations)
 
 
-def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> dict:
-    """The map as plain data for ``codegen``: resolved config, axes, tables.
-
-    Index order of every per-point array: ``[mass][gear_ratio]`` then the
-    array's own indices (``A`` [2][2], ``B``/``F0``/``K``/``L``/``K_lqr`` [2]).
+def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> MapDataset:
+    """The map for ``codegen`` and the loops: resolved config, axes, tables, verification.
 
     Parameters
     ----------
@@ -218,20 +212,15 @@ def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> dict:
     cfg = result.config
     d = result.design
     worst = result.worst_radius()
-    return {
-        "name": cfg.name,
-        "tool_version": __version__,
-        "config": cfg.resolved(),
-        "axes": {"mass": result.mass_axis, "gear_ratio": result.gear_axis},
-        **{name: getattr(d, name) for name in MAP_ARRAYS},
-        "scalars": {
-            "ts": cfg.controller.ts,
-            "torque_min": cfg.motor.torque_min,
-            "torque_max": cfg.motor.torque_max,
-            "K_ff": cfg.feedforward.K_ff,
-            "d_min": cfg.feedforward.d_min,
-        },
-        "verification": {
+    return MapDataset(
+        name=cfg.name,
+        tool_version=__version__,
+        config=cfg,
+        mass_axis=result.mass_axis,
+        gear_axis=result.gear_axis,
+        **{key: getattr(d, key) for key in TABLE_KEYS + RADIUS_KEYS},
+        scalars=MapScalars.from_config(cfg),
+        verification={
             "passed": result.ok,
             "allow_unstable": bool(allow_unstable and not result.ok),
             "stability_margin": cfg.verification.stability_margin,
@@ -244,4 +233,4 @@ def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> dict:
             "mid_radius_lqr": result.mid_radius_lqr,
             "violations": [str(v) for v in result.violations],
         },
-    }
+    )

@@ -11,16 +11,16 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
 import numpy as np
 
 from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.config import Config
+from calib.map_dataset import MapDataset
 from calib.model import discrete_plant
 from calib.sweep import midpoint_radii
 
-__all__ = ["Check", "tables_from_sidecar", "stability_checks", "robustness_box"]
+__all__ = ["Check", "stability_checks", "robustness_box"]
 
 
 @dataclass
@@ -52,22 +52,21 @@ class Check:
                 "limit": self.limit, "where": self.where}
 
 
-def tables_from_sidecar(side: dict) -> SimpleNamespace:
-    """Table arrays of a sidecar as float64 (``A``, ``B``, ``F0``, ``K``, ``gamma``, ``L``, ``K_lqr``)."""
-    return SimpleNamespace(**{k: np.asarray(side[k], dtype=float) for k in ("A", "B", "F0", "K", "gamma", "L", "K_lqr")})
-
-
 def _argmax(arr):
     return np.unravel_index(int(np.argmax(arr)), arr.shape)
 
 
-def stability_checks(config: Config, mass_axis, gear_axis, t) -> list[Check]:
+def stability_checks(config: Config, t: MapDataset) -> list[Check]:
     """Grid points and cell midpoints, eMPC and LQR, plus the filter pole.
 
     Parameters
     ----------
-    t : object with table arrays (see :func:`tables_from_sidecar`).
+    config : Config
+        The plant and the stability margin.
+    t : MapDataset
+        The map's tables.
     """
+    mass_axis, gear_axis = t.mass_axis, t.gear_axis
     limit = 1.0 - config.verification.stability_margin
     mm, gg = np.meshgrid(mass_axis, gear_axis, indexing="ij")
     A, B = discrete_plant(config, mm, gg)
@@ -92,7 +91,7 @@ def stability_checks(config: Config, mass_axis, gear_axis, t) -> list[Check]:
     return out
 
 
-def robustness_box(config: Config, mass_axis, gear_axis, t) -> list[Check]:
+def robustness_box(config: Config, t: MapDataset) -> list[Check]:
     """Spectral radius when the plant's mass, stiffness and damping differ from the map's.
 
     At every grid point the controller and observer are the table entries
@@ -100,6 +99,7 @@ def robustness_box(config: Config, mass_axis, gear_axis, t) -> list[Check]:
     ``k (1 + dk)`` and damping ``c (1 + dc)`` for every corner, face centre
     and the centre of the box (3^3 combinations).
     """
+    mass_axis, gear_axis = t.mass_axis, t.gear_axis
     ver = config.verification
     limit = 1.0 - ver.robust_stability_margin
     fr = (ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction)

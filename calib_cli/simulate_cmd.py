@@ -42,10 +42,26 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
+def _loop(config, dataset, controller, library):
+    """The ECU loop of ``controller``: the C loop when a library is given, else
+    the Python spec loop; ``impc`` is always the Python implicit MPC."""
+    if controller == "impc":
+        from firmware_sim.impc import ImplicitMpcLoop
+
+        c = config.controller
+        return ImplicitMpcLoop(dataset.tables(controller), controller, c.Np, c.Nc, c.Q, c.R)
+    if library is not None:
+        from firmware_sim.c_binding import CLoop
+
+        return CLoop(library, controller)
+    from firmware_sim.spec_loop import SpecLoop
+
+    return SpecLoop(dataset.tables(controller), controller)
+
+
 def run(args) -> int:
     from codegen.files import write_files_atomic
-    from firmware_sim.simulate import simulate
-    from firmware_sim.spec_loop import MapTables
+    from firmware_sim.simulate import scenario_plant, simulate
     from firmware_sim.metrics import event_metrics
     from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
     from firmware_sim.scenario import load_scenario
@@ -60,25 +76,17 @@ def run(args) -> int:
         raise CalibError(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
     dataset = map_dataset(result, allow_unstable=args.allow_unstable)
     hz = float(design_point(config).shuffle_hz)
-    loop_factory = None
+    library = None
     if args.engine == "c":
         from codegen.render import render_map
-        from firmware_sim.c_binding import CLibrary, CLoop
+        from firmware_sim.c_binding import CLibrary
 
         library = CLibrary(render_map(dataset), config.name, args.precision)
-        loop_factory = lambda tables, ctl: CLoop(library, ctl)  # noqa: E731
     controllers = CHOICES if args.controller == "all" else (args.controller,)
     results, metrics = {}, {}
     for ctl in controllers:
-        bar = ProgressBar(f"simulate {ctl:>4}")
-        tables = MapTables.from_dataset(dataset, "lqr" if ctl == "lqr" else "empc")
-        factory = loop_factory
-        if ctl == "impc":
-            from firmware_sim.impc import ImplicitMpcLoop
-
-            c = config.controller
-            factory = lambda t, k: ImplicitMpcLoop(t, k, c.Np, c.Nc, c.Q, c.R)  # noqa: E731
-        res = simulate(config, scenario, ctl, tables, progress=bar, loop_factory=factory)
+        loop = _loop(config, dataset, ctl, library)
+        res = simulate(scenario, loop, scenario_plant(config, scenario), progress=ProgressBar(f"simulate {ctl:>4}"))
         results[ctl] = res
         metrics[ctl] = event_metrics(res, scenario, hz)
     files = {"metrics.json": metrics_json(metrics)}

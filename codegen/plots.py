@@ -13,6 +13,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
+from calib.map_dataset import MapDataset
 from codegen.figure_io import figure_bytes, style
 
 __all__ = ["GainPanel", "GAIN_PANELS", "heatmap_figure", "lines_figure", "gain_heatmaps", "gain_lines",
@@ -67,14 +68,13 @@ GAIN_PANELS = (
 )
 
 
-def _table(dataset: dict, panel: GainPanel) -> np.ndarray:
-    data = np.asarray(dataset[panel.key], dtype=float)
+def _table(dataset: MapDataset, panel: GainPanel) -> np.ndarray:
+    data = np.asarray(getattr(dataset, panel.key), dtype=float)
     return data[..., panel.component] if panel.component is not None else data
 
 
-def _axes(dataset: dict):
-    return (np.asarray(dataset["axes"]["mass"], dtype=float),
-            np.asarray(dataset["axes"]["gear_ratio"], dtype=float))
+def _axes(dataset: MapDataset):
+    return dataset.mass_axis, dataset.gear_axis
 
 
 def _heatmap(plt, mass, gear, data, title: str, label: str):
@@ -90,16 +90,16 @@ def _heatmap(plt, mass, gear, data, title: str, label: str):
     return fig
 
 
-def heatmap_figure(plt, dataset: dict, panel: GainPanel):
+def heatmap_figure(plt, dataset: MapDataset, panel: GainPanel):
     """The heatmap of one table over gear ratio (x) and mass (y), breakpoints marked.
 
     Returns the matplotlib Figure (the caller saves and closes it).
     """
     mass, gear = _axes(dataset)
-    return _heatmap(plt, mass, gear, _table(dataset, panel), f"{dataset['name']}: {panel.title}", panel.label)
+    return _heatmap(plt, mass, gear, _table(dataset, panel), f"{dataset.name}: {panel.title}", panel.label)
 
 
-def lines_figure(plt, dataset: dict, panel: GainPanel):
+def lines_figure(plt, dataset: MapDataset, panel: GainPanel):
     """One table against mass, one line per gear ratio (breakpoints marked).
 
     Up to :data:`MAX_LEGEND_LINES` gear ratios are named in a legend beside
@@ -115,7 +115,7 @@ def lines_figure(plt, dataset: dict, panel: GainPanel):
         ax.plot(mass, data[:, j], "-", marker="." if mass.size <= 50 else None, color=cmap(norm(g)), label=f"{g:g}")
     ax.set_xlabel("vehicle mass, kg")
     ax.set_ylabel(panel.label)
-    ax.set_title(f"{dataset['name']}: {panel.title}")
+    ax.set_title(f"{dataset.name}: {panel.title}")
     ax.grid(True, alpha=0.3)
     if gear.size <= MAX_LEGEND_LINES:
         ax.legend(title="gear ratio", loc="center left", bbox_to_anchor=(1.01, 0.5))
@@ -125,28 +125,27 @@ def lines_figure(plt, dataset: dict, panel: GainPanel):
     return fig
 
 
-def gain_heatmaps(dataset: dict, fmt: str = "png") -> dict[str, bytes]:
+def gain_heatmaps(dataset: MapDataset, fmt: str = "png") -> dict[str, bytes]:
     """One heatmap per table of :data:`GAIN_PANELS`, ``<name>_<suffix>.<fmt>`` -> bytes.
 
     Parameters
     ----------
-    dataset : dict
-        A map dataset or sidecar: ``name``, ``axes`` and the tables.
+    dataset : MapDataset
     fmt : {"png", "svg", "pdf"}
     """
     with style() as plt:
-        return {f"{dataset['name']}_{p.suffix}.{fmt}": figure_bytes(heatmap_figure(plt, dataset, p), fmt)
+        return {f"{dataset.name}_{p.suffix}.{fmt}": figure_bytes(heatmap_figure(plt, dataset, p), fmt)
                 for p in GAIN_PANELS}
 
 
-def gain_lines(dataset: dict, fmt: str = "png") -> dict[str, bytes]:
+def gain_lines(dataset: MapDataset, fmt: str = "png") -> dict[str, bytes]:
     """One :func:`lines_figure` per table, ``<name>_<suffix>_vs_mass.<fmt>`` -> bytes."""
     with style() as plt:
-        return {f"{dataset['name']}_{p.suffix}_vs_mass.{fmt}": figure_bytes(lines_figure(plt, dataset, p), fmt)
+        return {f"{dataset.name}_{p.suffix}_vs_mass.{fmt}": figure_bytes(lines_figure(plt, dataset, p), fmt)
                 for p in GAIN_PANELS}
 
 
-def gain_figures(dataset: dict, fmt: str = "png") -> dict[str, bytes]:
+def gain_figures(dataset: MapDataset, fmt: str = "png") -> dict[str, bytes]:
     """:func:`gain_heatmaps` and :func:`gain_lines` together (what ``calib sweep --plot`` writes)."""
     return {**gain_heatmaps(dataset, fmt), **gain_lines(dataset, fmt)}
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jinja2
 
+from calib.map_dataset import TABLE_KEYS, MapDataset
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
 from codegen.serialize import content_hash, sidecar_text, to_plain
@@ -54,15 +55,13 @@ def environment() -> jinja2.Environment:
     return env
 
 
-def render_map(dataset: dict, abi_version: int | None = None) -> dict[str, bytes]:
+def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str, bytes]:
     """All files of one map, by file name.
 
     Parameters
     ----------
-    dataset : dict
-        From :func:`calib.sweep.map_dataset`: ``name``, ``tool_version``,
-        ``config``, ``axes``, the per-point arrays, ``scalars`` and
-        ``verification``.
+    dataset : MapDataset
+        From :func:`calib.sweep.map_dataset` or :func:`codegen.sidecar.load_sidecar`.
     abi_version : int, optional
         Loop ABI version written into the map and its EPK string (default:
         that of the shipped loop, :func:`codegen.epk.loop_abi_version`).
@@ -77,7 +76,7 @@ def render_map(dataset: dict, abi_version: int | None = None) -> dict[str, bytes
     ValueError
         A NaN or Inf anywhere (named), or a value that overflows float32.
     """
-    plain = to_plain(dataset)
+    plain = to_plain(dataset.as_dict())
     digest = content_hash(plain)
     name = plain["name"]
     abi = loop_abi_version() if abi_version is None else int(abi_version)
@@ -91,7 +90,7 @@ def render_map(dataset: dict, abi_version: int | None = None) -> dict[str, bytes
         "n_mass": len(plain["axes"]["mass"]),
         "n_gear": len(plain["axes"]["gear_ratio"]),
         "axes": plain["axes"],
-        "t": {k: plain[k] for k in ("A", "B", "F0", "K", "gamma", "L", "K_lqr")},
+        "t": {k: plain[k] for k in TABLE_KEYS},
         "s": plain["scalars"],
         "v": plain["verification"],
         "config": plain["config"],

@@ -1,4 +1,4 @@
-"""ctypes binding of the C ECU loop, with the Python reference loop's interface.
+"""ctypes binding of the C ECU loop, with the ECU-loop interface of :mod:`firmware_sim.ecu_loop`.
 
 Every function gets ``argtypes`` and ``restype``; the struct layouts are
 checked against the sizes and offsets the C code exports (``aj_abi_info``)
@@ -15,7 +15,9 @@ import numpy as np
 
 from codegen.epk import loop_abi_version
 from firmware_sim.build import build_shared
-from firmware_sim.spec_loop import CONTROLLERS, EcuOutput, EcuState
+from calib.controllers import MAP_KINDS, map_kind
+from firmware_sim.ecu_loop import EcuOutput, EcuState
+from firmware_sim.spec_loop import CONTROLLERS
 
 __all__ = ["CLibrary", "CLoop", "CTRL"]
 
@@ -87,7 +89,7 @@ class CLibrary:
         lib.aj_step.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Inputs), ctypes.POINTER(self.Outputs)]
         lib.aj_step.restype = None
         self._check_abi()
-        self.maps = {kind: self.Map.in_dll(lib, f"{map_name}_{kind}_map") for kind in ("empc", "lqr")}
+        self.maps = {kind: self.Map.in_dll(lib, f"{map_name}_{kind}_map") for kind in MAP_KINDS}
 
     def _check_abi(self, structs=None, real=None):
         """Compare the ctypes layouts (default: this library's) with the C export."""
@@ -98,54 +100,58 @@ class CLibrary:
 
 
 class CLoop:
-    """The C loop for a batch of vehicles, interface of :class:`~firmware_sim.spec_loop.SpecLoop`.
+    """The C loop for a batch of vehicles (implements :class:`~firmware_sim.ecu_loop.EcuLoop`).
+
+    The state is the array of the n C contexts (``aj_ctx_t``); ``step``
+    copies it and steps the copy, so the argument stays as it was.
 
     Parameters
     ----------
     library : CLibrary
     controller : {"none", "ff", "lqr", "empc"}
-        ``lqr`` runs the map's LQR tables (gamma = -1) through the same code.
+        ``lqr`` runs the map's LQR records (gamma = -1) through the same code.
     """
 
     def __init__(self, library: CLibrary, controller: str = "empc"):
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
-        self.L = library
+        self.library = library
         self.controller = controller
-        self.map = library.maps["lqr" if controller == "lqr" else "empc"]
-        self.ctx = None
+        self.map = library.maps[map_kind(controller)]
         self._in = library.Inputs()
         self._out = library.Outputs()
 
-    def init(self, n, request, mass, gear) -> EcuState:
-        """Initialise n contexts; returns a snapshot :class:`EcuState`."""
-        self.ctx = (self.L.Ctx * n)()
+    def init(self, n, request, mass, gear):
+        """n C contexts initialised by ``aj_init`` (a ctypes array of ``aj_ctx_t``)."""
+        contexts = (self.library.Ctx * n)()
         req, m, g = (np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (request, mass, gear))
         for v in range(n):
-            rc = self.L.lib.aj_init(ctypes.byref(self.ctx[v]), ctypes.byref(self.map), CTRL[self.controller],
-                                    float(req[v]), float(m[v]), float(g[v]))
+            rc = self.library.lib.aj_init(ctypes.byref(contexts[v]), ctypes.byref(self.map), CTRL[self.controller],
+                                          float(req[v]), float(m[v]), float(g[v]))
             if rc != 0:
                 raise RuntimeError("aj_init rejected the map or controller")
-        return self.snapshot()
+        return contexts
 
-    def snapshot(self) -> EcuState:
-        """The C contexts as an :class:`EcuState` (float64 copies)."""
-        c = self.ctx
+    @staticmethod
+    def snapshot(contexts) -> EcuState:
+        """The C contexts as an :class:`~firmware_sim.ecu_loop.EcuState` (float64 copies)."""
+        c = contexts
         return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
                         xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
                         gear=np.array([x.gear for x in c]))
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
-        """One sample for every vehicle. The C contexts hold the state; the
-        ``state`` argument is accepted for interface parity and ignored."""
-        n = len(self.ctx)
+        """One sample for every vehicle: ``(EcuOutput, next contexts)``."""
+        contexts = type(state).from_buffer_copy(state)
+        n = len(contexts)
         cols = [np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (omega_m, omega_w, request, mass, gear)]
-        out = np.empty((n, 6))
+        out = np.empty((n, 5))
         flags = np.empty(n, dtype=np.int64)
-        step, inp, o = self.L.lib.aj_step, self._in, self._out
+        step, inp, o = self.library.lib.aj_step, self._in, self._out
         for v in range(n):
             inp.omega_m, inp.omega_w, inp.request, inp.mass, inp.gear = (float(c[v]) for c in cols)
-            step(ctypes.byref(self.ctx[v]), ctypes.byref(inp), ctypes.byref(o))
-            out[v] = (o.torque, o.d_ff, o.u, o.xh[0], o.xh[1], 0.0)
+            step(ctypes.byref(contexts[v]), ctypes.byref(inp), ctypes.byref(o))
+            out[v] = (o.torque, o.d_ff, o.u, o.xh[0], o.xh[1])
             flags[v] = o.flags
-        return EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags), None
+        output = EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags)
+        return output, contexts

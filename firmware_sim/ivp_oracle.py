@@ -39,7 +39,7 @@ class IvpPlant(HybridPlant):
         self.rtol, self.atol = rtol, atol
 
     def _rhs(self, v, mode, T_m):
-        p = self.p
+        p = self.params
         J_m, J_w, k, c, i = p.J_m[v], p.J_w[v], p.k[v], p.c[v], p.i[v]
 
         def road(omega_w):
@@ -58,7 +58,7 @@ class IvpPlant(HybridPlant):
         return f
 
     def _events(self, v, mode):
-        p = self.p
+        p = self.params
         k, c, i, alpha = p.k[v], p.c[v], p.i[v], p.alpha[v]
         if mode == GAP:
             def hi(t, y):
@@ -76,7 +76,7 @@ class IvpPlant(HybridPlant):
         return [ts_], [GAP]
 
     def step(self, s: PlantState, T_m, log_z=None, log_mode=None, events=None) -> PlantState:
-        p = self.p
+        p = self.params
         T_m = np.broadcast_to(np.asarray(T_m, dtype=float), (p.n,))
         new = s.copy()
         t_log = s.t + self.h * np.arange(1, self.substeps + 1)

@@ -223,7 +223,7 @@ class StreamingMetrics:
 
     def __init__(self, plant, t, scenario, design_shuffle_hz: float):
         self.plant = plant
-        self.n = plant.p.n
+        self.n = plant.params.n
         self.n_t = t.size
         self.t = t
         self.hz = float(design_shuffle_hz)

@@ -93,7 +93,7 @@ def response_figure(plt, results: dict, title: str, t0: float, t1: float):
     for ctl, res in results.items():
         w = (res.t >= t0) & (res.t <= t1)
         t, s = res.t[w], {k: v[w, 0] for k, v in res.signals.items()}
-        i = float(res.plant.p.i[0])
+        i = float(res.plant.params.i[0])
         _draw(axes[0], t, s["motor_torque"], ctl, _SIGNAL_STYLE["motor_torque"][0], step=True)
         _draw(axes[1], t, s["shaft_torque"], ctl, "-")
         _draw(axes[2], t, s["theta_d"], ctl, _SIGNAL_STYLE["theta_d"][0])

@@ -253,7 +253,7 @@ class HybridPlant:
     TAYLOR_ORDER = 24
 
     def __init__(self, params: PlantParams, ts: float, substeps: int = 4):
-        self.p = params
+        self.params = params
         self.ts = float(ts)
         self.M = _mode_matrices(params)
         self.W, self.w0 = _switch_functions(params)
@@ -289,7 +289,7 @@ class HybridPlant:
         and the shaft carries ``T_s = J_w a + T_l``; the mode follows its sign
         (positive contact for ``T_s >= 0``), the twist rate is zero.
         """
-        p = self.p
+        p = self.params
         request = np.broadcast_to(np.asarray(request, dtype=float), (p.n,)).copy()
         omega_w = np.broadcast_to(np.asarray(omega_w, dtype=float), (p.n,)).copy()
         T_l = p.road_load(omega_w)
@@ -322,7 +322,7 @@ class HybridPlant:
         -------
         PlantState
         """
-        p = self.p
+        p = self.params
         n = p.n
         z = np.empty((n, 6))
         z[:, 0], z[:, 1], z[:, 2], z[:, 3] = s.theta_d, s.omega_m, s.omega_w, s.theta_b
@@ -361,7 +361,7 @@ class HybridPlant:
         dict
             ``shaft_torque`` (N m), ``theta_b`` (rad), ``accel`` (m/s^2).
         """
-        p = self.p
+        p = self.params
         Ts = np.where(mode == GAP, 0.0, p.k * (z[..., 0] - z[..., 3]) + p.c * (z[..., 1] / p.i - z[..., 2]))
         return {
             "shaft_torque": Ts,
@@ -384,7 +384,7 @@ class HybridPlant:
 
     def _substep_with_switches(self, v, z, mode, t0, events):
         """One sub-interval of vehicle ``v`` with located mode switches."""
-        p = self.p
+        p = self.params
         remaining = self.h
         elapsed = 0.0
         switches = 0

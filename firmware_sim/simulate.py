@@ -1,4 +1,4 @@
-"""Closed loop: ECU loop (Python reference, or the C loop later) + hybrid plant.
+"""Closed loop in time: an ECU loop (any :class:`~firmware_sim.ecu_loop.EcuLoop`) + the hybrid plant.
 
 Each controller sample ``t_k = k ts`` the ECU reads the motor and wheel
 speeds and the request, computes the motor torque, which the plant holds
@@ -16,11 +16,11 @@ from typing import Callable, Optional
 import numpy as np
 
 from firmware_sim.metrics import StreamingMetrics
-from firmware_sim.spec_loop import MapTables, SpecLoop
+from firmware_sim.ecu_loop import EcuLoop
 from firmware_sim.plant import Event, HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
 
-__all__ = ["SimResult", "simulate", "simulate_metrics", "SIGNALS"]
+__all__ = ["SimResult", "simulate", "simulate_metrics", "scenario_plant", "SIGNALS"]
 
 #: Logged signals, with units (the CSV columns after ``t``).
 SIGNALS = {
@@ -63,16 +63,20 @@ class SimResult:
     flags: Optional[np.ndarray] = None
 
 
+def scenario_plant(config, scenario: Scenario, substeps: int = 4) -> HybridPlant:
+    """The default plant of a scenario: one vehicle at the scenario's mass and
+    gear ratio (or the config's nominal ones), sampled at the config's ``ts``."""
+    mass = scenario.mass if scenario.mass is not None else config.vehicle.mass_nominal
+    gear = scenario.gear_ratio if scenario.gear_ratio is not None else config.vehicle.gear_ratio
+    return HybridPlant(PlantParams.from_config(config, mass=mass, gear_ratio=gear), config.controller.ts, substeps)
+
+
 def simulate(
-    config,
     scenario: Scenario,
-    controller: str,
-    tables: Optional[MapTables],
-    params: Optional[PlantParams] = None,
-    loop_factory: Optional[Callable] = None,
+    loop: EcuLoop,
+    plant: HybridPlant,
+    *,
     progress: Optional[Callable[[int, int], None]] = None,
-    substeps: int = 4,
-    plant_factory: Optional[Callable] = None,
     ecu_mass=None,
     ecu_gear=None,
 ) -> SimResult:
@@ -80,25 +84,18 @@ def simulate(
 
     Parameters
     ----------
-    config : Config
     scenario : Scenario
-    controller : {"none", "ff", "lqr", "empc"}
-    tables : MapTables
-        Calibration for the loop (its gains must match ``controller``).
-    params : PlantParams, optional
-        Plant batch; default one vehicle at the scenario's (or nominal) mass
-        and gear ratio.
-    loop_factory : callable, optional
-        ``loop_factory(tables, controller)`` returning an object with the
-        :class:`~firmware_sim.spec_loop.SpecLoop` interface (``init``,
-        ``step``); default the Python reference loop.
+    loop : EcuLoop
+        A constructed loop (:class:`~firmware_sim.spec_loop.SpecLoop`,
+        :class:`~firmware_sim.c_binding.CLoop`,
+        :class:`~firmware_sim.impc.ImplicitMpcLoop`); its ``controller`` names
+        the result.
+    plant : HybridPlant
+        A constructed plant batch (or :class:`~firmware_sim.ivp_oracle.IvpPlant`,
+        the solve_ivp oracle); its ``ts`` is the controller sample time.
+        :func:`scenario_plant` gives the scenario's default vehicle.
     progress : callable, optional
         ``progress(k, n_samples)``.
-    substeps : int
-        Plant sub-intervals per sample.
-    plant_factory : callable, optional
-        ``plant_factory(params, ts, substeps)``; default :class:`HybridPlant`
-        (``IvpPlant`` runs the solve_ivp reference instead).
     ecu_mass, ecu_gear : array_like, optional
         Scheduling inputs given to the ECU (kg, -); default the plant's own
         mass and ratio. Robustness runs pass the mass the map assumes.
@@ -107,22 +104,17 @@ def simulate(
     -------
     SimResult
     """
-    return _run(config, scenario, controller, tables, params, loop_factory, progress, substeps,
-                plant_factory, ecu_mass, ecu_gear, lambda plant, n_samples, state: _FullLog(
-                    controller, plant, n_samples, state))
+    return _run(scenario, loop, plant, progress, ecu_mass, ecu_gear,
+                lambda n_samples, state: _FullLog(loop.controller, plant, n_samples, state))
 
 
 def simulate_metrics(
-    config,
     scenario: Scenario,
-    controller: str,
-    tables: Optional[MapTables],
+    loop: EcuLoop,
+    plant: HybridPlant,
     design_shuffle_hz: float,
-    params: Optional[PlantParams] = None,
-    loop_factory: Optional[Callable] = None,
+    *,
     progress: Optional[Callable[[int, int], None]] = None,
-    substeps: int = 4,
-    plant_factory: Optional[Callable] = None,
     ecu_mass=None,
     ecu_gear=None,
     chunk_samples: int = 20,
@@ -139,7 +131,7 @@ def simulate_metrics(
 
     Parameters
     ----------
-    config, scenario, controller, tables, params, loop_factory, progress, substeps, plant_factory, ecu_mass, ecu_gear
+    scenario, loop, plant, progress, ecu_mass, ecu_gear
         As :func:`simulate`.
     design_shuffle_hz : float
         Shuffle frequency of the design model, Hz (sets the accel_p2p span,
@@ -150,28 +142,21 @@ def simulate_metrics(
     Returns
     -------
     list of dict
-        One entry per vehicle of ``params``: ``{event_name: {metric: value}}``
+        One entry per vehicle of the plant: ``{event_name: {metric: value}}``
         with the keys of :data:`~firmware_sim.metrics.METRIC_NAMES`.
     """
     if chunk_samples < 1:
         raise ValueError(f"chunk_samples: must be at least 1 (got {chunk_samples})")
-    return _run(config, scenario, controller, tables, params, loop_factory, progress, substeps,
-                plant_factory, ecu_mass, ecu_gear, lambda plant, n_samples, state: _MetricsLog(
-                    plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples))
+    return _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, lambda n_samples, state: _MetricsLog(
+        plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples))
 
 
-def _run(config, scenario, controller, tables, params, loop_factory, progress, substeps, plant_factory,
-         ecu_mass, ecu_gear, make_log):
+def _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, make_log):
     """The closed loop shared by :func:`simulate` and :func:`simulate_metrics`;
-    ``make_log(plant, n_samples, state)`` says where the plant log goes."""
-    mass = scenario.mass if scenario.mass is not None else config.vehicle.mass_nominal
-    gear = scenario.gear_ratio if scenario.gear_ratio is not None else config.vehicle.gear_ratio
-    if params is None:
-        params = PlantParams.from_config(config, mass=mass, gear_ratio=gear)
+    ``make_log(n_samples, state)`` says where the plant log goes."""
+    params = plant.params
     n = params.n
-    ts = config.controller.ts
-    plant = (plant_factory or HybridPlant)(params, ts, substeps)
-    loop = (loop_factory or SpecLoop)(tables, controller)
+    ts = plant.ts
     n_samples = int(round(scenario.duration / ts))
     t_samples = np.arange(n_samples) * ts
     requests = scenario.request(t_samples)
@@ -181,7 +166,7 @@ def _run(config, scenario, controller, tables, params, loop_factory, progress, s
 
     state = plant.settled_state(scenario.initial_request, scenario.initial_speed / params.r_w)
     ecu = loop.init(n, scenario.initial_request, ecu_mass, ecu_gear)
-    log = make_log(plant, n_samples, state)
+    log = make_log(n_samples, state)
     events: list[Event] = []
     request_vec = np.empty(n)
     for k in range(n_samples):
@@ -199,7 +184,7 @@ class _FullLog:
     """Keeps every logged row; ends as a :class:`SimResult`."""
 
     def __init__(self, controller, plant, n_samples, state):
-        n = plant.p.n
+        n = plant.params.n
         self.controller, self.plant, self.sub = controller, plant, plant.substeps
         n_log = n_samples * self.sub + 1
         self.z = np.empty((n_log, n, 6))
@@ -239,7 +224,7 @@ class _MetricsLog:
     :class:`StreamingMetrics`, and reuses the buffer."""
 
     def __init__(self, plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples):
-        n = plant.p.n
+        n = plant.params.n
         self.sub, self.n_samples = plant.substeps, n_samples
         self.chunk = min(int(chunk_samples), n_samples)
         rows = self.chunk * self.sub + 1

@@ -24,9 +24,10 @@ Controllers: ``none`` (request passed through, clipped to the motor limits),
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+
+from calib.map_dataset import MapTables
+from firmware_sim.ecu_loop import EcuOutput, EcuState
 
 __all__ = [
     "MapTables", "EcuState", "EcuOutput", "SpecLoop", "CONTROLLERS",
@@ -45,91 +46,6 @@ FLAG_SATURATED = 1 << 4        # d_ff + u beyond the motor limits (anti-windup a
 #: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
 MAX_MOTOR_SPEED = 3000.0
 MAX_WHEEL_SPEED = 500.0
-
-
-@dataclass(frozen=True)
-class MapTables:
-    """Calibration tables for the loop (float64).
-
-    Attributes
-    ----------
-    mass_axis, gear_axis : ndarray
-        Breakpoints, kg and -.
-    A (n_m, n_g, 2, 2), B, F0, K, L (n_m, n_g, 2), gamma (n_m, n_g) : ndarray
-        As in the map sidecar; an LQR map has ``gamma = -1``.
-    ts, torque_min, torque_max, K_ff, d_min : float
-    """
-
-    mass_axis: np.ndarray
-    gear_axis: np.ndarray
-    A: np.ndarray
-    B: np.ndarray
-    F0: np.ndarray
-    K: np.ndarray
-    gamma: np.ndarray
-    L: np.ndarray
-    ts: float
-    torque_min: float
-    torque_max: float
-    K_ff: float
-    d_min: float
-
-    @classmethod
-    def from_dataset(cls, dataset: dict, controller: str = "empc") -> "MapTables":
-        """Tables from a map dataset or sidecar dict; ``controller`` picks the
-        eMPC gains or the LQR gains (with ``gamma = -1``)."""
-        arr = lambda k: np.asarray(dataset[k], dtype=float)  # noqa: E731
-        s = dataset["scalars"]
-        if controller == "lqr":
-            K, gamma = arr("K_lqr"), -np.ones_like(arr("gamma"))
-        else:
-            K, gamma = arr("K"), arr("gamma")
-        return cls(
-            mass_axis=np.asarray(dataset["axes"]["mass"], dtype=float),
-            gear_axis=np.asarray(dataset["axes"]["gear_ratio"], dtype=float),
-            A=arr("A"), B=arr("B"), F0=arr("F0"), K=K, gamma=gamma, L=arr("L"),
-            ts=float(s["ts"]), torque_min=float(s["torque_min"]), torque_max=float(s["torque_max"]),
-            K_ff=float(s["K_ff"]), d_min=float(s["d_min"]),
-        )
-
-
-@dataclass
-class EcuState:
-    """Loop state per vehicle (arrays of shape (n,), ``xh`` (n, 2)).
-
-    Attributes
-    ----------
-    d_ff : rate-limited request of the previous sample, N m.
-    u_prev : feedback torque of the previous sample, N m (after anti-windup).
-    xh : observer state ``[theta_d, dtheta_d]`` estimate for this sample.
-    mass, gear : last valid (clipped) scheduling inputs, kg and -.
-    """
-
-    d_ff: np.ndarray
-    u_prev: np.ndarray
-    xh: np.ndarray
-    mass: np.ndarray
-    gear: np.ndarray
-
-
-@dataclass(frozen=True)
-class EcuOutput:
-    """Outputs of one sample.
-
-    Attributes
-    ----------
-    torque : motor torque command, N m (within the motor limits).
-    d_ff : rate-limited request, N m.
-    u : feedback torque after anti-windup, N m.
-    xh : observer estimate used this sample, (n, 2).
-    flags : bit set of ``FLAG_*``.
-    """
-
-    torque: np.ndarray
-    d_ff: np.ndarray
-    u: np.ndarray
-    xh: np.ndarray
-    flags: np.ndarray
 
 
 def prelookup(axis: np.ndarray, x: np.ndarray):
@@ -166,8 +82,10 @@ class SpecLoop:
     Parameters
     ----------
     tables : MapTables
+        ``MapDataset.tables(controller)``.
     controller : {"none", "ff", "lqr", "empc"}
-        ``lqr`` expects tables built with ``controller="lqr"``.
+
+    Implements :class:`~firmware_sim.ecu_loop.EcuLoop`.
     """
 
     #: Controllers this class runs, and those of them with feedback.
@@ -177,7 +95,7 @@ class SpecLoop:
     def __init__(self, tables: MapTables, controller: str = "empc"):
         if controller not in self.ACCEPTS:
             raise ValueError(f"controller must be one of {', '.join(self.ACCEPTS)} (got {controller!r})")
-        self.t = tables
+        self.tables = tables
         self.controller = controller
         # All tables side by side, so one bilinear interpolation serves them all:
         # A (4), B (2), F0 (2), K (2), L (2), gamma (1).
@@ -187,7 +105,7 @@ class SpecLoop:
 
     def init(self, n: int, request, mass, gear) -> EcuState:
         """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``."""
-        t = self.t
+        t = self.tables
         mass = np.broadcast_to(np.asarray(mass, dtype=float), (n,)).copy()
         gear = np.broadcast_to(np.asarray(gear, dtype=float), (n,)).copy()
         mass = np.clip(np.nan_to_num(mass, nan=t.mass_axis[0]), t.mass_axis[0], t.mass_axis[-1])
@@ -207,7 +125,7 @@ class SpecLoop:
 
     def step(self, state: EcuState, omega_m, omega_w, request, mass, gear):
         """One sample. Returns ``(EcuOutput, new EcuState)``; ``state`` is not modified."""
-        t = self.t
+        t = self.tables
         omega_m, omega_w, request, mass, gear = (np.asarray(a, dtype=float) for a in (omega_m, omega_w, request, mass, gear))
         flags = np.zeros(omega_m.shape, dtype=np.int64)
         finite = np.isfinite(omega_m) & np.isfinite(omega_w) & np.isfinite(request) & np.isfinite(mass) & np.isfinite(gear)

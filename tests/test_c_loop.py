@@ -17,10 +17,11 @@ from calib.design import design_point
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from firmware_sim.build import c_sources, compile_object, stage_sources
-from firmware_sim.simulate import simulate
+from firmware_sim.simulate import scenario_plant, simulate
 from firmware_sim.c_binding import CLibrary, CLoop, _structs
+from firmware_sim.ecu_loop import EcuLoop
 from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
-                                  MapTables, SpecLoop)
+                                  SpecLoop)
 from firmware_sim.metrics import event_metrics
 from firmware_sim.scenario import load_scenario
 
@@ -82,7 +83,7 @@ def _compare(ref, got, tol, what):
 
 def _recorded_inputs(default_config, dataset, controller):
     sc = load_scenario("thesis")
-    res = simulate(default_config, sc, controller, MapTables.from_dataset(dataset, controller))
+    res = simulate(sc, SpecLoop(dataset.tables(controller), controller), scenario_plant(default_config, sc))
     sub = res.plant.substeps
     k = np.arange(int(round(sc.duration / default_config.controller.ts))) * sub
     s = res.signals
@@ -95,7 +96,7 @@ def _recorded_inputs(default_config, dataset, controller):
 def test_replay_of_thesis_scenario(default_config, dataset, libs, precision, controller):
     inputs = _recorded_inputs(default_config, dataset, controller)
     init = (10.0, 1800.0, 8.658)
-    ref = _replay(SpecLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
+    ref = _replay(SpecLoop(dataset.tables(controller), controller), inputs, init)
     got = _replay(CLoop(libs[precision], controller), inputs, init)
     _compare(ref, got, TOL[precision], f"{controller}/{precision}")
     assert np.abs(ref[:, 0]).max() > 150  # the replay did exercise big requests
@@ -137,7 +138,7 @@ def _random_inputs(seed, n=3000):
 def test_replay_of_random_sequences(dataset, libs, precision, controller, seed):
     inputs = _random_inputs(seed)
     init = (0.0, 2000.0, 8.0)
-    ref = _replay(SpecLoop(MapTables.from_dataset(dataset, controller), controller), inputs, init)
+    ref = _replay(SpecLoop(dataset.tables(controller), controller), inputs, init)
     got = _replay(CLoop(libs[precision], controller), inputs, init)
     _compare(ref, got, TOL[precision], f"random {seed} {controller}/{precision}")
     flags = ref[:, 5].astype(int)
@@ -150,24 +151,24 @@ def test_cell_centre_uses_the_mean_of_the_four_corners(dataset, libs, a, b):
     """At a cell centre bilinear interpolation is the corner mean: check the
     double build's control law and observer update against gains averaged
     here from the sidecar arrays, independently of either loop's code."""
-    mass = 0.5 * (dataset["axes"]["mass"][a] + dataset["axes"]["mass"][a + 1])
-    gear = 0.5 * (dataset["axes"]["gear_ratio"][b] + dataset["axes"]["gear_ratio"][b + 1])
+    mass = 0.5 * (dataset.mass_axis[a] + dataset.mass_axis[a + 1])
+    gear = 0.5 * (dataset.gear_axis[b] + dataset.gear_axis[b + 1])
 
     def mean(key):
-        t = np.asarray(dataset[key], dtype=float)
+        t = np.asarray(getattr(dataset, key), dtype=float)
         return 0.25 * (t[a, b] + t[a + 1, b] + t[a, b + 1] + t[a + 1, b + 1])
 
     K, F0, g, A, B, L = mean("K"), mean("F0"), 1 + mean("gamma"), mean("A"), mean("B"), mean("L")
     loop = CLoop(libs["double"], "empc")
-    loop.init(1, 50.0, mass, gear)
+    state = loop.init(1, 50.0, mass, gear)
     d_ff, xh0 = 50.0, F0 * 50.0  # settled: xh = F0 d
-    np.testing.assert_allclose(loop.snapshot().xh[0], xh0, rtol=1e-12)
+    np.testing.assert_allclose(loop.snapshot(state).xh[0], xh0, rtol=1e-12)
     y = 0.3
-    out, _ = loop.step(None, [gear * (20.0 + y)], [20.0], [50.0], [mass], [gear])
+    out, state = loop.step(state, [gear * (20.0 + y)], [20.0], [50.0], [mass], [gear])
     assert out.d_ff[0] == d_ff and out.u[0] == pytest.approx(0.0, abs=1e-9)  # zero error, zero history
     xh1 = A @ xh0 + B * out.torque[0] + L * (y - xh0[1])
-    np.testing.assert_allclose(loop.snapshot().xh[0], xh1, rtol=1e-10)
-    out, _ = loop.step(None, [gear * 20.0], [20.0], [50.0], [mass], [gear])
+    np.testing.assert_allclose(loop.snapshot(state).xh[0], xh1, rtol=1e-10)
+    out, _ = loop.step(state, [gear * 20.0], [20.0], [50.0], [mass], [gear])
     u = K @ (F0 * d_ff - xh1) + g * 0.0
     assert out.u[0] == pytest.approx(u, rel=1e-9, abs=1e-9) and abs(u) > 1e-3
 
@@ -177,10 +178,9 @@ def test_closed_loop_metrics_agree(default_config, dataset, libs):
     sc = load_scenario("thesis")
     hz = float(design_point(default_config).shuffle_hz)
     for controller in ("lqr", "empc"):
-        tables = MapTables.from_dataset(dataset, controller)
-        py = event_metrics(simulate(default_config, sc, controller, tables), sc, hz)
-        c = event_metrics(simulate(default_config, sc, controller, tables,
-                                   loop_factory=lambda t, ctl: CLoop(libs["float"], ctl)), sc, hz)
+        tables = dataset.tables(controller)
+        py = event_metrics(simulate(sc, SpecLoop(tables, controller), scenario_plant(default_config, sc)), sc, hz)
+        c = event_metrics(simulate(sc, CLoop(libs["float"], controller), scenario_plant(default_config, sc)), sc, hz)
         for ev in py:
             for name, ref in py[ev].items():
                 got = c[ev][name]
@@ -197,7 +197,7 @@ BAD = [np.nan, np.inf, -np.inf, 1e30, -1e30]
 @pytest.mark.parametrize("precision", ["float", "double"])
 @pytest.mark.parametrize("field", range(5), ids=["omega_m", "omega_w", "request", "mass", "gear"])
 def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision, field):
-    t = MapTables.from_dataset(dataset)
+    t = dataset.tables()
     good = np.array([8.658 * 20.0, 20.0, 120.0, 1800.0, 8.658])
     seq = [good] * 20
     for bad in BAD:
@@ -245,13 +245,17 @@ def test_reset_resettles_like_init(libs):
 
     lib = libs["double"]
     loop = CLoop(lib, "empc")
-    loop.init(1, 40.0, 2400.0, 9.5)
-    fresh = loop.snapshot()
+    state = loop.init(1, 40.0, 2400.0, 9.5)
+    fresh = loop.snapshot(state)
+    assert isinstance(loop, EcuLoop)
+    loop.step(state, [9.5 * 21.0], [20.0], [150.0], [2400.0], [9.5])  # returns the next state ...
+    for f in ("d_ff", "u_prev", "xh"):  # ... and leaves its argument as it was
+        np.testing.assert_array_equal(getattr(loop.snapshot(state), f), getattr(fresh, f), err_msg=f)
     for k in range(50):
-        loop.step(None, [9.5 * 20.0 + 0.3 * np.sin(k)], [20.0], [150.0], [2400.0], [9.5])
-    moved = loop.snapshot()
+        _, state = loop.step(state, [9.5 * 20.0 + 0.3 * np.sin(k)], [20.0], [150.0], [2400.0], [9.5])
+    moved = loop.snapshot(state)
     assert not np.allclose(moved.xh, fresh.xh)
-    lib.lib.aj_reset(ctypes.byref(loop.ctx[0]), 40.0, 2400.0, 9.5)
-    again = loop.snapshot()
+    lib.lib.aj_reset(ctypes.byref(state[0]), 40.0, 2400.0, 9.5)
+    again = loop.snapshot(state)
     for f in ("d_ff", "u_prev", "xh", "mass", "gear"):
         np.testing.assert_array_equal(getattr(again, f), getattr(fresh, f), err_msg=f)

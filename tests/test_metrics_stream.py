@@ -20,10 +20,10 @@ from hypothesis import strategies as st
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
 from firmware_sim.metrics import METRIC_NAMES, event_metrics
-from firmware_sim.plant import PlantParams
+from firmware_sim.plant import HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario, load_scenario
-from firmware_sim.simulate import simulate, simulate_metrics
-from firmware_sim.spec_loop import MapTables
+from firmware_sim.simulate import scenario_plant, simulate, simulate_metrics
+from firmware_sim.spec_loop import SpecLoop
 
 from conftest import record_figure
 
@@ -32,7 +32,7 @@ MEMORY = Path(__file__).resolve().parents[1] / "bench" / "batch_memory.py"
 
 @pytest.fixture(scope="module")
 def tables(default_config):
-    return MapTables.from_dataset(map_dataset(sweep(default_config)))
+    return map_dataset(sweep(default_config)).tables("empc")
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def _batch(cfg, n, seed=0):
 
 
 def _trajectory_metrics(cfg, sc, tables, hz, params, **kw):
-    res = simulate(cfg, sc, "empc", tables, params=params, **kw)
+    res = simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts), **kw)
     return [event_metrics(res, sc, hz, vehicle=v) for v in range(params.n)]
 
 
@@ -68,7 +68,7 @@ def test_thesis_batch_identical(default_config, tables, hz):
     sc = load_scenario("thesis")
     full = _trajectory_metrics(default_config, sc, tables, hz, params)
     assert any(f["tip_out"]["gap_openings"] > 0 for f in full)  # the event path is exercised
-    _assert_identical(simulate_metrics(default_config, sc, "empc", tables, hz, params=params, chunk_samples=37),
+    _assert_identical(simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz, chunk_samples=37),
                       full)
 
 
@@ -77,7 +77,7 @@ def test_robustness_inputs_identical(default_config, tables, hz):
     params = _batch(default_config, 2, seed=3)
     sc = load_scenario("tip_out")
     kw = dict(ecu_mass=2400.0, ecu_gear=default_config.vehicle.gear_ratio)
-    _assert_identical(simulate_metrics(default_config, sc, "empc", tables, hz, params=params, chunk_samples=1, **kw),
+    _assert_identical(simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz, chunk_samples=1, **kw),
                       _trajectory_metrics(default_config, sc, tables, hz, params, **kw))
 
 
@@ -100,13 +100,14 @@ def _layouts(draw):
 def test_any_layout_and_chunk_identical(default_config, tables, hz, layout):
     sc, chunk = layout
     params = _batch(default_config, 2, seed=1)
-    _assert_identical(simulate_metrics(default_config, sc, "empc", tables, hz, params=params, chunk_samples=chunk),
+    _assert_identical(simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz, chunk_samples=chunk),
                       _trajectory_metrics(default_config, sc, tables, hz, params))
 
 
 def test_chunk_samples_must_be_positive(default_config, tables, hz):
     with pytest.raises(ValueError, match="chunk_samples"):
-        simulate_metrics(default_config, load_scenario("tip_out"), "empc", tables, hz, chunk_samples=0)
+        sc = load_scenario("tip_out")
+        simulate_metrics(sc, SpecLoop(tables, "empc"), scenario_plant(default_config, sc), hz, chunk_samples=0)
 
 
 def test_metrics_only_memory_goal():

@@ -5,8 +5,8 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.simulate import simulate
-from firmware_sim.spec_loop import MapTables
+from firmware_sim.simulate import scenario_plant, simulate
+from firmware_sim.spec_loop import SpecLoop
 from firmware_sim.ivp_oracle import IvpPlant
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import GAP, HybridPlant, PlantParams
@@ -24,9 +24,9 @@ def test_exact_plant_matches_solve_ivp_on_thesis_manoeuvres(setup, controller):
     """Peak shaft torque, gap traversal time and impact speed within 0.1 % of
     DOP853 at rtol 1e-10 with exact road load and located events."""
     cfg, ds, sc, hz = setup
-    tables = MapTables.from_dataset(ds, controller)
-    ours = simulate(cfg, sc, controller, tables)
-    ref = simulate(cfg, sc, controller, tables, plant_factory=IvpPlant)
+    tables = ds.tables(controller)
+    ours = simulate(sc, SpecLoop(tables, controller), scenario_plant(cfg, sc))
+    ref = simulate(sc, SpecLoop(tables, controller), IvpPlant(scenario_plant(cfg, sc).params, cfg.controller.ts))
     m_ours, m_ref = event_metrics(ours, sc, hz), event_metrics(ref, sc, hz)
     traversals = 0
     for ev in m_ref:
@@ -46,7 +46,7 @@ def test_exact_plant_matches_solve_ivp_on_thesis_manoeuvres(setup, controller):
 
 def test_backlash_position_is_exactly_on_the_stop_in_contact(setup):
     cfg, ds, sc, _ = setup
-    res = simulate(cfg, sc, "none", MapTables.from_dataset(ds))
+    res = simulate(sc, SpecLoop(ds.tables("none"), "none"), scenario_plant(cfg, sc))
     mode, theta_b = res.signals["mode"][:, 0], res.signals["theta_b"][:, 0]
     alpha = cfg.vehicle.alpha
     assert np.all(theta_b[mode == 1] == alpha) and np.all(theta_b[mode == -1] == -alpha)
@@ -75,11 +75,12 @@ def test_batch_equals_single_vehicles(setup):
     cfg, ds, sc, _ = setup
     masses, ks = np.array([1700.0, 2500.0, 3100.0]), np.array([9000.0, 10556.0, 12000.0])
     params = PlantParams.from_config(cfg, mass=masses, k=ks)
-    tables = MapTables.from_dataset(ds)
-    batch = simulate(cfg, load_scenario("tip_out"), "empc", tables, params=params)
+    tables = ds.tables()
+    ts = cfg.controller.ts
+    batch = simulate(load_scenario("tip_out"), SpecLoop(tables, "empc"), HybridPlant(params, ts))
     for v in range(3):
-        one = simulate(cfg, load_scenario("tip_out"), "empc", tables,
-                       params=PlantParams.from_config(cfg, mass=masses[v], k=ks[v]))
+        one = simulate(load_scenario("tip_out"), SpecLoop(tables, "empc"),
+                       HybridPlant(PlantParams.from_config(cfg, mass=masses[v], k=ks[v]), ts))
         for key in ("shaft_torque", "omega_m", "theta_b", "motor_torque"):
             np.testing.assert_array_equal(batch.signals[key][:, v], one.signals[key][:, 0])
     # Each vehicle has its own dynamics.

@@ -1,6 +1,7 @@
 """Figures: what they show is the data (oracle: the map tables and the simulated
 signals themselves), labelled with units, and the same input gives the same bytes."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -12,7 +13,6 @@ from calib.sweep import map_dataset, sweep
 from calib_cli.main import main
 from codegen.figure_io import PLOT_FORMATS, figure_bytes, style
 from codegen.plots import GAIN_PANELS, gain_figures, heatmap_figure, lines_figure
-from codegen.serialize import to_plain
 from firmware_sim.outputs import CONTROLLER_COLORS, response_figure
 
 SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "svg": b"<?xml", "pdf": b"%PDF-"}
@@ -20,11 +20,11 @@ SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "svg": b"<?xml", "pdf": b"%PDF-"}
 
 @pytest.fixture(scope="module")
 def dataset(default_config):
-    return to_plain(map_dataset(sweep(default_config)))
+    return map_dataset(sweep(default_config))
 
 
 def _table(dataset, panel):
-    data = np.asarray(dataset[panel.key], dtype=float)
+    data = np.asarray(getattr(dataset, panel.key), dtype=float)
     return data[..., panel.component] if panel.component is not None else data
 
 
@@ -51,8 +51,7 @@ def test_heatmap_shows_the_table_with_a_labelled_colorbar(dataset, panel):
 
 @pytest.mark.parametrize("panel", GAIN_PANELS, ids=lambda p: p.suffix)
 def test_lines_vs_mass_one_line_per_gear_ratio(dataset, panel):
-    mass = np.asarray(dataset["axes"]["mass"])
-    gear = np.asarray(dataset["axes"]["gear_ratio"])
+    mass, gear = dataset.mass_axis, dataset.gear_axis
     with style() as plt:
         fig = lines_figure(plt, dataset, panel)
         ax = fig.axes[0]
@@ -70,8 +69,7 @@ def test_lines_vs_mass_one_line_per_gear_ratio(dataset, panel):
 
 
 def test_many_gear_ratios_get_a_colorbar_not_a_legend(dataset):
-    big = dict(dataset, axes={"mass": dataset["axes"]["mass"], "gear_ratio": list(np.linspace(6, 12, 20))})
-    big["K"] = np.zeros((len(big["axes"]["mass"]), 20, 2))
+    big = dataclasses.replace(dataset, gear_axis=np.linspace(6, 12, 20), K=np.zeros((dataset.mass_axis.size, 20, 2)))
     with style() as plt:
         fig = lines_figure(plt, big, GAIN_PANELS[0])
         assert len(fig.axes[0].get_lines()) == 20 and fig.axes[0].get_legend() is None

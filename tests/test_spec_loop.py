@@ -12,7 +12,7 @@ from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLI
 @pytest.fixture(scope="module")
 def tables(default_config):
     ds = map_dataset(sweep(default_config))
-    return {c: MapTables.from_dataset(ds, c) for c in ("empc", "lqr")}
+    return {c: ds.tables(c) for c in ("empc", "lqr")}
 
 
 def test_prelookup_clips_and_interpolates():

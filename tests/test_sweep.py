@@ -6,6 +6,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -253,7 +255,8 @@ def test_nan_is_never_written():
     from calib.sweep import map_dataset
 
     ds = map_dataset(res)
-    ds["K"] = ds["K"].copy()
-    ds["K"][2, 3, 1] = np.inf
+    K = ds.K.copy()
+    K[2, 3, 1] = np.inf
+    ds = dataclasses.replace(ds, K=K)
     with pytest.raises(ValueError, match=r"K\[2\]\[3\]\[1\] is inf"):
         render_map(ds)

@@ -4,8 +4,8 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.simulate import simulate
-from firmware_sim.spec_loop import MapTables
+from firmware_sim.simulate import scenario_plant, simulate
+from firmware_sim.spec_loop import SpecLoop
 from firmware_sim.metrics import event_metrics
 from firmware_sim.scenario import load_scenario
 
@@ -15,7 +15,7 @@ def metrics(default_config):
     ds = map_dataset(sweep(default_config))
     sc = load_scenario("thesis")
     hz = float(design_point(default_config).shuffle_hz)
-    return {c: event_metrics(simulate(default_config, sc, c, MapTables.from_dataset(ds, c)), sc, hz)
+    return {c: event_metrics(simulate(sc, SpecLoop(ds.tables(c), c), scenario_plant(default_config, sc)), sc, hz)
             for c in ("none", "ff", "lqr", "empc")}
 
 

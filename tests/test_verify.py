@@ -9,7 +9,8 @@ import pytest
 from calib_cli.main import main
 from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.model import discrete_plant
-from calib.verify import robustness_box, tables_from_sidecar
+from calib.verify import robustness_box
+from codegen.sidecar import load_sidecar
 from codegen.serialize import content_hash
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,9 +41,9 @@ def test_repository_map_passes(capsys, tmp_path):
 def test_robust_radius_by_hand(default_config):
     """The worst corner reported equals a loop rebuilt by hand for that corner."""
     side = json.loads((REPO / "maps" / "thesis_van.json").read_text())
-    t = tables_from_sidecar(side)
-    ma, ga = np.array(side["axes"]["mass"]), np.array(side["axes"]["gear_ratio"])
-    check = robustness_box(default_config, ma, ga, t)[0]
+    t = load_sidecar(REPO / "maps" / "thesis_van.json")
+    ma, ga = t.mass_axis, t.gear_axis
+    check = robustness_box(default_config, t)[0]
     w = check.where
     a, b = list(ma).index(w["mass"]), list(ga).index(w["gear_ratio"])
     A, B = discrete_plant(default_config, w["mass"] * (1 + w["mass_error"]), w["gear_ratio"],

@@ -1,0 +1,228 @@
+"""The map dataset: what ``calib sweep`` computed and a map sidecar holds.
+
+One typed value, :class:`MapDataset`, travels from the sweep to code
+generation (``codegen``), to the loops (``firmware_sim``) and back from a
+sidecar (``codegen.sidecar.load_sidecar``, the only reader). The loop's view
+of it for one controller is :class:`MapTables`, obtained only through
+:meth:`MapDataset.tables`.
+
+Index order of every per-point array: ``[mass][gear_ratio]`` then the
+array's own indices (``A`` [2][2]; ``B``, ``F0``, ``K``, ``L``, ``K_lqr`` [2]).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from calib.config import Config
+from calib.controllers import controller_gains
+
+__all__ = ["TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset"]
+
+#: Per-point design tables, in sidecar order.
+TABLE_KEYS = ("A", "B", "F0", "K", "gamma", "L", "K_lqr")
+#: Per-point closed-loop spectral radii written next to the tables.
+RADIUS_KEYS = ("cl_radius_empc", "cl_radius_lqr")
+#: Trailing shape of each per-point array (after [mass][gear]).
+#: Top-level keys of a sidecar (besides ``tool_version`` and ``hash``).
+SIDECAR_KEYS = ("config", "axes", *TABLE_KEYS, *RADIUS_KEYS, "scalars", "verification", "name")
+_POINT_SHAPES = {"A": (2, 2), "B": (2,), "F0": (2,), "K": (2,), "gamma": (), "L": (2,), "K_lqr": (2,),
+                 "cl_radius_empc": (), "cl_radius_lqr": ()}
+
+
+@dataclass(frozen=True)
+class MapScalars:
+    """Scalars the loop needs next to the tables.
+
+    Attributes
+    ----------
+    ts : float
+        Sample time the tables were designed for, s.
+    torque_min, torque_max : float
+        Motor torque limits, N m.
+    K_ff : float
+        Feedforward rate gain (Eq. 21), N m^0.5/s.
+    d_min : float
+        Floor of ``|d|`` in the rate limit, N m.
+    """
+
+    ts: float
+    torque_min: float
+    torque_max: float
+    K_ff: float
+    d_min: float
+
+    @classmethod
+    def from_config(cls, config: Config) -> "MapScalars":
+        """The scalars a map designed from ``config`` carries."""
+        return cls(ts=config.controller.ts, torque_min=config.motor.torque_min, torque_max=config.motor.torque_max,
+                   K_ff=config.feedforward.K_ff, d_min=config.feedforward.d_min)
+
+
+#: Keys of the sidecar's ``scalars`` object, in order.
+SCALAR_KEYS = tuple(f.name for f in fields(MapScalars))
+
+
+@dataclass(frozen=True)
+class MapTables:
+    """Calibration tables of one controller, as the ECU loop reads them (float64).
+
+    Attributes
+    ----------
+    mass_axis, gear_axis : ndarray
+        Breakpoints, kg and -.
+    A (n_m, n_g, 2, 2), B, F0, K, L (n_m, n_g, 2), gamma (n_m, n_g) : ndarray
+        ``K`` and ``gamma`` are the controller's (see
+        :func:`calib.controllers.controller_gains`: an LQR map has the LQR
+        gain and ``gamma = -1``).
+    ts, torque_min, torque_max, K_ff, d_min : float
+        See :class:`MapScalars`.
+    """
+
+    mass_axis: np.ndarray
+    gear_axis: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    F0: np.ndarray
+    K: np.ndarray
+    gamma: np.ndarray
+    L: np.ndarray
+    ts: float
+    torque_min: float
+    torque_max: float
+    K_ff: float
+    d_min: float
+
+
+@dataclass(frozen=True)
+class MapDataset:
+    """A complete map: resolved config, axes, per-point tables, scalars, verification.
+
+    Attributes
+    ----------
+    name : str
+        Calibration name (a C identifier).
+    tool_version : str
+        ``calib`` version that computed the tables.
+    config : Config
+        The resolved configuration the map was designed from.
+    mass_axis, gear_axis : ndarray
+        Breakpoints, kg and -.
+    A, B, F0, K, gamma, L, K_lqr : ndarray
+        Design tables (:data:`TABLE_KEYS`), see :class:`calib.design.Design`.
+    cl_radius_empc, cl_radius_lqr : ndarray
+        Closed-loop spectral radii at the grid points, -.
+    scalars : MapScalars
+    verification : dict
+        The sweep's verification record (``passed``, ``allow_unstable``,
+        ``stability_margin``, ``worst_*``, midpoint radii, ``violations``), as
+        written in the sidecar.
+    hash : str or None
+        SHA-256 content hash when the dataset was read from a sidecar; None
+        for a dataset computed in this process (``codegen`` computes it).
+    """
+
+    name: str
+    tool_version: str
+    config: Config
+    mass_axis: np.ndarray
+    gear_axis: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    F0: np.ndarray
+    K: np.ndarray
+    gamma: np.ndarray
+    L: np.ndarray
+    K_lqr: np.ndarray
+    cl_radius_empc: np.ndarray
+    cl_radius_lqr: np.ndarray
+    scalars: MapScalars
+    verification: dict
+    hash: str | None = None
+
+    @property
+    def passed(self) -> bool:
+        """True when the map passed verification when it was swept."""
+        return bool(self.verification["passed"])
+
+    def tables(self, controller: str = "empc") -> MapTables:
+        """The loop's tables for ``controller`` (the only way to get them).
+
+        Parameters
+        ----------
+        controller : str
+            ``"lqr"`` gives the LQR gains with ``gamma = -1``; every other
+            controller (``none``, ``ff``, ``empc``, ``impc``) the eMPC tables.
+        """
+        gains = controller_gains(self, controller)
+        return MapTables(mass_axis=self.mass_axis, gear_axis=self.gear_axis, A=self.A, B=self.B, F0=self.F0,
+                         K=gains.K, gamma=gains.gamma, L=self.L, **asdict(self.scalars))
+
+    def as_dict(self) -> dict:
+        """The sidecar content without ``hash`` (arrays as ndarray), in file order."""
+        return {
+            "name": self.name,
+            "tool_version": self.tool_version,
+            "config": self.config.resolved(),
+            "axes": {"mass": self.mass_axis, "gear_ratio": self.gear_axis},
+            **{key: getattr(self, key) for key in TABLE_KEYS + RADIUS_KEYS},
+            "scalars": asdict(self.scalars),
+            "verification": self.verification,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict, config: Config, source: str = "map") -> "MapDataset":
+        """A dataset from sidecar content (already JSON-decoded), checking every shape.
+
+        Parameters
+        ----------
+        data : dict
+            Keys as written by :meth:`as_dict` (plus ``hash``).
+        config : Config
+            ``data["config"]`` parsed.
+        source : str
+            Named in error messages.
+
+        Raises
+        ------
+        ValueError
+            Naming the first missing key or the first array of the wrong
+            shape or with a non-finite value.
+        """
+        missing = [k for k in SIDECAR_KEYS if k not in data]
+        if missing:
+            raise ValueError(f"{source}: not a map sidecar: missing {', '.join(missing)}")
+
+        def array(value, where, shape):
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{source}: {where} is not an array of numbers") from None
+            if (arr.ndim != 1) if shape is None else (arr.shape != shape):
+                expected = "one dimension" if shape is None else shape
+                raise ValueError(f"{source}: {where} has shape {arr.shape}, expected {expected}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{source}: {where} holds a non-finite value")
+            return arr
+
+        axes = data["axes"] if isinstance(data["axes"], dict) else {}
+        axis = {}
+        for key in ("mass", "gear_ratio"):
+            a = array(axes.get(key, []), f"axes.{key}", None)
+            if a.size < 2 or not np.all(np.diff(a) > 0):
+                raise ValueError(f"{source}: axes.{key} must hold at least 2 strictly increasing breakpoints")
+            axis[key] = a
+        grid = (axis["mass"].size, axis["gear_ratio"].size)
+        arrays = {k: array(data[k], k, grid + _POINT_SHAPES[k]) for k in TABLE_KEYS + RADIUS_KEYS}
+        scal = data["scalars"] if isinstance(data["scalars"], dict) else {}
+        missing = [k for k in SCALAR_KEYS if k not in scal]
+        if missing:
+            raise ValueError(f"{source}: scalars: missing {', '.join(missing)}")
+        scalars = MapScalars(**{k: float(array(scal[k], f"scalars.{k}", ())) for k in SCALAR_KEYS})
+        if not isinstance(data["verification"], dict) or "passed" not in data["verification"]:
+            raise ValueError(f"{source}: verification is not a verification record")
+        return cls(name=str(data["name"]), tool_version=str(data.get("tool_version", "")), config=config,
+                   mass_axis=axis["mass"], gear_axis=axis["gear_ratio"], **arrays, scalars=scalars,
+                   verification=data["verification"], hash=data.get("hash"))

@@ -1,0 +1,103 @@
+"""Closed-loop batch simulation checks of ``calib verify``.
+
+A scenario runs with the map's eMPC loop over vehicles drawn uniformly from
+the robustness box (mass, stiffness and damping errors, seeded), while the
+ECU is told the nominal mass; the worst value of each limited metric over
+vehicles and events is checked against its limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+from calib.config import Config
+from calib.design import design_point
+from calib.map_dataset import MapDataset
+from calib.verify import Check
+from firmware_sim.metrics import event_metrics
+from firmware_sim.plant import HybridPlant, PlantParams
+from firmware_sim.scenario import Scenario
+from firmware_sim.simulate import simulate
+from firmware_sim.spec_loop import SpecLoop
+
+__all__ = ["SimulationChecks", "simulation_checks", "LIMITED_METRICS"]
+
+#: (check name, metric, verification limit key, limit format): what the batch run checks.
+LIMITED_METRICS = (
+    ("sim_settling_time", "settling_time", "max_settling_time", "<= {:g} s"),
+    ("sim_gap_openings", "gap_openings", "max_gap_openings", "<= {:d}"),
+    ("sim_overshoot_pct", "overshoot_pct", "max_overshoot_pct", "<= {:g} %"),
+)
+
+
+@dataclass(frozen=True)
+class SimulationChecks:
+    """Outcome of the batch simulation.
+
+    Attributes
+    ----------
+    checks : list of Check
+        One per :data:`LIMITED_METRICS` entry.
+    summary : dict
+        ``scenario``, ``controller``, ``n_vehicles``, ``seed``,
+        ``assumed_mass``, ``gear_ratio`` and ``worst`` (per event and metric:
+        value and vehicle), the ``simulation`` object of verify.json.
+    """
+
+    checks: list
+    summary: dict
+
+
+def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_vehicles: int,
+                      progress: Optional[Callable[[int, int], None]] = None) -> SimulationChecks:
+    """Simulate ``scenario`` over ``n_vehicles`` drawn from the robustness box and check the limits.
+
+    Parameters
+    ----------
+    config : Config
+        Verification limits, box, seed and the nominal vehicle.
+    dataset : MapDataset
+        The map under test (its eMPC tables run in the loop).
+    scenario : Scenario
+    n_vehicles : int
+        At least 1.
+    progress : callable, optional
+        ``progress(k, n_samples)``.
+    """
+    ver, veh = config.verification, config.vehicle
+    m0 = scenario.mass if scenario.mass is not None else veh.mass_nominal
+    i0 = scenario.gear_ratio if scenario.gear_ratio is not None else veh.gear_ratio
+    rng = np.random.default_rng(ver.seed)
+    dm, dk, dc = (rng.uniform(-f, f, n_vehicles) for f in (
+        ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction))
+    params = PlantParams.from_config(config, mass=m0 * (1 + dm), gear_ratio=i0, k=veh.k * (1 + dk), c=veh.c * (1 + dc))
+    res = simulate(scenario, SpecLoop(dataset.tables("empc"), "empc"), HybridPlant(params, config.controller.ts),
+                   progress=progress, ecu_mass=m0, ecu_gear=i0)
+    hz = float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
+                            np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
+    per_vehicle = [event_metrics(res, scenario, hz, vehicle=v) for v in range(n_vehicles)]
+    worst = {}
+    for ev in per_vehicle[0]:
+        worst[ev] = {}
+        for metric in per_vehicle[0][ev]:
+            vals = [pv[ev][metric] for pv in per_vehicle]
+            # A settling time that never came is the worst; a missing other metric the least bad.
+            key = [np.inf if x is None and metric == "settling_time" else (-np.inf if x is None else abs(x))
+                   for x in vals]
+            v = int(np.argmax(key))
+            worst[ev][metric] = {"value": vals[v], "vehicle": {
+                "mass": float(params.mass[v]), "k": float(params.k[v]), "c": float(params.c[v])}}
+    checks = []
+    for name, metric, limit_key, fmt in LIMITED_METRICS:
+        limit = getattr(ver, limit_key)
+        ev, entry = max(((e, w[metric]) for e, w in worst.items()),
+                        key=lambda it: np.inf if it[1]["value"] is None else abs(it[1]["value"]))
+        value = np.inf if entry["value"] is None else abs(entry["value"])
+        checks.append(Check(name, bool(value <= limit), float(value), fmt.format(limit),
+                            {"event": ev, **entry["vehicle"]}))
+    summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
+               "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst}
+    return SimulationChecks(checks, summary)
