@@ -80,12 +80,12 @@ def test_many_gear_ratios_get_a_colorbar_not_a_legend(dataset):
 @pytest.fixture(scope="module")
 def responses(default_config, dataset):
     from firmware_sim.scenario import load_scenario
-    from firmware_sim.simulate import simulate
-    from firmware_sim.spec_loop import MapTables
+    from firmware_sim.simulate import scenario_plant, simulate
+    from firmware_sim.spec_loop import SpecLoop
 
     scenario = load_scenario("tip_out")
-    return scenario, {ctl: simulate(default_config, scenario, ctl, MapTables.from_dataset(
-        dataset, "lqr" if ctl == "lqr" else "empc")) for ctl in ("none", "lqr", "empc")}
+    return scenario, {ctl: simulate(scenario, SpecLoop(dataset.tables(ctl), ctl), scenario_plant(default_config, scenario))
+                      for ctl in ("none", "lqr", "empc")}
 
 
 def test_response_controllers_by_colour_signals_by_line_style(responses):
