@@ -79,7 +79,7 @@ def _outputs(config, result, allow_unstable, plot, plot_format="png"):
     dataset = map_dataset(result, allow_unstable=allow_unstable)
     try:
         map_files = render_map(dataset)
-        files = render_bundle(map_files, c_sources(), dataset["config"], dataset["tool_version"],
+        files = render_bundle(map_files, c_sources(), dataset.config.resolved(), dataset.tool_version,
                               REQUIRED_CFLAGS, WARNING_CFLAGS)
         if plot:
             from codegen.plots import gain_figures
