@@ -1,9 +1,23 @@
-/* Bench driver for the C loop (bench only: uses stdio and time).
- * Usage: c_step N [timed]
- * Runs N samples of a tip-in/tip-out sequence with varying mass and gear
- * (interpolation between breakpoints every sample); with "timed", prints
- * nanoseconds per step from CLOCK_MONOTONIC. Prints a checksum so the work
- * cannot be optimised away. */
+/* Bench driver for the C loop and its online-QP peers (bench only: uses
+ * stdio and time).
+ *
+ * Usage: c_step MODE N [timed|print] [EPS]
+ *   aj           aj_step on a tip-in/tip-out sequence with varying mass and
+ *                gear (interpolation between breakpoints every sample)
+ *   law          the explicit first move with constant gains (no map)      [BENCH_QP]
+ *   chol         the unconstrained QP solved online with its cached
+ *                Cholesky factor (float)                                   [BENCH_QP]
+ *   osqp_u, osqp_c
+ *                OSQP's generated code, unconstrained / motor limits,
+ *                vectors updated every step                                [BENCH_OSQP]
+ *   osqp_u_mat, osqp_c_mat
+ *                the same with P (and A) re-sent every step, as gain
+ *                scheduling needs (refactorisation each step)              [BENCH_OSQP]
+ * Runs N steps (the peers cycle through the QP_CASES states of qp_data.h).
+ * "timed" prints nanoseconds per step from CLOCK_MONOTONIC; "print" prints
+ * every step's first move (N m) for the accuracy check. EPS sets OSQP's
+ * eps_abs = eps_rel. A checksum keeps the work from being optimised away.
+ * Each step is a noinline function so callgrind --toggle-collect counts it. */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -13,20 +27,25 @@
 #include "aj_loop.h"
 #include "thesis_van.h"
 
-int main(int argc, char **argv)
+#ifdef BENCH_QP
+#include "qp_data.h"
+#endif
+#ifdef BENCH_OSQP
+#include "osqp.h"
+#include "u_workspace.h"
+#include "c_workspace.h"
+#endif
+
+static double run_aj(long n, int print)
 {
-    long n = argc > 1 ? atol(argv[1]) : 1000;
-    int timed = argc > 2 && strcmp(argv[2], "timed") == 0;
     aj_ctx_t ctx;
     aj_inputs_t in;
     aj_outputs_t out;
     double sum = 0.0;
     long k;
-    struct timespec t0, t1;
     if (aj_init(&ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, 10.0f, 1800.0f, 8.658f) != 0) {
-        return 1;
+        exit(1);
     }
-    clock_gettime(CLOCK_MONOTONIC, &t0);
     for (k = 0; k < n; ++k) {
         long phase = k % 1000;
         in.omega_w = (aj_real_t)(20.0 + 0.001 * (double)phase);
@@ -36,7 +55,133 @@ int main(int argc, char **argv)
         in.mass = (aj_real_t)(1700.0 + (double)phase);
         aj_step(&ctx, &in, &out);
         sum += (double)out.torque;
+        if (print) {
+            printf("%.9g\n", (double)out.torque);
+        }
     }
+    return sum;
+}
+
+#ifdef BENCH_QP
+/* du0 = -k . [x, d, u_prev]: the explicit law at one operating point. */
+__attribute__((noinline)) static float peer_law(const float *c)
+{
+    return -(qp_k[0] * c[0] + qp_k[1] * c[1] + qp_k[2] * c[2] + qp_k[3] * c[3]);
+}
+
+/* H dU = -f with f = F [x, d, u_prev], solved with the cached factor H = L L'
+ * (forward, then back substitution); the first move is dU[0]. */
+__attribute__((noinline)) static float peer_chol(const float *c)
+{
+    float y[QP_NC];
+    int i, j;
+    for (i = 0; i < QP_NC; ++i) {
+        const float *F = &qp_F_f[4 * i];
+        float s = -(F[0] * c[0] + F[1] * c[1] + F[2] * c[2] + F[3] * c[3]);
+        for (j = 0; j < i; ++j) {
+            s -= qp_L[QP_NC * i + j] * y[j];
+        }
+        y[i] = s * qp_L_inv_diag[i];
+    }
+    for (i = QP_NC - 1; i >= 0; --i) {
+        float s = y[i];
+        for (j = i + 1; j < QP_NC; ++j) {
+            s -= qp_L[QP_NC * j + i] * y[j];
+        }
+        y[i] = s * qp_L_inv_diag[i];
+    }
+    return y[0];
+}
+#endif
+
+#ifdef BENCH_OSQP
+/* One OSQP solve: q (and the bounds) from the state, optionally P (and A)
+ * re-sent, then the first move. */
+__attribute__((noinline)) static double peer_osqp(OSQPSolver *solver, const float *c, int constrained, int resend)
+{
+    OSQPFloat q[QP_NC], l[QP_NC], u[QP_NC];
+    double x0 = (double)c[0], x1 = (double)c[1], d = (double)c[2], up = (double)c[3];
+    int i;
+    for (i = 0; i < QP_NC; ++i) {
+        const double *F = &qp_F[4 * i];
+        q[i] = F[0] * x0 + F[1] * x1 + F[2] * d + F[3] * up;
+        l[i] = QP_T_MIN - d - up;
+        u[i] = QP_T_MAX - d - up;
+    }
+    if (resend) {
+        osqp_update_data_mat(solver, qp_P_x, OSQP_NULL, QP_P_NNZ,
+                             constrained ? qp_A_x : OSQP_NULL, OSQP_NULL, constrained ? QP_A_NNZ : 0);
+    }
+    osqp_update_data_vec(solver, q, constrained ? l : OSQP_NULL, constrained ? u : OSQP_NULL);
+    osqp_solve(solver);
+    return solver->solution->x[0];
+}
+#endif
+
+static double run_peer(const char *mode, long n, int print, double eps)
+{
+    double sum = 0.0, du = 0.0;
+    long k;
+    int which;
+#ifdef BENCH_OSQP
+    OSQPSolver *solver = OSQP_NULL;
+    int constrained = 0, resend = 0;
+#endif
+    (void)eps;
+    if (strcmp(mode, "law") == 0) {
+        which = 0;
+    } else if (strcmp(mode, "chol") == 0) {
+        which = 1;
+    } else {
+        which = 2;
+#ifdef BENCH_OSQP
+        constrained = strncmp(mode, "osqp_c", 6) == 0;
+        resend = strstr(mode, "_mat") != NULL;
+        if (strncmp(mode, "osqp_", 5) != 0) {
+            fprintf(stderr, "unknown mode %s\n", mode);
+            exit(2);
+        }
+        solver = constrained ? &c_solver : &u_solver;
+        solver->settings->eps_abs = eps;
+        solver->settings->eps_rel = eps;
+#else
+        fprintf(stderr, "mode %s: built without BENCH_OSQP\n", mode);
+        exit(2);
+#endif
+    }
+    for (k = 0; k < n; ++k) {
+#ifdef BENCH_QP
+        const float *c = &qp_cases[4 * (k % QP_CASES)];
+        if (which == 0) {
+            du = (double)peer_law(c);
+        } else if (which == 1) {
+            du = (double)peer_chol(c);
+        }
+#ifdef BENCH_OSQP
+        else {
+            du = peer_osqp(solver, c, constrained, resend);
+        }
+#endif
+#endif
+        sum += du;
+        if (print) {
+            printf("%.17g\n", du);
+        }
+    }
+    return sum;
+}
+
+int main(int argc, char **argv)
+{
+    const char *mode = argc > 1 ? argv[1] : "aj";
+    long n = argc > 2 ? atol(argv[2]) : 1000;
+    int timed = argc > 3 && strcmp(argv[3], "timed") == 0;
+    int print = argc > 3 && strcmp(argv[3], "print") == 0;
+    double eps = argc > 4 ? atof(argv[4]) : 1e-6;
+    double sum;
+    struct timespec t0, t1;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    sum = strcmp(mode, "aj") == 0 ? run_aj(n, print) : run_peer(mode, n, print, eps);
     clock_gettime(CLOCK_MONOTONIC, &t1);
     if (timed) {
         double ns = ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n;

@@ -1,32 +1,95 @@
-"""Speed measurements, printed as a table of ratios measured in one run.
+"""Speed and memory measurements, printed as a table of ratios measured in one run.
 
     python -m bench.run [--quick] [--json FILE] [--only NAME ...]
 
 Not run in CI except as a smoke test (``--quick``, tiny sizes). Every row
-gives our figure, the comparison figure measured in the same run, and the
-ratio between them.
+gives our figure and the comparison figure measured in the same run, the
+same way: the same number of repetitions and the same statistics (median and
+minimum of the runs), and for C code the callgrind instruction count per
+step beside the wall time (instruction counts do not move with machine load;
+wall times do). A row whose comparison cannot be built on this machine says
+why instead of giving figures.
+
+Rows are built with :func:`row` from two :class:`Measure` s; a bench is a
+function ``bench(quick) -> list[dict]`` registered in :data:`BENCHES`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
+import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from calib.config import load_config, parse_config
 
+HERE = Path(__file__).resolve().parent
 
-def _best_of(fn, repeat):
-    best = np.inf
+
+@dataclass
+class Measure:
+    """One side of a row.
+
+    Attributes
+    ----------
+    label : str
+    runs : list of float
+        Every repetition's figure (in ``unit``); empty when unavailable.
+    unit : str
+    instr : float, optional
+        Callgrind instructions per step (C code only).
+    unavailable : str
+        Why there are no figures ("" when there are).
+    """
+
+    label: str
+    runs: list = field(default_factory=list)
+    unit: str = "s"
+    instr: Optional[float] = None
+    unavailable: str = ""
+
+    @property
+    def median(self):
+        return float(statistics.median(self.runs)) if self.runs else None
+
+    @property
+    def min(self):
+        return float(min(self.runs)) if self.runs else None
+
+
+def row(name: str, what: str, ours: Measure, ref: Measure) -> dict:
+    """A table row: both sides' median and min, instructions, and ratios ref/ours."""
+    r = {"name": name, "what": what, "unit": ours.unit,
+         "ours_label": ours.label, "ours": ours.median, "ours_min": ours.min, "ours_instr": ours.instr,
+         "ours_runs": len(ours.runs),
+         "reference_label": ref.label, "reference": ref.median, "reference_min": ref.min,
+         "reference_instr": ref.instr, "reference_runs": len(ref.runs), "reference_unit": ref.unit,
+         "unavailable": ours.unavailable or ref.unavailable}
+    ok = not r["unavailable"]
+    r["ratio"] = ref.median / ours.median if ok else None
+    r["ratio_min"] = ref.min / ours.min if ok else None
+    r["instr_ratio"] = ref.instr / ours.instr if ok and ref.instr and ours.instr else None
+    return r
+
+
+def _repeat(fn, repeat):
+    """Wall time (s) of each of ``repeat`` calls of ``fn``."""
+    out = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        out.append(time.perf_counter() - t0)
+    return out
 
+
+# ----- Python-side rows -------------------------------------------------------------------------
 
 def bench_sweep(quick: bool) -> list[dict]:
     """Vectorised sweep vs a per-point loop of single-point designs."""
@@ -34,11 +97,11 @@ def bench_sweep(quick: bool) -> list[dict]:
     from calib.sweep import sweep
 
     n = 8 if quick else 100
+    reps = 1 if quick else 3
     data = load_config().model_dump()
     data["grid"] = {"mass": {"start": 1650.0, "stop": 3150.0, "count": n},
                     "gear_ratio": {"start": 6.5, "stop": 12.0, "count": n}}
     cfg = parse_config(data)
-    t_vec = _best_of(lambda: sweep(cfg), 1 if quick else 3)
     masses, gears = cfg.grid.mass_values(), cfg.grid.gear_values()
 
     def loop():
@@ -46,74 +109,102 @@ def bench_sweep(quick: bool) -> list[dict]:
             for i in gears:
                 design_point(cfg, m, i)
 
-    t_loop = _best_of(loop, 1)
-    return [{
-        "name": "sweep",
-        "what": f"{n}x{n} grid (Np 30, Nc 10, observer, LQR, verification)",
-        "ours": t_vec, "ours_label": "vectorised sweep, s",
-        "reference": t_loop, "reference_label": "per-point design loop (no midpoint check), s",
-        "ratio": t_loop / t_vec,
-    }]
+    # Interleaved, so both sides see the same machine load.
+    t_vec, t_loop = [], []
+    for _ in range(reps):
+        t_vec += _repeat(lambda: sweep(cfg), 1)
+        t_loop += _repeat(loop, 1)
+    return [row("sweep", f"{n}x{n} grid (Np 30, Nc 10, observer, LQR, verification)",
+                Measure("vectorised sweep", t_vec), Measure("per-point design loop (no midpoint check)", t_loop))]
 
 
 def bench_plant(quick: bool) -> list[dict]:
-    """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles."""
+    """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles; memory."""
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.simulate import scenario_plant, simulate
-    from firmware_sim.spec_loop import SpecLoop
     from firmware_sim.ivp_oracle import IvpPlant
     from firmware_sim.plant import HybridPlant, PlantParams
     from firmware_sim.scenario import load_scenario
+    from firmware_sim.simulate import scenario_plant, simulate
+    from firmware_sim.spec_loop import SpecLoop
 
     cfg = load_config()
     tables = map_dataset(sweep(cfg)).tables("empc")
-    sc = load_scenario("tip_in_80" if quick else "thesis")
+    name = "tip_in_80" if quick else "thesis"
+    sc = load_scenario(name)
+    reps = 1 if quick else 3
     one = scenario_plant(cfg, sc).params
-    t_ours = _best_of(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(one, cfg.controller.ts)),
-                      1 if quick else 3)
-    t_ivp = _best_of(lambda: simulate(sc, SpecLoop(tables, "empc"), IvpPlant(one, cfg.controller.ts)), 1)
+    ts = cfg.controller.ts
+    t_ours, t_ivp = [], []
+    for _ in range(reps):
+        t_ours += _repeat(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(one, ts)), 1)
+        t_ivp += _repeat(lambda: simulate(sc, SpecLoop(tables, "empc"), IvpPlant(one, ts)), 1)
     n = 20 if quick else 1000
     rng = np.random.default_rng(0)
     params = PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n),
                                      k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
                                      c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
-    t_batch = _best_of(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts)), 1)
+    # The batch's peak memory is the memory row's business: its trajectories are dropped here.
+    t_batch = _repeat(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, ts)), reps)
+    rows = [
+        row("plant", f"{sc.name} scenario ({sc.duration:g} s), FF+eMPC, Python loop, one vehicle",
+            Measure("exact-step hybrid plant", t_ours), Measure("solve_ivp DOP853 rtol 1e-10 with events", t_ivp)),
+        row("batch", f"{sc.name} scenario, {n} vehicles (mass, k, c spread) in one batch",
+            Measure(f"batch of {n}", t_batch), Measure(f"{n} x one-vehicle run", [t * n for t in t_ours])),
+    ]
+    return rows + _memory_rows(quick, name)
+
+
+def _memory_rows(quick, scenario):
+    """Peak RSS per vehicle: metrics-only batch vs whole trajectories (fresh processes)."""
+    n_full, n_metrics = (20, 20) if quick else (100, 1000)
+
+    def measure(mode, n):
+        out = subprocess.run([sys.executable, str(HERE / "batch_memory.py"), mode, str(n), scenario],
+                             check=True, capture_output=True, text=True).stdout.split()
+        return float(out[1]), float(out[out.index("wall_s") + 1])
+
+    mib_m, wall_m = measure("metrics", n_metrics)
+    mib_f, wall_f = measure("full", n_full)
     return [
-        {"name": "plant", "what": f"{sc.name} scenario ({sc.duration:g} s), FF+eMPC, Python loop, one vehicle",
-         "ours": t_ours, "ours_label": "exact-step hybrid plant, s",
-         "reference": t_ivp, "reference_label": "solve_ivp DOP853 rtol 1e-10 with events, s",
-         "ratio": t_ivp / t_ours},
-        {"name": "batch", "what": f"{sc.name} scenario, {n} vehicles (mass, k, c spread) in one batch",
-         "ours": t_batch, "ours_label": f"batch of {n}, s",
-         "reference": t_ours * n, "reference_label": f"{n} x one-vehicle run, s",
-         "ratio": t_ours * n / t_batch},
+        row("memory", f"{scenario} scenario, FF+eMPC batch: peak RSS over the pre-run RSS, per vehicle "
+                      f"(python bench/batch_memory.py {{metrics {n_metrics},full {n_full}}} {scenario}; goal <= 0.1 MiB)",
+            Measure(f"metrics-only batch of {n_metrics} (simulate_metrics)", [mib_m], unit="MiB/vehicle"),
+            Measure(f"whole trajectories, batch of {n_full} (simulate + event_metrics)", [mib_f],
+                    unit="MiB/vehicle")),
+        row("memtime", f"{scenario} scenario: wall time per vehicle of the same two runs",
+            Measure(f"metrics-only batch of {n_metrics}", [wall_m / n_metrics]),
+            Measure(f"whole trajectories, batch of {n_full}", [wall_f / n_full])),
     ]
 
 
-def _c_bench_build(folder):
-    """Build bench/c_step.c with the loop and the default map; return the exe path."""
+# ----- C rows -----------------------------------------------------------------------------------
+
+def _timed_ns(exe, mode, n, reps, eps=1e-6):
+    out = []
+    for _ in range(reps):
+        text = subprocess.run([str(exe), mode, str(n), "timed", repr(eps)], check=True, capture_output=True,
+                              text=True).stdout
+        out.append(float(text.split()[1]))
+    return out
+
+
+def _callgrind(exe, mode, func, n, eps=1e-6):
+    """Instructions per step of ``func`` (inclusive) over ``n`` steps, or None without valgrind."""
     import shutil
-    import subprocess
-    from pathlib import Path
+    import tempfile
 
-    from calib.sweep import map_dataset, sweep
-    from codegen.render import render_map
-    from firmware_sim.build import CFLAGS, stage_sources
-
-    files = render_map(map_dataset(sweep(load_config())))
-    src = stage_sources(files, folder)
-    shutil.copy(Path(__file__).with_name("c_step.c"), src / "c_step.c")
-    flags = [f for f in CFLAGS if f not in ("-fPIC", "-Wmissing-prototypes")]
-    subprocess.run(["gcc", *flags, "-o", "c_step", "c_step.c", "aj_loop.c", "thesis_van.c", "-lm"],
-                   cwd=src, check=True, capture_output=True, text=True)
-    for name in ("aj_loop.c", "thesis_van.c"):
-        subprocess.run(["gcc", *CFLAGS, "-c", name], cwd=src, check=True, capture_output=True, text=True)
-    return src
+    if shutil.which("valgrind") is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        out_file = Path(tmp) / "cg.out"
+        subprocess.run(["valgrind", "--tool=callgrind", f"--toggle-collect={func}",
+                        f"--callgrind-out-file={out_file}", str(exe), mode, str(n), "run", repr(eps)],
+                       check=True, capture_output=True, text=True)
+        summary = [line for line in out_file.read_text().splitlines() if line.startswith(("summary:", "totals:"))]
+    return int(summary[-1].split()[1]) / n
 
 
 def _section_sizes(obj):
-    import subprocess
-
     out = subprocess.run(["size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout
     sizes = {}
     for line in out.splitlines():
@@ -124,97 +215,160 @@ def _section_sizes(obj):
     return sizes
 
 
-def bench_cstep(quick: bool) -> list[dict]:
-    """C step: callgrind instructions, ns per step; vs the Python reference loop; sizes."""
-    import shutil
-    import subprocess
-    import tempfile
-    from pathlib import Path
-
-    from calib.sweep import map_dataset, sweep
-    from firmware_sim.spec_loop import SpecLoop
-
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        src = _c_bench_build(tmp)
-        exe = str(src / "c_step")
-        n_timed = 20000 if quick else 20_000_000
-        ns = min(float(subprocess.run([exe, str(n_timed), "timed"], check=True, capture_output=True,
-                                      text=True).stdout.split()[1]) for _ in range(1 if quick else 3))
-        # Python reference loop, one vehicle, same kind of inputs.
-        ref = SpecLoop(map_dataset(sweep(load_config())).tables(), "empc")
-        st = ref.init(1, 10.0, 1800.0, 8.658)
-        n_py = 300 if quick else 5000
-        t0 = time.perf_counter()
-        for k in range(n_py):
-            ph = k % 1000
-            w, g = 20.0 + 0.001 * ph, 7.9 + 0.0005 * ph
-            _, st = ref.step(st, [g * w], [w], [80.0 if ph < 500 else -20.0], [1700.0 + ph], [g])
-        py_ns = (time.perf_counter() - t0) / n_py * 1e9
-        rows.append({"name": "cstep", "what": "one ECU step incl. interpolation (float, -O2), wall clock",
-                     "ours": ns, "ours_label": "C aj_step, ns/step",
-                     "reference": py_ns, "reference_label": "Python float64 reference loop, ns/step",
-                     "ratio": py_ns / ns})
-        rows.extend(_impc_rows(ns, quick))
-        if shutil.which("valgrind"):
-            # Count only inside aj_step (and what it calls): the driver is excluded.
-            n_cg = 2000
-            out_file = Path(tmp) / "cg.out"
-            subprocess.run(["valgrind", "--tool=callgrind", "--toggle-collect=aj_step",
-                            f"--callgrind-out-file={out_file}", exe, str(n_cg)],
-                           check=True, capture_output=True, text=True)
-            summary = [l for l in out_file.read_text().splitlines() if l.startswith(("summary:", "totals:"))]
-            per_step = int(summary[-1].split()[1]) / n_cg
-            rows.append({"name": "callgrind", "what": "instructions per aj_step, float build, x86-64 -O2 (goal <= 300)",
-                         "ours": per_step, "ours_label": "instructions/step (callgrind, aj_step inclusive)",
-                         "reference": 300.0, "reference_label": "goal",
-                         "ratio": 300.0 / per_step})
-        sizes = {name: _section_sizes(src / f"{name}.o") for name in ("aj_loop", "thesis_van")}
-        ctx_bytes = _ctx_size(src)
-        rows.append({"name": "size", "what": (
-            f"aj_loop.o .text {sizes['aj_loop'].get('.text', 0)} B, .rodata {sizes['aj_loop'].get('.rodata', 0)} B; "
-            f"thesis_van.o .text {sizes['thesis_van'].get('.text', 0)} B, .rodata {sizes['thesis_van'].get('.rodata', 0)} B; "
-            f"RAM: aj_ctx_t {ctx_bytes} B"),
-            "ours": float(sizes["thesis_van"].get(".rodata", 0)), "ours_label": "map .rodata, B",
-            "reference": float(sizes["aj_loop"].get(".text", 0)), "reference_label": "loop .text, B",
-            "ratio": float(sizes["aj_loop"].get(".text", 0)) / max(1.0, float(sizes["thesis_van"].get(".rodata", 0)))})
-    return rows
-
-
-def _impc_rows(c_ns, quick):
-    """The same QP solved online (CasADi + qpOASES), per control step, vs the C step."""
-    from calib.design import design_point
-    from firmware_sim.impc import ImplicitMpc
-
-    cfg = load_config()
-    c, m = cfg.controller, cfg.motor
-    d = design_point(cfg)
-    rng = np.random.default_rng(0)
-    n = 50 if quick else 2000
-    cases = [(rng.normal(size=2) * [0.05, 1.0], rng.uniform(-240, 240), rng.normal() * 20) for _ in range(n)]
-    rows = []
-    for label, limits in (("unconstrained", None), ("motor limits as constraints", (m.torque_min, m.torque_max))):
-        mpc = ImplicitMpc(c.Np, c.Nc, c.Q, c.R, limits)
-        t0 = time.perf_counter()
-        for x, dd, up in cases:
-            mpc.first_move(d.A, d.B, d.F0, x, dd, up)
-        ns = (time.perf_counter() - t0) / n * 1e9
-        rows.append({"name": "impc", "what": f"implicit MPC, same QP (Np {c.Np}, Nc {c.Nc}), {label}, qpOASES via CasADi",
-                     "ours": c_ns, "ours_label": "C eMPC step, ns",
-                     "reference": ns, "reference_label": "one QP solve per step, ns", "ratio": ns / c_ns})
-    return rows
-
-
 def _ctx_size(src):
-    import subprocess
-
     (src / "ctx_size.c").write_text('#include <stdio.h>\n#include "aj_loop.h"\n'
                                     'int main(void) { printf("%u\\n", (unsigned)sizeof(aj_ctx_t)); return 0; }\n')
     subprocess.run(["gcc", "-std=c99", "-o", "ctx_size", "ctx_size.c"], cwd=src, check=True, capture_output=True)
     return int(subprocess.run([str(src / "ctx_size")], check=True, capture_output=True, text=True).stdout)
 
 
+def _qp_peers():
+    """bench/qp_peers.py, loaded from its file (bench/ is not an installed package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_qp_peers", HERE / "qp_peers.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench_cstep(quick: bool) -> list[dict]:
+    """C step vs the Python reference loop, vs its online-QP peers in the same driver, sizes."""
+    import tempfile
+
+    from calib.design import design_point
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.impc import ImplicitMpc
+    from firmware_sim.spec_loop import SpecLoop
+
+    qp_mod = _qp_peers()
+    cfg = load_config()
+    reps = 1 if quick else 5
+    n_fast = 20_000 if quick else 2_000_000   # steps per timed run: aj_step, law, Cholesky
+    n_qp = 100 if quick else qp_mod.N_CASES    # steps per timed run: OSQP (one pass over the cases)
+    n_cg = qp_mod.N_CASES                      # steps counted by callgrind (one pass)
+    n_cg_qp = 100 if quick else qp_mod.N_CASES
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        exe, osqp_missing = qp_mod.build_driver(Path(tmp))
+        src = exe.parent
+        aj = Measure("C aj_step, float -O2", _timed_ns(exe, "aj", n_fast, reps), "ns/step",
+                     _callgrind(exe, "aj", "aj_step", n_cg))
+
+        # Python reference loop, one vehicle, same kind of inputs, same repetitions.
+        ref = SpecLoop(map_dataset(sweep(cfg)).tables(), "empc")
+        n_py = 300 if quick else 5000
+
+        def py_loop():
+            st = ref.init(1, 10.0, 1800.0, 8.658)
+            for k in range(n_py):
+                ph = k % 1000
+                w, g = 20.0 + 0.001 * ph, 7.9 + 0.0005 * ph
+                _, st = ref.step(st, [g * w], [w], [80.0 if ph < 500 else -20.0], [1700.0 + ph], [g])
+
+        py = Measure("Python float64 reference loop", [t / n_py * 1e9 for t in _repeat(py_loop, reps)], "ns/step")
+        rows.append(row("cstep", "one ECU step incl. interpolation (float, -O2), wall clock", aj, py))
+        if aj.instr is not None:
+            rows.append(row("callgrind", "instructions per aj_step, float build, x86-64 -O2 (goal <= 300)",
+                            Measure("instructions/step (callgrind, aj_step inclusive)", [aj.instr], "instr"),
+                            Measure("goal", [300.0], "instr")))
+
+        # The QP and its reference first moves.
+        d = design_point(cfg)
+        qp = qp_mod.condensed_qp(cfg, d.A, d.B, d.F0)
+        cases = qp_mod.peer_cases()
+        c32 = cases.astype(np.float32).astype(float)  # the driver's inputs are float
+        closed = np.array([qp.first_move(c[:2], c[2], c[3]) for c in c32])
+        law_err = float(np.abs(qp_mod.first_moves(exe, "law", len(cases)) - closed).max())
+        chol_err = float(np.abs(qp_mod.first_moves(exe, "chol", len(cases)) - closed).max())
+        rows.append(row("law", f"explicit first move with fixed gains, no map interpolation "
+                               f"(float; within {law_err:.2g} N m of the float64 closed form)",
+                        aj, Measure("explicit law alone", _timed_ns(exe, "law", n_fast, reps), "ns/step",
+                                    _callgrind(exe, "law", "peer_law", n_cg))))
+        rows.append(row("chol", f"unconstrained QP (Nc {cfg.controller.Nc}) solved online in C with its cached "
+                                f"Cholesky factor (float; within {chol_err:.2g} N m)",
+                        aj, Measure("cached-Cholesky QP solve", _timed_ns(exe, "chol", n_fast, reps), "ns/step",
+                                    _callgrind(exe, "chol", "peer_chol", n_cg))))
+
+        # qpOASES with the limits, exact active set, as the constrained reference.
+        limits = (cfg.motor.torque_min, cfg.motor.torque_max)
+        c_impc = ImplicitMpc(cfg.controller.Np, cfg.controller.Nc, cfg.controller.Q, cfg.controller.R, limits)
+        constrained = np.array([c_impc.first_move(d.A, d.B, d.F0, c[:2], c[2], c[3]) for c in c32])
+        active = float(np.mean(np.abs(constrained - closed) > 1e-9))
+        osqp_modes = (("osqp_u", "unconstrained", False), ("osqp_c", "motor limits", True),
+                      ("osqp_u_mat", "unconstrained, P re-sent every step", False),
+                      ("osqp_c_mat", "motor limits, P and A re-sent every step", True))
+        if osqp_missing:
+            for mode, label, _ in osqp_modes:
+                rows.append(row(mode, f"OSQP generated C, {label}", aj,
+                                Measure("OSQP embedded solve", unit="ns/step", unavailable=osqp_missing)))
+        else:
+            refs = {m: (constrained if con else closed) for m, _, con in osqp_modes}
+            eps, errors = qp_mod.choose_eps(exe, refs, law_err)
+            for mode, label, con in osqp_modes:
+                where = f"; limits active in {100 * active:.1f} % of the states" if con else ""
+                rows.append(row(mode, (
+                    f"OSQP {qp_mod.osqp_version()} generated C (embedded mode 2), {label}, eps_abs = eps_rel = "
+                    f"{eps:g} (loosest of {', '.join(f'{e:g}' for e in qp_mod.EPS_LADDER)} with every first "
+                    f"move within the float law's {law_err:.2g} N m of the exact QP solution: "
+                    f"{errors[mode]:.2g} N m){where}"),
+                    aj, Measure("OSQP embedded solve", _timed_ns(exe, mode, n_qp, reps, eps), "ns/step",
+                                _callgrind(exe, mode, "peer_osqp", n_cg_qp, eps))))
+
+        # The same QP through CasADi from Python: a call from Python, not a compiled solver.
+        n_impc = 50 if quick else len(cases)
+        for label, lim in (("unconstrained", None), ("motor limits as constraints", limits)):
+            mpc = c_impc if lim is not None else ImplicitMpc(cfg.controller.Np, cfg.controller.Nc,
+                                                             cfg.controller.Q, cfg.controller.R, None)
+
+            def solve_all(mpc=mpc):
+                for c in c32[:n_impc]:
+                    mpc.first_move(d.A, d.B, d.F0, c[:2], c[2], c[3])
+
+            rows.append(row("impc_c" if lim else "impc_u", f"same QP (Np {cfg.controller.Np}, Nc {cfg.controller.Nc}), {label}, "
+                                    f"qpOASES called from Python through CasADi", aj,
+                            Measure("one qpOASES solve called from Python",
+                                    [t / n_impc * 1e9 for t in _repeat(solve_all, reps)], "ns/step")))
+
+        sizes = {name: _section_sizes(src / f"{name}.o") for name in ("aj_loop", "thesis_van")}
+        ctx_bytes = _ctx_size(src)
+        rows.append(row("size", (
+            f"aj_loop.o .text {sizes['aj_loop'].get('.text', 0)} B, .rodata {sizes['aj_loop'].get('.rodata', 0)} B; "
+            f"thesis_van.o .text {sizes['thesis_van'].get('.text', 0)} B, .rodata "
+            f"{sizes['thesis_van'].get('.rodata', 0)} B; RAM: aj_ctx_t {ctx_bytes} B"),
+            Measure("map .rodata", [float(sizes["thesis_van"].get(".rodata", 0))], "B"),
+            Measure("loop .text", [float(sizes["aj_loop"].get(".text", 0))], "B")))
+    return rows
+
+
 BENCHES = {"sweep": bench_sweep, "plant": bench_plant, "cstep": bench_cstep}
+
+
+def _fmt(x, unit):
+    return "n/a" if x is None else f"{x:.4g} {unit}"
+
+
+def format_row(r: dict) -> str:
+    """Two or three lines: what, both sides (median, min, runs, instructions), ratios."""
+    head = f"{r['name']:<10} {r['what']}"
+    if r["unavailable"]:
+        return f"{head}\n           ours {r['ours_label']}: {_fmt(r['ours'], r['unit'])}  vs  " \
+               f"{r['reference_label']}: not built: {r['unavailable']}"
+
+    def side(p):
+        unit = r["unit"] if p == "ours" else r["reference_unit"]
+        s = f"{r[p + '_label']}: median {_fmt(r[p], unit)}"
+        if r[p + "_runs"] > 1:
+            s += f", min {_fmt(r[p + '_min'], unit)} ({r[p + '_runs']} runs)"
+        if r[p + "_instr"] is not None:
+            s += f", {r[p + '_instr']:.4g} instr/step"
+        return s
+
+    ratios = f"ratio {r['ratio']:.3g}x (min/min {r['ratio_min']:.3g}x)"
+    if r["instr_ratio"] is not None:
+        ratios += f", instructions {r['instr_ratio']:.3g}x"
+    return f"{head}\n           ours {side('ours')}\n           vs   {side('reference')}\n           {ratios}"
 
 
 def main(argv=None) -> int:
@@ -227,8 +381,7 @@ def main(argv=None) -> int:
     for name in args.only or list(BENCHES):
         rows.extend(BENCHES[name](args.quick))
     for r in rows:
-        print(f"{r['name']:<8} {r['what']}\n         ours {r['ours']:.4g} ({r['ours_label']})  vs  "
-              f"{r['reference']:.4g} ({r['reference_label']})  ratio {r['ratio']:.1f}x")
+        print(format_row(r))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)

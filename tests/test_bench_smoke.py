@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "run.py"
@@ -12,6 +13,7 @@ def _bench_main():
     # the rest of the suite keeps testing the installed packages.
     spec = importlib.util.spec_from_file_location("bench_run", BENCH)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod.main
 
@@ -20,7 +22,20 @@ def test_bench_quick_runs(tmp_path, capsys):
     out = tmp_path / "b.json"
     assert _bench_main()(["--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert {r["name"] for r in rows} >= {"sweep", "plant", "batch", "cstep", "impc", "size"}
+    assert {r["name"] for r in rows} >= {"sweep", "plant", "batch", "memory", "cstep", "law", "chol", "osqp_u",
+                                         "osqp_c", "osqp_u_mat", "osqp_c_mat", "impc_u", "impc_c", "size"}
     for r in rows:
+        if r["unavailable"]:
+            # A peer that cannot be built says why, and gives no figures.
+            assert r["reference"] is None and r["ratio"] is None
+            continue
+        # Both sides measured the same way: same repetitions, median and min.
         assert r["ours"] > 0 and r["reference"] > 0 and r["ratio"] == r["reference"] / r["ours"]
+        assert r["ratio_min"] == r["reference_min"] / r["ours_min"]
+        if r["ours_instr"] and r["reference_instr"]:
+            assert r["instr_ratio"] == r["reference_instr"] / r["ours_instr"]
+    peers = [r for r in rows if r["name"] in ("law", "chol", "osqp_u", "osqp_c", "osqp_u_mat", "osqp_c_mat",
+                                              "impc_u", "impc_c")]
+    # Every comparison with the C step: as many runs on each side.
+    assert all(r["ours_runs"] == r["reference_runs"] for r in peers if not r["unavailable"])
     assert "ratio" in capsys.readouterr().out

@@ -1,0 +1,95 @@
+"""The bench's online-QP peers of aj_step solve the eMPC's QP, to the stated accuracy.
+
+Oracles: qpOASES through CasADi (:class:`firmware_sim.impc.ImplicitMpc`, an
+active-set solver built from its own forward simulation of the model) for the
+condensed QP and for the constrained solutions; the float64 closed form for
+the C peers' first moves. OSQP's generated C is built with gcc as the bench
+builds it (the ``osqp`` package is a test dependency: under CI=true it must
+be there).
+"""
+
+import importlib.util
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.design import design_point
+from firmware_sim.impc import ImplicitMpc
+
+from conftest import IN_CI, record_figure, require_tool
+
+PEERS = Path(__file__).resolve().parents[1] / "bench" / "qp_peers.py"
+
+
+def _peers():
+    spec = importlib.util.spec_from_file_location("bench_qp_peers_t", PEERS)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def peers():
+    return _peers()
+
+
+@pytest.fixture(scope="module")
+def setup(default_config, peers):
+    d = design_point(default_config)
+    qp = peers.condensed_qp(default_config, d.A, d.B, d.F0)
+    cases = peers.peer_cases().astype(np.float32).astype(float)  # what the float driver sees
+    return d, qp, cases
+
+
+def _impc(cfg, limits):
+    c = cfg.controller
+    return ImplicitMpc(c.Np, c.Nc, c.Q, c.R, limits)
+
+
+def test_condensed_qp_is_the_impc_qp(default_config, setup):
+    # Closed form of the condensed QP == qpOASES on the CasADi formulation.
+    d, qp, cases = setup
+    mpc = _impc(default_config, None)
+    ours = np.array([qp.first_move(c[:2], c[2], c[3]) for c in cases[:100]])
+    theirs = np.array([mpc.first_move(d.A, d.B, d.F0, c[:2], c[2], c[3]) for c in cases[:100]])
+    assert np.abs(ours - theirs).max() <= 1e-9 * max(1.0, np.abs(theirs).max())
+    assert np.abs(ours).max() > 1.0  # not a trivial QP
+
+
+@pytest.fixture(scope="module")
+def driver(tmp_path_factory, peers):
+    require_tool("gcc", "the bench driver is compiled with gcc")
+    try:
+        import osqp  # noqa: F401
+    except ImportError:
+        if IN_CI:
+            pytest.fail("osqp (PyPI, test extra) not installed (CI=true: it must be)")
+        pytest.skip("osqp (PyPI) not installed: no OSQP code generator")
+    exe, missing = peers.build_driver(tmp_path_factory.mktemp("peers"))
+    assert missing == ""
+    return exe
+
+
+def test_c_peers_first_moves(default_config, peers, setup, driver):
+    d, qp, cases = setup
+    closed = np.array([qp.first_move(c[:2], c[2], c[3]) for c in cases])
+    law = np.abs(peers.first_moves(driver, "law", len(cases)) - closed).max()
+    chol = np.abs(peers.first_moves(driver, "chol", len(cases)) - closed).max()
+    # float32 arithmetic on moves up to ~50 N m: a few ulps, far from a wrong solve.
+    assert law <= 1e-4 and chol <= 1e-4
+    # The first moves differ from case to case (the peers really solve them).
+    assert np.ptp(peers.first_moves(driver, "chol", len(cases))) > 10.0
+
+    constrained_mpc = _impc(default_config, (default_config.motor.torque_min, default_config.motor.torque_max))
+    constrained = np.array([constrained_mpc.first_move(d.A, d.B, d.F0, c[:2], c[2], c[3]) for c in cases])
+    active = np.mean(np.abs(constrained - closed) > 1e-6)
+    assert active >= 0.05  # the limits bind in part of the cases
+    refs = {"osqp_u": closed, "osqp_c": constrained, "osqp_u_mat": closed, "osqp_c_mat": constrained}
+    eps, errors = peers.choose_eps(driver, refs, law)
+    assert max(errors.values()) <= law, f"no tolerance of {peers.EPS_LADDER} reaches {law:.3g} N m: {errors}"
+    record_figure("OSQP codegen tolerance for the float law's accuracy",
+                  f"eps {eps:g}: first move within {max(errors.values()):.2g} N m (float law {law:.2g} N m)")
