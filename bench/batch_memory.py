@@ -3,26 +3,34 @@
     python bench/batch_memory.py {full,metrics} N [SCENARIO]
 
 Prints ``per_vehicle_mib X`` then the figures it comes from: the process's
-peak RSS (``ru_maxrss``) over its RSS just before the run (after the imports,
-the sweep and the map tables, which do not grow with the batch), divided by
-N; and the run's wall time. ``full`` runs :func:`simulate` (whole
+peak RSS during the run (``VmHWM``, its high-water mark reset just before the
+run through ``/proc/self/clear_refs``) over its RSS just before the run (after
+the imports, the sweep and the map tables, which do not grow with the batch),
+divided by N; and the run's wall time. (Not ``ru_maxrss``: Linux carries it
+over from the parent through fork and exec, so a child of a big process
+would report the parent's peak.) ``full`` runs :func:`simulate` (whole
 trajectories) and computes the metrics from them; ``metrics`` runs
 :func:`simulate_metrics` (metrics while stepping).
 """
 
 from __future__ import annotations
 
-import resource
 import sys
 import time
 
 
-def _rss_kib() -> int:
+def _status_kib(key: str) -> int:
     with open("/proc/self/status") as fh:
         for line in fh:
-            if line.startswith("VmRSS:"):
+            if line.startswith(key + ":"):
                 return int(line.split()[1])
-    raise RuntimeError("no VmRSS in /proc/self/status")
+    raise RuntimeError(f"no {key} in /proc/self/status")
+
+
+def _reset_peak() -> None:
+    # "5" resets the peak RSS (VmHWM) to the current RSS (Linux >= 4.0).
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")
 
 
 def main(argv=None) -> int:
@@ -52,7 +60,8 @@ def main(argv=None) -> int:
                                      k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
                                      c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
     hz = float(design_point(cfg).shuffle_hz)
-    base = _rss_kib()
+    base = _status_kib("VmRSS")
+    _reset_peak()
     t0 = time.perf_counter()
     if mode == "metrics":
         simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts), hz)
@@ -60,7 +69,7 @@ def main(argv=None) -> int:
         res = simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, cfg.controller.ts))
         [event_metrics(res, sc, hz, vehicle=v) for v in range(n)]
     wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    peak = _status_kib("VmHWM")
     per_vehicle = (peak - base) / 1024.0 / n
     print(f"per_vehicle_mib {per_vehicle:.6f} peak_kib {peak} base_kib {base} wall_s {wall:.4f} "
           f"mode {mode} n {n} scenario {name}")

@@ -167,13 +167,11 @@ def _memory_rows(quick, scenario):
     mib_f, wall_f = measure("full", n_full)
     return [
         row("memory", f"{scenario} scenario, FF+eMPC batch: peak RSS over the pre-run RSS, per vehicle "
-                      f"(python bench/batch_memory.py {{metrics {n_metrics},full {n_full}}} {scenario}; goal <= 0.1 MiB)",
+                      f"(python bench/batch_memory.py {{metrics {n_metrics},full {n_full}}} {scenario}; goal <= 0.1 MiB; "
+                      f"wall time per vehicle {wall_m / n_metrics * 1e3:.3g} ms / {wall_f / n_full * 1e3:.3g} ms)",
             Measure(f"metrics-only batch of {n_metrics} (simulate_metrics)", [mib_m], unit="MiB/vehicle"),
             Measure(f"whole trajectories, batch of {n_full} (simulate + event_metrics)", [mib_f],
                     unit="MiB/vehicle")),
-        row("memtime", f"{scenario} scenario: wall time per vehicle of the same two runs",
-            Measure(f"metrics-only batch of {n_metrics}", [wall_m / n_metrics]),
-            Measure(f"whole trajectories, batch of {n_full}", [wall_f / n_full])),
     ]
 
 

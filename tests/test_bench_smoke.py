@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -38,4 +39,8 @@ def test_bench_quick_runs(tmp_path, capsys):
                                               "impc_u", "impc_c")]
     # Every comparison with the C step: as many runs on each side.
     assert all(r["ours_runs"] == r["reference_runs"] for r in peers if not r["unavailable"])
+    if shutil.which("valgrind"):
+        # Every C timing has its instruction count beside it.
+        c_rows = [r for r in peers if r["name"] in ("law", "chol") or r["name"].startswith("osqp")]
+        assert all(r["ours_instr"] and r["reference_instr"] for r in c_rows if not r["unavailable"])
     assert "ratio" in capsys.readouterr().out
