@@ -20,7 +20,7 @@ from calib.map_dataset import MapDataset
 from calib.model import discrete_plant
 from calib.sweep import midpoint_radii
 
-__all__ = ["Check", "stability_checks", "robustness_box"]
+__all__ = ["Check", "stability_checks", "robust_radii", "robustness_box"]
 
 
 @dataclass
@@ -91,25 +91,41 @@ def stability_checks(config: Config, t: MapDataset) -> list[Check]:
     return out
 
 
-def robustness_box(config: Config, t: MapDataset) -> list[Check]:
-    """Spectral radius when the plant's mass, stiffness and damping differ from the map's.
+def robust_radii(config: Config, t: MapDataset):
+    """Spectral radii when the plant's mass, stiffness and damping differ from the map's.
 
     At every grid point the controller and observer are the table entries
     for the nominal point, the plant has mass ``m (1 + dm)``, stiffness
     ``k (1 + dk)`` and damping ``c (1 + dc)`` for every corner, face centre
     and the centre of the box (3^3 combinations).
+
+    Returns
+    -------
+    combos : ndarray, (27, 3)
+        The ``(dm, dk, dc)`` fractions, -.
+    radii : dict
+        ``"empc"``, ``"lqr"`` -> radius array (27, n_mass, n_gear), -.
     """
-    mass_axis, gear_axis = t.mass_axis, t.gear_axis
     ver = config.verification
-    limit = 1.0 - ver.robust_stability_margin
     fr = (ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction)
     combos = np.array(list(itertools.product(*[(-f, 0.0, f) for f in fr])))  # (27, 3)
-    mm, gg = np.meshgrid(mass_axis, gear_axis, indexing="ij")
+    mm, gg = np.meshgrid(t.mass_axis, t.gear_axis, indexing="ij")
     dm, dk, dc = (combos[:, j][:, None, None] for j in range(3))
     A, B = discrete_plant(config, mm[None] * (1.0 + dm), gg[None], 1.0 + dk, 1.0 + dc)
-    out = []
+    radii = {}
     for kind, K, g in (("empc", t.K, 1.0 + t.gamma), ("lqr", t.K_lqr, np.zeros(t.gamma.shape))):
-        r = spectral_radius(closed_loop_matrix(A, B, K[None], g[None], t.L[None], t.A[None], t.B[None]))
+        radii[kind] = spectral_radius(closed_loop_matrix(A, B, K[None], g[None], t.L[None], t.A[None], t.B[None]))
+    return combos, radii
+
+
+def robustness_box(config: Config, t: MapDataset) -> list[Check]:
+    """Worst spectral radius over the robustness box (:func:`robust_radii`), eMPC and LQR,
+    ``< 1 - robust_stability_margin``."""
+    mass_axis, gear_axis = t.mass_axis, t.gear_axis
+    limit = 1.0 - config.verification.robust_stability_margin
+    combos, radii = robust_radii(config, t)
+    out = []
+    for kind, r in radii.items():
         c, a, b = _argmax(r)
         out.append(Check(f"robust_stability_{kind}", bool(np.all(r < limit)), float(r[c, a, b]), f"< {limit:.9g}", {
             "mass": float(mass_axis[a]), "gear_ratio": float(gear_axis[b]),

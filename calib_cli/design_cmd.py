@@ -12,7 +12,7 @@ from calib.design import design_point
 from calib.errors import UnstableDesignError
 from calib.report import design_record, stability_verdict
 
-__all__ = ["register", "run", "format_table"]
+__all__ = ["register", "run", "table_rows", "format_table"]
 
 
 def register(sub) -> None:
@@ -37,9 +37,9 @@ def _eig(z) -> str:
     return ", ".join(f"{w.real:.4f}{w.imag:+.4f}j" if abs(w.imag) > 0 else f"{w.real:.4f}" for w in z)
 
 
-def format_table(rec: dict) -> str:
-    """Human-readable table of a design record (see :func:`design_record`)."""
-    rows = [
+def table_rows(rec: dict) -> list[tuple[str, str]]:
+    """``(label, text)`` rows of a design record (see :func:`design_record`), as ``calib design`` prints them."""
+    return [
         ("operating point", f"mass {rec['mass']:g} kg, gear ratio {rec['gear_ratio']:g}"),
         ("inertias", f"J_m {rec['J_m']:g} kg m^2, J_w {rec['J_w']:.6g} kg m^2"),
         ("shaft", f"k {rec['k']:g} N m/rad, c {rec['c']:g} N m s/rad"),
@@ -59,6 +59,11 @@ def format_table(rec: dict) -> str:
         ("closed loop LQR", f"radius {rec['cl_radius_lqr']:.6f}: " + _eig(complex(a, b) for a, b in rec["cl_eig_lqr"])),
         ("verdict", "stable" if rec["stable"] else "UNSTABLE"),
     ]
+
+
+def format_table(rec: dict) -> str:
+    """Human-readable table of a design record (see :func:`design_record`)."""
+    rows = table_rows(rec)
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 

@@ -26,7 +26,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command registered."""
-    from calib_cli import design_cmd, simulate_cmd, sweep_cmd, verify_cmd
+    from calib_cli import design_cmd, report_cmd, simulate_cmd, sweep_cmd, verify_cmd
 
     parser = _Parser(prog="calib", description="Anti-jerk eMPC calibration toolchain.")
     parser.add_argument("--version", action="version", version=f"calib {__version__}")
@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep_cmd.register(sub)
     simulate_cmd.register(sub)
     verify_cmd.register(sub)
+    report_cmd.register(sub)
     return parser
 
 

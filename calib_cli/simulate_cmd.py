@@ -12,7 +12,7 @@ from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep
 from codegen.figure_io import PLOT_FORMATS
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "run_controllers", "CHOICES"]
 
 CHOICES = ("none", "ff", "lqr", "empc", "impc")
 
@@ -59,10 +59,41 @@ def _loop(config, dataset, controller, library):
     return SpecLoop(dataset.tables(controller), controller)
 
 
+def run_controllers(dataset, scenario, controllers, library=None):
+    """Run ``scenario`` in closed loop with each controller on the map ``dataset``.
+
+    Parameters
+    ----------
+    dataset : MapDataset
+    scenario : Scenario
+    controllers : sequence of str
+        Names from :data:`CHOICES`.
+    library : CLibrary, optional
+        Run the C loop of this library instead of the Python spec loop.
+
+    Returns
+    -------
+    results : dict
+        Controller -> SimResult.
+    metrics : dict
+        ``{controller: {event: {metric: value}}}``.
+    """
+    from firmware_sim.metrics import event_metrics
+    from firmware_sim.simulate import scenario_plant, simulate
+
+    config = dataset.config
+    hz = float(design_point(config).shuffle_hz)
+    results, metrics = {}, {}
+    for ctl in controllers:
+        loop = _loop(config, dataset, ctl, library)
+        res = simulate(scenario, loop, scenario_plant(config, scenario), progress=ProgressBar(f"simulate {ctl:>4}"))
+        results[ctl] = res
+        metrics[ctl] = event_metrics(res, scenario, hz)
+    return results, metrics
+
+
 def run(args) -> int:
     from codegen.files import write_files_atomic
-    from firmware_sim.simulate import scenario_plant, simulate
-    from firmware_sim.metrics import event_metrics
     from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
     from firmware_sim.scenario import load_scenario
 
@@ -75,7 +106,6 @@ def run(args) -> int:
     if not result.ok and not args.allow_unstable:
         raise CalibError(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
     dataset = map_dataset(result, allow_unstable=args.allow_unstable)
-    hz = float(design_point(config).shuffle_hz)
     library = None
     if args.engine == "c":
         from codegen.render import render_map
@@ -83,12 +113,7 @@ def run(args) -> int:
 
         library = CLibrary(render_map(dataset), config.name, args.precision)
     controllers = CHOICES if args.controller == "all" else (args.controller,)
-    results, metrics = {}, {}
-    for ctl in controllers:
-        loop = _loop(config, dataset, ctl, library)
-        res = simulate(scenario, loop, scenario_plant(config, scenario), progress=ProgressBar(f"simulate {ctl:>4}"))
-        results[ctl] = res
-        metrics[ctl] = event_metrics(res, scenario, hz)
+    results, metrics = run_controllers(dataset, scenario, controllers, library)
     files = {"metrics.json": metrics_json(metrics)}
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)

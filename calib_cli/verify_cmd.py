@@ -16,7 +16,7 @@ from codegen.sidecar import load_sidecar
 from firmware_sim.scenario import load_scenario
 from firmware_sim.sim_checks import simulation_checks
 
-__all__ = ["register", "run", "load_map"]
+__all__ = ["register", "run", "load_map", "verification"]
 
 
 def register(sub) -> None:
@@ -53,19 +53,37 @@ def _table(checks) -> str:
     return "\n".join(lines)
 
 
-def run(args) -> int:
-    from codegen.files import write_files_atomic
+def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, progress=None):
+    """Every check of ``calib verify`` on a map, and the ``verify.json`` content.
 
-    dataset = load_map(args.source)
+    Parameters
+    ----------
+    dataset : MapDataset
+    label : str
+        Where the map came from (``source`` in ``verify.json``).
+    scenario : Scenario
+        Scenario of the batch simulation.
+    n_vehicles : int, optional
+        Vehicles in the batch simulation (default ``verification.sample_vehicles``).
+    progress : callable, optional
+        Progress callback of the batch simulation.
+
+    Returns
+    -------
+    checks : list of Check
+    report : dict
+        What ``verify.json`` holds.
+
+    Raises
+    ------
+    CalibError
+        ``n_vehicles`` below 1.
+    """
     config = dataset.config
-    label = str(args.source) if args.source is not None else "built-in default"
-    n = args.vehicles if args.vehicles is not None else config.verification.sample_vehicles
+    n = n_vehicles if n_vehicles is not None else config.verification.sample_vehicles
     if n < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {n})")
-    outdir = Path(args.output)
-    if outdir.exists() and not outdir.is_dir():
-        raise CalibError(f"{outdir}: exists and is not a directory")
-    sim = simulation_checks(config, dataset, load_scenario(args.scenario), n, ProgressBar("verify simulation"))
+    sim = simulation_checks(config, dataset, scenario, n, progress)
     checks = stability_checks(config, dataset) + robustness_box(config, dataset) + sim.checks
     ver = config.verification
     report = {
@@ -76,6 +94,21 @@ def run(args) -> int:
                            "damping_fraction": ver.robust_damping_fraction},
         "simulation": sim.summary,
     }
+    return checks, report
+
+
+def run(args) -> int:
+    from codegen.files import write_files_atomic
+
+    dataset = load_map(args.source)
+    label = str(args.source) if args.source is not None else "built-in default"
+    if args.vehicles is not None and args.vehicles < 1:
+        raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
+    outdir = Path(args.output)
+    if outdir.exists() and not outdir.is_dir():
+        raise CalibError(f"{outdir}: exists and is not a directory")
+    checks, report = verification(dataset, label, load_scenario(args.scenario), args.vehicles,
+                                  ProgressBar("verify simulation"))
     text = json.dumps(report, indent=2, allow_nan=False, default=lambda o: None) + "\n"
     try:
         write_files_atomic(outdir, {"verify.json": text.encode()})

@@ -150,26 +150,33 @@ def gain_figures(dataset: MapDataset, fmt: str = "png") -> dict[str, bytes]:
     return {**gain_heatmaps(dataset, fmt), **gain_lines(dataset, fmt)}
 
 
-def radius_heatmaps(name: str, mass_axis, gear_axis, radii: dict, limit: float, what: str,
+def radius_heatmaps(name: str, mass_axis, gear_axis, radii: dict, limit: float, suffix: str, title: str,
                     fmt: str = "png") -> dict[str, bytes]:
-    """Heatmaps of spectral radii over the grid, one per controller, ``<name>_<what>_<ctl>.<fmt>``.
+    """Heatmaps of spectral radii over the grid, one per controller, ``<name>_<suffix>_<ctl>.<fmt>``.
 
     Parameters
     ----------
+    name : str
+        Map name (title and file name).
+    mass_axis, gear_axis : array_like
+        Breakpoints, kg and -.
     radii : dict
         Controller (``"empc"``, ``"lqr"``) -> radius array [mass][gear], -.
     limit : float
         The verification limit; the title states the worst value against it.
-    what : str
-        Short file-name word and title prefix, e.g. ``"robust_radius"``.
+    suffix : str
+        File-name part, e.g. ``"robust_radius"``.
+    title : str
+        What the radius is, e.g. ``"worst radius over the robustness box"``.
+    fmt : {"png", "svg", "pdf"}
     """
     mass, gear = np.asarray(mass_axis, dtype=float), np.asarray(gear_axis, dtype=float)
     out = {}
     with style() as plt:
         for ctl, r in radii.items():
             r = np.asarray(r, dtype=float)
-            label = r"$\rho_\mathrm{%s}$, -" % ("eMPC" if ctl == "empc" else ctl.upper())
-            title = f"{name}: {what.replace('_', ' ')} {ctl} (worst {np.max(r):.4f}, limit < {limit:g})"
-            fig = _heatmap(plt, mass, gear, r, title, label)
-            out[f"{name}_{what}_{ctl}.{fmt}"] = figure_bytes(fig, fmt)
+            label = "eMPC" if ctl == "empc" else ctl.upper()
+            fig = _heatmap(plt, mass, gear, r, f"{name}: {title}, {label}\n(max {np.max(r):.4f}, limit < {limit:g})",
+                           r"$\rho_\mathrm{%s}$, -" % label)
+            out[f"{name}_{suffix}_{ctl}.{fmt}"] = figure_bytes(fig, fmt)
     return out

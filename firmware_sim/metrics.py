@@ -42,7 +42,8 @@ import math
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
-__all__ = ["event_metrics", "window_metrics", "event_windows", "StreamingMetrics", "METRIC_NAMES", "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
+__all__ = ["event_metrics", "window_metrics", "event_windows", "StreamingMetrics", "METRIC_NAMES", "METRIC_UNITS",
+           "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
            "SETTLE_BAND_MIN", "JERK_FILTER_HZ"]
 
 WINDOW_MAX = 3.0          # s
@@ -53,6 +54,11 @@ JERK_FILTER_HZ = 10.0     # Hz
 
 METRIC_NAMES = ("peak_shaft_torque", "overshoot_pct", "settling_time", "gap_openings", "traversal_time",
                 "impact_speed", "time_to_demand", "accel_p2p", "jerk_rms", "shuffle_hz")
+
+#: Unit of each metric (ASCII, ``^`` for exponents), as in the definitions above.
+METRIC_UNITS = {"peak_shaft_torque": "N m", "overshoot_pct": "%", "settling_time": "s", "gap_openings": "-",
+                "traversal_time": "s", "impact_speed": "rad/s", "time_to_demand": "s", "accel_p2p": "m/s^2",
+                "jerk_rms": "m/s^3", "shuffle_hz": "Hz"}
 
 
 def _none_if_nan(x):

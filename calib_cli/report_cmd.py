@@ -1,0 +1,135 @@
+"""``calib report``: the release report of a map, one self-contained HTML page."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from calib.config import load_config
+from calib.errors import CalibError
+
+__all__ = ["register", "run", "REPORT_CONTROLLERS"]
+
+#: Controllers whose responses the report compares (all of ``calib simulate``).
+REPORT_CONTROLLERS = ("none", "ff", "lqr", "empc", "impc")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="write the release report of a map: one self-contained HTML page",
+        description="Write OUTDIR/report.html for a map sidecar: identity (name, hash, tool version, EPK), "
+        "the resolved config against the built-in default, the design at the nominal point, gain figures, "
+        "every check of calib verify, the robustness box and the scenario responses of every controller. "
+        "Images are embedded; the page needs no network and no script. Exit 0 when every check passes, "
+        "1 when one fails (the page is written either way).",
+    )
+    p.add_argument("map", metavar="MAP.json", help="map sidecar written by calib sweep")
+    p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
+                   help="scenario of the responses and of the verification batch simulation (default: thesis)")
+    p.add_argument("--vehicles", type=int, metavar="N",
+                   help="vehicles in the verification batch simulation (default: verification.sample_vehicles)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="where report.html goes")
+    p.set_defaults(run=run)
+
+
+def _gain_figures(dataset):
+    from codegen.figure_io import figure_bytes, style
+    from codegen.plots import GAIN_PANELS, heatmap_figure, lines_figure
+    from codegen.report_html import Figure
+
+    out = []
+    with style() as plt:
+        for p in GAIN_PANELS:
+            heat = Figure(f"{p.title}: heatmap over gear ratio and mass ({p.label.split(', ')[-1]})",
+                          figure_bytes(heatmap_figure(plt, dataset, p)))
+            lines = Figure(f"{p.title} against mass, one line per gear ratio",
+                           figure_bytes(lines_figure(plt, dataset, p)))
+            out.append((p.title, heat, lines))
+    return out
+
+
+def _robust_figures(dataset):
+    from calib.verify import robust_radii
+    from codegen.plots import radius_heatmaps
+    from codegen.report_html import Figure
+
+    config = dataset.config
+    _, radii = robust_radii(config, dataset)
+    worst = {kind: r.max(axis=0) for kind, r in radii.items()}
+    limit = 1.0 - config.verification.robust_stability_margin
+    files = radius_heatmaps(dataset.name, dataset.mass_axis, dataset.gear_axis, worst, limit, "robust_radius",
+                            "worst radius over the robustness box")
+    return [Figure(f"{'eMPC' if kind == 'empc' else 'LQR'}: worst closed-loop spectral radius over the box "
+                   f"at each grid point (limit < {limit:g})", files[f"{dataset.name}_robust_radius_{kind}.png"])
+            for kind in worst]
+
+
+def _responses(dataset, scenario):
+    from calib_cli.simulate_cmd import run_controllers
+    from codegen.figure_io import figure_bytes, style
+    from codegen.report_html import Figure
+    from firmware_sim.outputs import response_figure
+
+    results, metrics = run_controllers(dataset, scenario, REPORT_CONTROLLERS)
+    spans = [(f"event {e.name} at {e.time:g} s", e.time - 0.25, e.time + 2.0) for e in scenario.events]
+    spans.append(("whole scenario", 0.0, scenario.duration))
+    figures = []
+    with style() as plt:
+        for caption, t0, t1 in spans:
+            fig = response_figure(plt, results, f"{scenario.name}: {caption}", t0, t1)
+            figures.append(Figure(f"{scenario.name}, {caption}: every controller", figure_bytes(fig)))
+    return metrics, figures
+
+
+def run(args) -> int:
+    from calib.design import design_point
+    from calib.report import design_record
+    from calib_cli.design_cmd import table_rows
+    from calib_cli.progress import ProgressBar
+    from calib_cli.verify_cmd import load_map, verification
+    from codegen.files import write_files_atomic
+    from codegen.report_html import ReportInputs, render_report
+    from firmware_sim.metrics import METRIC_UNITS
+    from firmware_sim.scenario import load_scenario
+
+    if not str(args.map).endswith(".json"):
+        raise CalibError(f"{args.map}: expected a map sidecar MAP.json (calib sweep writes <name>.json)")
+    outdir = Path(args.output)
+    if outdir.exists() and not outdir.is_dir():
+        raise CalibError(f"{outdir}: exists and is not a directory")
+    dataset = load_map(args.map)
+    config = dataset.config
+    abi = loop_abi_version()
+    scenario = load_scenario(args.scenario)
+    source = Path(args.map).name
+    checks, verify = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
+    metrics, response_figures = _responses(dataset, scenario)
+    inputs = ReportInputs(
+        dataset=dataset,
+        source=source,
+        reference_config=load_config().resolved(),
+        design_rows=table_rows(design_record(config, design_point(config))),
+        verify=verify,
+        gain_figures=_gain_figures(dataset),
+        robust_figures=_robust_figures(dataset),
+        scenario=scenario.name,
+        events=[{"name": e.name, "time": e.time, "request": e.request} for e in scenario.events],
+        metrics=metrics,
+        metric_units=METRIC_UNITS,
+        response_figures=response_figures,
+        epk=epk_string(dataset.name, dataset.hash, dataset.tool_version, abi),
+        abi_version=abi,
+    )
+    try:
+        write_files_atomic(outdir, {"report.html": render_report(inputs)})
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write report.html ({exc.strerror or exc}); nothing written") from None
+    failed = [c for c in checks if not c.passed]
+    print(f"written {outdir / 'report.html'}: {len(checks)} checks, "
+          f"{'all pass' if not failed else str(len(failed)) + ' FAILED'}")
+    if failed:
+        sys.stdout.flush()
+        print(f"calib: verification failed: {', '.join(c.name for c in failed)}", file=sys.stderr)
+        return 1
+    return 0
