@@ -88,6 +88,7 @@ def run(args) -> int:
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
     from calib_cli.verify_cmd import load_map, verification
+    from codegen.epk import epk_string, loop_abi_version
     from codegen.files import write_files_atomic
     from codegen.report_html import ReportInputs, render_report
     from firmware_sim.metrics import METRIC_UNITS

@@ -14,7 +14,7 @@ import base64
 import math
 import re
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any
 
 import jinja2
 from markupsafe import Markup, escape
@@ -64,7 +64,7 @@ class ReportInputs:
     ----------
     sidecar : dict
         The map sidecar (``name``, ``hash``, ``tool_version``, ``config``,
-        ``axes``, ``verification``, optional ``epk`` and DCM import record).
+        ``axes``, ``verification``).
     source : str
         File name of the sidecar (no directory: the page must not depend on
         where it was read from).
@@ -86,6 +86,10 @@ class ReportInputs:
     metric_units : dict
         Metric -> unit.
     response_figures : list of Figure
+    epk : str
+        The map's EPK version string (``<name>_epk`` in its ``.c``).
+    abi_version : int
+        Loop ABI version in that string.
     """
 
     dataset: MapDataset
@@ -100,6 +104,8 @@ class ReportInputs:
     metrics: dict
     metric_units: dict
     response_figures: list
+    epk: str
+    abi_version: int
 
 
 def data_uri(data: bytes, fmt: str = "png") -> str:
@@ -205,7 +211,8 @@ def render_report(inputs: ReportInputs) -> bytes:
         "name": d.name,
         "hash": d.hash,
         "tool_version": d.tool_version,
-        "epk": _epk(side),
+        "epk": inputs.epk,
+        "abi_version": inputs.abi_version,
         "source": inputs.source,
         "sidecar_verification": d.verification,
         "axes": {"mass": d.mass_axis.tolist(), "gear_ratio": d.gear_axis.tolist()},
@@ -223,9 +230,3 @@ def render_report(inputs: ReportInputs) -> bytes:
         "response_figures": inputs.response_figures,
     }
     return _environment().get_template(TEMPLATE).render(**context).encode("utf-8")
-
-
-def _epk(side: dict) -> Optional[str]:
-    """The EPK version string recorded in the sidecar, if the tool that wrote it records one."""
-    epk = side.get("epk")
-    return epk if isinstance(epk, str) else None

@@ -6,7 +6,7 @@ websocket library or driver binary is needed: only the Debian ``chromium``
 package. Used by ``tests/test_report_browser.py``; also a command that makes
 the README's screenshot:
 
-    python tests/chromium_cdp.py out/report.html docs/report.png [WIDTH HEIGHT]
+    python tests/chromium_cdp.py out/report.html docs/report.png [WIDTH HEIGHT [ANCHOR]]
 """
 
 from __future__ import annotations
@@ -131,7 +131,8 @@ def _high(fd: int) -> int:
     return new
 
 
-def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeout: float = 90.0) -> PageLoad:
+def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeout: float = 90.0,
+              anchor: str | None = None) -> PageLoad:
     """Open ``path`` (a local HTML file) in a fresh headless Chromium and inspect it.
 
     Parameters
@@ -144,6 +145,8 @@ def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeou
         Viewport of the screenshot, CSS px.
     timeout : float
         Seconds for the whole run, after which it fails.
+    anchor : str, optional
+        Id of the element at the top of the screenshot (default: the top of the page).
     """
     url = Path(path).resolve().as_uri()
     profile = tempfile.mkdtemp(prefix="calib-chromium-")
@@ -172,7 +175,14 @@ def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeou
                            returnByValue=True)["result"]["value"]
         title = pipe.call("Runtime.evaluate", session, expression="document.title",
                           returnByValue=True)["result"]["value"]
-        shot = base64.b64decode(pipe.call("Page.captureScreenshot", session, format="png")["data"])
+        clip = {}
+        if anchor is not None:
+            top = pipe.call("Runtime.evaluate", session, returnByValue=True, expression=(
+                f"document.getElementById({json.dumps(anchor)}).getBoundingClientRect().top + window.scrollY"
+            ))["result"]["value"]
+            clip = {"clip": {"x": 0, "y": top, "width": width, "height": height, "scale": 1},
+                    "captureBeyondViewport": True}
+        shot = base64.b64decode(pipe.call("Page.captureScreenshot", session, format="png", **clip)["data"])
         requests = [ev["params"]["request"]["url"] for ev in pipe.events
                     if ev.get("method") == "Network.requestWillBeSent"]
         result = PageLoad(images=[tuple(i) for i in images], errors=_errors(pipe.events), requests=requests,
@@ -194,11 +204,11 @@ def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeou
 
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (3, 5):
-        sys.exit("usage: python tests/chromium_cdp.py PAGE.html SHOT.png [WIDTH HEIGHT]")
+    if len(sys.argv) not in (3, 5, 6):
+        sys.exit("usage: python tests/chromium_cdp.py PAGE.html SHOT.png [WIDTH HEIGHT [ANCHOR]]")
     exe = shutil.which("chromium") or sys.exit("chromium not found")
-    size = (int(sys.argv[3]), int(sys.argv[4])) if len(sys.argv) == 5 else (1280, 2000)
-    page = load_page(exe, sys.argv[1], *size)
+    size = (int(sys.argv[3]), int(sys.argv[4])) if len(sys.argv) >= 5 else (1280, 2000)
+    page = load_page(exe, sys.argv[1], *size, anchor=sys.argv[5] if len(sys.argv) == 6 else None)
     Path(sys.argv[2]).write_bytes(page.screenshot)
     print(f"{len(page.images)} images, all decoded: {all(w > 0 for w, _, _ in page.images)}; "
           f"errors: {page.errors or 'none'}; screenshot {sys.argv[2]}")

@@ -84,3 +84,24 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.section("figures")
         for name, value in _FIGURES:
             terminalreporter.write_line(f"{name}: {value}")
+
+
+# --- the release report of the built-in map, built once per run -----------------
+
+@pytest.fixture(scope="session")
+def default_report(tmp_path_factory):
+    """``(report.html path, verify.json dict)`` for ``maps/thesis_van.json`` with the defaults.
+
+    verify.json comes from ``calib verify`` on the same map: the oracle of the
+    report's verification section.
+    """
+    import json
+    from pathlib import Path
+
+    from calib_cli.main import main
+
+    sidecar = Path(__file__).resolve().parent.parent / "maps" / "thesis_van.json"
+    out = tmp_path_factory.mktemp("report")
+    assert main(["report", str(sidecar), "-o", str(out / "r")]) == 0
+    assert main(["verify", str(sidecar), "-o", str(out / "v")]) == 0
+    return out / "r" / "report.html", json.loads((out / "v" / "verify.json").read_text())

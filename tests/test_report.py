@@ -1,0 +1,248 @@
+"""``calib report``: the page holds what the other commands compute (oracles: verify.json of
+``calib verify``, the map's generated header, ``calib design``, the built-in config), is
+self-contained, deterministic, and bad input leaves OUTDIR as it was."""
+
+import base64
+import html as htmllib
+import json
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from calib.config import default_config_text, load_config
+from calib.config_units import CONFIG_UNITS, config_differences, flat_config
+from calib_cli.main import main
+from codegen.report_html import format_value, unit_html
+
+MAPS = Path(__file__).resolve().parent.parent / "maps"
+
+
+class _Page(HTMLParser):
+    """Elements by id (tag, attributes, text), every img src, every script/link/iframe."""
+
+    def __init__(self, html):
+        super().__init__()
+        self.by_id, self.images, self.external, self.scripts = {}, [], [], 0
+        self._open = []  # ids of the open elements, innermost last
+        self.feed(html)
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.images.append(a)
+        if tag == "script":
+            self.scripts += 1
+        for key in ("href", "src"):
+            v = a.get(key)
+            if v and not (v.startswith("data:") or v.startswith("#")):
+                self.external.append(v)
+        if "id" in a:
+            self.by_id[a["id"]] = {"tag": tag, "attrs": a, "text": ""}
+            self._open.append((tag, a["id"]))
+
+    def handle_endtag(self, tag):
+        if self._open and self._open[-1][0] == tag:
+            self._open.pop()
+
+    def handle_data(self, data):
+        for _, ident in self._open:
+            self.by_id[ident]["text"] += data
+
+
+@pytest.fixture(scope="module")
+def page(default_report):
+    path, _ = default_report
+    return _Page(path.read_text(encoding="utf-8"))
+
+
+def _cells(html, row_id):
+    """Text of the cells of the table row with ``row_id``."""
+    row = re.search(rf'<tr id="{re.escape(row_id)}"[^>]*>(.*?)</tr>', html, re.S).group(1)
+    return [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)]
+
+
+def test_every_check_of_verify_json_with_its_value(default_report, page):
+    path, verify = default_report
+    html = path.read_text(encoding="utf-8")
+    assert verify["checks"], "verify.json holds checks"
+    for check in verify["checks"]:
+        row = page.by_id[f"check-{check['name']}"]
+        assert row["tag"] == "tr"
+        assert float(row["attrs"]["data-value"]) == check["value"]  # repr round-trips exactly
+        assert row["attrs"]["data-passed"] == ("true" if check["passed"] else "false")
+        name, result, value, limit, where = _cells(html, f"check-{check['name']}")
+        assert name == check["name"] and result == ("pass" if check["passed"] else "FAIL")
+        assert value == f"{check['value']:.6g}"
+        assert limit.replace("&lt;", "<").replace("&gt;", ">") == check["limit"]
+        for key, v in check["where"].items():
+            assert f"{key} {format_value(v)}" in where
+    assert len([k for k in page.by_id if k.startswith("check-")]) == len(verify["checks"])
+    assert page.by_id["verdict"]["text"] == ("all checks pass" if verify["passed"] else "FAILED")
+
+
+def test_identity_matches_the_generated_map(default_report, page):
+    side = json.loads((MAPS / "thesis_van.json").read_text())
+    header = (MAPS / "thesis_van.h").read_text()
+    epk = re.search(r'#define THESIS_VAN_EPK "([^"]+)"', header).group(1)
+    assert page.by_id["map-name"]["text"] == side["name"] == "thesis_van"
+    assert page.by_id["map-hash"]["text"] == side["hash"]
+    assert page.by_id["map-tool-version"]["text"] == side["tool_version"]
+    assert page.by_id["map-epk"]["text"] == epk
+
+
+def test_design_section_is_calib_design(default_report, capsys):
+    path, _ = default_report
+    html = path.read_text(encoding="utf-8")
+    assert main(["design"]) == 0
+    printed = capsys.readouterr().out
+    table = re.search(r'<table id="design-table">(.*?)</table>', html, re.S).group(1)
+    rows = re.findall(r"<tr><th>(.*?)</th><td[^>]*>(.*?)</td></tr>", table, re.S)
+    assert len(rows) == len(printed.strip().splitlines())
+    for (label, text), line in zip(rows, printed.strip().splitlines()):
+        label, text = htmllib.unescape(label), htmllib.unescape(text)
+        assert line.startswith(label) and line.endswith(text) and line[len(label):-len(text) or None].strip() == ""
+
+
+def test_config_table_every_key_with_unit(default_report, page):
+    flat = flat_config(load_config().resolved())
+    for key, value in flat.items():
+        row = page.by_id[f"config-{key}"]
+        assert "differs" not in row["attrs"].get("class", "")  # the built-in map: nothing differs
+        assert format_value(value) in row["text"]
+        assert re.sub(r"\^", "", CONFIG_UNITS[key]) in row["text"]
+
+
+def test_self_contained_images_decodable(page):
+    assert page.scripts == 0 and page.external == []
+    assert len(page.images) >= 20
+    for img in page.images:
+        assert img["src"].startswith("data:image/png;base64,") and img["alt"]
+        data = base64.b64decode(img["src"].split(",", 1)[1], validate=True)
+        assert data.startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_report_byte_identical_on_a_second_run(default_report, tmp_path):
+    path, _ = default_report
+    assert main(["report", str(MAPS / "thesis_van.json"), "-o", str(tmp_path)]) == 0
+    assert (tmp_path / "report.html").read_bytes() == path.read_bytes()
+
+
+def test_changed_config_values_are_highlighted(tmp_path, capsys):
+    data = yaml.safe_load(default_config_text())
+    data["controller"]["R"] = 0.02
+    data["grid"]["mass"] = [1650.0, 2400.0, 3150.0]
+    data["grid"]["gear_ratio"] = [6.5, 8.658, 12.0]
+    cfg = tmp_path / "van.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(cfg), "-o", str(tmp_path / "m")]) == 0
+    assert main(["report", str(tmp_path / "m" / "thesis_van.json"), "--scenario", "tip_in_80", "--vehicles", "2",
+                 "-o", str(tmp_path / "r")]) == 0
+    html = (tmp_path / "r" / "report.html").read_text(encoding="utf-8")
+    p = _Page(html)
+    differing = {k[len("config-"):] for k, v in p.by_id.items()
+                 if k.startswith("config-") and "differs" in v["attrs"].get("class", "")}
+    assert differing == {"controller.R", "grid.mass", "grid.gear_ratio"}
+    key, value, unit, default = _cells(html, "config-controller.R")
+    assert (value, default) == ("0.02", "0.01")
+    assert _cells(html, "config-vehicle.k")[3] == ""  # the default is only shown where it differs
+    assert "3 values differ" in html
+
+
+def _run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture()
+def outdir(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.html").write_text("previous")
+    return out
+
+
+@pytest.mark.parametrize("make_source, message", [
+    (lambda d: d / "missing.json", "no such file"),
+    (lambda d: d / "van.yaml", "expected a map sidecar"),
+    (lambda d: _tampered(d), "hash mismatch"),
+    (lambda d: _write(d / "bad.json", "{not json"), "not a readable map sidecar"),
+])
+def test_bad_map_one_line_exit_2_outdir_untouched(capsys, tmp_path, outdir, make_source, message):
+    code, err = _run(capsys, "report", make_source(tmp_path), "-o", outdir)
+    assert code == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in outdir.iterdir()) == ["report.html"]
+    assert (outdir / "report.html").read_text() == "previous"
+
+
+def test_bad_scenario_and_outdir(capsys, tmp_path, outdir):
+    code, err = _run(capsys, "report", MAPS / "thesis_van.json", "--scenario", tmp_path / "nope.yaml", "-o", outdir)
+    assert code == 2 and "nope.yaml" in err
+    assert (outdir / "report.html").read_text() == "previous"
+    f = tmp_path / "file"
+    f.write_text("x")
+    code, err = _run(capsys, "report", MAPS / "thesis_van.json", "-o", f)
+    assert code == 2 and "not a directory" in err
+    code, err = _run(capsys, "report", MAPS / "thesis_van.json", "--vehicles", "0", "-o", outdir)
+    assert code == 2 and "--vehicles" in err
+    assert (outdir / "report.html").read_text() == "previous"
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def _tampered(d):
+    side = json.loads((MAPS / "thesis_van.json").read_text())
+    side["K"][0][0][0] *= 1.01
+    return _write(d / "tampered.json", json.dumps(side))
+
+
+# ---- the pieces, over their whole input space --------------------------------------------
+
+def test_every_config_key_has_a_unit():
+    assert set(flat_config(load_config().resolved())) == set(CONFIG_UNITS)
+
+
+_LEAF = st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=False, allow_infinity=False),
+                  st.text(max_size=5), st.none(), st.lists(st.floats(allow_nan=False), max_size=3))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_config_differences_are_exactly_the_changed_keys(data):
+    """Invariant: the highlighted keys are those whose value changed, whatever the values."""
+    ref = load_config().resolved()
+    keys = sorted(flat_config(ref))
+    changed = data.draw(st.sets(st.sampled_from(keys), max_size=8))
+    new = json.loads(json.dumps(ref))
+    really = set()
+    for key in changed:
+        value = data.draw(_LEAF)
+        section, _, name = key.rpartition(".")
+        node = new[section] if section else new
+        if value != node[name]:
+            really.add(key)
+        node[name] = value
+    assert config_differences(new, ref) == really
+    assert config_differences(ref, ref) == set()
+
+
+@given(st.text(max_size=40))
+def test_unit_html_escapes_and_only_adds_sup(unit):
+    out = str(unit_html(unit))
+    plain = re.sub(r"</?sup>", "", out)
+    assert "<" not in plain.replace("&lt;", "") and ">" not in plain.replace("&gt;", "")
+    assert htmllib.unescape(plain) == re.sub(r"\^([-0-9.]+)", r"\1", unit)
+
+
+@pytest.mark.parametrize("value, text", [(0.0, "0"), (-0.0, "-0"), (5e-324, "4.94066e-324"), (1e300, "1e+300"),
+                                         (float("inf"), "inf"), (3, "3"), (True, "true"), (None, "-"),
+                                         ([1.5, 2], "[1.5, 2]"), ({"start": 1.0}, "{start: 1}"), ("x", "x")])
+def test_format_value_edges(value, text):
+    assert format_value(value) == text
