@@ -340,7 +340,54 @@ def bench_cstep(quick: bool) -> list[dict]:
     return rows
 
 
-BENCHES = {"sweep": bench_sweep, "plant": bench_plant, "cstep": bench_cstep}
+def bench_armstep(quick: bool) -> list[dict]:
+    """aj_step on the emulated Cortex-M4F (instructions, estimated cycles) next to x86-64 callgrind.
+
+    Both run c_step.c's ``aj`` inputs (mass and gear between breakpoints,
+    moving every sample): the target build counted by the emulator's
+    instruction hook, the host build by callgrind.
+    """
+    import shutil
+    import tempfile
+
+    n = 50 if quick else 1000
+    what = "instructions per aj_step: Cortex-M4F -Os emulated (unicorn) vs x86-64 -O2 (callgrind), c_step.c's aj inputs"
+    ours_label, ref_label = "Cortex-M4F -Os, emulated", "x86-64 -O2, callgrind"
+    missing = [t for t in ("arm-none-eabi-gcc", "valgrind") if shutil.which(t) is None]
+    if missing:
+        why = f"{' and '.join(missing)} not installed"
+        return [row("armstep", what, Measure(ours_label, unit="instr/step", unavailable=why),
+                    Measure(ref_label, unit="instr/step", unavailable=why))]
+    from calib.sweep import map_dataset, sweep
+    from codegen.render import render_map
+    from firmware_sim.arm_emulator import CYCLE_MODEL, ArmLoop, ArmTarget
+    from firmware_sim.build import c_sources
+    from firmware_sim.cross_build import cross_build
+
+    cfg = load_config()
+    with tempfile.TemporaryDirectory() as tmp:
+        exe, _ = _qp_peers().build_driver(Path(tmp), with_osqp=False)
+        x86 = _callgrind(exe, "aj", "aj_step", n)
+        target = ArmTarget(cross_build({**render_map(map_dataset(sweep(cfg))), **c_sources()}, cfg.name,
+                                       workdir=tmp))
+    loop = ArmLoop(target, "empc", count=True)
+    state = loop.init(1, 10.0, 1800.0, 8.658)
+    f = np.float32
+    for k in range(n):  # c_step.c's run_aj, in its float arithmetic
+        ph = k % 1000
+        w, g = f(20.0 + 0.001 * ph), f(7.9 + 0.0005 * ph)
+        _, state = loop.step(state, [g * w + f(0.01 * (k % 7))], [w], [80.0 if ph < 500 else -20.0],
+                             [f(1700.0 + ph)], [g])
+    ins = float(np.mean([c.instructions for c in loop.counts]))
+    cyc = float(np.mean([c.cycles for c in loop.counts]))
+    mhz, ts = 168.0, cfg.controller.ts
+    what += (f"; est. {cyc:.0f} cycles on the M4F (1 per instruction, "
+             f"{', '.join(f'{k} +{v}' for k, v in CYCLE_MODEL.items())}) = {cyc / mhz:.1f} us at {mhz:g} MHz, "
+             f"{100 * cyc / (mhz * 1e6 * ts):.2f} % of the {ts * 1e3:g} ms sample")
+    return [row("armstep", what, Measure(ours_label, [ins], "instr/step"), Measure(ref_label, [x86], "instr/step"))]
+
+
+BENCHES = {"sweep": bench_sweep, "plant": bench_plant, "cstep": bench_cstep, "armstep": bench_armstep}
 
 
 def _fmt(x, unit):

@@ -31,10 +31,11 @@ def register(sub) -> None:
                    help="controller to run (default: all); impc is the implicit MPC benchmark, "
                    "the same QP solved online with the motor limits as constraints (Python only)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
-    p.add_argument("--engine", default="python", choices=("python", "c"),
-                   help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc")
+    p.add_argument("--engine", default="python", choices=("python", "c", "arm"),
+                   help="ECU loop: Python float64 reference (default), the C99 loop built with gcc, or "
+                   "the C99 loop cross-built for a Cortex-M4F and run on an emulated one (arm-none-eabi-gcc, unicorn)")
     p.add_argument("--precision", default="float", choices=("float", "double"),
-                   help="real type of the C loop with --engine c (default: float)")
+                   help="real type of the C loop with --engine c (default: float; --engine arm is float only)")
     p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--plot-format", default="png", choices=PLOT_FORMATS,
@@ -51,9 +52,13 @@ def _loop(config, dataset, controller, library):
         c = config.controller
         return ImplicitMpcLoop(dataset.tables(controller), controller, c.Np, c.Nc, c.Q, c.R)
     if library is not None:
-        from firmware_sim.c_binding import CLoop
+        from firmware_sim.c_binding import CLibrary, CLoop
 
-        return CLoop(library, controller)
+        if isinstance(library, CLibrary):
+            return CLoop(library, controller)
+        from firmware_sim.arm_emulator import ArmLoop
+
+        return ArmLoop(library, controller)
     from firmware_sim.spec_loop import SpecLoop
 
     return SpecLoop(dataset.tables(controller), controller)
@@ -68,8 +73,9 @@ def run_controllers(dataset, scenario, controllers, library=None):
     scenario : Scenario
     controllers : sequence of str
         Names from :data:`CHOICES`.
-    library : CLibrary, optional
-        Run the C loop of this library instead of the Python spec loop.
+    library : CLibrary or ArmTarget, optional
+        Run the C loop of this library (or of this emulated target build)
+        instead of the Python spec loop.
 
     Returns
     -------
@@ -92,6 +98,28 @@ def run_controllers(dataset, scenario, controllers, library=None):
     return results, metrics
 
 
+def _arm_target(dataset, name, precision):
+    """The float build cross-compiled for the Cortex-M4F, loaded in the emulator."""
+    import tempfile
+
+    if precision != "float":
+        raise CalibError("--engine arm runs the float build (the Cortex-M4F FPU is single precision); "
+                         "use --precision float")
+    try:
+        import elftools  # noqa: F401
+        import unicorn  # noqa: F401
+    except ImportError as exc:
+        raise CalibError(f"--engine arm needs the emulator ({exc.name} missing): "
+                         "pip install 'antijerk-calib[arm]'") from None
+    from codegen.render import render_map
+    from firmware_sim.arm_emulator import ArmTarget
+    from firmware_sim.build import c_sources
+    from firmware_sim.cross_build import cross_build
+
+    with tempfile.TemporaryDirectory(prefix="aj_arm_") as tmp:
+        return ArmTarget(cross_build({**render_map(dataset), **c_sources()}, name, "float", workdir=tmp))
+
+
 def run(args) -> int:
     from codegen.files import write_files_atomic
     from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
@@ -112,6 +140,8 @@ def run(args) -> int:
         from firmware_sim.c_binding import CLibrary
 
         library = CLibrary(render_map(dataset), config.name, args.precision)
+    elif args.engine == "arm":
+        library = _arm_target(dataset, config.name, args.precision)
     controllers = CHOICES if args.controller == "all" else (args.controller,)
     results, metrics = run_controllers(dataset, scenario, controllers, library)
     files = {"metrics.json": metrics_json(metrics)}

@@ -4,9 +4,10 @@ The ELF from :func:`firmware_sim.cross_build.cross_build` is loaded into a
 Unicorn CPU emulator (QEMU's ARM core, CPU model Cortex-M4, Thumb-2, M
 profile) and its functions are called directly, as the firmware's task would
 call them: arguments in r0-r3 and s0-s15 (hard-float AAPCS), a return address
-that stops the emulation. The FPU is off at reset, as on the silicon;
-:class:`ArmTarget` enables it through CPACR (full access to CP10 and CP11)
-as a start-up file does, and code that touches the FPU with it off faults.
+that stops the emulation. :class:`ArmTarget` grants full access to CP10 and
+CP11 in CPACR, as a firmware's start-up code must before the first FPU
+instruction (Unicorn itself runs FPU instructions without it: it does not
+model the NOCP usage fault, so that step is not checked here).
 
 :class:`ArmLoop` has the interface of :class:`firmware_sim.c_binding.CLoop`,
 so the closed loop, the replays and ``calib simulate --engine arm`` run the
@@ -22,9 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib.controllers import map_kind
 from firmware_sim.c_binding import CTRL, _structs, expected_abi
 from firmware_sim.cross_build import TargetBuild
-from firmware_sim.spec_loop import CONTROLLERS, EcuOutput, EcuState
+from firmware_sim.ecu_loop import EcuOutput, EcuState
+from firmware_sim.spec_loop import CONTROLLERS
 
 __all__ = ["ArmTarget", "ArmLoop", "StepCount", "CYCLE_MODEL"]
 
@@ -89,12 +92,9 @@ class ArmTarget:
     Parameters
     ----------
     build : TargetBuild
-    enable_fpu : bool
-        Set CPACR for CP10/CP11 (default). Without it the first FPU
-        instruction faults, as on the chip.
     """
 
-    def __init__(self, build: TargetBuild, enable_fpu: bool = True):
+    def __init__(self, build: TargetBuild):
         from elftools.elf.elffile import ELFFile
         from unicorn import UC_ARCH_ARM, UC_HOOK_CODE, UC_MODE_MCLASS, UC_MODE_THUMB, Uc
         from unicorn import arm_const as arm
@@ -114,8 +114,7 @@ class ArmTarget:
                         raise RuntimeError(f"{build.elf.name}: segment at {seg['p_vaddr']:#x} outside the code region")
                     uc.mem_write(seg["p_vaddr"], seg.data() + bytes(seg["p_memsz"] - seg["p_filesz"]))
             self.symbols = {s.name: s["st_value"] for s in elf.get_section_by_name(".symtab").iter_symbols() if s.name}
-        if enable_fpu:
-            uc.reg_write(arm.UC_ARM_REG_C1_C0_2, uc.reg_read(arm.UC_ARM_REG_C1_C0_2) | _CPACR_CP10_CP11)
+        uc.reg_write(arm.UC_ARM_REG_C1_C0_2, uc.reg_read(arm.UC_ARM_REG_C1_C0_2) | _CPACR_CP10_CP11)
         self.uc = uc
         self._heap = _RAM_BASE
         self._stack_top = _RAM_BASE + _RAM_SIZE
@@ -209,7 +208,12 @@ class ArmTarget:
 
 
 class ArmLoop:
-    """The emulated target build for a batch of vehicles, interface of :class:`CLoop`.
+    """The emulated target build for a batch of vehicles (implements
+    :class:`~firmware_sim.ecu_loop.EcuLoop`, like :class:`~firmware_sim.c_binding.CLoop`).
+
+    The state is an array of n target contexts (``aj_ctx_t`` as laid out on
+    the target); ``step`` copies each into target RAM, runs ``aj_step`` there
+    and reads it back into a new array, so the argument stays as it was.
 
     Parameters
     ----------
@@ -224,7 +228,7 @@ class ArmLoop:
     def __init__(self, target: ArmTarget, controller: str = "empc", count: bool = False):
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
-        self.T = target
+        self.target = target
         self.controller = controller
         self.Inputs, self.Outputs, self.Map, self.Ctx = _target_structs(ctypes.c_float)
         got = target.abi()
@@ -232,57 +236,57 @@ class ArmLoop:
         if got != want:
             raise RuntimeError(f"{target.build.elf.name}: struct layout mismatch between the target and Python: "
                                f"target {got}, Python {want}")
-        kind = "lqr" if controller == "lqr" else "empc"
-        self.map_addr = target.symbols[f"{target.build.map_name}_{kind}_map"]
+        self.map_addr = target.symbols[f"{target.build.map_name}_{map_kind(controller)}_map"]
         self.count = count
         self.counts: list[StepCount] = []
-        self.ctx = []
+        self._ctx = target.alloc(ctypes.sizeof(self.Ctx))
         self._in = target.alloc(ctypes.sizeof(self.Inputs))
         self._out = target.alloc(ctypes.sizeof(self.Outputs))
 
-    def init(self, n, request, mass, gear) -> EcuState:
-        """Initialise n contexts in target RAM; returns a snapshot :class:`EcuState`."""
+    def init(self, n, request, mass, gear):
+        """n contexts initialised by ``aj_init`` on the target."""
         req, m, g = (np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (request, mass, gear))
+        contexts = (self.Ctx * n)()
         size = ctypes.sizeof(self.Ctx)
-        if len(self.ctx) != n:
-            self.ctx = [self.T.alloc(size) for _ in range(n)]
-        for v, addr in enumerate(self.ctx):
-            self.T.write(addr, bytes(size))
-            rc = self.T.call("aj_init", [addr, self.map_addr, CTRL[self.controller]], [req[v], m[v], g[v]])
+        for v in range(n):
+            self.target.write(self._ctx, bytes(size))
+            rc = self.target.call("aj_init", [self._ctx, self.map_addr, CTRL[self.controller]], [req[v], m[v], g[v]])
             if rc != 0:
                 raise RuntimeError("aj_init on the target rejected the map or controller")
-        return self.snapshot()
+            contexts[v] = self.Ctx.from_buffer_copy(self.target.read(self._ctx, size))
+        return contexts
 
-    def contexts(self):
-        """The target's contexts as ctypes structs (copies)."""
-        size = ctypes.sizeof(self.Ctx)
-        return [self.Ctx.from_buffer_copy(self.T.read(a, size)) for a in self.ctx]
-
-    def snapshot(self) -> EcuState:
-        c = self.contexts()
+    @staticmethod
+    def snapshot(contexts) -> EcuState:
+        """The contexts as an :class:`~firmware_sim.ecu_loop.EcuState` (float64 copies)."""
+        c = contexts
         return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
                         xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
                         gear=np.array([x.gear for x in c]))
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
-        """One sample for every vehicle on the target (``state`` ignored, as in CLoop)."""
-        n = len(self.ctx)
+        """One sample for every vehicle on the target: ``(EcuOutput, next contexts)``."""
+        contexts = type(state).from_buffer_copy(state)
+        n = len(contexts)
         cols = [np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (omega_m, omega_w, request, mass, gear)]
         with np.errstate(over="ignore", invalid="ignore"):
             rows = np.column_stack(cols).astype(np.float32)  # what ctypes' c_float does on the host
         out = np.empty((n, 5))
         flags = np.empty(n, dtype=np.int64)
         inp = self.Inputs()
-        size = ctypes.sizeof(self.Outputs)
-        for v, addr in enumerate(self.ctx):
+        T, size_c, size_o = self.target, ctypes.sizeof(self.Ctx), ctypes.sizeof(self.Outputs)
+        for v in range(n):
             inp.omega_m, inp.omega_w, inp.request, inp.mass, inp.gear = (float(x) for x in rows[v])
-            self.T.write(self._in, bytes(inp))
+            T.write(self._in, bytes(inp))
+            T.write(self._ctx, bytes(contexts[v]))
             if self.count:
-                _, c = self.T.call("aj_step", [addr, self._in, self._out], count=True)
+                _, c = T.call("aj_step", [self._ctx, self._in, self._out], count=True)
                 self.counts.append(c)
             else:
-                self.T.call("aj_step", [addr, self._in, self._out])
-            o = self.Outputs.from_buffer_copy(self.T.read(self._out, size))
+                T.call("aj_step", [self._ctx, self._in, self._out])
+            contexts[v] = self.Ctx.from_buffer_copy(T.read(self._ctx, size_c))
+            o = self.Outputs.from_buffer_copy(T.read(self._out, size_o))
             out[v] = (o.torque, o.d_ff, o.u, o.xh[0], o.xh[1])
             flags[v] = o.flags
-        return EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags), None
+        output = EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags)
+        return output, contexts
