@@ -49,10 +49,12 @@ def _gain_figures(dataset):
     return out
 
 
-def _robust_figures(dataset):
+def _robust_figures(dataset, scenario, batch, summary):
     from calib.verify import robust_radii
+    from codegen.figure_io import figure_bytes, style
     from codegen.plots import radius_heatmaps
     from codegen.report_html import Figure
+    from firmware_sim.outputs import batch_figure
 
     config = dataset.config
     _, radii = robust_radii(config, dataset)
@@ -60,9 +62,15 @@ def _robust_figures(dataset):
     limit = 1.0 - config.verification.robust_stability_margin
     files = radius_heatmaps(dataset.name, dataset.mass_axis, dataset.gear_axis, worst, limit, "robust_radius",
                             "worst radius over the robustness box")
-    return [Figure(f"{'eMPC' if kind == 'empc' else 'LQR'}: worst closed-loop spectral radius over the box "
-                   f"at each grid point (limit < {limit:g})", files[f"{dataset.name}_robust_radius_{kind}.png"])
-            for kind in worst]
+    figures = [Figure(f"{'eMPC' if kind == 'empc' else 'LQR'}: worst closed-loop spectral radius over the box "
+                      f"at each grid point (limit < {limit:g})", files[f"{dataset.name}_robust_radius_{kind}.png"])
+               for kind in worst]
+    with style() as plt:
+        fig = batch_figure(plt, batch, scenario, f"{dataset.name}: FF + eMPC, {summary['n_vehicles']} vehicles drawn "
+                           f"from the box, ECU told {summary['assumed_mass']:g} kg")
+        figures.append(Figure(f"Batch simulation of {scenario.name}: every sampled vehicle (the runs behind the "
+                              f"sim_* checks), coloured by its mass", figure_bytes(fig)))
+    return figures
 
 
 def _responses(dataset, scenario):
@@ -104,7 +112,7 @@ def run(args) -> int:
     abi = loop_abi_version()
     scenario = load_scenario(args.scenario)
     source = Path(args.map).name
-    checks, verify = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
+    checks, verify, batch = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
     metrics, response_figures = _responses(dataset, scenario)
     inputs = ReportInputs(
         dataset=dataset,
@@ -113,7 +121,7 @@ def run(args) -> int:
         design_rows=table_rows(design_record(config, design_point(config))),
         verify=verify,
         gain_figures=_gain_figures(dataset),
-        robust_figures=_robust_figures(dataset),
+        robust_figures=_robust_figures(dataset, scenario, batch, verify["simulation"]),
         scenario=scenario.name,
         events=[{"name": e.name, "time": e.time, "request": e.request} for e in scenario.events],
         metrics=metrics,

@@ -73,6 +73,8 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
     checks : list of Check
     report : dict
         What ``verify.json`` holds.
+    batch : SimResult
+        The batch simulation (one column per sampled vehicle).
 
     Raises
     ------
@@ -94,7 +96,7 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
                            "damping_fraction": ver.robust_damping_fraction},
         "simulation": sim.summary,
     }
-    return checks, report
+    return checks, report, sim.result
 
 
 def run(args) -> int:
@@ -107,7 +109,7 @@ def run(args) -> int:
     outdir = Path(args.output)
     if outdir.exists() and not outdir.is_dir():
         raise CalibError(f"{outdir}: exists and is not a directory")
-    checks, report = verification(dataset, label, load_scenario(args.scenario), args.vehicles,
+    checks, report, _ = verification(dataset, label, load_scenario(args.scenario), args.vehicles,
                                   ProgressBar("verify simulation"))
     text = json.dumps(report, indent=2, allow_nan=False, default=lambda o: None) + "\n"
     try:

@@ -9,7 +9,7 @@ import numpy as np
 
 from firmware_sim.simulate import SIGNALS
 
-__all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "event_figures",
+__all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "batch_figure", "event_figures",
            "comparison_table"]
 
 
@@ -118,6 +118,47 @@ def response_figure(plt, results: dict, title: str, t0: float, t1: float):
     fig.suptitle(title, y=0.995)
     fig.legend(handles=handles, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.975), frameon=False)
     fig.tight_layout(rect=(0, 0, 1, 0.955))
+    return fig
+
+
+def batch_figure(plt, result, scenario, title: str, pre: float = 0.25, post: float = 2.0):
+    """Every vehicle of a batch run around each event: shaft torque and acceleration.
+
+    One column per event (window ``[time - pre, time + post]``, s), rows
+    shaft torque (N m) and vehicle acceleration (m/s^2); one line per vehicle,
+    coloured by the plant's mass (colorbar), so the spread over a robustness
+    box is seen at a glance. Returns the Figure.
+
+    Parameters
+    ----------
+    plt : module
+        ``matplotlib.pyplot``.
+    result : SimResult
+        A batch run (one column per vehicle).
+    scenario : Scenario
+    title : str
+    """
+    mass = np.asarray(result.plant.params.mass, dtype=float)
+    cmap = plt.get_cmap("viridis")
+    norm = plt.Normalize(float(mass.min()), float(mass.max()) if mass.max() > mass.min() else float(mass.min()) + 1.0)
+    events = list(scenario.events)
+    fig, axes = plt.subplots(2, len(events), figsize=(4.2 * len(events) + 1.4, 6.4), squeeze=False, sharey="row",
+                             layout="constrained")
+    for col, ev in enumerate(events):
+        w = (result.t >= ev.time - pre) & (result.t <= ev.time + post)
+        t = result.t[w]
+        for v in range(mass.size):
+            color = cmap(norm(mass[v]))
+            axes[0, col].plot(t, result.signals["shaft_torque"][w, v], color=color, lw=0.9)
+            axes[1, col].plot(t, result.signals["accel"][w, v], color=color, lw=0.9)
+        axes[0, col].set_title(f"{ev.name} at {ev.time:g} s")
+        axes[1, col].set_xlabel("time, s")
+        for ax in axes[:, col]:
+            ax.grid(True, alpha=0.3)
+    axes[0, 0].set_ylabel("shaft torque, N m")
+    axes[1, 0].set_ylabel(r"acceleration, m/s$^2$")
+    fig.suptitle(title)
+    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=axes, label="plant mass, kg", fraction=0.03)
     return fig
 
 

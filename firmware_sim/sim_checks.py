@@ -20,7 +20,7 @@ from calib.verify import Check
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
-from firmware_sim.simulate import simulate
+from firmware_sim.simulate import SimResult, simulate
 from firmware_sim.spec_loop import SpecLoop
 
 __all__ = ["SimulationChecks", "simulation_checks", "LIMITED_METRICS"]
@@ -45,10 +45,13 @@ class SimulationChecks:
         ``scenario``, ``controller``, ``n_vehicles``, ``seed``,
         ``assumed_mass``, ``gear_ratio`` and ``worst`` (per event and metric:
         value and vehicle), the ``simulation`` object of verify.json.
+    result : SimResult
+        The batch run itself (one column per sampled vehicle), for figures.
     """
 
     checks: list
     summary: dict
+    result: SimResult
 
 
 def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_vehicles: int,
@@ -100,4 +103,4 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
                             {"event": ev, **entry["vehicle"]}))
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst}
-    return SimulationChecks(checks, summary)
+    return SimulationChecks(checks, summary, res)

@@ -188,3 +188,32 @@ def test_simulate_plot_format_pdf(capsys, tmp_path):
     assert code == 0, err
     assert sorted(p.name for p in Path(out).iterdir()) == ["empc.csv", "metrics.json", "overview.pdf", "tip_in_80.pdf"]
     assert (out / "tip_in_80.pdf").read_bytes().startswith(SIGNATURES["pdf"])
+
+
+def test_batch_figure_one_line_per_vehicle_coloured_by_mass(default_config, dataset):
+    from firmware_sim.outputs import batch_figure
+    from firmware_sim.plant import HybridPlant, PlantParams
+    from firmware_sim.scenario import load_scenario
+    from firmware_sim.simulate import simulate
+    from firmware_sim.spec_loop import SpecLoop
+
+    scenario = load_scenario("tip_in_80")
+    masses = np.array([1700.0, 2100.0, 2900.0])
+    params = PlantParams.from_config(default_config, mass=masses, gear_ratio=8.658)
+    res = simulate(scenario, SpecLoop(dataset.tables("empc"), "empc"), HybridPlant(params, default_config.controller.ts))
+    ev = scenario.events[0]
+    with style() as plt:
+        fig = batch_figure(plt, res, scenario, "t")
+        torque_ax, accel_ax, cbar = fig.axes
+        w = (res.t >= ev.time - 0.25) & (res.t <= ev.time + 2.0)
+        for ax, signal in ((torque_ax, "shaft_torque"), (accel_ax, "accel")):
+            lines = ax.get_lines()
+            assert len(lines) == masses.size
+            for v, line in enumerate(lines):
+                np.testing.assert_array_equal(line.get_ydata(), res.signals[signal][w, v])
+            # heaviest vehicle yellow end of viridis, lightest the dark end
+            assert mcolors.to_hex(lines[0].get_color()) == mcolors.to_hex(plt.get_cmap("viridis")(0.0))
+            assert mcolors.to_hex(lines[-1].get_color()) == mcolors.to_hex(plt.get_cmap("viridis")(1.0))
+        assert cbar.get_ylabel() == "plant mass, kg"
+        assert accel_ax.get_ylabel() == r"acceleration, m/s$^2$"
+        plt.close(fig)

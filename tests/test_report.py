@@ -126,6 +126,16 @@ def test_self_contained_images_decodable(page):
         assert data.startswith(b"\x89PNG\r\n\x1a\n")
 
 
+def test_robustness_section_has_radius_maps_and_the_batch(default_report):
+    path, verify = default_report
+    html = path.read_text(encoding="utf-8")
+    section = re.search(r'<section id="robustness">(.*?)</section>', html, re.S).group(1)
+    alts = re.findall(r'<img src="data:image/png;base64,[^"]+" alt="([^"]+)"', section)
+    assert len(alts) == 3
+    assert alts[0].startswith("eMPC: worst") and alts[1].startswith("LQR: worst") and alts[2].startswith("Batch")
+    assert f"{verify['simulation']['n_vehicles']} vehicles drawn from it" in section
+
+
 def test_report_byte_identical_on_a_second_run(default_report, tmp_path):
     path, _ = default_report
     assert main(["report", str(MAPS / "thesis_van.json"), "-o", str(tmp_path)]) == 0
