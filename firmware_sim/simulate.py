@@ -144,6 +144,16 @@ def simulate_metrics(
     list of dict
         One entry per vehicle of the plant: ``{event_name: {metric: value}}``
         with the keys of :data:`~firmware_sim.metrics.METRIC_NAMES`.
+
+    Examples
+    --------
+    A robustness batch that needs only the metrics (about 0.07 MiB per
+    vehicle on the thesis scenario, ``python bench/batch_memory.py metrics 1000``)::
+
+        params = PlantParams.from_config(cfg, mass=masses, k=stiffnesses, c=dampings)
+        per_vehicle = simulate_metrics(load_scenario("thesis"), SpecLoop(tables, "empc"),
+                                       HybridPlant(params, cfg.controller.ts), shuffle_hz)
+        per_vehicle[v]["tip_out"]["gap_openings"]
     """
     if chunk_samples < 1:
         raise ValueError(f"chunk_samples: must be at least 1 (got {chunk_samples})")
