@@ -4,8 +4,13 @@ One YAML file describes a vehicle family (drivetrain, road load, motor
 limits), the controller design (sample time, horizons, weights, observer,
 feedforward) and the scheduling grid (vehicle mass x gear ratio). It is read
 with ``yaml.safe_load`` and validated with pydantic; unknown keys, wrong
-types, NaN/Inf and physically meaningless values are rejected with a one-line
-:class:`~calib.errors.ConfigError` that names the field and the rule.
+types, NaN/Inf and physically meaningless values are rejected with a
+:class:`~calib.errors.ConfigError` holding one line per problem (every
+problem at once), each naming the field, the rule and the value.
+
+A user file is an *overlay* on the built-in default: it holds only the keys
+that differ (deep merge per key; a list, or any non-mapping value, replaces
+the default's value whole). The resolved config is what the sidecar records.
 """
 
 from __future__ import annotations
@@ -21,13 +26,17 @@ import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
+    Discriminator,
     Field,
+    Tag,
     ValidationError,
     field_validator,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from calib.errors import ConfigError
+from calib.yaml_text import load_yaml_text
 
 __all__ = [
     "Config",
@@ -43,7 +52,14 @@ __all__ = [
     "load_config",
     "default_config_text",
     "parse_config",
+    "overlay",
+    "upgrade_recorded_config",
+    "load_yaml_text",
+    "format_validation_error",
     "C_IDENTIFIER",
+    "RESERVED_FILES",
+    "MIN_STABILITY_MARGIN",
+    "MAX_SAMPLES_PER_SHUFFLE_PERIOD",
 ]
 
 #: A C identifier that is not reserved for the implementation (no leading
@@ -56,6 +72,30 @@ _C_KEYWORDS = frozenset(
     "sizeof static struct switch typedef union unsigned void volatile while "
     "_Bool _Complex _Imaginary".split()
 )
+
+#: Files the tools write next to ``<name>.h``/``.c``/``.json`` (the loop
+#: sources and shared header of the firmware bundle, the outputs of the other
+#: commands, the output manifest). A map name whose own files would have one
+#: of these names (compared case-insensitively, as on macOS and Windows) is
+#: refused, as is the ``aj_`` prefix of the loop's own symbols and files.
+RESERVED_FILES = ("aj_map.h", "aj_loop.h", "aj_loop.c", "aj_example.c", "aj_bundle.mk", "CMakeLists.txt",
+                  "verify.json", "metrics.json", "report.html", ".calib-manifest.json")
+_MAP_FILE_SUFFIXES = (".h", ".c", ".json")
+
+#: Smallest allowed ``stability_margin`` / ``robust_stability_margin``: far
+#: above the rounding of a spectral radius (~1e-15), so no verdict depends on
+#: the last bits of a computation.
+MIN_STABILITY_MARGIN = 1e-6
+
+#: Above this many samples per shuffle period the discrete model is within
+#: rounding of the identity (``A = I + O(ts)``) and the design is noise.
+MAX_SAMPLES_PER_SHUFFLE_PERIOD = 10000
+
+
+def _cross_field(field: str, rule: str, value: Any) -> PydanticCustomError:
+    """An error of a rule between fields, reported at ``field`` of the model."""
+    return PydanticCustomError("cross_field", "{rule}", {"rule": rule, "field": field, "value": value})
+
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -135,7 +175,8 @@ class Motor(_Strict):
     @model_validator(mode="after")
     def _ordered(self) -> "Motor":
         if not self.torque_min < self.torque_max:
-            raise ValueError("torque_min must be less than torque_max")
+            raise _cross_field("torque_max", f"must be greater than motor.torque_min ({self.torque_min:g})",
+                               self.torque_max)
         return self
 
 
@@ -149,10 +190,16 @@ class Controller(_Strict):
     Np, Nc : int
         Prediction and control horizons, samples, ``1 <= Nc <= Np``.
     Q : list of list of float
-        2x2 symmetric positive semi-definite weight on ``r - x``.
+        2x2 symmetric positive semi-definite weight on ``r - x``, with a
+        positive twist weight ``Q[0][0]``.
     R : float
         Positive weight on the change of feedback torque (eMPC) or on the
         feedback torque itself (LQR), 1/(N m)^2 relative to Q.
+    min_samples_per_shuffle_period : int
+        The sample time must give at least this many samples per period of
+        the shuffle mode at every grid point (and at most
+        :data:`MAX_SAMPLES_PER_SHUFFLE_PERIOD`). Lowering it below the
+        default 10 is the explicit override for coarse sampling.
     """
 
     ts: Positive
@@ -160,6 +207,7 @@ class Controller(_Strict):
     Nc: Annotated[int, Field(ge=1)]
     Q: list[list[float]]
     R: Positive
+    min_samples_per_shuffle_period: Annotated[int, Field(ge=2, le=1000)] = 10
 
     @field_validator("Q")
     @classmethod
@@ -169,6 +217,11 @@ class Controller(_Strict):
         m = np.asarray(q, dtype=float)
         if not np.allclose(m, m.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(m).max())):
             raise ValueError("must be symmetric")
+        if not m[0, 0] > 0:
+            raise ValueError(
+                "twist weight Q[0][0] must be positive: without it the eMPC's integral mode sits on "
+                "the unit circle and stability is rounding noise"
+            )
         if np.linalg.eigvalsh(m).min() < -1e-12 * max(1.0, np.abs(m).max()):
             raise ValueError("must be positive semi-definite")
         return q
@@ -176,11 +229,19 @@ class Controller(_Strict):
     @model_validator(mode="after")
     def _horizons(self) -> "Controller":
         if self.Nc > self.Np:
-            raise ValueError(f"Nc ({self.Nc}) must not exceed Np ({self.Np})")
+            raise _cross_field("Nc", f"must not exceed controller.Np ({self.Np})", self.Nc)
         return self
 
 
-Pole = Union[float, list[float]]
+def _pole_kind(v: Any) -> str:
+    return "pair" if isinstance(v, list) else "number"
+
+
+# Discriminated, so an error names the member the value was meant for, not
+# one error per union member.
+Pole = Annotated[
+    Union[Annotated[float, Tag("number")], Annotated[list[float], Tag("pair")]], Discriminator(_pole_kind)
+]
 
 
 class Observer(_Strict):
@@ -258,11 +319,18 @@ class AxisSpec(_Strict):
     @model_validator(mode="after")
     def _increasing(self) -> "AxisSpec":
         if not self.stop > self.start:
-            raise ValueError("stop must be greater than start")
+            raise _cross_field("stop", f"must be greater than start ({self.start:g})", self.stop)
         return self
 
 
-Axis = Union[AxisSpec, list[float]]
+def _axis_kind(v: Any) -> str:
+    return "range" if isinstance(v, (dict, AxisSpec)) else "list"
+
+
+Axis = Annotated[
+    Union[Annotated[AxisSpec, Tag("range")], Annotated[list[float], Tag("list")]], Discriminator(_axis_kind)
+]
+_UNION_TAGS = frozenset({"range", "list", "number", "pair"})
 
 
 def _axis_values(axis: Axis) -> np.ndarray:
@@ -309,6 +377,7 @@ class Grid(_Strict):
 
 
 Fraction = Annotated[float, Field(ge=0, lt=1)]
+Margin = Annotated[float, Field(ge=MIN_STABILITY_MARGIN, lt=1)]
 
 
 class Verification(_Strict):
@@ -318,12 +387,13 @@ class Verification(_Strict):
     ----------
     stability_margin : float
         A closed loop passes when its spectral radius is below
-        ``1 - stability_margin``; in [0, 1).
+        ``1 - stability_margin``; in [1e-6, 1) (:data:`MIN_STABILITY_MARGIN`).
     robust_mass_fraction, robust_stiffness_fraction, robust_damping_fraction : float
         Half-widths of the robustness box: the plant's mass, shaft stiffness
         and damping off by up to these fractions from what the map assumes.
     robust_stability_margin : float
-        Over the box the spectral radius must stay below ``1 - this``.
+        Over the box the spectral radius must stay below ``1 - this``; in
+        [1e-6, 1).
     sample_vehicles : int
         Vehicles drawn from the box for the closed-loop batch simulation.
     seed : int
@@ -336,11 +406,11 @@ class Verification(_Strict):
         %, worst case of the shaft-torque overshoot.
     """
 
-    stability_margin: Fraction = 0.001
+    stability_margin: Margin = 0.001
     robust_mass_fraction: Fraction = 0.2
     robust_stiffness_fraction: Fraction = 0.2
     robust_damping_fraction: Fraction = 0.3
-    robust_stability_margin: Fraction = 0.0
+    robust_stability_margin: Margin = MIN_STABILITY_MARGIN
     sample_vehicles: Annotated[int, Field(ge=1, le=100000)] = 32
     seed: Annotated[int, Field(ge=0)] = 0
     max_settling_time: Positive = 1.0
@@ -369,6 +439,12 @@ class Config(_Strict):
                 "must be a C identifier: a letter, then letters, digits or '_', "
                 "at most 31 characters, not a C keyword"
             )
+        low = name.lower()
+        if low == "aj" or low.startswith("aj_"):
+            raise ValueError("must not start with 'aj_': that prefix belongs to the ECU loop's files and symbols")
+        clash = [f for f in RESERVED_FILES for s in _MAP_FILE_SUFFIXES if (low + s) == f.lower()]
+        if clash:
+            raise ValueError(f"would write {clash[0]}, a file another part of the toolchain writes")
         return name
 
     def resolved(self) -> dict[str, Any]:
@@ -376,51 +452,144 @@ class Config(_Strict):
         return self.model_dump(mode="python")
 
 
+#: Longest value echoed in a message (a 10 MB value is cut, not printed).
+MAX_VALUE_CHARS = 60
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= MAX_VALUE_CHARS else text[: MAX_VALUE_CHARS - 3] + "..."
+
+
 def _format_loc(loc: tuple[Any, ...]) -> str:
     parts: list[str] = []
     for item in loc:
         if isinstance(item, int):
             parts.append(f"[{item}]")
-        elif item in ("AxisSpec", "list[float]", "float"):
-            # pydantic names the union member it tried; that is noise to a user.
+        elif item in _UNION_TAGS or any(ch in str(item) for ch in "[(,"):
+            # pydantic names the union member or validator it ran; that is
+            # noise to a user.
             continue
         else:
             parts.append(("." if parts else "") + str(item))
-    return "".join(parts) or "<top level>"
+    return "".join(parts)
 
 
-def format_validation_error(err: ValidationError, source: str) -> str:
-    errors = err.errors(include_url=False)
-    # A union reports one error per member; the most specific is the deepest.
-    first = max(errors, key=lambda e: len(e["loc"])) if errors else None
-    if first is None:
-        return f"{source}: invalid configuration"
-    loc = _format_loc(first["loc"])
-    msg = first["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
-    if first["type"] == "extra_forbidden":
-        msg = "unknown key"
-    elif first["type"] == "missing":
-        msg = "required key is missing"
-    inp = first.get("input")
-    got = ""
-    if first["type"] not in ("missing", "extra_forbidden") and not isinstance(inp, (dict, list)):
-        got = f" (got {inp!r})"
-    more = len({_format_loc(e["loc"]) for e in errors}) - 1
-    tail = f" [and {more} more problem{'s' if more > 1 else ''}]" if more > 0 else ""
-    return f"{source}: {loc}: {msg}{got}{tail}".replace("\n", " ")
+_NO_VALUE = object()
 
 
-def parse_config(data: Any, source: str = "config") -> Config:
+def format_validation_error(err: ValidationError, source: str) -> list[str]:
+    """One line per problem: ``source: field: rule (got value)``.
+
+    Field paths are the YAML keys (``grid.mass.count``, ``observer.poles[1]``),
+    values are cut to :data:`MAX_VALUE_CHARS` characters.
+    """
+    lines: list[str] = []
+    for e in err.errors(include_url=False):
+        loc = tuple(e["loc"])
+        msg, value = e["msg"], e.get("input", _NO_VALUE)
+        ctx = e.get("ctx") or {}
+        if e["type"] == "cross_field":
+            loc, value = loc + (ctx["field"],), ctx["value"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if e["type"] == "extra_forbidden":
+            msg, value = "unknown key", _NO_VALUE
+        elif e["type"] == "missing":
+            msg, value = "required key is missing", _NO_VALUE
+        where = _format_loc(loc)
+        got = "" if value is _NO_VALUE or isinstance(value, (dict, BaseModel)) else f" (got {_short(value)})"
+        line = f"{source}: {where + ': ' if where else ''}{msg}{got}".replace("\n", " ")
+        if line not in lines:
+            lines.append(line)
+    return lines or [f"{source}: invalid"]
+
+
+def overlay(base: Any, user: Any) -> Any:
+    """Deep merge of ``user`` over ``base``: mappings merge per key, anything
+    else (lists included) in ``user`` replaces ``base``'s value whole."""
+    if isinstance(base, dict) and isinstance(user, dict):
+        out = dict(base)
+        for key, value in user.items():
+            out[key] = overlay(base[key], value) if key in base else value
+        return out
+    return user
+
+
+def _default_data() -> dict:
+    return load_yaml_text(default_config_text(), "built-in default")
+
+
+def _grid_problems(cfg: "Config") -> list[tuple[str, str]]:
+    """Rules that need the drivetrain model over the grid: ``(field, rule)``."""
+    from calib.model import continuous_plant, load_inertia, modal
+
+    veh, ctl = cfg.vehicle, cfg.controller
+    m, g = cfg.grid.mass_values(), cfg.grid.gear_values()
+    J_w = load_inertia(m[0], veh.J_w0, veh.mass_nominal, veh.wheel_radius)
+    if not J_w > 0:
+        return [("grid.mass", f"at the lightest mass {m[0]:g} kg the load inertia J_w = J_w0 + (m - mass_nominal) "
+                 f"r_w^2 = {J_w:.6g} kg m^2 is not positive: raise grid.mass or check vehicle.J_w0, "
+                 "vehicle.mass_nominal, vehicle.wheel_radius")]
+    # The shuffle frequency falls with mass and with gear ratio, so the grid's
+    # corners bound it over the whole grid.
+    corners_m, corners_g = np.meshgrid(m[[0, -1]], g[[0, -1]], indexing="ij")
+    _, A_c, _ = continuous_plant(cfg, corners_m, corners_g)
+    hz, _ = modal(A_c)
+    per = 1.0 / (hz * ctl.ts)
+    out = []
+    lo = np.unravel_index(int(np.argmin(per)), per.shape)
+    if not per[lo] >= ctl.min_samples_per_shuffle_period:
+        out.append(("controller.ts", f"{ctl.ts:g} s gives {per[lo]:.3g} samples per shuffle period at mass "
+                    f"{corners_m[lo]:g} kg, gear ratio {corners_g[lo]:g} ({hz[lo]:.3g} Hz): the sample time must "
+                    f"resolve the shuffle mode with at least controller.min_samples_per_shuffle_period = "
+                    f"{ctl.min_samples_per_shuffle_period} samples per period over the whole grid"))
+    hi = np.unravel_index(int(np.argmax(per)), per.shape)
+    if not per[hi] <= MAX_SAMPLES_PER_SHUFFLE_PERIOD:
+        out.append(("controller.ts", f"{ctl.ts:g} s gives {per[hi]:.3g} samples per shuffle period at mass "
+                    f"{corners_m[hi]:g} kg, gear ratio {corners_g[hi]:g} ({hz[hi]:.3g} Hz): more than "
+                    f"{MAX_SAMPLES_PER_SHUFFLE_PERIOD} leaves the discrete model within rounding of the identity"))
+    return out
+
+
+def upgrade_recorded_config(data: Any) -> tuple[Any, list[str]]:
+    """A config recorded by an earlier version (a sidecar's), made valid now.
+
+    Earlier versions allowed stability margins down to 0, where a verdict is
+    rounding noise; such a map is verified with :data:`MIN_STABILITY_MARGIN`.
+
+    Returns
+    -------
+    data : Any
+        A copy with the changes (``data`` itself when nothing changed).
+    notes : list of str
+        One line per change, for a warning.
+    """
+    ver = data.get("verification") if isinstance(data, dict) else None
+    if not isinstance(ver, dict):
+        return data, []
+    ver, notes = dict(ver), []
+    for key in ("stability_margin", "robust_stability_margin"):
+        v = ver.get(key)
+        if type(v) in (int, float) and 0 <= v < MIN_STABILITY_MARGIN:
+            notes.append(f"verification.{key} {v:g} (allowed by earlier versions) is below "
+                         f"{MIN_STABILITY_MARGIN:g}: verifying with {MIN_STABILITY_MARGIN:g}")
+            ver[key] = MIN_STABILITY_MARGIN
+    return ({**data, "verification": ver}, notes) if notes else (data, [])
+
+
+def parse_config(data: Any, source: str = "config", *, overlay_default: bool = True) -> Config:
     """Validate already-parsed YAML data.
 
     Parameters
     ----------
     data : Any
-        Result of ``yaml.safe_load``.
+        Result of :func:`load_yaml_text`.
     source : str
         Name used in error messages (usually the file path).
+    overlay_default : bool
+        Merge ``data`` over the built-in default first (see :func:`overlay`),
+        so it needs only the keys that differ.
 
     Returns
     -------
@@ -429,14 +598,21 @@ def parse_config(data: Any, source: str = "config") -> Config:
     Raises
     ------
     ConfigError
-        One line naming the field and the rule.
+        One line per problem, each naming the field, the rule and the value.
     """
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: the top level must be a mapping of keys, got {type(data).__name__}")
+        got = "an empty document" if data is None else type(data).__name__
+        raise ConfigError(f"{source}: the top level must be a mapping of keys, got {got}")
+    if overlay_default:
+        data = overlay(_default_data(), data)
     try:
-        return Config.model_validate(data)
+        cfg = Config.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, source)) from None
+    problems = _grid_problems(cfg)
+    if problems:
+        raise ConfigError(f"{source}: {field}: {rule}" for field, rule in problems)
+    return cfg
 
 
 def default_config_text() -> str:
@@ -459,7 +635,8 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
     Raises
     ------
     ConfigError
-        Missing or unreadable file, YAML syntax error, or invalid content.
+        Missing or unreadable file, YAML syntax error, duplicate keys, or
+        invalid content (one line per problem).
     """
     if path is None:
         text, source = default_config_text(), "built-in default"
@@ -474,14 +651,3 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{source}: cannot read: {exc}") from None
     return parse_config(load_yaml_text(text, source), source)
-
-
-def load_yaml_text(text: str, source: str) -> Any:
-    """``yaml.safe_load`` with syntax errors turned into one-line ConfigErrors."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{source}: YAML syntax error{where}: {problem}") from None

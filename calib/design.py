@@ -91,6 +91,31 @@ class Design:
         return 1.0 + self.gamma
 
 
+#: Config fields each design step depends on, named in its error messages.
+_FIELDS = {
+    "inertia": "vehicle.J_w0, vehicle.mass_nominal, vehicle.wheel_radius, grid.mass",
+    "lqr": "controller.ts, controller.Q, controller.R, vehicle.k, vehicle.c, vehicle.J_m",
+    "observer": "controller.ts, observer.poles, observer.bandwidth_factor, observer.damping",
+    "result": "controller.ts, controller.Np, controller.Nc, controller.Q, controller.R, vehicle.*",
+}
+
+
+def _point(mass, gear_ratio, idx) -> str:
+    return f"mass {float(mass[idx]):g} kg, gear ratio {float(gear_ratio[idx]):g}"
+
+
+def _locate(step, mass, gear_ratio, *arrays):
+    """On a batch failure, the first point where ``step`` fails on its own."""
+    for n, idx in enumerate(np.ndindex(mass.shape)):
+        if n >= 10000:
+            break
+        try:
+            step(*(a[idx] for a in arrays))
+        except DesignError:
+            return _point(mass, gear_ratio, idx)
+    return f"mass {mass.min():g}..{mass.max():g} kg, gear ratio {gear_ratio.min():g}..{gear_ratio.max():g}"
+
+
 def _sorted_eigs(M):
     eig = np.linalg.eigvals(M)
     order = np.argsort(-np.abs(eig), axis=-1, kind="stable")
@@ -123,17 +148,26 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
     J_w, A_c, B_c = continuous_plant(config, mass, gear_ratio)
     if np.any(J_w <= 0):
         m = float(mass[np.unravel_index(np.argmin(J_w), J_w.shape)])
-        raise DesignError(f"load inertia J_w(m) = J_w0 + (m - mass_nominal) r_w^2 is not positive at mass {m:g} kg")
+        raise DesignError(f"load inertia J_w(m) = J_w0 + (m - mass_nominal) r_w^2 is not positive at mass {m:g} kg "
+                          f"(fields: {_FIELDS['inertia']})")
     A, B = discretize_zoh(A_c, B_c, ctl.ts)
     Q = np.asarray(ctl.Q, dtype=float)
     g = empc_gains(A, B, ctl.Np, ctl.Nc, Q, ctl.R)
-    K_lqr, _ = dlqr_gain(A, B, Q, ctl.R)
+    try:
+        K_lqr, _ = dlqr_gain(A, B, Q, ctl.R)
+    except DesignError as exc:
+        where = _locate(lambda a, b: dlqr_gain(a, b, Q, ctl.R), mass, gear_ratio, A, B)
+        raise DesignError(f"{exc} at {where} (fields: {_FIELDS['lqr']})") from None
     poles = obs.pole_values()
     if poles is None:
         poles = default_observer_poles(A_c, ctl.ts, obs.bandwidth_factor, obs.damping)
     else:
         poles = np.broadcast_to(poles, mass.shape + (2,))
-    L = place_observer(A, poles)
+    try:
+        L = place_observer(A, poles)
+    except DesignError as exc:
+        where = _locate(place_observer, mass, gear_ratio, A, np.broadcast_to(poles, mass.shape + (2,)))
+        raise DesignError(f"{exc} at {where} (fields: {_FIELDS['observer']})") from None
     eig_empc = _sorted_eigs(closed_loop_matrix(A, B, g.K, 1.0 + g.gamma, L))
     eig_lqr = _sorted_eigs(closed_loop_matrix(A, B, K_lqr, np.zeros(mass.shape), L))
     hz, zeta = modal(A_c)
@@ -150,7 +184,7 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
         if np.any(bad):
             idx = np.unravel_index(int(np.argmax(bad)), bad.shape)[: mass.ndim]
             raise DesignError(
-                f"design: {field} is not finite at mass {float(mass[idx]):g} kg, gear ratio {float(gear_ratio[idx]):g}"
+                f"design: {field} is not finite at {_point(mass, gear_ratio, idx)} (fields: {_FIELDS['result']})"
             )
     return design
 

@@ -27,6 +27,7 @@ from calib.config import Config
 from calib.design import Design, design_batch
 from calib.map_dataset import RADIUS_KEYS, TABLE_KEYS, MapDataset, MapScalars
 from calib.model import discrete_plant
+from calib.sweep_budget import check_sweep_budget
 
 __all__ = ["SweepResult", "Violation", "sweep", "map_dataset", "midpoint_radii"]
 
@@ -160,7 +161,8 @@ def _violations(config, mass_axis, gear_axis, design, mid_empc, mid_lqr):
     return sorted(out, key=lambda v: -(abs(v.value) - (limit if "radius" in v.check else 1.0)))
 
 
-def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None) -> SweepResult:
+def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None,
+          allow_large: bool = False) -> SweepResult:
     """Design and verify the whole grid of ``config``.
 
     Parameters
@@ -169,6 +171,9 @@ def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None)
     progress : callable, optional
         Called as ``progress(done_rows, total_rows)`` while mass rows are
         processed (in chunks, so the heavy work stays vectorised).
+    allow_large : bool
+        Sweep even when the estimate of :mod:`calib.sweep_budget` is above
+        its work or memory limit.
 
     Returns
     -------
@@ -180,12 +185,16 @@ def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None)
     DesignError
         A point cannot be designed (non-finite result, non-physical inertia);
         the message names the point.
+    ConfigError
+        The estimated work or memory is above the limit (``allow_large`` off).
     """
+    budget = check_sweep_budget(config, allow_large)
     mass_axis, gear_axis = config.grid.mass_values(), config.grid.gear_values()
     n_m = mass_axis.size
-    # Chunks of ~2000 points keep the batched linear algebra in cache and
-    # give the progress bar something to report on big grids.
-    rows = max(1, 2000 // gear_axis.size)
+    # Chunks of up to 2000 points (fewer with long horizons, to bound the
+    # temporaries) keep the batched linear algebra in cache and give the
+    # progress bar something to report on big grids.
+    rows = budget.chunk_rows
     parts = []
     for start in range(0, n_m, rows):
         stop = min(n_m, start + rows)

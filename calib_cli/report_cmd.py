@@ -96,6 +96,7 @@ def run(args) -> int:
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
     from calib_cli.verify_cmd import load_map, verification
+    from codegen.files import check_output_dir
     from codegen.epk import epk_string, loop_abi_version
     from codegen.files import write_files_atomic
     from codegen.report_html import ReportInputs, render_report
@@ -104,9 +105,7 @@ def run(args) -> int:
 
     if not str(args.map).endswith(".json"):
         raise CalibError(f"{args.map}: expected a map sidecar MAP.json (calib sweep writes <name>.json)")
-    outdir = Path(args.output)
-    if outdir.exists() and not outdir.is_dir():
-        raise CalibError(f"{outdir}: exists and is not a directory")
+    outdir = check_output_dir(args.output)
     dataset = load_map(args.map)
     config = dataset.config
     abi = loop_abi_version()

@@ -8,13 +8,15 @@ from pathlib import Path
 from calib_cli.progress import ProgressBar
 from calib.config import load_config
 from calib.design import design_point
-from calib.errors import CalibError
+from calib.errors import CalibError, ConfigError, ToolError, VerificationFailed
 from calib.sweep import map_dataset, sweep
 from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "run_controllers", "CHOICES"]
 
 CHOICES = ("none", "ff", "lqr", "empc", "impc")
+#: Controllers the C loop runs (impc is a Python benchmark: an online QP).
+C_CONTROLLERS = ("none", "ff", "lqr", "empc")
 
 
 def register(sub) -> None:
@@ -25,18 +27,26 @@ def register(sub) -> None:
         "OUTDIR/metrics.json, a CSV time series per controller and figures (PNG, SVG or PDF).",
     )
     p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
+    from firmware_sim.scenario import BUILTIN_SCENARIOS
+
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
-                   help="built-in scenario (thesis, tip_in_80, tip_out, tip_in_200) or a YAML file")
+                   help=f"built-in scenario ({', '.join(BUILTIN_SCENARIOS)}) or a YAML file")
     p.add_argument("--controller", default="all", choices=CHOICES + ("all",),
-                   help="controller to run (default: all); impc is the implicit MPC benchmark, "
-                   "the same QP solved online with the motor limits as constraints (Python only)")
+                   help="controller to run (default: all; with --engine c: none, ff, lqr, empc); impc is the "
+                   "implicit MPC benchmark, the same QP solved online with the motor limits as constraints "
+                   "(Python only)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
     p.add_argument("--engine", default="python", choices=("python", "c", "arm"),
                    help="ECU loop: Python float64 reference (default), the C99 loop built with gcc, or "
                    "the C99 loop cross-built for a Cortex-M4F and run on an emulated one (arm-none-eabi-gcc, unicorn)")
-    p.add_argument("--precision", default="float", choices=("float", "double"),
-                   help="real type of the C loop with --engine c (default: float; --engine arm is float only)")
+    p.add_argument("--precision", choices=("float", "double"),
+                   help="real type of the C loop, only with --engine c (default: float; --engine arm is float only)")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="run a scenario whose mass or gear ratio lies outside the map's grid (the ECU clips "
+                   "it to the edge; the output says so)")
     p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
+    p.add_argument("--allow-large", action="store_true",
+                   help="sweep even above the work/memory limits estimated from the config")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--plot-format", default="png", choices=PLOT_FORMATS,
                    help="file format of the figures (default: png)")
@@ -109,8 +119,8 @@ def _arm_target(dataset, name, precision):
         import elftools  # noqa: F401
         import unicorn  # noqa: F401
     except ImportError as exc:
-        raise CalibError(f"--engine arm needs the emulator ({exc.name} missing): "
-                         "pip install 'antijerk-calib[arm]'") from None
+        raise ToolError(f"--engine arm needs the emulator ({exc.name} missing): "
+                        "pip install 'antijerk-calib[arm]'") from None
     from codegen.render import render_map
     from firmware_sim.arm_emulator import ArmTarget
     from firmware_sim.build import c_sources
@@ -123,26 +133,36 @@ def _arm_target(dataset, name, precision):
 def run(args) -> int:
     from codegen.files import write_files_atomic
     from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.scenario import beyond_motor_limits, load_scenario, outside_grid
+    from codegen.files import check_output_dir
 
+    outdir = check_output_dir(args.output)
+    if args.engine == "python" and args.precision is not None:
+        raise ConfigError(f"--precision {args.precision}: only applies with --engine c (the Python loop is float64)")
+    if args.engine == "arm" and args.precision == "double":
+        raise ConfigError("--precision double: --engine arm runs the float build (the Cortex-M4F FPU is single "
+                          "precision)")
+    if args.engine != "python" and args.controller == "impc":
+        raise ConfigError(f"--controller impc: the implicit MPC runs in Python only; it has no --engine {args.engine}")
     config = load_config(args.config)
     scenario = load_scenario(args.scenario)
-    outdir = Path(args.output)
-    if outdir.exists() and not outdir.is_dir():
-        raise CalibError(f"{outdir}: exists and is not a directory")
-    result = sweep(config)
+    extrapolated = outside_grid(scenario, config)
+    if extrapolated and not args.allow_extrapolation:
+        raise ConfigError([f"{line} (--allow-extrapolation runs it anyway, flagged)" for line in extrapolated])
+    result = sweep(config, allow_large=args.allow_large)
     if not result.ok and not args.allow_unstable:
-        raise CalibError(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
+        raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
     dataset = map_dataset(result, allow_unstable=args.allow_unstable)
     library = None
     if args.engine == "c":
         from codegen.render import render_map
         from firmware_sim.c_binding import CLibrary
 
-        library = CLibrary(render_map(dataset), config.name, args.precision)
+        library = CLibrary(render_map(dataset), config.name, args.precision or "float")
     elif args.engine == "arm":
-        library = _arm_target(dataset, config.name, args.precision)
-    controllers = CHOICES if args.controller == "all" else (args.controller,)
+        library = _arm_target(dataset, config.name, args.precision or "float")
+    every = C_CONTROLLERS if args.engine != "python" else CHOICES
+    controllers = every if args.controller == "all" else (args.controller,)
     results, metrics = run_controllers(dataset, scenario, controllers, library)
     files = {"metrics.json": metrics_json(metrics)}
     for ctl, res in results.items():
@@ -154,6 +174,13 @@ def run(args) -> int:
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc}); nothing written") from None
     print(comparison_table(metrics))
+    notes = [f"engine: {args.engine}" + (f" ({args.precision or 'float'})" if args.engine != "python" else "")
+             + f"; controllers: {', '.join(controllers)}"
+             + (f"; impc has no {args.engine} engine, not run" if args.engine != "python" and args.controller == "all"
+                else "")]
+    notes += [f"EXTRAPOLATED: {line}" for line in extrapolated]
+    notes += [f"clipped: {line}" for line in beyond_motor_limits(scenario, config)]
+    print("\n" + "\n".join(notes))
     print(f"\nwritten to {outdir}: {', '.join(sorted(files))}")
     sys.stdout.flush()
     return 0

@@ -9,7 +9,7 @@ import numpy as np
 
 from calib_cli.progress import ProgressBar
 from calib.config import load_config
-from calib.errors import CalibError
+from calib.errors import CalibError, CheckFailed, VerificationFailed
 from calib.sweep import map_dataset, sweep
 from codegen.figure_io import PLOT_FORMATS
 
@@ -35,6 +35,8 @@ def register(sub) -> None:
                    help="also write figures of every table: heatmaps and lines vs mass per gear ratio")
     p.add_argument("--plot-format", choices=PLOT_FORMATS,
                    help="file format of the --plot figures (default: png)")
+    p.add_argument("--allow-large", action="store_true",
+                   help="sweep even above the work/memory limits estimated from the config")
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 if the files in OUTDIR differ from what the sweep generates")
     p.set_defaults(run=run)
@@ -90,35 +92,63 @@ def _outputs(config, result, allow_unstable, plot, plot_format="png"):
     return files
 
 
-def run(args) -> int:
-    from codegen.files import write_files_atomic
+def run_name(config) -> str:
+    """Manifest key of a sweep: one run per map name, so several maps can
+    share one OUTDIR (and link into one image)."""
+    return f"sweep {config.name}"
 
+
+def freshness_problems(outdir: Path, files: dict, command: str) -> list[str]:
+    """``--check``: one line per file that is missing, stale, or left over.
+
+    *missing*: a fresh run writes it and OUTDIR lacks it; *stale*: OUTDIR has
+    it with other bytes; *left over*: the last run of ``command`` wrote it
+    (manifest) and a fresh run would not, so it would be removed.
+    """
+    from codegen.files import read_manifest
+
+    out = []
+    for name, data in files.items():
+        path = outdir / name
+        if not path.is_file():
+            out.append(f"{path}: missing (a fresh {command} writes it)")
+        elif path.read_bytes() != data:
+            out.append(f"{path}: stale (differs from a fresh {command})")
+    for name in read_manifest(outdir).get(command, []):
+        if name not in files and (outdir / name).is_file():
+            out.append(f"{outdir / name}: left over (written by an earlier {command}, not by a fresh one)")
+    return out
+
+
+def run(args) -> int:
+    from codegen.files import check_output_dir, write_files_atomic
+
+    outdir = check_output_dir(args.output)
     if args.plot_format is not None and not args.plot:
         raise CalibError("--plot-format: only applies with --plot")
     config = load_config(args.config)
     n_points = config.grid.mass_values().size * config.grid.gear_values().size
     bar = ProgressBar("sweep", enabled=n_points >= PROGRESS_MIN_POINTS)
-    result = sweep(config, progress=bar)
-    outdir = Path(args.output)
+    result = sweep(config, progress=bar, allow_large=args.allow_large)
     if not result.ok:
         worst = result.violations[0]
         more = len(result.violations) - 1
         detail = f"{worst}" + (f" [and {more} more failed check{'s' if more > 1 else ''}]" if more else "")
         if not args.allow_unstable:
             print(summary_table(result, []), file=sys.stderr)
-            raise CalibError(f"map verification failed: {detail}; nothing written (--allow-unstable writes anyway)")
+            raise VerificationFailed(f"map verification failed: {detail}; nothing written "
+                                     "(--allow-unstable writes anyway)")
         print(f"calib: warning: writing a map that failed verification: {detail}", file=sys.stderr)
     files = _outputs(config, result, args.allow_unstable, args.plot, args.plot_format or "png")
     if args.check:
-        stale = [n for n, data in files.items() if not (outdir / n).is_file() or (outdir / n).read_bytes() != data]
-        if stale:
-            print(f"calib: stale: {', '.join(str(outdir / n) for n in stale)} differ from a fresh sweep "
-                  f"(run: calib sweep{' ' + args.config if args.config else ''} -o {outdir})", file=sys.stderr)
-            return 1
+        problems = freshness_problems(outdir, files, run_name(config))
+        if problems:
+            raise CheckFailed(problems + [f"{outdir}: not up to date; regenerate with: calib sweep"
+                                          f"{' ' + args.config if args.config else ''} -o {outdir}"])
         print(f"{outdir}: up to date ({len(files)} files)")
         return 0
     try:
-        written = write_files_atomic(outdir, files)
+        written = write_files_atomic(outdir, files, run=run_name(config))
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the map ({exc.strerror or exc}); nothing written") from None
     print(summary_table(result, written))

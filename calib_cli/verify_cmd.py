@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from calib.config import load_config
-from calib.errors import CalibError
+from calib.errors import CalibError, ConfigError, VerificationFailed
 from calib.map_dataset import MapDataset
 from calib.sweep import map_dataset, sweep
 from calib.verify import robustness_box, stability_checks
@@ -26,23 +26,28 @@ def register(sub) -> None:
         description="Verify a map (a sidecar MAP.json written by calib sweep, or the map a CONFIG "
         "sweeps to): closed-loop stability at grid points and cell midpoints, spectral radius over "
         "the robustness box (mass, stiffness, damping errors), and a closed-loop batch simulation of a "
-        "scenario over vehicles drawn from that box. Writes OUTDIR/verify.json; exit 0 when every "
-        "limit holds, 1 when one fails.",
+        "scenario over vehicles drawn from that box. Prints a table (--json: the report as JSON) and "
+        "writes nothing, or writes OUTDIR/verify.json with -o; exit 0 when every limit holds, 1 when one fails.",
     )
     p.add_argument("source", nargs="?", metavar="CONFIG|MAP.json",
                    help="vehicle config YAML or map sidecar JSON (default: built-in thesis van)")
-    p.add_argument("-o", "--output", default=".", metavar="OUTDIR", help="where verify.json goes (default: .)")
+    p.add_argument("-o", "--output", metavar="OUTDIR", help="write OUTDIR/verify.json (default: write nothing)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON instead of the table")
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE", help="scenario of the batch simulation")
+    p.add_argument("--allow-large", action="store_true",
+                   help="sweep a CONFIG even above the work/memory limits estimated from it")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="accept a scenario whose mass or gear ratio lies outside the map's grid")
     p.add_argument("--vehicles", type=int, metavar="N",
                    help="vehicles in the batch simulation (default: verification.sample_vehicles)")
     p.set_defaults(run=run)
 
 
-def load_map(source) -> MapDataset:
+def load_map(source, allow_large=False) -> MapDataset:
     """The map of a sidecar path, or the map a config path (or None) sweeps to."""
     if source is not None and str(source).endswith(".json"):
         return load_sidecar(source)
-    return map_dataset(sweep(load_config(source)), allow_unstable=True)
+    return map_dataset(sweep(load_config(source), allow_large=allow_large), allow_unstable=True)
 
 
 def _table(checks) -> str:
@@ -100,28 +105,33 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
 
 
 def run(args) -> int:
-    from codegen.files import write_files_atomic
+    from codegen.files import check_output_dir, write_files_atomic
+    from firmware_sim.scenario import outside_grid
 
-    dataset = load_map(args.source)
-    label = str(args.source) if args.source is not None else "built-in default"
+    outdir = None if args.output is None else check_output_dir(args.output)
     if args.vehicles is not None and args.vehicles < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
-    outdir = Path(args.output)
-    if outdir.exists() and not outdir.is_dir():
-        raise CalibError(f"{outdir}: exists and is not a directory")
-    checks, report, _ = verification(dataset, label, load_scenario(args.scenario), args.vehicles,
-                                  ProgressBar("verify simulation"))
+    dataset = load_map(args.source, args.allow_large)
+    label = str(args.source) if args.source is not None else "built-in default"
+    scenario = load_scenario(args.scenario)
+    extrapolated = outside_grid(scenario, dataset.config)
+    if extrapolated and not args.allow_extrapolation:
+        raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
+    checks, report, _ = verification(dataset, label, scenario, args.vehicles, ProgressBar("verify simulation"))
     text = json.dumps(report, indent=2, allow_nan=False, default=lambda o: None) + "\n"
-    try:
-        write_files_atomic(outdir, {"verify.json": text.encode()})
-    except OSError as exc:
-        raise CalibError(f"{outdir}: cannot write verify.json ({exc.strerror or exc})") from None
-    print(_table(checks))
-    print(f"\nwritten {outdir / 'verify.json'}")
+    if outdir is not None:
+        try:
+            write_files_atomic(outdir, {"verify.json": text.encode()})
+        except OSError as exc:
+            raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
+    if args.json:
+        sys.stdout.write(text)
+    else:
+        print(_table(checks))
+        if outdir is not None:
+            print(f"\nwritten {outdir / 'verify.json'}")
     failed = [c for c in checks if not c.passed]
     if failed:
-        sys.stdout.flush()
-        print(f"calib: verification failed: {', '.join(f'{c.name} ({c.value:.6g}, must be {c.limit})' for c in failed)}",
-              file=sys.stderr)
-        return 1
+        raise VerificationFailed("verification failed: "
+                                 + ", ".join(f"{c.name} ({c.value:.6g}, must be {c.limit})" for c in failed))
     return 0

@@ -9,9 +9,10 @@ the grid's shape.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
-from calib.config import parse_config
+from calib.config import parse_config, upgrade_recorded_config
 from calib.errors import ConfigError
 from calib.map_dataset import SIDECAR_KEYS, MapDataset
 from codegen.serialize import content_hash
@@ -57,7 +58,10 @@ def load_sidecar(path) -> MapDataset:
         raise ConfigError(f"{source}: not a map sidecar: missing {', '.join(missing)}")
     if content_hash(data) != data["hash"]:
         raise ConfigError(f"{source}: content hash mismatch: the file was changed after calib sweep wrote it")
-    config = parse_config(data.get("config"), f"{source}: config")
+    recorded, notes = upgrade_recorded_config(data.get("config"))
+    for note in notes:
+        print(f"calib: warning: {source}: config: {note}", file=sys.stderr)
+    config = parse_config(recorded, f"{source}: config")
     try:
         return MapDataset.from_dict(data, config, source)
     except ValueError as exc:

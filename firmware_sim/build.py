@@ -15,7 +15,7 @@ import tempfile
 from importlib import resources
 from pathlib import Path
 
-from calib.errors import CalibError
+from calib.errors import ToolError
 
 __all__ = ["CFLAGS", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS", "c_sources",
            "build_shared", "compile_object", "stage_sources"]
@@ -47,7 +47,7 @@ def c_sources() -> dict[str, bytes]:
 def _gcc() -> str:
     cc = os.environ.get("CC", "gcc")
     if shutil.which(cc) is None:
-        raise CalibError(f"C compiler {cc!r} not found (install gcc or set CC)")
+        raise ToolError(f"C compiler {cc!r} not found (install gcc or set CC)")
     return cc
 
 
@@ -60,9 +60,13 @@ def stage_sources(map_files: dict[str, bytes], workdir=None) -> Path:
 
 
 def _run(cmd, folder):
-    proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+    try:
+        proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+    except OSError as exc:
+        raise ToolError(f"{cmd[0]}: cannot run: {exc.strerror or exc}") from None
     if proc.returncode != 0:
-        raise CalibError(f"gcc failed ({' '.join(cmd[:3])} ...): {proc.stderr.strip()}")
+        first = (proc.stderr.strip().splitlines() or ["no message"])[0]
+        raise ToolError(f"{cmd[0]} failed ({' '.join(cmd[:3])} ...): {first}")
 
 
 def _defines(precision):

@@ -13,6 +13,7 @@ import shutil
 
 import numpy as np
 
+from calib.errors import ToolError
 from codegen.epk import loop_abi_version
 from firmware_sim.build import build_shared
 from calib.controllers import MAP_KINDS, map_kind
@@ -74,7 +75,10 @@ class CLibrary:
     def __init__(self, map_files: dict, map_name: str, precision: str = "float", workdir=None):
         self.precision = precision
         self.path = build_shared(map_files, map_name, precision, workdir)
-        self.lib = ctypes.CDLL(str(self.path))
+        try:
+            self.lib = ctypes.CDLL(str(self.path))
+        except OSError as exc:
+            raise ToolError(f"{self.path.name}: the built library does not load: {exc}") from None
         # The mapping survives the file; remove the build directory at exit.
         atexit.register(shutil.rmtree, self.path.parent, True)
         self.real = ctypes.c_double if precision == "double" else ctypes.c_float
@@ -96,7 +100,7 @@ class CLibrary:
         expected = expected_abi(structs or (self.Inputs, self.Outputs, self.Map, self.Ctx), real or self.real)
         got = [self.lib.aj_abi_info(k) for k in range(self.lib.aj_abi_count())]
         if got != expected:
-            raise RuntimeError(f"{self.path.name}: struct layout mismatch between C and ctypes: C {got}, Python {expected}")
+            raise ToolError(f"{self.path.name}: struct layout mismatch between C and ctypes: C {got}, Python {expected}")
 
 
 class CLoop:
@@ -129,7 +133,7 @@ class CLoop:
             rc = self.library.lib.aj_init(ctypes.byref(contexts[v]), ctypes.byref(self.map), CTRL[self.controller],
                                           float(req[v]), float(m[v]), float(g[v]))
             if rc != 0:
-                raise RuntimeError("aj_init rejected the map or controller")
+                raise ToolError(f"aj_init rejected the map or controller (returned {rc})")
         return contexts
 
     @staticmethod

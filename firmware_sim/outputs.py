@@ -196,9 +196,13 @@ def comparison_table(metrics: dict) -> str:
     ctls = list(metrics)
     events = list(next(iter(metrics.values())))
     names = list(next(iter(next(iter(metrics.values())).values())))
-    head = f"{'event':<12} {'metric':<18} " + " ".join(f"{c:>10}" for c in ctls)
+    from firmware_sim.metrics import METRIC_UNITS
+
+    labels = {m: f"{m} [{METRIC_UNITS.get(m, '-')}]" for m in names}
+    width = max([18] + [len(x) for x in labels.values()])
+    head = f"{'event':<12} {'metric [unit]':<{width}} " + " ".join(f"{c:>10}" for c in ctls)
     lines = [head, "-" * len(head)]
     for ev in events:
         for m in names:
-            lines.append(f"{ev:<12} {m:<18} " + " ".join(f"{_fmt(metrics[c][ev][m]):>10}" for c in ctls))
+            lines.append(f"{ev:<12} {labels[m]:<{width}} " + " ".join(f"{_fmt(metrics[c][ev][m]):>10}" for c in ctls))
     return "\n".join(lines)

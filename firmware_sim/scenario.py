@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from calib.config import format_validation_error, load_yaml_text
 from calib.errors import ConfigError
 
-__all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS"]
+__all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS", "outside_grid", "beyond_motor_limits"]
 
 BUILTIN_SCENARIOS = ("thesis", "tip_in_80", "tip_out", "tip_in_200", "tip_in_limit")
 _EVENT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
@@ -116,6 +116,39 @@ class Scenario(_Strict):
                 d = np.where(tt >= 0, e.request, d)
             prev = e.request
         return d
+
+
+def outside_grid(scenario: Scenario, config) -> list[str]:
+    """Scheduling inputs of ``scenario`` outside the map's grid, one line each.
+
+    The ECU clips them to the axis (``AJ_FLAG_MASS_CLIPPED`` /
+    ``AJ_FLAG_GEAR_CLIPPED``), i.e. it runs gains designed for another
+    vehicle; ``calib design`` refuses the same point.
+    """
+    out = []
+    for key, default_key, value, axis, unit in (
+        ("mass", "vehicle.mass_nominal", scenario.mass, config.grid.mass_values(), " kg"),
+        ("gear_ratio", "vehicle.gear_ratio", scenario.gear_ratio, config.grid.gear_values(), ""),
+    ):
+        field = key if value is not None else f"{key} (default {default_key})"
+        if value is None:
+            value = config.vehicle.mass_nominal if key == "mass" else config.vehicle.gear_ratio
+        if not axis[0] <= value <= axis[-1]:
+            out.append(f"scenario {scenario.name}: {field}: {value:g}{unit} is outside the map's grid "
+                       f"[{axis[0]:g}, {axis[-1]:g}]{unit}; the ECU would clip it to the edge")
+    return out
+
+
+def beyond_motor_limits(scenario: Scenario, config) -> list[str]:
+    """Requests of ``scenario`` beyond the motor limits, one line each (the
+    ECU clips them and sets ``AJ_FLAG_REQUEST_CLIPPED``)."""
+    lo, hi = config.motor.torque_min, config.motor.torque_max
+    out = []
+    for name, req in [("initial_request", scenario.initial_request)] + [(e.name, e.request) for e in scenario.events]:
+        if not lo <= req <= hi:
+            out.append(f"{name}: request {req:g} N m is beyond the motor limits [{lo:g}, {hi:g}] N m: "
+                       f"clipped to {min(max(req, lo), hi):g} N m (AJ_FLAG_REQUEST_CLIPPED)")
+    return out
 
 
 def load_scenario(spec: str) -> Scenario:

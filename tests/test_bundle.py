@@ -45,7 +45,7 @@ def _run(cmd, cwd):
 
 
 def test_bundle_holds_loop_sources_as_shipped(bundle):
-    assert {p.name for p in bundle.iterdir()} == BUNDLE
+    assert {p.name for p in bundle.iterdir()} == BUNDLE | {".calib-manifest.json"}  # + the run manifest
     for name, data in c_sources().items():
         assert (bundle / name).read_bytes() == data, name
 

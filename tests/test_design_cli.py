@@ -74,7 +74,7 @@ BAD_CASES = [
     ("controller.ts", 0.0, "controller.ts", "greater than 0"),
     ("vehicle.c", -5.0, "vehicle.c", "greater than or equal to 0"),
     ("controller.Nc", 0, "controller.Nc", "greater than or equal to 1"),
-    ("controller.Nc", 31, "controller", "Nc (31) must not exceed Np (30)"),
+    ("controller.Nc", 31, "controller.Nc", "must not exceed controller.Np (30) (got 31)"),
     ("controller.Q", [[1.0, 2.0], [0.0, 1.0]], "controller.Q", "symmetric"),
     ("controller.Q", [[1.0, 2.0], [2.0, 1.0]], "controller.Q", "positive semi-definite"),
     ("controller.Q", [[1.0, 0.0]], "controller.Q", "2x2"),
@@ -100,10 +100,12 @@ def test_bad_config_gives_one_line_error_naming_field(capsys, default_data, writ
     assert str(path) in lines[0]
 
 
-def test_missing_key_is_named(capsys, default_data, write_config):
+def test_missing_key_takes_the_default(capsys, default_data, write_config):
+    """A user config is an overlay on the built-in default."""
     del default_data["vehicle"]["k"]
-    code, _, err = run_cli(capsys, "design", str(write_config(default_data)))
-    assert code == 2 and "vehicle.k: required key is missing" in err
+    code, out, err = run_cli(capsys, "design", "--json", str(write_config(default_data)))
+    assert code == 0, err
+    assert json.loads(out)["k"] == 10556.0
 
 
 def test_missing_file(capsys, tmp_path):
@@ -139,8 +141,8 @@ def test_wrong_type_on_command_line(capsys):
     assert "--mass" in capsys.readouterr().err
 
 
-def test_unpenalised_twist_is_reported_unstable(capsys, default_data, write_config):
-    default_data["controller"]["Q"] = [[0.0, 0.0], [0.0, 10.0]]
+def test_barely_penalised_twist_is_reported_unstable(capsys, default_data, write_config):
+    default_data["controller"]["Q"] = [[1e-9, 0.0], [0.0, 10.0]]
     code, out, err = run_cli(capsys, "design", "--json", str(write_config(default_data)))
     assert code == 1
     rec = json.loads(out)
@@ -149,6 +151,6 @@ def test_unpenalised_twist_is_reported_unstable(capsys, default_data, write_conf
 
 
 def test_unstable_table_says_so(capsys, default_data, write_config):
-    default_data["controller"]["Q"] = [[0.0, 0.0], [0.0, 10.0]]
+    default_data["controller"]["Q"] = [[1e-9, 0.0], [0.0, 10.0]]
     code, out, _ = run_cli(capsys, "design", str(write_config(default_data)))
     assert code == 1 and "UNSTABLE" in out

@@ -186,7 +186,7 @@ def test_simulate_plot_format_pdf(capsys, tmp_path):
     code, _, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "--controller", "empc",
                            "--plot-format", "pdf", "-o", out)
     assert code == 0, err
-    assert sorted(p.name for p in Path(out).iterdir()) == ["empc.csv", "metrics.json", "overview.pdf", "tip_in_80.pdf"]
+    assert sorted(p.name for p in Path(out).iterdir()) == [".calib-manifest.json", "empc.csv", "metrics.json", "overview.pdf", "tip_in_80.pdf"]
     assert (out / "tip_in_80.pdf").read_bytes().startswith(SIGNATURES["pdf"])
 
 

@@ -1,13 +1,14 @@
 """Property tests over physically plausible random drivetrains."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 
 import yaml
 
 from calib.loop_matrix import closed_loop_matrix
 from calib.config import default_config_text
 from calib.design import design_batch
+from calib.errors import ConfigError
 
 from conftest import config_with
 
@@ -33,7 +34,12 @@ def test_design_is_finite_and_eigen_report_matches_matrices(p, nc_frac, q1, q2):
     p["controller.Q"] = [[q1, 0.0], [0.0, q2]]
     p["vehicle.mass_nominal"] = 1800.0
     p["vehicle.wheel_radius"] = 0.3
-    cfg = config_with(yaml.safe_load(default_config_text()), **p)
+    try:
+        cfg = config_with(yaml.safe_load(default_config_text()), **p)
+    except ConfigError as exc:
+        # The only rule such a drivetrain can break: ts must resolve its shuffle mode.
+        assert "samples per shuffle period" in str(exc), exc
+        assume(False)
     d = design_batch(cfg, 1800.0, p["vehicle.gear_ratio"])
     for f in ("A", "B", "F0", "K", "alpha", "gamma", "L", "K_lqr", "cl_eig_empc", "cl_eig_lqr"):
         assert np.all(np.isfinite(getattr(d, f))), f

@@ -35,7 +35,7 @@ def test_one_controller(capsys, tmp_path):
     code, _, _ = run_cli(capsys, "simulate", "--scenario", "tip_out", "--controller", "ff", "--no-plots",
                          "-o", tmp_path / "s")
     assert code == 0
-    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == ["ff.csv", "metrics.json"]
+    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [".calib-manifest.json", "ff.csv", "metrics.json"]
 
 
 SCENARIO = """name: s

@@ -160,7 +160,7 @@ def populated(tmp_path):
         ("grid.mass", [1650.0, 2000.0, 1900.0], "grid.mass: breakpoints must be strictly increasing"),
         ("grid.mass", [1650.0], "grid.mass: needs at least 2 breakpoints"),
         ("grid.gear_ratio", [8.0, 8.0], "grid.gear_ratio: breakpoints must be strictly increasing"),
-        ("grid.gear_ratio", {"start": 9.0, "stop": 8.0, "count": 3}, "stop must be greater than start"),
+        ("grid.gear_ratio", {"start": 9.0, "stop": 8.0, "count": 3}, "grid.gear_ratio.stop: must be greater than start"),
         ("grid.gear_ratio", {"start": 8.0, "stop": 9.0, "count": 1}, "count"),
         ("grid.mass", [-1.0, 2000.0], "grid.mass: breakpoints must be positive"),
         ("name", "van\";int main(void){return 0;}//", "name: must be a C identifier"),
@@ -183,18 +183,18 @@ def test_bad_grid_or_name(capsys, default_data, write_config, populated, dotted,
 
 
 def test_unstable_weights_name_the_worst_point(capsys, default_data, write_config, populated):
-    default_data["controller"]["Q"] = [[0.0, 0.0], [0.0, 10.0]]  # only the torsion rate
+    default_data["controller"]["Q"] = [[1e-9, 0.0], [0.0, 10.0]]  # (almost) only the torsion rate
     before = snapshot(populated)
     code, _, err = run_cli(capsys, "sweep", write_config(default_data), "-o", populated)
-    assert code == 2
+    assert code == 1  # the result fails its check: not bad input
     last = err.strip().splitlines()[-1]
-    assert last.startswith("calib: error: map verification failed: eMPC spectral radius at")
+    assert last.startswith("calib: failed: map verification failed: eMPC spectral radius at")
     assert "mass" in last and "gear ratio" in last and "nothing written" in last
     assert snapshot(populated) == before
 
 
 def test_allow_unstable_writes_with_warning(capsys, default_data, write_config, tmp_path):
-    default_data["controller"]["Q"] = [[0.0, 0.0], [0.0, 10.0]]
+    default_data["controller"]["Q"] = [[1e-9, 0.0], [0.0, 10.0]]
     code, _, err = run_cli(capsys, "sweep", write_config(default_data), "-o", tmp_path, "--allow-unstable")
     assert code == 0 and "warning" in err
     header = (tmp_path / "thesis_van.h").read_text()

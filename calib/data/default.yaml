@@ -50,6 +50,10 @@ controller:
   # within about one shuffle period, with closed-loop radius ~0.89.
   Q: [[300.0, 0.0], [0.0, 1.0]]
   R: 0.01
+  # The sample time must resolve the shuffle mode: at least this many samples
+  # per shuffle period at every grid point (here 15 at the lightest mass and
+  # lowest ratio). Lower it only knowingly: it is the override for coarse sampling.
+  min_samples_per_shuffle_period: 10
 
 observer:
   # Luenberger observer, predictor form (Eq. 45). With poles: null the poles
@@ -78,7 +82,8 @@ grid:
 
 verification:
   # A closed loop (plant + observer + controller) passes when its spectral
-  # radius is below 1 - stability_margin.
+  # radius is below 1 - stability_margin; at least 1e-6, far above rounding,
+  # so no verdict depends on the last bits of a computation.
   stability_margin: 0.001
   # calib verify: the real plant differs from what the map assumes by up to
   # +/-20 % in mass (payload, passengers), +/-20 % in shaft stiffness and
@@ -86,7 +91,7 @@ verification:
   robust_mass_fraction: 0.2
   robust_stiffness_fraction: 0.2
   robust_damping_fraction: 0.3
-  robust_stability_margin: 0.0   # radius < 1 over the whole box
+  robust_stability_margin: 1.0e-6   # radius < 1 - 1e-6 over the whole box (>= 1e-6)
   sample_vehicles: 32            # drawn from the box for the batch simulation
   seed: 0
   # Worst case over those vehicles and the scenario's events, FF + eMPC.

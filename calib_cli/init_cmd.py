@@ -1,0 +1,51 @@
+"""``calib init``: the annotated built-in default config, to start a vehicle from."""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from calib.config import default_config_text
+from calib.errors import ConfigError
+
+__all__ = ["register", "run"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "init",
+        help="write the annotated default config (to stdout without FILE)",
+        description="Write the annotated built-in default config (the thesis van) to FILE, or to stdout. "
+        "A config needs only the keys that differ from it: every other key takes the default.",
+    )
+    p.add_argument("file", nargs="?", metavar="FILE", help="where to write it (default: stdout)")
+    p.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    text = default_config_text()
+    if args.file is None:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return 0
+    path = Path(args.file)
+    if path.is_dir():
+        raise ConfigError(f"FILE {path}: is a directory, expected a file name")
+    if path.exists() and not args.force:
+        raise ConfigError(f"FILE {path}: exists; nothing written (--force overwrites it)")
+    if not path.parent.is_dir():
+        raise ConfigError(f"FILE {path}: the directory {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    print(f"written {path} (the built-in default; edit it, or keep only the keys you change)", file=sys.stderr)
+    return 0
