@@ -35,6 +35,7 @@ CONFIG_UNITS = {
     "controller.Nc": "samples",
     "controller.Q": "- (on rad, rad/s)",
     "controller.R": "- (on N m)",
+    "controller.min_samples_per_shuffle_period": "samples",
     "observer.poles": "-",
     "observer.bandwidth_factor": "-",
     "observer.damping": "-",
