@@ -177,6 +177,29 @@ def _metric_rows(metrics: dict, units: dict) -> tuple[list[str], list[dict]]:
     return controllers, rows
 
 
+def _dcm_import(verification: dict):
+    """The DCM import record of a map made by ``calib import-dcm`` (``verification.dcm_import``), or None.
+
+    Returns ``source``, ``parent_hash``, the re-verification ``checks``
+    (name -> value) and ``changes`` rows (table, mass, gear ratio, index,
+    old and new float32 value, relative change).
+    """
+    rec = verification.get("dcm_import")
+    if not isinstance(rec, dict):
+        return None
+    rows = []
+    for c in rec.get("changes", []):
+        old, new = c.get("old"), c.get("new")
+        rel = (new - old) / abs(old) if isinstance(old, (int, float)) and isinstance(new, (int, float)) and old else None
+        rows.append({"table": c.get("table"), "mass": format_value(c.get("mass")),
+                     "gear_ratio": format_value(c.get("gear_ratio")),
+                     "index": ", ".join(str(i) for i in c.get("index", [])) or "scalar",
+                     "old": format_value(old), "new": format_value(new),
+                     "rel": "-" if rel is None else f"{100 * rel:+.3g} %"})
+    return {"source": rec.get("source"), "parent_hash": rec.get("parent_hash"),
+            "checks": {k: format_value(v) for k, v in (rec.get("checks") or {}).items()}, "changes": rows}
+
+
 def _environment() -> jinja2.Environment:
     folder = _template_dir()
     env = jinja2.Environment(
@@ -228,5 +251,6 @@ def render_report(inputs: ReportInputs) -> bytes:
         "controllers": controllers,
         "metric_rows": metric_rows,
         "response_figures": inputs.response_figures,
+        "dcm": _dcm_import(d.verification),
     }
     return _environment().get_template(TEMPLATE).render(**context).encode("utf-8")

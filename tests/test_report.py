@@ -256,3 +256,44 @@ def test_unit_html_escapes_and_only_adds_sup(unit):
                                          ([1.5, 2], "[1.5, 2]"), ({"start": 1.0}, "{start: 1}"), ("x", "x")])
 def test_format_value_edges(value, text):
     assert format_value(value) == text
+
+
+def test_dcm_imported_map_lists_the_changed_cells(tmp_path):
+    """A map whose sidecar records a DCM import (``verification.dcm_import``, written by
+    ``calib import-dcm``) gets a section with every changed cell."""
+    import dataclasses
+
+    import numpy as np
+
+    from calib.config import parse_config
+    from calib.sweep import map_dataset, sweep
+    from codegen.render import render_map
+
+    data = yaml.safe_load(default_config_text())
+    data["grid"]["mass"] = [1650.0, 2400.0, 3150.0]
+    data["grid"]["gear_ratio"] = [6.5, 8.658, 12.0]
+    ds = map_dataset(sweep(parse_config(data)))
+    K = ds.K.copy()
+    old = float(np.float32(K[1, 2, 0]))
+    K[1, 2, 0] = new = float(np.float32(old * 1.05))
+    record = {"source": "edited.dcm", "parent_hash": "ab" * 32, "checks": {"grid_stability_empc": 0.9},
+              "changes": [{"table": "thesis_van_K0", "mass": 2400.0, "gear_ratio": 12.0, "index": [1, 2],
+                           "old": old, "new": new}]}
+    ds = dataclasses.replace(ds, K=K, verification={**ds.verification, "dcm_import": record})
+    files = render_map(ds)
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "thesis_van.json").write_bytes(files["thesis_van.json"])
+    assert main(["report", str(tmp_path / "m" / "thesis_van.json"), "--scenario", "tip_in_80", "--vehicles", "1",
+                 "-o", str(tmp_path / "r")]) == 0
+    html = (tmp_path / "r" / "report.html").read_text(encoding="utf-8")
+    p = _Page(html)
+    assert p.by_id["dcm-parent"]["text"] == "ab" * 32
+    rows = re.findall(r'<tr class="dcm-change">(.*?)</tr>', html, re.S)
+    assert len(rows) == 1
+    cells = [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", rows[0], re.S)]
+    assert cells == ["thesis_van_K0", "2400", "12", "1, 2", f"{old:.6g}", f"{new:.6g}", f"{100 * (new - old) / abs(old):+.3g} %"]
+    assert 'href="#dcm"' in html and "edited.dcm" in html
+
+
+def test_map_without_dcm_import_has_no_dcm_section(page):
+    assert "dcm" not in page.by_id and "dcm-changes" not in page.by_id
