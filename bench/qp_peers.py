@@ -206,13 +206,20 @@ def build_driver(folder: Path, with_osqp: bool = True, eps: float = 1e-6) -> tup
         if not status:
             gen = src / "osqp_gen"
             osqp_codegen(qp, gen, eps)
-            incs = ["-Iosqp_gen", "-Iosqp_gen/inc/public", "-Iosqp_gen/inc/private"]
+            osqp_incs = ["-Iosqp_gen", "-Iosqp_gen/inc/public", "-Iosqp_gen/inc/private"]
             lib = sorted(p.relative_to(src).as_posix() for p in (gen / "src").glob("*.c"))
             lib += ["osqp_gen/u_workspace.c", "osqp_gen/c_workspace.c"]
-            for f in lib:
-                cc(*PEER_CFLAGS, *incs, "-c", f, "-o", f[:-2] + ".o")
-            objs += [f[:-2] + ".o" for f in lib]
-            defines.append("-DBENCH_OSQP")
+            try:
+                for f in lib:
+                    cc(*PEER_CFLAGS, *osqp_incs, "-c", f, "-o", f[:-2] + ".o")
+            except subprocess.CalledProcessError as exc:
+                # The row says why; the other peers are still built.
+                first = (exc.stderr or "").strip().splitlines()[:1]
+                status = f"gcc failed on OSQP's generated code: {first[0] if first else exc}"
+            else:
+                objs += [f[:-2] + ".o" for f in lib]
+                incs = osqp_incs
+                defines.append("-DBENCH_OSQP")
     # The driver itself: the loop's warnings, except those OSQP's headers trip.
     drv_flags = [f for f in loop_flags if f not in ("-Wconversion", "-Wpedantic", "-Wdouble-promotion")]
     cc(*drv_flags, *defines, *incs, "-o", "c_step", "c_step.c", *objs, "-lm")

@@ -304,13 +304,16 @@ def bench_cstep(quick: bool) -> list[dict]:
         else:
             refs = {m: (constrained if con else closed) for m, _, con in osqp_modes}
             eps, errors = qp_mod.choose_eps(exe, refs, law_err)
+            ladder = ", ".join(f"{e:g}" for e in qp_mod.EPS_LADDER)
+            if max(errors.values()) <= law_err:
+                how = f"loosest of {ladder} with every first move within the float law's {law_err:.2g} N m"
+            else:
+                how = f"tightest of {ladder}; none reaches the float law's {law_err:.2g} N m"
             for mode, label, con in osqp_modes:
                 where = f"; limits active in {100 * active:.1f} % of the states" if con else ""
                 rows.append(row(mode, (
                     f"OSQP {qp_mod.osqp_version()} generated C (embedded mode 2), {label}, eps_abs = eps_rel = "
-                    f"{eps:g} (loosest of {', '.join(f'{e:g}' for e in qp_mod.EPS_LADDER)} with every first "
-                    f"move within the float law's {law_err:.2g} N m of the exact QP solution: "
-                    f"{errors[mode]:.2g} N m){where}"),
+                    f"{eps:g} ({how} of the exact QP solution: {errors[mode]:.2g} N m){where}"),
                     aj, Measure("OSQP embedded solve", _timed_ns(exe, mode, n_qp, reps, eps), "ns/step",
                                 _callgrind(exe, mode, "peer_osqp", n_cg_qp, eps))))
 

@@ -93,3 +93,17 @@ def test_c_peers_first_moves(default_config, peers, setup, driver):
     assert max(errors.values()) <= law, f"no tolerance of {peers.EPS_LADDER} reaches {law:.3g} N m: {errors}"
     record_figure("OSQP codegen tolerance for the float law's accuracy",
                   f"eps {eps:g}: first move within {max(errors.values()):.2g} N m (float law {law:.2g} N m)")
+
+
+def test_osqp_build_failure_is_a_reason_not_a_crash(tmp_path, monkeypatch, default_config, setup):
+    # A machine whose gcc cannot build OSQP's code still gets the other peers,
+    # and the OSQP rows get the reason.
+    require_tool("gcc", "the bench driver is compiled with gcc")
+    pytest.importorskip("osqp")
+    peers = _peers()
+    monkeypatch.setattr(peers, "PEER_CFLAGS", ("-std=c99", "-fno-such-option-for-this-test"))
+    exe, missing = peers.build_driver(tmp_path)
+    assert missing.startswith("gcc failed on OSQP's generated code")
+    _, qp, cases = setup
+    closed = np.array([qp.first_move(c[:2], c[2], c[3]) for c in cases])
+    assert np.abs(peers.first_moves(exe, "chol", len(cases)) - closed).max() <= 1e-4
