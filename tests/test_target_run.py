@@ -9,6 +9,8 @@ same bit pattern: compared as uint32, not within a tolerance.
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
@@ -130,6 +132,43 @@ def test_random_sequences_with_faults_are_bit_identical_to_x86(target, host, con
     flags = arm[:, 5]
     assert (flags & FLAG_FAULT).any() and (flags & FLAG_MASS_CLIPPED).any() and (flags & FLAG_GEAR_CLIPPED).any()
     assert (flags & FLAG_FAULT).sum() < len(flags) / 4  # mostly fault-free operation
+
+
+#: Values at and just beside every limit the loop tests: zeros of both signs,
+#: the smallest denormal and normal, the float32 extremes, non-finite values,
+#: the map's axis ends, the speed plausibility limits and the motor limits.
+_EDGES = [0.0, -0.0, 1e-45, -1e-45, 1.17549435e-38, 3.4028235e38, -3.4028235e38, np.nan, np.inf, -np.inf,
+          1650.0, 1649.9999, 3150.0, 3150.0002, 6.5, 6.4999995, 12.0, 12.000001, 3000.0, 3000.0002, -3000.0002,
+          500.0, 500.00003, -500.00003, 250.0, 250.00002, -250.00002, 1e30]
+_ANY_F32 = st.one_of(st.floats(width=32), st.sampled_from(_EDGES))
+
+
+def _signal(lo, hi):
+    """Mostly plausible values of one input, sometimes any float32 or an edge."""
+    return st.one_of(st.floats(lo, hi, width=32), st.floats(lo, hi, width=32), _ANY_F32)
+
+
+_ROW = st.tuples(_signal(-3500.0, 3500.0), _signal(-600.0, 600.0), _signal(-400.0, 400.0),
+                 _signal(1000.0, 4000.0), _signal(4.0, 14.0))
+
+
+@pytest.fixture(scope="module")
+def loop_pairs(target, host):
+    """(target loop, host loop) per controller; loops hold no state, so they are reused."""
+    return {c: (ArmLoop(target, c), CLoop(host, c)) for c in ("none", "ff", "lqr", "empc")}
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(controller=st.sampled_from(["none", "ff", "lqr", "empc"]),
+       init=st.tuples(_signal(-400.0, 400.0), _signal(1000.0, 4000.0), _signal(4.0, 14.0)),
+       rows=st.lists(_ROW, min_size=1, max_size=30))
+def test_any_input_sequence_gives_the_same_bits_on_target_and_host(loop_pairs, controller, init, rows):
+    """Invariant over the whole input space (every float32 on every input,
+    at init too): the target build's outputs are the x86-64 build's, bit for bit."""
+    inputs = np.array(rows, dtype=float)
+    init = tuple(float(x) for x in init)
+    arm, x86 = loop_pairs[controller]
+    _assert_same_bits(_replay(arm, inputs, init), _replay(x86, inputs, init), f"{controller} init {init}")
 
 
 def test_fused_multiply_add_breaks_bit_identity(dataset, host, tmp_path):
