@@ -118,12 +118,19 @@ def robust_radii(config: Config, t: MapDataset):
     return combos, radii
 
 
-def robustness_box(config: Config, t: MapDataset) -> list[Check]:
+def robustness_box(config: Config, t: MapDataset, robust=None) -> list[Check]:
     """Worst spectral radius over the robustness box (:func:`robust_radii`), eMPC and LQR,
-    ``< 1 - robust_stability_margin``."""
+    ``< 1 - robust_stability_margin``.
+
+    Parameters
+    ----------
+    robust : tuple, optional
+        What :func:`robust_radii` returned for ``config`` and ``t``, when the
+        caller needs the radii too (computed here otherwise).
+    """
     mass_axis, gear_axis = t.mass_axis, t.gear_axis
     limit = 1.0 - config.verification.robust_stability_margin
-    combos, radii = robust_radii(config, t)
+    combos, radii = robust if robust is not None else robust_radii(config, t)
     out = []
     for kind, r in radii.items():
         c, a, b = _argmax(r)

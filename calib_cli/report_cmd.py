@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from calib.config import load_config
-from calib.errors import CalibError
+from calib.errors import CalibError, ConfigError, VerificationFailed
 
 __all__ = ["register", "run", "REPORT_CONTROLLERS"]
 
@@ -22,13 +21,15 @@ def register(sub) -> None:
         "the resolved config against the built-in default, the design at the nominal point, gain figures, "
         "every check of calib verify, the robustness box and the scenario responses of every controller. "
         "Images are embedded; the page needs no network and no script. Exit 0 when every check passes, "
-        "1 when one fails (the page is written either way).",
+        "1 when one fails (the page is written either way), 2 for bad input.",
     )
     p.add_argument("map", metavar="MAP.json", help="map sidecar written by calib sweep")
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
                    help="scenario of the responses and of the verification batch simulation (default: thesis)")
     p.add_argument("--vehicles", type=int, metavar="N",
                    help="vehicles in the verification batch simulation (default: verification.sample_vehicles)")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="accept a scenario whose mass or gear ratio lies off the map's grid (as calib verify)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="where report.html goes")
     p.set_defaults(run=run)
 
@@ -49,15 +50,15 @@ def _gain_figures(dataset):
     return out
 
 
-def _robust_figures(dataset, scenario, batch, summary):
-    from calib.verify import robust_radii
+def _robust_figures(dataset, scenario, verified):
     from codegen.figure_io import figure_bytes, style
     from codegen.plots import radius_heatmaps
     from codegen.report_html import Figure
     from firmware_sim.outputs import batch_figure
 
     config = dataset.config
-    _, radii = robust_radii(config, dataset)
+    _, radii = verified.robust
+    batch, summary = verified.batch, verified.report["simulation"]
     worst = {kind: r.max(axis=0) for kind, r in radii.items()}
     limit = 1.0 - config.verification.robust_stability_margin
     files = radius_heatmaps(dataset.name, dataset.mass_axis, dataset.gear_axis, worst, limit, "robust_radius",
@@ -96,12 +97,11 @@ def run(args) -> int:
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
     from calib_cli.verify_cmd import load_map, verification
-    from codegen.files import check_output_dir
     from codegen.epk import epk_string, loop_abi_version
-    from codegen.files import write_files_atomic
+    from codegen.files import check_output_dir, write_files_atomic
     from codegen.report_html import ReportInputs, render_report
     from firmware_sim.metrics import METRIC_UNITS
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.scenario import load_scenario, outside_grid
 
     if not str(args.map).endswith(".json"):
         raise CalibError(f"{args.map}: expected a map sidecar MAP.json (calib sweep writes <name>.json)")
@@ -110,8 +110,12 @@ def run(args) -> int:
     config = dataset.config
     abi = loop_abi_version()
     scenario = load_scenario(args.scenario)
+    extrapolated = outside_grid(scenario, config)
+    if extrapolated and not args.allow_extrapolation:
+        raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
     source = Path(args.map).name
-    checks, verify, batch = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
+    verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
+    checks, verify = verified.checks, verified.report
     metrics, response_figures = _responses(dataset, scenario)
     inputs = ReportInputs(
         dataset=dataset,
@@ -120,7 +124,7 @@ def run(args) -> int:
         design_rows=table_rows(design_record(config, design_point(config))),
         verify=verify,
         gain_figures=_gain_figures(dataset),
-        robust_figures=_robust_figures(dataset, scenario, batch, verify["simulation"]),
+        robust_figures=_robust_figures(dataset, scenario, verified),
         scenario=scenario.name,
         events=[{"name": e.name, "time": e.time, "request": e.request} for e in scenario.events],
         metrics=metrics,
@@ -137,7 +141,6 @@ def run(args) -> int:
     print(f"written {outdir / 'report.html'}: {len(checks)} checks, "
           f"{'all pass' if not failed else str(len(failed)) + ' FAILED'}")
     if failed:
-        sys.stdout.flush()
-        print(f"calib: verification failed: {', '.join(c.name for c in failed)}", file=sys.stderr)
-        return 1
+        raise VerificationFailed("verification failed (report written): "
+                                 + ", ".join(f"{c.name} ({c.value:.6g}, must be {c.limit})" for c in failed))
     return 0

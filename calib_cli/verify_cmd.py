@@ -5,18 +5,19 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 from calib.config import load_config
 from calib.errors import CalibError, ConfigError, VerificationFailed
 from calib.map_dataset import MapDataset
 from calib.sweep import map_dataset, sweep
-from calib.verify import robustness_box, stability_checks
+from calib.verify import robust_radii, robustness_box, stability_checks
 from calib_cli.progress import ProgressBar
 from codegen.sidecar import load_sidecar
 from firmware_sim.scenario import load_scenario
 from firmware_sim.sim_checks import simulation_checks
 
-__all__ = ["register", "run", "load_map", "verification"]
+__all__ = ["register", "run", "load_map", "verification", "VerifyRun"]
 
 
 def register(sub) -> None:
@@ -58,7 +59,28 @@ def _table(checks) -> str:
     return "\n".join(lines)
 
 
-def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, progress=None):
+class VerifyRun(NamedTuple):
+    """What :func:`verification` found.
+
+    Attributes
+    ----------
+    checks : list of Check
+    report : dict
+        What ``verify.json`` holds.
+    batch : SimResult
+        The batch simulation (one column per sampled vehicle).
+    robust : tuple
+        ``(combos, radii)`` of :func:`calib.verify.robust_radii`: the box and
+        the radius of every combination at every grid point.
+    """
+
+    checks: list
+    report: dict
+    batch: object
+    robust: tuple
+
+
+def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, progress=None) -> VerifyRun:
     """Every check of ``calib verify`` on a map, and the ``verify.json`` content.
 
     Parameters
@@ -75,11 +97,7 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
 
     Returns
     -------
-    checks : list of Check
-    report : dict
-        What ``verify.json`` holds.
-    batch : SimResult
-        The batch simulation (one column per sampled vehicle).
+    VerifyRun
 
     Raises
     ------
@@ -91,7 +109,8 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
     if n < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {n})")
     sim = simulation_checks(config, dataset, scenario, n, progress)
-    checks = stability_checks(config, dataset) + robustness_box(config, dataset) + sim.checks
+    robust = robust_radii(config, dataset)
+    checks = stability_checks(config, dataset) + robustness_box(config, dataset, robust) + sim.checks
     ver = config.verification
     report = {
         "source": label, "name": dataset.name, "hash": dataset.hash, "tool_version": dataset.tool_version,
@@ -101,7 +120,7 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
                            "damping_fraction": ver.robust_damping_fraction},
         "simulation": sim.summary,
     }
-    return checks, report, sim.result
+    return VerifyRun(checks, report, sim.result, robust)
 
 
 def run(args) -> int:
@@ -117,7 +136,7 @@ def run(args) -> int:
     extrapolated = outside_grid(scenario, dataset.config)
     if extrapolated and not args.allow_extrapolation:
         raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
-    checks, report, _ = verification(dataset, label, scenario, args.vehicles, ProgressBar("verify simulation"))
+    checks, report, _, _ = verification(dataset, label, scenario, args.vehicles, ProgressBar("verify simulation"))
     text = json.dumps(report, indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
         try:

@@ -163,6 +163,25 @@ def test_changed_config_values_are_highlighted(tmp_path, capsys):
     assert "3 values differ" in html
 
 
+def test_failed_check_exit_1_page_written_with_the_failure(tmp_path, capsys):
+    data = yaml.safe_load(default_config_text())
+    data["grid"]["mass"] = [1650.0, 2400.0, 3150.0]
+    data["grid"]["gear_ratio"] = [6.5, 8.658, 12.0]
+    data["verification"]["max_settling_time"] = 0.05  # no controller settles a tip-in that fast
+    cfg = tmp_path / "van.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(cfg), "-o", str(tmp_path / "m")]) == 0
+    capsys.readouterr()
+    code = main(["report", str(tmp_path / "m" / "thesis_van.json"), "--scenario", "tip_in_80", "--vehicles", "1",
+                 "-o", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 1 and "sim_settling_time" in err and "report written" in err
+    p = _Page((tmp_path / "r" / "report.html").read_text(encoding="utf-8"))
+    assert p.by_id["check-sim_settling_time"]["attrs"]["data-passed"] == "false"
+    assert p.by_id["check-grid_stability_empc"]["attrs"]["data-passed"] == "true"
+    assert p.by_id["verdict"]["text"] == "FAILED"
+
+
 def _run(capsys, *argv):
     code = main([str(a) for a in argv])
     return code, capsys.readouterr().err
