@@ -471,7 +471,10 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
             # noise to a user.
             continue
         else:
-            parts.append(("." if parts else "") + str(item))
+            key = str(item)
+            if not key.isprintable() or len(key) > MAX_VALUE_CHARS or not key or " " in key:
+                key = _short(key)  # a key the user typed by accident: show it quoted and cut
+            parts.append(("." if parts else "") + key)
     return "".join(parts)
 
 

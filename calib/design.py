@@ -95,6 +95,7 @@ class Design:
 _FIELDS = {
     "inertia": "vehicle.J_w0, vehicle.mass_nominal, vehicle.wheel_radius, grid.mass",
     "lqr": "controller.ts, controller.Q, controller.R, vehicle.k, vehicle.c, vehicle.J_m",
+    "empc": "controller.ts, controller.Np, controller.Nc, controller.Q, controller.R",
     "observer": "controller.ts, observer.poles, observer.bandwidth_factor, observer.damping",
     "result": "controller.ts, controller.Np, controller.Nc, controller.Q, controller.R, vehicle.*",
 }
@@ -111,7 +112,7 @@ def _locate(step, mass, gear_ratio, *arrays):
             break
         try:
             step(*(a[idx] for a in arrays))
-        except DesignError:
+        except (DesignError, np.linalg.LinAlgError):
             return _point(mass, gear_ratio, idx)
     return f"mass {mass.min():g}..{mass.max():g} kg, gear ratio {gear_ratio.min():g}..{gear_ratio.max():g}"
 
@@ -152,9 +153,18 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
                           f"(fields: {_FIELDS['inertia']})")
     A, B = discretize_zoh(A_c, B_c, ctl.ts)
     Q = np.asarray(ctl.Q, dtype=float)
-    g = empc_gains(A, B, ctl.Np, ctl.Nc, Q, ctl.R)
+    try:
+        g = empc_gains(A, B, ctl.Np, ctl.Nc, Q, ctl.R)
+    except np.linalg.LinAlgError:
+        where = _locate(lambda a, b: empc_gains(a, b, ctl.Np, ctl.Nc, Q, ctl.R), mass, gear_ratio, A, B)
+        raise DesignError(f"eMPC: the QP Hessian H'QH + R I is singular to working precision at {where} "
+                          f"(fields: {_FIELDS['empc']})") from None
     try:
         K_lqr, _ = dlqr_gain(A, B, Q, ctl.R)
+    except np.linalg.LinAlgError:
+        where = _locate(lambda a, b: dlqr_gain(a, b, Q, ctl.R), mass, gear_ratio, A, B)
+        raise DesignError(f"LQR: a Riccati step is singular to working precision at {where} "
+                          f"(fields: {_FIELDS['lqr']})") from None
     except DesignError as exc:
         where = _locate(lambda a, b: dlqr_gain(a, b, Q, ctl.R), mass, gear_ratio, A, B)
         raise DesignError(f"{exc} at {where} (fields: {_FIELDS['lqr']})") from None

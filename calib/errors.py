@@ -61,7 +61,8 @@ class CalibError(ValueError):
         lines = [problems] if isinstance(problems, str) else [str(p) for p in problems]
         # A problem is one line: newlines inside one (e.g. from a tool's
         # message) would read as several problems.
-        self.problems = [" ".join(line.split("\n")) for line in lines] or [""]
+        # (splitlines: every character Python treats as a line break.)
+        self.problems = [" ".join(line.splitlines()) for line in lines] or [""]
         super().__init__("\n".join(self.problems))
 
 

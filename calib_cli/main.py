@@ -35,8 +35,8 @@ EXIT_INTERNAL = 4
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's default prints usage + exits 2
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f"calib: error: {message}\n")
+        # One line per problem, like every other error; the usage is one --help away.
+        self.exit(EXIT_BAD_INPUT, f"calib: error: {' '.join(message.split())} (see: {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,13 +16,25 @@ from typing import Callable, Optional
 import numpy as np
 
 from firmware_sim.metrics import StreamingMetrics
-from firmware_sim.ecu_loop import EcuLoop
+from firmware_sim.ecu_loop import EcuLoop, EcuState
 from firmware_sim.plant import Event, HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
 
 __all__ = ["SimResult", "simulate", "simulate_metrics", "scenario_plant", "SIGNALS"]
 
-#: Logged signals, with units (the CSV columns after ``t``).
+#: Logged signals, with units (the CSV columns after ``t``). After the plant's
+#: signals come what the ECU loop did each sample (held over the sample, like
+#: the inputs): its feedback torque ``u``, both observer estimates, its flags
+#: (``AJ_FLAG_*`` bits) and the scheduling mass and gear ratio it used (after
+#: clipping to the map's axes).
+ECU_SIGNALS = {
+    "u": "N m",
+    "xh_theta_d": "rad",
+    "xh_dtheta_d": "rad/s",
+    "flags": "-",
+    "ecu_mass": "kg",
+    "ecu_gear": "-",
+}
 SIGNALS = {
     "request": "N m",
     "d_ff": "N m",
@@ -34,7 +46,19 @@ SIGNALS = {
     "omega_w": "rad/s",
     "accel": "m/s^2",
     "mode": "-",
+    **ECU_SIGNALS,
 }
+
+
+def _scheduling(loop, state):
+    """Mass and gear ratio the loop scheduled on, from its state after a step."""
+    if isinstance(state, EcuState):
+        return state.mass, state.gear
+    snapshot = getattr(loop, "snapshot", None)  # C and target loops keep the state in C contexts
+    if snapshot is None:
+        raise TypeError(f"{type(loop).__name__}: no EcuState and no snapshot(); cannot log the scheduling inputs")
+    s = snapshot(state)
+    return s.mass, s.gear
 
 
 @dataclass
@@ -184,7 +208,7 @@ def _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, make_log):
         out, ecu = loop.step(ecu, state.omega_m, state.omega_w, request_vec, ecu_mass, ecu_gear)
         log_z, log_mode = log.rows(k)
         state = plant.step(state, out.torque, log_z=log_z, log_mode=log_mode, events=events)
-        log.record(k, request_vec, out, events)
+        log.record(k, request_vec, out, events, loop, ecu)
         if progress is not None and (k % 100 == 0 or k == n_samples - 1):
             progress(k + 1, n_samples)
     return log.finish(events)
@@ -201,7 +225,7 @@ class _FullLog:
         self.mode = np.empty((n_log, n), dtype=np.int8)
         # Inputs in zero-order-hold convention: row j holds what is applied over
         # [t_j, t_j + h) (the last row repeats the last command).
-        self.held = np.empty((n_log, 3, n))
+        self.held = np.empty((n_log, 3 + len(ECU_SIGNALS), n))
         self.z[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_b], axis=-1)
         self.mode[0] = state.mode
         self.flags = np.zeros((n_samples, n), dtype=np.int64)
@@ -210,10 +234,13 @@ class _FullLog:
         rows = slice(1 + k * self.sub, 1 + (k + 1) * self.sub)
         return self.z[rows], self.mode[rows]
 
-    def record(self, k, request_vec, out, events):
+    def record(self, k, request_vec, out, events, loop, ecu):
         self.flags[k] = out.flags
         cmd = slice(k * self.sub, (k + 1) * self.sub)
-        self.held[cmd, 0], self.held[cmd, 1], self.held[cmd, 2] = request_vec, out.d_ff, out.torque
+        mass, gear = _scheduling(loop, ecu)
+        xh = np.asarray(out.xh)
+        for j, v in enumerate((request_vec, out.d_ff, out.torque, out.u, xh[:, 0], xh[:, 1], out.flags, mass, gear)):
+            self.held[cmd, j] = v
 
     def finish(self, events):
         held, z_log, mode_log = self.held, self.z, self.mode
@@ -224,6 +251,7 @@ class _FullLog:
             "shaft_torque": derived["shaft_torque"], "theta_d": z_log[..., 0], "theta_b": derived["theta_b"],
             "omega_m": z_log[..., 1], "omega_w": z_log[..., 2], "accel": derived["accel"],
             "mode": mode_log.astype(float),
+            **{key: held[:, 3 + j] for j, key in enumerate(ECU_SIGNALS)},
         }
         t_log = np.arange(z_log.shape[0]) * self.plant.h
         return SimResult(self.controller, t_log, log, events, self.plant, self.plant.ts, self.flags)
@@ -253,7 +281,7 @@ class _MetricsLog:
         j = (k % self.chunk) * self.sub
         return self.z[1 + j:1 + j + self.sub], self.mode[1 + j:1 + j + self.sub]
 
-    def record(self, k, request_vec, out, events):
+    def record(self, k, request_vec, out, events, loop=None, ecu=None):
         j = (k % self.chunk) * self.sub
         self.motor[j:j + self.sub] = out.torque
         last = k == self.n_samples - 1
