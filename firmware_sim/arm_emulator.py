@@ -223,9 +223,12 @@ class ArmLoop:
     count : bool
         Count instructions and cycles of every ``aj_step`` (slow);
         :attr:`counts` collects them.
+    init_options : int
+        Passed to ``aj_init`` after its float arguments (in r3; ignored by an
+        ``aj_init`` without that parameter).
     """
 
-    def __init__(self, target: ArmTarget, controller: str = "empc", count: bool = False):
+    def __init__(self, target: ArmTarget, controller: str = "empc", count: bool = False, init_options: int = 0):
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
         self.target = target
@@ -238,6 +241,7 @@ class ArmLoop:
                                f"target {got}, Python {want}")
         self.map_addr = target.symbols[f"{target.build.map_name}_{map_kind(controller)}_map"]
         self.count = count
+        self.init_options = int(init_options)
         self.counts: list[StepCount] = []
         self._ctx = target.alloc(ctypes.sizeof(self.Ctx))
         self._in = target.alloc(ctypes.sizeof(self.Inputs))
@@ -250,7 +254,8 @@ class ArmLoop:
         size = ctypes.sizeof(self.Ctx)
         for v in range(n):
             self.target.write(self._ctx, bytes(size))
-            rc = self.target.call("aj_init", [self._ctx, self.map_addr, CTRL[self.controller]], [req[v], m[v], g[v]])
+            rc = self.target.call("aj_init", [self._ctx, self.map_addr, CTRL[self.controller], self.init_options],
+                                  [req[v], m[v], g[v]])
             if rc != 0:
                 raise RuntimeError("aj_init on the target rejected the map or controller")
             contexts[v] = self.Ctx.from_buffer_copy(self.target.read(self._ctx, size))

@@ -14,6 +14,10 @@
 #include "aj_loop.h"
 #include "thesis_van.h"
 
+/* aj_example_init() results of its own (aj_init's are small negative numbers). */
+#define AJ_EXAMPLE_EPK_MISMATCH (-100) /* the calibration data is not the one compiled against */
+#define AJ_EXAMPLE_UNVERIFIED (-101)   /* the map was written although it failed verification */
+
 int aj_example_init(aj_real_t request, aj_real_t mass, aj_real_t gear);
 aj_real_t aj_example_step(const aj_inputs_t *sensors);
 uint32_t aj_example_fault_samples(void);
@@ -42,18 +46,18 @@ static int aj_example_epk_matches(void)
 
 /*
  * Start-up, settled at a constant torque request (N m) at the vehicle mass
- * estimate (kg) and the engaged gear ratio. Returns 0; -1 when aj_init
- * refuses the map (its ABI version is not the loop's, or it is malformed);
- * -2 on an EPK mismatch; -3 for a map written although it failed
- * verification. Until it returns 0, command the request without the loop.
+ * estimate (kg) and the engaged gear ratio. Returns 0; AJ_EXAMPLE_EPK_MISMATCH
+ * or AJ_EXAMPLE_UNVERIFIED; or what aj_init returns when it refuses the map
+ * (its ABI version is not the loop's, or it is malformed; see aj_loop.h).
+ * Until it returns 0, command the request without the loop.
  */
 int aj_example_init(aj_real_t request, aj_real_t mass, aj_real_t gear)
 {
     if (!aj_example_epk_matches()) {
-        return -2;
+        return AJ_EXAMPLE_EPK_MISMATCH;
     }
     if (thesis_van_empc_map.verified != 1u) {
-        return -3;
+        return AJ_EXAMPLE_UNVERIFIED;
     }
     aj_example_faults = 0u;
     return aj_init(&aj_example_ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, request, mass, gear);
