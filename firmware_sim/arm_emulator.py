@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.controllers import map_kind
+from calib.errors import ToolError
 from firmware_sim.c_binding import CTRL, _structs, expected_abi
 from firmware_sim.cross_build import TargetBuild
 from firmware_sim.ecu_loop import EcuOutput, EcuState
@@ -111,7 +112,7 @@ class ArmTarget:
             for seg in elf.iter_segments():
                 if seg["p_type"] == "PT_LOAD" and seg["p_memsz"]:
                     if not _CODE_BASE <= seg["p_vaddr"] < seg["p_vaddr"] + seg["p_memsz"] <= _RETURN:
-                        raise RuntimeError(f"{build.elf.name}: segment at {seg['p_vaddr']:#x} outside the code region")
+                        raise ToolError(f"{build.elf.name}: segment at {seg['p_vaddr']:#x} outside the code region")
                     uc.mem_write(seg["p_vaddr"], seg.data() + bytes(seg["p_memsz"] - seg["p_filesz"]))
             self.symbols = {s.name: s["st_value"] for s in elf.get_section_by_name(".symtab").iter_symbols() if s.name}
         uc.reg_write(arm.UC_ARM_REG_C1_C0_2, uc.reg_read(arm.UC_ARM_REG_C1_C0_2) | _CPACR_CP10_CP11)
@@ -237,7 +238,7 @@ class ArmLoop:
         got = target.abi()
         want = expected_abi((self.Inputs, self.Outputs, self.Map, self.Ctx), ctypes.c_float)
         if got != want:
-            raise RuntimeError(f"{target.build.elf.name}: struct layout mismatch between the target and Python: "
+            raise ToolError(f"{target.build.elf.name}: struct layout mismatch between the target and Python: "
                                f"target {got}, Python {want}")
         self.map_addr = target.symbols[f"{target.build.map_name}_{map_kind(controller)}_map"]
         self.count = count
@@ -257,7 +258,7 @@ class ArmLoop:
             rc = self.target.call("aj_init", [self._ctx, self.map_addr, CTRL[self.controller], self.init_options],
                                   [req[v], m[v], g[v]])
             if rc != 0:
-                raise RuntimeError("aj_init on the target rejected the map or controller")
+                raise ToolError("aj_init on the target rejected the map or controller")
             contexts[v] = self.Ctx.from_buffer_copy(self.target.read(self._ctx, size))
         return contexts
 

@@ -17,7 +17,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from calib.errors import CalibError
+from calib.errors import ToolError
 from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS
 
 __all__ = ["CORTEX_M4F", "TARGET_CFLAGS", "TargetBuild", "arm_gcc", "cross_build"]
@@ -32,7 +32,7 @@ def arm_gcc() -> str:
     """The cross compiler (``$ARM_CC`` or ``arm-none-eabi-gcc``)."""
     cc = os.environ.get("ARM_CC", "arm-none-eabi-gcc")
     if shutil.which(cc) is None:
-        raise CalibError(f"cross compiler {cc!r} not found (install gcc-arm-none-eabi and "
+        raise ToolError(f"cross compiler {cc!r} not found (install gcc-arm-none-eabi and "
                          "libnewlib-arm-none-eabi, or set ARM_CC)")
     return cc
 
@@ -101,7 +101,8 @@ class TargetBuild:
 def _run(cmd, folder):
     proc = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise CalibError(f"{Path(cmd[0]).name} failed ({' '.join(cmd[1:4])} ...): {proc.stderr.strip()}")
+        first = (proc.stderr.strip().splitlines() or ["no message"])[0]
+        raise ToolError(f"{Path(cmd[0]).name} failed ({' '.join(cmd[1:4])} ...): {first}")
 
 
 def _stack_usage(folder: Path) -> dict:

@@ -73,6 +73,14 @@ def test_missing_or_failing_compiler_exits_3(capsys, monkeypatch, tmp_path, shor
     assert not out.exists()
 
 
+def test_missing_cross_compiler_or_emulator_exits_3(capsys, monkeypatch, tmp_path, short_scenario):
+    monkeypatch.setenv("ARM_CC", "/nonexistent/bin/arm-none-eabi-gcc")
+    code, stdout, err = run_cli(capsys, "simulate", "--scenario", short_scenario, "--engine", "arm",
+                                "--controller", "empc", "--no-plots", "-o", tmp_path / "o")
+    assert code == 3 and stdout == "" and err.startswith("calib: tool failed: ") and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_tool_failure_from_the_console_script_has_no_traceback(tmp_path, short_scenario):
     env = {**os.environ, "CC": "false"}
     proc = subprocess.run([sys.executable, "-m", "calib_cli.main", "simulate", "--scenario", str(short_scenario),
