@@ -48,6 +48,8 @@ def register(sub) -> None:
     p.add_argument("--allow-large", action="store_true",
                    help="sweep even above the work/memory limits estimated from the config")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--mdf4", action="store_true",
+                   help="also write OUTDIR/traces.mf4 (MDF4: one channel group per controller, every CSV signal)")
     p.add_argument("--plot-format", default="png", choices=PLOT_FORMATS,
                    help="file format of the figures (default: png)")
     p.set_defaults(run=run)
@@ -167,6 +169,12 @@ def run(args) -> int:
     files = {"metrics.json": metrics_json(metrics)}
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)
+    if args.mdf4:
+        from codegen.serialize import content_hash, to_plain
+        from firmware_sim.mdf4 import traces_mf4
+
+        files["traces.mf4"] = traces_mf4(results, scenario.name, dataset.name,
+                                         content_hash(to_plain(dataset.as_dict())), dataset.tool_version)
     if not args.no_plots:
         files.update(event_figures(results, scenario, args.plot_format))
     try:

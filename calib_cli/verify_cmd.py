@@ -30,8 +30,10 @@ def register(sub) -> None:
         "scenario over vehicles drawn from that box. Prints a table (--json: the report as JSON) and "
         "writes nothing, or writes OUTDIR/verify.json with -o; exit 0 when every limit holds, 1 when one fails.",
     )
-    p.add_argument("source", nargs="?", metavar="CONFIG|MAP.json",
-                   help="vehicle config YAML or map sidecar JSON (default: built-in thesis van)")
+    p.add_argument("source", nargs="?", metavar="CONFIG|MAP.json|EDITED.dcm",
+                   help="vehicle config YAML, map sidecar JSON, or a DCM file edited in a calibration tool "
+                   "(with --map; default: built-in thesis van)")
+    p.add_argument("--map", metavar="MAP.json", help="with EDITED.dcm: the sidecar of the map the file was exported from")
     p.add_argument("-o", "--output", metavar="OUTDIR", help="write OUTDIR/verify.json (default: write nothing)")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of the table")
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE", help="scenario of the batch simulation")
@@ -127,6 +129,12 @@ def run(args) -> int:
     from codegen.files import check_output_dir, write_files_atomic
     from firmware_sim.scenario import outside_grid
 
+    if args.source is not None and str(args.source).lower().endswith(".dcm"):
+        from calib_cli import dcm_verify
+
+        return dcm_verify.run(args)
+    if args.map is not None:
+        raise CalibError("--map: only with an EDITED.dcm source")
     outdir = None if args.output is None else check_output_dir(args.output)
     if args.vehicles is not None and args.vehicles < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")

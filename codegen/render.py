@@ -14,6 +14,8 @@ from pathlib import Path
 import jinja2
 
 from calib.map_dataset import TABLE_KEYS, MapDataset
+from codegen.a2l import a2l_text, loop_header
+from codegen.dcm import dcm_text
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
 from codegen.serialize import content_hash, sidecar_text, to_plain
@@ -69,7 +71,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
     Returns
     -------
     dict
-        ``{"aj_map.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.json": ...}``.
+        ``{"aj_map.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.a2l": ..., "<name>.dcm": ..., "<name>.json": ...}``.
 
     Raises
     ------
@@ -99,5 +101,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
     files = {}
     for template, pattern in TEMPLATES:
         files[pattern.format(name=name)] = env.get_template(template).render(**context).encode("utf-8")
+    files[f"{name}.a2l"] = a2l_text(plain, digest, context["epk"], loop_header()).encode("utf-8")
+    files[f"{name}.dcm"] = dcm_text(plain, digest).encode("utf-8")
     files[f"{name}.json"] = sidecar_text(plain).encode("utf-8")
     return files

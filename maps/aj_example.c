@@ -23,6 +23,8 @@ aj_real_t aj_example_step(const aj_inputs_t *sensors);
 uint32_t aj_example_fault_samples(void);
 
 static aj_ctx_t aj_example_ctx;    /* all state of the loop */
+static aj_inputs_t aj_example_in;  /* inputs of the last sample (file scope: measurable, see the A2L) */
+static aj_outputs_t aj_example_out; /* outputs of the last sample */
 static uint32_t aj_example_faults; /* samples that ran the safe fallback */
 
 /*
@@ -69,10 +71,10 @@ int aj_example_init(aj_real_t request, aj_real_t mass, aj_real_t gear)
  */
 aj_real_t aj_example_step(const aj_inputs_t *sensors)
 {
-    aj_outputs_t out;
-    aj_step(&aj_example_ctx, sensors, &out);
-    if ((out.flags & AJ_FLAG_FAULT) != 0u && aj_example_faults < UINT32_MAX) {
-        /* An input was non-finite or implausible: out.torque is the
+    aj_example_in = *sensors;
+    aj_step(&aj_example_ctx, &aj_example_in, &aj_example_out);
+    if ((aj_example_out.flags & AJ_FLAG_FAULT) != 0u && aj_example_faults < UINT32_MAX) {
+        /* An input was non-finite or implausible: aj_example_out.torque is the
          * rate-limited request alone and the loop restarts by itself when the
          * inputs are valid again. Report it to your diagnostics here. */
         ++aj_example_faults;
@@ -81,7 +83,7 @@ aj_real_t aj_example_step(const aj_inputs_t *sensors)
      * AJ_FLAG_GEAR_CLIPPED (the operating point is off the map's axes, the
      * edge gains run), AJ_FLAG_REQUEST_CLIPPED and AJ_FLAG_SATURATED (the
      * motor limits bind). */
-    return out.torque;
+    return aj_example_out.torque;
 }
 
 /* Samples that ran the safe fallback since aj_example_init(). */

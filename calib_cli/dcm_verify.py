@@ -1,0 +1,193 @@
+"""``calib verify EDITED.dcm --map MAP.json``: re-verify a map edited in a calibration tool.
+
+The edited values replace the map's (:func:`codegen.dcm_edit.apply_dcm`),
+then every check of ``calib verify`` runs on the result: grid and midpoint
+stability, the robustness box and the closed-loop batch simulation.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.config import parse_config
+from calib.errors import CalibError
+from calib.verify import Check
+from calib_cli.progress import ProgressBar
+
+__all__ = ["DcmVerification", "verify_dcm", "run", "worst_check", "changes_text"]
+
+
+@dataclass
+class DcmVerification:
+    """Result of verifying an edited DCM file against its map.
+
+    Attributes
+    ----------
+    config : Config
+        The map's config with the file's scalar edits.
+    edited : dict
+        The map (plain sidecar data) with the file's values; radii, verification
+        and hash still those of the original.
+    original : dict
+        The map as loaded.
+    changes : list of CellChange
+    checks : list of Check
+    simulation : dict
+        Summary of the batch simulation (as in ``verify.json``).
+    """
+
+    config: object
+    edited: dict
+    original: dict
+    changes: list
+    checks: list
+    simulation: dict
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+
+def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification:
+    """Apply ``dcm_path`` to the map sidecar ``map_path`` and run every verify check.
+
+    Parameters
+    ----------
+    dcm_path, map_path : path
+    scenario : Scenario
+        Scenario of the batch simulation.
+    n_vehicles : int, optional
+        Vehicles in the batch simulation (default ``verification.sample_vehicles``).
+
+    Raises
+    ------
+    CalibError
+        Bad input (the sidecar or the DCM file), one line.
+    """
+    from calib.map_dataset import MapDataset
+    from calib_cli.verify_cmd import verification
+    from codegen.dcm_edit import read_dcm_edits
+    from codegen.serialize import to_plain
+    from codegen.sidecar import load_sidecar
+    if map_path is None or not str(map_path).endswith(".json"):
+        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
+    loaded = load_sidecar(map_path)
+    original = to_plain(loaded.as_dict())
+    original["hash"] = loaded.hash
+    edited, changes = read_dcm_edits(dcm_path, original)
+    config = parse_config(edited["config"], f"{dcm_path}: edited scalars")
+    try:
+        dataset = MapDataset.from_dict(edited, config, str(dcm_path))
+    except ValueError as exc:
+        raise CalibError(str(exc)) from None
+    checks, report, _ = verification(dataset, str(dcm_path), scenario, n_vehicles, ProgressBar("verify simulation"))
+    return DcmVerification(config, edited, original, changes, checks, report["simulation"])
+
+
+def _bound(limit: str) -> float:
+    # Every verify limit is one number, or an interval symmetric about 0 ("in (-1, 1)").
+    numbers = re.findall(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?", limit)
+    return abs(float(numbers[-1])) if numbers else float("nan")
+
+
+def worst_check(checks) -> Check:
+    """The check closest to (or furthest beyond) its limit: largest ``|value| / limit``."""
+    def use(c):
+        b = _bound(c.limit)
+        v = abs(float(c.value))
+        return np.inf if not np.isfinite(v) else (v / b if b > 0 else v)
+    return max(checks, key=lambda c: (not c.passed, use(c)))
+
+
+def changes_text(changes) -> str:
+    """Changed tables and cells, one line per table (cells listed up to 12)."""
+    if not changes:
+        return "no value differs from the map (as float32)"
+    by_table: dict[str, list] = {}
+    for ch in changes:
+        by_table.setdefault(ch.table, []).append(ch)
+    lines = [f"{len(changes)} changed value{'s' if len(changes) > 1 else ''} in {len(by_table)} "
+             f"object{'s' if len(by_table) > 1 else ''}:"]
+    for table, cells in by_table.items():
+        if cells[0].index == ():
+            lines.append(f"  {table}: {cells[0].old:.9g} -> {cells[0].new:.9g}")
+            continue
+        shown = ", ".join(f"[{c.index[0]}][{c.index[1]}] (mass {c.mass:g} kg, gear {c.gear_ratio:g}) "
+                          f"{c.old:.6g} -> {c.new:.6g}" for c in cells[:12])
+        more = f", and {len(cells) - 12} more" if len(cells) > 12 else ""
+        lines.append(f"  {table}: {len(cells)} cell{'s' if len(cells) > 1 else ''}: {shown}{more}")
+    return "\n".join(lines)
+
+
+def report_dict(result: DcmVerification, dcm_path) -> dict:
+    """The ``verify.json`` of a DCM verification."""
+    ver = result.config.verification
+    worst = worst_check(result.checks)
+    return {
+        "source": str(dcm_path), "name": result.original["name"], "map_hash": result.original["hash"],
+        "passed": result.passed,
+        "changes": [c.as_dict() for c in result.changes],
+        "worst_check": worst.name,
+        "checks": [c.as_dict() for c in result.checks],
+        "robustness_box": {"mass_fraction": ver.robust_mass_fraction, "stiffness_fraction": ver.robust_stiffness_fraction,
+                           "damping_fraction": ver.robust_damping_fraction},
+        "simulation": result.simulation,
+    }
+
+
+def print_result(result: DcmVerification) -> None:
+    """Changed cells, the check table and the worst check, on stdout."""
+    from calib_cli.verify_cmd import _table
+
+    print(changes_text(result.changes))
+    print()
+    print(_table(result.checks))
+    w = worst_check(result.checks)
+    print(f"\nworst check: {w.name} {'pass' if w.passed else 'FAIL'} ({w.value:.6g}, limit {w.limit})")
+
+
+def load_checked_scenario(args, config):
+    """The batch-simulation scenario, refused (as ``calib verify`` does) outside the map's grid."""
+    from calib.errors import ConfigError
+    from firmware_sim.scenario import load_scenario, outside_grid
+
+    scenario = load_scenario(args.scenario)
+    extrapolated = outside_grid(scenario, config)
+    if extrapolated and not getattr(args, "allow_extrapolation", False):
+        raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
+    return scenario
+
+
+def run(args) -> int:
+    """``calib verify EDITED.dcm --map MAP.json [-o OUTDIR] [--json]``: exit 0 pass, 1 a check failed, 2 bad input."""
+    from calib.errors import VerificationFailed
+    from codegen.files import check_output_dir, write_files_atomic
+    from codegen.sidecar import load_sidecar
+
+    outdir = None if args.output is None else check_output_dir(args.output)
+    if args.map is None or not str(args.map).endswith(".json"):
+        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
+    scenario = load_checked_scenario(args, load_sidecar(args.map).config)
+    result = verify_dcm(args.source, args.map, scenario, args.vehicles)
+    text = json.dumps(report_dict(result, args.source), indent=2, allow_nan=False, default=lambda o: None) + "\n"
+    if outdir is not None:
+        try:
+            write_files_atomic(outdir, {"verify.json": text.encode()})
+        except OSError as exc:
+            raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
+    if args.json:
+        sys.stdout.write(text)
+    else:
+        print_result(result)
+        if outdir is not None:
+            print(f"written {outdir / 'verify.json'}")
+    if not result.passed:
+        failed = [c for c in result.checks if not c.passed]
+        raise VerificationFailed(f"verification of {args.source} failed: "
+                                 + ", ".join(f"{c.name} ({c.value:.6g}, must be {c.limit})" for c in failed))
+    return 0

@@ -1,0 +1,124 @@
+"""``calib import-dcm EDITED.dcm --map MAP.json -o OUTDIR``: verify an edited map, then write its bundle.
+
+Nothing is written unless every ``calib verify`` check passes on the edited
+map. The new sidecar records where its values came from
+(``verification.dcm_import``: the DCM file name, the parent map's hash and
+every changed cell), so its content hash differs from the parent's.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from calib.errors import CalibError
+from calib_cli import dcm_verify
+
+__all__ = ["register", "run", "imported_map"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "import-dcm",
+        help="re-verify a DCM file edited in a calibration tool and write a new map bundle",
+        description="Apply EDITED.dcm to the map MAP.json, run every calib verify check (grid, midpoints, "
+        "robustness box, batch simulation) and, only if all pass, write the new map (C, DCM, sidecar) to "
+        "OUTDIR (the same firmware bundle calib sweep writes). Exit 0 written, 1 a check failed (nothing written), 2 bad input.",
+    )
+    p.add_argument("source", metavar="EDITED.dcm", help="the edited DCM file")
+    p.add_argument("--map", required=True, metavar="MAP.json", help="sidecar of the map the file was exported from")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="where the new bundle goes")
+    p.add_argument("--scenario", default="thesis", metavar="thesis|FILE", help="scenario of the batch simulation")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="accept a scenario whose mass or gear ratio lies outside the map's grid")
+    p.add_argument("--vehicles", type=int, metavar="N",
+                   help="vehicles in the batch simulation (default: verification.sample_vehicles)")
+    p.set_defaults(run=run)
+
+
+def imported_map(result: dcm_verify.DcmVerification, dcm_name: str):
+    """The edited map as a :class:`~calib.map_dataset.MapDataset`: radii and verification of the edited tables.
+
+    Parameters
+    ----------
+    result : DcmVerification
+        A passed verification.
+    dcm_name : str
+        File name recorded in ``verification.dcm_import.source``.
+    """
+    from calib.loop_matrix import closed_loop_matrix, spectral_radius
+    from calib.map_dataset import MapDataset
+    from calib.model import discrete_plant
+    from calib.sweep import midpoint_radii
+
+    side = dict(result.edited)
+    side.pop("hash", None)
+    config = result.config
+    t = MapDataset.from_dict(side, config, dcm_name)
+    mass, gear = t.mass_axis, t.gear_axis
+    mm, gg = np.meshgrid(mass, gear, indexing="ij")
+    A, B = discrete_plant(config, mm, gg)
+    grid = {"eMPC": spectral_radius(closed_loop_matrix(A, B, t.K, 1.0 + t.gamma, t.L, t.A, t.B)),
+            "LQR": spectral_radius(closed_loop_matrix(A, B, t.K_lqr, np.zeros(t.gamma.shape), t.L, t.A, t.B))}
+    mid = dict(zip(("eMPC", "LQR"), midpoint_radii(config, mass, gear, t)))
+    mmid, gmid = 0.5 * (mass[:-1] + mass[1:]), 0.5 * (gear[:-1] + gear[1:])
+    cands = []
+    for label in ("eMPC", "LQR"):
+        a, b = np.unravel_index(int(np.argmax(grid[label])), grid[label].shape)
+        cands.append((float(grid[label][a, b]), label, float(mass[a]), float(gear[b]), "grid point"))
+        a, b = np.unravel_index(int(np.argmax(mid[label])), mid[label].shape)
+        cands.append((float(mid[label][a, b]), label, float(mmid[a]), float(gmid[b]), "cell midpoint"))
+    worst = max(cands, key=lambda c: c[0])
+    side["cl_radius_empc"], side["cl_radius_lqr"] = grid["eMPC"], grid["LQR"]
+    side["verification"] = {
+        "passed": True,
+        "allow_unstable": False,
+        "stability_margin": config.verification.stability_margin,
+        "worst_radius": worst[0], "worst_controller": worst[1], "worst_mass": worst[2],
+        "worst_gear_ratio": worst[3], "worst_where": worst[4],
+        "mid_radius_empc": mid["eMPC"], "mid_radius_lqr": mid["LQR"],
+        "violations": [],
+        "dcm_import": {
+            "source": dcm_name,
+            "parent_hash": result.original["hash"],
+            "checks": {c.name: float(c.value) for c in result.checks},
+            "changes": [c.as_dict() for c in result.changes],
+        },
+    }
+    return MapDataset.from_dict(side, config, dcm_name)
+
+
+def run(args) -> int:
+    from calib.errors import VerificationFailed
+    from calib_cli.sweep_cmd import run_name
+    from codegen.bundle import render_bundle
+    from codegen.files import check_output_dir, write_files_atomic
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
+
+    outdir = check_output_dir(args.output)
+    scenario = dcm_verify.load_checked_scenario(args, load_sidecar(args.map).config)
+    result = dcm_verify.verify_dcm(args.source, args.map, scenario, args.vehicles)
+    dcm_verify.print_result(result)
+    if not result.passed:
+        failed = [c for c in result.checks if not c.passed]
+        raise VerificationFailed(f"{args.source} not imported, nothing written: verification failed: "
+                                 + ", ".join(f"{c.name} ({c.value:.6g}, must be {c.limit})" for c in failed))
+    try:
+        dataset = imported_map(result, Path(args.source).name)
+        files = render_bundle(render_map(dataset), c_sources(), dataset.config.resolved(), dataset.tool_version,
+                              REQUIRED_CFLAGS, WARNING_CFLAGS)
+    except ValueError as exc:
+        raise CalibError(f"cannot write the map: {exc}") from None
+    try:
+        written = write_files_atomic(outdir, files, run=run_name(result.config))
+    except OSError as exc:
+        raise CalibError(f"-o {outdir}: cannot write the map ({exc.strerror or exc}); nothing written") from None
+    name = result.original["name"]
+    new_hash = json.loads(files[f"{name}.json"])["hash"]
+    print(f"\nimported: new map hash {new_hash} (parent {result.original['hash']})")
+    print(f"written {', '.join(str(p) for p in written)}")
+    return 0

@@ -1,0 +1,245 @@
+"""ASAM MCD-2 MC (A2L, ASAP2 1.71) description of a map and the ECU loop's signals.
+
+What a calibration tool needs to find, show and edit the calibration in ECU
+memory: the tables, axes and scalars of ``<name>.c`` (float build), the
+EPK version string, and the loop's inputs, outputs and context state.
+
+Memory layout, and why the tables are INSTANCEs and not MAPs. Each grid
+point is one ``aj_point_t`` record of 16 float32 (64 bytes; A00..gamma and 3
+pad values, the order of :data:`POINT_FIELDS`), stored ``[mass][gear]`` row
+major, so that the loop blends the four corners of a cell in one
+vectorisable pass. One table (say K0) is therefore every 16th float: a
+CHARACTERISTIC ``MAP`` cannot describe that, because ASAP2 stores a map's
+values contiguously (RECORD_LAYOUT ``FNC_VALUES`` has an index mode but no
+stride). Making each table contiguous would change the loop's hot path
+(13 separate gathers instead of one 16-wide blend, well beyond the
+300-instruction budget of ``aj_step``). ASAP2 1.71 describes exactly this
+memory with a ``TYPEDEF_STRUCTURE aj_point_t`` whose size is the stride
+(64 bytes) and whose ``STRUCTURE_COMPONENT``s are the fields at their byte
+offsets, and one ``INSTANCE`` per points array with ``MATRIX_DIM n_mass
+n_gear``: so the A2L says precisely where every value is, and a tool shows
+``<name>_empc_points[i][j].K0``.
+
+Addresses are ``0x0`` placeholders plus a ``SYMBOL_LINK`` on every object;
+``a2ltool --update ADDRESSES --update-mode STRICT`` fills them from the
+firmware ELF (README, "Using the maps in a calibration tool").
+"""
+
+from __future__ import annotations
+
+import re
+from importlib import resources
+
+import numpy as np
+
+__all__ = ["POINT_FIELDS", "POINT_STRIDE", "MEASUREMENTS", "a2l_text", "set_addr_epk", "parse_flags", "loop_header"]
+
+#: Fields of ``aj_point_t`` in memory order: (component, float index, unit, description, lower, upper).
+#: Limits: float32 range for gains and model values (the verification decides what is acceptable),
+#: ``gamma`` in [-2, 0] (filter pole ``1 + gamma`` in [-1, 1]).
+_BIG = 3.4e38
+POINT_FIELDS = (
+    ("A00", 0, "-", "discrete state matrix A[0][0]", -_BIG, _BIG),
+    ("A01", 1, "s", "discrete state matrix A[0][1]", -_BIG, _BIG),
+    ("A10", 2, "1/s", "discrete state matrix A[1][0]", -_BIG, _BIG),
+    ("A11", 3, "-", "discrete state matrix A[1][1]", -_BIG, _BIG),
+    ("B0", 4, "rad/(N m)", "input vector B[0]", -_BIG, _BIG),
+    ("B1", 5, "rad/(s N m)", "input vector B[1]", -_BIG, _BIG),
+    ("F0_0", 6, "rad/(N m)", "reference gain (I - A)^-1 B [0]", -_BIG, _BIG),
+    ("F0_1", 7, "rad/(s N m)", "reference gain (I - A)^-1 B [1]", -_BIG, _BIG),
+    ("K0", 8, "N m/rad", "feedback gain on the shaft twist error", -_BIG, _BIG),
+    ("K1", 9, "N m s/rad", "feedback gain on the twist rate error", -_BIG, _BIG),
+    ("L0", 10, "s", "observer gain L[0], predictor form (Eq. 45)", -_BIG, _BIG),
+    ("L1", 11, "-", "observer gain L[1], predictor form (Eq. 45)", -_BIG, _BIG),
+    ("gamma", 12, "-", "filter constant, pole 1 + gamma (-1 in the LQR map)", -2.0, 0.0),
+)
+#: Bytes between two grid points (``sizeof(aj_point_t)`` of the float build: 16 float32).
+POINT_STRIDE = 64
+
+#: Loop signals: (MEASUREMENT name = symbol path, datatype, unit, description, lower, upper).
+#: The symbols are the example's instances (``aj_example.c``): rename them to yours.
+MEASUREMENTS = (
+    ("aj_example_in.omega_m", "FLOAT32_IEEE", "rad/s", "input: motor speed", -3000.0, 3000.0),
+    ("aj_example_in.omega_w", "FLOAT32_IEEE", "rad/s", "input: wheel speed", -500.0, 500.0),
+    ("aj_example_in.request", "FLOAT32_IEEE", "N m", "input: driver torque request at the motor", "tmin", "tmax"),
+    ("aj_example_in.mass", "FLOAT32_IEEE", "kg", "input: vehicle mass estimate", "m0", "m1"),
+    ("aj_example_in.gear", "FLOAT32_IEEE", "-", "input: engaged gear ratio", "g0", "g1"),
+    ("aj_example_out.torque", "FLOAT32_IEEE", "N m", "output: motor torque command", "tmin", "tmax"),
+    ("aj_example_out.d_ff", "FLOAT32_IEEE", "N m", "output: rate-limited request (Eq. 21)", "tmin", "tmax"),
+    ("aj_example_out.u", "FLOAT32_IEEE", "N m", "output: feedback torque applied (after anti-windup)", "-dt", "dt"),
+    ("aj_example_out.xh[0]", "FLOAT32_IEEE", "rad", "output: observer estimate of the shaft twist", -1.0, 1.0),
+    ("aj_example_out.xh[1]", "FLOAT32_IEEE", "rad/s", "output: observer estimate of the twist rate", -100.0, 100.0),
+    ("aj_example_out.flags", "ULONG", "-", "output: AJ_FLAG_* bits (see the *_flag_* measurements)", 0, 4294967295),
+    ("aj_example_ctx.ctrl", "ULONG", "-", "state: controller, AJ_CTRL_* (0 none, 1 ff, 2 feedback)", 0, 2),
+    ("aj_example_ctx.d_ff", "FLOAT32_IEEE", "N m", "state: rate-limited request of the previous sample", "tmin",
+     "tmax"),
+    ("aj_example_ctx.u_prev", "FLOAT32_IEEE", "N m", "state: feedback torque of the previous sample", "-dt", "dt"),
+    ("aj_example_ctx.xh[0]", "FLOAT32_IEEE", "rad", "state: observer shaft twist for this sample", -1.0, 1.0),
+    ("aj_example_ctx.xh[1]", "FLOAT32_IEEE", "rad/s", "state: observer twist rate for this sample", -100.0, 100.0),
+    ("aj_example_ctx.mass", "FLOAT32_IEEE", "kg", "state: last valid scheduling mass (clipped)", "m0", "m1"),
+    ("aj_example_ctx.gear", "FLOAT32_IEEE", "-", "state: last valid scheduling gear ratio (clipped)", "g0", "g1"),
+    ("aj_example_ctx.mass_idx", "ULONG", "-", "state: prelookup index on the mass axis", 0, "nm"),
+    ("aj_example_ctx.gear_idx", "ULONG", "-", "state: prelookup index on the gear axis", 0, "ng"),
+)
+
+_SCALARS = (
+    ("ts", "s", "sample time the tables were designed for (not editable: the tables are discretised at it)"),
+    ("torque_min", "N m", "motor torque limit, lower"),
+    ("torque_max", "N m", "motor torque limit, upper"),
+    ("K_ff", "N m^0.5/s", "feedforward rate gain (Eq. 21)"),
+    ("d_min", "N m", "floor of |d| in the feedforward rate"),
+)
+
+
+def loop_header() -> str:
+    """Text of the shipped ``aj_loop.h`` (package data; no code of ``firmware_sim`` is imported)."""
+    return resources.files("firmware_sim.c").joinpath("aj_loop.h").read_text(encoding="utf-8")
+
+
+def parse_flags(loop_header: str) -> list[tuple[str, int, str]]:
+    """``(name, mask, description)`` of every ``#define AJ_FLAG_<NAME> 0x..u /* text */`` in ``aj_loop.h``."""
+    found = re.findall(r"^#define AJ_FLAG_(\w+)\s+(0x[0-9A-Fa-f]+)u\s*/\*\s*(.*?)\s*\*/", loop_header, re.MULTILINE)
+    return [(n, int(m, 16), d) for n, m, d in found]
+
+
+def _num(v) -> str:
+    """A2L number: ``%.9g`` (exact for float32 limits; integers stay integers)."""
+    if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+        return str(int(v))
+    return "%.9g" % float(v)
+
+
+def _q(text: str) -> str:
+    return '"' + text.replace('"', "'") + '"'
+
+
+def _cm(unit: str) -> str:
+    """COMPU_METHOD name of a unit (identity conversion)."""
+    slug = re.sub(r"[^A-Za-z0-9]+", "_", unit).strip("_") or "none"
+    return "AJ_CM_" + slug.replace("0_5", "0p5")
+
+
+def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
+    """The ``<name>.a2l`` of a map (ASAP2 1.71), addresses ``0x0`` until ``a2ltool --update``.
+
+    Parameters
+    ----------
+    plain : dict
+        Map dataset as plain data (:func:`codegen.serialize.to_plain`).
+    digest : str
+        Its content hash.
+    epk : str
+        The EPK version string (:func:`codegen.epk.epk_string`), as in ``<name>_epk``.
+    loop_header : str
+        Text of ``aj_loop.h`` (the flag bits are read from it).
+    """
+    name = plain["name"]
+    mass, gear = plain["axes"]["mass"], plain["axes"]["gear_ratio"]
+    tmin, tmax = plain["scalars"]["torque_min"], plain["scalars"]["torque_max"]
+    bounds = {"tmin": tmin, "tmax": tmax, "-dt": tmin - tmax, "dt": tmax - tmin, "m0": mass[0], "m1": mass[-1],
+              "g0": gear[0], "g1": gear[-1], "nm": len(mass) - 1, "ng": len(gear) - 1}
+    flags = parse_flags(loop_header)
+    units = sorted({u for _, _, u, *_ in POINT_FIELDS} | {u for _, u, _ in _SCALARS} | {"kg", "-"}
+                   | {m[2] for m in MEASUREMENTS})
+    L = [
+        "ASAP2_VERSION 1 71",
+        f"/begin PROJECT {name} {_q(f'anti-jerk calibration {name}')}",
+        "  /begin HEADER " + _q(f"generated by calib {plain['tool_version']} from the map {name}"),
+        f"    VERSION {_q(digest[:16])}",
+        f"    PROJECT_NO {name[:16]}",
+        "  /end HEADER",
+        f"  /begin MODULE {name} {_q(f'anti-jerk ECU loop (aj_step) with the map {name}; content hash {digest}')}",
+        "    /begin MOD_PAR " + _q("float build (aj_real_t = float); little-endian target"),
+        f"      EPK {_q(epk)}",
+        "      ADDR_EPK 0x0",
+        "    /end MOD_PAR",
+        "    /begin MOD_COMMON " + _q("C99, natural alignment"),
+        "      BYTE_ORDER MSB_LAST",
+        "      ALIGNMENT_BYTE 1",
+        "      ALIGNMENT_WORD 2",
+        "      ALIGNMENT_LONG 4",
+        "      ALIGNMENT_FLOAT32_IEEE 4",
+        "      ALIGNMENT_FLOAT64_IEEE 8",
+        "    /end MOD_COMMON",
+    ]
+    for unit in units:
+        L += [f"    /begin COMPU_METHOD {_cm(unit)} {_q(f'identity, {unit}')} IDENTICAL \"%.9\" {_q(unit)}",
+              "    /end COMPU_METHOD"]
+    L += ["    /begin COMPU_METHOD AJ_CM_flag " + _q("one flag bit") + ' TAB_VERB "%.0" ""',
+          "      COMPU_TAB_REF AJ_VT_flag", "    /end COMPU_METHOD",
+          "    /begin COMPU_VTAB AJ_VT_flag " + _q("flag bit") + ' TAB_VERB 2 0 "clear" 1 "set"',
+          "    /end COMPU_VTAB"]
+    L += [
+        "    /begin RECORD_LAYOUT AJ_RL_VALUE_F32", "      FNC_VALUES 1 FLOAT32_IEEE ROW_DIR DIRECT",
+        "    /end RECORD_LAYOUT",
+        "    /begin RECORD_LAYOUT AJ_RL_AXIS_F32", "      AXIS_PTS_X 1 FLOAT32_IEEE INDEX_INCR DIRECT",
+        "    /end RECORD_LAYOUT",
+        "    /begin RECORD_LAYOUT AJ_RL_ASCII", "      FNC_VALUES 1 SBYTE ROW_DIR DIRECT", "    /end RECORD_LAYOUT",
+    ]
+    for suffix, key, axis, unit, text in (("mass_axis", "mass", mass, "kg", "vehicle mass breakpoints"),
+                                          ("gear_axis", "gear_ratio", gear, "-", "gear ratio breakpoints")):
+        L += [f"    /begin AXIS_PTS {name}_{suffix} {_q(text + ' (not editable: re-run calib sweep)')} 0x0 "
+              f"NO_INPUT_QUANTITY AJ_RL_AXIS_F32 0 {_cm(unit)} {len(axis)} {_num(axis[0])} {_num(axis[-1])}",
+              "      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_{suffix}')} 0", "    /end AXIS_PTS"]
+    L += [f"    /begin CHARACTERISTIC {name}_epk {_q('EPK version string: map, content hash, tool, ABI version')} "
+          f"VAL_BLK 0x0 AJ_RL_ASCII 0 NO_COMPU_METHOD -128 127",
+          f"      MATRIX_DIM {len(epk) + 1}", "      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_epk')} 0",
+          "    /end CHARACTERISTIC"]
+    for kind in ("empc", "lqr"):
+        prefix = name if kind == "empc" else f"{name}_lqr"
+        for suffix, unit, text in _SCALARS:
+            value = plain["scalars"][suffix]
+            lo, hi = {"ts": (value, value), "torque_min": (-_BIG, tmax), "torque_max": (tmin, _BIG),
+                      "K_ff": (0.0, _BIG), "d_min": (0.0, _BIG)}[suffix]
+            L += [f"    /begin CHARACTERISTIC {prefix}_{suffix} {_q(f'{text} ({kind} map)')} VALUE 0x0 "
+                  f"AJ_RL_VALUE_F32 0 {_cm(unit)} {_num(lo)} {_num(hi)}"]
+            if suffix == "ts":
+                L.append("      READ_ONLY")
+            L += [f"      SYMBOL_LINK {_q(f'{name}_{kind}_map.{suffix}')} 0", "    /end CHARACTERISTIC"]
+    for comp, _, unit, text, lo, hi in POINT_FIELDS:
+        L += [f"    /begin TYPEDEF_CHARACTERISTIC AJ_T_{comp} {_q(text)} VALUE AJ_RL_VALUE_F32 0 {_cm(unit)} "
+              f"{_num(lo)} {_num(hi)}", "    /end TYPEDEF_CHARACTERISTIC"]
+    L.append(f"    /begin TYPEDEF_STRUCTURE aj_point_t {_q('one grid point (aj_map.h), 16 float32, the stride')} "
+             f"{POINT_STRIDE}")
+    for comp, index, *_ in POINT_FIELDS:
+        L += [f"      /begin STRUCTURE_COMPONENT {comp} AJ_T_{comp} {4 * index}", "      /end STRUCTURE_COMPONENT"]
+    L.append("    /end TYPEDEF_STRUCTURE")
+    for kind, gain in (("empc", "eMPC K and gamma"), ("lqr", "LQR K, gamma = -1")):
+        text = (f"{kind} points [mass][gear] ({len(mass)} x {len(gear)}; {gain}; "
+                f"mass axis {name}_mass_axis, gear axis {name}_gear_axis)")
+        L += [f"    /begin INSTANCE {name}_{kind}_points {_q(text)} aj_point_t 0x0",
+              f"      MATRIX_DIM {len(mass)} {len(gear)}", f"      SYMBOL_LINK {_q(f'{name}_{kind}_points')} 0",
+              "    /end INSTANCE"]
+    for meas, dtype, unit, text, lo, hi in MEASUREMENTS:
+        lo, hi = (bounds.get(v, v) if isinstance(v, str) else v for v in (lo, hi))
+        L += [f"    /begin MEASUREMENT {meas} {_q(text)} {dtype} {_cm(unit)} 0 0 {_num(lo)} {_num(hi)}",
+              "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q(meas)} 0", "    /end MEASUREMENT"]
+    for flag, mask, text in flags:
+        L += [f"    /begin MEASUREMENT aj_example_out.flags.{flag} {_q(f'AJ_FLAG_{flag} (0x{mask:02X}): {text}')} "
+              "ULONG AJ_CM_flag 0 0 0 1",
+              f"      BIT_MASK 0x{mask:X}", "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q('aj_example_out.flags')} 0",
+              "    /end MEASUREMENT"]
+    groups = [f"{name}_epk", f"{name}_mass_axis", f"{name}_gear_axis"] + \
+        [f"{p}_{s}" for p in (name, f"{name}_lqr") for s, _, _ in _SCALARS]
+    L += [f"    /begin GROUP {name} {_q(f'calibration of the map {name}')}", "      ROOT",
+          "      /begin REF_CHARACTERISTIC", *[f"        {g}" for g in groups], "      /end REF_CHARACTERISTIC",
+          "    /end GROUP"]
+    L += ["  /end MODULE", "/end PROJECT", ""]
+    return "\n".join(L)
+
+
+def set_addr_epk(a2l: str, name: str) -> str:
+    """``ADDR_EPK`` set to the address of CHARACTERISTIC ``<name>_epk`` (a2ltool does not update ADDR_EPK).
+
+    Raises
+    ------
+    ValueError
+        No such CHARACTERISTIC, or no ``ADDR_EPK`` line.
+    """
+    m = re.search(rf"/begin CHARACTERISTIC {re.escape(name)}_epk \"[^\"]*\"\s+VAL_BLK\s+(0x[0-9A-Fa-f]+)", a2l)
+    if m is None:
+        raise ValueError(f"no CHARACTERISTIC {name}_epk of type ASCII")
+    out, n = re.subn(r"(ADDR_EPK\s+)0x[0-9A-Fa-f]+", lambda k: k.group(1) + m.group(1), a2l, count=1)
+    if n != 1:
+        raise ValueError("no ADDR_EPK in MOD_PAR")
+    return out

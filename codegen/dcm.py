@@ -1,0 +1,313 @@
+"""DCM calibration-data files (KONSERVIERUNG_FORMAT 2.0): write a map, parse an edited one.
+
+A DCM file is how calibration tools (INCA, CANape, asammdf's tools) exchange
+values. One map becomes:
+
+* ``STUETZSTELLENVERTEILUNG <name>_mass_axis`` (kg) and ``<name>_gear_axis`` (-);
+* one ``GRUPPENKENNFELD <name>_<table>`` per calibratable table
+  (:data:`TABLES`), X = mass, Y = gear ratio, over those two axes;
+* one ``FESTWERT <name>_<scalar>`` per scalar (:data:`SCALARS`).
+
+Every number is the float32 the C tables hold, printed with ``%.9g``: nine
+significant digits identify every float32, so ``float32(float(text))`` is
+exactly the C value. The parser is written here (not ``dcmreader``) because
+an edited file must be refused with the block and line of the first problem,
+and ``dcmreader`` logs and continues on wrong counts, keys rows by axis value
+(so repeated breakpoints collapse) and configures the root logger on import.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calib.errors import ConfigError
+
+__all__ = ["TABLES", "SCALARS", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "table_values"]
+
+#: Calibratable tables: (suffix, sidecar key, index into the per-point array, unit, description).
+#: The eMPC map's K and gamma, the LQR map's K, and the model tables both maps share.
+TABLES = (
+    ("A00", "A", (0, 0), "-", "discrete state matrix A[0][0]"),
+    ("A01", "A", (0, 1), "s", "discrete state matrix A[0][1]"),
+    ("A10", "A", (1, 0), "1/s", "discrete state matrix A[1][0]"),
+    ("A11", "A", (1, 1), "-", "discrete state matrix A[1][1]"),
+    ("B0", "B", (0,), "rad/(N m)", "input vector B[0]"),
+    ("B1", "B", (1,), "rad/(s N m)", "input vector B[1]"),
+    ("F0_0", "F0", (0,), "rad/(N m)", "reference gain (I - A)^-1 B [0]"),
+    ("F0_1", "F0", (1,), "rad/(s N m)", "reference gain (I - A)^-1 B [1]"),
+    ("K0", "K", (0,), "N m/rad", "eMPC feedback gain on the shaft twist"),
+    ("K1", "K", (1,), "N m s/rad", "eMPC feedback gain on the twist rate"),
+    ("gamma", "gamma", (), "-", "eMPC filter constant, pole 1 + gamma"),
+    ("L0", "L", (0,), "s", "observer gain L[0], predictor form (Eq. 45)"),
+    ("L1", "L", (1,), "-", "observer gain L[1], predictor form (Eq. 45)"),
+    ("K_lqr0", "K_lqr", (0,), "N m/rad", "LQR feedback gain on the shaft twist"),
+    ("K_lqr1", "K_lqr", (1,), "N m s/rad", "LQR feedback gain on the twist rate"),
+)
+
+#: Scalars: (suffix, unit, description).
+SCALARS = (
+    ("ts", "s", "sample time the tables were designed for"),
+    ("torque_min", "N m", "motor torque limit, lower"),
+    ("torque_max", "N m", "motor torque limit, upper"),
+    ("K_ff", "N m^0.5/s", "feedforward rate gain (Eq. 21)"),
+    ("d_min", "N m", "floor of |d| in the feedforward rate"),
+)
+
+#: Axes: (suffix, sidecar axes key, unit, description).
+AXES = (
+    ("mass_axis", "mass", "kg", "vehicle mass breakpoints"),
+    ("gear_axis", "gear_ratio", "-", "gear ratio breakpoints"),
+)
+
+_PER_LINE = 6
+#: Smallest magnitude that rounds to float32 infinity (2^128 - 2^103): anything below is a finite float32.
+_F32_OVERFLOW = 2.0 ** 128 - 2.0 ** 103
+
+
+class DcmError(ConfigError):
+    """A DCM file that cannot be applied: one line naming file, line and block."""
+
+
+@dataclass
+class DcmBlock:
+    """One parsed block.
+
+    Attributes
+    ----------
+    kind : str
+        ``FESTWERT``, ``STUETZSTELLENVERTEILUNG`` or ``GRUPPENKENNFELD``.
+    name : str
+    line : int
+        1-based line of the block header.
+    x, y : list of float
+        Axis values (``ST/X``, ``ST/Y``).
+    values : list of list of float
+        ``FESTWERT``: ``[[v]]``; ``GRUPPENKENNFELD``: one row per ``ST/Y``.
+    units : dict
+        ``EINHEIT_X``/``_Y``/``_W`` as found.
+    refs : dict
+        ``SSTX``/``SSTY`` axis names from the ``*SSTX``/``*SSTY`` comments.
+    """
+
+    kind: str
+    name: str
+    line: int
+    nx: int = 1
+    ny: int = 1
+    x: list = field(default_factory=list)
+    y: list = field(default_factory=list)
+    values: list = field(default_factory=list)
+    units: dict = field(default_factory=dict)
+    refs: dict = field(default_factory=dict)
+
+
+def f32_text(value) -> str:
+    """``%.9g`` of the nearest float32: reads back to exactly that float32.
+
+    Raises
+    ------
+    ValueError
+        NaN, Inf, or beyond the float32 range (never written).
+    """
+    v = float(value)
+    if not math.isfinite(v) or abs(v) >= _F32_OVERFLOW:
+        raise ValueError(f"value {v!r} cannot be written as a float32")
+    return "%.9g" % float(np.float32(v))
+
+
+def table_values(plain: dict, key: str, index: tuple) -> np.ndarray:
+    """The [mass][gear] table of one field of a per-point sidecar array (float64)."""
+    arr = np.asarray(plain[key], dtype=float)
+    return arr[(Ellipsis, *index)] if index else arr
+
+
+def _rows(keyword, values):
+    vals = list(values)
+    return [f"   {keyword:<6} " + " ".join(f32_text(v) for v in vals[i:i + _PER_LINE])
+            for i in range(0, len(vals), _PER_LINE)]
+
+
+def _quote(text):
+    return '"' + text.replace('"', "'") + '"'
+
+
+def dcm_text(plain: dict, digest: str) -> str:
+    """The ``<name>.dcm`` of a map.
+
+    Parameters
+    ----------
+    plain : dict
+        Map dataset as plain data (:func:`codegen.serialize.to_plain`).
+    digest : str
+        Its content hash, written in the header comment.
+    """
+    name = plain["name"]
+    mass = plain["axes"]["mass"]
+    gear = plain["axes"]["gear_ratio"]
+    out = [
+        f"* {name}.dcm - calibration data of the anti-jerk map \"{name}\" (calib {plain['tool_version']}).",
+        f"* Content hash: {digest}",
+        "* Values are the float32 of the C tables, %.9g: they read back exactly.",
+        f"* Maps: X = vehicle mass ({name}_mass_axis, kg), Y = gear ratio ({name}_gear_axis, -);",
+        "* the C tables are indexed [mass][gear]. Observer gains are for the predictor form (Eq. 45).",
+        f"* Re-verify an edited file: calib verify EDITED.dcm --map {name}.json",
+        "",
+        "KONSERVIERUNG_FORMAT 2.0",
+        "",
+    ]
+    for suffix, unit, text in SCALARS:
+        out += [f"FESTWERT {name}_{suffix}", f"   LANGNAME {_quote(text)}", f"   EINHEIT_W {_quote(unit)}",
+                f"   WERT {f32_text(plain['scalars'][suffix])}", "END", ""]
+    for suffix, key, unit, text in AXES:
+        values = plain["axes"][key]
+        out += [f"STUETZSTELLENVERTEILUNG {name}_{suffix} {len(values)}", f"   LANGNAME {_quote(text)}",
+                f"   EINHEIT_X {_quote(unit)}", *_rows("ST/X", values), "END", ""]
+    for suffix, key, index, unit, text in TABLES:
+        table = table_values(plain, key, index)
+        out += [f"GRUPPENKENNFELD {name}_{suffix} {len(mass)} {len(gear)}", f"   LANGNAME {_quote(text)}",
+                '   EINHEIT_X "kg"', '   EINHEIT_Y "-"', f"   EINHEIT_W {_quote(unit)}",
+                f"*SSTX {name}_mass_axis", f"*SSTY {name}_gear_axis", *_rows("ST/X", mass)]
+        for j, g in enumerate(gear):
+            out += [f"   ST/Y   {f32_text(g)}", *_rows("WERT", table[:, j])]
+        out += ["END", ""]
+    return "\n".join(out)
+
+
+_KINDS = ("FESTWERT", "STUETZSTELLENVERTEILUNG", "GRUPPENKENNFELD")
+#: Block keywords of KONSERVIERUNG_FORMAT 2.0 that a map never holds: named in the error.
+_OTHER_KINDS = ("FESTWERTEBLOCK", "KENNLINIE", "KENNFELD", "FESTKENNLINIE", "FESTKENNFELD", "GRUPPENKENNLINIE",
+                "TEXTSTRING", "FUNKTIONEN", "VARIANTENKODIERUNG", "MODULKOPF")
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+def _numbers(words, source, lineno, block):
+    out = []
+    for w in words:
+        if not _NUMBER.match(w):
+            raise DcmError(f"{source}:{lineno}: {block}: {w!r} is not a number")
+        v = float(w)
+        if not math.isfinite(v) or abs(v) >= _F32_OVERFLOW:
+            raise DcmError(f"{source}:{lineno}: {block}: {w} is beyond the float32 range")
+        out.append(v)
+    return out
+
+
+def _header(words, kind, source, lineno):
+    want = {"FESTWERT": 2, "STUETZSTELLENVERTEILUNG": 3, "GRUPPENKENNFELD": 4}[kind]
+    if len(words) != want:
+        raise DcmError(f"{source}:{lineno}: {kind}: header must be '{kind} NAME"
+                       + {2: "", 3: " NX", 4: " NX NY"}[want] + f"', got {' '.join(words)!r}")
+    name = words[1]
+    dims = []
+    for w in words[2:]:
+        if not w.isdigit() or int(w) < 1:
+            raise DcmError(f"{source}:{lineno}: {kind} {name}: count {w!r} is not a positive integer")
+        dims.append(int(w))
+    return DcmBlock(kind, name, lineno, *dims)
+
+
+def _close(block, source, lineno):
+    label = f"{block.kind} {block.name}"
+    if block.kind == "FESTWERT":
+        if len(block.values) != 1 or len(block.values[0]) != 1:
+            raise DcmError(f"{source}:{lineno}: {label}: needs exactly one WERT value")
+    elif block.kind == "STUETZSTELLENVERTEILUNG":
+        if len(block.x) != block.nx:
+            raise DcmError(f"{source}:{lineno}: {label}: {len(block.x)} ST/X values, header says {block.nx}")
+    else:
+        if len(block.x) != block.nx:
+            raise DcmError(f"{source}:{lineno}: {label}: {len(block.x)} ST/X values, header says {block.nx}")
+        if len(block.y) != block.ny:
+            raise DcmError(f"{source}:{lineno}: {label}: {len(block.y)} ST/Y rows, header says {block.ny}")
+        for j, row in enumerate(block.values):
+            if len(row) != block.nx:
+                raise DcmError(f"{source}:{lineno}: {label}: ST/Y row {j + 1} has {len(row)} WERT values, "
+                               f"header says {block.nx}")
+
+
+def parse_dcm(text: str, source: str = "DCM") -> dict[str, DcmBlock]:
+    """Blocks of a DCM file by name (the subset a map holds, strictly checked).
+
+    Raises
+    ------
+    DcmError
+        ``SOURCE:LINE: BLOCK NAME: problem`` for the first problem: no
+        ``KONSERVIERUNG_FORMAT 2.0`` line, a block kind a map never holds, a
+        duplicate name, an unknown keyword inside a block, a non-numeric or
+        out-of-range value, counts that differ from the header, a block
+        without ``END``.
+    """
+    blocks: dict[str, DcmBlock] = {}
+    block = None
+    seen_format = False
+    lineno = 0
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line:
+            continue
+        if line.startswith(("*", "!", ".")):
+            m = re.match(r"^\*\s*(SSTX|SSTY)\s+(\S+)\s*$", line)
+            if m and block is not None:
+                block.refs[m.group(1)] = m.group(2)
+            continue
+        words = line.split()
+        key = words[0]
+        if block is None:
+            if key == "KONSERVIERUNG_FORMAT":
+                if words[1:] != ["2.0"]:
+                    raise DcmError(f"{source}:{lineno}: KONSERVIERUNG_FORMAT {' '.join(words[1:])}: only 2.0 is read")
+                seen_format = True
+                continue
+            if not seen_format:
+                raise DcmError(f"{source}:{lineno}: {key}: expected 'KONSERVIERUNG_FORMAT 2.0' first")
+            if key in _KINDS:
+                block = _header(words, key, source, lineno)
+                if block.name in blocks:
+                    raise DcmError(f"{source}:{lineno}: {key} {block.name}: defined twice "
+                                   f"(first on line {blocks[block.name].line})")
+                continue
+            what = "a block kind a map never holds" if key in _OTHER_KINDS else "unknown block"
+            raise DcmError(f"{source}:{lineno}: {key}: {what} (a map has FESTWERT, STUETZSTELLENVERTEILUNG, "
+                           "GRUPPENKENNFELD)")
+        label = f"{block.kind} {block.name}"
+        if key == "END":
+            _close(block, source, lineno)
+            blocks[block.name] = block
+            block = None
+        elif key in ("LANGNAME", "FUNKTION", "DISPLAYNAME", "VAR"):
+            continue
+        elif key in ("EINHEIT_X", "EINHEIT_Y", "EINHEIT_W"):
+            block.units[key] = line.split(None, 1)[1].strip().strip('"') if len(words) > 1 else ""
+        elif key == "WERT":
+            vals = _numbers(words[1:], source, lineno, label)
+            if block.kind == "STUETZSTELLENVERTEILUNG":
+                raise DcmError(f"{source}:{lineno}: {label}: WERT in an axis block (use ST/X)")
+            if block.kind == "GRUPPENKENNFELD":
+                if not block.y:
+                    raise DcmError(f"{source}:{lineno}: {label}: WERT before the first ST/Y")
+                block.values[-1].extend(vals)
+            elif block.values:
+                block.values[0].extend(vals)
+            else:
+                block.values.append(vals)
+        elif key == "ST/X" and block.kind != "FESTWERT":
+            if block.y:
+                raise DcmError(f"{source}:{lineno}: {label}: ST/X after ST/Y")
+            block.x.extend(_numbers(words[1:], source, lineno, label))
+        elif key == "ST/Y" and block.kind == "GRUPPENKENNFELD":
+            vals = _numbers(words[1:], source, lineno, label)
+            if len(vals) != 1:
+                raise DcmError(f"{source}:{lineno}: {label}: ST/Y takes one value, got {len(vals)}")
+            block.y.extend(vals)
+            block.values.append([])
+        else:
+            raise DcmError(f"{source}:{lineno}: {label}: unknown keyword {key!r}")
+    if block is not None:
+        raise DcmError(f"{source}:{block.line}: {block.kind} {block.name}: no END before the end of the file")
+    if not seen_format:
+        raise DcmError(f"{source}:{lineno}: no 'KONSERVIERUNG_FORMAT 2.0' line: not a DCM file")
+    return blocks

@@ -1,0 +1,173 @@
+"""Apply an edited DCM file to a map: which cells changed, refusing anything that does not fit.
+
+The map (a sidecar as plain data) decides what the file must hold: every
+table of :data:`codegen.dcm.TABLES`, both axes and every scalar, with the
+map's breakpoints and counts. A cell counts as changed when the float32 the
+C table would hold changes; unchanged cells keep the map's float64 value, so
+exporting and re-importing an untouched file changes nothing.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from codegen.dcm import AXES, SCALARS, TABLES, DcmError, parse_dcm, table_values
+
+__all__ = ["CellChange", "apply_dcm", "read_dcm_edits"]
+
+#: Scalars of the map and where the config holds them; ``ts`` is not editable
+#: (every table is discretised at it).
+_SCALAR_CONFIG = {"torque_min": ("motor", "torque_min"), "torque_max": ("motor", "torque_max"),
+                  "K_ff": ("feedforward", "K_ff"), "d_min": ("feedforward", "d_min")}
+
+
+@dataclass(frozen=True)
+class CellChange:
+    """One changed value.
+
+    Attributes
+    ----------
+    table : str
+        DCM/A2L object name, e.g. ``thesis_van_K0``.
+    mass, gear_ratio : float or None
+        Breakpoints of the cell (None for a scalar).
+    index : tuple
+        ``(i_mass, i_gear)`` into the C table, ``()`` for a scalar.
+    old, new : float
+        float32 values as the C table holds them before and after.
+    """
+
+    table: str
+    mass: float | None
+    gear_ratio: float | None
+    index: tuple
+    old: float
+    new: float
+
+    def as_dict(self) -> dict:
+        return {"table": self.table, "mass": self.mass, "gear_ratio": self.gear_ratio, "index": list(self.index),
+                "old": self.old, "new": self.new}
+
+
+def _f32(a):
+    return np.asarray(a, dtype=float).astype(np.float32)
+
+
+def _same_axis(values, axis):
+    return len(values) == len(axis) and bool(np.all(_f32(values) == _f32(axis)))
+
+
+def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, list[CellChange]]:
+    """The map with the file's values, and the list of changed cells.
+
+    Parameters
+    ----------
+    plain : dict
+        The map as plain data (a loaded sidecar).
+    blocks : dict
+        From :func:`codegen.dcm.parse_dcm`.
+    source : str
+        File name used in error messages.
+
+    Returns
+    -------
+    edited : dict
+        A deep copy of ``plain`` with the tables, scalars and the scalars'
+        config entries replaced (``hash``, radii and verification untouched:
+        the caller re-verifies).
+    changes : list of CellChange
+        In table order, then mass, then gear.
+
+    Raises
+    ------
+    DcmError
+        One line naming the block and its line: an object the map does not
+        have, a block of the wrong kind, axes or counts that differ from the
+        map's, units that differ, an edited ``ts``, a missing object.
+    """
+    name = plain["name"]
+    mass = np.asarray(plain["axes"]["mass"], dtype=float)
+    gear = np.asarray(plain["axes"]["gear_ratio"], dtype=float)
+    expected = {}
+    for suffix, unit, _ in SCALARS:
+        expected[f"{name}_{suffix}"] = ("FESTWERT", unit)
+    for suffix, key, unit, _ in AXES:
+        expected[f"{name}_{suffix}"] = ("STUETZSTELLENVERTEILUNG", unit)
+    for suffix, key, index, unit, _ in TABLES:
+        expected[f"{name}_{suffix}"] = ("GRUPPENKENNFELD", unit)
+    for bname, block in blocks.items():
+        where = f"{source}:{block.line}: {block.kind} {bname}"
+        if bname not in expected:
+            raise DcmError(f"{where}: the map {name} has no such object")
+        kind, unit = expected[bname]
+        if block.kind != kind:
+            raise DcmError(f"{where}: is a {kind} in the map {name}")
+        got = block.units.get("EINHEIT_X" if kind == "STUETZSTELLENVERTEILUNG" else "EINHEIT_W")
+        if got is not None and got != unit:
+            raise DcmError(f"{where}: unit {got!r}, the map's is {unit!r}")
+    for bname, (kind, _) in expected.items():
+        if bname not in blocks:
+            raise DcmError(f"{source}: {kind} {bname}: missing (the file must hold every object of the map)")
+
+    for suffix, key, unit, _ in AXES:
+        block = blocks[f"{name}_{suffix}"]
+        axis = mass if key == "mass" else gear
+        if not _same_axis(block.x, axis):
+            raise DcmError(f"{source}:{block.line}: {block.kind} {block.name}: breakpoints differ from the map's "
+                           f"({len(axis)} values; axes cannot be edited, re-run calib sweep)")
+    edited = copy.deepcopy(plain)
+    changes: list[CellChange] = []
+    for suffix, unit, _ in SCALARS:
+        block = blocks[f"{name}_{suffix}"]
+        old = float(plain["scalars"][suffix])
+        new = block.values[0][0]
+        if np.float32(new) == np.float32(old):
+            continue
+        if suffix == "ts":
+            raise DcmError(f"{source}:{block.line}: FESTWERT {block.name}: the sample time cannot be edited "
+                           "(every table is discretised at it; re-run calib sweep)")
+        edited["scalars"][suffix] = new
+        section, key = _SCALAR_CONFIG[suffix]
+        edited["config"][section][key] = new
+        changes.append(CellChange(block.name, None, None, (), float(np.float32(old)), float(np.float32(new))))
+    for suffix, key, index, unit, _ in TABLES:
+        block = blocks[f"{name}_{suffix}"]
+        where = f"{source}:{block.line}: GRUPPENKENNFELD {block.name}"
+        if (block.nx, block.ny) != (mass.size, gear.size):
+            raise DcmError(f"{where}: size {block.nx} x {block.ny}, the map's is {mass.size} x {gear.size}")
+        if block.refs.get("SSTX", f"{name}_mass_axis") != f"{name}_mass_axis" or \
+                block.refs.get("SSTY", f"{name}_gear_axis") != f"{name}_gear_axis":
+            raise DcmError(f"{where}: axes must be {name}_mass_axis (X) and {name}_gear_axis (Y)")
+        if not _same_axis(block.x, mass):
+            raise DcmError(f"{where}: ST/X differs from the map's mass axis")
+        if not _same_axis(block.y, gear):
+            raise DcmError(f"{where}: ST/Y differs from the map's gear axis")
+        new = np.asarray(block.values, dtype=float).T  # rows are ST/Y (gear): transpose to [mass][gear]
+        old = table_values(plain, key, index)
+        diff = _f32(new) != _f32(old)
+        if not diff.any():
+            continue
+        arr = np.asarray(edited[key], dtype=float)
+        target = arr[(Ellipsis, *index)] if index else arr
+        target[diff] = new[diff]
+        edited[key] = arr.tolist()
+        for a, b in zip(*np.nonzero(diff)):
+            changes.append(CellChange(block.name, float(mass[a]), float(gear[b]), (int(a), int(b)),
+                                      float(np.float32(old[a, b])), float(np.float32(new[a, b]))))
+    return edited, changes
+
+
+def read_dcm_edits(path, plain: dict) -> tuple[dict, list[CellChange]]:
+    """:func:`apply_dcm` of the file at ``path`` (read errors are one line too)."""
+    source = str(path)
+    try:
+        with open(path, encoding="utf-8", errors="strict") as fh:
+            text = fh.read()
+    except FileNotFoundError:
+        raise DcmError(f"{source}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DcmError(f"{source}: cannot read the DCM file: {exc}") from None
+    return apply_dcm(plain, parse_dcm(text, source), source)

@@ -1,0 +1,213 @@
+"""A2L (ASAP2 1.71): a2ltool checks it, pya2ldb reads it, and after the ELF address update the bytes at every
+described address equal the sidecar's tables (float32 exact)."""
+
+import json
+import re
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib_cli.main import main
+from codegen.a2l import MEASUREMENTS, POINT_FIELDS, POINT_STRIDE, parse_flags
+from conftest import record_figure, require_tool
+
+REPO = Path(__file__).resolve().parents[1]
+MAPS = REPO / "maps"
+NAME = "thesis_van"
+
+
+def a2ltool():
+    """The a2ltool of this environment (pip puts it beside the interpreter), else on PATH."""
+    beside = Path(sys.executable).parent / "a2ltool"
+    return str(beside) if beside.is_file() else require_tool("a2ltool", "A2L checks and ELF address update")
+
+
+@pytest.fixture(scope="module")
+def side():
+    return json.loads((MAPS / f"{NAME}.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def firmware(tmp_path_factory):
+    """The repository bundle built with debug info, its A2L updated from the ELF (the integrator's commands)."""
+    gcc = require_tool("gcc", "builds the ELF the A2L addresses come from")
+    tool = a2ltool()
+    work = tmp_path_factory.mktemp("fw")
+    for p in MAPS.iterdir():
+        shutil.copy(p, work / p.name)
+    elf = work / "fw.elf"
+    subprocess.run([gcc, "-g", "-O2", "-std=c99", "-ffp-contract=off", "-I.", "-o", str(elf), "aj_example.c",
+                    f"{NAME}.c", "aj_loop.c", "-lm"], cwd=work, check=True, capture_output=True)
+    proc = subprocess.run([tool, f"{NAME}.a2l", "--elffile", str(elf), "--update", "ADDRESSES", "--update-mode",
+                           "STRICT", "--output", "fw.a2l"], cwd=work, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert main(["a2l-epk", str(work / "fw.a2l")]) == 0
+    return work, elf, work / "fw.a2l"
+
+
+def _load(path):
+    import pya2l
+    import pya2l.model as model
+
+    return pya2l.import_a2l(str(path), in_memory=True), model
+
+
+def test_a2ltool_check_strict_passes():
+    proc = subprocess.run([a2ltool(), str(MAPS / f"{NAME}.a2l"), "--check", "--strict"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "No problems found" in proc.stdout, proc.stdout + proc.stderr
+
+
+def test_pya2ldb_reads_every_table_with_its_shape(side):
+    db, model = _load(MAPS / f"{NAME}.a2l")
+    n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
+    inst = {i.name: i for i in db.query(model.Instance).all()}
+    assert set(inst) == {f"{NAME}_empc_points", f"{NAME}_lqr_points"}
+    for i in inst.values():
+        assert list(i.matrix_dim.numbers) == [n_mass, n_gear] and i.typedefName == "aj_point_t"
+        assert i.symbol_link.symbolName == i.name
+    ts = db.query(model.TypedefStructure).one()
+    # oracle: the record offsets of aj_map.h (AJ_P_*) and its record length
+    header = (MAPS / "aj_map.h").read_text()
+    offs = {k: int(v) for k, v in re.findall(r"#define AJ_P_(\w+) (\d+)u", header)}
+    length = int(re.search(r"#define AJ_POINT_LEN (\d+)u", header).group(1))
+    assert ts.size == POINT_STRIDE == 4 * length
+    comps = {c.name: c.addressOffset for c in ts.structure_component}
+    expected = {"A00": 4 * offs["A"], "A01": 4 * offs["A"] + 4, "A10": 4 * offs["A"] + 8, "A11": 4 * offs["A"] + 12,
+                "B0": 4 * offs["B"], "B1": 4 * offs["B"] + 4, "F0_0": 4 * offs["F0"], "F0_1": 4 * offs["F0"] + 4,
+                "K0": 4 * offs["K"], "K1": 4 * offs["K"] + 4, "L0": 4 * offs["L"], "L1": 4 * offs["L"] + 4,
+                "gamma": 4 * offs["GAMMA"]}
+    assert comps == expected
+    units = {cm.name: cm.unit for cm in db.query(model.CompuMethod).all()}
+    for tc in db.query(model.TypedefCharacteristic).all():
+        field = next(f for f in POINT_FIELDS if f"AJ_T_{f[0]}" == tc.name)
+        assert units[tc.conversion] == field[2] and tc.deposit == "AJ_RL_VALUE_F32"
+    axes = {a.name: a for a in db.query(model.AxisPts).all()}
+    assert axes[f"{NAME}_mass_axis"].maxAxisPoints == n_mass and axes[f"{NAME}_gear_axis"].maxAxisPoints == n_gear
+    epk = re.search(r'#define THESIS_VAN_EPK "([^"]+)"', (MAPS / f"{NAME}.h").read_text()).group(1)
+    assert db.query(model.ModPar).one().epk.identifier == epk
+    chars = {c.name: c for c in db.query(model.Characteristic).all()}
+    for s in ("ts", "torque_min", "torque_max", "K_ff", "d_min"):
+        assert chars[f"{NAME}_{s}"].type == "VALUE" and chars[f"{NAME}_lqr_{s}"].type == "VALUE"
+        assert chars[f"{NAME}_{s}"].lowerLimit <= side["scalars"][s] <= chars[f"{NAME}_{s}"].upperLimit
+    meas = {m.name: m for m in db.query(model.Measurement).all()}
+    flags = parse_flags((MAPS / "aj_loop.h").read_text())
+    assert {f"aj_example_out.flags.{f}" for f, _, _ in flags} <= set(meas)
+    for f, mask, _ in flags:
+        assert meas[f"aj_example_out.flags.{f}"].bit_mask.mask == mask
+
+
+def test_measurements_cover_the_loop_structs():
+    # oracle: the members of aj_inputs_t, aj_outputs_t and aj_ctx_t in aj_loop.h (the map pointer aside)
+    header = (MAPS / "aj_loop.h").read_text()
+    names = set()
+    for struct_name, inst in (("aj_inputs", "aj_example_in"), ("aj_outputs", "aj_example_out"),
+                              ("aj_ctx", "aj_example_ctx")):
+        body = re.search(rf"typedef struct {struct_name} \{{(.*?)\}}", header, re.S).group(1)
+        for typ, member, dim in re.findall(r"^\s*(?:const\s+)?(\w+)\s*\*?\s*(\w+)(?:\[(\d+)\])?;", body, re.M):
+            if typ == "aj_map_t":
+                continue
+            names |= {f"{inst}.{member}[{k}]" for k in range(int(dim))} if dim else {f"{inst}.{member}"}
+    assert names == {m[0] for m in MEASUREMENTS}
+
+
+def _reader(elf):
+    from elftools.elf.elffile import ELFFile
+
+    fh = open(elf, "rb")
+    ef = ELFFile(fh)
+    sections = [s for s in ef.iter_sections() if s["sh_addr"] and s["sh_type"] != "SHT_NOBITS"]
+
+    def read(addr, n):
+        for s in sections:
+            if s["sh_addr"] <= addr and addr + n <= s["sh_addr"] + s["sh_size"]:
+                off = addr - s["sh_addr"]
+                return s.data()[off:off + n]
+        raise AssertionError(f"0x{addr:x}: not in a loaded section with contents")
+
+    symbols = {sym.name: sym["st_value"] for sym in ef.get_section_by_name(".symtab").iter_symbols()}
+    return read, symbols, fh
+
+
+_FMT = {"FLOAT32_IEEE": "<f", "SBYTE": "<b", "UBYTE": "<B", "ULONG": "<I"}
+
+
+def test_elf_round_trip_equals_the_sidecar(firmware, side):
+    work, elf, a2l = firmware
+    db, model = _load(a2l)
+    read, symbols, fh = _reader(elf)
+    layouts = {r.name: r for r in db.query(model.RecordLayout).all()}
+    n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
+    checked = 0
+    # tables: INSTANCE address + (i * n_gear + j) * size + component offset, decoded with the component's layout
+    ts = db.query(model.TypedefStructure).one()
+    typedefs = {t.name: t for t in db.query(model.TypedefCharacteristic).all()}
+    gain = {"empc": np.asarray(side["K"]), "lqr": np.asarray(side["K_lqr"])}
+    gamma = {"empc": np.asarray(side["gamma"]), "lqr": -np.ones_like(np.asarray(side["gamma"]))}
+    for inst in db.query(model.Instance).all():
+        kind = inst.name.split("_")[-2]
+        assert inst.address == symbols[inst.name] != 0
+        expected = {"A00": np.asarray(side["A"])[..., 0, 0], "A01": np.asarray(side["A"])[..., 0, 1],
+                    "A10": np.asarray(side["A"])[..., 1, 0], "A11": np.asarray(side["A"])[..., 1, 1],
+                    "B0": np.asarray(side["B"])[..., 0], "B1": np.asarray(side["B"])[..., 1],
+                    "F0_0": np.asarray(side["F0"])[..., 0], "F0_1": np.asarray(side["F0"])[..., 1],
+                    "K0": gain[kind][..., 0], "K1": gain[kind][..., 1],
+                    "L0": np.asarray(side["L"])[..., 0], "L1": np.asarray(side["L"])[..., 1], "gamma": gamma[kind]}
+        for comp in ts.structure_component:
+            dtype = layouts[typedefs[comp.typedefName].deposit].fnc_values.datatype
+            got = np.array([[struct.unpack(_FMT[dtype], read(inst.address + (i * n_gear + j) * ts.size
+                                                             + comp.addressOffset, 4))[0]
+                             for j in range(n_gear)] for i in range(n_mass)], dtype=np.float32)
+            assert got.tobytes() == expected[comp.name].astype(np.float32).tobytes(), (inst.name, comp.name)
+            checked += got.size
+    for ap in db.query(model.AxisPts).all():
+        key = "mass" if ap.name.endswith("mass_axis") else "gear_ratio"
+        assert ap.address == symbols[ap.name]
+        got = np.frombuffer(read(ap.address, 4 * ap.maxAxisPoints), dtype="<f4")
+        assert got.tobytes() == np.asarray(side["axes"][key], dtype=np.float32).tobytes(), ap.name
+        checked += got.size
+    for ch in db.query(model.Characteristic).all():
+        if ch.type == "VALUE":
+            prefix, suffix = (f"{NAME}_lqr_", "lqr") if ch.name.startswith(f"{NAME}_lqr_") else (f"{NAME}_", "empc")
+            scalar = ch.name[len(prefix):]
+            assert symbols[f"{NAME}_{suffix}_map"] < ch.address < symbols[f"{NAME}_{suffix}_map"] + 96, ch.name
+            (v,) = struct.unpack("<f", read(ch.address, 4))
+            assert np.float32(v) == np.float32(side["scalars"][scalar]), ch.name
+            checked += 1
+    epk = db.query(model.ModPar).one()
+    addr_epk = epk.addr_epk[0].address
+    assert addr_epk == symbols[f"{NAME}_epk"] != 0
+    text = epk.epk.identifier.encode()
+    assert read(addr_epk, len(text) + 1) == text + b"\0"
+    meas = db.query(model.Measurement).all()
+    for m in meas:
+        base = m.symbol_link.symbolName.split(".")[0]
+        assert symbols[base] <= m.ecu_address.address < symbols[base] + 64, m.name
+    fh.close()
+    record_figure("A2L ELF round trip (float32 values equal to the sidecar)", checked)
+
+
+def test_a2l_epk_refuses_an_a2l_without_addresses(tmp_path, capsys):
+    # before a2ltool --update every address is 0x0: one line, exit 2, the file untouched
+    src = tmp_path / "x.a2l"
+    src.write_bytes((MAPS / f"{NAME}.a2l").read_bytes())
+    code = main(["a2l-epk", str(src)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "run a2ltool --update ADDRESSES first" in err, err
+    assert src.read_bytes() == (MAPS / f"{NAME}.a2l").read_bytes()
+    src.write_text("not an a2l")
+    assert main(["a2l-epk", str(src)]) == 2 and "not an A2L file" in capsys.readouterr().err
+    assert main(["a2l-epk", str(tmp_path / "missing.a2l")]) == 2 and "cannot read" in capsys.readouterr().err
+
+
+def test_a2l_is_deterministic_and_names_the_map(side):
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+
+    files = render_map(load_sidecar(MAPS / f"{NAME}.json"))
+    assert files[f"{NAME}.a2l"] == (MAPS / f"{NAME}.a2l").read_bytes()
+    assert side["hash"] in files[f"{NAME}.a2l"].decode()
