@@ -11,9 +11,11 @@ major, so that the loop blends the four corners of a cell in one
 vectorisable pass. One table (say K0) is therefore every 16th float: a
 CHARACTERISTIC ``MAP`` cannot describe that, because ASAP2 stores a map's
 values contiguously (RECORD_LAYOUT ``FNC_VALUES`` has an index mode but no
-stride). Making each table contiguous would change the loop's hot path
-(13 separate gathers instead of one 16-wide blend, well beyond the
-300-instruction budget of ``aj_step``). ASAP2 1.71 describes exactly this
+stride). Making each table contiguous would change the loop's hot path:
+13 separate four-corner gathers instead of one 16-wide blend, 228 instead
+of 85 instructions for the blend alone (``bench/blend_layout.c``,
+callgrind, gcc -O2 x86-64), in an ``aj_step`` that already uses 298 of its
+300. ASAP2 1.71 describes exactly this
 memory with a ``TYPEDEF_STRUCTURE aj_point_t`` whose size is the stride
 (64 bytes) and whose ``STRUCTURE_COMPONENT``s are the fields at their byte
 offsets, and one ``INSTANCE`` per points array with ``MATRIX_DIM n_mass
