@@ -85,8 +85,8 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification
         dataset = MapDataset.from_dict(edited, config, str(dcm_path))
     except ValueError as exc:
         raise CalibError(str(exc)) from None
-    checks, report, _ = verification(dataset, str(dcm_path), scenario, n_vehicles, ProgressBar("verify simulation"))
-    return DcmVerification(config, edited, original, changes, checks, report["simulation"])
+    run = verification(dataset, str(dcm_path), scenario, n_vehicles, ProgressBar("verify simulation"))
+    return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])
 
 
 def _bound(limit: str) -> float:
