@@ -43,7 +43,7 @@ static double run_aj(long n, int print)
     aj_outputs_t out;
     double sum = 0.0;
     long k;
-    if (aj_init(&ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, 10.0f, 1800.0f, 8.658f) != 0) {
+    if (aj_init(&ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, 10.0f, 1800.0f, 8.658f, 0u) != AJ_INIT_OK) {
         exit(1);
     }
     for (k = 0; k < n; ++k) {

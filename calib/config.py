@@ -49,6 +49,8 @@ __all__ = [
     "AxisSpec",
     "Grid",
     "Verification",
+    "Ecu",
+    "PLAUSIBLE_MARGIN",
     "load_config",
     "default_config_text",
     "parse_config",
@@ -418,6 +420,39 @@ class Verification(_Strict):
     max_overshoot_pct: Positive = 60.0
 
 
+#: Default plausibility bands: the grid's axis widened by this factor at each
+#: end (``[first / (1 + m), last * (1 + m)]``): a value a little off the grid
+#: is plausible (it is clipped to the axis and flagged), a gear ratio of 0 or
+#: a mass of 1e30 kg is a faulty signal.
+PLAUSIBLE_MARGIN = 0.5
+
+Band = list[Positive]
+
+
+class Ecu(_Strict):
+    """Input plausibility of the ECU loop (``AJ_FLAG_FAULT`` outside a band).
+
+    Attributes
+    ----------
+    mass_plausible : [float, float] or None
+        kg, ``[min, max]`` of a plausible mass estimate; ``None``: the mass
+        axis widened by :data:`PLAUSIBLE_MARGIN`.
+    gear_plausible : [float, float] or None
+        -, ``[min, max]`` of a plausible gear ratio (``min > 0``: the loop
+        divides by it); ``None``: the gear axis widened likewise.
+    """
+
+    mass_plausible: Optional[Band] = None
+    gear_plausible: Optional[Band] = None
+
+    @field_validator("mass_plausible", "gear_plausible")
+    @classmethod
+    def _ordered(cls, band: Optional[Band]) -> Optional[Band]:
+        if band is not None and not (len(band) == 2 and band[0] < band[1]):
+            raise ValueError("must be [min, max] with 0 < min < max")
+        return band
+
+
 class Config(_Strict):
     """A whole configuration; see ``calib/data/default.yaml``."""
 
@@ -430,6 +465,29 @@ class Config(_Strict):
     feedforward: Feedforward
     grid: Grid
     verification: Verification = Verification()
+    ecu: Ecu = Ecu()
+
+    @model_validator(mode="after")
+    def _bands_cover_grid(self) -> "Config":
+        # A band inside the grid would make breakpoints unreachable: every value
+        # on the grid must be plausible.
+        for key, axis in (("mass_plausible", self.grid.mass_values()), ("gear_plausible", self.grid.gear_values())):
+            band = getattr(self.ecu, key)
+            if band is not None and not (band[0] <= axis[0] and axis[-1] <= band[1]):
+                raise ValueError(f"ecu.{key} [{band[0]:g}, {band[1]:g}] must contain the grid axis "
+                                 f"[{axis[0]:g}, {axis[-1]:g}]")
+        return self
+
+    def plausible_bands(self) -> dict[str, tuple[float, float]]:
+        """``{"mass": (min, max), "gear_ratio": (min, max)}``: the ``ecu`` bands,
+        defaults filled in from the grid (kg and -)."""
+        out = {}
+        for key, axis, band in (("mass", self.grid.mass_values(), self.ecu.mass_plausible),
+                                ("gear_ratio", self.grid.gear_values(), self.ecu.gear_plausible)):
+            if band is None:
+                band = (float(axis[0]) / (1.0 + PLAUSIBLE_MARGIN), float(axis[-1]) * (1.0 + PLAUSIBLE_MARGIN))
+            out[key] = (float(band[0]), float(band[1]))
+        return out
 
     @field_validator("name")
     @classmethod

@@ -53,6 +53,8 @@ CONFIG_UNITS = {
     "verification.max_settling_time": "s",
     "verification.max_gap_openings": "-",
     "verification.max_overshoot_pct": "%",
+    "ecu.mass_plausible": "kg",
+    "ecu.gear_plausible": "-",
 }
 
 

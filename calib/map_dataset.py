@@ -46,6 +46,11 @@ class MapScalars:
         Feedforward rate gain (Eq. 21), N m^0.5/s.
     d_min : float
         Floor of ``|d|`` in the rate limit, N m.
+    mass_min, mass_max : float
+        Plausible band of the mass input, kg (``ecu.mass_plausible``):
+        outside it the input is faulty.
+    gear_min, gear_max : float
+        Plausible band of the gear-ratio input, - (``ecu.gear_plausible``).
     """
 
     ts: float
@@ -53,12 +58,19 @@ class MapScalars:
     torque_max: float
     K_ff: float
     d_min: float
+    mass_min: float
+    mass_max: float
+    gear_min: float
+    gear_max: float
 
     @classmethod
     def from_config(cls, config: Config) -> "MapScalars":
         """The scalars a map designed from ``config`` carries."""
+        bands = config.plausible_bands()
         return cls(ts=config.controller.ts, torque_min=config.motor.torque_min, torque_max=config.motor.torque_max,
-                   K_ff=config.feedforward.K_ff, d_min=config.feedforward.d_min)
+                   K_ff=config.feedforward.K_ff, d_min=config.feedforward.d_min,
+                   mass_min=bands["mass"][0], mass_max=bands["mass"][1],
+                   gear_min=bands["gear_ratio"][0], gear_max=bands["gear_ratio"][1])
 
 
 #: Keys of the sidecar's ``scalars`` object, in order.
@@ -77,7 +89,7 @@ class MapTables:
         ``K`` and ``gamma`` are the controller's (see
         :func:`calib.controllers.controller_gains`: an LQR map has the LQR
         gain and ``gamma = -1``).
-    ts, torque_min, torque_max, K_ff, d_min : float
+    ts, torque_min, torque_max, K_ff, d_min, mass_min, mass_max, gear_min, gear_max : float
         See :class:`MapScalars`.
     """
 
@@ -94,6 +106,10 @@ class MapTables:
     torque_max: float
     K_ff: float
     d_min: float
+    mass_min: float
+    mass_max: float
+    gear_min: float
+    gear_max: float
 
 
 @dataclass(frozen=True)

@@ -55,9 +55,10 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-def _loop(config, dataset, controller, library):
+def _loop(config, dataset, controller, library, allow_unverified=False):
     """The ECU loop of ``controller``: the C loop when a library is given, else
-    the Python spec loop; ``impc`` is always the Python implicit MPC."""
+    the Python spec loop; ``impc`` is always the Python implicit MPC.
+    ``allow_unverified`` lets ``aj_init`` accept a map that failed verification."""
     if controller == "impc":
         from firmware_sim.impc import ImplicitMpcLoop
 
@@ -67,16 +68,18 @@ def _loop(config, dataset, controller, library):
         from firmware_sim.c_binding import CLibrary, CLoop
 
         if isinstance(library, CLibrary):
-            return CLoop(library, controller)
+            return CLoop(library, controller, allow_unverified=allow_unverified)
         from firmware_sim.arm_emulator import ArmLoop
 
-        return ArmLoop(library, controller)
+        from firmware_sim.c_binding import INIT_ALLOW_UNVERIFIED
+
+        return ArmLoop(library, controller, init_options=INIT_ALLOW_UNVERIFIED if allow_unverified else 0)
     from firmware_sim.spec_loop import SpecLoop
 
     return SpecLoop(dataset.tables(controller), controller)
 
 
-def run_controllers(dataset, scenario, controllers, library=None):
+def run_controllers(dataset, scenario, controllers, library=None, allow_unverified=False):
     """Run ``scenario`` in closed loop with each controller on the map ``dataset``.
 
     Parameters
@@ -88,6 +91,8 @@ def run_controllers(dataset, scenario, controllers, library=None):
     library : CLibrary or ArmTarget, optional
         Run the C loop of this library (or of this emulated target build)
         instead of the Python spec loop.
+    allow_unverified : bool
+        The C loop's ``aj_init`` gets ``AJ_INIT_ALLOW_UNVERIFIED`` (``--allow-unstable``).
 
     Returns
     -------
@@ -103,7 +108,7 @@ def run_controllers(dataset, scenario, controllers, library=None):
     hz = float(design_point(config).shuffle_hz)
     results, metrics = {}, {}
     for ctl in controllers:
-        loop = _loop(config, dataset, ctl, library)
+        loop = _loop(config, dataset, ctl, library, allow_unverified)
         res = simulate(scenario, loop, scenario_plant(config, scenario), progress=ProgressBar(f"simulate {ctl:>4}"))
         results[ctl] = res
         metrics[ctl] = event_metrics(res, scenario, hz)
@@ -165,7 +170,7 @@ def run(args) -> int:
         library = _arm_target(dataset, config.name, args.precision or "float")
     every = C_CONTROLLERS if args.engine != "python" else CHOICES
     controllers = every if args.controller == "all" else (args.controller,)
-    results, metrics = run_controllers(dataset, scenario, controllers, library)
+    results, metrics = run_controllers(dataset, scenario, controllers, library, allow_unverified=args.allow_unstable)
     files = {"metrics.json": metrics_json(metrics)}
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)

@@ -20,9 +20,14 @@ from calib.controllers import MAP_KINDS, map_kind
 from firmware_sim.ecu_loop import EcuOutput, EcuState
 from firmware_sim.spec_loop import CONTROLLERS
 
-__all__ = ["CLibrary", "CLoop", "CTRL"]
+__all__ = ["CLibrary", "CLoop", "CTRL", "INIT_ALLOW_UNVERIFIED", "INIT_ERRORS"]
 
 CTRL = {"none": 0, "ff": 1, "lqr": 2, "empc": 2}
+#: aj_init option: accept a map that failed verification.
+INIT_ALLOW_UNVERIFIED = 0x01
+#: aj_init return codes other than 0.
+INIT_ERRORS = {-1: "NULL context, unknown controller or option, or an unusable map",
+               -2: "the map failed verification (verified != 1); --allow-unstable runs it anyway"}
 
 
 def _structs(real):
@@ -37,7 +42,8 @@ def _structs(real):
                     ("name", ctypes.c_char_p), ("hash", ctypes.c_char_p), ("n_mass", ctypes.c_uint32),
                     ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
                         "mass_axis", "gear_axis", "points")] + [
-                    (f, real) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min")] + [
+                    (f, real) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min",
+                                        "mass_min", "mass_max", "gear_min", "gear_max")] + [
                     ("verified", ctypes.c_uint32)]
 
     class Ctx(ctypes.Structure):
@@ -58,7 +64,7 @@ def expected_abi(structs, real) -> list[int]:
             ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
                                                                "mass_idx", "gear_idx")),
             ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), 16 * ctypes.sizeof(real),
-            *(getattr(M, f).offset for f in ("ts", "d_min", "verified"))]
+            *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "verified"))]
 
 
 class CLibrary:
@@ -86,7 +92,8 @@ class CLibrary:
         lib, real = self.lib, self.real
         lib.aj_abi_count.argtypes, lib.aj_abi_count.restype = [], ctypes.c_uint32
         lib.aj_abi_info.argtypes, lib.aj_abi_info.restype = [ctypes.c_uint32], ctypes.c_uint32
-        lib.aj_init.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Map), ctypes.c_uint32, real, real, real]
+        lib.aj_init.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Map), ctypes.c_uint32, real, real, real,
+                                ctypes.c_uint32]
         lib.aj_init.restype = ctypes.c_int
         lib.aj_reset.argtypes = [ctypes.POINTER(self.Ctx), real, real, real]
         lib.aj_reset.restype = None
@@ -114,12 +121,16 @@ class CLoop:
     library : CLibrary
     controller : {"none", "ff", "lqr", "empc"}
         ``lqr`` runs the map's LQR records (gamma = -1) through the same code.
+    allow_unverified : bool
+        Pass ``AJ_INIT_ALLOW_UNVERIFIED``: run a map that failed verification
+        (``aj_init`` refuses it otherwise).
     """
 
-    def __init__(self, library: CLibrary, controller: str = "empc"):
+    def __init__(self, library: CLibrary, controller: str = "empc", allow_unverified: bool = False):
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
         self.library = library
+        self.options = INIT_ALLOW_UNVERIFIED if allow_unverified else 0
         self.controller = controller
         self.map = library.maps[map_kind(controller)]
         self._in = library.Inputs()
@@ -131,9 +142,9 @@ class CLoop:
         req, m, g = (np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (request, mass, gear))
         for v in range(n):
             rc = self.library.lib.aj_init(ctypes.byref(contexts[v]), ctypes.byref(self.map), CTRL[self.controller],
-                                          float(req[v]), float(m[v]), float(g[v]))
+                                          float(req[v]), float(m[v]), float(g[v]), self.options)
             if rc != 0:
-                raise ToolError(f"aj_init rejected the map or controller (returned {rc})")
+                raise ToolError(f"aj_init refused the map (returned {rc}): {INIT_ERRORS.get(rc, 'unknown error')}")
         return contexts
 
     @staticmethod

@@ -116,9 +116,9 @@ class ImplicitMpcLoop(SpecLoop):
         limits = (tables.torque_min, tables.torque_max) if constrained else None
         self.mpc = ImplicitMpc(Np, Nc, Q, R, limits)
 
-    def _feedback(self, P, d_ff, state, valid):
+    def _control_law(self, P, d_ff, state, valid):
         if self.controller != "impc":
-            return super()._feedback(P, d_ff, state, valid)
+            return super()._control_law(P, d_ff, state, valid)
         u = np.zeros(d_ff.shape)
         for v in np.nonzero(valid)[0]:
             du = self.mpc.first_move(P[v, 0:4], P[v, 4:6], P[v, 6:8], state.xh[v], d_ff[v], state.u_prev[v])

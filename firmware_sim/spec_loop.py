@@ -1,21 +1,27 @@
-"""Python float64 reference of the ECU anti-jerk loop (what the C loop does).
+"""Python float64 spec of the ECU anti-jerk loop (what the C loop does).
 
 One call per sample with explicit state; arrays carry a leading batch
-dimension so many vehicles run at once. Each sample:
+dimension so many vehicles run at once. The blocks of the thesis' Fig. 14,
+in signal order, each a method named as in ``aj_loop.c``:
 
-1. validate inputs: a non-finite (or implausible) motor speed, wheel speed,
-   request, mass or gear ratio sets ``FLAG_FAULT``; the output is then the
-   rate-limited request alone, and the observer and filter are reset
-   (``xh = F0 d_ff``, ``u(k-1) = 0``); the loop resumes once inputs are valid;
-2. clip the request to the motor limits, and mass and gear ratio to the map's
-   axes (flagged), then interpolate every table bilinearly (prelookup: index
-   and fraction per axis);
-3. feedforward rate limiter (Eq. 21): ``|rate| = K_ff sqrt(max(|d|, d_min))``;
-4. reference ``r = F0 d_ff``; measurement ``y = omega_m / i - omega_w``;
-5. control law ``u = K (r - xh) + (1 + gamma) u(k-1)``;
-6. total torque ``T = d_ff + u`` saturated to the motor limits; anti-windup:
-   the stored ``u(k-1)`` is ``T_sat - d_ff``, consistent with the command;
-7. observer, predictor form (Eq. 45): ``xh+ = A xh + B T_sat + L (y - xh_2)``.
+1. ``_validate``: the input-validation rule. Speeds within
+   ``MAX_MOTOR_SPEED``/``MAX_WHEEL_SPEED``, a finite request, mass and gear
+   ratio within the map's plausible bands; anything else sets ``FLAG_FAULT``
+   and is replaced by the last valid value;
+2. ``_limit_request``: the request clipped to the motor limits (flagged);
+3. ``_feedforward``: rate limiter (Eq. 21), ``|rate| = K_ff sqrt(max(|d|, d_min))``;
+4. ``_interpolate``: mass and gear ratio clipped to the axes (flagged),
+   prelookup and bilinear interpolation of every table;
+5. ``_control_law``: ``r = F0 d_ff``, ``u = K (r - xh) + (1 + gamma) u(k-1)``
+   (Eqs. 36-44);
+6. ``_saturate``: ``T = d_ff + u`` within the motor limits, NaN-safe (NaN
+   gives ``d_ff``); anti-windup: the stored ``u(k-1)`` is ``T - d_ff``;
+7. ``_observer``: predictor form (Eq. 45), ``xh+ = A xh + B T + L (y - xh_2)``,
+   ``y = omega_m / i - omega_w`` with the validated gear ratio;
+8. ``_fault_handling``: every fault reaction in one place. A faulty input
+   gives the rate-limited request alone and resets observer and filter
+   (``xh = F0 d_ff``, ``u(k-1) = 0``); a non-finite state gets the same reset
+   and ``FLAG_STATE_RESET``.
 
 Controllers: ``none`` (request passed through, clipped to the motor limits),
 ``ff`` (feedforward only), ``lqr`` (FF + LQR table, ``1 + gamma = 0``),
@@ -32,6 +38,7 @@ from firmware_sim.ecu_loop import EcuOutput, EcuState
 __all__ = [
     "MapTables", "EcuState", "EcuOutput", "SpecLoop", "CONTROLLERS",
     "FLAG_FAULT", "FLAG_MASS_CLIPPED", "FLAG_GEAR_CLIPPED", "FLAG_REQUEST_CLIPPED", "FLAG_SATURATED",
+    "FLAG_STATE_RESET",
     "MAX_MOTOR_SPEED", "MAX_WHEEL_SPEED", "prelookup",
 ]
 
@@ -42,10 +49,26 @@ FLAG_MASS_CLIPPED = 1 << 1     # vehicle mass outside the map's axis
 FLAG_GEAR_CLIPPED = 1 << 2     # gear ratio outside the map's axis
 FLAG_REQUEST_CLIPPED = 1 << 3  # torque request beyond the motor limits
 FLAG_SATURATED = 1 << 4        # d_ff + u beyond the motor limits (anti-windup active)
+FLAG_STATE_RESET = 1 << 5      # the loop state was non-finite: reset as for a fault
 
 #: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
 MAX_MOTOR_SPEED = 3000.0
 MAX_WHEEL_SPEED = 500.0
+
+
+def _in_band(x, lo, hi):
+    """``lo <= x <= hi``; False for NaN."""
+    return (x >= lo) & (x <= hi)
+
+
+def _clip_nan_safe(x, lo, hi, safe):
+    """``x`` clipped to ``[lo, hi]``; NaN gives ``safe`` (as ``aj_clip_nan_safe``)."""
+    return np.where(x >= lo, np.where(x <= hi, x, hi), np.where(x < lo, lo, safe))
+
+
+def _clip_to_axis(axis: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``x`` clipped to ``[axis[0], axis[-1]]``, NaN to ``axis[0]`` (as the C prelookup)."""
+    return np.where(x > axis[0], np.where(x < axis[-1], x, axis[-1]), axis[0])
 
 
 def prelookup(axis: np.ndarray, x: np.ndarray):
@@ -61,7 +84,7 @@ def prelookup(axis: np.ndarray, x: np.ndarray):
         ``x`` was outside ``[axis[0], axis[-1]]``.
     """
     clipped = (x < axis[0]) | (x > axis[-1])
-    xc = np.clip(x, axis[0], axis[-1])
+    xc = _clip_to_axis(axis, x)
     j = np.clip(np.searchsorted(axis, xc, side="right") - 1, 0, axis.size - 2)
     f = (xc - axis[j]) / (axis[j + 1] - axis[j])
     return j, f, clipped
@@ -74,6 +97,10 @@ def _bilinear(table, jm, fm, jg, fg):
     w00, w10 = (1.0 - fm_) * (1.0 - fg_), fm_ * (1.0 - fg_)
     w01, w11 = (1.0 - fm_) * fg_, fm_ * fg_
     return (w00 * table[jm, jg] + w10 * table[jm + 1, jg]) + (w01 * table[jm, jg + 1] + w11 * table[jm + 1, jg + 1])
+
+
+# Offsets in the packed record (aj_map.h's AJ_P_*).
+_A, _B, _F0, _K, _L, _GAMMA = slice(0, 4), slice(4, 6), slice(6, 8), slice(8, 10), slice(10, 12), 12
 
 
 class SpecLoop:
@@ -104,75 +131,119 @@ class SpecLoop:
             [tables.A.reshape(nm, ng, 4), tables.B, tables.F0, tables.K, tables.L, tables.gamma[..., None]], axis=-1)
 
     def init(self, n: int, request, mass, gear) -> EcuState:
-        """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``."""
+        """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``
+        (``aj_init``/``aj_reset``: a non-finite request counts as 0 N m, an
+        implausible mass or gear ratio as the axis' first breakpoint)."""
         t = self.tables
-        mass = np.broadcast_to(np.asarray(mass, dtype=float), (n,)).copy()
-        gear = np.broadcast_to(np.asarray(gear, dtype=float), (n,)).copy()
-        mass = np.clip(np.nan_to_num(mass, nan=t.mass_axis[0]), t.mass_axis[0], t.mass_axis[-1])
-        gear = np.clip(np.nan_to_num(gear, nan=t.gear_axis[0]), t.gear_axis[0], t.gear_axis[-1])
-        d = np.clip(np.broadcast_to(np.asarray(request, dtype=float), (n,)), t.torque_min, t.torque_max).copy()
+        mass, gear, request = (np.broadcast_to(np.asarray(a, dtype=float), (n,)).copy() for a in (mass, gear, request))
+        mass = np.where(_in_band(mass, t.mass_min, t.mass_max), mass, t.mass_axis[0])
+        gear = np.where(_in_band(gear, t.gear_min, t.gear_max), gear, t.gear_axis[0])
+        d = np.clip(np.where(np.isfinite(request), request, 0.0), t.torque_min, t.torque_max)
+        mass, gear = _clip_to_axis(t.mass_axis, mass), _clip_to_axis(t.gear_axis, gear)
         jm, fm, _ = prelookup(t.mass_axis, mass)
         jg, fg, _ = prelookup(t.gear_axis, gear)
         F0 = _bilinear(t.F0, jm, fm, jg, fg)
         return EcuState(d_ff=d, u_prev=np.zeros(n), xh=F0 * d[:, None], mass=mass, gear=gear)
 
-    def _feedback(self, P, d_ff, state, valid):
-        """Feedback torque u (N m) from the interpolated record ``P`` (n, 13):
-        ``u = K (F0 d_ff - xh) + (1 + gamma) u(k-1)``. ``valid`` marks the
-        vehicles without a fault (the others' u is discarded)."""
-        K, F0, g = P[:, 8:10], P[:, 6:8], 1.0 + P[:, 12]
-        return np.einsum("ni,ni->n", K, F0 * d_ff[:, None] - state.xh) + g * state.u_prev
+    # --- the blocks of Fig. 14 -------------------------------------------------
+
+    def _validate(self, state, omega_m, omega_w, request, mass, gear):
+        """Validated request, mass, gear (the last valid value where faulty) and the fault mask."""
+        t = self.tables
+        speeds_ok = (np.abs(omega_m) <= MAX_MOTOR_SPEED) & (np.abs(omega_w) <= MAX_WHEEL_SPEED)
+        request_ok = np.isfinite(request)
+        mass_ok = _in_band(mass, t.mass_min, t.mass_max)
+        gear_ok = _in_band(gear, t.gear_min, t.gear_max)
+        fault = ~(speeds_ok & request_ok & mass_ok & gear_ok)
+        return (np.where(request_ok, request, state.d_ff), np.where(mass_ok, mass, state.mass),
+                np.where(gear_ok, gear, state.gear), fault)
+
+    def _limit_request(self, request, flags):
+        t = self.tables
+        flags |= np.where((request < t.torque_min) | (request > t.torque_max), FLAG_REQUEST_CLIPPED, 0)
+        return np.clip(request, t.torque_min, t.torque_max)
+
+    def _feedforward(self, state, d):
+        """Rate limiter (Eq. 21); ``none`` passes ``d`` through."""
+        t = self.tables
+        if self.controller == "none":
+            return d
+        step_max = t.K_ff * np.sqrt(np.maximum(np.abs(d), t.d_min)) * t.ts
+        return state.d_ff + np.clip(d - state.d_ff, -step_max, step_max)
+
+    def _interpolate(self, mass, gear, flags):
+        """Record ``P`` (n, 13) at the clipped point, and the clipped mass and gear."""
+        t = self.tables
+        jm, fm, cm = prelookup(t.mass_axis, mass)
+        jg, fg, cg = prelookup(t.gear_axis, gear)
+        m_used, g_used = _clip_to_axis(t.mass_axis, mass), _clip_to_axis(t.gear_axis, gear)
+        flags |= np.where(cm, FLAG_MASS_CLIPPED, 0) | np.where(cg, FLAG_GEAR_CLIPPED, 0)
+        return _bilinear(self._packed, jm, fm, jg, fg), m_used, g_used
+
+    def _control_law(self, P, d_ff, state, valid):
+        """``u = K (F0 d_ff - xh) + (1 + gamma) u(k-1)`` (Eqs. 36-44), N m. ``valid``
+        marks the vehicles without an input fault (the others' u is discarded)."""
+        e0 = P[:, 6] * d_ff - state.xh[:, 0]
+        e1 = P[:, 7] * d_ff - state.xh[:, 1]
+        return (P[:, 8] * e0 + P[:, 9] * e1) + (1.0 + P[:, _GAMMA]) * state.u_prev
+
+    def _saturate(self, d_ff, u, flags):
+        """``T = d_ff + u`` within the motor limits; a non-finite total gives
+        ``d_ff`` and ``FLAG_STATE_RESET`` (never a limit)."""
+        t = self.tables
+        total = d_ff + u
+        finite = np.isfinite(total)
+        flags |= np.where(finite & ((total < t.torque_min) | (total > t.torque_max)), FLAG_SATURATED, 0)
+        flags |= np.where(finite, 0, FLAG_STATE_RESET)
+        return np.where(finite, np.clip(total, t.torque_min, t.torque_max), d_ff)
+
+    @staticmethod
+    def _observer(P, xh, torque, y):
+        """Predictor form (Eq. 45): ``A xh + B T + L (y - xh_2)``."""
+        innov = y - xh[:, 1]
+        x0 = ((P[:, 0] * xh[:, 0] + P[:, 1] * xh[:, 1]) + P[:, 4] * torque) + P[:, 10] * innov
+        x1 = ((P[:, 2] * xh[:, 0] + P[:, 3] * xh[:, 1]) + P[:, 5] * torque) + P[:, 11] * innov
+        return np.stack([x0, x1], axis=1)
+
+    def _fault_handling(self, P, d, xh_used, new, out):
+        """Every fault reaction (``aj_fault_handling``): ``(state, outputs)`` to keep."""
+        t = self.tables
+        fault = (out.flags & FLAG_FAULT) != 0
+        state_bad = ~(np.isfinite(new.d_ff) & np.isfinite(new.xh).all(axis=1)) | ((out.flags & FLAG_STATE_RESET) != 0)
+        act = fault | state_bad
+        if not act.any():
+            return new, out
+        # With a faulty input the computed next state is discarded anyway; then
+        # only a non-finite d_ff or estimate that the reset would keep is a bad state.
+        d_ff_ok = np.isfinite(new.d_ff)
+        reset = np.where(fault, ~d_ff_ok | ~np.isfinite(xh_used).all(axis=1), True)
+        safe0 = min(max(0.0, t.torque_min), t.torque_max)
+        d_ff = np.where(act, np.where(d_ff_ok, new.d_ff, _clip_nan_safe(d, t.torque_min, t.torque_max, safe0)), new.d_ff)
+        xh_safe = P[:, _F0] * d_ff[:, None]
+        flags = np.where(act, (out.flags | np.where(reset, FLAG_STATE_RESET, 0)) & ~FLAG_SATURATED, out.flags)
+        kept = EcuState(d_ff=d_ff, u_prev=np.where(act, 0.0, new.u_prev),
+                        xh=np.where(act[:, None], xh_safe, new.xh), mass=new.mass, gear=new.gear)
+        shown = EcuOutput(torque=np.where(act, d_ff, out.torque), d_ff=d_ff, u=np.where(act, 0.0, out.u),
+                          xh=np.where((act & reset)[:, None], xh_safe, out.xh), flags=flags)
+        return kept, shown
 
     def step(self, state: EcuState, omega_m, omega_w, request, mass, gear):
         """One sample. Returns ``(EcuOutput, new EcuState)``; ``state`` is not modified."""
-        t = self.tables
         omega_m, omega_w, request, mass, gear = (np.asarray(a, dtype=float) for a in (omega_m, omega_w, request, mass, gear))
-        flags = np.zeros(omega_m.shape, dtype=np.int64)
-        finite = np.isfinite(omega_m) & np.isfinite(omega_w) & np.isfinite(request) & np.isfinite(mass) & np.isfinite(gear)
-        plausible = finite & (np.abs(omega_m) <= MAX_MOTOR_SPEED) & (np.abs(omega_w) <= MAX_WHEEL_SPEED)
-        fault = ~plausible
-        flags |= np.where(fault, FLAG_FAULT, 0)
-
-        # Scheduling: the last valid (clipped) point while inputs are faulty.
-        m_in = np.where(np.isfinite(mass), mass, state.mass)
-        g_in = np.where(np.isfinite(gear), gear, state.gear)
-        jm, fm, cm = prelookup(t.mass_axis, m_in)
-        jg, fg, cg = prelookup(t.gear_axis, g_in)
-        flags |= np.where(cm, FLAG_MASS_CLIPPED, 0) | np.where(cg, FLAG_GEAR_CLIPPED, 0)
-        m_used = np.clip(m_in, t.mass_axis[0], t.mass_axis[-1])
-        g_used = np.clip(g_in, t.gear_axis[0], t.gear_axis[-1])
-
-        # Request: clipped to what the motor can give; a faulty one holds d_ff.
-        d = np.where(np.isfinite(request), request, state.d_ff)
-        flags |= np.where((d < t.torque_min) | (d > t.torque_max), FLAG_REQUEST_CLIPPED, 0)
-        d = np.clip(d, t.torque_min, t.torque_max)
-
-        # Feedforward rate limiter (Eq. 21).
-        if self.controller == "none":
-            d_ff = d
-        else:
-            step_max = t.K_ff * np.sqrt(np.maximum(np.abs(d), t.d_min)) * t.ts
-            d_ff = state.d_ff + np.clip(d - state.d_ff, -step_max, step_max)
-
-        P = _bilinear(self._packed, jm, fm, jg, fg)
-        A, B, F0, L = P[:, 0:4].reshape(-1, 2, 2), P[:, 4:6], P[:, 6:8], P[:, 10:12]
-        feedback = self.controller in self.FEEDBACK
-        if feedback:
-            u = np.where(fault, 0.0, self._feedback(P, d_ff, state, ~fault))
-        else:
-            u = np.zeros_like(d_ff)
-        total = d_ff + u
-        flags |= np.where(feedback & ((total < t.torque_min) | (total > t.torque_max)), FLAG_SATURATED, 0)
-        torque = np.clip(total, t.torque_min, t.torque_max)
-        u = torque - d_ff  # anti-windup: what was actually applied
-
-        if feedback:
-            y = omega_m / np.where(fault, 1.0, gear) - omega_w
-            xh_next = (np.einsum("nij,nj->ni", A, state.xh) + B * torque[:, None]
-                       + L * (y - state.xh[:, 1])[:, None])
-            xh_next = np.where(fault[:, None], F0 * d_ff[:, None], xh_next)
-        else:
-            xh_next = state.xh
-        # A non-finite mass or gear already fell back to the stored value.
-        new = EcuState(d_ff=d_ff, u_prev=np.where(fault, 0.0, u), xh=xh_next, mass=m_used, gear=g_used)
-        return EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=state.xh, flags=flags), new
+        with np.errstate(invalid="ignore", over="ignore"):
+            request, mass, gear, fault = self._validate(state, omega_m, omega_w, request, mass, gear)
+            flags = np.where(fault, FLAG_FAULT, 0).astype(np.int64)
+            d = self._limit_request(request, flags)
+            d_ff = self._feedforward(state, d)
+            P, m_used, g_used = self._interpolate(mass, gear, flags)
+            if self.controller in self.FEEDBACK:
+                u = self._control_law(P, d_ff, state, ~fault)
+                torque = self._saturate(d_ff, u, flags)
+                u = torque - d_ff
+                xh_next = self._observer(P, state.xh, torque, omega_m / gear - omega_w)
+            else:
+                u, torque, xh_next = np.zeros_like(d_ff), d_ff, state.xh
+            new = EcuState(d_ff=d_ff, u_prev=u, xh=xh_next, mass=m_used, gear=g_used)
+            out = EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=state.xh, flags=flags)
+            new, out = self._fault_handling(P, d, state.xh, new, out)
+        return out, new

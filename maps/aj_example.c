@@ -62,7 +62,7 @@ int aj_example_init(aj_real_t request, aj_real_t mass, aj_real_t gear)
         return AJ_EXAMPLE_UNVERIFIED;
     }
     aj_example_faults = 0u;
-    return aj_init(&aj_example_ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, request, mass, gear);
+    return aj_init(&aj_example_ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, request, mass, gear, 0u);
 }
 
 /*

@@ -63,7 +63,12 @@ typedef struct aj_map {
     aj_real_t torque_max;        /* N m */
     aj_real_t K_ff;              /* N m^0.5/s, feedforward rate gain (Eq. 21) */
     aj_real_t d_min;             /* N m, floor of |d| in the rate */
-    uint32_t verified;           /* 1 when every point and cell midpoint passed */
+    aj_real_t mass_min;          /* kg, plausible mass band [mass_min, mass_max]: */
+    aj_real_t mass_max;          /*   outside it the mass input is faulty (AJ_FLAG_FAULT) */
+    aj_real_t gear_min;          /* -, plausible gear-ratio band [gear_min, gear_max], */
+    aj_real_t gear_max;          /*   gear_min > 0; outside it the gear input is faulty */
+    uint32_t verified;           /* 1 when every point and cell midpoint passed; aj_init
+                                    refuses any other value unless AJ_INIT_ALLOW_UNVERIFIED */
 } aj_map_t;
 
 #endif /* AJ_MAP_H */

@@ -135,4 +135,4 @@ def test_init_refuses_a_map_of_another_abi_version(tmp_path):
                         (0, -1), (0xFFFFFFFF, -1)]:
         m = lib.Map.from_buffer_copy(lib.maps["empc"])
         m.abi_version = version
-        assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), 2, 0.0, 1800.0, 8.658) == rc, version
+        assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), 2, 0.0, 1800.0, 8.658, 0) == rc, version

@@ -217,11 +217,7 @@ def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision,
         v = seq[k, field]
         if np.isfinite(v) and field == 2:
             assert flags[k] & FLAG_REQUEST_CLIPPED and not flags[k] & FLAG_FAULT
-        elif np.isfinite(v) and field == 3:
-            assert flags[k] & FLAG_MASS_CLIPPED and not flags[k] & FLAG_FAULT
-        elif np.isfinite(v) and field == 4:
-            assert flags[k] & FLAG_GEAR_CLIPPED and not flags[k] & FLAG_FAULT
-        else:
+        else:  # +-1e30 kg or gear ratio is implausible, not a value to clip
             assert flags[k] & expected
             assert got[k, 0] == pytest.approx(got[k, 1], abs=1e-6)  # the rate-limited request alone
     # Recovered: after each fault the loop is back to fault-free operation.
@@ -235,9 +231,9 @@ def test_init_rejects_bad_arguments(libs):
 
     lib = libs["float"]
     ctx = lib.Ctx()
-    assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(lib.maps["empc"]), 7, 0.0, 1800.0, 8.658) == -1
-    assert lib.lib.aj_init(None, ctypes.byref(lib.maps["empc"]), 2, 0.0, 1800.0, 8.658) == -1
-    assert lib.lib.aj_init(ctypes.byref(ctx), None, 2, 0.0, 1800.0, 8.658) == -1
+    assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(lib.maps["empc"]), 7, 0.0, 1800.0, 8.658, 0) == -1
+    assert lib.lib.aj_init(None, ctypes.byref(lib.maps["empc"]), 2, 0.0, 1800.0, 8.658, 0) == -1
+    assert lib.lib.aj_init(ctypes.byref(ctx), None, 2, 0.0, 1800.0, 8.658, 0) == -1
 
 
 def test_reset_resettles_like_init(libs):

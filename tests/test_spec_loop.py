@@ -89,9 +89,7 @@ def test_faulty_input_gives_safe_output_and_recovers(tables, field, bad):
     inputs = dict(good, **{field: [bad]})
     out, s = loop.step(s, **inputs)
     assert np.isfinite(out.torque[0]) and t.torque_min <= out.torque[0] <= t.torque_max
-    if field in ("mass", "gear") and np.isfinite(bad):
-        assert out.flags[0] & (FLAG_MASS_CLIPPED if field == "mass" else FLAG_GEAR_CLIPPED)
-    elif field == "request" and np.isfinite(bad):
+    if field == "request" and np.isfinite(bad):
         assert out.flags[0] & FLAG_REQUEST_CLIPPED
     else:
         assert out.flags[0] & FLAG_FAULT

@@ -98,3 +98,12 @@ verification:
   max_settling_time: 1.0         # s
   max_gap_openings: 2
   max_overshoot_pct: 60.0        # %
+
+ecu:
+  # Input plausibility of the ECU loop: a mass estimate or gear ratio outside
+  # its band is a faulty signal (AJ_FLAG_FAULT: safe output, observer reset),
+  # not a value to clip. null: the grid axis widened by 50 % at each end
+  # (mass [1100, 4725] kg, gear ratio [4.33, 18] here). Off the grid but
+  # inside the band, a value is clipped to the axis and flagged.
+  mass_plausible: null   # kg, [min, max]
+  gear_plausible: null   # -, [min, max], min > 0

@@ -1,17 +1,21 @@
 /*
  * aj_loop.c - anti-jerk ECU loop; see aj_loop.h.
  *
- * Per sample (the Python reference firmware_sim/spec_loop.py does the same,
- * operation for operation, so the double build agrees to rounding):
- *  1. validate inputs (finite, speeds plausible) -> AJ_FLAG_FAULT;
- *  2. clip request to the motor limits, mass and gear to the axes; prelookup
- *     (index + fraction: the previous index if still right, else a binary
- *     search) and bilinear interpolation of one packed record per point;
- *  3. rate limiter (thesis Eq. 21): |rate| = K_ff sqrt(max(|d|, d_min));
- *  4. r = F0 d_ff, y = omega_m / i - omega_w;
- *  5. u = K (r - xh) + (1 + gamma) u(k-1);
- *  6. T = d_ff + u saturated; anti-windup u(k-1) := T - d_ff;
- *  7. observer, predictor form (Eq. 45): xh+ = A xh + B T + L (y - xh_2).
+ * aj_step follows the block diagram of the thesis (Fig. 14), one static
+ * function per block, in signal order:
+ *   aj_validate       input validation: finite and plausible, else AJ_FLAG_FAULT;
+ *   aj_limit_request  request clipped to the motor limits;
+ *   aj_feedforward    rate-limiting feedforward (Eq. 21);
+ *   aj_interpolate    prelookup + bilinear interpolation of one record per point;
+ *   aj_control_law    reference r = F0 d_ff and u = K (r - xh) + (1 + gamma) u(k-1)
+ *                     (Eqs. 36-44; Eq. 44 is the filter form of the eMPC law);
+ *   aj_saturate       d_ff + u to the motor limits, NaN-safe; anti-windup;
+ *   aj_observer       predictor-form Luenberger observer (Eq. 45);
+ *   aj_fault_handling every fault reaction, in one place: safe output and
+ *                     observer/filter reset for a faulty input or a
+ *                     non-finite state.
+ * The Python spec firmware_sim/spec_loop.py does the same, operation for
+ * operation, so the double build agrees with it bit for bit.
  */
 #include "aj_loop.h"
 
@@ -20,13 +24,15 @@
 #ifdef AJ_REAL_IS_DOUBLE
 #define AJ_SQRT(x) sqrt(x)
 #define AJ_FABS(x) fabs(x)
+#define AJ_REAL_MAX 1.7976931348623157e308 /* DBL_MAX (<float.h> is not among the allowed headers) */
 #else
 #define AJ_SQRT(x) sqrtf(x)
 #define AJ_FABS(x) fabsf(x)
+#define AJ_REAL_MAX 3.40282347e38f /* FLT_MAX */
 #endif
 
-/* The hot helpers must be inlined into aj_step (about 40 instructions a step
- * on x86-64); GCC and Clang are told so, other compilers get plain inline. */
+/* The blocks must be inlined into aj_step (the instruction budget is 300 a
+ * step on x86-64); GCC and Clang are told so, other compilers get inline. */
 #if defined(__GNUC__)
 #define AJ_INLINE __inline__ __attribute__((always_inline))
 #else
@@ -36,54 +42,143 @@
 #define AJ_ZERO AJ_R(0.0f, 0.0)
 #define AJ_ONE AJ_R(1.0f, 1.0)
 
-static inline int aj_is_finite(aj_real_t x)
+/* Largest grid side aj_init accepts (the config's limit), so that
+ * n_mass * n_gear * AJ_POINT_LEN cannot overflow uint32_t. */
+#define AJ_MAX_BREAKPOINTS 10000u
+
+/* Inputs after validation: what every block downstream uses instead of aj_inputs_t. */
+typedef struct aj_valid {
+    aj_real_t request; /* finite request, else the previous d_ff, N m */
+    aj_real_t mass;    /* plausible mass, else the previous scheduling mass, kg */
+    aj_real_t gear;    /* plausible gear ratio, else the previous scheduling one, - */
+} aj_valid_t;
+
+static AJ_INLINE uint32_t aj_is_finite(aj_real_t x)
 {
-    /* x - x is 0 for finite x and NaN for NaN or +/-Inf; avoids isfinite(),
-     * which some embedded libms lack, and compares without == on floats. */
-    aj_real_t d = x - x;
-    return (d <= AJ_ZERO) && (d >= AJ_ZERO);
+    /* |x| <= max is false for NaN and +/-Inf; avoids isfinite(), which some
+     * embedded libms lack. */
+    return (AJ_FABS(x) <= AJ_REAL_MAX) ? 1u : 0u;
 }
 
-static inline aj_real_t aj_clip(aj_real_t x, aj_real_t lo, aj_real_t hi)
+static AJ_INLINE uint32_t aj_in_band(aj_real_t x, aj_real_t lo, aj_real_t hi)
 {
-    return x < lo ? lo : (x > hi ? hi : x);
+    /* Both comparisons are false for NaN, so NaN is outside every band. */
+    return ((x >= lo) && (x <= hi)) ? 1u : 0u;
+}
+
+static AJ_INLINE aj_real_t aj_clip(aj_real_t x, aj_real_t lo, aj_real_t hi)
+{
+    aj_real_t y = x;
+    if (x < lo) {
+        y = lo;
+    } else if (x > hi) {
+        y = hi;
+    } else {
+        /* within [lo, hi] (or NaN, which callers exclude) */
+    }
+    return y;
+}
+
+/* Clip to [lo, hi] with NaN mapped to safe: the first comparison is false
+ * for NaN, so NaN cannot pass through as "within the limits". */
+static AJ_INLINE aj_real_t aj_clip_nan_safe(aj_real_t x, aj_real_t lo, aj_real_t hi, aj_real_t safe)
+{
+    aj_real_t y = safe;
+    if (x >= lo) {
+        y = (x <= hi) ? x : hi;
+    } else if (x < lo) {
+        y = lo;
+    } else {
+        /* NaN: y stays the safe value */
+    }
+    return y;
 }
 
 /*
- * Prelookup: index j in [0, n-2] with axis[j] <= x < axis[j+1], and the
- * fraction f in [0, 1], of *x on a strictly increasing axis. Outside the
- * axis *x is clipped to its end and clip_flag set in *flags. *hint is the
- * previous sample's index: scheduling inputs move slowly, so it is usually
- * still right; otherwise a binary search. Either way the result is the
- * unique bracketing index.
+ * Input validation, the one rule (README, "ECU loop safety"): a speed is
+ * valid when |omega_m| <= AJ_MAX_MOTOR_SPEED and |omega_w| <= AJ_MAX_WHEEL_SPEED,
+ * the request when finite, the mass and the gear ratio when within the map's
+ * plausible bands. Any other input sets AJ_FLAG_FAULT. A faulty request,
+ * mass or gear is replaced by the last valid value, so nothing downstream
+ * ever sees a raw input.
  */
-static AJ_INLINE uint32_t aj_prelookup(const aj_real_t *axis, uint32_t n, uint32_t *hint, aj_real_t *x, aj_real_t *f,
-                                    uint32_t *flags, uint32_t clip_flag)
+static AJ_INLINE void aj_validate(const aj_ctx_t *ctx, const aj_inputs_t *in, aj_valid_t *v, uint32_t *flags)
 {
-    uint32_t lo = *hint;
+    const aj_map_t *m = ctx->map;
+    /* Every test is a range check, false for NaN: NaN, +/-Inf and implausible
+     * values fail alike. The common case (all valid) is one chain of tests. */
+    if ((AJ_FABS(in->omega_m) <= (aj_real_t)AJ_MAX_MOTOR_SPEED) &&
+        (AJ_FABS(in->omega_w) <= (aj_real_t)AJ_MAX_WHEEL_SPEED) && (AJ_FABS(in->request) <= AJ_REAL_MAX) &&
+        (in->mass >= m->mass_min) && (in->mass <= m->mass_max) && (in->gear >= m->gear_min) &&
+        (in->gear <= m->gear_max)) {
+        v->request = in->request;
+        v->mass = in->mass;
+        v->gear = in->gear;
+    } else {
+        v->request = (aj_is_finite(in->request) != 0u) ? in->request : ctx->d_ff;
+        v->mass = (aj_in_band(in->mass, m->mass_min, m->mass_max) != 0u) ? in->mass : ctx->mass;
+        v->gear = (aj_in_band(in->gear, m->gear_min, m->gear_max) != 0u) ? in->gear : ctx->gear;
+        *flags |= AJ_FLAG_FAULT;
+    }
+}
+
+/* The request within what the motor can give (flagged when clipped). */
+static AJ_INLINE aj_real_t aj_limit_request(const aj_map_t *m, aj_real_t request, uint32_t *flags)
+{
+    aj_real_t d = request;
+    if (request < m->torque_min) {
+        d = m->torque_min;
+        *flags |= AJ_FLAG_REQUEST_CLIPPED;
+    } else if (request > m->torque_max) {
+        d = m->torque_max;
+        *flags |= AJ_FLAG_REQUEST_CLIPPED;
+    } else {
+        /* within the limits (validation has excluded NaN) */
+    }
+    return d;
+}
+
+/* Rate-limiting feedforward (Eq. 21): d_ff moves towards d at most
+ * K_ff sqrt(max(|d|, d_min)) ts per sample; AJ_CTRL_NONE passes d through. */
+static AJ_INLINE aj_real_t aj_feedforward(const aj_ctx_t *ctx, aj_real_t d)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t d_ff = d;
+    if (ctx->ctrl != AJ_CTRL_NONE) {
+        aj_real_t mag = AJ_FABS(d);
+        aj_real_t step_max = m->K_ff * AJ_SQRT((mag > m->d_min) ? mag : m->d_min) * m->ts;
+        d_ff = ctx->d_ff + aj_clip(d - ctx->d_ff, -step_max, step_max);
+    }
+    return d_ff;
+}
+
+/*
+ * Prelookup without a hint: index j in [0, n-2] with axis[j] <= x < axis[j+1]
+ * and the fraction f in [0, 1] of *x on a strictly increasing axis (at the
+ * last breakpoint j = n-2, f = 1). Outside the axis *x is clipped to its end
+ * and clip_flag set in *flags; a NaN, which validation keeps out, would go to
+ * the first breakpoint. Out of line: aj_step needs it only when the point
+ * leaves its cell.
+ */
+static uint32_t aj_prelookup_search(const aj_real_t *axis, uint32_t n, aj_real_t *x, aj_real_t *f, uint32_t *flags,
+                                    uint32_t clip_flag)
+{
+    uint32_t lo = 0u;
     if (!(*x > axis[0])) {
         if (*x < axis[0]) {
             *flags |= clip_flag;
-            *x = axis[0];
         }
-        *f = AJ_ZERO;
-        *hint = 0u;
-        return 0u;
-    }
-    if (!(*x < axis[n - 1u])) {
+        *x = axis[0];
+    } else if (!(*x < axis[n - 1u])) {
         if (*x > axis[n - 1u]) {
             *flags |= clip_flag;
-            *x = axis[n - 1u];
         }
-        *f = AJ_ONE;
-        *hint = n - 2u;
-        return n - 2u;
-    }
-    if (axis[lo] > *x || axis[lo + 1u] <= *x) { /* aj_init keeps *hint within [0, n-2] */
+        *x = axis[n - 1u];
+        lo = n - 2u;
+    } else {
         uint32_t hi = n - 1u;
-        lo = 0u;
-        while (hi - lo > 1u) {
-            uint32_t mid = lo + (hi - lo) / 2u;
+        while ((hi - lo) > 1u) {
+            uint32_t mid = lo + ((hi - lo) / 2u);
             if (axis[mid] <= *x) {
                 lo = mid;
             } else {
@@ -91,8 +186,27 @@ static AJ_INLINE uint32_t aj_prelookup(const aj_real_t *axis, uint32_t n, uint32
             }
         }
     }
+    /* Exactly 0 at axis[lo] and exactly 1 at the last breakpoint (a / a = 1). */
     *f = (*x - axis[lo]) / (axis[lo + 1u] - axis[lo]);
-    *hint = lo;
+    return lo;
+}
+
+/*
+ * Prelookup with the previous sample's index *hint: scheduling inputs move
+ * slowly, so it is usually still right and one test settles it (false for
+ * NaN); otherwise aj_prelookup_search. Either way the result is the unique
+ * bracketing index and the same fraction.
+ */
+static AJ_INLINE uint32_t aj_prelookup(const aj_real_t *axis, uint32_t n, uint32_t *hint, aj_real_t *x, aj_real_t *f,
+                                       uint32_t *flags, uint32_t clip_flag)
+{
+    uint32_t lo = *hint;
+    if ((lo <= (n - 2u)) && (axis[lo] <= *x) && (*x < axis[lo + 1u])) {
+        *f = (*x - axis[lo]) / (axis[lo + 1u] - axis[lo]);
+    } else {
+        lo = aj_prelookup_search(axis, n, x, f, flags, clip_flag);
+        *hint = lo;
+    }
     return lo;
 }
 
@@ -104,7 +218,7 @@ static AJ_INLINE void aj_blend(const aj_real_t *restrict p00, const aj_real_t *r
 {
     uint32_t e;
     for (e = 0u; e < AJ_POINT_LEN; ++e) {
-        dst[e] = (w00 * p00[e] + w10 * p10[e]) + (w01 * p01[e] + w11 * p11[e]);
+        dst[e] = ((w00 * p00[e]) + (w10 * p10[e])) + ((w01 * p01[e]) + (w11 * p11[e]));
     }
 }
 
@@ -117,145 +231,253 @@ static AJ_INLINE void aj_interpolate(aj_ctx_t *ctx, aj_real_t *mass, aj_real_t *
     aj_real_t fg;
     uint32_t jm = aj_prelookup(m->mass_axis, m->n_mass, &ctx->mass_idx, mass, &fm, flags, AJ_FLAG_MASS_CLIPPED);
     uint32_t jg = aj_prelookup(m->gear_axis, m->n_gear, &ctx->gear_idx, gear, &fg, flags, AJ_FLAG_GEAR_CLIPPED);
-    const aj_real_t *c00 = m->points[(size_t)jm * m->n_gear + jg].v;
-    const aj_real_t *c10 = c00 + (size_t)m->n_gear * AJ_POINT_LEN;
-    aj_blend(c00, c10, c00 + AJ_POINT_LEN, c10 + AJ_POINT_LEN, (AJ_ONE - fm) * (AJ_ONE - fg), fm * (AJ_ONE - fg),
+    const aj_point_t *c00 = &m->points[((size_t)jm * m->n_gear) + jg];
+    const aj_point_t *c10 = &c00[m->n_gear];
+    aj_blend(c00[0].v, c10[0].v, c00[1].v, c10[1].v, (AJ_ONE - fm) * (AJ_ONE - fg), fm * (AJ_ONE - fg),
              (AJ_ONE - fm) * fg, fm * fg, p->v);
 }
 
-static void aj_settle(aj_ctx_t *ctx, aj_real_t d_ff)
+/* Reference generator and control law: r = F0 d_ff (Eq. 43), e = r - xh,
+ * u(k) = K e(k) + (1 + gamma) u(k-1) (Eq. 44, the eMPC law of Eqs. 36-42
+ * written as state feedback plus a first-order filter; gamma = -1 is LQR). */
+static AJ_INLINE aj_real_t aj_control_law(const aj_point_t *p, const aj_ctx_t *ctx, aj_real_t d_ff)
 {
-    aj_point_t p;
-    uint32_t ignored = 0u;
-    aj_interpolate(ctx, &ctx->mass, &ctx->gear, &p, &ignored);
+    aj_real_t e0 = (p->v[AJ_P_F0] * d_ff) - ctx->xh[0];
+    aj_real_t e1 = (p->v[AJ_P_F0 + 1u] * d_ff) - ctx->xh[1];
+    return ((p->v[AJ_P_K] * e0) + (p->v[AJ_P_K + 1u] * e1)) + ((AJ_ONE + p->v[AJ_P_GAMMA]) * ctx->u_prev);
+}
+
+/* Saturation: T = d_ff + u within the motor limits (flagged), anti-windup
+ * is the caller's u = T - d_ff (the feedback torque actually applied).
+ * NaN-safe: the first test is false for NaN. A non-finite total (a
+ * non-finite state, or an overflow in the law) gives the safe value d_ff and
+ * AJ_FLAG_STATE_RESET, never a limit; the common case costs two tests. */
+static AJ_INLINE aj_real_t aj_saturate(const aj_map_t *m, aj_real_t d_ff, aj_real_t u, uint32_t *flags)
+{
+    aj_real_t total = d_ff + u;
+    aj_real_t torque = d_ff;
+    if (total >= m->torque_min) {
+        if (total <= m->torque_max) {
+            torque = total;
+        } else if (total <= AJ_REAL_MAX) {
+            torque = m->torque_max;
+            *flags |= AJ_FLAG_SATURATED;
+        } else {
+            *flags |= AJ_FLAG_STATE_RESET; /* +Inf */
+        }
+    } else if (total >= -AJ_REAL_MAX) {
+        torque = m->torque_min;
+        *flags |= AJ_FLAG_SATURATED;
+    } else {
+        *flags |= AJ_FLAG_STATE_RESET; /* -Inf or NaN */
+    }
+    return torque;
+}
+
+/* Observer, predictor form (Eq. 45): xh(k+1) = A xh + B T + L (y - C xh),
+ * C xh = xh_2; y = omega_m / i - omega_w with the VALIDATED gear ratio. */
+static AJ_INLINE void aj_observer(const aj_point_t *p, aj_ctx_t *ctx, aj_real_t torque, aj_real_t y)
+{
+    const aj_real_t *v = p->v;
+    aj_real_t innov = y - ctx->xh[1];
+    aj_real_t x0 = (((v[AJ_P_A] * ctx->xh[0]) + (v[AJ_P_A + 1u] * ctx->xh[1])) + (v[AJ_P_B] * torque)) +
+                   (v[AJ_P_L] * innov);
+    aj_real_t x1 = (((v[AJ_P_A + 2u] * ctx->xh[0]) + (v[AJ_P_A + 3u] * ctx->xh[1])) + (v[AJ_P_B + 1u] * torque)) +
+                   (v[AJ_P_L + 1u] * innov);
+    ctx->xh[0] = x0;
+    ctx->xh[1] = x1;
+}
+
+/* The safe state: observer at the steady state of d_ff, filter emptied. */
+static void aj_safe_state(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d_ff)
+{
     ctx->d_ff = d_ff;
     ctx->u_prev = AJ_ZERO;
-    ctx->xh[0] = p.v[AJ_P_F0] * d_ff;
-    ctx->xh[1] = p.v[AJ_P_F0 + 1u] * d_ff;
+    ctx->xh[0] = p->v[AJ_P_F0] * d_ff;
+    ctx->xh[1] = p->v[AJ_P_F0 + 1u] * d_ff;
+}
+
+/* The reaction of aj_fault_handling (out of line: the rare path). */
+static void aj_fault_reset(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_outputs_t *out)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t d_ff = ctx->d_ff;
+    uint32_t fault = out->flags & AJ_FLAG_FAULT;
+    /* With a faulty input the computed next state is discarded anyway; then
+     * only a non-finite d_ff or estimate that the reset would keep is a bad state. */
+    uint32_t state_ok = (fault != 0u) ? aj_is_finite((out->xh[0] - out->xh[0]) + (out->xh[1] - out->xh[1])) : 0u;
+    if (aj_is_finite(d_ff) == 0u) {
+        d_ff = aj_clip_nan_safe(d, m->torque_min, m->torque_max, aj_clip(AJ_ZERO, m->torque_min, m->torque_max));
+        state_ok = 0u;
+    }
+    aj_safe_state(ctx, p, d_ff);
+    if (state_ok == 0u) {
+        out->xh[0] = ctx->xh[0];
+        out->xh[1] = ctx->xh[1];
+        out->flags |= AJ_FLAG_STATE_RESET;
+    }
+    out->flags &= ~AJ_FLAG_SATURATED;
+    out->torque = d_ff;
+    out->d_ff = d_ff;
+    out->u = AJ_ZERO;
+}
+
+/*
+ * Fault handling, all of it (README, "ECU loop safety"). On entry ctx holds
+ * the next state and out this sample's outputs, both computed as if every
+ * input were valid.
+ *  - Faulty input (AJ_FLAG_FAULT): the output is the rate-limited request
+ *    alone (u = 0, T = d_ff, within the limits); observer and filter are
+ *    reset (xh = F0 d_ff, u(k-1) = 0).
+ *  - A non-finite loop state, whatever the cause: a non-finite total torque
+ *    (aj_saturate flagged it), with valid inputs a non-finite next d_ff or
+ *    xh, with a faulty input a non-finite d_ff or xh that the reset would
+ *    keep. The same reset, d_ff re-initialised to the limited request (0 N m
+ *    clipped to the limits if that is not finite either), AJ_FLAG_STATE_RESET.
+ */
+static AJ_INLINE void aj_fault_handling(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_outputs_t *out)
+{
+    /* x - x is +0 for finite x and NaN otherwise: one test for the three.
+     * u(k-1) = T - d_ff needs none: T is finite whenever d_ff is. */
+    aj_real_t s = (ctx->d_ff - ctx->d_ff) + ((ctx->xh[0] - ctx->xh[0]) + (ctx->xh[1] - ctx->xh[1]));
+    if (((out->flags & (AJ_FLAG_FAULT | AJ_FLAG_STATE_RESET)) != 0u) || !(s <= AJ_ZERO)) {
+        aj_fault_reset(ctx, p, d, out);
+    }
+}
+
+static int aj_axis_usable(const aj_real_t *axis, uint32_t n)
+{
+    int ok = ((axis != NULL) && (n >= 2u) && (n <= AJ_MAX_BREAKPOINTS)) ? 1 : 0;
+    uint32_t k;
+    for (k = 0u; (ok != 0) && (k < n); ++k) {
+        if ((aj_is_finite(axis[k]) == 0u) || ((k > 0u) && !(axis[k] > axis[k - 1u]))) {
+            ok = 0;
+        }
+    }
+    return ok;
 }
 
 static int aj_map_usable(const aj_map_t *m)
 {
     /* The version first: another version's map may have another layout, so no
      * other field of it is read. */
-    return m != NULL && m->abi_version == AJ_ABI_VERSION && m->n_mass >= 2u && m->n_gear >= 2u && m->mass_axis != NULL && m->gear_axis != NULL &&
-           m->points != NULL && m->torque_min < m->torque_max;
+    int ok = ((m != NULL) && (m->abi_version == AJ_ABI_VERSION) && (m->points != NULL) &&
+              (aj_axis_usable(m->mass_axis, m->n_mass) != 0) && (aj_axis_usable(m->gear_axis, m->n_gear) != 0))
+                 ? 1
+                 : 0;
+    if (ok != 0) {
+        /* Scalars finite and meaningful (every test is false for NaN): ordered
+         * limits and bands, a gear band above 0 (the loop divides by the gear
+         * ratio), ts and d_min above 0, K_ff not negative. */
+        uint32_t k;
+        uint32_t e;
+        uint32_t count = m->n_mass * m->n_gear;
+        /* x - x is +0 for finite x and NaN otherwise, and a NaN stays in a
+         * sum: z is +0 when the nine scalars and every table value are finite. */
+        aj_real_t z = (((m->ts - m->ts) + (m->torque_min - m->torque_min)) + ((m->torque_max - m->torque_max) +
+                                                                               (m->K_ff - m->K_ff))) +
+                      (((m->d_min - m->d_min) + (m->mass_min - m->mass_min)) +
+                       ((m->mass_max - m->mass_max) + ((m->gear_min - m->gear_min) + (m->gear_max - m->gear_max))));
+        for (k = 0u; k < count; ++k) {
+            for (e = 0u; e < AJ_POINT_LEN; ++e) {
+                z += m->points[k].v[e] - m->points[k].v[e];
+            }
+        }
+        ok = ((z <= AJ_ZERO) && (m->torque_min < m->torque_max) && (m->ts > AJ_ZERO) && (m->K_ff >= AJ_ZERO) &&
+              (m->d_min > AJ_ZERO) && (m->mass_min < m->mass_max) && (m->gear_min > AJ_ZERO) &&
+              (m->gear_min < m->gear_max))
+                 ? 1
+                 : 0;
+    }
+    return ok;
 }
 
+/*
+ * Settling is the fault reaction: one sample with an implausible motor speed
+ * at the requested point, from d_ff = request. aj_step's fault handling then
+ * leaves exactly the safe state xh = F0 d_ff, u(k-1) = 0 at the clipped
+ * scheduling point, and init, reset and fault recovery share one code path.
+ * The rules of aj_step apply to the arguments: a non-finite request counts as
+ * 0 N m, an implausible mass or gear ratio gives the axis' first breakpoint.
+ */
 void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
 {
-    const aj_map_t *m = ctx->map;
-    ctx->mass = aj_is_finite(mass) ? mass : m->mass_axis[0]; /* clipped by aj_settle */
-    ctx->gear = aj_is_finite(gear) ? gear : m->gear_axis[0];
-    aj_settle(ctx, aj_is_finite(request) ? aj_clip(request, m->torque_min, m->torque_max) : AJ_ZERO);
+    if ((ctx != NULL) && (ctx->map != NULL)) {
+        const aj_map_t *m = ctx->map;
+        aj_inputs_t in;
+        aj_outputs_t out;
+        ctx->d_ff = aj_clip((aj_is_finite(request) != 0u) ? request : AJ_ZERO, m->torque_min, m->torque_max);
+        ctx->u_prev = AJ_ZERO;
+        ctx->xh[0] = AJ_ZERO;
+        ctx->xh[1] = AJ_ZERO;
+        ctx->mass = m->mass_axis[0]; /* what an implausible mass or gear falls back to */
+        ctx->gear = m->gear_axis[0];
+        in.omega_m = (aj_real_t)(2 * AJ_MAX_MOTOR_SPEED);
+        in.omega_w = AJ_ZERO;
+        in.request = ctx->d_ff; /* d_ff stays: d - d_ff = 0 */
+        in.mass = mass;
+        in.gear = gear;
+        aj_step(ctx, &in, &out);
+    }
 }
 
-int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request, aj_real_t mass, aj_real_t gear)
+int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request, aj_real_t mass, aj_real_t gear,
+            uint32_t options)
 {
-    if (ctx == NULL || !aj_map_usable(map) || ctrl > AJ_CTRL_FEEDBACK) {
-        return -1;
+    int rc = AJ_INIT_OK;
+    if ((ctx == NULL) || (ctrl > AJ_CTRL_FEEDBACK) || ((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
+        (aj_map_usable(map) == 0)) {
+        rc = AJ_INIT_EINVAL;
+    } else if ((map->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
+        rc = AJ_INIT_EUNVERIFIED;
+    } else {
+        ctx->map = map;
+        ctx->ctrl = ctrl;
+        ctx->mass_idx = 0u;
+        ctx->gear_idx = 0u;
+        aj_reset(ctx, request, mass, gear);
     }
-    ctx->map = map;
-    ctx->ctrl = ctrl;
-    ctx->mass_idx = 0u;
-    ctx->gear_idx = 0u;
-    aj_reset(ctx, request, mass, gear);
-    return 0;
+    return rc;
 }
 
 void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
 {
     const aj_map_t *m = ctx->map;
     uint32_t flags = 0u;
-    int feedback = ctx->ctrl == AJ_CTRL_FEEDBACK;
-    int fault;
-    /* Range checks are false for NaN, so they reject non-finite speeds too. */
-    int speeds_ok = AJ_FABS(in->omega_m) <= (aj_real_t)AJ_MAX_MOTOR_SPEED &&
-                    AJ_FABS(in->omega_w) <= (aj_real_t)AJ_MAX_WHEEL_SPEED;
-    /* One test for the common case: x - x is NaN for NaN and +/-Inf, so the
-     * sum is finite only when every input is; single checks only on a fault. */
-    int all_finite = aj_is_finite((in->request - in->request) + (in->mass - in->mass) + (in->gear - in->gear));
-    int mass_ok = all_finite || aj_is_finite(in->mass);
-    int gear_ok = all_finite || aj_is_finite(in->gear);
-    int request_ok = all_finite || aj_is_finite(in->request);
-    aj_real_t mass;
-    aj_real_t gear;
+    aj_valid_t v;
     aj_real_t d;
     aj_real_t d_ff;
     aj_real_t u = AJ_ZERO;
-    aj_real_t total;
     aj_real_t torque;
+    aj_real_t mass;
+    aj_real_t gear;
     aj_point_t p;
 
-    fault = !(speeds_ok && request_ok && mass_ok && gear_ok);
-    if (fault) {
-        flags |= AJ_FLAG_FAULT;
-    }
-
-    /* Scheduling: the last valid point while an input is faulty (clipped in aj_interpolate). */
-    mass = mass_ok ? in->mass : ctx->mass;
-    gear = gear_ok ? in->gear : ctx->gear;
-
-    /* Request: clipped to what the motor can give; a faulty one holds d_ff. */
-    d = request_ok ? in->request : ctx->d_ff;
-    if (d < m->torque_min || d > m->torque_max) {
-        flags |= AJ_FLAG_REQUEST_CLIPPED;
-    }
-    d = aj_clip(d, m->torque_min, m->torque_max);
-
-    /* Feedforward rate limiter (Eq. 21). */
-    if (ctx->ctrl == AJ_CTRL_NONE) {
-        d_ff = d;
-    } else {
-        aj_real_t mag = AJ_FABS(d);
-        aj_real_t step_max = m->K_ff * AJ_SQRT(mag > m->d_min ? mag : m->d_min) * m->ts;
-        d_ff = ctx->d_ff + aj_clip(d - ctx->d_ff, -step_max, step_max);
-    }
-
+    aj_validate(ctx, in, &v, &flags);
+    d = aj_limit_request(m, v.request, &flags);
+    d_ff = aj_feedforward(ctx, d);
+    mass = v.mass; /* copies: the interpolation clips them, the measurement needs the gear unclipped */
+    gear = v.gear;
     aj_interpolate(ctx, &mass, &gear, &p, &flags);
     out->xh[0] = ctx->xh[0];
     out->xh[1] = ctx->xh[1];
-    if (feedback && !fault) {
-        const aj_real_t *v = p.v;
-        aj_real_t e0 = v[AJ_P_F0] * d_ff - ctx->xh[0];
-        aj_real_t e1 = v[AJ_P_F0 + 1u] * d_ff - ctx->xh[1];
-        u = (v[AJ_P_K] * e0 + v[AJ_P_K + 1u] * e1) + (AJ_ONE + v[AJ_P_GAMMA]) * ctx->u_prev;
-    }
-    total = d_ff + u;
-    if (feedback && (total < m->torque_min || total > m->torque_max)) {
-        flags |= AJ_FLAG_SATURATED;
-    }
-    torque = aj_clip(total, m->torque_min, m->torque_max);
-    u = torque - d_ff; /* anti-windup: what was actually applied */
-
-    if (feedback) {
-        const aj_real_t *v = p.v;
-        if (fault) {
-            ctx->xh[0] = v[AJ_P_F0] * d_ff;
-            ctx->xh[1] = v[AJ_P_F0 + 1u] * d_ff;
-            ctx->u_prev = AJ_ZERO;
-        } else {
-            aj_real_t y = in->omega_m / in->gear - in->omega_w;
-            aj_real_t innov = y - ctx->xh[1];
-            aj_real_t x0 = (v[AJ_P_A] * ctx->xh[0] + v[AJ_P_A + 1u] * ctx->xh[1]) + v[AJ_P_B] * torque +
-                           v[AJ_P_L] * innov;
-            aj_real_t x1 = (v[AJ_P_A + 2u] * ctx->xh[0] + v[AJ_P_A + 3u] * ctx->xh[1]) + v[AJ_P_B + 1u] * torque +
-                           v[AJ_P_L + 1u] * innov;
-            ctx->xh[0] = x0;
-            ctx->xh[1] = x1;
-            ctx->u_prev = u;
-        }
+    if (ctx->ctrl == AJ_CTRL_FEEDBACK) {
+        u = aj_control_law(&p, ctx, d_ff);
+        torque = aj_saturate(m, d_ff, u, &flags);
+        u = torque - d_ff;
+        aj_observer(&p, ctx, torque, (in->omega_m / v.gear) - in->omega_w);
     } else {
-        ctx->u_prev = fault ? AJ_ZERO : u;
+        torque = d_ff; /* within the limits: d and the previous d_ff are */
     }
     ctx->d_ff = d_ff;
-    ctx->mass = mass; /* a faulty input already fell back to the previous value */
+    ctx->u_prev = u;
+    ctx->mass = mass;
     ctx->gear = gear;
-
     out->torque = torque;
     out->d_ff = d_ff;
     out->u = u;
     out->flags = flags;
+    aj_fault_handling(ctx, &p, d, out);
 }
 
 /* Sizes and offsets (bytes) of the public structs, checked by the ctypes binding. */
@@ -291,6 +513,8 @@ static const uint32_t aj_abi[] = {
     (uint32_t)sizeof(aj_point_t),
     (uint32_t)offsetof(aj_map_t, ts),
     (uint32_t)offsetof(aj_map_t, d_min),
+    (uint32_t)offsetof(aj_map_t, mass_min),
+    (uint32_t)offsetof(aj_map_t, gear_max),
     (uint32_t)offsetof(aj_map_t, verified),
 };
 
@@ -301,5 +525,5 @@ uint32_t aj_abi_count(void)
 
 uint32_t aj_abi_info(uint32_t k)
 {
-    return k < aj_abi_count() ? aj_abi[k] : 0u;
+    return (k < aj_abi_count()) ? aj_abi[k] : 0u;
 }
