@@ -1,4 +1,4 @@
-"""Bad input, one table of cases: configs, scenarios, sidecars, CLI arguments.
+"""Bad input, one table of cases: configs, scenarios, sidecars, DCM files, CLI arguments.
 
 For every case: exit 2, one stderr line per problem (``calib: error: ...``)
 naming the field, flag or file, no traceback, nothing on stdout, and the
@@ -23,6 +23,7 @@ from codegen.files import write_files_atomic
 
 REPO = Path(__file__).resolve().parents[1]
 SIDECAR = json.loads((REPO / "maps" / "thesis_van.json").read_text())
+DCM_TEXT = (REPO / "maps" / "thesis_van.dcm").read_text()
 DEFAULT = yaml.safe_load(default_config_text())
 
 SCENARIO = """name: s
@@ -38,6 +39,11 @@ def _edited_sidecar():
     return json.dumps(side)
 
 
+def _dcm_without(block):
+    i = DCM_TEXT.index(block)
+    return DCM_TEXT[:i] + DCM_TEXT[DCM_TEXT.index("END", i) + 4:]
+
+
 def _sidecar_without(*keys):
     side = {k: v for k, v in SIDECAR.items() if k not in keys}
     return json.dumps(side)
@@ -45,10 +51,13 @@ def _sidecar_without(*keys):
 
 # (id, argv with {OUT} {CFG} {SC} {SIDE} {DIR} placeholders, files {placeholder: text}, fields, lines)
 # ``fields``: each must appear in some error line; ``lines``: how many problems.
-CFG, SC, SIDE = "{CFG}", "{SC}", "{SIDE}"
+CFG, SC, SIDE, DCM = "{CFG}", "{SC}", "{SIDE}", "{DCM}"
 SWEEP = ["sweep", CFG, "-o", "{OUT}"]
 SIM = ["simulate", "--scenario", SC, "--controller", "ff", "--no-plots", "-o", "{OUT}"]
 VERIFY = ["verify", SIDE, "-o", "{OUT}"]
+VERIFY_DCM = ["verify", DCM, "--map", SIDE, "-o", "{OUT}"]
+IMPORT_DCM = ["import-dcm", DCM, "--map", SIDE, "-o", "{OUT}"]
+MAP = {SIDE: json.dumps(SIDECAR)}
 CASES = [
     # --- configs
     ("cfg-negative", SWEEP, {CFG: "vehicle: {k: -1}"}, ["vehicle.k: Input should be greater than 0"], 1),
@@ -122,6 +131,18 @@ CASES = [
      ["not a readable map sidecar"], 1),
     ("side-missing-file", ["verify", "{DIR}/nope.json", "-o", "{OUT}"], {}, ["nope.json: no such file"], 1),
     ("side-report", ["report", SIDE, "-o", "{OUT}"], {SIDE: _edited_sidecar()}, ["content hash mismatch"], 1),
+    # --- DCM files (calib verify EDITED.dcm --map, calib import-dcm)
+    ("dcm-not-dcm", VERIFY_DCM, {**MAP, DCM: "hello\n"}, ["a.dcm:1: hello: expected 'KONSERVIERUNG_FORMAT 2.0'"], 1),
+    ("dcm-not-number", VERIFY_DCM, {**MAP, DCM: DCM_TEXT.replace("WERT -250", "WERT abc", 1)},
+     ["FESTWERT thesis_van_torque_min: 'abc' is not a number"], 1),
+    ("dcm-sample-time", IMPORT_DCM, {**MAP, DCM: DCM_TEXT.replace("WERT 0.00999999978", "WERT 0.02", 1)},
+     ["FESTWERT thesis_van_ts: the sample time cannot be edited"], 1),
+    ("dcm-missing-block", VERIFY_DCM, {**MAP, DCM: _dcm_without("FESTWERT thesis_van_K_ff")},
+     ["FESTWERT thesis_van_K_ff: missing"], 1),
+    ("dcm-truncated", IMPORT_DCM, {**MAP, DCM: DCM_TEXT[:DCM_TEXT.rindex("END")]}, ["no END before the end"], 1),
+    ("dcm-no-map", ["verify", DCM, "-o", "{OUT}"], {DCM: DCM_TEXT}, ["--map:"], 1),
+    ("dcm-edited-map", IMPORT_DCM, {SIDE: _edited_sidecar(), DCM: DCM_TEXT}, ["content hash mismatch"], 1),
+    ("dcm-missing-file", ["import-dcm", "{DIR}/nope.dcm", "--map", SIDE, "-o", "{OUT}"], MAP, ["nope.dcm: no such file"], 1),
     # --- CLI arguments
     ("arg-precision", ["simulate", "--precision", "double", "-o", "{OUT}"], {}, ["--precision double:"], 1),
     ("arg-impc-c", ["simulate", "--controller", "impc", "--engine", "c", "-o", "{OUT}"], {}, ["--controller impc:"], 1),
@@ -140,7 +161,7 @@ assert len(CASES) >= 40
 
 
 def _materialise(argv, files, tmp: Path, out: Path):
-    paths = {CFG: tmp / "vehicle.yaml", SC: tmp / "scenario.yaml", SIDE: tmp / "map.json"}
+    paths = {CFG: tmp / "vehicle.yaml", SC: tmp / "scenario.yaml", SIDE: tmp / "map.json", DCM: tmp / "a.dcm"}
     for key, text in files.items():
         paths[key].write_text(text)
     subst = {**{k: str(v) for k, v in paths.items()}, "{OUT}": str(out), "{DIR}": str(tmp)}
