@@ -316,3 +316,33 @@ def test_dcm_imported_map_lists_the_changed_cells(tmp_path):
 
 def test_map_without_dcm_import_has_no_dcm_section(page):
     assert "dcm" not in page.by_id and "dcm-changes" not in page.by_id
+
+
+def test_report_of_a_map_imported_from_an_edited_dcm(tmp_path):
+    """End to end: one cell of the exported DCM edited, ``calib import-dcm``, then the report lists that cell."""
+    import numpy as np
+
+    lines, inside, edited = [], False, None
+    for line in (MAPS / "thesis_van.dcm").read_text().splitlines():
+        w = line.split()
+        if w and w[0] == "GRUPPENKENNFELD":
+            inside = w[1] == "thesis_van_K0"
+        if inside and edited is None and w and w[0] == "WERT":
+            edited = float(np.float32(float(w[1]) * 1.1))
+            line = "   WERT " + " ".join([repr(edited)] + w[2:])
+        lines.append(line)
+    dcm = tmp_path / "edited.dcm"
+    dcm.write_text("\n".join(lines) + "\n")
+    assert main(["import-dcm", str(dcm), "--map", str(MAPS / "thesis_van.json"), "--scenario", "tip_in_80",
+                 "--vehicles", "1", "-o", str(tmp_path / "new")]) == 0
+    assert main(["report", str(tmp_path / "new" / "thesis_van.json"), "--scenario", "tip_in_80", "--vehicles", "1",
+                 "-o", str(tmp_path / "r")]) == 0
+    html = (tmp_path / "r" / "report.html").read_text(encoding="utf-8")
+    side = json.loads((MAPS / "thesis_van.json").read_text())
+    rows = re.findall(r'<tr class="dcm-change">(.*?)</tr>', html, re.S)
+    assert len(rows) == 1
+    cells = [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", rows[0], re.S)]
+    old = float(np.float32(side["K"][0][0][0]))
+    assert cells[:6] == ["thesis_van_K0", format_value(side["axes"]["mass"][0]),
+                         format_value(side["axes"]["gear_ratio"][0]), "0, 0", f"{old:.6g}", f"{edited:.6g}"]
+    assert _Page(html).by_id["dcm-parent"]["text"] == side["hash"]
