@@ -41,7 +41,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command registered."""
-    from calib_cli import a2l_epk_cmd, design_cmd, import_dcm_cmd, init_cmd, report_cmd, simulate_cmd, sweep_cmd, verify_cmd
+    from calib_cli import (a2l_epk_cmd, campaign_cmd, design_cmd, import_dcm_cmd, init_cmd, report_cmd,
+                           simulate_cmd, sweep_cmd, verify_cmd)
 
     parser = _Parser(prog="calib", description="Anti-jerk eMPC calibration toolchain.")
     parser.add_argument("--version", action="version", version=f"calib {__version__}")
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     report_cmd.register(sub)
     import_dcm_cmd.register(sub)
     a2l_epk_cmd.register(sub)
+    campaign_cmd.register(sub)
     return parser
 
 

@@ -1,0 +1,165 @@
+"""``calib campaign``: Monte-Carlo robustness campaign of a map on Dask."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from calib.errors import CalibError
+
+__all__ = ["register", "run", "build_spec", "write_outputs", "StderrProgress"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help="Monte-Carlo campaign: many vehicle variants in closed loop, on a Dask cluster",
+        description="Simulate a scenario in closed loop for N vehicle variants drawn from parameter "
+        "distributions (default: the config's verification box), on a Dask LocalCluster with K worker "
+        "processes or on the cluster of a running scheduler. Writes OUTDIR/variants/*.parquet (one row "
+        "per variant: parameters, metrics per event, error), OUTDIR/summary.json (quantiles and worst "
+        "cases), plots and the worst cases' traces. Re-running the same command continues an "
+        "interrupted campaign from the chunks already written.",
+    )
+    p.add_argument("source", metavar="MAP.json|CONFIG", help="map sidecar JSON or vehicle config YAML")
+    p.add_argument("--vehicles", type=int, required=True, metavar="N", help="number of variants")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--scenario", default="thesis", metavar="thesis|FILE", help="scenario (default: thesis)")
+    p.add_argument("--distribution", metavar="FILE", help="parameter distributions YAML (default: verification box)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a LocalCluster)")
+    p.add_argument("--workers", type=int, metavar="K",
+                   help="worker processes of the LocalCluster (default: the number of CPUs)")
+    p.add_argument("--chunk-size", type=int, metavar="C",
+                   help="variants per task (default: as many as fit in 256 MiB of simulation)")
+    p.add_argument("--engine", default="python", choices=("python", "c"),
+                   help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc on each worker")
+    p.add_argument("--precision", default="float", choices=("float", "double"),
+                   help="real type of the C loop with --engine c (default: float)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures and the worst-case traces")
+    p.set_defaults(run=run)
+
+
+class StderrProgress:
+    """``progress(done, total, elapsed)``: a bar on a terminal, else a line per 10 %."""
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.last_decile = -1
+
+    def __call__(self, done: int, total: int, elapsed: float) -> None:
+        text = f"campaign: {done}/{total} variants ({100 * done // total}%)"
+        if elapsed > 0:
+            text += f", {elapsed:.0f} s"
+        if self.tty:
+            self.stream.write(f"\r{text}   " + ("\n" if done >= total else ""))
+        else:
+            decile = 10 * done // total
+            if decile == self.last_decile and done < total:
+                return
+            self.last_decile = decile
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def build_spec(source, scenario_spec, distribution, engine="python", precision="float"):
+    """``(CampaignSpec, label)`` from the command's inputs (errors: one-line CalibError)."""
+    from calib.design import design_point
+    from calib_cli.verify_cmd import load_map
+    from campaign.chunk import CampaignSpec
+    from campaign.distributions import load_distributions
+    from firmware_sim.scenario import load_scenario
+
+    dataset = load_map(source)
+    if dataset.hash is None:
+        # A map swept from a config in this run: identify it like a sidecar would.
+        from codegen.serialize import content_hash, to_plain
+
+        dataset = dataclasses.replace(dataset, hash=content_hash(to_plain(dataset.as_dict())))
+    config = dataset.config
+    label = str(source) if source is not None else "built-in default"
+    scenario = load_scenario(scenario_spec)
+    dists = load_distributions(distribution, config, scenario)
+    m0, i0 = dists.nominal_mass, dists.nominal_gear_ratio
+    hz = float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
+                            np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
+    return CampaignSpec(config=config, dataset=dataset, scenario=scenario, distributions=dists, engine=engine,
+                        precision=precision, shuffle_hz=hz), label
+
+
+def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
+    """summary.json, plots and worst-case traces of a finished campaign; returns the summary."""
+    from codegen.files import write_files_atomic
+    from campaign.plots import metric_figures_png, worst_case_outputs
+    from campaign.runner import campaign_key
+    from campaign.summary import summarize, summary_json
+
+    summary = summarize(spec, run.files, n_variants)
+    key = campaign_key(spec, run.plan[0].stop - run.plan[0].start)
+    campaign = {"source": label, **key, "variants": n_variants, "chunks": len(run.plan),
+                "files": "variants/part-*.parquet"}
+    files = {"summary.json": summary_json(campaign, summary)}
+    if plots:
+        files.update(metric_figures_png(spec, run.files))
+        files.update(worst_case_outputs(spec, summary))
+    by_dir: dict = {}
+    for name, data in files.items():
+        d, _, base = name.rpartition("/")
+        by_dir.setdefault(d, {})[base] = data
+    try:
+        for d, group in sorted(by_dir.items()):
+            write_files_atomic(Path(outdir) / d if d else Path(outdir), group)
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None
+    return summary
+
+
+def _table(summary) -> str:
+    lines = [f"{'event':<14} {'metric':<18} {'p50':>10} {'p99':>10} {'worst':>10}  variant"]
+    for ev, mets in summary["metrics"].items():
+        for m, e in mets.items():
+            q = e["quantiles"] or {}
+            w = e["worst"] or {}
+            fmt = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
+            lines.append(f"{ev:<14} {m:<18} {fmt(q.get('p50')):>10} {fmt(q.get('p99')):>10} "
+                         f"{fmt(w.get('value')):>10}  {w.get('variant', '-')}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from campaign.runner import dask_client, run_campaign
+
+    if args.vehicles < 1:
+        raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
+    if args.chunk_size is not None and args.chunk_size < 1:
+        raise CalibError(f"--chunk-size: must be at least 1 (got {args.chunk_size})")
+    if args.scheduler is not None and args.workers is not None:
+        raise CalibError("--workers: only for the local cluster; the scheduler at --scheduler has its own workers")
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise CalibError(f"--workers: must be at least 1 (got {workers})")
+    outdir = Path(args.output)
+    if outdir.exists() and not outdir.is_dir():
+        raise CalibError(f"{outdir}: exists and is not a directory")
+    spec, label = build_spec(args.source, args.scenario, args.distribution, args.engine, args.precision)
+    t0 = time.perf_counter()
+    with dask_client(args.scheduler, workers) as client:
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        print(f"campaign: {args.vehicles} variants of {spec.scenario.name} on {n_workers} Dask worker(s) "
+              f"({args.scheduler or 'LocalCluster'})", file=sys.stderr)
+        run_ = run_campaign(spec, args.vehicles, outdir, client, args.chunk_size, progress=StderrProgress())
+    summary = write_outputs(spec, run_, outdir, args.vehicles, label, plots=not args.no_plots)
+    v = summary["variants"]
+    print(_table(summary))
+    print(f"\n{v['total']} variants: {v['ok']} ran, {v['failed']} failed (errors in summary.json); "
+          f"{run_.computed} chunk(s) simulated, {run_.skipped} already written; {time.perf_counter() - t0:.1f} s")
+    print(f"written to {outdir}: campaign.json, summary.json, variants/ ({len(run_.plan)} Parquet files)"
+          + ("" if args.no_plots else ", plots/, worst/"))
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,274 @@
+"""Run a campaign's chunks on a Dask cluster, writing each as it arrives.
+
+The scheduling, retries and worker supervision are Dask's
+(``dask.distributed``): a ``LocalCluster`` on this machine, or any running
+scheduler given by address. This module only plans the chunks, submits
+the ones not yet on disk and writes each result as soon as it arrives, so
+an interrupted campaign continues from the chunks already written.
+
+Layout of ``OUTDIR``::
+
+    campaign.json                       what was run (checked on resume)
+    variants/part-SSSSSSSSSSSS-EEEEEEEEEEEE.parquet
+                                        rows of variants S .. E-1
+
+A chunk is written to a temp file and renamed, so a file that exists is
+complete. A worker that dies mid-chunk loses nothing: the scheduler runs
+the chunk again on another worker (and the result is the same, see
+:mod:`campaign.chunk`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+from calib.errors import CalibError, ConfigError
+from campaign.chunk import CampaignSpec, run_chunk
+
+__all__ = ["ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
+           "chunk_files", "CampaignRun", "BYTES_PER_WINDOW_ROW", "CHUNK_MEMORY_BYTES"]
+
+#: Memory the metrics-only simulation holds per vehicle and row of an open
+#: event window (the window's samples, derived signals, temporaries), bytes.
+#: Measured about 57 B (0.066 MiB per vehicle on the thesis scenario,
+#: ``python bench/batch_memory.py metrics 1000``); with margin.
+BYTES_PER_WINDOW_ROW = 160
+#: Target memory of one chunk on a worker, bytes.
+CHUNK_MEMORY_BYTES = 256 * 2**20
+MAX_CHUNK = 1000
+#: How long to wait for a scheduler given by address.
+CONNECT_TIMEOUT = "10s"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ChunkPlan:
+    """Chunk ``[start, stop)`` of the variant indices."""
+
+    start: int
+    stop: int
+
+    @property
+    def name(self) -> str:
+        return f"part-{self.start:012d}-{self.stop:012d}.parquet"
+
+
+def plan_chunks(n_variants: int, chunk_size: int) -> list[ChunkPlan]:
+    """Consecutive chunks covering ``0 .. n_variants-1``."""
+    return [ChunkPlan(a, min(a + chunk_size, n_variants)) for a in range(0, n_variants, chunk_size)]
+
+
+def default_chunk_size(spec: CampaignSpec, substeps: int = 4) -> int:
+    """Largest chunk whose simulation stays within :data:`CHUNK_MEMORY_BYTES`
+    (at most :data:`MAX_CHUNK`, where the per-chunk overhead is already small)."""
+    from firmware_sim.metrics import WINDOW_MAX
+
+    window = min(WINDOW_MAX, spec.scenario.duration)
+    rows = int(round(window / spec.config.controller.ts)) * substeps + 1
+    return max(1, min(MAX_CHUNK, CHUNK_MEMORY_BYTES // (BYTES_PER_WINDOW_ROW * rows)))
+
+
+def campaign_key(spec: CampaignSpec, chunk_size: int) -> dict:
+    """What decides every row of a campaign (everything but its length).
+
+    Two runs with the same key produce the same rows for the same variant
+    index, so a campaign can be resumed, or extended to more variants.
+    """
+    from calib import __version__
+
+    return {
+        "format": FORMAT_VERSION,
+        "tool_version": __version__,
+        "map": {"name": spec.dataset.name, "hash": spec.dataset.hash},
+        "scenario": spec.scenario.model_dump(mode="json"),
+        "controller": spec.controller,
+        "engine": spec.engine,
+        "precision": spec.precision if spec.engine == "c" else None,
+        "distributions": spec.distributions.as_plain(),
+        "chunk_size": chunk_size,
+    }
+
+
+def _key_hash(key: dict) -> str:
+    return hashlib.sha256(json.dumps(key, sort_keys=True, allow_nan=False).encode()).hexdigest()
+
+
+def chunk_files(outdir, plan: list[ChunkPlan]) -> list[Path]:
+    """Paths of the chunk files of ``plan`` (in variant order)."""
+    return [Path(outdir) / "variants" / c.name for c in plan]
+
+
+@dataclass
+class CampaignRun:
+    """What a run did.
+
+    Attributes
+    ----------
+    plan : list of ChunkPlan
+    computed, skipped : int
+        Chunks simulated in this run, and found already written.
+    seconds : float
+        Wall time of the chunks computed in this run, s.
+    files : list of Path
+    """
+
+    plan: list
+    computed: int
+    skipped: int
+    seconds: float
+    files: list
+
+
+@contextmanager
+def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None):
+    """A Dask client: of the scheduler at ``scheduler``, or of a new
+    ``LocalCluster`` with ``workers`` single-threaded worker processes.
+
+    Raises
+    ------
+    ConfigError
+        If the scheduler cannot be reached.
+    """
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ConfigError(f"--scheduler {scheduler}: cannot connect ({msg})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    # One thread per process: the simulation holds the GIL, so parallelism
+    # comes from processes. The dashboard takes a free port (never clashes).
+    # The nanny restarts a worker that dies.
+    environ = dict(os.environ)
+    try:
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+            yield client
+    finally:
+        # The nanny sets its workers' environment (MALLOC_TRIM_THRESHOLD_,
+        # OMP_NUM_THREADS, ...) in this process's os.environ: give it back,
+        # so later subprocesses of the caller are not affected.
+        os.environ.clear()
+        os.environ.update(environ)
+
+
+def _write_chunk(path: Path, table) -> None:
+    import pyarrow.parquet as pq
+
+    from codegen.files import write_files_atomic
+
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd")
+    write_files_atomic(path.parent, {path.name: buf.getvalue()})
+
+
+def _manifest(outdir: Path, key: dict) -> None:
+    """Write ``campaign.json``, or check an existing one matches ``key``."""
+    from codegen.files import write_files_atomic
+
+    path = outdir / "campaign.json"
+    if path.exists():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{path}: unreadable campaign manifest ({exc}); remove OUTDIR to start afresh") from None
+        if not isinstance(old, dict) or old.get("key") != key:
+            diff = sorted(k for k in key if not isinstance(old, dict) or old.get("key", {}).get(k) != key[k])
+            raise ConfigError(f"{outdir}: holds a different campaign (differs in {', '.join(diff) or 'format'}); "
+                              "use another OUTDIR or remove it to start afresh")
+        return
+    text = json.dumps({"key": key, "key_sha256": _key_hash(key)}, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    write_files_atomic(outdir, {"campaign.json": text.encode()})
+
+
+def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size: Optional[int] = None,
+                 progress: Optional[Callable[[int, int, float], None]] = None,
+                 on_chunk: Optional[Callable[[ChunkPlan], None]] = None) -> CampaignRun:
+    """Simulate variants ``0 .. n_variants-1`` on ``client``'s cluster.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+    n_variants : int
+    outdir : path
+    client : dask.distributed.Client
+    chunk_size : int, optional
+        Variants per task (default :func:`default_chunk_size`).
+    progress : callable, optional
+        ``progress(done_variants, n_variants, elapsed_s)`` after each chunk.
+    on_chunk : callable, optional
+        ``on_chunk(chunk)`` after a chunk is written (tests use it to kill
+        a worker or interrupt the run).
+
+    Returns
+    -------
+    CampaignRun
+    """
+    from dask.distributed import as_completed
+
+    if n_variants < 1:
+        raise CalibError(f"--vehicles: must be at least 1 (got {n_variants})")
+    chunk_size = chunk_size or default_chunk_size(spec)
+    if chunk_size < 1:
+        raise CalibError(f"--chunk-size: must be at least 1 (got {chunk_size})")
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise CalibError(f"{outdir}: exists and is not a directory")
+    key = campaign_key(spec, chunk_size)
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        _manifest(outdir, key)
+        (outdir / "variants").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write ({exc.strerror or exc})") from None
+    plan = plan_chunks(n_variants, chunk_size)
+    files = chunk_files(outdir, plan)
+    # Chunks of this campaign with another N (the manifest matched): not
+    # part of this plan, and they would duplicate rows in variants/.
+    keep = {f.name for f in files}
+    for stray in (outdir / "variants").glob("part-*.parquet"):
+        if stray.name not in keep:
+            stray.unlink()
+    todo = [(c, f) for c, f in zip(plan, files) if not f.exists()]
+    done = sum(c.stop - c.start for c, f in zip(plan, files) if f.exists())
+    t0 = time.perf_counter()
+    if progress is not None:
+        progress(done, n_variants, 0.0)
+    if todo:
+        spec_future = client.scatter(spec, broadcast=True, hash=False)
+        tag = _key_hash(key)[:16]
+        futures = {}
+        for c, f in todo:
+            fut = client.submit(run_chunk, spec_future, c.start, c.stop, key=f"campaign-{tag}-{c.start}-{c.stop}",
+                                retries=1)
+            futures[fut] = (c, f)
+        try:
+            for fut in as_completed(list(futures)):
+                c, f = futures.pop(fut)
+                _write_chunk(f, fut.result())
+                fut.release()
+                done += c.stop - c.start
+                if progress is not None:
+                    progress(done, n_variants, time.perf_counter() - t0)
+                if on_chunk is not None:
+                    on_chunk(c)
+        finally:
+            for fut in futures:
+                fut.cancel()
+    return CampaignRun(plan, len(todo), len(plan) - len(todo), time.perf_counter() - t0, files)
+

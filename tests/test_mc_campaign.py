@@ -1,0 +1,224 @@
+"""calib campaign (Monte-Carlo, "mc") on Dask: same rows whatever the workers or chunks, a killed
+worker loses nothing, an interrupted campaign resumes, a failing variant is
+recorded, bad input is one line.
+
+Oracle for every distributed run: the same variants simulated in this
+process as one chunk, without Dask. The scenario is the 4 s tip-out (one
+event with a gap traversal), 120 variants.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from calib.errors import ConfigError
+from calib_cli.campaign_cmd import build_spec
+from calib_cli.main import main
+from campaign import chunk as chunk_mod
+from campaign import runner
+from campaign.chunk import run_chunk
+from campaign.runner import chunk_files, plan_chunks, run_campaign
+from campaign.summary import summarize
+
+N = 120
+SCENARIO = "tip_out"
+MAP = str(Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json")
+
+
+def _read(outdir, n, chunk):
+    return pa.concat_tables([pq.read_table(f) for f in chunk_files(outdir, plan_chunks(n, chunk))])
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return build_spec(MAP, SCENARIO, None)[0]
+
+
+@pytest.fixture(scope="module")
+def reference(spec):
+    return run_chunk(spec, 0, N)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with runner.dask_client(None, 2) as client:
+        yield client.cluster, client
+
+
+def test_two_workers_two_chunk_sizes_match_one_process(spec, reference, cluster, tmp_path):
+    _, client = cluster
+    for chunk in (7, 32):
+        run = run_campaign(spec, N, tmp_path / f"c{chunk}", client, chunk_size=chunk)
+        assert run.computed == len(plan_chunks(N, chunk)) and run.skipped == 0
+        assert _read(tmp_path / f"c{chunk}", N, chunk).equals(reference)
+    assert reference.column("error").null_count == N
+    assert len(set(reference.column("mass").to_pylist())) == N
+
+
+def test_killed_worker_loses_no_chunk(spec, reference, cluster, tmp_path):
+    _, client = cluster
+    killed = {}
+
+    def kill_busy_worker(chunk):
+        if killed:
+            return
+        busy = [w for w, keys in client.processing().items() if keys]
+        assert busy, "no worker was running a chunk"
+        pids = client.run(os.getpid)
+        killed["pid"] = pids[busy[0]]
+        os.kill(killed["pid"], signal.SIGKILL)
+
+    run = run_campaign(spec, N, tmp_path / "kill", client, chunk_size=6, on_chunk=kill_busy_worker)
+    assert killed and run.computed == N // 6
+    assert _read(tmp_path / "kill", N, 6).equals(reference)
+    client.wait_for_workers(2, timeout=60)
+    assert killed["pid"] not in client.run(os.getpid).values()  # the nanny started a fresh process
+
+
+def test_interrupted_campaign_resumes(spec, reference, cluster, tmp_path):
+    _, client = cluster
+    out = tmp_path / "resume"
+    written = []
+
+    def interrupt(chunk):
+        written.append(chunk)
+        if len(written) == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(spec, N, out, client, chunk_size=10, on_chunk=interrupt)
+    files = chunk_files(out, plan_chunks(N, 10))
+    assert sum(f.exists() for f in files) == 3
+    (out / "variants" / ".part-000000000110-000000000120.parquet.x.tmp").write_bytes(b"half")
+    run = run_campaign(spec, N, out, client, chunk_size=10)
+    assert (run.skipped, run.computed) == (3, len(files) - 3)
+    assert _read(out, N, 10).equals(reference)
+    # Fewer variants: the chunks beyond are dropped, the last one recomputed.
+    run = run_campaign(spec, 55, out, client, chunk_size=10)
+    assert (run.skipped, run.computed) == (5, 1)
+    assert pq.read_table(out / "variants").equals(reference.slice(0, 55))
+    # A different campaign in the same directory is refused, not mixed in.
+    other = build_spec(MAP, "tip_in_80", None)[0]
+    with pytest.raises(ConfigError, match="holds a different campaign"):
+        run_campaign(other, N, out, client, chunk_size=10)
+
+
+def test_failing_variants_are_recorded(spec, reference, monkeypatch):
+    # Variant 5 breaks the simulation (a batch holding it raises); normals
+    # reach unphysical masses. Both are recorded, the rest is untouched.
+    real = chunk_mod.simulate_variant_metrics
+
+    def flaky(spec_, params, rows=None):
+        rows = np.arange(len(params["variant"])) if rows is None else np.asarray(rows)
+        if 5 in params["variant"][rows]:
+            raise FloatingPointError("plant diverged")
+        return real(spec_, params, rows)
+
+    monkeypatch.setattr(chunk_mod, "simulate_variant_metrics", flaky)
+    t = run_chunk(spec, 0, 12)
+    errors = t.column("error").to_pylist()
+    assert errors[5] == "simulation: FloatingPointError: plant diverged"
+    assert all(e is None for i, e in enumerate(errors) if i != 5)
+    assert t.slice(5, 1).column("tip_out.overshoot_pct").null_count == 1
+    keep = [i for i in range(12) if i != 5]
+    assert t.take(keep).drop_columns(["error"]).equals(reference.slice(0, 12).take(keep).drop_columns(["error"]))
+
+
+def test_rows_match_metrics_of_full_traces(spec, reference):
+    # Oracle: event_metrics on the full trajectories of the same variants.
+    from firmware_sim.metrics import event_metrics
+
+    idx = np.array([0, 17, 64, 119])
+    res = chunk_mod.simulate_variants(spec, chunk_mod.variant_parameters(spec, idx))
+    for v, j in enumerate(idx):
+        row = reference.slice(int(j), 1).to_pylist()[0]
+        expect = event_metrics(res, spec.scenario, spec.shuffle_hz, vehicle=v)
+        assert {m: row[f"tip_out.{m}"] for m in expect["tip_out"]} == expect["tip_out"]
+        assert row["ecu_fault_samples"] == int(np.count_nonzero(res.flags[:, v]))
+
+
+def test_unphysical_draws_fail_alone(tmp_path, spec):
+    path = tmp_path / "d.yaml"
+    path.write_text(yaml.safe_dump({"seed": 3, "parameters": {"mass": {"dist": "normal", "mean": 400.0, "std": 400.0}}}))
+    s = build_spec(MAP, SCENARIO, str(path))[0]
+    t = run_chunk(s, 0, 30)
+    mass = np.array(t.column("mass").to_pylist())
+    errors = t.column("error").to_pylist()
+    assert np.any(mass <= 0) and np.any(mass > 0)
+    for m, e in zip(mass, errors):
+        assert (e is not None) == (m <= 0)
+        if m <= 0:
+            assert e.startswith("parameters: mass:") and "is not > 0" in e
+
+
+def test_summary_against_the_table(spec, reference, tmp_path):
+    out = tmp_path / "s"
+    (out / "variants").mkdir(parents=True)
+    files = chunk_files(out, plan_chunks(N, 50))
+    for f, c in zip(files, plan_chunks(N, 50)):
+        pq.write_table(reference.slice(c.start, c.stop - c.start), f)
+    s = summarize(spec, files, N)
+    rows = reference.to_pylist()
+    for metric, null_worst in (("peak_shaft_torque", False), ("settling_time", True), ("impact_speed", False)):
+        col = f"tip_out.{metric}"
+        vals = [(r[col], r["variant"]) for r in rows]
+        finite = sorted(v for v, _ in vals if v is not None)
+        entry = s["metrics"]["tip_out"][metric]
+        assert entry["count"] == len(finite) and entry["null"] == N - len(finite)
+        assert entry["quantiles"]["min"] == finite[0] and entry["quantiles"]["max"] == finite[-1]
+        key = [(float("inf") if v is None and null_worst else (-1.0 if v is None else abs(v)), -j) for v, j in vals]
+        j = -max(key)[1]
+        assert entry["worst"]["variant"] == j and entry["worst"]["parameters"]["mass"] == rows[j]["mass"]
+    assert s["variants"] == {"total": N, "ok": N, "failed": 0, "failed_by_kind": {}, "errors": [],
+                             "with_ecu_fault": 0}
+
+
+def test_cli_default_local_cluster_and_scheduler_address(reference, cluster, tmp_path, capsys):
+    c, _ = cluster
+    one, two = tmp_path / "one", tmp_path / "two"
+    common = [MAP, "--vehicles", str(N), "--scenario", SCENARIO]
+    assert main(["campaign", *common, "--workers", "1", "--chunk-size", "40", "--no-plots", "-o", str(one)]) == 0
+    assert main(["campaign", *common, "--scheduler", c.scheduler_address, "--chunk-size", "40", "-o", str(two)]) == 0
+    for out in (one, two):
+        assert _read(out, N, 40).equals(reference)
+    summary = json.loads((two / "summary.json").read_text())
+    assert summary["variants"]["ok"] == N and summary["campaign"]["variants"] == N
+    worst = summary["metrics"]["tip_out"]["overshoot_pct"]["worst"]
+    assert (two / "worst" / f"variant-{worst['variant']}.csv").exists()
+    assert {p.name for p in (two / "plots").iterdir()} >= {"metrics-tip_out.png", "worst-tip_out.png"}
+    before = {p.relative_to(two): p.read_bytes() for p in two.rglob("*") if p.is_file()}
+    # The same command again: nothing to simulate, byte-identical outputs.
+    assert main(["campaign", *common, "--scheduler", c.scheduler_address, "--chunk-size", "40", "-o", str(two)]) == 0
+    assert "0 chunk(s) simulated, 3 already written" in capsys.readouterr().out
+    assert {p.relative_to(two): p.read_bytes() for p in two.rglob("*") if p.is_file()} == before
+    assert not (one / "plots").exists() and (one / "summary.json").exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--distribution", "{dist}"], "bad.yaml: parameters.mass: Input tag 'gamma'"),
+    (["--distribution", "missing.yaml"], "no such distribution file"),
+    (["--vehicles", "0"], "--vehicles: must be at least 1"),
+    (["--chunk-size", "0"], "--chunk-size: must be at least 1"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers: only for the local cluster"),
+    (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler tcp://127.0.0.1:1: cannot connect"),
+])
+def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, extra, message):
+    monkeypatch.setattr(runner, "CONNECT_TIMEOUT", "1s")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("parameters:\n  mass: {dist: gamma, shape: 2}\n")
+    out = tmp_path / "out"
+    args = ["campaign", MAP, "--vehicles", "10", "--scenario", SCENARIO, "-o", str(out)]
+    args += [str(bad) if a == "{dist}" else (str(tmp_path / a) if a == "missing.yaml" else a) for a in extra]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("calib: error: ") and message in err[0], err
+    assert not out.exists()
