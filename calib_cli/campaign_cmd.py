@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.errors import CalibError
+from codegen.files import check_output_dir
 
 __all__ = ["register", "run", "build_spec", "write_outputs", "StderrProgress"]
 
@@ -144,9 +145,7 @@ def run(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise CalibError(f"--workers: must be at least 1 (got {workers})")
-    outdir = Path(args.output)
-    if outdir.exists() and not outdir.is_dir():
-        raise CalibError(f"{outdir}: exists and is not a directory")
+    outdir = check_output_dir(args.output)
     spec, label = build_spec(args.source, args.scenario, args.distribution, args.engine, args.precision)
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:

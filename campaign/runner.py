@@ -25,6 +25,7 @@ import io
 import json
 import logging
 import os
+import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -167,20 +168,36 @@ def dask_client(scheduler: Optional[str] = None, workers: Optional[int] = None):
         os.environ.update(environ)
 
 
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Temp file in the same directory, fsync, rename: ``path`` exists only complete.
+
+    Not :func:`codegen.files.write_files_atomic`: these files are the
+    campaign's state, written one by one across runs (a resumed run keeps
+    the chunks of the interrupted one), not the output set of one run.
+    """
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def _write_chunk(path: Path, table) -> None:
     import pyarrow.parquet as pq
 
-    from codegen.files import write_files_atomic
-
     buf = io.BytesIO()
     pq.write_table(table, buf, compression="zstd")
-    write_files_atomic(path.parent, {path.name: buf.getvalue()})
+    _atomic_write(path, buf.getvalue())
 
 
 def _manifest(outdir: Path, key: dict) -> None:
     """Write ``campaign.json``, or check an existing one matches ``key``."""
-    from codegen.files import write_files_atomic
-
     path = outdir / "campaign.json"
     if path.exists():
         try:
@@ -193,7 +210,7 @@ def _manifest(outdir: Path, key: dict) -> None:
                               "use another OUTDIR or remove it to start afresh")
         return
     text = json.dumps({"key": key, "key_sha256": _key_hash(key)}, indent=2, sort_keys=True, allow_nan=False) + "\n"
-    write_files_atomic(outdir, {"campaign.json": text.encode()})
+    _atomic_write(path, text.encode())
 
 
 def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size: Optional[int] = None,

@@ -2,7 +2,8 @@
 
 Invariants (over the whole input space):
 * a distribution file either loads, and then every bounded distribution's
-  support is physical, or it is a ConfigError of one line naming the file;
+  support is physical, or it is a ConfigError of one line per problem, each
+  naming the file (a file with one problem: one line);
 * a variant's parameters depend only on (seed, index) and its own
   parameter's distribution: any split of the index range into chunks gives
   the same values, and changing another parameter's distribution does not
@@ -70,8 +71,7 @@ def test_file_loads_physical_or_one_line_error(tmp_path, default_config, doc):
     try:
         d = load_distributions(path, default_config, SCENARIO)
     except ConfigError as exc:
-        msg = str(exc)
-        assert "\n" not in msg and msg.startswith(str(path) + ":"), msg
+        assert exc.problems and all("\n" not in p and p.startswith(f"{path}:") for p in exc.problems), exc.problems
         return
     assert set(d.parameters) == set(PARAMETERS)
     for name, dist in d.parameters.items():
@@ -91,7 +91,7 @@ def test_file_loads_physical_or_one_line_error(tmp_path, default_config, doc):
 @pytest.mark.parametrize("text, where", [
     ("parameters: {mass: {dist: uniform, low: 2000, high: 1000}}", "parameters.mass"),
     ("parameters: {mass: {dist: uniform, low: -10, high: 1000}}", "mass: uniform reaches -10 kg"),
-    ("parameters: {k: {dist: normal, mean: 1e4, std: 0}}", "parameters.k"),
+    ("parameters: {k: {dist: normal, mean: 10556.0, std: 0}}", "parameters.k"),
     ("parameters: {c: {dist: truncated, mean: 90, std: 1, low: 900, high: 1000}}", "tail"),
     ("parameters: {grade: {dist: fixed, value: 2.0}}", "grade: fixed reaches 2 rad"),
     ("parameters: {alpha: {dist: beta, a: 1}}", "parameters.alpha"),
@@ -107,7 +107,7 @@ def test_bad_file_names_the_field(tmp_path, default_config, text, where):
     path = _dump(tmp_path, text)
     with pytest.raises(ConfigError) as exc:
         load_distributions(path, default_config, SCENARIO)
-    msg = str(exc.value)
+    (msg,) = exc.value.problems  # one problem, one line
     assert "\n" not in msg and msg.startswith(f"{path}:") and where in msg, msg
 
 
