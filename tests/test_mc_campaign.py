@@ -222,3 +222,18 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, extra, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("calib: error: ") and message in err[0], err
     assert not out.exists()
+
+
+def test_c_engine_runs_the_shipped_loop(reference):
+    # --engine c: the C99 loop (float) in the same campaign, close to the
+    # float64 Python reference loop; same parameters, same error column.
+    from conftest import require_tool
+
+    require_tool("gcc", "the C engine builds the loop with gcc")
+    spec_c = build_spec(MAP, SCENARIO, None, engine="c")[0]
+    t = run_chunk(spec_c, 0, 6)
+    ref = reference.slice(0, 6)
+    for col in ("variant", "mass", "k", "c", "error", "tip_out.gap_openings"):
+        assert t.column(col).equals(ref.column(col)), col
+    for col in ("tip_out.peak_shaft_torque", "tip_out.overshoot_pct", "tip_out.jerk_rms"):
+        np.testing.assert_allclose(t.column(col).to_pylist(), ref.column(col).to_pylist(), rtol=1e-3)
