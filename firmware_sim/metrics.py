@@ -42,6 +42,8 @@ import math
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
+from calib.errors import CalibError
+
 __all__ = ["event_metrics", "window_metrics", "event_windows", "StreamingMetrics", "METRIC_NAMES", "METRIC_UNITS",
            "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
            "SETTLE_BAND_MIN", "JERK_FILTER_HZ"]
@@ -77,14 +79,25 @@ def event_windows(scenario, t):
     Returns
     -------
     list of (event, previous_request, t0, t1, rows)
-        ``rows`` is the boolean mask of ``t`` in ``[t0, t1]`` (s), contiguous.
+        ``rows`` is the boolean mask of ``t`` in ``[t0, t1]`` (s), contiguous
+        and never empty.
+
+    Raises
+    ------
+    CalibError
+        An event's window holds no sample of ``t`` (the next event follows
+        closer than the log spacing): its metrics would be undefined.
     """
     out = []
     times = [e.time for e in scenario.events] + [scenario.duration]
     prev_request = scenario.initial_request
     for ev, t_next in zip(scenario.events, times[1:]):
         t0, t1 = ev.time, min(t_next, ev.time + WINDOW_MAX)
-        out.append((ev, prev_request, t0, t1, (t >= t0 - 1e-9) & (t <= t1 + 1e-9)))
+        rows = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+        if not rows.any():
+            raise CalibError(f"scenario {scenario.name}: events: {ev.name} at {t0:g} s is followed at {t1:g} s, "
+                             f"closer than the log spacing {t[1] - t[0]:g} s")
+        out.append((ev, prev_request, t0, t1, rows))
         prev_request = ev.request
     return out
 

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calib.design import design_point
+from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep
 from firmware_sim.metrics import METRIC_NAMES, event_metrics
 from firmware_sim.plant import HybridPlant, PlantParams
@@ -88,6 +89,9 @@ def _layouts(draw):
     # at the next event (sharing its row) or at the end of the log.
     n_ev = draw(st.integers(1, 3))
     times = sorted(set(draw(st.lists(st.floats(0.05, 1.15), min_size=n_ev, max_size=n_ev))))
+    # Events closer than the log spacing are refused (test below); keep the
+    # layouts here more than one log spacing (2.5 ms) apart.
+    times = [t for j, t in enumerate(times) if j == 0 or t - times[j - 1] >= 3e-3]
     reqs = draw(st.lists(st.sampled_from([-60.0, -20.0, 0.0, 10.0, 80.0, 200.0]), min_size=len(times),
                          max_size=len(times)))
     events = [{"name": f"e{j}", "time": t, "request": r} for j, (t, r) in enumerate(zip(times, reqs))]
@@ -102,6 +106,19 @@ def test_any_layout_and_chunk_identical(default_config, tables, hz, layout):
     params = _batch(default_config, 2, seed=1)
     _assert_identical(simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz, chunk_samples=chunk),
                       _trajectory_metrics(default_config, sc, tables, hz, params))
+
+
+def test_events_closer_than_the_log_spacing_are_refused(default_config, tables, hz):
+    # Both paths refuse a window without samples (its metrics are undefined)
+    # with the same one-line error naming the event, instead of an IndexError.
+    sc = Scenario(name="close", duration=1.2, initial_request=10.0,
+                  events=[{"name": "a", "time": 0.501, "request": 80.0}, {"name": "b", "time": 0.5011, "request": 0.0},
+                          {"name": "c", "time": 0.8, "request": 10.0}])
+    params = _batch(default_config, 1, seed=1)
+    with pytest.raises(CalibError, match="a at 0.501 s is followed at 0.5011 s"):
+        simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz)
+    with pytest.raises(CalibError, match="a at 0.501 s is followed at 0.5011 s"):
+        _trajectory_metrics(default_config, sc, tables, hz, params)
 
 
 def test_chunk_samples_must_be_positive(default_config, tables, hz):
