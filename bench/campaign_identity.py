@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(spec, n, outdir, workers, chunk, kill=False):
-    from campaign.runner import dask_client, run_campaign
+    from campaign.runner import dask_client, run_campaign, worker_peak_rss_mib
 
     killed = {}
 
@@ -44,7 +44,8 @@ def _run(spec, n, outdir, workers, chunk, kill=False):
         t0 = time.perf_counter()
         run = run_campaign(spec, n, outdir, client, chunk_size=chunk, on_chunk=kill_busy_worker)
         seconds = time.perf_counter() - t0
-    return run, seconds, killed.get("pid")
+        rss = worker_peak_rss_mib(client)
+    return run, seconds, killed.get("pid"), rss
 
 
 def main(argv=None) -> int:
@@ -66,11 +67,12 @@ def main(argv=None) -> int:
     runs = [("1 worker", 1, chunk, False), ("2 workers, one killed", 2, chunk, True), ("2 workers", 2, other, False)]
     tables = []
     for i, (name, workers, c, kill) in enumerate(runs):
-        run, seconds, pid = _run(spec, args.vehicles, out / f"run{i + 1}", workers, c, kill)
+        run, seconds, pid, rss = _run(spec, args.vehicles, out / f"run{i + 1}", workers, c, kill)
         tables.append(pq.read_table(out / f"run{i + 1}" / "variants"))
         note = f", killed worker pid {pid} mid-run" if pid else ""
         print(f"run {i + 1}: {name}, chunk {c}: {args.vehicles} variants in {seconds:.1f} s "
-              f"({args.vehicles / seconds:.1f} variant-runs/s){note}", flush=True)
+              f"({args.vehicles / seconds:.1f} variant-runs/s){note}; peak RSS per worker "
+              f"{', '.join(f'{x:.0f}' for x in rss)} MiB", flush=True)
     same = all(t.equals(tables[0]) for t in tables[1:])
     ok = sum(e is None for e in tables[0].column("error").to_pylist())
     print(f"identical per-variant tables (1 worker / 2 workers with a kill / another chunk size): {same}; "

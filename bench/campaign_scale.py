@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import resource
 import sys
 import tempfile
 import time
@@ -29,13 +28,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _peak_rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
-
-
 def _campaign(spec, n, workers, chunk):
     """``(variants/s, [peak RSS MiB per worker])`` of one campaign on a fresh LocalCluster."""
-    from campaign.runner import dask_client, run_campaign
+    from campaign.runner import dask_client, run_campaign, worker_peak_rss_mib
 
     with dask_client(None, workers) as client, tempfile.TemporaryDirectory() as tmp:
         # Warm-up: imports and the first batch on every worker, outside the timing.
@@ -44,7 +39,7 @@ def _campaign(spec, n, workers, chunk):
         run = run_campaign(spec, n, Path(tmp) / "run", client, chunk_size=chunk)
         seconds = time.perf_counter() - t0
         assert run.computed == len(run.plan)
-        rss = sorted(client.run(_peak_rss_mib).values())
+        rss = worker_peak_rss_mib(client)
     return n / seconds, rss
 
 

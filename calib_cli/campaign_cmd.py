@@ -134,7 +134,7 @@ def _table(summary) -> str:
 
 
 def run(args) -> int:
-    from campaign.runner import dask_client, run_campaign
+    from campaign.runner import dask_client, run_campaign, worker_peak_rss_mib
 
     if args.vehicles < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
@@ -153,6 +153,9 @@ def run(args) -> int:
         print(f"campaign: {args.vehicles} variants of {spec.scenario.name} on {n_workers} Dask worker(s) "
               f"({args.scheduler or 'LocalCluster'})", file=sys.stderr)
         run_ = run_campaign(spec, args.vehicles, outdir, client, args.chunk_size, progress=StderrProgress())
+        rss = worker_peak_rss_mib(client)
+        print(f"campaign: {run_.computed} chunk(s) in {run_.seconds:.1f} s; peak RSS per worker "
+              f"{', '.join(f'{x:.0f}' for x in rss)} MiB", file=sys.stderr)
     summary = write_outputs(spec, run_, outdir, args.vehicles, label, plots=not args.no_plots)
     v = summary["variants"]
     print(_table(summary))

@@ -35,7 +35,7 @@ from typing import Callable, Optional
 from calib.errors import CalibError, ConfigError
 from campaign.chunk import CampaignSpec, run_chunk
 
-__all__ = ["ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
+__all__ = ["worker_peak_rss_mib", "ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
            "chunk_files", "CampaignRun", "BYTES_PER_WINDOW_ROW", "CHUNK_MEMORY_BYTES"]
 
 #: Memory the metrics-only simulation holds per vehicle and row of an open
@@ -289,3 +289,13 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
                 fut.cancel()
     return CampaignRun(plan, len(todo), len(plan) - len(todo), time.perf_counter() - t0, files)
 
+
+def _peak_rss_mib() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def worker_peak_rss_mib(client) -> list[float]:
+    """Peak resident memory of every worker process so far, MiB (sorted)."""
+    return sorted(client.run(_peak_rss_mib).values())
