@@ -16,6 +16,7 @@ import numpy as np
 
 from calib.loop_matrix import closed_loop_matrix
 from calib.config import Config
+from calib.controllers import lqr_gains
 from calib.empc import empc_gains
 from calib.errors import ConfigError, DesignError
 from calib.lqr import dlqr_gain
@@ -178,8 +179,9 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
     except DesignError as exc:
         where = _locate(place_observer, mass, gear_ratio, A, np.broadcast_to(poles, mass.shape + (2,)))
         raise DesignError(f"{exc} at {where} (fields: {_FIELDS['observer']})") from None
+    lqr = lqr_gains(K_lqr, mass.shape)
     eig_empc = _sorted_eigs(closed_loop_matrix(A, B, g.K, 1.0 + g.gamma, L))
-    eig_lqr = _sorted_eigs(closed_loop_matrix(A, B, K_lqr, np.zeros(mass.shape), L))
+    eig_lqr = _sorted_eigs(closed_loop_matrix(A, B, lqr.K, lqr.filter_pole, L))
     hz, zeta = modal(A_c)
     design = Design(
         mass=mass, gear_ratio=gear_ratio, J_w=J_w, A_c=A_c, B_c=B_c, A=A, B=B,

@@ -8,33 +8,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib.acceptance import Check, map_stability_checks
 from calib.config import Config
 from calib.design import Design
 
-__all__ = ["design_record", "stability_verdict"]
+__all__ = ["design_record", "design_checks"]
 
 
 def _complex_pairs(z):
     return [[float(v.real), float(v.imag)] for v in np.asarray(z).ravel()]
 
 
-def stability_verdict(config: Config, design: Design) -> list[str]:
-    """Reasons a single-point design fails, empty when it passes.
-
-    A design passes when both closed loops (eMPC and LQR, each with the
-    observer) have spectral radius below ``1 - stability_margin`` and the
-    eMPC filter pole ``1 + gamma`` lies in (-1, 1).
-    """
-    limit = 1.0 - config.verification.stability_margin
-    problems = []
-    for label, radius in (("eMPC", design.cl_radius_empc), ("LQR", design.cl_radius_lqr)):
-        r = float(radius)
-        if not r < limit:
-            problems.append(f"{label} closed-loop spectral radius {r:.12g} is not below 1 - stability_margin = {limit:.12g}")
-    pole = float(design.filter_pole)
-    if not -1.0 < pole < 1.0:
-        problems.append(f"eMPC filter pole 1 + gamma = {pole:.12g} is outside (-1, 1)")
-    return problems
+def design_checks(config: Config, design: Design) -> list[Check]:
+    """The acceptance checks at one design point (``grid_stability_empc``,
+    ``grid_stability_lqr``, ``filter_pole``; :mod:`calib.acceptance`)."""
+    return map_stability_checks(config.verification.stability_margin, design.mass, design.gear_ratio,
+                                {"empc": design.cl_radius_empc, "lqr": design.cl_radius_lqr}, design.filter_pole)
 
 
 def design_record(config: Config, design: Design) -> dict:
@@ -80,5 +69,5 @@ def design_record(config: Config, design: Design) -> dict:
         "cl_radius_empc": f(design.cl_radius_empc),
         "cl_radius_lqr": f(design.cl_radius_lqr),
         "stability_margin": f(config.verification.stability_margin),
-        "stable": not stability_verdict(config, design),
+        "stable": all(c.passed for c in design_checks(config, design)),
     }

@@ -22,6 +22,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from calib import __version__
+from calib.acceptance import failed, map_stability_checks
+from calib.controllers import MAP_KINDS, controller_gains
 from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.config import Config
 from calib.design import Design, design_batch
@@ -29,35 +31,27 @@ from calib.map_dataset import RADIUS_KEYS, TABLE_KEYS, MapDataset, MapScalars
 from calib.model import discrete_plant
 from calib.sweep_budget import check_sweep_budget
 
-__all__ = ["SweepResult", "Violation", "sweep", "map_dataset", "midpoint_radii"]
+__all__ = ["SweepResult", "WorstRadius", "sweep", "map_dataset", "midpoint_radii"]
 
 @dataclass(frozen=True)
-class Violation:
-    """One failed check, with where it failed.
+class WorstRadius:
+    """The largest closed-loop spectral radius of a map and where it is.
 
     Attributes
     ----------
-    check : str
-        What failed, e.g. ``"eMPC spectral radius at grid point"``.
+    radius : float
+        -.
+    controller : {"eMPC", "LQR"}
     mass, gear_ratio : float
-        Operating point (a grid point or a cell midpoint), kg and -.
-    value : float
-        The offending radius or filter pole.
-    limit : str
-        The rule, e.g. ``"< 0.999"``.
+        kg, -.
+    where : {"grid point", "cell midpoint"}
     """
 
-    check: str
+    radius: float
+    controller: str
     mass: float
     gear_ratio: float
-    value: float
-    limit: str
-
-    def __str__(self) -> str:
-        return (
-            f"{self.check} at mass {self.mass:g} kg, gear ratio {self.gear_ratio:g}: "
-            f"{self.value:.9g} (must be {self.limit})"
-        )
+    where: str
 
 
 @dataclass(frozen=True)
@@ -73,8 +67,8 @@ class SweepResult:
         Arrays of shape (n_mass, n_gear, ...).
     mid_radius_empc, mid_radius_lqr : ndarray, (n_mass - 1, n_gear - 1)
         Closed-loop spectral radii at the cell midpoints with interpolated gains.
-    violations : list of Violation
-        Worst first; empty when the map passes.
+    checks : list of Check
+        The stability checks (:func:`calib.acceptance.map_stability_checks`).
     """
 
     config: Config
@@ -83,28 +77,33 @@ class SweepResult:
     design: Design
     mid_radius_empc: np.ndarray
     mid_radius_lqr: np.ndarray
-    violations: list = field(default_factory=list)
+    checks: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
         """True when every check passed."""
-        return not self.violations
+        return all(c.passed for c in self.checks)
 
-    def worst_radius(self):
-        """``(radius, controller, mass, gear_ratio, where)`` of the largest
-        closed-loop spectral radius over grid points and midpoints."""
+    @property
+    def violations(self) -> list:
+        """The failed checks, worst first; empty when the map passes."""
+        return failed(self.checks)
+
+    @property
+    def worst_radius(self) -> WorstRadius:
+        """The largest radius over grid points and midpoints, eMPC and LQR
+        (on a tie the first of eMPC grid, eMPC midpoint, LQR grid, LQR midpoint)."""
         mm, gm = _midpoints(self.mass_axis), _midpoints(self.gear_axis)
         cands = []
         for label, grid, mid in (
             ("eMPC", self.design.cl_radius_empc, self.mid_radius_empc),
             ("LQR", self.design.cl_radius_lqr, self.mid_radius_lqr),
         ):
-            a, b = np.unravel_index(int(np.argmax(grid)), grid.shape)
-            cands.append((float(grid[a, b]), label, float(self.mass_axis[a]), float(self.gear_axis[b]), "grid point"))
-            if mid.size:
-                a, b = np.unravel_index(int(np.argmax(mid)), mid.shape)
-                cands.append((float(mid[a, b]), label, float(mm[a]), float(gm[b]), "cell midpoint"))
-        return max(cands, key=lambda c: c[0])
+            for where, radius, m_axis, g_axis in (("grid point", grid, self.mass_axis, self.gear_axis),
+                                                  ("cell midpoint", mid, mm, gm)):
+                a, b = np.unravel_index(int(np.argmax(radius)), radius.shape)
+                cands.append(WorstRadius(float(radius[a, b]), label, float(m_axis[a]), float(g_axis[b]), where))
+        return max(cands, key=lambda w: w.radius)
 
 
 def _midpoints(axis):
@@ -129,36 +128,18 @@ def midpoint_radii(config: Config, mass_axis, gear_axis, design):
 
     Returns
     -------
-    radius_empc, radius_lqr : ndarray, (n_mass - 1, n_gear - 1)
+    dict
+        :data:`~calib.controllers.MAP_KINDS` -> radii, (n_mass - 1, n_gear - 1).
     """
     mm, gm = np.meshgrid(_midpoints(mass_axis), _midpoints(gear_axis), indexing="ij")
     A, B = discrete_plant(config, mm, gm)
     A_o, B_o, L = _corner_mean(design.A), _corner_mean(design.B), _corner_mean(design.L)
-    g = 1.0 + _corner_mean(design.gamma)
-    r_empc = spectral_radius(closed_loop_matrix(A, B, _corner_mean(design.K), g, L, A_o, B_o))
-    r_lqr = spectral_radius(closed_loop_matrix(A, B, _corner_mean(design.K_lqr), np.zeros(g.shape), L, A_o, B_o))
-    return r_empc, r_lqr
-
-
-def _violations(config, mass_axis, gear_axis, design, mid_empc, mid_lqr):
-    limit = 1.0 - config.verification.stability_margin
-    out = []
-    mm, gm = _midpoints(mass_axis), _midpoints(gear_axis)
-    checks = [
-        ("eMPC spectral radius at grid point", design.cl_radius_empc, mass_axis, gear_axis),
-        ("LQR spectral radius at grid point", design.cl_radius_lqr, mass_axis, gear_axis),
-        ("eMPC spectral radius at cell midpoint", mid_empc, mm, gm),
-        ("LQR spectral radius at cell midpoint", mid_lqr, mm, gm),
-    ]
-    for name, radius, ax_m, ax_g in checks:
-        for a, b in zip(*np.nonzero(~(radius < limit))):
-            out.append(Violation(name, float(ax_m[a]), float(ax_g[b]), float(radius[a, b]), f"< {limit:.9g}"))
-    pole = design.filter_pole
-    for a, b in zip(*np.nonzero(~((pole > -1.0) & (pole < 1.0)))):
-        out.append(Violation("eMPC filter pole 1 + gamma at grid point", float(mass_axis[a]),
-                             float(gear_axis[b]), float(pole[a, b]), "in (-1, 1)"))
-    # Worst first: by distance past the limit.
-    return sorted(out, key=lambda v: -(abs(v.value) - (limit if "radius" in v.check else 1.0)))
+    radii = {}
+    for kind in MAP_KINDS:
+        gains = controller_gains(design, kind)
+        pole = 1.0 + _corner_mean(gains.gamma)
+        radii[kind] = spectral_radius(closed_loop_matrix(A, B, _corner_mean(gains.K), pole, L, A_o, B_o))
+    return radii
 
 
 def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None,
@@ -204,9 +185,10 @@ def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None,
     design = parts[0] if len(parts) == 1 else Design(
         **{f: np.concatenate([getattr(p, f) for p in parts], axis=0) for f in Design.__dataclass_fields__}
     )
-    mid_empc, mid_lqr = midpoint_radii(config, mass_axis, gear_axis, design)
-    violations = _violations(config, mass_axis, gear_axis, design, mid_empc, mid_lqr)
-    return SweepResult(config, mass_axis, gear_axis, design, mid_empc, mid_lqr, violations)
+    mid = midpoint_radii(config, mass_axis, gear_axis, design)
+    checks = map_stability_checks(config.verification.stability_margin, mass_axis, gear_axis,
+                                  {"empc": design.cl_radius_empc, "lqr": design.cl_radius_lqr}, design.filter_pole, mid)
+    return SweepResult(config, mass_axis, gear_axis, design, mid["empc"], mid["lqr"], checks)
 
 
 def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> MapDataset:
@@ -220,7 +202,7 @@ def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> MapData
     """
     cfg = result.config
     d = result.design
-    worst = result.worst_radius()
+    worst = result.worst_radius
     return MapDataset(
         name=cfg.name,
         tool_version=__version__,
@@ -233,11 +215,11 @@ def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> MapData
             "passed": result.ok,
             "allow_unstable": bool(allow_unstable and not result.ok),
             "stability_margin": cfg.verification.stability_margin,
-            "worst_radius": worst[0],
-            "worst_controller": worst[1],
-            "worst_mass": worst[2],
-            "worst_gear_ratio": worst[3],
-            "worst_where": worst[4],
+            "worst_radius": worst.radius,
+            "worst_controller": worst.controller,
+            "worst_mass": worst.mass,
+            "worst_gear_ratio": worst.gear_ratio,
+            "worst_where": worst.where,
             "mid_radius_empc": result.mid_radius_empc,
             "mid_radius_lqr": result.mid_radius_lqr,
             "violations": [str(v) for v in result.violations],

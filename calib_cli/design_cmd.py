@@ -10,7 +10,8 @@ import numpy as np
 from calib.config import load_config
 from calib.design import design_point
 from calib.errors import UnstableDesignError
-from calib.report import design_record, stability_verdict
+from calib.acceptance import failed
+from calib.report import design_checks, design_record
 
 __all__ = ["register", "run", "table_rows", "format_table"]
 
@@ -80,7 +81,7 @@ def run(args) -> int:
     else:
         print(format_table(rec))
     sys.stdout.flush()
-    problems = stability_verdict(config, design)
+    problems = failed(design_checks(config, design))
     if problems:
-        raise UnstableDesignError("; ".join(problems))
+        raise UnstableDesignError("; ".join(str(c) for c in problems))
     return 0

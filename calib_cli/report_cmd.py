@@ -51,16 +51,16 @@ def _gain_figures(dataset):
 
 
 def _robust_figures(dataset, scenario, verified):
+    from calib.acceptance import stability_limit
     from codegen.figure_io import figure_bytes, style
     from codegen.plots import radius_heatmaps
     from codegen.report_html import Figure
     from firmware_sim.outputs import batch_figure
 
     config = dataset.config
-    _, radii = verified.robust
     batch, summary = verified.batch, verified.report["simulation"]
-    worst = {kind: r.max(axis=0) for kind, r in radii.items()}
-    limit = 1.0 - config.verification.robust_stability_margin
+    worst = {kind: r.max(axis=0) for kind, r in verified.robust.radii.items()}
+    limit = stability_limit(config.verification.robust_stability_margin)
     files = radius_heatmaps(dataset.name, dataset.mass_axis, dataset.gear_axis, worst, limit, "robust_radius",
                             "worst radius over the robustness box")
     figures = [Figure(f"{'eMPC' if kind == 'empc' else 'LQR'}: worst closed-loop spectral radius over the box "

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from calib_cli.progress import ProgressBar
+from calib.acceptance import stability_limit
 from calib.config import load_config
 from calib.errors import CalibError, CheckFailed, VerificationFailed
 from calib.sweep import map_dataset, sweep
@@ -49,7 +50,7 @@ def _range(arr) -> str:
 def summary_table(result, written) -> str:
     """Plain-text summary of a sweep: grid, gain ranges, worst radius, files."""
     d = result.design
-    worst = result.worst_radius()
+    worst = result.worst_radius
     rows = [
         ("grid", f"{result.mass_axis.size} masses x {result.gear_axis.size} gear ratios = {d.K.shape[0] * d.K.shape[1]} points"),
         ("mass", f"{result.mass_axis[0]:g} .. {result.mass_axis[-1]:g} kg"),
@@ -63,8 +64,9 @@ def summary_table(result, written) -> str:
         ("LQR K[1]", _range(d.K_lqr[..., 1]) + "  N m s/rad"),
         ("radius eMPC", _range(d.cl_radius_empc) + f"  (midpoints {_range(result.mid_radius_empc)})"),
         ("radius LQR", _range(d.cl_radius_lqr) + f"  (midpoints {_range(result.mid_radius_lqr)})"),
-        ("worst radius", f"{worst[0]:.6f} ({worst[1]}, {worst[4]} mass {worst[2]:g} kg, gear {worst[3]:g})"),
-        ("limit", f"< {1 - result.config.verification.stability_margin:g} (1 - stability_margin)"),
+        ("worst radius", f"{worst.radius:.6f} ({worst.controller}, {worst.where} mass {worst.mass:g} kg, "
+                         f"gear {worst.gear_ratio:g})"),
+        ("limit", f"< {stability_limit(result.config.verification.stability_margin):g} (1 - stability_margin)"),
         ("verification", "passed" if result.ok else f"FAILED ({len(result.violations)} checks)"),
     ]
     if written:

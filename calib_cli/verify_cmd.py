@@ -72,7 +72,7 @@ class VerifyRun(NamedTuple):
     batch : SimResult
         The batch simulation (one column per sampled vehicle).
     robust : tuple
-        ``(combos, radii)`` of :func:`calib.verify.robust_radii`: the box and
+        :class:`calib.verify.RobustRadii` of :func:`calib.verify.robust_radii`: the box and
         the radius of every combination at every grid point.
     """
 

@@ -16,7 +16,7 @@ import numpy as np
 from calib.config import Config
 from calib.design import design_point
 from calib.map_dataset import MapDataset
-from calib.verify import Check
+from calib.acceptance import upper_limit_check
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
@@ -99,8 +99,7 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
         ev, entry = max(((e, w[metric]) for e, w in worst.items()),
                         key=lambda it: np.inf if it[1]["value"] is None else abs(it[1]["value"]))
         value = np.inf if entry["value"] is None else abs(entry["value"])
-        checks.append(Check(name, bool(value <= limit), float(value), fmt.format(limit),
-                            {"event": ev, **entry["vehicle"]}))
+        checks.append(upper_limit_check(name, value, limit, fmt.format(limit), {"event": ev, **entry["vehicle"]}))
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst}
     return SimulationChecks(checks, summary, res)

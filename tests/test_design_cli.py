@@ -147,7 +147,7 @@ def test_barely_penalised_twist_is_reported_unstable(capsys, default_data, write
     assert code == 1
     rec = json.loads(out)
     assert rec["stable"] is False and rec["cl_radius_empc"] >= 1 - rec["stability_margin"]
-    assert err.startswith("calib: unstable: eMPC closed-loop spectral radius")
+    assert err.startswith("calib: unstable: grid_stability_empc ")
 
 
 def test_unstable_table_says_so(capsys, default_data, write_config):

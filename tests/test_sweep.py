@@ -188,7 +188,7 @@ def test_unstable_weights_name_the_worst_point(capsys, default_data, write_confi
     code, _, err = run_cli(capsys, "sweep", write_config(default_data), "-o", populated)
     assert code == 1  # the result fails its check: not bad input
     last = err.strip().splitlines()[-1]
-    assert last.startswith("calib: failed: map verification failed: eMPC spectral radius at")
+    assert last.startswith("calib: failed: map verification failed: grid_stability_empc ")
     assert "mass" in last and "gear ratio" in last and "nothing written" in last
     assert snapshot(populated) == before
 

@@ -106,3 +106,21 @@ def test_same_seed_same_vehicles(capsys, tmp_path):
     a = json.loads((tmp_path / "a" / "verify.json").read_text())["simulation"]
     b = json.loads((tmp_path / "b" / "verify.json").read_text())["simulation"]
     assert a == b
+
+
+def test_design_sweep_and_verify_share_the_check_names(default_config, default_data):
+    """One engine: the same names (and, at a grid point, the same verdict) in all three commands."""
+    from calib.design import design_point
+    from calib.report import design_checks
+    from calib.sweep import sweep
+    from calib.verify import stability_checks
+    from codegen.sidecar import load_sidecar
+
+    res = sweep(default_config)
+    ds = load_sidecar(REPO / "maps" / "thesis_van.json")
+    assert [c.name for c in res.checks] == [c.name for c in stability_checks(default_config, ds)] == CHECKS[:5]
+    point = design_checks(default_config, design_point(default_config, res.mass_axis[2], res.gear_axis[1]))
+    assert [c.name for c in point] == ["grid_stability_empc", "grid_stability_lqr", "filter_pole"]
+    grid = {c.name: c for c in res.checks}
+    for c in point:  # the worst grid point bounds every single point
+        assert c.passed and abs(c.value) <= abs(grid[c.name].value)
