@@ -217,14 +217,14 @@ def test_verdict_does_not_depend_on_the_last_bits(q00, margin):
     """Invariant: moving every input by an ulp never flips the verdict, and a
     radius within rounding of the limit never passes."""
     from calib.design import design_point
-    from calib.report import stability_verdict
+    from calib.report import design_checks
 
     verdicts = []
     for k in (10556.0, np.nextafter(10556.0, np.inf)):
         cfg = parse_config({"vehicle": {"k": float(k)}, "controller": {"Q": [[q00, 0.0], [0.0, 1.0]]},
                             "verification": {"stability_margin": margin}})
         d = design_point(cfg)
-        verdicts.append(not stability_verdict(cfg, d))
+        verdicts.append(all(c.passed for c in design_checks(cfg, d)))
         if verdicts[-1]:
             assert float(d.cl_radius_empc) < 1 - margin and 1 - float(d.cl_radius_empc) > 1e-9
     assert verdicts[0] == verdicts[1]
