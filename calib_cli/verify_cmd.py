@@ -71,7 +71,7 @@ class VerifyRun(NamedTuple):
         What ``verify.json`` holds.
     batch : SimResult
         The batch simulation (one column per sampled vehicle).
-    robust : tuple
+    robust : RobustRadii
         :class:`calib.verify.RobustRadii` of :func:`calib.verify.robust_radii`: the box and
         the radius of every combination at every grid point.
     """
