@@ -31,7 +31,7 @@ from calib.map_dataset import RADIUS_KEYS, TABLE_KEYS, MapDataset, MapScalars
 from calib.model import discrete_plant
 from calib.sweep_budget import check_sweep_budget
 
-__all__ = ["SweepResult", "WorstRadius", "sweep", "map_dataset", "midpoint_radii"]
+__all__ = ["SweepResult", "WorstRadius", "worst_radius", "sweep", "map_dataset", "midpoint_radii"]
 
 @dataclass(frozen=True)
 class WorstRadius:
@@ -91,19 +91,31 @@ class SweepResult:
 
     @property
     def worst_radius(self) -> WorstRadius:
-        """The largest radius over grid points and midpoints, eMPC and LQR
-        (on a tie the first of eMPC grid, eMPC midpoint, LQR grid, LQR midpoint)."""
-        mm, gm = _midpoints(self.mass_axis), _midpoints(self.gear_axis)
-        cands = []
-        for label, grid, mid in (
-            ("eMPC", self.design.cl_radius_empc, self.mid_radius_empc),
-            ("LQR", self.design.cl_radius_lqr, self.mid_radius_lqr),
-        ):
-            for where, radius, m_axis, g_axis in (("grid point", grid, self.mass_axis, self.gear_axis),
-                                                  ("cell midpoint", mid, mm, gm)):
-                a, b = np.unravel_index(int(np.argmax(radius)), radius.shape)
-                cands.append(WorstRadius(float(radius[a, b]), label, float(m_axis[a]), float(g_axis[b]), where))
-        return max(cands, key=lambda w: w.radius)
+        """The largest radius over grid points and midpoints, eMPC and LQR."""
+        return worst_radius(self.mass_axis, self.gear_axis,
+                            {"empc": self.design.cl_radius_empc, "lqr": self.design.cl_radius_lqr},
+                            {"empc": self.mid_radius_empc, "lqr": self.mid_radius_lqr})
+
+
+def worst_radius(mass_axis, gear_axis, grid: dict, mid: dict) -> WorstRadius:
+    """The largest closed-loop radius of a map (on a tie the first of eMPC grid,
+    eMPC midpoint, LQR grid, LQR midpoint).
+
+    Parameters
+    ----------
+    mass_axis, gear_axis : ndarray
+    grid, mid : dict
+        :data:`~calib.controllers.MAP_KINDS` -> radii at the grid points and at the cell midpoints.
+    """
+    mm, gm = _midpoints(mass_axis), _midpoints(gear_axis)
+    cands = []
+    for kind, label in (("empc", "eMPC"), ("lqr", "LQR")):
+        for where, radius, m_axis, g_axis in (("grid point", grid[kind], mass_axis, gear_axis),
+                                              ("cell midpoint", mid[kind], mm, gm)):
+            radius = np.asarray(radius)
+            a, b = np.unravel_index(int(np.argmax(radius)), radius.shape)
+            cands.append(WorstRadius(float(radius[a, b]), label, float(m_axis[a]), float(g_axis[b]), where))
+    return max(cands, key=lambda w: w.radius)
 
 
 def _midpoints(axis):

@@ -23,7 +23,7 @@ from calib.map_dataset import MapDataset
 from calib.model import discrete_plant
 from calib.sweep import midpoint_radii
 
-__all__ = ["stability_checks", "RobustRadii", "robust_radii", "robustness_box"]
+__all__ = ["stability_checks", "grid_radii", "RobustRadii", "robust_radii", "robustness_box"]
 
 
 def stability_checks(config: Config, t: MapDataset) -> list[Check]:
@@ -36,15 +36,26 @@ def stability_checks(config: Config, t: MapDataset) -> list[Check]:
     t : MapDataset
         The map's tables.
     """
+    mid = midpoint_radii(config, t.mass_axis, t.gear_axis, t)
+    return map_stability_checks(config.verification.stability_margin, t.mass_axis, t.gear_axis,
+                                grid_radii(config, t), controller_gains(t, "empc").filter_pole, mid)
+
+
+def grid_radii(config: Config, t: MapDataset) -> dict:
+    """Closed-loop radii at the grid points: exact plant, the map's controller and observer.
+
+    Returns
+    -------
+    dict
+        :data:`~calib.controllers.MAP_KINDS` -> radius array (n_mass, n_gear), -.
+    """
     mm, gg = np.meshgrid(t.mass_axis, t.gear_axis, indexing="ij")
     A, B = discrete_plant(config, mm, gg)
     grid = {}
     for kind in MAP_KINDS:
         gains = controller_gains(t, kind)
         grid[kind] = spectral_radius(closed_loop_matrix(A, B, gains.K, gains.filter_pole, t.L, t.A, t.B))
-    mid = midpoint_radii(config, t.mass_axis, t.gear_axis, t)
-    return map_stability_checks(config.verification.stability_margin, t.mass_axis, t.gear_axis, grid,
-                                controller_gains(t, "empc").filter_pole, mid)
+    return grid
 
 
 @dataclass(frozen=True)

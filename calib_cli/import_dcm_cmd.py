@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 
 from calib.errors import CalibError
 from calib_cli import dcm_verify
@@ -48,37 +47,25 @@ def imported_map(result: dcm_verify.DcmVerification, dcm_name: str):
     dcm_name : str
         File name recorded in ``verification.dcm_import.source``.
     """
-    from calib.loop_matrix import closed_loop_matrix, spectral_radius
     from calib.map_dataset import MapDataset
-    from calib.model import discrete_plant
-    from calib.sweep import midpoint_radii
+    from calib.sweep import midpoint_radii, worst_radius
+    from calib.verify import grid_radii
 
     side = dict(result.edited)
     side.pop("hash", None)
     config = result.config
     t = MapDataset.from_dict(side, config, dcm_name)
-    mass, gear = t.mass_axis, t.gear_axis
-    mm, gg = np.meshgrid(mass, gear, indexing="ij")
-    A, B = discrete_plant(config, mm, gg)
-    grid = {"eMPC": spectral_radius(closed_loop_matrix(A, B, t.K, 1.0 + t.gamma, t.L, t.A, t.B)),
-            "LQR": spectral_radius(closed_loop_matrix(A, B, t.K_lqr, np.zeros(t.gamma.shape), t.L, t.A, t.B))}
-    mid = dict(zip(("eMPC", "LQR"), midpoint_radii(config, mass, gear, t)))
-    mmid, gmid = 0.5 * (mass[:-1] + mass[1:]), 0.5 * (gear[:-1] + gear[1:])
-    cands = []
-    for label in ("eMPC", "LQR"):
-        a, b = np.unravel_index(int(np.argmax(grid[label])), grid[label].shape)
-        cands.append((float(grid[label][a, b]), label, float(mass[a]), float(gear[b]), "grid point"))
-        a, b = np.unravel_index(int(np.argmax(mid[label])), mid[label].shape)
-        cands.append((float(mid[label][a, b]), label, float(mmid[a]), float(gmid[b]), "cell midpoint"))
-    worst = max(cands, key=lambda c: c[0])
-    side["cl_radius_empc"], side["cl_radius_lqr"] = grid["eMPC"], grid["LQR"]
+    grid = grid_radii(config, t)
+    mid = midpoint_radii(config, t.mass_axis, t.gear_axis, t)
+    worst = worst_radius(t.mass_axis, t.gear_axis, grid, mid)
+    side["cl_radius_empc"], side["cl_radius_lqr"] = grid["empc"], grid["lqr"]
     side["verification"] = {
         "passed": True,
         "allow_unstable": False,
         "stability_margin": config.verification.stability_margin,
-        "worst_radius": worst[0], "worst_controller": worst[1], "worst_mass": worst[2],
-        "worst_gear_ratio": worst[3], "worst_where": worst[4],
-        "mid_radius_empc": mid["eMPC"], "mid_radius_lqr": mid["LQR"],
+        "worst_radius": worst.radius, "worst_controller": worst.controller, "worst_mass": worst.mass,
+        "worst_gear_ratio": worst.gear_ratio, "worst_where": worst.where,
+        "mid_radius_empc": mid["empc"], "mid_radius_lqr": mid["lqr"],
         "violations": [],
         "dcm_import": {
             "source": dcm_name,
