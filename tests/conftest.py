@@ -33,16 +33,31 @@ def write_config(tmp_path):
     return _write
 
 
+def set_dotted(data, dotted, value):
+    """Set ``data[a][b][c] = value`` for ``dotted = "a.b.c"`` in place; returns ``data``."""
+    node = data
+    *head, last = dotted.split(".")
+    for key in head:
+        node = node[key]
+    node[last] = value
+    return data
+
+
 def config_with(data, **changes):
-    """Copy of config data with dotted-path changes, e.g. {'controller.R': 2}."""
+    """Copy of config data with dotted-path changes, e.g. {'controller.R': 2}, parsed."""
     data = copy.deepcopy(data)
     for dotted, value in changes.items():
-        node = data
-        *head, last = dotted.split(".")
-        for key in head:
-            node = node[key]
-        node[last] = value
+        set_dotted(data, dotted, value)
     return parse_config(data)
+
+
+def run_cli(capsys, *argv):
+    """Run ``calib`` in-process: ``(exit code, stdout, stderr)``; arguments are str()-ed."""
+    from calib_cli.main import main
+
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
 
 
 # --- tools that CI must have -------------------------------------------------

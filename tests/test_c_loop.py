@@ -1,4 +1,4 @@
-"""C99 ECU loop back-to-back against the Python float64 reference loop.
+"""C99 ECU loop back-to-back against the Python float64 spec loop (SpecLoop).
 
 Tolerances: the double build runs the same operations in the same order as
 the reference, so outputs agree to rounding; 1e-9 N m leaves room for
@@ -212,7 +212,7 @@ def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision,
     assert np.all((got[:, 0] >= t.torque_min) & (got[:, 0] <= t.torque_max))
     flags = got[:, 5].astype(int)
     faulty = ~np.all(seq == good, axis=1)
-    expected = {0: FLAG_FAULT, 1: FLAG_FAULT, 2: FLAG_FAULT, 3: FLAG_FAULT, 4: FLAG_FAULT}[field]
+    expected = FLAG_FAULT  # a non-finite or implausible value on any input
     for k in np.nonzero(faulty)[0]:
         v = seq[k, field]
         if np.isfinite(v) and field == 2:

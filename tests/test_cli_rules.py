@@ -18,6 +18,8 @@ from hypothesis import given, settings, strategies as st
 from calib_cli.main import main
 from codegen.files import MANIFEST, read_manifest, write_files_atomic
 
+from conftest import run_cli
+
 REPO = Path(__file__).resolve().parents[1]
 SIDECAR = REPO / "maps" / "thesis_van.json"
 
@@ -29,11 +31,6 @@ events:
   - {name: step, time: 0.5, request: 300.0}
 """
 
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def listing(folder: Path):

@@ -22,15 +22,11 @@ from calib.config import (
 )
 from calib.errors import ConfigError, DesignError
 from calib.sweep_budget import MAX_BYTES, MAX_WORK, check_sweep_budget, sweep_budget
-from calib_cli.main import main
+
+from conftest import run_cli
 
 DEFAULT = yaml.safe_load(default_config_text())
 
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def error_lines(err):

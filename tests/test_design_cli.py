@@ -10,17 +10,14 @@ import pytest
 from calib_cli.main import main
 from calib.design import design_point
 
+from conftest import run_cli, set_dotted
+
 PINNED_KEYS = {
     "A", "B", "K", "gamma", "alpha", "L", "K_lqr", "ts", "Np", "Nc", "Q", "R", "mass",
     "gear_ratio", "J_m", "J_w", "k", "c", "shuffle_hz", "damping_ratio",
     "cl_radius_empc", "cl_radius_lqr",
 }
 
-
-def run_cli(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_json_has_pinned_keys_at_full_precision(capsys, default_config):
@@ -55,12 +52,7 @@ def test_console_script_reports_without_traceback(tmp_path):
 
 
 def _bad(default_data, dotted, value):
-    node = default_data
-    *head, last = dotted.split(".")
-    for k in head:
-        node = node[k]
-    node[last] = value
-    return default_data
+    return set_dotted(default_data, dotted, value)
 
 
 BAD_CASES = [

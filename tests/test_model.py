@@ -45,7 +45,12 @@ def test_shuffle_mode_is_5_07_hz_for_table_2():
     assert zeta == pytest.approx(-s[0].real / np.abs(s[0]), rel=1e-12)
 
 
-def test_default_design_uses_table_2(default_config):
+def test_default_design_is_the_table_2_plant(default_config):
+    """The design's continuous model is the two-inertia model of Table 2 written
+    out: x = [theta_d, dtheta_d], dtheta_d' = -(k/J_eq) theta_d - (c/J_eq) dtheta_d + T_m / (i J_m)
+    with 1/J_eq = 1/(i^2 J_m) + 1/J_w (the road load is a disturbance)."""
     d = design_point(default_config)
-    assert float(d.J_w) == 203.48
-    assert float(d.gear_ratio) == 8.658
+    J_m, J_w, k, c, i = 0.1462, 203.48, 10556.0, 90.0, 8.658
+    inv_J = 1.0 / (i * i * J_m) + 1.0 / J_w
+    np.testing.assert_allclose(d.A_c, [[0.0, 1.0], [-k * inv_J, -c * inv_J]], rtol=1e-12)
+    np.testing.assert_allclose(d.B_c, [0.0, 1.0 / (i * J_m)], rtol=1e-12)

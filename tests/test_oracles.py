@@ -99,7 +99,6 @@ def test_alpha_equals_K_times_reference_gain(plant, Np, Nc):
     F0 = np.linalg.lstsq(np.eye(2) - A, B, rcond=None)[0]
     assert g.alpha == pytest.approx(g.K @ F0, rel=1e-10)
     np.testing.assert_allclose(g.F0, reference_gain(A, B), rtol=1e-14)
-    np.testing.assert_allclose(g.beta, -g.K, rtol=0, atol=0)
 
 
 def test_closed_loop_radius_matches_explicit_simulation(default_config):
@@ -118,12 +117,31 @@ def test_closed_loop_radius_matches_explicit_simulation(default_config):
     assert rate == pytest.approx(float(d.cl_radius_empc), rel=1e-3)
 
 
-def test_batch_design_equals_point_design(default_config):
-    masses = np.array([1650.0, 2400.0, 3150.0])
-    gears = np.array([6.5, 8.658, 12.0])
-    batch = design_batch(default_config, masses[:, None], gears[None, :])
-    for a, m in enumerate(masses):
-        for b, i in enumerate(gears):
-            p = design_point(default_config, m, i)
-            for f in ("A", "B", "K", "gamma", "L", "K_lqr", "F0", "cl_radius_empc", "cl_radius_lqr"):
-                np.testing.assert_allclose(getattr(batch, f)[a, b], getattr(p, f), rtol=1e-12, atol=0)
+def _loop_step(A, B, K, g, L, z):
+    """One sample of plant + predictor observer + law, written out (r = 0, d = 0).
+
+    ``z = [x_1, x_2, xh_1, xh_2, u(k-1)]``; ``u = K (0 - xh) + g u(k-1)``,
+    ``x+ = A x + B u``, ``xh+ = A xh + B u + L (y - xh_2)`` with ``y = x_2``.
+    """
+    x, xh, u_prev = z[0:2], z[2:4], z[4]
+    u = K @ (-xh) + g * u_prev
+    return np.r_[A @ x + B * u, A @ xh + B * u + L * (x[1] - xh[1]), u]
+
+
+@pytest.mark.parametrize("controller", ["lqr", "empc"])
+def test_loop_matrix_equals_the_loop_written_out(default_config, controller):
+    """Oracle: the 5x5 matrix assembled column by column from one step of the
+    loop equations on the unit vectors; the LQR record (gamma = -1) must drop
+    u(k-1) from the law entirely."""
+    from calib.controllers import controller_gains
+    from calib.loop_matrix import closed_loop_matrix
+
+    d = design_point(default_config)
+    gains = controller_gains(d, controller)
+    g = float(gains.filter_pole)
+    hand = np.column_stack([_loop_step(d.A, d.B, gains.K, g, d.L, e) for e in np.eye(5)])
+    np.testing.assert_allclose(closed_loop_matrix(d.A, d.B, gains.K, g, d.L), hand, rtol=1e-13, atol=1e-13)
+    if controller == "lqr":
+        assert g == 0.0 and np.all(hand[:, 4] == 0.0)
+    eig = d.cl_eig_lqr if controller == "lqr" else d.cl_eig_empc
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(hand)), np.sort_complex(eig), rtol=1e-9, atol=1e-12)

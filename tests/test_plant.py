@@ -1,5 +1,7 @@
 """Hybrid plant against scipy solve_ivp with events, and its invariants."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,8 @@ from firmware_sim.ivp_oracle import IvpPlant
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import GAP, HybridPlant, PlantParams
 from firmware_sim.scenario import load_scenario
+
+from conftest import config_with
 
 
 @pytest.fixture(scope="module")
@@ -104,10 +108,20 @@ def test_chattering_at_zero_shaft_torque_does_not_stall(default_config):
     assert s.mode[1] == -1
 
 
-def test_road_load_terms(default_config):
-    p = PlantParams.from_config(default_config)
-    rl = default_config.road_load
-    v = 20.0
-    expected = p.r_w * (p.mass * rl.gravity * rl.rolling_coefficient * np.tanh(v / 0.1)
-                        + 0.5 * rl.air_density * rl.drag_area * v * v)
-    np.testing.assert_allclose(p.road_load(np.array([v / p.r_w[0]])), expected, rtol=1e-14)
+@pytest.mark.parametrize("grade,v", [(0.06, 20.0), (-0.08, 5.0), (0.03, -3.0), (0.0, 0.0)])
+def test_road_load_on_a_grade(default_data, grade, v):
+    """The documented road load (calib.config.RoadLoad) with every term active:
+    rolling m g C_rr cos(grade) sign(v) (smoothed), climbing m g sin(grade),
+    drag rho c_d A v |v| / 2, all times r_w; and the ivp oracle's own copy."""
+    from firmware_sim.ivp_oracle import road_load_torque
+
+    cfg = config_with(default_data, **{"road_load.grade": grade})
+    rl, veh = cfg.road_load, cfg.vehicle
+    p = PlantParams.from_config(cfg)
+    m, g = veh.mass_nominal, rl.gravity
+    force = (m * g * rl.rolling_coefficient * math.cos(grade) * math.tanh(v / 0.1) + m * g * math.sin(grade)
+             + 0.5 * rl.air_density * rl.drag_area * v * abs(v))
+    omega_w = v / veh.wheel_radius
+    expected = veh.wheel_radius * force
+    assert float(p.road_load(np.array([omega_w]))[0]) == pytest.approx(expected, rel=1e-14, abs=1e-12)
+    assert road_load_torque(p, 0, omega_w) == pytest.approx(expected, rel=1e-14, abs=1e-12)

@@ -15,6 +15,8 @@ from codegen.figure_io import PLOT_FORMATS, figure_bytes, style
 from codegen.plots import GAIN_PANELS, gain_figures, heatmap_figure, lines_figure
 from firmware_sim.outputs import CONTROLLER_COLORS, response_figure
 
+from conftest import run_cli
+
 SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "svg": b"<?xml", "pdf": b"%PDF-"}
 
 
@@ -152,11 +154,6 @@ def test_gain_figures_names(dataset):
     assert names == {f"thesis_van_{p.suffix}.svg" for p in GAIN_PANELS} | {
         f"thesis_van_{p.suffix}_vs_mass.svg" for p in GAIN_PANELS}
 
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_sweep_plot_format_svg(capsys, tmp_path):

@@ -5,14 +5,10 @@ import json
 
 import pytest
 
-from calib_cli.main import main
 from firmware_sim.metrics import METRIC_NAMES
 
+from conftest import run_cli
 
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_single_event_scenario_writes_everything(capsys, tmp_path):

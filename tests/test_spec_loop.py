@@ -1,4 +1,4 @@
-"""Python reference ECU loop: each block against its equation, faults, anti-windup."""
+"""Python spec of the ECU loop (SpecLoop): each block against its equation, faults, anti-windup."""
 
 import numpy as np
 import pytest

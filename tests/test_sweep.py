@@ -17,14 +17,11 @@ from calib.design import design_point
 from calib.sweep import sweep
 from codegen.serialize import content_hash
 
+from conftest import run_cli, set_dotted
+
 
 REPO = Path(__file__).resolve().parents[1]
 
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def snapshot(folder: Path):
@@ -170,11 +167,7 @@ def populated(tmp_path):
     ],
 )
 def test_bad_grid_or_name(capsys, default_data, write_config, populated, dotted, value, msg):
-    node = default_data
-    *head, last = dotted.split(".")
-    for k in head:
-        node = node[k]
-    node[last] = value
+    set_dotted(default_data, dotted, value)
     before = snapshot(populated)
     code, out, err = run_cli(capsys, "sweep", write_config(default_data), "-o", populated)
     assert code == 2

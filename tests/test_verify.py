@@ -6,23 +6,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib_cli.main import main
 from calib.loop_matrix import closed_loop_matrix, spectral_radius
 from calib.model import discrete_plant
 from calib.verify import robustness_box
 from codegen.sidecar import load_sidecar
 from codegen.serialize import content_hash
 
+from conftest import run_cli
+
 REPO = Path(__file__).resolve().parents[1]
 CHECKS = ["grid_stability_empc", "midpoint_stability_empc", "grid_stability_lqr", "midpoint_stability_lqr",
           "filter_pole", "robust_stability_empc", "robust_stability_lqr", "sim_settling_time",
           "sim_gap_openings", "sim_overshoot_pct"]
 
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_repository_map_passes(capsys, tmp_path):
