@@ -144,7 +144,7 @@ class Vehicle(_Strict):
 
 
 class RoadLoad(_Strict):
-    """Road-load coefficients for the reference plant.
+    """Road-load coefficients for the hybrid plant (firmware_sim.plant).
 
     Attributes
     ----------

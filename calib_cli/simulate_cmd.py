@@ -1,4 +1,4 @@
-"""``calib simulate``: closed-loop runs of a scenario with the reference plant."""
+"""``calib simulate``: closed-loop runs of a scenario with the hybrid plant."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ C_CONTROLLERS = ("none", "ff", "lqr", "empc")
 def register(sub) -> None:
     p = sub.add_parser(
         "simulate",
-        help="run a scenario in closed loop with the hybrid reference plant",
+        help="run a scenario in closed loop with the hybrid backlash plant",
         description="Simulate a scenario with the hybrid backlash plant and the ECU loop; write "
         "OUTDIR/metrics.json, a CSV time series per controller and figures (PNG, SVG or PDF).",
     )
@@ -37,7 +37,7 @@ def register(sub) -> None:
                    "(Python only)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
     p.add_argument("--engine", default="python", choices=("python", "c", "arm"),
-                   help="ECU loop: Python float64 reference (default), the C99 loop built with gcc, or "
+                   help="ECU loop: Python float64 spec loop (default), the C99 loop built with gcc, or "
                    "the C99 loop cross-built for a Cortex-M4F and run on an emulated one (arm-none-eabi-gcc, unicorn)")
     p.add_argument("--precision", choices=("float", "double"),
                    help="real type of the C loop, only with --engine c (default: float; --engine arm is float only)")

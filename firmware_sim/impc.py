@@ -5,7 +5,7 @@ built by forward simulation of ``x(j+1) = A x(j) + B (u(j) + d)`` with the
 interpolated model of the current operating point, and optionally the motor
 limits as constraints on the total torque ``d_ff + u(j)`` over the control
 horizon. Solved with qpOASES through ``casadi.qpsol``. It runs inside the
-Python reference loop (same feedforward, observer, saturation and
+Python spec loop (same feedforward, observer, saturation and
 anti-windup), as controller ``impc``; it is a benchmark, not ECU code.
 """
 
@@ -96,7 +96,7 @@ class ImplicitMpc:
 
 
 class ImplicitMpcLoop(SpecLoop):
-    """The reference loop with the control law replaced by the online QP.
+    """The spec loop with the control law replaced by the online QP.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Hybrid reference plant: two-inertia drivetrain with physical backlash.
+"""Hybrid plant (the simulation's truth model): two-inertia drivetrain with physical backlash.
 
 Thesis Eqs. 6-20. States per vehicle (all on the wheel side of the gear
 except ``omega_m``)::
