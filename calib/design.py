@@ -20,6 +20,7 @@ from calib.controllers import lqr_gains
 from calib.empc import empc_gains
 from calib.errors import ConfigError, DesignError
 from calib.lqr import dlqr_gain
+from calib.map_dataset import RADIUS_KEYS, TABLE_KEYS
 from calib.model import continuous_plant, discretize_zoh, modal
 from calib.observer import default_observer_poles, place_observer
 
@@ -190,7 +191,7 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
         cl_eig_empc=eig_empc, cl_eig_lqr=eig_lqr,
         cl_radius_empc=np.abs(eig_empc[..., 0]), cl_radius_lqr=np.abs(eig_lqr[..., 0]),
     )
-    for field in ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "cl_radius_empc", "cl_radius_lqr"):
+    for field in TABLE_KEYS + RADIUS_KEYS:
         arr = getattr(design, field)
         bad = ~np.isfinite(arr)
         if np.any(bad):
