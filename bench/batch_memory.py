@@ -34,16 +34,15 @@ def _reset_peak() -> None:
 
 
 def main(argv=None) -> int:
-    import numpy as np
-
     from calib.config import load_config
     from calib.design import design_point
     from calib.sweep import map_dataset, sweep
     from firmware_sim.metrics import event_metrics
-    from firmware_sim.plant import HybridPlant, PlantParams
+    from firmware_sim.plant import HybridPlant
     from firmware_sim.scenario import load_scenario
     from firmware_sim.simulate import simulate, simulate_metrics
     from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.vehicle_batch import spread_batch
 
     argv = sys.argv[1:] if argv is None else argv
     mode, n = argv[0], int(argv[1])
@@ -54,11 +53,7 @@ def main(argv=None) -> int:
     cfg = load_config()
     tables = map_dataset(sweep(cfg)).tables("empc")
     sc = load_scenario(name)
-    rng = np.random.default_rng(0)
-    # The bench's batch: mass, stiffness and damping spread.
-    params = PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n),
-                                     k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
-                                     c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
+    params = spread_batch(cfg, n)
     hz = float(design_point(cfg).shuffle_hz)
     base = _status_kib("VmRSS")
     _reset_peak()

@@ -1,9 +1,10 @@
 /* Bench driver for the C loop and its online-QP peers (bench only: uses
  * stdio and time).
  *
- * Usage: c_step MODE N [timed|print] [EPS]
- *   aj           aj_step on a tip-in/tip-out sequence with varying mass and
- *                gear (interpolation between breakpoints every sample)
+ * Usage: c_step MODE N [timed|print|run] [EPS [CHECK]]
+ *   aj           aj_step replaying the closed-loop run's inputs (seq_inputs of
+ *                qp_data.h: speeds, request, mass, gear), re-initialised
+ *                at the start of each pass
  *   law          the explicit first move with constant gains (no map)      [BENCH_QP]
  *   chol         the unconstrained QP solved online with its cached
  *                Cholesky factor (float)                                   [BENCH_QP]
@@ -13,10 +14,14 @@
  *   osqp_u_mat, osqp_c_mat
  *                the same with P (and A) re-sent every step, as gain
  *                scheduling needs (refactorisation each step)              [BENCH_OSQP]
- * Runs N steps (the peers cycle through the QP_CASES states of qp_data.h).
+ * Runs N steps through the QP_CASES consecutive samples of the closed-loop
+ * run in qp_data.h, in order (the peers see its QP states, so OSQP warm
+ * starts from the previous sample as on an ECU), wrapping around.
  * "timed" prints nanoseconds per step from CLOCK_MONOTONIC; "print" prints
  * every step's first move (N m) for the accuracy check. EPS sets OSQP's
- * eps_abs = eps_rel. A checksum keeps the work from being optimised away.
+ * eps_abs = eps_rel, CHECK (> 0) its check_termination (iterations between
+ * termination checks; the generated default is 25). A checksum keeps the work from being optimised away;
+ * the OSQP modes also print "iterations MEAN MAX" per solve on stderr.
  * Each step is a noinline function so callgrind --toggle-collect counts it. */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -27,9 +32,7 @@
 #include "aj_loop.h"
 #include "thesis_van.h"
 
-#ifdef BENCH_QP
 #include "qp_data.h"
-#endif
 #ifdef BENCH_OSQP
 #include "osqp.h"
 #include "u_workspace.h"
@@ -43,16 +46,18 @@ static double run_aj(long n, int print)
     aj_outputs_t out;
     double sum = 0.0;
     long k;
-    if (aj_init(&ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, 10.0f, 1800.0f, 8.658f, 0u) != AJ_INIT_OK) {
-        exit(1);
-    }
     for (k = 0; k < n; ++k) {
-        long phase = k % 1000;
-        in.omega_w = (aj_real_t)(20.0 + 0.001 * (double)phase);
-        in.gear = (aj_real_t)(7.9 + 0.0005 * (double)phase);
-        in.omega_m = in.gear * in.omega_w + (aj_real_t)(0.01 * (double)(k % 7));
-        in.request = phase < 500 ? (aj_real_t)80.0 : (aj_real_t)-20.0;
-        in.mass = (aj_real_t)(1700.0 + (double)phase);
+        const float *s = &seq_inputs[5 * (k % QP_CASES)];
+        if (k % QP_CASES == 0 &&
+            aj_init(&ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, SEQ_INIT_REQUEST, SEQ_INIT_MASS, SEQ_INIT_GEAR,
+                    0u) != AJ_INIT_OK) {
+            exit(1);
+        }
+        in.omega_m = (aj_real_t)s[0];
+        in.omega_w = (aj_real_t)s[1];
+        in.request = (aj_real_t)s[2];
+        in.mass = (aj_real_t)s[3];
+        in.gear = (aj_real_t)s[4];
         aj_step(&ctx, &in, &out);
         sum += (double)out.torque;
         if (print) {
@@ -118,7 +123,7 @@ __attribute__((noinline)) static double peer_osqp(OSQPSolver *solver, const floa
 }
 #endif
 
-static double run_peer(const char *mode, long n, int print, double eps)
+static double run_peer(const char *mode, long n, int print, double eps, int check)
 {
     double sum = 0.0, du = 0.0;
     long k;
@@ -126,8 +131,10 @@ static double run_peer(const char *mode, long n, int print, double eps)
 #ifdef BENCH_OSQP
     OSQPSolver *solver = OSQP_NULL;
     int constrained = 0, resend = 0;
+    long iter_sum = 0, iter_max = 0;
 #endif
     (void)eps;
+    (void)check;
     if (strcmp(mode, "law") == 0) {
         which = 0;
     } else if (strcmp(mode, "chol") == 0) {
@@ -144,6 +151,9 @@ static double run_peer(const char *mode, long n, int print, double eps)
         solver = constrained ? &c_solver : &u_solver;
         solver->settings->eps_abs = eps;
         solver->settings->eps_rel = eps;
+        if (check > 0) {
+            solver->settings->check_termination = check;
+        }
 #else
         fprintf(stderr, "mode %s: built without BENCH_OSQP\n", mode);
         exit(2);
@@ -160,6 +170,8 @@ static double run_peer(const char *mode, long n, int print, double eps)
 #ifdef BENCH_OSQP
         else {
             du = peer_osqp(solver, c, constrained, resend);
+            iter_sum += (long)solver->info->iter;
+            iter_max = (long)solver->info->iter > iter_max ? (long)solver->info->iter : iter_max;
         }
 #endif
 #endif
@@ -168,6 +180,11 @@ static double run_peer(const char *mode, long n, int print, double eps)
             printf("%.17g\n", du);
         }
     }
+#ifdef BENCH_OSQP
+    if (which == 2) {
+        fprintf(stderr, "iterations %.3f %ld\n", (double)iter_sum / (double)n, iter_max);
+    }
+#endif
     return sum;
 }
 
@@ -178,10 +195,11 @@ int main(int argc, char **argv)
     int timed = argc > 3 && strcmp(argv[3], "timed") == 0;
     int print = argc > 3 && strcmp(argv[3], "print") == 0;
     double eps = argc > 4 ? atof(argv[4]) : 1e-6;
+    int check = argc > 5 ? atoi(argv[5]) : 0;
     double sum;
     struct timespec t0, t1;
     clock_gettime(CLOCK_MONOTONIC, &t0);
-    sum = strcmp(mode, "aj") == 0 ? run_aj(n, print) : run_peer(mode, n, print, eps);
+    sum = strcmp(mode, "aj") == 0 ? run_aj(n, print) : run_peer(mode, n, print, eps, check);
     clock_gettime(CLOCK_MONOTONIC, &t1);
     if (timed) {
         double ns = ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n;

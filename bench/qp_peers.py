@@ -22,13 +22,66 @@ from pathlib import Path
 
 import numpy as np
 
-#: Test states per peer run: x ~ N(0, diag(0.05 rad, 1 rad/s)), request d
-#: uniform in +/-240 N m, previous move u_prev ~ N(0, 20 N m) (the
-#: distribution of the CasADi row), and every fourth state a tip at the motor
-#: limit (|d| 235-250 N m, u_prev and the twist error pushing further) so the
-#: limits are active in part of the constrained solves; the driver cycles
-#: through them.
-N_CASES = 1000
+#: The closed-loop run the peers are fed, sample after sample: the thesis
+#: manoeuvre (tip-in to 80 N m, tip-out to -20 N m with a gap traversal,
+#: tip-in to 200 N m), then a tip-out and a tip-in to the motor's peak torque
+#: (250 N m in the default config) so the motor limits bind in part of the
+#: constrained solves; one vehicle at the nominal mass and ratio, FF + eMPC.
+#: Consecutive states are close, as on an ECU, so OSQP's warm start is the
+#: one it would have there.
+SEQUENCE_EVENTS = (
+    {"name": "tip_in_80", "time": 10.0, "request": 80.0},
+    {"name": "tip_out", "time": 15.0, "request": -20.0},
+    {"name": "tip_in_200", "time": 25.0, "request": 200.0},
+    {"name": "tip_out_2", "time": 30.0, "request": -20.0},
+    {"name": "tip_in_limit", "time": 33.0, "request": 250.0},
+)
+SEQUENCE_DURATION = 37.0  # s
+
+
+@dataclass(frozen=True)
+class ClosedLoopSequence:
+    """Consecutive controller samples of :data:`SEQUENCE_EVENTS` in closed loop.
+
+    Attributes
+    ----------
+    states : ndarray, (n, 4)
+        What the eMPC's QP sees at each sample: ``[xh_theta_d (rad),
+        xh_dtheta_d (rad/s), d_ff (N m), u_prev (N m)]``.
+    inputs : ndarray, (n, 5)
+        What ``aj_step`` reads at each sample: ``[omega_m (rad/s), omega_w
+        (rad/s), request (N m), mass (kg), gear (-)]``.
+    initial_request, mass, gear : float
+        ``aj_init``'s arguments (N m, kg, -).
+    """
+
+    states: np.ndarray
+    inputs: np.ndarray
+    initial_request: float
+    mass: float
+    gear: float
+
+
+def closed_loop_sequence(config) -> ClosedLoopSequence:
+    """Simulate :data:`SEQUENCE_EVENTS` (the Python spec loop, eMPC, exact-step
+    plant) and log every sample's QP state and loop inputs."""
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.scenario import Scenario
+    from firmware_sim.simulate import scenario_plant, simulate
+    from firmware_sim.spec_loop import SpecLoop
+
+    sc = Scenario(name="closed_loop_bench", duration=SEQUENCE_DURATION, initial_speed=5.0,
+                  initial_request=10.0, events=list(SEQUENCE_EVENTS))
+    plant = scenario_plant(config, sc)
+    res = simulate(sc, SpecLoop(map_dataset(sweep(config)).tables("empc"), "empc"), plant)
+    n = int(round(sc.duration / plant.ts))
+    at = slice(0, n * plant.substeps, plant.substeps)  # the rows at the sample instants t_k
+    sig = {k: v[at, 0] for k, v in res.signals.items()}
+    u_prev = np.concatenate([[0.0], sig["u"][:-1]])  # the loop starts settled with u(-1) = 0
+    states = np.column_stack([sig["xh_theta_d"], sig["xh_dtheta_d"], sig["d_ff"], u_prev])
+    inputs = np.column_stack([sig["omega_m"], sig["omega_w"], sig["request"], sig["ecu_mass"], sig["ecu_gear"]])
+    p = plant.params
+    return ClosedLoopSequence(states, inputs, sc.initial_request, float(p.mass[0]), float(p.i[0]))
 
 
 @dataclass(frozen=True)
@@ -88,27 +141,15 @@ def condensed_qp(config, A, B, F0) -> CondensedQp:
     return CondensedQp(H, F, k, np.tril(np.ones((Nc, Nc))), float(m.torque_min), float(m.torque_max))
 
 
-def peer_cases(seed: int = 0) -> np.ndarray:
-    """``(N_CASES, 4)`` states ``[x0, x1, d, u_prev]`` the peers are run on."""
-    rng = np.random.default_rng(seed)
-    cases = np.column_stack([rng.normal(size=N_CASES) * 0.05, rng.normal(size=N_CASES) * 1.0,
-                             rng.uniform(-240.0, 240.0, N_CASES), rng.normal(size=N_CASES) * 20.0])
-    tip = np.arange(N_CASES) % 4 == 3
-    s = rng.choice([-1.0, 1.0], int(tip.sum()))
-    cases[tip, 0] = s * rng.uniform(0.05, 0.15, s.size)
-    cases[tip, 2] = s * rng.uniform(235.0, 250.0, s.size)
-    cases[tip, 3] = s * rng.uniform(10.0, 40.0, s.size)
-    return cases
-
-
 def _c_array(ctype, name, values, fmt="{:.17g}"):
     flat = np.ravel(values)
     body = ", ".join(fmt.format(float(v)) + ("f" if ctype == "float" else "") for v in flat)
     return f"static const {ctype} {name}[{flat.size}] = {{{body}}};\n"
 
 
-def write_header(qp: CondensedQp, cases: np.ndarray, path: Path) -> None:
-    """``qp_data.h``: the QP, its Cholesky factor and the test cases for ``c_step.c``."""
+def write_header(qp: CondensedQp, seq: ClosedLoopSequence, path: Path) -> None:
+    """``qp_data.h``: the QP, its Cholesky factor and the closed-loop sequence for ``c_step.c``."""
+    cases = seq.states
     nc = qp.H.shape[0]
     L = np.linalg.cholesky(qp.H)
     upper = np.triu(qp.H)
@@ -119,7 +160,10 @@ def write_header(qp: CondensedQp, cases: np.ndarray, path: Path) -> None:
             f"#define QP_NC {nc}\n#define QP_CASES {cases.shape[0]}\n",
             f"#define QP_P_NNZ {len(cols)}\n#define QP_A_NNZ {len(a_cols)}\n",
             f"#define QP_T_MIN {qp.torque_min!r}\n#define QP_T_MAX {qp.torque_max!r}\n",
+            f"#define SEQ_INIT_REQUEST {seq.initial_request!r}f\n#define SEQ_INIT_MASS {seq.mass!r}f\n",
+            f"#define SEQ_INIT_GEAR {seq.gear!r}f\n",
             _c_array("float", "qp_cases", cases, "{:.9e}"),
+            _c_array("float", "seq_inputs", seq.inputs, "{:.9e}"),
             _c_array("float", "qp_k", qp.k, "{:.9e}"),
             _c_array("float", "qp_F_f", qp.F, "{:.9e}"),
             _c_array("double", "qp_F", qp.F),
@@ -167,8 +211,10 @@ def osqp_codegen(qp: CondensedQp, folder: Path, eps: float) -> None:
 PEER_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
 
 
-def build_driver(folder: Path, with_osqp: bool = True, eps: float = 1e-6) -> tuple[Path, str]:
-    """Build ``c_step`` with the loop, the default map and the peers in ``folder``.
+def build_driver(folder: Path, with_osqp: bool = True, eps: float = 1e-6,
+                 seq: "ClosedLoopSequence | None" = None) -> tuple[Path, str]:
+    """Build ``c_step`` with the loop, the default map and the peers in ``folder``,
+    fed ``seq`` (default :func:`closed_loop_sequence` of the default config).
 
     Returns
     -------
@@ -189,7 +235,7 @@ def build_driver(folder: Path, with_osqp: bool = True, eps: float = 1e-6) -> tup
     shutil.copy(Path(__file__).with_name("c_step.c"), src / "c_step.c")
     d = design_point(cfg)
     qp = condensed_qp(cfg, d.A, d.B, d.F0)
-    write_header(qp, peer_cases(), src / "qp_data.h")
+    write_header(qp, closed_loop_sequence(cfg) if seq is None else seq, src / "qp_data.h")
     loop_flags = [f for f in CFLAGS if f not in ("-fPIC", "-Wmissing-prototypes")]
 
     def cc(*args):
@@ -226,20 +272,29 @@ def build_driver(folder: Path, with_osqp: bool = True, eps: float = 1e-6) -> tup
     return src / "c_step", status
 
 
-def first_moves(exe: Path, mode: str, n: int, eps: float = 1e-6) -> np.ndarray:
-    """First move (N m) of every step of ``c_step MODE n print EPS``."""
+def driver_args(mode: str, n: int, how: str, eps: float = 1e-6, check: int = 0) -> list:
+    """``c_step`` arguments (see its header comment); ``check`` 0 keeps OSQP's check_termination."""
+    return [mode, str(n), how, repr(eps), str(check)]
+
+
+def first_moves(exe: Path, mode: str, n: int, eps: float = 1e-6, check: int = 0) -> np.ndarray:
+    """First move (N m) of every step of ``c_step MODE n print EPS CHECK``."""
     import subprocess
 
-    out = subprocess.run([str(exe), mode, str(n), "print", repr(eps)], check=True, capture_output=True,
+    out = subprocess.run([str(exe), *driver_args(mode, n, "print", eps, check)], check=True, capture_output=True,
                          text=True).stdout.split()
     return np.array([float(v) for v in out[:n]])
 
 
 #: Tolerances tried for OSQP (eps_abs = eps_rel), loosest first.
 EPS_LADDER = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9)
+#: OSQP check_termination values tried (iterations between termination
+#: checks; 25 is OSQP's default): with a warm start from the previous sample
+#: a solve needs a few iterations, so checking every 25 wastes most of them.
+CHECK_LADDER = (1, 2, 5, 10, 25)
 
 
-def choose_eps(exe: Path, references: dict, accuracy: float) -> tuple[float, dict]:
+def choose_eps(exe: Path, references: dict, accuracy: float, check: int = 0) -> tuple[float, dict]:
     """Loosest OSQP tolerance of :data:`EPS_LADDER` whose first moves are all
     within ``accuracy`` (N m) of ``references`` ({mode: first moves}).
 
@@ -250,7 +305,29 @@ def choose_eps(exe: Path, references: dict, accuracy: float) -> tuple[float, dic
         is the tightest tried if none is accurate enough.
     """
     for eps in EPS_LADDER:
-        errors = {m: float(np.abs(first_moves(exe, m, ref.size, eps) - ref).max()) for m, ref in references.items()}
+        errors = {m: float(np.abs(first_moves(exe, m, ref.size, eps, check) - ref).max())
+                  for m, ref in references.items()}
         if max(errors.values()) <= accuracy:
             break
     return eps, errors
+
+
+def tune_osqp(exe: Path, references: dict, accuracy: float, seconds) -> tuple[int, float, dict]:
+    """The OSQP settings a user would pick: for each check_termination of
+    :data:`CHECK_LADDER` the loosest accurate tolerance (:func:`choose_eps`),
+    then the pair whose modes take least time together.
+
+    ``seconds(check, eps)`` is that time (the caller's measurement).
+
+    Returns
+    -------
+    (check, eps, errors)
+    """
+    best = None
+    for check in CHECK_LADDER:
+        eps, errors = choose_eps(exe, references, accuracy, check)
+        accurate = max(errors.values()) <= accuracy
+        key = (not accurate, seconds(check, eps))
+        if best is None or key < best[0]:
+            best = (key, check, eps, errors)
+    return best[1], best[2], best[3]

@@ -17,6 +17,7 @@ function ``bench(quick) -> list[dict]`` registered in :data:`BENCHES`.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import subprocess
@@ -76,6 +77,15 @@ def row(name: str, what: str, ours: Measure, ref: Measure) -> dict:
     r["ratio"] = ref.median / ours.median if ok else None
     r["ratio_min"] = ref.min / ours.min if ok else None
     r["instr_ratio"] = ref.instr / ours.instr if ok and ref.instr and ours.instr else None
+    r["goal"] = None
+    return r
+
+
+def goal_row(name: str, what: str, ours: Measure, goal: float) -> dict:
+    """A row checked against a goal (an upper bound in ``ours.unit``), not a
+    measured comparison: no ratio, ``goal`` and ``goal_met`` instead."""
+    r = row(name, what, ours, Measure("goal", unit=ours.unit, unavailable="a goal, not a measurement"))
+    r.update(unavailable=ours.unavailable, goal=goal, goal_met=None if ours.median is None else ours.median <= goal)
     return r
 
 
@@ -122,10 +132,11 @@ def bench_plant(quick: bool) -> list[dict]:
     """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles; memory."""
     from calib.sweep import map_dataset, sweep
     from firmware_sim.ivp_oracle import IvpPlant
-    from firmware_sim.plant import HybridPlant, PlantParams
+    from firmware_sim.plant import HybridPlant
     from firmware_sim.scenario import load_scenario
     from firmware_sim.simulate import scenario_plant, simulate
     from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.vehicle_batch import spread_batch
 
     cfg = load_config()
     tables = map_dataset(sweep(cfg)).tables("empc")
@@ -139,10 +150,7 @@ def bench_plant(quick: bool) -> list[dict]:
         t_ours += _repeat(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(one, ts)), 1)
         t_ivp += _repeat(lambda: simulate(sc, SpecLoop(tables, "empc"), IvpPlant(one, ts)), 1)
     n = 20 if quick else 1000
-    rng = np.random.default_rng(0)
-    params = PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n),
-                                     k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
-                                     c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
+    params = spread_batch(cfg, n)
     # The batch's peak memory is the memory row's business: its trajectories are dropped here.
     t_batch = _repeat(lambda: simulate(sc, SpecLoop(tables, "empc"), HybridPlant(params, ts)), reps)
     rows = [
@@ -177,16 +185,24 @@ def _memory_rows(quick, scenario):
 
 # ----- C rows -----------------------------------------------------------------------------------
 
-def _timed_ns(exe, mode, n, reps, eps=1e-6):
+def _timed_ns(exe, mode, n, reps, eps=1e-6, check=0):
     out = []
     for _ in range(reps):
-        text = subprocess.run([str(exe), mode, str(n), "timed", repr(eps)], check=True, capture_output=True,
-                              text=True).stdout
+        text = subprocess.run([str(exe), *_qp_peers().driver_args(mode, n, "timed", eps, check)], check=True,
+                              capture_output=True, text=True).stdout
         out.append(float(text.split()[1]))
     return out
 
 
-def _callgrind(exe, mode, func, n, eps=1e-6):
+def _osqp_iterations(exe, mode, n, eps, check):
+    """(mean, max) OSQP iterations per solve over ``n`` steps of ``c_step MODE``."""
+    err = subprocess.run([str(exe), *_qp_peers().driver_args(mode, n, "run", eps, check)], check=True,
+                         capture_output=True, text=True).stderr.split()
+    i = err.index("iterations")
+    return float(err[i + 1]), int(err[i + 2])
+
+
+def _callgrind(exe, mode, func, n, eps=1e-6, check=0):
     """Instructions per step of ``func`` (inclusive) over ``n`` steps, or None without valgrind."""
     import shutil
     import tempfile
@@ -196,7 +212,8 @@ def _callgrind(exe, mode, func, n, eps=1e-6):
     with tempfile.TemporaryDirectory() as tmp:
         out_file = Path(tmp) / "cg.out"
         subprocess.run(["valgrind", "--tool=callgrind", f"--toggle-collect={func}",
-                        f"--callgrind-out-file={out_file}", str(exe), mode, str(n), "run", repr(eps)],
+                        f"--callgrind-out-file={out_file}", str(exe),
+                        *_qp_peers().driver_args(mode, n, "run", eps, check)],
                        check=True, capture_output=True, text=True)
         summary = [line for line in out_file.read_text().splitlines() if line.startswith(("summary:", "totals:"))]
     return int(summary[-1].split()[1]) / n
@@ -220,6 +237,7 @@ def _ctx_size(src):
     return int(subprocess.run([str(src / "ctx_size")], check=True, capture_output=True, text=True).stdout)
 
 
+@functools.lru_cache(maxsize=None)
 def _qp_peers():
     """bench/qp_peers.py, loaded from its file (bench/ is not an installed package)."""
     import importlib.util
@@ -242,40 +260,43 @@ def bench_cstep(quick: bool) -> list[dict]:
 
     qp_mod = _qp_peers()
     cfg = load_config()
+    # Every C row runs the same consecutive samples of one closed-loop run, in order.
+    seq = qp_mod.closed_loop_sequence(cfg)
+    n_seq = len(seq.states)
     reps = 1 if quick else 5
     n_fast = 20_000 if quick else 2_000_000   # steps per timed run: aj_step, law, Cholesky
-    n_qp = 100 if quick else qp_mod.N_CASES    # steps per timed run: OSQP (one pass over the cases)
-    n_cg = qp_mod.N_CASES                      # steps counted by callgrind (one pass)
-    n_cg_qp = 100 if quick else qp_mod.N_CASES
+    n_qp = 100 if quick else n_seq             # steps per timed run: OSQP (one pass over the sequence)
+    n_cg = n_seq                               # steps counted by callgrind (one pass)
+    n_cg_qp = 100 if quick else n_seq
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        exe, osqp_missing = qp_mod.build_driver(Path(tmp))
+        exe, osqp_missing = qp_mod.build_driver(Path(tmp), seq=seq)
         src = exe.parent
         aj = Measure("C aj_step, float -O2", _timed_ns(exe, "aj", n_fast, reps), "ns/step",
                      _callgrind(exe, "aj", "aj_step", n_cg))
 
-        # Python reference loop, one vehicle, same kind of inputs, same repetitions.
+        # Python reference loop, one vehicle, the same closed-loop inputs, same repetitions.
         ref = SpecLoop(map_dataset(sweep(cfg)).tables(), "empc")
-        n_py = 300 if quick else 5000
+        n_py = 300 if quick else n_seq
 
         def py_loop():
-            st = ref.init(1, 10.0, 1800.0, 8.658)
-            for k in range(n_py):
-                ph = k % 1000
-                w, g = 20.0 + 0.001 * ph, 7.9 + 0.0005 * ph
-                _, st = ref.step(st, [g * w], [w], [80.0 if ph < 500 else -20.0], [1700.0 + ph], [g])
+            st = ref.init(1, seq.initial_request, seq.mass, seq.gear)
+            for w_m, w_w, req, mass, gear in seq.inputs[:n_py]:
+                _, st = ref.step(st, [w_m], [w_w], [req], [mass], [gear])
 
         py = Measure("Python float64 reference loop", [t / n_py * 1e9 for t in _repeat(py_loop, reps)], "ns/step")
-        rows.append(row("cstep", "one ECU step incl. interpolation (float, -O2), wall clock", aj, py))
+        rows.append(row("cstep", f"one ECU step incl. interpolation (float, -O2), wall clock, on the closed-loop "
+                                 f"sequence ({n_seq} consecutive samples)", aj, py))
         if aj.instr is not None:
-            rows.append(row("callgrind", "instructions per aj_step, float build, x86-64 -O2 (goal <= 300)",
-                            Measure("instructions/step (callgrind, aj_step inclusive)", [aj.instr], "instr"),
-                            Measure("goal", [300.0], "instr")))
+            rows.append(goal_row("callgrind", "instructions per aj_step, float build, x86-64 -O2, "
+                                              "on the closed-loop sequence",
+                                 Measure("instructions/step (callgrind, aj_step inclusive)", [aj.instr], "instr"),
+                                 300.0))
 
         # The QP and its reference first moves.
         d = design_point(cfg)
         qp = qp_mod.condensed_qp(cfg, d.A, d.B, d.F0)
-        cases = qp_mod.peer_cases()
+        cases = seq.states
         c32 = cases.astype(np.float32).astype(float)  # the driver's inputs are float
         closed = np.array([qp.first_move(c[:2], c[2], c[3]) for c in c32])
         law_err = float(np.abs(qp_mod.first_moves(exe, "law", len(cases)) - closed).max())
@@ -303,19 +324,29 @@ def bench_cstep(quick: bool) -> list[dict]:
                                 Measure("OSQP embedded solve", unit="ns/step", unavailable=osqp_missing)))
         else:
             refs = {m: (constrained if con else closed) for m, _, con in osqp_modes}
-            eps, errors = qp_mod.choose_eps(exe, refs, law_err)
+
+            def seconds(check, eps):
+                # Fastest of 3 passes over the sequence, all four modes (a tuning probe).
+                return sum(min(_timed_ns(exe, m, n_qp, 3, eps, check)) for m in refs)
+
+            check, eps, errors = qp_mod.tune_osqp(exe, refs, law_err, seconds)
             ladder = ", ".join(f"{e:g}" for e in qp_mod.EPS_LADDER)
+            checks = ", ".join(str(c) for c in qp_mod.CHECK_LADDER)
             if max(errors.values()) <= law_err:
                 how = f"loosest of {ladder} with every first move within the float law's {law_err:.2g} N m"
             else:
                 how = f"tightest of {ladder}; none reaches the float law's {law_err:.2g} N m"
             for mode, label, con in osqp_modes:
                 where = f"; limits active in {100 * active:.1f} % of the states" if con else ""
+                it_mean, it_max = _osqp_iterations(exe, mode, n_qp, eps, check)
                 rows.append(row(mode, (
                     f"OSQP {qp_mod.osqp_version()} generated C (embedded mode 2), {label}, eps_abs = eps_rel = "
-                    f"{eps:g} ({how} of the exact QP solution: {errors[mode]:.2g} N m){where}"),
-                    aj, Measure("OSQP embedded solve", _timed_ns(exe, mode, n_qp, reps, eps), "ns/step",
-                                _callgrind(exe, mode, "peer_osqp", n_cg_qp, eps))))
+                    f"{eps:g} ({how} of the exact QP solution: {errors[mode]:.2g} N m), check_termination "
+                    f"{check} (of {checks}, with its own tolerance, the fastest on the sequence){where}; "
+                    f"warm-started from the previous sample: {it_mean:.3g} iterations per solve on average, "
+                    f"{it_max} at most"),
+                    aj, Measure("OSQP embedded solve", _timed_ns(exe, mode, n_qp, reps, eps, check), "ns/step",
+                                _callgrind(exe, mode, "peer_osqp", n_cg_qp, eps, check))))
 
         # The same QP through CasADi from Python: a call from Python, not a compiled solver.
         n_impc = 50 if quick else len(cases)
@@ -346,15 +377,15 @@ def bench_cstep(quick: bool) -> list[dict]:
 def bench_armstep(quick: bool) -> list[dict]:
     """aj_step on the emulated Cortex-M4F (instructions, estimated cycles) next to x86-64 callgrind.
 
-    Both run c_step.c's ``aj`` inputs (mass and gear between breakpoints,
-    moving every sample): the target build counted by the emulator's
-    instruction hook, the host build by callgrind.
+    Both run c_step.c's ``aj`` inputs (the closed-loop sequence of
+    ``bench/qp_peers.py``, one pass): the target build counted by the
+    emulator's instruction hook, the host build by callgrind.
     """
     import shutil
     import tempfile
 
-    n = 50 if quick else 1000
-    what = "instructions per aj_step: Cortex-M4F -Os emulated (unicorn) vs x86-64 -O2 (callgrind), c_step.c's aj inputs"
+    what = ("instructions per aj_step: Cortex-M4F -Os emulated (unicorn) vs x86-64 -O2 (callgrind), c_step.c's aj "
+            "inputs (the closed-loop sequence)")
     ours_label, ref_label = "Cortex-M4F -Os, emulated", "x86-64 -O2, callgrind"
     missing = [t for t in ("arm-none-eabi-gcc", "valgrind") if shutil.which(t) is None]
     if missing:
@@ -368,19 +399,18 @@ def bench_armstep(quick: bool) -> list[dict]:
     from firmware_sim.cross_build import cross_build
 
     cfg = load_config()
+    qp_mod = _qp_peers()
+    seq = qp_mod.closed_loop_sequence(cfg)
+    n = 50 if quick else len(seq.inputs)
     with tempfile.TemporaryDirectory() as tmp:
-        exe, _ = _qp_peers().build_driver(Path(tmp), with_osqp=False)
+        exe, _ = qp_mod.build_driver(Path(tmp), with_osqp=False, seq=seq)
         x86 = _callgrind(exe, "aj", "aj_step", n)
         target = ArmTarget(cross_build({**render_map(map_dataset(sweep(cfg))), **c_sources()}, cfg.name,
                                        workdir=tmp))
     loop = ArmLoop(target, "empc", count=True)
-    state = loop.init(1, 10.0, 1800.0, 8.658)
-    f = np.float32
-    for k in range(n):  # c_step.c's run_aj, in its float arithmetic
-        ph = k % 1000
-        w, g = f(20.0 + 0.001 * ph), f(7.9 + 0.0005 * ph)
-        _, state = loop.step(state, [g * w + f(0.01 * (k % 7))], [w], [80.0 if ph < 500 else -20.0],
-                             [f(1700.0 + ph)], [g])
+    state = loop.init(1, seq.initial_request, seq.mass, seq.gear)
+    for w_m, w_w, req, mass, gear in seq.inputs[:n].astype(np.float32):  # c_step.c's run_aj, in float
+        _, state = loop.step(state, [w_m], [w_w], [req], [mass], [gear])
     ins = float(np.mean([c.instructions for c in loop.counts]))
     cyc = float(np.mean([c.cycles for c in loop.counts]))
     mhz, ts = 168.0, cfg.controller.ts
@@ -398,8 +428,13 @@ def _fmt(x, unit):
 
 
 def format_row(r: dict) -> str:
-    """Two or three lines: what, both sides (median, min, runs, instructions), ratios."""
+    """Two or three lines: what, both sides (median, min, runs, instructions), ratios
+    (or, for a goal row, ours and the goal)."""
     head = f"{r['name']:<10} {r['what']}"
+    if r.get("goal") is not None and not r["unavailable"]:
+        met = "met" if r["goal_met"] else "NOT met"
+        return f"{head}\n           ours {r['ours_label']}: {_fmt(r['ours'], r['unit'])}\n" \
+               f"           goal <= {r['goal']:g} {r['unit']}: {met}"
     if r["unavailable"]:
         return f"{head}\n           ours {r['ours_label']}: {_fmt(r['ours'], r['unit'])}  vs  " \
                f"{r['reference_label']}: not built: {r['unavailable']}"

@@ -26,6 +26,10 @@ def test_bench_quick_runs(tmp_path, capsys):
     assert {r["name"] for r in rows} >= {"sweep", "plant", "batch", "memory", "cstep", "law", "chol", "osqp_u",
                                          "osqp_c", "osqp_u_mat", "osqp_c_mat", "impc_u", "impc_c", "size"}
     for r in rows:
+        if r.get("goal") is not None:
+            # A goal is shown as a goal, never as a ratio.
+            assert r["ratio"] is None and r["reference"] is None and r["goal_met"] == (r["ours"] <= r["goal"])
+            continue
         if r["unavailable"]:
             # A peer that cannot be built says why, and gives no figures.
             assert r["reference"] is None and r["ratio"] is None

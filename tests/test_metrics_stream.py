@@ -12,7 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -21,10 +20,11 @@ from calib.design import design_point
 from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep
 from firmware_sim.metrics import METRIC_NAMES, event_metrics
-from firmware_sim.plant import HybridPlant, PlantParams
+from firmware_sim.plant import HybridPlant
 from firmware_sim.scenario import Scenario, load_scenario
 from firmware_sim.simulate import scenario_plant, simulate, simulate_metrics
 from firmware_sim.spec_loop import SpecLoop
+from firmware_sim.vehicle_batch import spread_batch
 
 from conftest import record_figure
 
@@ -39,12 +39,6 @@ def tables(default_config):
 @pytest.fixture(scope="module")
 def hz(default_config):
     return float(design_point(default_config).shuffle_hz)
-
-
-def _batch(cfg, n, seed=0):
-    rng = np.random.default_rng(seed)
-    return PlantParams.from_config(cfg, mass=rng.uniform(1650.0, 3150.0, n), k=cfg.vehicle.k * rng.uniform(0.8, 1.2, n),
-                                   c=cfg.vehicle.c * rng.uniform(0.8, 1.2, n))
 
 
 def _trajectory_metrics(cfg, sc, tables, hz, params, **kw):
@@ -65,7 +59,7 @@ def _assert_identical(streamed, full):
 def test_thesis_batch_identical(default_config, tables, hz):
     # Three vehicles, the thesis' three events (with and without gap
     # traversals), a chunk size that does not divide the run.
-    params = _batch(default_config, 3)
+    params = spread_batch(default_config, 3)
     sc = load_scenario("thesis")
     full = _trajectory_metrics(default_config, sc, tables, hz, params)
     assert any(f["tip_out"]["gap_openings"] > 0 for f in full)  # the event path is exercised
@@ -75,7 +69,7 @@ def test_thesis_batch_identical(default_config, tables, hz):
 
 def test_robustness_inputs_identical(default_config, tables, hz):
     # ecu_mass / ecu_gear as verify passes them, chunk of one sample.
-    params = _batch(default_config, 2, seed=3)
+    params = spread_batch(default_config, 2, seed=3)
     sc = load_scenario("tip_out")
     kw = dict(ecu_mass=2400.0, ecu_gear=default_config.vehicle.gear_ratio)
     _assert_identical(simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz, chunk_samples=1, **kw),
@@ -103,7 +97,7 @@ def _layouts(draw):
 @given(_layouts())
 def test_any_layout_and_chunk_identical(default_config, tables, hz, layout):
     sc, chunk = layout
-    params = _batch(default_config, 2, seed=1)
+    params = spread_batch(default_config, 2, seed=1)
     _assert_identical(simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz, chunk_samples=chunk),
                       _trajectory_metrics(default_config, sc, tables, hz, params))
 

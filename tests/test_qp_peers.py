@@ -38,11 +38,30 @@ def peers():
 
 
 @pytest.fixture(scope="module")
-def setup(default_config, peers):
+def sequence(default_config, peers):
+    return peers.closed_loop_sequence(default_config)
+
+
+@pytest.fixture(scope="module")
+def setup(default_config, peers, sequence):
     d = design_point(default_config)
     qp = peers.condensed_qp(default_config, d.A, d.B, d.F0)
-    cases = peers.peer_cases().astype(np.float32).astype(float)  # what the float driver sees
+    cases = sequence.states.astype(np.float32).astype(float)  # what the float driver sees
     return d, qp, cases
+
+
+def test_sequence_is_the_closed_loop_run(default_config, peers, sequence):
+    # Consecutive samples of one run: u_prev is the previous sample's move
+    # (the spec loop's u), the request follows SEQUENCE_EVENTS and reaches
+    # the motor's peak torque; the states move from sample to sample but
+    # little (what makes a warm start worth having).
+    s, inp = sequence.states, sequence.inputs
+    ts = default_config.controller.ts
+    assert len(s) == round(peers.SEQUENCE_DURATION / ts) and s[0, 3] == 0.0
+    assert inp[:, 2].max() == default_config.motor.torque_max and inp[0, 2] == sequence.initial_request
+    assert np.all(inp[:, 3] == sequence.mass) and np.all(inp[:, 4] == sequence.gear)
+    steps = np.abs(np.diff(s[:, 2]))
+    assert np.median(steps) < 1.0 < steps.max()
 
 
 def _impc(cfg, limits):
@@ -54,8 +73,9 @@ def test_condensed_qp_is_the_impc_qp(default_config, setup):
     # Closed form of the condensed QP == qpOASES on the CasADi formulation.
     d, qp, cases = setup
     mpc = _impc(default_config, None)
-    ours = np.array([qp.first_move(c[:2], c[2], c[3]) for c in cases[:100]])
-    theirs = np.array([mpc.first_move(d.A, d.B, d.F0, c[:2], c[2], c[3]) for c in cases[:100]])
+    some = cases[::10]  # the whole run: steady stretches and every tip
+    ours = np.array([qp.first_move(c[:2], c[2], c[3]) for c in some])
+    theirs = np.array([mpc.first_move(d.A, d.B, d.F0, c[:2], c[2], c[3]) for c in some])
     assert np.abs(ours - theirs).max() <= 1e-9 * max(1.0, np.abs(theirs).max())
     assert np.abs(ours).max() > 1.0  # not a trivial QP
 
@@ -72,6 +92,25 @@ def driver(tmp_path_factory, peers):
     exe, missing = peers.build_driver(tmp_path_factory.mktemp("peers"))
     assert missing == ""
     return exe
+
+
+def test_aj_replay_follows_the_logged_run(default_config, peers, sequence, driver):
+    # aj_step fed the logged inputs reproduces the spec loop's torque on them
+    # (float vs float64: well within a N m), so the sequence is a closed loop
+    # for aj_step too, not just for the QP peers.
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.spec_loop import SpecLoop
+
+    n = len(sequence.inputs)
+    c_torque = peers.first_moves(driver, "aj", n)
+    ref = SpecLoop(map_dataset(sweep(default_config)).tables("empc"), "empc")
+    st = ref.init(1, sequence.initial_request, sequence.mass, sequence.gear)
+    py = np.empty(n)
+    for k, (w_m, w_w, req, mass, gear) in enumerate(sequence.inputs):
+        out, st = ref.step(st, [w_m], [w_w], [req], [mass], [gear])
+        py[k] = out.torque[0]
+    assert np.abs(c_torque - py).max() <= 0.05
+    assert np.ptp(py) > 200.0
 
 
 def test_c_peers_first_moves(default_config, peers, setup, driver):
