@@ -108,7 +108,7 @@ def test_events_closer_than_the_log_spacing_are_refused(default_config, tables, 
     sc = Scenario(name="close", duration=1.2, initial_request=10.0,
                   events=[{"name": "a", "time": 0.501, "request": 80.0}, {"name": "b", "time": 0.5011, "request": 0.0},
                           {"name": "c", "time": 0.8, "request": 10.0}])
-    params = _batch(default_config, 1, seed=1)
+    params = spread_batch(default_config, 1, seed=1)
     with pytest.raises(CalibError, match="a at 0.501 s is followed at 0.5011 s"):
         simulate_metrics(sc, SpecLoop(tables, "empc"), HybridPlant(params, default_config.controller.ts), hz)
     with pytest.raises(CalibError, match="a at 0.501 s is followed at 0.5011 s"):
