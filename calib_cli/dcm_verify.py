@@ -166,7 +166,8 @@ def load_checked_scenario(args, config):
 def run(args) -> int:
     """``calib verify EDITED.dcm --map MAP.json [-o OUTDIR] [--json]``: exit 0 pass, 1 a check failed, 2 bad input."""
     from calib.errors import VerificationFailed
-    from codegen.files import check_output_dir, write_files_atomic
+    from calib_cli.verify_cmd import write_verify_json
+    from codegen.files import check_output_dir
     from codegen.sidecar import load_sidecar
 
     outdir = None if args.output is None else check_output_dir(args.output)
@@ -176,10 +177,7 @@ def run(args) -> int:
     result = verify_dcm(args.source, args.map, scenario, args.vehicles)
     text = json.dumps(report_dict(result, args.source), indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
-        try:
-            write_files_atomic(outdir, {"verify.json": text.encode()})
-        except OSError as exc:
-            raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
+        write_verify_json(outdir, text)
     if args.json:
         sys.stdout.write(text)
     else:

@@ -125,8 +125,18 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
     return VerifyRun(checks, report, sim.result, robust)
 
 
+def write_verify_json(outdir: Path, text: str) -> None:
+    """Write the verification report ``text`` as ``outdir/verify.json`` (atomic, with the run's manifest)."""
+    from codegen.files import write_files_atomic
+
+    try:
+        write_files_atomic(outdir, {"verify.json": text.encode()})
+    except OSError as exc:
+        raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
+
+
 def run(args) -> int:
-    from codegen.files import check_output_dir, write_files_atomic
+    from codegen.files import check_output_dir
     from firmware_sim.scenario import outside_grid
 
     if args.source is not None and str(args.source).lower().endswith(".dcm"):
@@ -147,10 +157,7 @@ def run(args) -> int:
     checks, report, _, _ = verification(dataset, label, scenario, args.vehicles, ProgressBar("verify simulation"))
     text = json.dumps(report, indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
-        try:
-            write_files_atomic(outdir, {"verify.json": text.encode()})
-        except OSError as exc:
-            raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
+        write_verify_json(outdir, text)
     if args.json:
         sys.stdout.write(text)
     else:
