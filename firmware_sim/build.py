@@ -17,7 +17,7 @@ from pathlib import Path
 
 from calib.errors import ToolError
 
-__all__ = ["CFLAGS", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS", "c_sources",
+__all__ = ["CFLAGS", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS", "SIM_SOURCES", "c_sources",
            "build_shared", "compile_object", "stage_sources"]
 
 #: Flags every build of the loop needs, also in the firmware (the bundle's
@@ -35,6 +35,10 @@ WARNING_CFLAGS = (
 #: The host build of the tests and the ctypes binding.
 CFLAGS = (*REQUIRED_CFLAGS, "-O2", "-fPIC", *WARNING_CFLAGS)
 PRECISIONS = ("float", "double")
+#: Simulation-only C sources built into the ctypes library beside the loop
+#: (``aj_sim_step_batch``: one call steps a batch of vehicles). Not firmware:
+#: not in :func:`c_sources`, so never in the bundle or the target build.
+SIM_SOURCES = ("aj_sim_batch.c",)
 _counter = itertools.count()
 
 
@@ -92,9 +96,12 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
     Path of the ``.so``.
     """
     folder = stage_sources(map_files, workdir)
+    pkg = resources.files("firmware_sim.c")
+    for name in SIM_SOURCES:
+        (folder / name).write_bytes(pkg.joinpath(name).read_bytes())
     lib = folder / f"libaj_{map_name}_{precision}_{os.getpid()}_{next(_counter)}.so"
-    _run([_gcc(), *CFLAGS, *_defines(precision), "-shared", "-o", lib.name, "aj_loop.c", f"{map_name}.c", "-lm"],
-         folder)
+    _run([_gcc(), *CFLAGS, *_defines(precision), "-shared", "-o", lib.name, "aj_loop.c", f"{map_name}.c",
+          *SIM_SOURCES, "-lm"], folder)
     return lib
 
 

@@ -99,6 +99,9 @@ class CLibrary:
         lib.aj_reset.restype = None
         lib.aj_step.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Inputs), ctypes.POINTER(self.Outputs)]
         lib.aj_step.restype = None
+        lib.aj_sim_step_batch.argtypes = [ctypes.POINTER(self.Ctx), ctypes.c_uint32, ctypes.POINTER(ctypes.c_double),
+                                          ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_uint32)]
+        lib.aj_sim_step_batch.restype = None
         self._check_abi()
         self.maps = {kind: self.Map.in_dll(lib, f"{map_name}_{kind}_map") for kind in MAP_KINDS}
 
@@ -156,17 +159,22 @@ class CLoop:
                         gear=np.array([x.gear for x in c]))
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
-        """One sample for every vehicle: ``(EcuOutput, next contexts)``."""
+        """One sample for every vehicle: ``(EcuOutput, next contexts)``.
+
+        One C call (``aj_sim_step_batch``) steps the n contexts; each input is
+        rounded to the build's real type as a single ``aj_step`` call through
+        ctypes would round it, so the bits are those of n single steps.
+        """
         contexts = type(state).from_buffer_copy(state)
         n = len(contexts)
-        cols = [np.broadcast_to(np.asarray(a, dtype=float), (n,)) for a in (omega_m, omega_w, request, mass, gear)]
+        inputs = np.empty((n, 5))
+        for j, a in enumerate((omega_m, omega_w, request, mass, gear)):
+            inputs[:, j] = a
         out = np.empty((n, 5))
-        flags = np.empty(n, dtype=np.int64)
-        step, inp, o = self.library.lib.aj_step, self._in, self._out
-        for v in range(n):
-            inp.omega_m, inp.omega_w, inp.request, inp.mass, inp.gear = (float(c[v]) for c in cols)
-            step(ctypes.byref(contexts[v]), ctypes.byref(inp), ctypes.byref(o))
-            out[v] = (o.torque, o.d_ff, o.u, o.xh[0], o.xh[1])
-            flags[v] = o.flags
+        flags32 = np.empty(n, dtype=np.uint32)
+        dbl = ctypes.POINTER(ctypes.c_double)
+        self.library.lib.aj_sim_step_batch(contexts, n, inputs.ctypes.data_as(dbl), out.ctypes.data_as(dbl),
+                                           flags32.ctypes.data_as(ctypes.POINTER(ctypes.c_uint32)))
+        flags = flags32.astype(np.int64)
         output = EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags)
         return output, contexts

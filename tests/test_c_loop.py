@@ -162,12 +162,15 @@ def test_cell_centre_uses_the_mean_of_the_four_corners(dataset, libs, a, b):
     loop = CLoop(libs["double"], "empc")
     state = loop.init(1, 50.0, mass, gear)
     d_ff, xh0 = 50.0, F0 * 50.0  # settled: xh = F0 d
-    np.testing.assert_allclose(loop.snapshot(state).xh[0], xh0, rtol=1e-12)
+    # Tolerances relative to the vector's size: the twist-rate component of a
+    # settled state is a rounding residue (~1e-19), so an elementwise rtol
+    # would compare noise with noise.
+    np.testing.assert_allclose(loop.snapshot(state).xh[0], xh0, rtol=0, atol=1e-12 * np.abs(xh0).max())
     y = 0.3
     out, state = loop.step(state, [gear * (20.0 + y)], [20.0], [50.0], [mass], [gear])
     assert out.d_ff[0] == d_ff and out.u[0] == pytest.approx(0.0, abs=1e-9)  # zero error, zero history
     xh1 = A @ xh0 + B * out.torque[0] + L * (y - xh0[1])
-    np.testing.assert_allclose(loop.snapshot(state).xh[0], xh1, rtol=1e-10)
+    np.testing.assert_allclose(loop.snapshot(state).xh[0], xh1, rtol=0, atol=1e-10 * np.abs(xh1).max())
     out, _ = loop.step(state, [gear * 20.0], [20.0], [50.0], [mass], [gear])
     u = K @ (F0 * d_ff - xh1) + g * 0.0
     assert out.u[0] == pytest.approx(u, rel=1e-9, abs=1e-9) and abs(u) > 1e-3

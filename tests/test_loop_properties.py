@@ -240,3 +240,31 @@ def test_recovery_after_fault_bursts(default_config, dataset, libs, controller, 
     after = k0 + length + int(round(RECOVERY_TIME / ts))
     assert np.abs(cmd[after:] - clean[after:]).max() <= RECOVERY_TOL
     assert not (flags[k0 + length:] & FLAG_FAULT).any()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), precision=st.sampled_from(["float", "double"]),
+       controller=st.sampled_from(["none", "ff", "lqr", "empc"]))
+def test_batch_step_equals_single_steps(dataset, libs, data, precision, controller):
+    """``CLoop.step`` steps n vehicles in one C call (``aj_sim_step_batch``);
+    every output bit and every context byte equals n calls of ``aj_step``
+    through ctypes, on any inputs (each vehicle its own row of any values)."""
+    strat = _strategies(dataset)
+    n = data.draw(st.integers(1, 6), "n")
+    init = data.draw(st.tuples(strat["request"], strat["mass"], strat["gear"]), "init")
+    rows = data.draw(st.lists(st.lists(st.tuples(*strat.values()), min_size=n, max_size=n), min_size=1,
+                              max_size=8), "rows")
+    lib = libs[precision]
+    loop = CLoop(lib, controller)
+    batch, single = loop.init(n, *init), loop.init(n, *init)
+    inp, out = lib.Inputs(), lib.Outputs()
+    for sample in rows:
+        result, batch = loop.step(batch, *(np.array(col) for col in zip(*sample)))
+        for v, row in enumerate(sample):
+            inp.omega_m, inp.omega_w, inp.request, inp.mass, inp.gear = row
+            lib.lib.aj_step(ctypes.byref(single[v]), ctypes.byref(inp), ctypes.byref(out))
+            got = [result.torque[v], result.d_ff[v], result.u[v], result.xh[v, 0], result.xh[v, 1]]
+            want = [out.torque, out.d_ff, out.u, out.xh[0], out.xh[1]]
+            assert np.array_equal(np.array(got).view(np.int64), np.array(want, dtype=float).view(np.int64))
+            assert int(result.flags[v]) == out.flags
+        assert bytes(batch) == bytes(single)
