@@ -80,7 +80,7 @@ _C_KEYWORDS = frozenset(
 #: commands, the output manifest). A map name whose own files would have one
 #: of these names (compared case-insensitively, as on macOS and Windows) is
 #: refused, as is the ``aj_`` prefix of the loop's own symbols and files.
-RESERVED_FILES = ("aj_map.h", "aj_loop.h", "aj_loop.c", "aj_example.c", "aj_bundle.mk", "CMakeLists.txt",
+RESERVED_FILES = ("aj_map.h", "aj_record.h", "aj_loop.h", "aj_loop.c", "aj_example.c", "aj_bundle.mk", "CMakeLists.txt",
                   "verify.json", "metrics.json", "report.html", ".calib-manifest.json")
 _MAP_FILE_SUFFIXES = (".h", ".c", ".json")
 

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LQR_GAMMA", "MAP_KINDS", "FeedbackGains", "map_kind", "lqr_gains", "controller_gains"]
+__all__ = ["LQR_GAMMA", "MAP_KINDS", "RECORD_SOURCES", "FeedbackGains", "map_kind", "record_source", "lqr_gains",
+           "controller_gains"]
 
 #: Filter constant of an LQR record: the pole ``1 + gamma`` is 0.
 LQR_GAMMA = -1.0
@@ -22,6 +23,11 @@ LQR_GAMMA = -1.0
 #: The record sets a map holds, one per feedback law ("empc" also serves
 #: the controllers without feedback, which read only F0 and the observer).
 MAP_KINDS = ("empc", "lqr")
+
+#: What each record set holds in its feedback fields ``K`` and ``gamma``: the
+#: name of a design table, or a constant. Every other field of a record is
+#: the design table of its own name (``calib.map_record``).
+RECORD_SOURCES = {"empc": {"K": "K", "gamma": "gamma"}, "lqr": {"K": "K_lqr", "gamma": LQR_GAMMA}}
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,17 @@ def map_kind(controller: str) -> str:
     return "lqr" if controller == "lqr" else "empc"
 
 
+def record_source(kind: str, table: str):
+    """What a ``kind`` record holds where an eMPC record holds design table ``table``.
+
+    Returns
+    -------
+    str or float
+        A design table name, or a constant (``gamma`` of an LQR record).
+    """
+    return RECORD_SOURCES[kind].get(table, table)
+
+
 def lqr_gains(K_lqr, shape) -> FeedbackGains:
     """The LQR law in the record's form: ``K_lqr`` with ``gamma = -1`` of ``shape``."""
     return FeedbackGains(K=np.asarray(K_lqr, dtype=float), gamma=np.full(shape, LQR_GAMMA))
@@ -65,6 +82,8 @@ def controller_gains(tables, controller: str) -> FeedbackGains:
     controller : str
         ``"lqr"``, or any controller reading the eMPC records (see :func:`map_kind`).
     """
-    if map_kind(controller) == "lqr":
-        return lqr_gains(tables.K_lqr, np.shape(tables.gamma))
-    return FeedbackGains(K=np.asarray(tables.K, dtype=float), gamma=np.asarray(tables.gamma, dtype=float))
+    kind = map_kind(controller)
+    K, gamma = (record_source(kind, key) for key in ("K", "gamma"))
+    return FeedbackGains(K=np.asarray(getattr(tables, K), dtype=float),
+                         gamma=np.asarray(getattr(tables, gamma), dtype=float) if isinstance(gamma, str)
+                         else np.full(np.shape(tables.gamma), gamma))

@@ -25,8 +25,8 @@ def register(sub) -> None:
         "sweep",
         help="design, verify and write gain maps over mass x gear ratio",
         description="Sweep the config's mass x gear-ratio grid, verify every grid point and cell "
-        "midpoint, and write the firmware bundle to OUTDIR: <name>.h, <name>.c, aj_map.h, <name>.json, "
-        "the loop sources aj_loop.c and aj_loop.h, aj_bundle.mk, CMakeLists.txt and aj_example.c.",
+        "midpoint, and write the firmware bundle to OUTDIR: <name>.h, <name>.c, aj_record.h, <name>.json, "
+        "the loop sources aj_loop.c, aj_loop.h and aj_map.h, aj_bundle.mk, CMakeLists.txt and aj_example.c.",
     )
     p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
     p.add_argument("-o", "--output", default="maps", metavar="OUTDIR", help="output directory (default: maps/)")

@@ -6,7 +6,7 @@ EPK version string, and the loop's inputs, outputs and context state.
 
 Memory layout, and why the tables are INSTANCEs and not MAPs. Each grid
 point is one ``aj_point_t`` record of 16 float32 (64 bytes; A00..gamma and 3
-pad values, the order of :data:`POINT_FIELDS`), stored ``[mass][gear]`` row
+pad values, the order of :data:`calib.map_record.RECORD_FIELDS`), stored ``[mass][gear]`` row
 major, so that the loop blends the four corners of a cell in one
 vectorisable pass. One table (say K0) is therefore every 16th float: a
 CHARACTERISTIC ``MAP`` cannot describe that, because ASAP2 stores a map's
@@ -34,29 +34,19 @@ from importlib import resources
 
 import numpy as np
 
+from calib.map_record import POINT_LEN, RECORD_FIELDS
+
 __all__ = ["POINT_FIELDS", "POINT_STRIDE", "MEASUREMENTS", "a2l_text", "set_addr_epk", "parse_flags", "loop_header"]
 
-#: Fields of ``aj_point_t`` in memory order: (component, float index, unit, description, lower, upper).
-#: Limits: float32 range for gains and model values (the verification decides what is acceptable),
-#: ``gamma`` in [-2, 0] (filter pole ``1 + gamma`` in [-1, 1]).
+#: Fields of ``aj_point_t`` in memory order: (component, float index, unit, description, lower, upper),
+#: one per real of :data:`calib.map_record.RECORD_FIELDS`. Limits: a field's bounds, else the float32
+#: range (the verification decides what is acceptable).
 _BIG = 3.4e38
-POINT_FIELDS = (
-    ("A00", 0, "-", "discrete state matrix A[0][0]", -_BIG, _BIG),
-    ("A01", 1, "s", "discrete state matrix A[0][1]", -_BIG, _BIG),
-    ("A10", 2, "1/s", "discrete state matrix A[1][0]", -_BIG, _BIG),
-    ("A11", 3, "-", "discrete state matrix A[1][1]", -_BIG, _BIG),
-    ("B0", 4, "rad/(N m)", "input vector B[0]", -_BIG, _BIG),
-    ("B1", 5, "rad/(s N m)", "input vector B[1]", -_BIG, _BIG),
-    ("F0_0", 6, "rad/(N m)", "reference gain (I - A)^-1 B [0]", -_BIG, _BIG),
-    ("F0_1", 7, "rad/(s N m)", "reference gain (I - A)^-1 B [1]", -_BIG, _BIG),
-    ("K0", 8, "N m/rad", "feedback gain on the shaft twist error", -_BIG, _BIG),
-    ("K1", 9, "N m s/rad", "feedback gain on the twist rate error", -_BIG, _BIG),
-    ("L0", 10, "s", "observer gain L[0], predictor form (Eq. 45)", -_BIG, _BIG),
-    ("L1", 11, "-", "observer gain L[1], predictor form (Eq. 45)", -_BIG, _BIG),
-    ("gamma", 12, "-", "filter constant, pole 1 + gamma (-1 in the LQR map)", -2.0, 0.0),
-)
-#: Bytes between two grid points (``sizeof(aj_point_t)`` of the float build: 16 float32).
-POINT_STRIDE = 64
+POINT_FIELDS = tuple(
+    (c.name, f.offset + i, c.unit, c.description, *(f.bounds or (-_BIG, _BIG)))
+    for f in RECORD_FIELDS for i, c in enumerate(f.components))
+#: Bytes between two grid points (``sizeof(aj_point_t)`` of the float build: POINT_LEN float32).
+POINT_STRIDE = 4 * POINT_LEN
 
 #: Loop signals: (MEASUREMENT name = symbol path, datatype, unit, description, lower, upper).
 #: The symbols are the example's instances (``aj_example.c``): rename them to yours.
@@ -201,7 +191,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
     for comp, _, unit, text, lo, hi in POINT_FIELDS:
         L += [f"    /begin TYPEDEF_CHARACTERISTIC AJ_T_{comp} {_q(text)} VALUE AJ_RL_VALUE_F32 0 {_cm(unit)} "
               f"{_num(lo)} {_num(hi)}", "    /end TYPEDEF_CHARACTERISTIC"]
-    L.append(f"    /begin TYPEDEF_STRUCTURE aj_point_t {_q('one grid point (aj_map.h), 16 float32, the stride')} "
+    L.append(f"    /begin TYPEDEF_STRUCTURE aj_point_t {_q(f'one grid point (aj_map.h), {POINT_LEN} float32, the stride')} "
              f"{POINT_STRIDE}")
     for comp, index, *_ in POINT_FIELDS:
         L += [f"      /begin STRUCTURE_COMPONENT {comp} AJ_T_{comp} {4 * index}", "      /end STRUCTURE_COMPONENT"]

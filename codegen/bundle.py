@@ -12,7 +12,7 @@ from codegen.render import environment
 __all__ = ["BUNDLE_TEMPLATES", "LOOP_FILES", "render_bundle"]
 
 #: Loop sources copied into every bundle, as shipped.
-LOOP_FILES = ("aj_loop.c", "aj_loop.h")
+LOOP_FILES = ("aj_loop.c", "aj_loop.h", "aj_map.h")
 #: (template, output file name).
 BUNDLE_TEMPLATES = (
     ("aj_bundle.mk.j2", "aj_bundle.mk"),
@@ -28,10 +28,10 @@ def render_bundle(map_files: dict[str, bytes], loop_sources: dict[str, bytes], c
     Parameters
     ----------
     map_files : dict
-        From :func:`codegen.render.render_map` (``aj_map.h``, ``<name>.h``,
-        ``<name>.c``, ``<name>.json``).
+        From :func:`codegen.render.render_map` (``aj_record.h``, ``<name>.h``,
+        ``<name>.c``, ``<name>.json``, ...).
     loop_sources : dict
-        ``aj_loop.c`` and ``aj_loop.h`` as shipped.
+        :data:`LOOP_FILES` as shipped (``firmware_sim.build.c_sources``).
     config : dict
         The map's resolved config (plain): ``name`` and the nominal
         ``vehicle.mass_nominal`` (kg) and ``vehicle.gear_ratio`` (-) the

@@ -13,18 +13,19 @@ from pathlib import Path
 
 import jinja2
 
-from calib.map_dataset import TABLE_KEYS, MapDataset
+from calib.map_dataset import MapDataset
 from codegen.a2l import a2l_text, loop_header
 from codegen.dcm import dcm_text
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
+from codegen.records import record_layout, record_sets
 from codegen.serialize import content_hash, sidecar_text, to_plain
 
 __all__ = ["TEMPLATES", "render_map", "environment"]
 
 #: (template, output file name pattern) - ``{name}`` is the map's name.
 TEMPLATES = (
-    ("aj_map.h.j2", "aj_map.h"),
+    ("aj_record.h.j2", "aj_record.h"),
     ("map.h.j2", "{name}.h"),
     ("map.c.j2", "{name}.c"),
 )
@@ -71,7 +72,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
     Returns
     -------
     dict
-        ``{"aj_map.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.a2l": ..., "<name>.dcm": ..., "<name>.json": ...}``.
+        ``{"aj_record.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.a2l": ..., "<name>.dcm": ..., "<name>.json": ...}``.
 
     Raises
     ------
@@ -92,9 +93,10 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
         "n_mass": len(plain["axes"]["mass"]),
         "n_gear": len(plain["axes"]["gear_ratio"]),
         "axes": plain["axes"],
-        "t": {k: plain[k] for k in TABLE_KEYS},
-        "s": plain["scalars"],
-        "v": plain["verification"],
+        "scalars": plain["scalars"],
+        "verification": plain["verification"],
+        "record": record_layout(),
+        "record_sets": record_sets(dataset),
         "config": plain["config"],
     }
     env = environment()

@@ -43,9 +43,13 @@ _counter = itertools.count()
 
 
 def c_sources() -> dict[str, bytes]:
-    """The loop's C sources shipped in the package: ``aj_loop.h``, ``aj_loop.c``."""
+    """The loop's C sources shipped in the package: ``aj_loop.h``, ``aj_loop.c``, ``aj_map.h``.
+
+    They build with the files of a generated map (``aj_record.h``, the
+    record layout, is one of them).
+    """
     pkg = resources.files("firmware_sim.c")
-    return {name: pkg.joinpath(name).read_bytes() for name in ("aj_loop.h", "aj_loop.c")}
+    return {name: pkg.joinpath(name).read_bytes() for name in ("aj_loop.h", "aj_loop.c", "aj_map.h")}
 
 
 def _gcc() -> str:
@@ -85,7 +89,7 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
     Parameters
     ----------
     map_files : dict
-        Output of :func:`codegen.render.render_map` (``aj_map.h``, ``<name>.h``, ``<name>.c``).
+        Output of :func:`codegen.render.render_map` (``aj_record.h``, ``<name>.h``, ``<name>.c``).
     map_name : str
     precision : {"float", "double"}
     workdir : path, optional

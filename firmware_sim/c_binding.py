@@ -13,10 +13,11 @@ import shutil
 
 import numpy as np
 
+from calib.controllers import MAP_KINDS, map_kind
 from calib.errors import ToolError
+from calib.map_record import POINT_LEN
 from codegen.epk import loop_abi_version
 from firmware_sim.build import build_shared
-from calib.controllers import MAP_KINDS, map_kind
 from firmware_sim.ecu_loop import EcuOutput, EcuState
 from firmware_sim.spec_loop import CONTROLLERS
 
@@ -56,14 +57,15 @@ def _structs(real):
 
 def expected_abi(structs, real) -> list[int]:
     """What ``aj_abi_info(k)`` must return for ctypes ``structs`` (Inputs,
-    Outputs, Map, Ctx) of real type ``real``: version, sizes and offsets."""
+    Outputs, Map, Ctx) of real type ``real``: version, sizes and offsets
+    (``sizeof(aj_point_t)`` from the record field table, :mod:`calib.map_record`)."""
     I, O, M, C = structs
     return [loop_abi_version(), ctypes.sizeof(real),
             ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
             ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
             ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
                                                                "mass_idx", "gear_idx")),
-            ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), 16 * ctypes.sizeof(real),
+            ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), POINT_LEN * ctypes.sizeof(real),
             *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "verified"))]
 
 

@@ -122,7 +122,7 @@ def cross_build(files: dict[str, bytes], map_name: str, precision: str = "float"
     ----------
     files : dict
         File name -> bytes: at least ``aj_loop.c``, ``aj_loop.h``,
-        ``aj_map.h``, ``<map_name>.h``, ``<map_name>.c`` (the output of
+        ``aj_map.h``, ``aj_record.h``, ``<map_name>.h``, ``<map_name>.c`` (the output of
         ``calib sweep``; ``aj_example.c`` is compiled too when present, with
         ``-DAJ_EXAMPLE_NO_MAIN``).
     map_name : str

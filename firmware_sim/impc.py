@@ -17,9 +17,26 @@ import sys
 
 import numpy as np
 
+from calib.map_record import FIELD
 from firmware_sim.spec_loop import CONTROLLERS, MapTables, SpecLoop
 
 __all__ = ["ImplicitMpc", "ImplicitMpcLoop"]
+
+# The model's fields in the interpolated record (calib.map_record).
+_A, _B, _F0 = (FIELD[name].index for name in ("A", "B", "F0"))
+
+
+def _param_layout(*pieces):
+    """Slice of each named piece of the QP's parameter vector, and its length."""
+    out, at = {}, 0
+    for name, n in pieces:
+        out[name], at = slice(at, at + n), at + n
+    return out, at
+
+
+#: The QP's parameters: the model as the record holds it (A row-major, B, F0),
+#: then the estimate x (2), the request d and u(k-1).
+_QP, _QP_LEN = _param_layout(*((n, FIELD[n].length) for n in ("A", "B", "F0")), ("x", 2), ("d", 1), ("u_prev", 1))
 
 
 @contextlib.contextmanager
@@ -65,9 +82,10 @@ class ImplicitMpc:
         self.Nc = Nc
         self.limits = torque_limits
         dU = ca.SX.sym("dU", Nc)
-        p = ca.SX.sym("p", 12)  # A (4, row-major), B (2), F0 (2), x (2), d, u_prev
-        A = ca.reshape(p[0:4], 2, 2).T
-        B, F0, x0, d, up = p[4:6], p[6:8], p[8:10], p[10], p[11]
+        p = ca.SX.sym("p", _QP_LEN)
+        A = ca.reshape(p[_QP["A"]], 2, 2).T
+        B, F0, x0 = p[_QP["B"]], p[_QP["F0"]], p[_QP["x"]]
+        d, up = p[_QP["d"].start], p[_QP["u_prev"].start]
         Qm = ca.DM(np.asarray(Q, dtype=float))
         r = F0 * d
         x, u, J, g = x0, up, 0, []
@@ -89,7 +107,11 @@ class ImplicitMpc:
 
     def first_move(self, A, B, F0, x, d, u_prev):
         """Optimal ``du(0)``, N m, at one operating point and state."""
-        args = {"p": np.concatenate([np.ravel(A), B, F0, x, [d, u_prev]])}
+        values = {"A": np.ravel(A), "B": B, "F0": F0, "x": x, "d": d, "u_prev": u_prev}
+        p = np.empty(_QP_LEN)
+        for name, where in _QP.items():
+            p[where] = values[name]
+        args = {"p": p}
         if self.limits is not None:
             args["lbg"], args["ubg"] = self.limits[0], self.limits[1]
         return float(self.solver(**args)["x"][0])
@@ -121,6 +143,6 @@ class ImplicitMpcLoop(SpecLoop):
             return super()._control_law(P, d_ff, state, valid)
         u = np.zeros(d_ff.shape)
         for v in np.nonzero(valid)[0]:
-            du = self.mpc.first_move(P[v, 0:4], P[v, 4:6], P[v, 6:8], state.xh[v], d_ff[v], state.u_prev[v])
+            du = self.mpc.first_move(P[v, _A], P[v, _B], P[v, _F0], state.xh[v], d_ff[v], state.u_prev[v])
             u[v] = state.u_prev[v] + du
         return u

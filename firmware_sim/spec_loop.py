@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from calib.map_dataset import MapTables
+from calib.map_record import FIELD, pack_records
 from firmware_sim.ecu_loop import EcuOutput, EcuState
 
 __all__ = [
@@ -99,8 +100,9 @@ def _bilinear(table, jm, fm, jg, fg):
     return (w00 * table[jm, jg] + w10 * table[jm + 1, jg]) + (w01 * table[jm, jg + 1] + w11 * table[jm + 1, jg + 1])
 
 
-# Offsets in the packed record (aj_map.h's AJ_P_*).
-_A, _B, _F0, _K, _L, _GAMMA = slice(0, 4), slice(4, 6), slice(6, 8), slice(8, 10), slice(10, 12), 12
+# First index of each field in the record (the C loop's AJ_P_*), from the one field table.
+_A, _B, _F0, _K, _L, _GAMMA = (FIELD[name].offset for name in ("A", "B", "F0", "K", "L", "gamma"))
+_F0_BOTH = FIELD["F0"].index
 
 
 class SpecLoop:
@@ -124,11 +126,9 @@ class SpecLoop:
             raise ValueError(f"controller must be one of {', '.join(self.ACCEPTS)} (got {controller!r})")
         self.tables = tables
         self.controller = controller
-        # All tables side by side, so one bilinear interpolation serves them all:
-        # A (4), B (2), F0 (2), K (2), L (2), gamma (1).
-        nm, ng = tables.gamma.shape
-        self._packed = np.concatenate(
-            [tables.A.reshape(nm, ng, 4), tables.B, tables.F0, tables.K, tables.L, tables.gamma[..., None]], axis=-1)
+        # Every table in one record per point, as the C map stores it (without
+        # the padding), so one bilinear interpolation serves them all.
+        self._packed = pack_records(tables, pad=False)
 
     def init(self, n: int, request, mass, gear) -> EcuState:
         """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``
@@ -172,7 +172,7 @@ class SpecLoop:
         return state.d_ff + np.clip(d - state.d_ff, -step_max, step_max)
 
     def _interpolate(self, mass, gear, flags):
-        """Record ``P`` (n, 13) at the clipped point, and the clipped mass and gear."""
+        """Record ``P`` (n, RECORD_USED) at the clipped point, and the clipped mass and gear."""
         t = self.tables
         jm, fm, cm = prelookup(t.mass_axis, mass)
         jg, fg, cg = prelookup(t.gear_axis, gear)
@@ -183,9 +183,9 @@ class SpecLoop:
     def _control_law(self, P, d_ff, state, valid):
         """``u = K (F0 d_ff - xh) + (1 + gamma) u(k-1)`` (Eqs. 36-44), N m. ``valid``
         marks the vehicles without an input fault (the others' u is discarded)."""
-        e0 = P[:, 6] * d_ff - state.xh[:, 0]
-        e1 = P[:, 7] * d_ff - state.xh[:, 1]
-        return (P[:, 8] * e0 + P[:, 9] * e1) + (1.0 + P[:, _GAMMA]) * state.u_prev
+        e0 = P[:, _F0] * d_ff - state.xh[:, 0]
+        e1 = P[:, _F0 + 1] * d_ff - state.xh[:, 1]
+        return (P[:, _K] * e0 + P[:, _K + 1] * e1) + (1.0 + P[:, _GAMMA]) * state.u_prev
 
     def _saturate(self, d_ff, u, flags):
         """``T = d_ff + u`` within the motor limits; a non-finite total gives
@@ -201,8 +201,8 @@ class SpecLoop:
     def _observer(P, xh, torque, y):
         """Predictor form (Eq. 45): ``A xh + B T + L (y - xh_2)``."""
         innov = y - xh[:, 1]
-        x0 = ((P[:, 0] * xh[:, 0] + P[:, 1] * xh[:, 1]) + P[:, 4] * torque) + P[:, 10] * innov
-        x1 = ((P[:, 2] * xh[:, 0] + P[:, 3] * xh[:, 1]) + P[:, 5] * torque) + P[:, 11] * innov
+        x0 = ((P[:, _A] * xh[:, 0] + P[:, _A + 1] * xh[:, 1]) + P[:, _B] * torque) + P[:, _L] * innov
+        x1 = ((P[:, _A + 2] * xh[:, 0] + P[:, _A + 3] * xh[:, 1]) + P[:, _B + 1] * torque) + P[:, _L + 1] * innov
         return np.stack([x0, x1], axis=1)
 
     def _fault_handling(self, P, d, xh_used, new, out):
@@ -219,7 +219,7 @@ class SpecLoop:
         reset = np.where(fault, ~d_ff_ok | ~np.isfinite(xh_used).all(axis=1), True)
         safe0 = min(max(0.0, t.torque_min), t.torque_max)
         d_ff = np.where(act, np.where(d_ff_ok, new.d_ff, _clip_nan_safe(d, t.torque_min, t.torque_max, safe0)), new.d_ff)
-        xh_safe = P[:, _F0] * d_ff[:, None]
+        xh_safe = P[:, _F0_BOTH] * d_ff[:, None]
         flags = np.where(act, (out.flags | np.where(reset, FLAG_STATE_RESET, 0)) & ~FLAG_SATURATED, out.flags)
         kept = EcuState(d_ff=d_ff, u_prev=np.where(act, 0.0, new.u_prev),
                         xh=np.where(act[:, None], xh_safe, new.xh), mass=new.mass, gear=new.gear)

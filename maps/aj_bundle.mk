@@ -13,7 +13,7 @@ AJ_DIR := $(patsubst %/,%,$(dir $(lastword $(MAKEFILE_LIST))))
 # Loop and map sources, headers, and the integration example (init, periodic
 # step, flags; it has a demonstration main() unless -DAJ_EXAMPLE_NO_MAIN).
 AJ_SOURCES := $(AJ_DIR)/aj_loop.c $(AJ_DIR)/thesis_van.c
-AJ_HEADERS := $(AJ_DIR)/aj_loop.h $(AJ_DIR)/aj_map.h $(AJ_DIR)/thesis_van.h
+AJ_HEADERS := $(AJ_DIR)/aj_loop.h $(AJ_DIR)/aj_map.h $(AJ_DIR)/aj_record.h $(AJ_DIR)/thesis_van.h
 AJ_EXAMPLE := $(AJ_DIR)/aj_example.c
 AJ_INCLUDE_DIRS := $(AJ_DIR)
 AJ_CPPFLAGS := -I$(AJ_DIR)

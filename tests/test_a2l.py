@@ -71,8 +71,8 @@ def test_pya2ldb_reads_every_table_with_its_shape(side):
         assert list(i.matrix_dim.numbers) == [n_mass, n_gear] and i.typedefName == "aj_point_t"
         assert i.symbol_link.symbolName == i.name
     ts = db.query(model.TypedefStructure).one()
-    # oracle: the record offsets of aj_map.h (AJ_P_*) and its record length
-    header = (MAPS / "aj_map.h").read_text()
+    # oracle: the record offsets the C code compiles with (aj_record.h, AJ_P_*) and its record length
+    header = (MAPS / "aj_record.h").read_text()
     offs = {k: int(v) for k, v in re.findall(r"#define AJ_P_(\w+) (\d+)u", header)}
     length = int(re.search(r"#define AJ_POINT_LEN (\d+)u", header).group(1))
     assert ts.size == POINT_STRIDE == 4 * length

@@ -12,6 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from calib_cli.main import main
+from calib.map_record import POINT_LEN
+from codegen.a2l import POINT_FIELDS
 from codegen.dcm import AXES, SCALARS, TABLES, DcmError, dcm_text, f32_text, parse_dcm, table_values
 from codegen.dcm_edit import apply_dcm
 
@@ -95,10 +97,10 @@ def test_repository_dcm_equals_the_c_tables(side):
     c_text = (REPO / "maps" / "thesis_van.c").read_text()
     points = c_text.split("thesis_van_empc_points")[1].split("};\n")[0]
     floats = [float(x) for x in re.findall(r"AJ_R\(([^f]+)f,", points)]
-    rec = np.array(floats, dtype=np.float32).reshape(len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"]), 16)
+    rec = np.array(floats, dtype=np.float32).reshape(len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"]),
+                                                     POINT_LEN)
     blocks = parse_dcm(DCM.read_text())
-    offsets = {"A00": 0, "A01": 1, "A10": 2, "A11": 3, "B0": 4, "B1": 5, "F0_0": 6, "F0_1": 7, "K0": 8, "K1": 9,
-               "L0": 10, "L1": 11, "gamma": 12}
+    offsets = {comp: index for comp, index, *_ in POINT_FIELDS}  # the record layout (calib.map_record)
     for suffix, off in offsets.items():
         got = np.asarray(blocks[f"thesis_van_{suffix}"].values, dtype=float).T.astype(np.float32)
         assert got.tobytes() == np.ascontiguousarray(rec[..., off]).tobytes(), suffix
