@@ -62,11 +62,6 @@ def _in_band(x, lo, hi):
     return (x >= lo) & (x <= hi)
 
 
-def _clip_nan_safe(x, lo, hi, safe):
-    """``x`` clipped to ``[lo, hi]``; NaN gives ``safe`` (as ``aj_clip_nan_safe``)."""
-    return np.where(x >= lo, np.where(x <= hi, x, hi), np.where(x < lo, lo, safe))
-
-
 def _clip_to_axis(axis: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``x`` clipped to ``[axis[0], axis[-1]]``, NaN to ``axis[0]`` (as the C prelookup)."""
     return np.where(x > axis[0], np.where(x < axis[-1], x, axis[-1]), axis[0])
@@ -218,7 +213,10 @@ class SpecLoop:
         d_ff_ok = np.isfinite(new.d_ff)
         reset = np.where(fault, ~d_ff_ok | ~np.isfinite(xh_used).all(axis=1), True)
         safe0 = min(max(0.0, t.torque_min), t.torque_max)
-        d_ff = np.where(act, np.where(d_ff_ok, new.d_ff, _clip_nan_safe(d, t.torque_min, t.torque_max, safe0)), new.d_ff)
+        # d is the limited request: within the limits, or NaN when a faulty
+        # request fell back on a non-finite d_ff (the band test sends NaN to safe0).
+        d_ff = np.where(act, np.where(d_ff_ok, new.d_ff, np.where(_in_band(d, t.torque_min, t.torque_max), d, safe0)),
+                        new.d_ff)
         xh_safe = P[:, _F0_BOTH] * d_ff[:, None]
         flags = np.where(act, (out.flags | np.where(reset, FLAG_STATE_RESET, 0)) & ~FLAG_SATURATED, out.flags)
         kept = EcuState(d_ff=d_ff, u_prev=np.where(act, 0.0, new.u_prev),
