@@ -17,8 +17,9 @@ from pathlib import Path
 
 from calib.errors import ToolError
 
-__all__ = ["CFLAGS", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS", "SIM_SOURCES", "c_sources",
-           "build_shared", "compile_object", "stage_sources"]
+__all__ = ["CFLAGS", "COVERAGE_CFLAGS", "COVERAGE_ENV", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS",
+           "SIM_SOURCES", "c_source_path", "c_sources", "build_shared", "compile_object", "coverage_dir",
+           "stage_sources"]
 
 #: Flags every build of the loop needs, also in the firmware (the bundle's
 #: build files list them): C99, and no contraction of a * b + c into a fused
@@ -39,6 +40,19 @@ PRECISIONS = ("float", "double")
 #: (``aj_sim_step_batch``: one call steps a batch of vehicles). Not firmware:
 #: not in :func:`c_sources`, so never in the bundle or the target build.
 SIM_SOURCES = ("aj_sim_batch.c",)
+#: Environment variable naming a directory: when set, :func:`build_shared`
+#: builds for gcov coverage there (tests/test_c_coverage.py sets it for a
+#: pytest subprocess). Unset, builds are the plain host build above.
+COVERAGE_ENV = "AJ_C_COVERAGE"
+#: The coverage build: -O0, so that gcov's lines and branches are the
+#: source's (at -O2 the optimiser merges, duplicates and drops branches), and
+#: the same strict warnings. On x86-64 (SSE, no contraction) -O0 computes the
+#: same bits as -O2, so the tests run in it pass as in the plain build.
+#: -fprofile-update=single: the counters are plain increments (the tests call
+#: the loop from one thread). AJ_NO_FORCE_INLINE: the blocks of aj_step out of
+#: line (forced inlining at -O0 adds branches that are in no source decision).
+COVERAGE_CFLAGS = (*REQUIRED_CFLAGS, "-O0", "-fPIC", *WARNING_CFLAGS, "--coverage", "-fprofile-update=single",
+                   "-DAJ_NO_FORCE_INLINE")
 _counter = itertools.count()
 
 
@@ -50,6 +64,17 @@ def c_sources() -> dict[str, bytes]:
     """
     pkg = resources.files("firmware_sim.c")
     return {name: pkg.joinpath(name).read_bytes() for name in ("aj_loop.h", "aj_loop.c", "aj_map.h")}
+
+
+def c_source_path(name: str) -> Path:
+    """Path of one of the loop's shipped C sources (``aj_loop.c``, ``aj_loop.h``)."""
+    return Path(str(resources.files("firmware_sim.c").joinpath(name)))
+
+
+def coverage_dir() -> Path | None:
+    """The directory of the coverage build (:data:`COVERAGE_ENV`), or None."""
+    value = os.environ.get(COVERAGE_ENV, "")
+    return Path(value).resolve() if value else None
 
 
 def _gcc() -> str:
@@ -93,19 +118,29 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
     map_name : str
     precision : {"float", "double"}
     workdir : path, optional
-        Parent of the build directory (default: the system temp directory).
+        Parent of the build directory (default: the system temp directory;
+        in a coverage build, see :data:`COVERAGE_ENV`, always that directory).
 
     Returns
     -------
     Path of the ``.so``.
     """
-    folder = stage_sources(map_files, workdir)
+    cov = coverage_dir()
+    folder = stage_sources(map_files, cov if cov is not None else workdir)
     pkg = resources.files("firmware_sim.c")
     for name in SIM_SOURCES:
         (folder / name).write_bytes(pkg.joinpath(name).read_bytes())
     lib = folder / f"libaj_{map_name}_{precision}_{os.getpid()}_{next(_counter)}.so"
-    _run([_gcc(), *CFLAGS, *_defines(precision), "-shared", "-o", lib.name, "aj_loop.c", f"{map_name}.c",
-          *SIM_SOURCES, "-lm"], folder)
+    if cov is None:
+        flags, loop_c = CFLAGS, "aj_loop.c"
+    else:
+        # The shipped aj_loop.c itself (not the staged copy, whose path is new
+        # in every build), so that the counters of every build in the run are
+        # counts of one file and gcovr adds them up; its includes resolve to
+        # the same loop header and, through -I, the staged map header.
+        flags, loop_c = (*COVERAGE_CFLAGS, "-I", "."), str(c_source_path("aj_loop.c"))
+    _run([_gcc(), *flags, *_defines(precision), "-shared", "-o", lib.name, loop_c, f"{map_name}.c", *SIM_SOURCES,
+          "-lm"], folder)
     return lib
 
 

@@ -17,7 +17,7 @@ from calib.controllers import MAP_KINDS, map_kind
 from calib.errors import ToolError
 from calib.map_record import POINT_LEN
 from codegen.epk import loop_abi_version
-from firmware_sim.build import build_shared
+from firmware_sim.build import build_shared, coverage_dir
 from firmware_sim.ecu_loop import EcuOutput, EcuState
 from firmware_sim.spec_loop import CONTROLLERS
 
@@ -87,8 +87,11 @@ class CLibrary:
             self.lib = ctypes.CDLL(str(self.path))
         except OSError as exc:
             raise ToolError(f"{self.path.name}: the built library does not load: {exc}") from None
-        # The mapping survives the file; remove the build directory at exit.
-        atexit.register(shutil.rmtree, self.path.parent, True)
+        # The mapping survives the file; remove the build directory at exit,
+        # except in a coverage build, whose counters are written there (.gcda,
+        # next to the compiler's .gcno) when the process ends, after atexit.
+        if coverage_dir() is None:
+            atexit.register(shutil.rmtree, self.path.parent, True)
         self.real = ctypes.c_double if precision == "double" else ctypes.c_float
         self.Inputs, self.Outputs, self.Map, self.Ctx = _structs(self.real)
         lib, real = self.lib, self.real

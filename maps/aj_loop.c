@@ -32,8 +32,11 @@
 #endif
 
 /* The blocks must be inlined into aj_step (the instruction budget is 300 a
- * step on x86-64); GCC and Clang are told so, other compilers get inline. */
-#if defined(__GNUC__)
+ * step on x86-64); GCC and Clang are told so, other compilers get inline.
+ * AJ_NO_FORCE_INLINE (the gcov coverage build, firmware_sim/build.py) leaves
+ * the choice to the compiler: at -O0, GCC gives forcibly inlined code
+ * branches of its own that are in no source decision. */
+#if defined(__GNUC__) && !defined(AJ_NO_FORCE_INLINE)
 #define AJ_INLINE __inline__ __attribute__((always_inline))
 #else
 #define AJ_INLINE inline
@@ -75,21 +78,6 @@ static AJ_INLINE aj_real_t aj_clip(aj_real_t x, aj_real_t lo, aj_real_t hi)
         y = hi;
     } else {
         /* within [lo, hi] (or NaN, which callers exclude) */
-    }
-    return y;
-}
-
-/* Clip to [lo, hi] with NaN mapped to safe: the first comparison is false
- * for NaN, so NaN cannot pass through as "within the limits". */
-static AJ_INLINE aj_real_t aj_clip_nan_safe(aj_real_t x, aj_real_t lo, aj_real_t hi, aj_real_t safe)
-{
-    aj_real_t y = safe;
-    if (x >= lo) {
-        y = (x <= hi) ? x : hi;
-    } else if (x < lo) {
-        y = lo;
-    } else {
-        /* NaN: y stays the safe value */
     }
     return y;
 }
@@ -307,7 +295,11 @@ static void aj_fault_reset(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_o
      * only a non-finite d_ff or estimate that the reset would keep is a bad state. */
     uint32_t state_ok = (fault != 0u) ? aj_is_finite((out->xh[0] - out->xh[0]) + (out->xh[1] - out->xh[1])) : 0u;
     if (aj_is_finite(d_ff) == 0u) {
-        d_ff = aj_clip_nan_safe(d, m->torque_min, m->torque_max, aj_clip(AJ_ZERO, m->torque_min, m->torque_max));
+        /* d is the limited request: within the limits, or NaN when a faulty
+         * request fell back on a non-finite d_ff. The band test is false for
+         * NaN, which gets 0 N m clipped to the limits. */
+        d_ff = (aj_in_band(d, m->torque_min, m->torque_max) != 0u) ? d
+                                                                    : aj_clip(AJ_ZERO, m->torque_min, m->torque_max);
         state_ok = 0u;
     }
     aj_safe_state(ctx, p, d_ff);

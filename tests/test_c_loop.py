@@ -65,6 +65,14 @@ def test_struct_layout_is_checked(libs):
     lib._check_abi(_structs(ctypes.c_float), ctypes.c_float)
 
 
+def test_abi_info_beyond_the_table_is_zero(libs):
+    """aj_abi_info(k) for k >= aj_abi_count() returns 0 (no read past the table)."""
+    for lib in libs.values():
+        n = lib.lib.aj_abi_count()
+        assert n == 34 and lib.lib.aj_abi_info(0) == 3 and lib.lib.aj_abi_info(n - 1) != 0
+        assert [lib.lib.aj_abi_info(k) for k in (n, n + 1, 1000, 0x7FFFFFFF, 0xFFFFFFFF)] == [0] * 5
+
+
 def _replay(loop, inputs, init):
     state = loop.init(1, *init)
     rows = []

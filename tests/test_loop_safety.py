@@ -191,3 +191,255 @@ def test_non_finite_state_is_reset_and_flagged(dataset, libs, field, value):
         results[engine] = row + [*(snap.xh[0]), snap.d_ff[0]]
     assert results["double"] == results["python"]
     np.testing.assert_allclose(results["float"], results["python"], atol=1e-3)
+
+
+# --- aj_init's map checks, aj_reset's arguments, faults without feedback -------
+
+def _map_copy(lib, kind="empc"):
+    """A writable copy of a built map (its own axes and records): ``(map, arrays)``."""
+    real, src = lib.real, lib.maps[kind]
+    m = lib.Map.from_buffer_copy(src)
+    n_v = m.n_mass * m.n_gear * 16
+    arrays = {"mass_axis": (real * m.n_mass)(*src.mass_axis[:m.n_mass]),
+              "gear_axis": (real * m.n_gear)(*src.gear_axis[:m.n_gear]), "points": (real * n_v)()}
+    ctypes.memmove(arrays["points"], src.points, ctypes.sizeof(arrays["points"]))
+    for key, arr in arrays.items():
+        setattr(m, key, ctypes.cast(arr, type(getattr(m, key))))
+    return m, arrays
+
+
+def _break_map(m, arrays, field, value):
+    if field in arrays:
+        if value is None:  # the pointer itself
+            setattr(m, field, None)
+        else:
+            index, v = value
+            arrays[field][index % len(arrays[field])] = v
+    else:
+        setattr(m, field, value)
+
+
+#: Every check of aj_init's usability rule (aj_loop.h), each map broken in
+#: exactly that field: (field, value); an axis or the records take
+#: (index, value), None for a NULL pointer.
+BROKEN_MAPS = [
+    ("abi_version", 0), ("abi_version", 4), ("abi_version", 0xFFFFFFFF),
+    ("points", None), ("mass_axis", None), ("gear_axis", None),
+    ("n_mass", 0), ("n_mass", 1), ("n_gear", 1), ("n_mass", 10001), ("n_gear", 0xFFFFFFFF),
+    ("mass_axis", (0, np.nan)), ("mass_axis", (3, np.inf)), ("gear_axis", (-1, -np.inf)),
+    ("mass_axis", (1, 1650.0)), ("gear_axis", (2, 6.5)), ("gear_axis", (-1, 1.0)),  # equal / decreasing
+    ("points", (0, np.nan)), ("points", (-1, np.inf)), ("points", (12 * 16 + 9, -np.inf)),
+    *[(f, np.nan) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
+                            "gear_min", "gear_max")],
+    ("torque_max", np.inf), ("torque_min", -np.inf), ("mass_max", np.inf), ("gear_max", np.inf),
+    ("torque_min", 250.0), ("torque_max", -300.0),  # torque_min >= torque_max
+    ("ts", 0.0), ("ts", -0.0), ("ts", -0.01),
+    ("K_ff", -1e-3), ("K_ff", -np.inf),
+    ("d_min", 0.0), ("d_min", -1.0),
+    ("mass_min", 1e6), ("mass_max", 0.0),  # mass_min >= mass_max
+    ("gear_min", 0.0), ("gear_min", -0.0), ("gear_min", -4.0), ("gear_min", 5e-324),
+    ("gear_max", 1.0),  # gear_min >= gear_max
+]
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("field,value", BROKEN_MAPS, ids=[f"{f}={v}" for f, v in BROKEN_MAPS])
+def test_aj_init_rejects_a_map_broken_in_one_field(libs, precision, field, value):
+    """AJ_INIT_EINVAL for the broken map, also when it is unverified too (the
+    usability check comes first) and with AJ_INIT_ALLOW_UNVERIFIED; the
+    context is left as it was. The same copy unbroken is accepted."""
+    lib = libs[precision]
+    good, keep = _map_copy(lib)
+    bad, keep_bad = _map_copy(lib)
+    if field == "gear_min" and value == 5e-324:  # a positive gear_min is fine
+        value = 0.0 if precision == "float" else -5e-324  # 5e-324 rounds to +0 in float32
+    _break_map(bad, keep_bad, field, value)
+    ctx = lib.Ctx()
+    for options in (0, 1):
+        for verified in (1, 0):
+            bad.verified = verified
+            ctypes.memset(ctypes.byref(ctx), 0xA5, ctypes.sizeof(ctx))
+            rc = lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(bad), 2, 50.0, 1800.0, 8.658, options)
+            assert rc == -1, (options, verified)
+            assert bytes(ctx) == b"\xa5" * ctypes.sizeof(ctx)
+    assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(good), 2, 50.0, 1800.0, 8.658, 0) == 0
+    assert ctx.d_ff == 50.0 and ctx.u_prev == 0.0
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("field,value", [("K_ff", 0.0), ("K_ff", -0.0), ("ts", 5e-324), ("gear_min", 1e-30),
+                                         ("mass_axis", (1, 1650.0001)), ("torque_min", 249.99)])
+def test_aj_init_accepts_a_map_just_inside_each_limit(libs, precision, field, value):
+    lib = libs[precision]
+    m, keep = _map_copy(lib)
+    if field == "ts" and precision == "float":
+        value = 1e-45  # the smallest float32 denormal
+    _break_map(m, keep, field, value)
+    ctx = lib.Ctx()
+    assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), 2, 50.0, 1800.0, 8.658, 0) == 0
+
+
+#: aj_reset arguments -> the settled state: (request, mass, gear) in, and the
+#: expected d_ff (N m) and scheduling point: "axis0" is the axis' first
+#: breakpoint (what an implausible value falls back to), "last" its last one.
+RESETS = [
+    ((np.nan, np.nan, np.nan), (0.0, "axis0", "axis0")),
+    ((np.inf, 1e30, -0.0), (0.0, "axis0", "axis0")),
+    ((-np.inf, -1800.0, np.inf), (0.0, "axis0", "axis0")),
+    ((1e6, np.nan, 12.0), (250.0, "axis0", "last")),  # finite: clipped to the motor limit
+    ((-1e30, 3500.0, -np.inf), (-250.0, "last", "axis0")),  # 3500 kg: plausible, clipped to the axis
+    ((120.0, 1e-40, 1e-20), (120.0, "axis0", "axis0")),
+]
+
+
+@pytest.mark.parametrize("engine", ["python", "float", "double"])
+@pytest.mark.parametrize("args,expected", RESETS, ids=[str(a) for a, _ in RESETS])
+def test_aj_reset_with_non_finite_or_implausible_arguments(dataset, libs, engine, args, expected):
+    """A non-finite request settles at 0 N m, a finite one clipped to the
+    limits; an implausible mass or gear at the axis' first breakpoint, a
+    plausible one off the axis at its end. The state is then exactly the
+    settled one, xh = F0 d_ff at that grid point (F0 from the sidecar arrays,
+    in the build's precision), and the next valid sample is no fault."""
+    d_ff, mass_at, gear_at = expected
+    cast = (lambda x: float(np.float32(x))) if engine == "float" else float
+    mass_axis, gear_axis = np.asarray(dataset.mass_axis), np.asarray(dataset.gear_axis)
+    jm = 0 if mass_at == "axis0" else mass_axis.size - 1
+    jg = 0 if gear_at == "axis0" else (gear_axis.size - 1 if gear_at == "last" else None)
+    F0 = np.asarray(dataset.F0, dtype=float)[jm, jg]
+    xh = [cast(cast(F0[0]) * cast(d_ff)), cast(cast(F0[1]) * cast(d_ff))]
+    loop = _loops(dataset, libs)[engine]
+    state = loop.init(1, 10.0, 2400.0, 9.5)
+    for k in range(20):  # move the state away from the settled one
+        _, state = loop.step(state, [9.5 * 21.0 + k], [20.0], [150.0], [2400.0], [9.5])
+    if engine == "python":
+        state = loop.init(1, *args)  # SpecLoop.init is its aj_init / aj_reset
+        snap = state
+    else:
+        libs[engine].lib.aj_reset(ctypes.byref(state[0]), *args)
+        snap = loop.snapshot(state)
+    assert snap.d_ff[0] == d_ff and snap.u_prev[0] == 0.0
+    assert snap.mass[0] == cast(mass_axis[jm]) and snap.gear[0] == cast(gear_axis[jg])
+    assert list(snap.xh[0]) == xh
+    gear = float(snap.gear[0])
+    out, _ = loop.step(state, [gear * 20.0], [20.0], [d_ff], [float(snap.mass[0])], [gear])
+    assert out.flags[0] & (FLAG_FAULT | FLAG_STATE_RESET) == 0 and out.torque[0] == pytest.approx(d_ff, abs=1e-3)
+
+
+def test_aj_reset_ignores_a_context_without_a_map(libs):
+    lib = libs["float"]
+    ctx = lib.Ctx()  # zeroed: map NULL, never initialised
+    lib.lib.aj_reset(ctypes.byref(ctx), 10.0, 1800.0, 8.658)
+    assert bytes(ctx) == bytes(ctypes.sizeof(ctx))
+
+
+@pytest.mark.parametrize("engine", ["python", "float", "double"])
+@pytest.mark.parametrize("controller", ["none", "ff"])
+@pytest.mark.parametrize("field", range(5), ids=["omega_m", "omega_w", "request", "mass", "gear"])
+def test_input_faults_without_feedback_give_the_safe_output(dataset, default_config, libs, engine, controller, field):
+    """AJ_CTRL_NONE and AJ_CTRL_FF: a faulty input gives the documented safe
+    output, the rate-limited request alone (u = 0), computed here from Eq. 21
+    (none: the limited request itself); a faulty request holds the previous
+    d_ff. The fault flag is on exactly the bad samples, and the double build
+    equals the spec bit for bit."""
+    loops = _loops(dataset, libs, controller)
+    t = dataset.tables(controller)
+    ts, K_ff, d_min = default_config.controller.ts, t.K_ff, t.d_min
+    good = [8.658 * 20.0, 20.0, 150.0, 1800.0, 8.658]
+    # Faulty values of each input (the rule of "ECU loop safety").
+    bad = {0: [np.nan, np.inf, -np.inf, 1e30, 3000.5, -3001.0], 1: [np.nan, np.inf, -np.inf, 1e30, 500.01, -600.0],
+           2: [np.nan, np.inf, -np.inf, np.nan, -np.inf, np.inf], 3: [np.nan, np.inf, -np.inf, 0.0, -1e-40, 1e5],
+           4: [np.nan, np.inf, -np.inf, 0.0, -1e-40, -8.658]}[field]
+    rows = []
+    for k in range(40):
+        row = list(good)
+        if 5 <= k < 10 or k == 20:
+            row[field] = bad[k % 6]
+        rows.append(row)
+    results = {}
+    for name in ("python", engine):
+        loop = loops[name]
+        state = loop.init(1, 50.0, 1800.0, 8.658)
+        got = []
+        for row in rows:
+            out, state = loop.step(state, *([v] for v in row))
+            got.append([out.torque[0], out.d_ff[0], out.u[0], *out.xh[0], out.flags[0]])
+        results[name] = np.array(got)
+    got = results[engine]
+    flags = got[:, 5].astype(int)
+    assert [k for k in range(40) if flags[k] & FLAG_FAULT] == [5, 6, 7, 8, 9, 20]
+    assert not (flags & FLAG_STATE_RESET).any()
+    assert np.all(np.isfinite(got[:, :5])) and np.all(got[:, 2] == 0.0) and np.all(got[:, 0] == got[:, 1])
+    d_prev = 50.0
+    for k, row in enumerate(rows):
+        bad_request = bool(flags[k] & FLAG_FAULT) and field == 2
+        d = d_prev if bad_request else min(max(row[2], t.torque_min), t.torque_max)
+        if controller == "none":
+            expected = d
+        else:  # Eq. 21: towards d by at most K_ff sqrt(max(|d|, d_min)) ts
+            step = K_ff * np.sqrt(max(abs(d), d_min)) * ts
+            expected = d_prev + min(max(d - d_prev, -step), step)
+        assert got[k, 0] == pytest.approx(expected, abs=1e-3 if engine == "float" else 1e-12), k
+        d_prev = got[k, 1]
+    if engine == "double":
+        np.testing.assert_array_equal(got, results["python"])
+
+
+@pytest.mark.parametrize("controller", ["none", "ff", "empc"])
+@pytest.mark.parametrize("field", ["d_ff", "u_prev", "xh0", "xh1"])
+@pytest.mark.parametrize("req", [60.0, np.nan], ids=["valid", "request-nan"])
+def test_non_finite_state_in_every_mode(dataset, libs, controller, field, req):
+    """A NaN written into the state, with a valid or a faulty (NaN) request:
+    finite outputs within the limits every sample. AJ_FLAG_STATE_RESET exactly
+    where the value would persist: xh in every mode (only feedback updates it),
+    d_ff where the rate limiter carries it (ff, empc; with a faulty request
+    also none, which then falls back on it), u_prev where feedback uses it.
+    A faulty request on a NaN d_ff commands 0 N m (the safe value). The double
+    build equals the spec bit for bit; the sample after is clean again."""
+    persists = {"xh0": True, "xh1": True, "d_ff": controller != "none" or req != req,
+                "u_prev": controller == "empc"}[field]
+    results = {}
+    for engine, loop in _loops(dataset, libs, controller).items():
+        state = loop.init(1, 60.0, 2000.0, 9.0)
+        good = [[9.0 * 20.0 + 0.2], [20.0], [60.0], [2000.0], [9.0]]
+        out, state = loop.step(state, *good)
+        if engine == "python":
+            target = state.xh[0] if field.startswith("xh") else getattr(state, field)
+            target[int(field[-1]) if field.startswith("xh") else 0] = np.nan
+        elif field.startswith("xh"):
+            state[0].xh[int(field[-1])] = np.nan
+        else:
+            setattr(state[0], field, np.nan)
+        out, state = loop.step(state, good[0], good[1], [req], good[3], good[4])
+        row = [out.torque[0], out.d_ff[0], out.u[0], *out.xh[0]]
+        assert np.all(np.isfinite(row)) and -250.0 <= out.torque[0] <= 250.0, engine
+        assert bool(out.flags[0] & FLAG_STATE_RESET) == persists, engine
+        assert bool(out.flags[0] & FLAG_FAULT) == (req != req), engine
+        if persists and field == "d_ff" and req != req:
+            assert out.torque[0] == 0.0 and out.d_ff[0] == 0.0
+        snap = state if engine == "python" else loop.snapshot(state)
+        assert np.all(np.isfinite([snap.d_ff[0], snap.u_prev[0], *snap.xh[0]])), engine
+        out2, _ = loop.step(state, *good)
+        assert not out2.flags[0] & (FLAG_STATE_RESET | FLAG_FAULT), engine
+        results[engine] = row + [out.flags[0], *snap.xh[0], snap.d_ff[0], out2.torque[0]]
+    assert results["double"] == results["python"]
+    np.testing.assert_allclose(results["float"], results["python"], atol=1e-3)
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_a_corrupt_search_hint_is_not_trusted(dataset, libs, precision):
+    """The prelookup's search hints (mass_idx, gear_idx) out of range, as a
+    memory fault could leave them: no out-of-bounds read, the same outputs as
+    with valid hints, and valid hints afterwards."""
+    loop = CLoop(libs[precision], "empc")
+    ref = loop.init(1, 40.0, 2400.0, 9.5)
+    bad = loop.init(1, 40.0, 2400.0, 9.5)
+    n_m, n_g = len(dataset.mass_axis), len(dataset.gear_axis)
+    for mass_idx, gear_idx in ((0xFFFFFFFF, 0xFFFFFFFF), (n_m - 1, n_g - 1), (n_m, 2), (3, 0x80000000)):
+        bad[0].mass_idx, bad[0].gear_idx = mass_idx, gear_idx
+        inputs = ([9.5 * 20.0 + 0.1], [20.0], [90.0], [2400.0], [9.5])
+        out_ref, ref = loop.step(ref, *inputs)
+        out_bad, bad = loop.step(bad, *inputs)
+        assert bytes(bad) == bytes(ref)
+        assert (out_bad.torque[0], out_bad.u[0], out_bad.flags[0]) == (out_ref.torque[0], out_ref.u[0],
+                                                                        out_ref.flags[0])
+        assert bad[0].mass_idx <= n_m - 2 and bad[0].gear_idx <= n_g - 2

@@ -32,8 +32,11 @@
 #endif
 
 /* The blocks must be inlined into aj_step (the instruction budget is 300 a
- * step on x86-64); GCC and Clang are told so, other compilers get inline. */
-#if defined(__GNUC__)
+ * step on x86-64); GCC and Clang are told so, other compilers get inline.
+ * AJ_NO_FORCE_INLINE (the gcov coverage build, firmware_sim/build.py) leaves
+ * the choice to the compiler: at -O0, GCC gives forcibly inlined code
+ * branches of its own that are in no source decision. */
+#if defined(__GNUC__) && !defined(AJ_NO_FORCE_INLINE)
 #define AJ_INLINE __inline__ __attribute__((always_inline))
 #else
 #define AJ_INLINE inline

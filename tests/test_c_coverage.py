@@ -1,0 +1,71 @@
+"""Line and branch coverage of ``aj_loop.c`` by the C-loop tests (gcov, gcovr).
+
+A library loaded with ctypes writes its gcov counters (``.gcda``) only when
+the process exits, so this test runs the C-loop test modules in a pytest
+subprocess with ``AJ_C_COVERAGE=DIR``: :func:`firmware_sim.build.build_shared`
+then builds every library of that run for coverage into DIR
+(:data:`firmware_sim.build.COVERAGE_CFLAGS`: ``-O0 --coverage``, the blocks
+out of line) from the shipped ``aj_loop.c`` itself, so the counters of every
+build (both precisions, every map) are counts of one file. After the
+subprocess has exited, gcovr adds them up. The subprocess runs hypothesis
+with a fixed seed, so the figure is the same on every run of the same code;
+every branch counted is reached by a deterministic test as well.
+"""
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import record_figure, require_tool
+from firmware_sim.build import COVERAGE_ENV, c_source_path
+
+REPO = Path(__file__).resolve().parent.parent
+#: The tests whose coverage of aj_loop.c is measured: every module that runs the C loop through ctypes.
+MODULES = ("tests/test_c_loop.py", "tests/test_loop_properties.py", "tests/test_loop_safety.py")
+#: Branch coverage CI asserts (issue 9), percent.
+BRANCH_MIN = 95.0
+
+
+def _uncovered(report: dict, source: list[str]) -> list[str]:
+    """Lines never run and lines with a branch never taken, with their text."""
+    rows = []
+    for f in report["files"]:
+        for line in f["lines"]:
+            counts = [b["count"] for b in line.get("branches", [])]
+            if line["count"] == 0 or 0 in counts:
+                text = source[line["line_number"] - 1].strip()
+                rows.append(f"  line {line['line_number']} run {line['count']}x, branches taken {counts}: {text}")
+    return rows
+
+
+@pytest.mark.skipif(os.environ.get(COVERAGE_ENV), reason="already inside the coverage run")
+def test_branch_coverage_of_the_loop(tmp_path):
+    require_tool("gcc", "the coverage build of the loop")
+    require_tool("gcov", "reads the coverage counters (part of gcc)")
+    counters = tmp_path / "gcov"
+    counters.mkdir()
+    env = dict(os.environ, **{COVERAGE_ENV: str(counters)})
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
+                          *MODULES], cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+    assert run.returncode == 0, "the C-loop tests failed in the coverage build:\n" + run.stdout[-4000:]
+    gcda = sorted(p.name for p in counters.rglob("*.gcda"))
+    assert any("_float_" in n for n in gcda) and any("_double_" in n for n in gcda), gcda
+
+    src = c_source_path("aj_loop.c")
+    full, summary = tmp_path / "coverage.json", tmp_path / "summary.json"
+    subprocess.run([sys.executable, "-m", "gcovr", "--root", str(src.parent), "--filter", re.escape(str(src)) + "$",
+                    "--json", str(full), "--json-summary", str(summary), str(counters)],
+                   check=True, capture_output=True, text=True)
+    s = json.loads(summary.read_text())
+    assert [f["filename"] for f in s["files"]] == ["aj_loop.c"]
+    record_figure("aj_loop.c line coverage [%]", f"{s['line_percent']} ({s['line_covered']}/{s['line_total']})")
+    record_figure("aj_loop.c branch coverage [%]",
+                  f"{s['branch_percent']} ({s['branch_covered']}/{s['branch_total']}, goal >= {BRANCH_MIN})")
+    missing = _uncovered(json.loads(full.read_text()), src.read_text().splitlines())
+    assert s["branch_total"] > 100 and s["branch_percent"] >= BRANCH_MIN, (
+        f"branch coverage {s['branch_percent']} % < {BRANCH_MIN} %; not covered:\n" + "\n".join(missing))
