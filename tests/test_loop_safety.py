@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from calib.errors import CalibError
+from calib.map_record import POINT_LEN
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from firmware_sim.c_binding import CLibrary, CLoop
@@ -199,7 +200,7 @@ def _map_copy(lib, kind="empc"):
     """A writable copy of a built map (its own axes and records): ``(map, arrays)``."""
     real, src = lib.real, lib.maps[kind]
     m = lib.Map.from_buffer_copy(src)
-    n_v = m.n_mass * m.n_gear * 16
+    n_v = m.n_mass * m.n_gear * POINT_LEN
     arrays = {"mass_axis": (real * m.n_mass)(*src.mass_axis[:m.n_mass]),
               "gear_axis": (real * m.n_gear)(*src.gear_axis[:m.n_gear]), "points": (real * n_v)()}
     ctypes.memmove(arrays["points"], src.points, ctypes.sizeof(arrays["points"]))
@@ -228,7 +229,7 @@ BROKEN_MAPS = [
     ("n_mass", 0), ("n_mass", 1), ("n_gear", 1), ("n_mass", 10001), ("n_gear", 0xFFFFFFFF),
     ("mass_axis", (0, np.nan)), ("mass_axis", (3, np.inf)), ("gear_axis", (-1, -np.inf)),
     ("mass_axis", (1, 1650.0)), ("gear_axis", (2, 6.5)), ("gear_axis", (-1, 1.0)),  # equal / decreasing
-    ("points", (0, np.nan)), ("points", (-1, np.inf)), ("points", (12 * 16 + 9, -np.inf)),
+    ("points", (0, np.nan)), ("points", (-1, np.inf)), ("points", (12 * POINT_LEN + 9, -np.inf)),
     *[(f, np.nan) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
                             "gear_min", "gear_max")],
     ("torque_max", np.inf), ("torque_min", -np.inf), ("mass_max", np.inf), ("gear_max", np.inf),
