@@ -199,10 +199,12 @@ static AJ_INLINE uint32_t aj_prelookup(const aj_real_t *axis, uint32_t n, uint32
 }
 
 /* dst = (w00 p00 + w10 p10) + (w01 p01 + w11 p11), value by value over a
- * record: a fixed trip count with restrict pointers, which compilers vectorise. */
-static AJ_INLINE void aj_blend(const aj_real_t *restrict p00, const aj_real_t *restrict p10,
-                               const aj_real_t *restrict p01, const aj_real_t *restrict p11, aj_real_t w00,
-                               aj_real_t w10, aj_real_t w01, aj_real_t w11, aj_real_t *restrict dst)
+ * record: a fixed trip count, which compilers vectorise. No restrict (MISRA
+ * C:2012 rule 8.14): inlined into aj_step, GCC sees that dst (a local) and the
+ * map records do not overlap, and emits the same code as with it. */
+static AJ_INLINE void aj_blend(const aj_real_t *p00, const aj_real_t *p10, const aj_real_t *p01,
+                               const aj_real_t *p11, aj_real_t w00, aj_real_t w10, aj_real_t w01, aj_real_t w11,
+                               aj_real_t *dst)
 {
     uint32_t e;
     for (e = 0u; e < AJ_POINT_LEN; ++e) {
@@ -404,7 +406,7 @@ void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
         ctx->xh[1] = AJ_ZERO;
         ctx->mass = m->mass_axis[0]; /* what an implausible mass or gear falls back to */
         ctx->gear = m->gear_axis[0];
-        in.omega_m = (aj_real_t)(2 * AJ_MAX_MOTOR_SPEED);
+        in.omega_m = AJ_R(2.0f, 2.0) * (aj_real_t)AJ_MAX_MOTOR_SPEED; /* implausible: twice the limit */
         in.omega_w = AJ_ZERO;
         in.request = ctx->d_ff; /* d_ff stays: d - d_ff = 0 */
         in.mass = mass;
