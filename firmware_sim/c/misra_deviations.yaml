@@ -1,0 +1,54 @@
+# MISRA C:2012 deviations of the ECU loop and the generated map (issue 9).
+#
+# Checked by tests/test_c_static.py: cppcheck (PyPI cppcheck-py) with its
+# MISRA addon over every C source and header of firmware_sim/c/ (the loop,
+# its map type, the simulation-only aj_sim_batch.c) and the generated default
+# map (maps/thesis_van.c, thesis_van.h, aj_record.h), float and double build.
+# Every message must be covered by an entry, and every entry must cover
+# exactly `count` messages: an undocumented message fails the test, and so
+# does an entry that no longer matches (a stale deviation).
+#
+# Fields: rule (MISRA C:2012 rule; a cppcheck check of its own by its id),
+# file (repository path of the file the message is in), symbol (the
+# function the message is in, or the macro or object declared on its line:
+# stable when lines move; a regular expression, matched in full), count
+# (messages covered, both precisions together), reason (why the code stays).
+deviations:
+  - rule: "8.7"
+    file: firmware_sim/c/aj_loop.c
+    symbol: aj_init
+    count: 1
+    reason: >-
+      Public entry point (pinned API, aj_loop.h): called from the firmware's
+      start-up code (aj_example.c shows it) and the ctypes binding, which are
+      outside the analysed translation units; internal linkage would remove it.
+  - rule: "8.7"
+    file: firmware_sim/c/aj_loop.c
+    symbol: aj_abi_info
+    count: 1
+    reason: >-
+      Public function for bindings (aj_loop.h): the ctypes binding and the
+      emulator check the struct layouts with it; no C caller exists.
+  - rule: "8.7"
+    file: firmware_sim/c/aj_sim_batch.c
+    symbol: aj_sim_step_batch
+    count: 1
+    reason: >-
+      Simulation-only entry point of the ctypes binding (not in the firmware
+      bundle): its only caller is Python, outside every translation unit.
+  - rule: "2.5"
+    file: firmware_sim/c/aj_loop.h
+    symbol: AJ_CTRL_FF
+    count: 1
+    reason: >-
+      Public controller selector (pinned API): the caller passes it to aj_init;
+      the loop itself only tests for AJ_CTRL_NONE and AJ_CTRL_FEEDBACK, since
+      feedforward runs in every mode but AJ_CTRL_NONE.
+  - rule: "8.7"
+    file: maps/thesis_van.c
+    symbol: thesis_van_(empc|lqr)_points
+    count: 2
+    reason: >-
+      Calibration data: the A2L (codegen/a2l.py) names the record tables by
+      symbol (SYMBOL_LINK), so a calibration tool finds them in the linker map;
+      they need external linkage though only the map struct refers to them in C.
