@@ -164,7 +164,11 @@ class SpecLoop:
         if self.controller == "none":
             return d
         step_max = t.K_ff * np.sqrt(np.maximum(np.abs(d), t.d_min)) * t.ts
-        return state.d_ff + np.clip(d - state.d_ff, -step_max, step_max)
+        # d clipped to the window around d_ff, as aj_feedforward: d_ff + (d -
+        # d_ff) can round one ulp beyond d, beyond the motor limit. Negated
+        # tests: a non-finite d_ff gives a non-finite result (then reset).
+        lo, hi = state.d_ff - step_max, state.d_ff + step_max
+        return np.where(~(d >= lo), lo, np.where(~(d <= hi), hi, d))
 
     def _interpolate(self, mass, gear, flags):
         """Record ``P`` (n, RECORD_USED) at the clipped point, and the clipped mass and gear."""

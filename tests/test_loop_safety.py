@@ -444,3 +444,31 @@ def test_a_corrupt_search_hint_is_not_trusted(dataset, libs, precision):
         assert (out_bad.torque[0], out_bad.u[0], out_bad.flags[0]) == (out_ref.torque[0], out_ref.u[0],
                                                                         out_ref.flags[0])
         assert bad[0].mass_idx <= n_m - 2 and bad[0].gear_idx <= n_g - 2
+
+
+@pytest.mark.parametrize("controller", ["ff", "empc"])
+def test_fast_feedforward_never_rounds_beyond_the_motor_limit(default_data, controller):
+    """Regression (found by tests/c/aj_stress.c): with a feedforward rate that
+    reaches the limit in one sample (``feedforward.K_ff`` has no upper bound),
+    ``d_ff + (d - d_ff)`` rounded one ulp beyond the limit for about a quarter
+    of the previous values (e.g. from 6.000713 N m to -250.00000000000003 N m),
+    and the FF-only command with it. Now the request is clipped to the rate
+    window: exactly the limit, in every engine, double bit for bit as the spec."""
+    cfg = config_with(default_data, **{"feedforward.K_ff": 5000.0})
+    ds = map_dataset(sweep(cfg))
+    tables = ds.tables(controller)
+    libs = {p: CLibrary(render_map(ds), "thesis_van", p) for p in ("float", "double")}
+    loops = {"python": SpecLoop(tables, controller), "float": CLoop(libs["float"], controller),
+             "double": CLoop(libs["double"], controller)}
+    start = np.concatenate([np.linspace(6.0, 20.0, 400), -np.linspace(6.0, 20.0, 400)])
+    request = np.where(start > 0, -300.0, 300.0)  # beyond the opposite limit
+    limit = np.where(start > 0, tables.torque_min, tables.torque_max)
+    rows = {}
+    for engine, loop in loops.items():
+        state = loop.init(start.size, start, 1800.0, 8.658)
+        out, state = loop.step(state, 0.0, 0.0, request, 1800.0, 8.658)
+        assert np.all(out.flags & FLAG_FAULT == 0), engine
+        np.testing.assert_array_equal(out.d_ff, limit, err_msg=engine)
+        assert np.all((out.torque >= tables.torque_min) & (out.torque <= tables.torque_max)), engine
+        rows[engine] = np.column_stack([out.torque, out.d_ff, out.u])
+    np.testing.assert_array_equal(rows["double"], rows["python"])

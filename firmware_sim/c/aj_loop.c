@@ -127,7 +127,11 @@ static AJ_INLINE aj_real_t aj_limit_request(const aj_map_t *m, aj_real_t request
 }
 
 /* Rate-limiting feedforward (Eq. 21): d_ff moves towards d at most
- * K_ff sqrt(max(|d|, d_min)) ts per sample; AJ_CTRL_NONE passes d through. */
+ * K_ff sqrt(max(|d|, d_min)) ts per sample; AJ_CTRL_NONE passes d through.
+ * d is clipped to the window around the previous d_ff, not d_ff plus the
+ * clipped difference: d_ff + (d - d_ff) can round one ulp beyond d, and so
+ * beyond the motor limit, when the rate is large (tests/c/aj_stress.c found
+ * it); a window end is chosen only when it lies between d_ff and d. */
 static AJ_INLINE aj_real_t aj_feedforward(const aj_ctx_t *ctx, aj_real_t d)
 {
     const aj_map_t *m = ctx->map;
@@ -135,7 +139,17 @@ static AJ_INLINE aj_real_t aj_feedforward(const aj_ctx_t *ctx, aj_real_t d)
     if (ctx->ctrl != AJ_CTRL_NONE) {
         aj_real_t mag = AJ_FABS(d);
         aj_real_t step_max = m->K_ff * AJ_SQRT((mag > m->d_min) ? mag : m->d_min) * m->ts;
-        d_ff = ctx->d_ff + aj_clip(d - ctx->d_ff, -step_max, step_max);
+        aj_real_t lo = ctx->d_ff - step_max;
+        aj_real_t hi = ctx->d_ff + step_max;
+        /* Negated tests: a non-finite previous d_ff gives a NaN window end
+         * and so a non-finite d_ff, which aj_fault_handling detects. */
+        if (!(d >= lo)) {
+            d_ff = lo;
+        } else if (!(d <= hi)) {
+            d_ff = hi;
+        } else {
+            /* d within the window (d_ff = d) */
+        }
     }
     return d_ff;
 }
