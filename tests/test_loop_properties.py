@@ -179,7 +179,9 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
     sc = [m.ts, m.torque_min, m.torque_max, m.K_ff, m.d_min, m.mass_min, m.mass_max, m.gear_min, m.gear_max]
     usable = (ax_ok and all(math.isfinite(v) for v in sc) and all(math.isfinite(v) for v in points)
               and m.torque_min < m.torque_max and m.ts > 0 and m.K_ff >= 0 and m.d_min > 0
-              and m.mass_min < m.mass_max and 0 < m.gear_min < m.gear_max)
+              and m.mass_min < m.mass_max and 0 < m.gear_min < m.gear_max
+              and m.mass_min <= mass_axis[0] and mass_axis[n_m - 1] <= m.mass_max
+              and m.gear_min <= gear_axis[0] and gear_axis[n_g - 1] <= m.gear_max)
     expected = 0 if usable and ctrl <= 2 and options <= 1 else -1
     ctx = lib.Ctx()
     rc = lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), ctrl, request, mass, gear, options)

@@ -472,3 +472,34 @@ def test_fast_feedforward_never_rounds_beyond_the_motor_limit(default_data, cont
         assert np.all((out.torque >= tables.torque_min) & (out.torque <= tables.torque_max)), engine
         rows[engine] = np.column_stack([out.torque, out.d_ff, out.u])
     np.testing.assert_array_equal(rows["double"], rows["python"])
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("axis,end,value", [
+    ("gear_axis", 0, 0.0), ("gear_axis", 0, -1.0), ("gear_axis", 0, "below"), ("gear_axis", -1, "above"),
+    ("mass_axis", 0, "below"), ("mass_axis", -1, "above")])
+def test_aj_init_refuses_an_axis_outside_its_band(libs, precision, axis, end, value):
+    """Regression (found by tests/c/aj_fuzz.c under UBSan): a map whose gear
+    axis started at 0 (still strictly increasing, gear band > 0) was accepted,
+    and a faulty sample then divided the measurement by the fallback
+    scheduling gear 0. aj_init now requires each axis within its band (as
+    the config does), so the fallback gear is >= gear_min > 0."""
+    lib = libs[precision]
+    m = lib.Map.from_buffer_copy(lib.maps["empc"])
+    n = m.n_mass if axis == "mass_axis" else m.n_gear
+    arr = (lib.real * n)(*getattr(m, axis)[:n])
+    band = (m.mass_min, m.mass_max) if axis == "mass_axis" else (m.gear_min, m.gear_max)
+    k = end % n
+    inside = arr[k]
+    if value == "below":
+        value = float(np.nextafter(lib.real(band[0]).value, -np.inf, dtype=np.float32 if precision == "float"
+                                   else np.float64))
+    elif value == "above":
+        value = float(np.nextafter(lib.real(band[1]).value, np.inf, dtype=np.float32 if precision == "float"
+                                   else np.float64))
+    ctx = lib.Ctx()
+    setattr(m, axis, ctypes.cast(arr, type(getattr(m, axis))))
+    args = (ctypes.byref(ctx), ctypes.byref(m), 2, 0.0, 1800.0, 8.658, 0)
+    for v, rc in ((band[0] if end == 0 else band[1], 0), (value, -1), (inside, 0)):
+        arr[k] = v
+        assert lib.lib.aj_init(*args) == rc, (v, rc)

@@ -391,9 +391,15 @@ static int aj_map_usable(const aj_map_t *m)
                 z += m->points[k].v[e] - m->points[k].v[e];
             }
         }
+        /* The axes within the bands (as the config requires): a faulty
+         * sample falls back to a scheduling point on the axes, and the
+         * measurement divides by that gear ratio, so it must be >= gear_min > 0
+         * (aj_fuzz.c found a division by zero with a gear axis from 0). */
         ok = ((z <= AJ_ZERO) && (m->torque_min < m->torque_max) && (m->ts > AJ_ZERO) && (m->K_ff >= AJ_ZERO) &&
               (m->d_min > AJ_ZERO) && (m->mass_min < m->mass_max) && (m->gear_min > AJ_ZERO) &&
-              (m->gear_min < m->gear_max))
+              (m->gear_min < m->gear_max) && (m->mass_axis[0] >= m->mass_min) &&
+              (m->mass_axis[m->n_mass - 1u] <= m->mass_max) && (m->gear_axis[0] >= m->gear_min) &&
+              (m->gear_axis[m->n_gear - 1u] <= m->gear_max))
                  ? 1
                  : 0;
     }
