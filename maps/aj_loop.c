@@ -353,12 +353,17 @@ static AJ_INLINE void aj_fault_handling(aj_ctx_t *ctx, const aj_point_t *p, aj_r
     }
 }
 
-static int aj_axis_usable(const aj_real_t *axis, uint32_t n)
+/* An axis: 2 to AJ_MAX_BREAKPOINTS breakpoints, strictly increasing, each
+ * within the band [lo, hi] (so finite; false for a NaN band), as the config
+ * requires: a faulty sample falls back to a scheduling point on the axes, and
+ * the measurement divides by that gear ratio, so it must be >= gear_min > 0
+ * (aj_fuzz.c found a division by zero with a gear axis from 0). */
+static int aj_axis_usable(const aj_real_t *axis, uint32_t n, aj_real_t lo, aj_real_t hi)
 {
     int ok = ((axis != NULL) && (n >= 2u) && (n <= AJ_MAX_BREAKPOINTS)) ? 1 : 0;
     uint32_t k;
     for (k = 0u; (ok != 0) && (k < n); ++k) {
-        if ((aj_is_finite(axis[k]) == 0u) || ((k > 0u) && !(axis[k] > axis[k - 1u]))) {
+        if ((aj_in_band(axis[k], lo, hi) == 0u) || ((k > 0u) && !(axis[k] > axis[k - 1u]))) {
             ok = 0;
         }
     }
@@ -370,7 +375,8 @@ static int aj_map_usable(const aj_map_t *m)
     /* The version first: another version's map may have another layout, so no
      * other field of it is read. */
     int ok = ((m != NULL) && (m->abi_version == AJ_ABI_VERSION) && (m->points != NULL) &&
-              (aj_axis_usable(m->mass_axis, m->n_mass) != 0) && (aj_axis_usable(m->gear_axis, m->n_gear) != 0))
+              (aj_axis_usable(m->mass_axis, m->n_mass, m->mass_min, m->mass_max) != 0) &&
+              (aj_axis_usable(m->gear_axis, m->n_gear, m->gear_min, m->gear_max) != 0))
                  ? 1
                  : 0;
     if (ok != 0) {
@@ -391,15 +397,9 @@ static int aj_map_usable(const aj_map_t *m)
                 z += m->points[k].v[e] - m->points[k].v[e];
             }
         }
-        /* The axes within the bands (as the config requires): a faulty
-         * sample falls back to a scheduling point on the axes, and the
-         * measurement divides by that gear ratio, so it must be >= gear_min > 0
-         * (aj_fuzz.c found a division by zero with a gear axis from 0). */
         ok = ((z <= AJ_ZERO) && (m->torque_min < m->torque_max) && (m->ts > AJ_ZERO) && (m->K_ff >= AJ_ZERO) &&
               (m->d_min > AJ_ZERO) && (m->mass_min < m->mass_max) && (m->gear_min > AJ_ZERO) &&
-              (m->gear_min < m->gear_max) && (m->mass_axis[0] >= m->mass_min) &&
-              (m->mass_axis[m->n_mass - 1u] <= m->mass_max) && (m->gear_axis[0] >= m->gear_min) &&
-              (m->gear_axis[m->n_gear - 1u] <= m->gear_max))
+              (m->gear_min < m->gear_max))
                  ? 1
                  : 0;
     }
