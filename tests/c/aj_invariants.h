@@ -1,0 +1,240 @@
+/*
+ * aj_invariants.h - the invariants of the ECU loop (README, "ECU loop safety"),
+ * written once in C for the sanitizer stress driver (aj_stress.c) and the
+ * libFuzzer harness (aj_fuzz.c). Test code, not firmware: it may use
+ * <math.h> classification macros and <string.h>.
+ *
+ * The rules are restated here independently of aj_loop.c (other comparisons,
+ * isnan/isfinite instead of range tricks), in the build's precision
+ * aj_real_t, so a slip in the loop's validation shows as a violation.
+ *
+ * Violation classes (a bit each, AJ_INV_*), checked after every aj_step:
+ *   OUT_NONFINITE    torque, d_ff, u, xh[0], xh[1] all finite;
+ *   TORQUE_RANGE     torque_min <= torque <= torque_max;
+ *   DFF_RANGE        torque_min <= d_ff <= torque_max;
+ *   FAULT_RULE       AJ_FLAG_FAULT set exactly when an input is bad (below);
+ *   STATE_NONFINITE  d_ff, u_prev, xh[0..1], mass, gear of the ctx finite;
+ *   STATE_RESET      AJ_FLAG_STATE_RESET never set with a shipped map (its
+ *                    tables keep every state finite for valid inputs);
+ *   SAFE_OUTPUT      with a fault, or without feedback: torque == d_ff and
+ *                    u == 0; with feedback and no fault: u == torque - d_ff;
+ *   CLIP_FLAGS       with valid inputs, *_CLIPPED set exactly when the mass,
+ *                    the gear or the request is off its axis / the limits;
+ *                    no flag bit outside AJ_FLAG_*;
+ *   CTX              ctx keeps its map and controller, the prelookup hints
+ *                    stay in [0, n - 2], the scheduling point on the axes;
+ *   INIT             aj_init's return code follows the usability rule
+ *                    (aj_loop.h) and a refused call leaves ctx untouched.
+ */
+#ifndef AJ_INVARIANTS_H
+#define AJ_INVARIANTS_H
+
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "aj_loop.h"
+
+#define AJ_INV_OUT_NONFINITE 0x001u
+#define AJ_INV_TORQUE_RANGE 0x002u
+#define AJ_INV_DFF_RANGE 0x004u
+#define AJ_INV_FAULT_RULE 0x008u
+#define AJ_INV_STATE_NONFINITE 0x010u
+#define AJ_INV_STATE_RESET 0x020u
+#define AJ_INV_SAFE_OUTPUT 0x040u
+#define AJ_INV_CLIP_FLAGS 0x080u
+#define AJ_INV_CTX 0x100u
+#define AJ_INV_INIT 0x200u
+#define AJ_INV_N_CLASSES 10u
+
+/* Names in bit order (the summary line prints them). */
+static const char *const aj_inv_names[AJ_INV_N_CLASSES] = {
+    "out_nonfinite", "torque_range", "dff_range", "fault_rule", "state_nonfinite",
+    "state_reset",   "safe_output",  "clip_flags", "ctx",       "init",
+};
+
+#define AJ_INV_ALL_FLAGS                                                                                            \
+    (AJ_FLAG_FAULT | AJ_FLAG_MASS_CLIPPED | AJ_FLAG_GEAR_CLIPPED | AJ_FLAG_REQUEST_CLIPPED | AJ_FLAG_SATURATED |   \
+     AJ_FLAG_STATE_RESET)
+
+static inline int aj_inv_finite(aj_real_t x)
+{
+    return isfinite(x) ? 1 : 0;
+}
+
+/* a == b for non-NaN values, without -Wfloat-equal's objection. */
+static inline int aj_inv_same(aj_real_t a, aj_real_t b)
+{
+    return (!isnan(a) && !isnan(b) && !(a < b) && !(a > b)) ? 1 : 0;
+}
+
+static inline int aj_inv_within(aj_real_t x, aj_real_t lo, aj_real_t hi)
+{
+    return (!isnan(x) && !(x < lo) && !(x > hi)) ? 1 : 0;
+}
+
+/*
+ * The input-validation rule of the README, restated: a sample is faulty when
+ * any input is NaN, |omega_m| > AJ_MAX_MOTOR_SPEED, |omega_w| >
+ * AJ_MAX_WHEEL_SPEED (+-Inf included), the request is +-Inf, or the mass or
+ * the gear ratio lies outside the map's band [min, max].
+ */
+static inline int aj_inv_input_faulty(const aj_map_t *m, const aj_inputs_t *in)
+{
+    const aj_real_t om_max = (aj_real_t)AJ_MAX_MOTOR_SPEED;
+    const aj_real_t ow_max = (aj_real_t)AJ_MAX_WHEEL_SPEED;
+    int bad = 0;
+    if (isnan(in->omega_m) || (in->omega_m > om_max) || (in->omega_m < -om_max)) {
+        bad = 1;
+    }
+    if (isnan(in->omega_w) || (in->omega_w > ow_max) || (in->omega_w < -ow_max)) {
+        bad = 1;
+    }
+    if (!isfinite(in->request)) {
+        bad = 1;
+    }
+    if (aj_inv_within(in->mass, m->mass_min, m->mass_max) == 0) {
+        bad = 1;
+    }
+#ifdef AJ_INV_MUTANT_GEAR_RULE
+    /* Deliberately wrong rule (tests/test_c_sanitizers.py): forgets the gear
+     * band's upper end, so the checker must report fault_rule violations. */
+    if (isnan(in->gear) || (in->gear < m->gear_min)) {
+        bad = 1;
+    }
+#else
+    if (aj_inv_within(in->gear, m->gear_min, m->gear_max) == 0) {
+        bad = 1;
+    }
+#endif
+    return bad;
+}
+
+static inline int aj_inv_off_axis(const aj_real_t *axis, uint32_t n, aj_real_t x)
+{
+    return ((x < axis[0]) || (x > axis[n - 1u])) ? 1 : 0;
+}
+
+/*
+ * Every step invariant for one aj_step(ctx, in, out) with map m and
+ * controller ctrl; strict: m is a shipped map (no state reset allowed).
+ * Returns the violated classes (0 when all hold).
+ */
+static inline uint32_t aj_inv_check_step(const aj_ctx_t *ctx, const aj_map_t *m, uint32_t ctrl, int strict,
+                                         const aj_inputs_t *in, const aj_outputs_t *out)
+{
+    uint32_t v = 0u;
+    int faulty = aj_inv_input_faulty(m, in);
+    if (!(aj_inv_finite(out->torque) && aj_inv_finite(out->d_ff) && aj_inv_finite(out->u) &&
+          aj_inv_finite(out->xh[0]) && aj_inv_finite(out->xh[1]))) {
+        v |= AJ_INV_OUT_NONFINITE;
+    }
+    if (aj_inv_within(out->torque, m->torque_min, m->torque_max) == 0) {
+        v |= AJ_INV_TORQUE_RANGE;
+    }
+    if (aj_inv_within(out->d_ff, m->torque_min, m->torque_max) == 0) {
+        v |= AJ_INV_DFF_RANGE;
+    }
+    if (((out->flags & AJ_FLAG_FAULT) != 0u) != (faulty != 0)) {
+        v |= AJ_INV_FAULT_RULE;
+    }
+    if (!(aj_inv_finite(ctx->d_ff) && aj_inv_finite(ctx->u_prev) && aj_inv_finite(ctx->xh[0]) &&
+          aj_inv_finite(ctx->xh[1]) && aj_inv_finite(ctx->mass) && aj_inv_finite(ctx->gear))) {
+        v |= AJ_INV_STATE_NONFINITE;
+    }
+    if ((strict != 0) && ((out->flags & AJ_FLAG_STATE_RESET) != 0u)) {
+        v |= AJ_INV_STATE_RESET;
+    }
+    if ((faulty != 0) || (ctrl != AJ_CTRL_FEEDBACK)) {
+        if (!(aj_inv_same(out->torque, out->d_ff) && aj_inv_same(out->u, (aj_real_t)0))) {
+            v |= AJ_INV_SAFE_OUTPUT;
+        }
+    } else if (aj_inv_same(out->u, out->torque - out->d_ff) == 0) {
+        v |= AJ_INV_SAFE_OUTPUT;
+    } else {
+        /* feedback applied: u is the torque beyond d_ff */
+    }
+    if ((out->flags & ~(uint32_t)AJ_INV_ALL_FLAGS) != 0u) {
+        v |= AJ_INV_CLIP_FLAGS;
+    }
+    if (faulty == 0) {
+        int mc = aj_inv_off_axis(m->mass_axis, m->n_mass, in->mass);
+        int gc = aj_inv_off_axis(m->gear_axis, m->n_gear, in->gear);
+        int rc = ((in->request < m->torque_min) || (in->request > m->torque_max)) ? 1 : 0;
+        if ((((out->flags & AJ_FLAG_MASS_CLIPPED) != 0u) != (mc != 0)) ||
+            (((out->flags & AJ_FLAG_GEAR_CLIPPED) != 0u) != (gc != 0)) ||
+            (((out->flags & AJ_FLAG_REQUEST_CLIPPED) != 0u) != (rc != 0))) {
+            v |= AJ_INV_CLIP_FLAGS;
+        }
+    }
+    if ((ctx->map != m) || (ctx->ctrl != ctrl) || (ctx->mass_idx > (m->n_mass - 2u)) ||
+        (ctx->gear_idx > (m->n_gear - 2u)) ||
+        (aj_inv_within(ctx->mass, m->mass_axis[0], m->mass_axis[m->n_mass - 1u]) == 0) ||
+        (aj_inv_within(ctx->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0)) {
+        v |= AJ_INV_CTX;
+    }
+    return v;
+}
+
+static inline int aj_inv_axis_usable(const aj_real_t *axis, uint32_t n)
+{
+    uint32_t k;
+    if ((axis == NULL) || (n < 2u) || (n > 10000u)) {
+        return 0;
+    }
+    for (k = 0u; k < n; ++k) {
+        if (!isfinite(axis[k]) || ((k > 0u) && !(axis[k] > axis[k - 1u]))) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* The usability rule of aj_loop.h (aj_init), restated. */
+static inline int aj_inv_map_usable(const aj_map_t *m)
+{
+    const aj_real_t zero = (aj_real_t)0;
+    uint32_t k;
+    uint32_t count;
+    if ((m == NULL) || (m->abi_version != AJ_ABI_VERSION) || (m->points == NULL) ||
+        !aj_inv_axis_usable(m->mass_axis, m->n_mass) || !aj_inv_axis_usable(m->gear_axis, m->n_gear)) {
+        return 0;
+    }
+    if (!(isfinite(m->ts) && isfinite(m->torque_min) && isfinite(m->torque_max) && isfinite(m->K_ff) &&
+          isfinite(m->d_min) && isfinite(m->mass_min) && isfinite(m->mass_max) && isfinite(m->gear_min) &&
+          isfinite(m->gear_max))) {
+        return 0;
+    }
+    count = m->n_mass * m->n_gear;
+    for (k = 0u; k < count; ++k) {
+        uint32_t e;
+        for (e = 0u; e < AJ_POINT_LEN; ++e) {
+            if (!isfinite(m->points[k].v[e])) {
+                return 0;
+            }
+        }
+    }
+    return ((m->torque_min < m->torque_max) && (m->ts > zero) && (m->K_ff >= zero) && (m->d_min > zero) &&
+            (m->mass_min < m->mass_max) && (m->gear_min > zero) && (m->gear_min < m->gear_max) &&
+            !(m->mass_axis[0] < m->mass_min) && !(m->mass_axis[m->n_mass - 1u] > m->mass_max) &&
+            !(m->gear_axis[0] < m->gear_min) && !(m->gear_axis[m->n_gear - 1u] > m->gear_max))
+               ? 1
+               : 0;
+}
+
+/* What aj_init(ctx, m, ctrl, ..., options) must return. */
+static inline int aj_inv_init_expected(const aj_ctx_t *ctx, const aj_map_t *m, uint32_t ctrl, uint32_t options)
+{
+    int rc = AJ_INIT_OK;
+    if ((ctx == NULL) || (ctrl > AJ_CTRL_FEEDBACK) || ((options & ~(uint32_t)AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
+        (aj_inv_map_usable(m) == 0)) {
+        rc = AJ_INIT_EINVAL;
+    } else if ((m->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
+        rc = AJ_INIT_EUNVERIFIED;
+    } else {
+        /* accepted */
+    }
+    return rc;
+}
+
+#endif /* AJ_INVARIANTS_H */
