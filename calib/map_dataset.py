@@ -19,7 +19,8 @@ import numpy as np
 from calib.config import Config
 from calib.controllers import controller_gains
 
-__all__ = ["TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset"]
+__all__ = ["TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset",
+           "ROUNDING_TOLERANCE", "rounding_difference"]
 
 #: Per-point design tables, in sidecar order.
 TABLE_KEYS = ("A", "B", "F0", "K", "gamma", "L", "K_lqr")
@@ -242,3 +243,69 @@ class MapDataset:
         return cls(name=str(data["name"]), tool_version=str(data.get("tool_version", "")), config=config,
                    mass_axis=axis["mass"], gear_axis=axis["gear_ratio"], **arrays, scalars=scalars,
                    verification=data["verification"], hash=data.get("hash"))
+
+
+#: Largest difference, relative to each table's largest magnitude, that
+#: sweeps of the same input may show on another build of the numerical
+#: libraries or another CPU (BLAS/LAPACK kernels round in another order):
+#: observed up to 1.3e-14; any change of code or config moves the tables by
+#: far more. Used by ``calib sweep --check``.
+ROUNDING_TOLERANCE = 1e-12
+#: Sidecar content that must match exactly (inputs and identity, not results).
+_EXACT_KEYS = ("name", "tool_version", "config", "axes", "scalars")
+
+
+def rounding_difference(a: MapDataset, b: MapDataset) -> float:
+    """How far the computed values of two maps of the same input are apart.
+
+    Parameters
+    ----------
+    a, b : MapDataset
+
+    Returns
+    -------
+    float
+        The largest difference of any table, radius or verification number,
+        relative to the largest magnitude of its array (so a component that
+        is a rounding residue of zero is compared on the table's scale);
+        ``inf`` when the inputs (:data:`_EXACT_KEYS`), a shape, or any
+        non-numeric verification entry differ.
+    """
+    da, db = a.as_dict(), b.as_dict()
+    if any(_plain(da[k]) != _plain(db[k]) for k in _EXACT_KEYS):
+        return float("inf")
+    worst = 0.0
+    for key in (*TABLE_KEYS, *RADIUS_KEYS, "verification"):
+        worst = max(worst, _relative_difference(da[key], db[key]))
+    return worst
+
+
+def _plain(x):
+    """``x`` with arrays as nested lists (comparable with ``==``)."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (np.ndarray, list, tuple)):
+        return [_plain(v) for v in x]
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def _relative_difference(x, y) -> float:
+    if isinstance(x, dict) or isinstance(y, dict):
+        if not (isinstance(x, dict) and isinstance(y, dict)) or x.keys() != y.keys():
+            return float("inf")
+        return max((_relative_difference(x[k], y[k]) for k in x), default=0.0)
+    if isinstance(x, (bool, str, type(None))) or isinstance(y, (bool, str, type(None))):
+        return 0.0 if _plain(x) == _plain(y) else float("inf")
+    try:
+        ax, ay = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    except (TypeError, ValueError):
+        return 0.0 if _plain(x) == _plain(y) else float("inf")
+    if ax.shape != ay.shape:
+        return float("inf")
+    if ax.size == 0:
+        return 0.0
+    diff = float(np.max(np.abs(ax - ay)))
+    if diff == 0.0:
+        return 0.0
+    scale = float(np.max(np.abs(ax)))
+    return diff / scale if scale > 0.0 else float("inf")

@@ -11,6 +11,7 @@ from calib_cli.progress import ProgressBar
 from calib.acceptance import stability_limit
 from calib.config import load_config
 from calib.errors import CalibError, CheckFailed, VerificationFailed
+from calib.map_dataset import ROUNDING_TOLERANCE, rounding_difference
 from calib.sweep import map_dataset, sweep
 from codegen.figure_io import PLOT_FORMATS
 
@@ -75,12 +76,12 @@ def summary_table(result, written) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _outputs(config, result, allow_unstable, plot, plot_format="png"):
+def _outputs(dataset, plot, plot_format="png"):
+    """Every file a sweep writes for ``dataset``."""
     from codegen.bundle import render_bundle
     from codegen.render import render_map
     from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
-    dataset = map_dataset(result, allow_unstable=allow_unstable)
     try:
         map_files = render_map(dataset)
         files = render_bundle(map_files, c_sources(), dataset.config.resolved(), dataset.tool_version,
@@ -92,6 +93,19 @@ def _outputs(config, result, allow_unstable, plot, plot_format="png"):
     except ValueError as exc:
         raise CalibError(f"cannot write the map: {exc}") from None
     return files
+
+
+def _committed_dataset(outdir: Path, name: str):
+    """The map dataset of ``outdir/<name>.json``, or None when it is absent or unreadable."""
+    from codegen.sidecar import load_sidecar
+
+    path = outdir / f"{name}.json"
+    if not path.is_file():
+        return None
+    try:
+        return load_sidecar(path)
+    except CalibError:
+        return None
 
 
 def run_name(config) -> str:
@@ -141,13 +155,26 @@ def run(args) -> int:
             raise VerificationFailed(f"map verification failed: {detail}; nothing written "
                                      "(--allow-unstable writes anyway)")
         print(f"calib: warning: writing a map that failed verification: {detail}", file=sys.stderr)
-    files = _outputs(config, result, args.allow_unstable, args.plot, args.plot_format or "png")
+    dataset = map_dataset(result, allow_unstable=args.allow_unstable)
+    files = _outputs(dataset, args.plot, args.plot_format or "png")
     if args.check:
         problems = freshness_problems(outdir, files, run_name(config))
+        note = ""
+        committed = _committed_dataset(outdir, config.name) if problems else None
+        if committed is not None:
+            # Another build of the numerical libraries or another CPU rounds
+            # the design in the last bits: fresh if the committed values are
+            # within rounding and every file is what they render to.
+            diff = rounding_difference(committed, dataset)
+            if diff <= ROUNDING_TOLERANCE:
+                files = _outputs(committed, args.plot, args.plot_format or "png")
+                problems = freshness_problems(outdir, files, run_name(config))
+                note = (f"; its design values are within {diff:.1e} of this machine's sweep (relative to each "
+                        f"table's scale, tolerance {ROUNDING_TOLERANCE:g}: rounding of the numerical libraries)")
         if problems:
             raise CheckFailed(problems + [f"{outdir}: not up to date; regenerate with: calib sweep"
                                           f"{' ' + args.config if args.config else ''} -o {outdir}"])
-        print(f"{outdir}: up to date ({len(files)} files)")
+        print(f"{outdir}: up to date ({len(files)} files){note}")
         return 0
     try:
         written = write_files_atomic(outdir, files, run=run_name(config))

@@ -172,6 +172,63 @@ def test_stale_detection_notices_a_changed_file(default_sweep, tmp_path, capsys)
     assert code == 1 and "thesis_van.c" in err and "stale" in err
 
 
+def _write_map(dataset, outdir):
+    """Every file ``calib sweep`` writes for ``dataset``, rendered into ``outdir`` (as a sweep would)."""
+    from codegen.bundle import render_bundle
+    from codegen.render import render_map
+    from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
+
+    files = render_bundle(render_map(dataset), c_sources(), dataset.config.resolved(), dataset.tool_version,
+                          REQUIRED_CFLAGS, WARNING_CFLAGS)
+    for name, data in files.items():
+        (outdir / name).write_bytes(data)
+
+
+@pytest.mark.parametrize("rel,fresh", [(3e-15, True), (5e-13, True), (1e-9, False)])
+def test_check_accepts_rounding_differences_only(default_sweep, tmp_path, capsys, rel, fresh):
+    """A map swept on another CPU or numerical-library build differs in the
+    last bits: --check calls it fresh when every value is within
+    ROUNDING_TOLERANCE of this sweep (relative to its table's scale) and every
+    file is what that map renders to; a real change (1e-9) is stale."""
+    from codegen.sidecar import load_sidecar
+
+    out = tmp_path / "m"
+    shutil.copytree(default_sweep, out)
+    ours = load_sidecar(out / "thesis_van.json")
+    K = ours.K.copy()
+    K[2, 3, 1] += rel * np.abs(ours.K).max()
+    _write_map(dataclasses.replace(ours, K=K, hash=None), out)
+    code, text, err = run_cli(capsys, "sweep", "--check", "-o", out)
+    if fresh:
+        assert code == 0 and "up to date" in text and "rounding" in text, err
+        # ... but only if the files are what the committed values render to.
+        c = out / "thesis_van.c"
+        c.write_text(c.read_text().replace("AJ_R(6.5f, 6.5)", "AJ_R(6.6f, 6.6)"))
+        code, _, err = run_cli(capsys, "sweep", "--check", "-o", out)
+        assert code == 1 and "thesis_van.c: stale" in err
+    else:
+        assert code == 1 and "thesis_van.json: stale" in err and "thesis_van.c: stale" in err
+
+
+def test_rounding_difference_is_relative_to_each_table(default_sweep):
+    """Hand-made differences: on the table's scale (a near-zero entry moved by
+    1e-13 of the table's largest value counts 1e-13), exact inputs, shapes."""
+    from calib.map_dataset import rounding_difference
+    from codegen.sidecar import load_sidecar
+
+    ours = load_sidecar(default_sweep / "thesis_van.json")
+    F0 = ours.F0.copy()
+    scale = np.abs(F0).max()
+    small = np.unravel_index(np.argmin(np.abs(F0)), F0.shape)
+    F0[small] += 1e-13 * scale
+    assert rounding_difference(ours, dataclasses.replace(ours, F0=F0)) == pytest.approx(1e-13, rel=1e-3)
+    assert rounding_difference(ours, ours) == 0.0
+    assert rounding_difference(ours, dataclasses.replace(ours, name="other")) == np.inf
+    assert rounding_difference(ours, dataclasses.replace(ours, gamma=ours.gamma[:-1])) == np.inf
+    ver = {**ours.verification, "passed": not ours.verification["passed"]}
+    assert rounding_difference(ours, dataclasses.replace(ours, verification=ver)) == np.inf
+
+
 def test_summary_table(capsys, tmp_path):
     code, out, _ = run_cli(capsys, "sweep", "-o", tmp_path)
     assert code == 0
