@@ -124,7 +124,10 @@ def test_independent_reader_dcmreader(side, tmp_path, caplog):
         ys = np.array(list(m.values), dtype=np.float32)
         assert ys.tobytes() == gear.tobytes()
         table = np.array([[m.values[y][x] for y in m.values] for x in list(m.values.values())[0]], dtype=np.float32)
-        assert table.tobytes() == table_values(side, key, index).astype(np.float32).tobytes(), suffix
+        # By value, not by bits: dcmReader reads "-0" as the integer 0, so it
+        # cannot return the sign of a zero (our own parser's exact round trip
+        # of every float32 bit pattern is tested above).
+        np.testing.assert_array_equal(table, table_values(side, key, index).astype(np.float32), err_msg=suffix)
         assert np.array(list(list(m.values.values())[0]), dtype=np.float32).tobytes() == mass.tobytes()
     params = {p.name: p for p in reader.get_parameters()}
     for suffix, unit, _ in SCALARS:

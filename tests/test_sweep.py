@@ -2,7 +2,6 @@
 
 import json
 import os
-import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -111,56 +110,13 @@ def test_two_runs_are_byte_identical(default_sweep, tmp_path, capsys):
         assert str(tmp_path).encode() not in data, name
 
 
-#: Files of maps/ that carry the design's numbers (the rest is code and build text).
-_NUMBER_FILES = {f"thesis_van{s}" for s in (".c", ".h", ".json", ".a2l", ".dcm")}
-
-
-def _close(fresh, committed, where):
-    """Equal structure and strings; numbers within a few ulp of the table's scale."""
-    if isinstance(committed, dict):
-        assert isinstance(fresh, dict) and fresh.keys() == committed.keys(), where
-        for k in committed:
-            _close(fresh[k], committed[k], f"{where}.{k}")
-    elif isinstance(committed, list) and not all(isinstance(v, (int, float, list)) for v in committed):
-        assert isinstance(fresh, list) and len(fresh) == len(committed), where
-        for i, (a, b) in enumerate(zip(fresh, committed)):
-            _close(a, b, f"{where}[{i}]")
-    elif isinstance(committed, (list, float)) and not isinstance(committed, bool):
-        a, b = np.asarray(fresh, dtype=float), np.asarray(committed, dtype=float)
-        assert a.shape == b.shape, where
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(np.abs(b).max(initial=0.0), 1e-300),
-                                   err_msg=where)
-    else:
-        assert fresh == committed, where
-
-
-def test_repository_maps_are_fresh(capsys, tmp_path):
-    """maps/ must hold what `calib sweep` generates for the built-in default.
-
-    Byte for byte on a machine that computes the committed numbers. The BLAS
-    kernels numpy and scipy pick differ between CPUs (AVX-512 or not) in the
-    last bits of the design tables; on such a machine maps/ counts as fresh
-    when only the number-carrying files differ, rendering the committed
-    sidecar reproduces each of them byte for byte (code generation is fresh),
-    and a fresh sweep's sidecar equals the committed one up to a few ulp
-    (the design is fresh)."""
+def test_repository_maps_are_fresh(capsys):
+    """maps/ must hold what `calib sweep` generates for the built-in default:
+    byte for byte on the machine that swept it, and on another CPU or
+    numerical-library build within the rounding tolerance of ``--check``
+    (tested on both sides in test_check_accepts_rounding_differences_only)."""
     code, _, err = run_cli(capsys, "sweep", "--check", "-o", REPO / "maps")
-    if code == 0:
-        return
-    from codegen.render import render_map
-    from codegen.sidecar import load_sidecar
-
-    stale = set(re.findall(r"([^/\s]+): stale", err))
-    assert stale and stale <= _NUMBER_FILES and "missing" not in err and "left over" not in err, (
-        f"maps/ is stale; regenerate with `calib sweep`: {err}")
-    rendered = render_map(load_sidecar(REPO / "maps" / "thesis_van.json"))
-    for name in sorted(_NUMBER_FILES):
-        assert rendered[name] == (REPO / "maps" / name).read_bytes(), f"maps/{name} is stale; regenerate it"
-    assert run_cli(capsys, "sweep", "-o", tmp_path)[0] == 0
-    fresh = json.loads((tmp_path / "thesis_van.json").read_text())
-    committed = json.loads((REPO / "maps" / "thesis_van.json").read_text())
-    fresh.pop("hash"), committed.pop("hash")
-    _close(fresh, committed, "thesis_van.json")
+    assert code == 0, f"maps/ is stale; regenerate with `calib sweep`: {err}"
 
 
 def test_stale_detection_notices_a_changed_file(default_sweep, tmp_path, capsys):
