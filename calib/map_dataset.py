@@ -90,8 +90,8 @@ class MapTables:
         ``K`` and ``gamma`` are the controller's (see
         :func:`calib.controllers.controller_gains`: an LQR map has the LQR
         gain and ``gamma = -1``).
-    ts, torque_min, torque_max, K_ff, d_min, mass_min, mass_max, gear_min, gear_max : float
-        See :class:`MapScalars`.
+    scalars : MapScalars
+        The map's scalars (sample time, limits, plausible bands).
     """
 
     mass_axis: np.ndarray
@@ -102,15 +102,7 @@ class MapTables:
     K: np.ndarray
     gamma: np.ndarray
     L: np.ndarray
-    ts: float
-    torque_min: float
-    torque_max: float
-    K_ff: float
-    d_min: float
-    mass_min: float
-    mass_max: float
-    gear_min: float
-    gear_max: float
+    scalars: MapScalars
 
 
 @dataclass(frozen=True)
@@ -175,7 +167,7 @@ class MapDataset:
         """
         gains = controller_gains(self, controller)
         return MapTables(mass_axis=self.mass_axis, gear_axis=self.gear_axis, A=self.A, B=self.B, F0=self.F0,
-                         K=gains.K, gamma=gains.gamma, L=self.L, **asdict(self.scalars))
+                         K=gains.K, gamma=gains.gamma, L=self.L, scalars=self.scalars)
 
     def as_dict(self) -> dict:
         """The sidecar content without ``hash`` (arrays as ndarray), in file order."""

@@ -70,10 +70,12 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification
         Bad input (the sidecar or the DCM file), one line.
     """
     from calib.map_dataset import MapDataset
-    from calib_cli.verify_cmd import verification
+    from calib_cli.verify_cmd import check_vehicles
     from codegen.dcm_edit import read_dcm_edits
     from codegen.serialize import to_plain
     from codegen.sidecar import load_sidecar
+    from firmware_sim.map_checks import verification
+
     if map_path is None or not str(map_path).endswith(".json"):
         raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
     loaded = load_sidecar(map_path)
@@ -85,6 +87,7 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification
         dataset = MapDataset.from_dict(edited, config, str(dcm_path))
     except ValueError as exc:
         raise CalibError(str(exc)) from None
+    check_vehicles(n_vehicles)
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, ProgressBar("verify simulation"))
     return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])
 

@@ -96,10 +96,11 @@ def run(args) -> int:
     from calib.report import design_record
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
-    from calib_cli.verify_cmd import load_map, verification
+    from calib_cli.verify_cmd import check_vehicles, load_map
     from codegen.epk import epk_string, loop_abi_version
     from codegen.files import check_output_dir, write_files_atomic
     from codegen.report_html import ReportInputs, render_report
+    from firmware_sim.map_checks import verification
     from firmware_sim.metrics import METRIC_UNITS
     from firmware_sim.scenario import load_scenario, outside_grid
 
@@ -114,6 +115,7 @@ def run(args) -> int:
     if extrapolated and not args.allow_extrapolation:
         raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
     source = Path(args.map).name
+    check_vehicles(args.vehicles)
     verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
     checks, verify = verified.checks, verified.report
     metrics, response_figures = _responses(dataset, scenario)

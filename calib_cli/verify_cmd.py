@@ -5,19 +5,17 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import NamedTuple
 
 from calib.config import load_config
 from calib.errors import CalibError, ConfigError, VerificationFailed
 from calib.map_dataset import MapDataset
 from calib.sweep import map_dataset, sweep
-from calib.verify import robust_radii, robustness_box, stability_checks
 from calib_cli.progress import ProgressBar
 from codegen.sidecar import load_sidecar
+from firmware_sim.map_checks import verification
 from firmware_sim.scenario import load_scenario
-from firmware_sim.sim_checks import simulation_checks
 
-__all__ = ["register", "run", "load_map", "verification", "VerifyRun"]
+__all__ = ["register", "run", "load_map", "check_vehicles", "write_verify_json"]
 
 
 def register(sub) -> None:
@@ -61,68 +59,10 @@ def _table(checks) -> str:
     return "\n".join(lines)
 
 
-class VerifyRun(NamedTuple):
-    """What :func:`verification` found.
-
-    Attributes
-    ----------
-    checks : list of Check
-    report : dict
-        What ``verify.json`` holds.
-    batch : SimResult
-        The batch simulation (one column per sampled vehicle).
-    robust : RobustRadii
-        :class:`calib.verify.RobustRadii` of :func:`calib.verify.robust_radii`: the box and
-        the radius of every combination at every grid point.
-    """
-
-    checks: list
-    report: dict
-    batch: object
-    robust: tuple
-
-
-def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, progress=None) -> VerifyRun:
-    """Every check of ``calib verify`` on a map, and the ``verify.json`` content.
-
-    Parameters
-    ----------
-    dataset : MapDataset
-    label : str
-        Where the map came from (``source`` in ``verify.json``).
-    scenario : Scenario
-        Scenario of the batch simulation.
-    n_vehicles : int, optional
-        Vehicles in the batch simulation (default ``verification.sample_vehicles``).
-    progress : callable, optional
-        Progress callback of the batch simulation.
-
-    Returns
-    -------
-    VerifyRun
-
-    Raises
-    ------
-    CalibError
-        ``n_vehicles`` below 1.
-    """
-    config = dataset.config
-    n = n_vehicles if n_vehicles is not None else config.verification.sample_vehicles
-    if n < 1:
-        raise CalibError(f"--vehicles: must be at least 1 (got {n})")
-    sim = simulation_checks(config, dataset, scenario, n, progress)
-    robust = robust_radii(config, dataset)
-    checks = stability_checks(config, dataset) + robustness_box(config, dataset, robust) + sim.checks
-    ver = config.verification
-    report = {
-        "source": label, "name": dataset.name, "hash": dataset.hash, "tool_version": dataset.tool_version,
-        "passed": all(c.passed for c in checks),
-        "checks": [c.as_dict() for c in checks],
-        "robustness_box": {"mass_fraction": ver.robust_mass_fraction, "stiffness_fraction": ver.robust_stiffness_fraction,
-                           "damping_fraction": ver.robust_damping_fraction},
-        "simulation": sim.summary,
-    }
-    return VerifyRun(checks, report, sim.result, robust)
+def check_vehicles(n_vehicles) -> None:
+    """Refuse ``--vehicles`` below 1 (one line naming the flag)."""
+    if n_vehicles is not None and n_vehicles < 1:
+        raise CalibError(f"--vehicles: must be at least 1 (got {n_vehicles})")
 
 
 def write_verify_json(outdir: Path, text: str) -> None:
@@ -146,8 +86,7 @@ def run(args) -> int:
     if args.map is not None:
         raise CalibError("--map: only with an EDITED.dcm source")
     outdir = None if args.output is None else check_output_dir(args.output)
-    if args.vehicles is not None and args.vehicles < 1:
-        raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
+    check_vehicles(args.vehicles)
     dataset = load_map(args.source, args.allow_large)
     label = str(args.source) if args.source is not None else "built-in default"
     scenario = load_scenario(args.scenario)

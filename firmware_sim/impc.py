@@ -135,7 +135,7 @@ class ImplicitMpcLoop(SpecLoop):
 
     def __init__(self, tables: MapTables, controller, Np, Nc, Q, R, constrained=True):
         super().__init__(tables, controller)
-        limits = (tables.torque_min, tables.torque_max) if constrained else None
+        limits = (tables.scalars.torque_min, tables.scalars.torque_max) if constrained else None
         self.mpc = ImplicitMpc(Np, Nc, Q, R, limits)
 
     def _control_law(self, P, d_ff, state, valid):

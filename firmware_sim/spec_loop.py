@@ -129,11 +129,11 @@ class SpecLoop:
         """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``
         (``aj_init``/``aj_reset``: a non-finite request counts as 0 N m, an
         implausible mass or gear ratio as the axis' first breakpoint)."""
-        t = self.tables
+        t, sc = self.tables, self.tables.scalars
         mass, gear, request = (np.broadcast_to(np.asarray(a, dtype=float), (n,)).copy() for a in (mass, gear, request))
-        mass = np.where(_in_band(mass, t.mass_min, t.mass_max), mass, t.mass_axis[0])
-        gear = np.where(_in_band(gear, t.gear_min, t.gear_max), gear, t.gear_axis[0])
-        d = np.clip(np.where(np.isfinite(request), request, 0.0), t.torque_min, t.torque_max)
+        mass = np.where(_in_band(mass, sc.mass_min, sc.mass_max), mass, t.mass_axis[0])
+        gear = np.where(_in_band(gear, sc.gear_min, sc.gear_max), gear, t.gear_axis[0])
+        d = np.clip(np.where(np.isfinite(request), request, 0.0), sc.torque_min, sc.torque_max)
         mass, gear = _clip_to_axis(t.mass_axis, mass), _clip_to_axis(t.gear_axis, gear)
         jm, fm, _ = prelookup(t.mass_axis, mass)
         jg, fg, _ = prelookup(t.gear_axis, gear)
@@ -144,26 +144,26 @@ class SpecLoop:
 
     def _validate(self, state, omega_m, omega_w, request, mass, gear):
         """Validated request, mass, gear (the last valid value where faulty) and the fault mask."""
-        t = self.tables
+        sc = self.tables.scalars
         speeds_ok = (np.abs(omega_m) <= MAX_MOTOR_SPEED) & (np.abs(omega_w) <= MAX_WHEEL_SPEED)
         request_ok = np.isfinite(request)
-        mass_ok = _in_band(mass, t.mass_min, t.mass_max)
-        gear_ok = _in_band(gear, t.gear_min, t.gear_max)
+        mass_ok = _in_band(mass, sc.mass_min, sc.mass_max)
+        gear_ok = _in_band(gear, sc.gear_min, sc.gear_max)
         fault = ~(speeds_ok & request_ok & mass_ok & gear_ok)
         return (np.where(request_ok, request, state.d_ff), np.where(mass_ok, mass, state.mass),
                 np.where(gear_ok, gear, state.gear), fault)
 
     def _limit_request(self, request, flags):
-        t = self.tables
-        flags |= np.where((request < t.torque_min) | (request > t.torque_max), FLAG_REQUEST_CLIPPED, 0)
-        return np.clip(request, t.torque_min, t.torque_max)
+        sc = self.tables.scalars
+        flags |= np.where((request < sc.torque_min) | (request > sc.torque_max), FLAG_REQUEST_CLIPPED, 0)
+        return np.clip(request, sc.torque_min, sc.torque_max)
 
     def _feedforward(self, state, d):
         """Rate limiter (Eq. 21); ``none`` passes ``d`` through."""
-        t = self.tables
+        sc = self.tables.scalars
         if self.controller == "none":
             return d
-        step_max = t.K_ff * np.sqrt(np.maximum(np.abs(d), t.d_min)) * t.ts
+        step_max = sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
         # d clipped to the window around d_ff, as aj_feedforward: d_ff + (d -
         # d_ff) can round one ulp beyond d, beyond the motor limit. Negated
         # tests: a non-finite d_ff gives a non-finite result (then reset).
@@ -189,12 +189,12 @@ class SpecLoop:
     def _saturate(self, d_ff, u, flags):
         """``T = d_ff + u`` within the motor limits; a non-finite total gives
         ``d_ff`` and ``FLAG_STATE_RESET`` (never a limit)."""
-        t = self.tables
+        sc = self.tables.scalars
         total = d_ff + u
         finite = np.isfinite(total)
-        flags |= np.where(finite & ((total < t.torque_min) | (total > t.torque_max)), FLAG_SATURATED, 0)
+        flags |= np.where(finite & ((total < sc.torque_min) | (total > sc.torque_max)), FLAG_SATURATED, 0)
         flags |= np.where(finite, 0, FLAG_STATE_RESET)
-        return np.where(finite, np.clip(total, t.torque_min, t.torque_max), d_ff)
+        return np.where(finite, np.clip(total, sc.torque_min, sc.torque_max), d_ff)
 
     @staticmethod
     def _observer(P, xh, torque, y):
@@ -206,7 +206,7 @@ class SpecLoop:
 
     def _fault_handling(self, P, d, xh_used, new, out):
         """Every fault reaction (``aj_fault_handling``): ``(state, outputs)`` to keep."""
-        t = self.tables
+        sc = self.tables.scalars
         fault = (out.flags & FLAG_FAULT) != 0
         state_bad = ~(np.isfinite(new.d_ff) & np.isfinite(new.xh).all(axis=1)) | ((out.flags & FLAG_STATE_RESET) != 0)
         act = fault | state_bad
@@ -216,10 +216,10 @@ class SpecLoop:
         # only a non-finite d_ff or estimate that the reset would keep is a bad state.
         d_ff_ok = np.isfinite(new.d_ff)
         reset = np.where(fault, ~d_ff_ok | ~np.isfinite(xh_used).all(axis=1), True)
-        safe0 = min(max(0.0, t.torque_min), t.torque_max)
+        safe0 = min(max(0.0, sc.torque_min), sc.torque_max)
         # d is the limited request: within the limits, or NaN when a faulty
         # request fell back on a non-finite d_ff (the band test sends NaN to safe0).
-        d_ff = np.where(act, np.where(d_ff_ok, new.d_ff, np.where(_in_band(d, t.torque_min, t.torque_max), d, safe0)),
+        d_ff = np.where(act, np.where(d_ff_ok, new.d_ff, np.where(_in_band(d, sc.torque_min, sc.torque_max), d, safe0)),
                         new.d_ff)
         xh_safe = P[:, _F0_BOTH] * d_ff[:, None]
         flags = np.where(act, (out.flags | np.where(reset, FLAG_STATE_RESET, 0)) & ~FLAG_SATURATED, out.flags)

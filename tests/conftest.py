@@ -33,14 +33,33 @@ def write_config(tmp_path):
     return _write
 
 
-def set_dotted(data, dotted, value):
-    """Set ``data[a][b][c] = value`` for ``dotted = "a.b.c"`` in place; returns ``data``."""
+def set_path(data, path, value, create=False):
+    """Set the value at ``path`` (dict keys and list indices) in place; returns ``data``.
+
+    ``create=True`` (fuzzed overlays): missing dicts on the way are created, and
+    a path that cannot exist (through a scalar, a list index out of range)
+    leaves ``data`` as it is. Otherwise a missing key raises (a typo in a test).
+    """
     node = data
-    *head, last = dotted.split(".")
+    *head, last = path
     for key in head:
-        node = node[key]
+        if not create:
+            node = node[key]
+        elif isinstance(node, dict):
+            node = node.setdefault(key, {})
+        elif isinstance(node, list) and isinstance(key, int) and key < len(node):
+            node = node[key]
+        else:
+            return data
+    if create and not (isinstance(node, dict) or (isinstance(node, list) and isinstance(last, int) and last < len(node))):
+        return data
     node[last] = value
     return data
+
+
+def set_dotted(data, dotted, value):
+    """Set ``data[a][b][c] = value`` for ``dotted = "a.b.c"`` in place; returns ``data``."""
+    return set_path(data, dotted.split("."), value)
 
 
 def config_with(data, **changes):
@@ -52,10 +71,16 @@ def config_with(data, **changes):
 
 
 def run_cli(capsys, *argv):
-    """Run ``calib`` in-process: ``(exit code, stdout, stderr)``; arguments are str()-ed."""
+    """Run ``calib`` in-process: ``(exit code, stdout, stderr)``; arguments are str()-ed.
+
+    An argparse error (``SystemExit``) gives its exit code, as the console script would.
+    """
     from calib_cli.main import main
 
-    code = main([str(a) for a in argv])
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exc:
+        code = exc.code
     out, err = capsys.readouterr()
     return code, out, err
 

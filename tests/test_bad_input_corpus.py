@@ -18,7 +18,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from calib.config import default_config_text
-from calib_cli.main import main
+from conftest import run_cli, set_path
 from codegen.files import write_files_atomic
 
 REPO = Path(__file__).resolve().parents[1]
@@ -168,15 +168,6 @@ def _materialise(argv, files, tmp: Path, out: Path):
     return [subst.get(a, a.replace("{DIR}", str(tmp))) for a in argv]
 
 
-def _run(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def _snapshot(folder: Path):
     return sorted((p.name, p.read_bytes()) for p in folder.iterdir())
 
@@ -189,7 +180,7 @@ def test_bad_input(case, tmp_path, capsys):
     write_files_atomic(out, {"thesis_van.h": b"/* an earlier map */\n"}, run="sweep thesis_van")
     (out / "user-notes.txt").write_text("the user's own file")
     before = _snapshot(out)
-    code, stdout, err = _run(_materialise(argv, files, tmp_path, out), capsys)
+    code, stdout, err = run_cli(capsys, *_materialise(argv, files, tmp_path, out))
     lines = err.strip().splitlines()
     assert code == 2, err
     assert stdout == ""
@@ -220,22 +211,6 @@ VALUES = st.recursive(
 )
 
 
-def _set(data, path, value):
-    node = data
-    for key in path[:-1]:
-        if isinstance(node, dict):
-            node = node.setdefault(key, {})
-        elif isinstance(node, list) and isinstance(key, int) and key < len(node):
-            node = node[key]
-        else:
-            return data
-    if isinstance(node, dict):
-        node[path[-1]] = value
-    elif isinstance(node, list) and isinstance(path[-1], int) and path[-1] < len(node):
-        node[path[-1]] = value
-    return data
-
-
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(changes=st.lists(st.tuples(st.sampled_from(PATHS), VALUES), min_size=1, max_size=3),
        overlay=st.booleans())
@@ -244,10 +219,10 @@ def test_fuzzed_configs_never_crash(changes, overlay, tmp_path, capsys):
     exit 0, 1 or 2, one ``calib: ...`` line per problem, never an internal error."""
     data = copy.deepcopy(DEFAULT) if not overlay else {}
     for path, value in changes:
-        data = _set(data, path, value)
+        data = set_path(data, path, value, create=True)
     cfg = tmp_path / "fuzz.yaml"
     cfg.write_text(yaml.safe_dump(data, allow_unicode=True))
-    code, stdout, err = _run(["design", "--json", str(cfg)], capsys)
+    code, stdout, err = run_cli(capsys, "design", "--json", cfg)
     assert code in (0, 1, 2), err
     assert "Traceback" not in err and "internal error" not in err
     if code == 2:

@@ -220,7 +220,7 @@ def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision,
     got = _replay(CLoop(libs[precision], "empc"), seq, init)
     ref = _replay(SpecLoop(t, "empc"), seq, init)
     assert np.all(np.isfinite(got[:, :5]))
-    assert np.all((got[:, 0] >= t.torque_min) & (got[:, 0] <= t.torque_max))
+    assert np.all((got[:, 0] >= t.scalars.torque_min) & (got[:, 0] <= t.scalars.torque_max))
     flags = got[:, 5].astype(int)
     faulty = ~np.all(seq == good, axis=1)
     expected = FLAG_FAULT  # a non-finite or implausible value on any input

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from calib_cli.main import main
+from conftest import run_cli
 from calib.map_record import POINT_LEN
 from codegen.a2l import POINT_FIELDS
 from codegen.dcm import AXES, SCALARS, TABLES, DcmError, dcm_text, f32_text, parse_dcm, table_values
@@ -20,12 +20,6 @@ from codegen.dcm_edit import apply_dcm
 REPO = Path(__file__).resolve().parents[1]
 MAP = REPO / "maps" / "thesis_van.json"
 DCM = REPO / "maps" / "thesis_van.dcm"
-
-
-def run_cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -108,7 +108,7 @@ def test_gear_dropout_in_closed_loop(default_config, dataset, libs, engine):
     for key in ("motor_torque", "d_ff", "omega_m", "omega_w", "theta_d", "shaft_torque"):
         assert np.all(np.isfinite(bad.signals[key])), key
     cmd, ref = bad.signals["motor_torque"][::bad.plant.substeps, 0], clean.signals["motor_torque"][::bad.plant.substeps, 0]
-    assert np.all((cmd >= tables.torque_min) & (cmd <= tables.torque_max))
+    assert np.all((cmd >= tables.scalars.torque_min) & (cmd <= tables.scalars.torque_max))
     faulty = np.nonzero(bad.flags[:, 0] & FLAG_FAULT)[0]
     np.testing.assert_array_equal(faulty, np.arange(k0, k0 + 5))
     assert np.all(cmd[k0:k0 + 5] == bad.signals["d_ff"][::bad.plant.substeps, 0][k0:k0 + 5])
@@ -344,7 +344,7 @@ def test_input_faults_without_feedback_give_the_safe_output(dataset, default_con
     equals the spec bit for bit."""
     loops = _loops(dataset, libs, controller)
     t = dataset.tables(controller)
-    ts, K_ff, d_min = default_config.controller.ts, t.K_ff, t.d_min
+    ts, K_ff, d_min = default_config.controller.ts, t.scalars.K_ff, t.scalars.d_min
     good = [8.658 * 20.0, 20.0, 150.0, 1800.0, 8.658]
     # Faulty values of each input (the rule of "ECU loop safety").
     bad = {0: [np.nan, np.inf, -np.inf, 1e30, 3000.5, -3001.0], 1: [np.nan, np.inf, -np.inf, 1e30, 500.01, -600.0],
@@ -373,7 +373,7 @@ def test_input_faults_without_feedback_give_the_safe_output(dataset, default_con
     d_prev = 50.0
     for k, row in enumerate(rows):
         bad_request = bool(flags[k] & FLAG_FAULT) and field == 2
-        d = d_prev if bad_request else min(max(row[2], t.torque_min), t.torque_max)
+        d = d_prev if bad_request else min(max(row[2], t.scalars.torque_min), t.scalars.torque_max)
         if controller == "none":
             expected = d
         else:  # Eq. 21: towards d by at most K_ff sqrt(max(|d|, d_min)) ts
@@ -462,14 +462,14 @@ def test_fast_feedforward_never_rounds_beyond_the_motor_limit(default_data, cont
              "double": CLoop(libs["double"], controller)}
     start = np.concatenate([np.linspace(6.0, 20.0, 400), -np.linspace(6.0, 20.0, 400)])
     request = np.where(start > 0, -300.0, 300.0)  # beyond the opposite limit
-    limit = np.where(start > 0, tables.torque_min, tables.torque_max)
+    limit = np.where(start > 0, tables.scalars.torque_min, tables.scalars.torque_max)
     rows = {}
     for engine, loop in loops.items():
         state = loop.init(start.size, start, 1800.0, 8.658)
         out, state = loop.step(state, 0.0, 0.0, request, 1800.0, 8.658)
         assert np.all(out.flags & FLAG_FAULT == 0), engine
         np.testing.assert_array_equal(out.d_ff, limit, err_msg=engine)
-        assert np.all((out.torque >= tables.torque_min) & (out.torque <= tables.torque_max)), engine
+        assert np.all((out.torque >= tables.scalars.torque_min) & (out.torque <= tables.scalars.torque_max)), engine
         rows[engine] = np.column_stack([out.torque, out.d_ff, out.u])
     np.testing.assert_array_equal(rows["double"], rows["python"])
 

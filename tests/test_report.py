@@ -18,6 +18,7 @@ from calib.config import default_config_text, load_config
 from calib.config_units import CONFIG_UNITS, config_differences, flat_config
 from calib_cli.main import main
 from codegen.report_html import format_value, unit_html
+from conftest import run_cli
 
 MAPS = Path(__file__).resolve().parent.parent / "maps"
 
@@ -182,11 +183,6 @@ def test_failed_check_exit_1_page_written_with_the_failure(tmp_path, capsys):
     assert p.by_id["verdict"]["text"] == "FAILED"
 
 
-def _run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    return code, capsys.readouterr().err
-
-
 @pytest.fixture()
 def outdir(tmp_path):
     out = tmp_path / "out"
@@ -202,21 +198,21 @@ def outdir(tmp_path):
     (lambda d: _write(d / "bad.json", "{not json"), "not a readable map sidecar"),
 ])
 def test_bad_map_one_line_exit_2_outdir_untouched(capsys, tmp_path, outdir, make_source, message):
-    code, err = _run(capsys, "report", make_source(tmp_path), "-o", outdir)
+    code, _, err = run_cli(capsys, "report", make_source(tmp_path), "-o", outdir)
     assert code == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert sorted(p.name for p in outdir.iterdir()) == ["report.html"]
     assert (outdir / "report.html").read_text() == "previous"
 
 
 def test_bad_scenario_and_outdir(capsys, tmp_path, outdir):
-    code, err = _run(capsys, "report", MAPS / "thesis_van.json", "--scenario", tmp_path / "nope.yaml", "-o", outdir)
+    code, _, err = run_cli(capsys, "report", MAPS / "thesis_van.json", "--scenario", tmp_path / "nope.yaml", "-o", outdir)
     assert code == 2 and "nope.yaml" in err
     assert (outdir / "report.html").read_text() == "previous"
     f = tmp_path / "file"
     f.write_text("x")
-    code, err = _run(capsys, "report", MAPS / "thesis_van.json", "-o", f)
+    code, _, err = run_cli(capsys, "report", MAPS / "thesis_van.json", "-o", f)
     assert code == 2 and "not a directory" in err
-    code, err = _run(capsys, "report", MAPS / "thesis_van.json", "--vehicles", "0", "-o", outdir)
+    code, _, err = run_cli(capsys, "report", MAPS / "thesis_van.json", "--vehicles", "0", "-o", outdir)
     assert code == 2 and "--vehicles" in err
     assert (outdir / "report.html").read_text() == "previous"
 

@@ -31,13 +31,13 @@ def test_rate_limiter_follows_eq_21(tables):
     for _ in range(30):
         out, s = loop.step(s, [600.0], [69.3], [200.0], [1800.0], [8.658])
         seq.append(out.d_ff[0])
-    step = t.K_ff * np.sqrt(200.0) * t.ts
+    step = t.scalars.K_ff * np.sqrt(200.0) * t.scalars.ts
     expected = np.minimum(10.0 + step * np.arange(1, 31), 200.0)
     np.testing.assert_allclose(seq, expected, rtol=1e-14)
     # A small request: the rate uses d_min (Eq. 21's lower limit).
     s = loop.init(1, 0.0, 1800.0, 8.658)
     out, _ = loop.step(s, [0.0], [0.0], [-30.0], [1800.0], [8.658])
-    assert out.d_ff[0] == pytest.approx(-t.K_ff * np.sqrt(t.d_min) * t.ts, rel=1e-14)
+    assert out.d_ff[0] == pytest.approx(-t.scalars.K_ff * np.sqrt(t.scalars.d_min) * t.scalars.ts, rel=1e-14)
 
 
 def test_control_law_and_observer_at_a_grid_point(default_config, tables):
@@ -69,13 +69,13 @@ def test_saturation_with_anti_windup(default_config, tables):
     t = tables["empc"]
     d = design_point(default_config)
     loop = SpecLoop(t, "empc")
-    s = loop.init(1, t.torque_max, 1800.0, 8.658)
+    s = loop.init(1, t.scalars.torque_max, 1800.0, 8.658)
     # An estimate whose error asks for 500 N m more than the motor can give.
-    s.xh[:] = d.F0 * t.torque_max - 500.0 * d.K / (d.K @ d.K)
-    out, s2 = loop.step(s, [8.658 * 30.0], [30.0], [t.torque_max], [1800.0], [8.658])
-    assert out.torque[0] == t.torque_max
+    s.xh[:] = d.F0 * t.scalars.torque_max - 500.0 * d.K / (d.K @ d.K)
+    out, s2 = loop.step(s, [8.658 * 30.0], [30.0], [t.scalars.torque_max], [1800.0], [8.658])
+    assert out.torque[0] == t.scalars.torque_max
     assert out.flags[0] & FLAG_SATURATED
-    assert s2.u_prev[0] == pytest.approx(t.torque_max - out.d_ff[0], abs=1e-12)
+    assert s2.u_prev[0] == pytest.approx(t.scalars.torque_max - out.d_ff[0], abs=1e-12)
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e30])
@@ -88,7 +88,7 @@ def test_faulty_input_gives_safe_output_and_recovers(tables, field, bad):
     out, s = loop.step(s, **good)
     inputs = dict(good, **{field: [bad]})
     out, s = loop.step(s, **inputs)
-    assert np.isfinite(out.torque[0]) and t.torque_min <= out.torque[0] <= t.torque_max
+    assert np.isfinite(out.torque[0]) and t.scalars.torque_min <= out.torque[0] <= t.scalars.torque_max
     if field == "request" and np.isfinite(bad):
         assert out.flags[0] & FLAG_REQUEST_CLIPPED
     else:
