@@ -1,6 +1,6 @@
 """Scale figures of ``calib campaign``: throughput for 1 and 2 workers, peak memory per worker.
 
-    python bench/campaign_scale.py [--quick] [--json FILE]
+    python bench/campaign_scale.py [--quick] [--engine python|c] [--json FILE]
 
 Every figure comes from this one run on this machine:
 
@@ -49,9 +49,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument("--engine", default="python", choices=("python", "c"),
+                    help="ECU loop of the campaign: the Python spec or the float C loop (default: python)")
     args = ap.parse_args(argv)
     scenario = "tip_out" if args.quick else "thesis"
-    spec = build_spec(str(ROOT / "maps" / "thesis_van.json"), scenario, None)[0]
+    spec = build_spec(str(ROOT / "maps" / "thesis_van.json"), scenario, None, args.engine)[0]
     from campaign.runner import default_chunk_size
 
     chunk = 10 if args.quick else default_chunk_size(spec)
@@ -63,7 +65,7 @@ def main(argv=None) -> int:
     target = 10**7
     worker_hours = target / (rate2 / 2) / 3600.0
     fig = {
-        "scenario": scenario, "chunk_size": chunk,
+        "scenario": scenario, "engine": args.engine, "chunk_size": chunk,
         "one_worker": {"variants": n_one, "variant_runs_per_s": rate1, "peak_rss_mib": rss1},
         "two_workers": {"variants": n_two, "variant_runs_per_s": rate2, "peak_rss_mib": rss2_small},
         "speedup_2_over_1": rate2 / rate1,
@@ -71,7 +73,7 @@ def main(argv=None) -> int:
                              "max_ratio_large_over_small": max(b / a for a, b in zip(rss2_small, rss2_large))},
         "estimate_1e7": {"worker_hours": worker_hours, "workers_for_one_hour": math.ceil(worker_hours)},
     }
-    print(f"campaign scale, scenario {scenario}, chunk {chunk} variants (this machine, one run)")
+    print(f"campaign scale, scenario {scenario}, engine {args.engine}, chunk {chunk} variants (this machine, one run)")
     print(f"  1 worker : {rate1:8.1f} variant-runs/s ({n_one} variants), peak RSS {rss1[0]:.0f} MiB")
     print(f"  2 workers: {rate2:8.1f} variant-runs/s ({n_two} variants), ratio {rate2 / rate1:.2f}x (goal >= 1.6x)")
     print(f"  peak RSS per worker, 2 workers: {n_two} variants {', '.join(f'{x:.0f}' for x in rss2_small)} MiB; "
