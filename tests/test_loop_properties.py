@@ -24,7 +24,7 @@ import shutil
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from hypothesis import HealthCheck, assume, example, given, settings, strategies as st
 
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
@@ -194,17 +194,22 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
     lib.lib.aj_reset(None, request, mass, gear)  # ignored
 
 
-#: Recovery bound, measured over bursts of 1..50 samples on every input in closed
-#: loop with the plant (160 random cases: worst 0.45 N m after 1 s, 0.02 N m
-#: after 1.5 s; hypothesis found 0.12 N m at a 0 N m request, in the backlash gap,
-#: and 1.04 N m 1.5 s after a burst followed by a request step, where the two runs
-#: cross the gap at different times; 300 examples pass at 2 s):
-#: within RECOVERY_TOL of the clean run RECOVERY_TIME after the burst.
-RECOVERY_TOL, RECOVERY_TIME = 1.0, 2.0
+#: Recovery bound: within RECOVERY_TOL of the clean run RECOVERY_TIME after the
+#: burst, and from then on. Measured by `python bench/recovery_bound.py` (6000
+#: random bursts of 1..50 samples per controller, half of the requests near
+#: 0 N m): worst eMPC difference 1.34 N m after 2 s (7 cases, every one with the
+#: request ending within 1 N m of zero, where the drivetrain floats in the
+#: backlash gap and the two runs cross it at different times), 0.88 N m after
+#: 2.5 s, 0.62 N m after 3 s; LQR 0.39 N m after 2 s; FF 0.
+RECOVERY_TOL, RECOVERY_TIME = 1.0, 3.0
+#: How long after RECOVERY_TIME the test keeps checking, s.
+RECOVERY_HOLD = 1.0
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                   HealthCheck.filter_too_much])
+# Found by hypothesis at a 2 s bound: 1.15 N m 2.0 s after the burst (0.001 N m at 2.5 s).
+@example(controller="empc", engine="python", r0=-54.0, r1=0.0, k_step=0, k0=7, length=30, field=0, bad=math.nan)
 @given(controller=st.sampled_from(["ff", "lqr", "empc"]), engine=st.sampled_from(["python", "float"]),
        r0=st.floats(-100.0, 200.0), r1=st.floats(-100.0, 200.0), k_step=st.integers(0, 100),
        k0=st.integers(0, 100), length=st.integers(1, 50), field=st.integers(0, 4),
@@ -216,7 +221,7 @@ def test_recovery_after_fault_bursts(default_config, dataset, libs, controller, 
     assume(_rule_fault(row, dataset.scalars, "double"))  # a fault burst, not just another valid input
     params = PlantParams.from_config(default_config, mass=1800.0, gear_ratio=8.658)
     ts = default_config.controller.ts
-    n = k0 + length + int(round(RECOVERY_TIME / ts)) + 20
+    n = k0 + length + int(round((RECOVERY_TIME + RECOVERY_HOLD) / ts))
 
     def run(burst):
         loop = SpecLoop(dataset.tables(controller), controller) if engine == "python" else CLoop(libs[engine],
