@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Check", "stability_limit", "radius_check", "filter_pole_check", "upper_limit_check",
+__all__ = ["Check", "worst_check", "stability_limit", "radius_check", "filter_pole_check", "upper_limit_check",
            "map_stability_checks", "failed"]
 
 
@@ -167,3 +167,24 @@ def map_stability_checks(margin: float, mass_axis, gear_axis, grid: dict, filter
 def failed(checks) -> list[Check]:
     """The checks that failed, worst (furthest past its limit) first."""
     return sorted((c for c in checks if not c.passed), key=lambda c: -c.excess)
+
+
+def _bound(limit: str) -> float:
+    # Every check's limit is one number, or an interval symmetric about 0 ("in (-1, 1)").
+    import re
+
+    numbers = re.findall(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?", limit)
+    return abs(float(numbers[-1])) if numbers else float("nan")
+
+
+def worst_check(checks) -> Check:
+    """The check closest to (or furthest beyond) its limit.
+
+    A failed check ranks before every passed one; within each group the
+    largest ``|value| / limit`` (a non-finite value first).
+    """
+    def use(c):
+        b = _bound(c.limit)
+        v = abs(float(c.value))
+        return np.inf if not np.isfinite(v) else (v / b if b > 0 else v)
+    return max(checks, key=lambda c: (not c.passed, use(c)))

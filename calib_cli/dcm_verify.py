@@ -8,103 +8,26 @@ stability, the robustness box and the closed-loop batch simulation.
 from __future__ import annotations
 
 import json
-import re
 import sys
-from dataclasses import dataclass
 
-import numpy as np
-
-from calib.config import parse_config
+from calib.acceptance import worst_check
 from calib.errors import CalibError
-from calib.verify import Check
 from calib_cli.progress import ProgressBar
+from firmware_sim.map_checks import DcmVerification
 
-__all__ = ["DcmVerification", "verify_dcm", "run", "worst_check", "changes_text"]
-
-
-@dataclass
-class DcmVerification:
-    """Result of verifying an edited DCM file against its map.
-
-    Attributes
-    ----------
-    config : Config
-        The map's config with the file's scalar edits.
-    edited : dict
-        The map (plain sidecar data) with the file's values; radii, verification
-        and hash still those of the original.
-    original : dict
-        The map as loaded.
-    changes : list of CellChange
-    checks : list of Check
-    simulation : dict
-        Summary of the batch simulation (as in ``verify.json``).
-    """
-
-    config: object
-    edited: dict
-    original: dict
-    changes: list
-    checks: list
-    simulation: dict
-
-    @property
-    def passed(self) -> bool:
-        return all(c.passed for c in self.checks)
+__all__ = ["verify_dcm", "run", "changes_text", "print_result", "report_dict", "load_checked_scenario"]
 
 
 def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification:
-    """Apply ``dcm_path`` to the map sidecar ``map_path`` and run every verify check.
-
-    Parameters
-    ----------
-    dcm_path, map_path : path
-    scenario : Scenario
-        Scenario of the batch simulation.
-    n_vehicles : int, optional
-        Vehicles in the batch simulation (default ``verification.sample_vehicles``).
-
-    Raises
-    ------
-    CalibError
-        Bad input (the sidecar or the DCM file), one line.
-    """
-    from calib.map_dataset import MapDataset
+    """:func:`firmware_sim.map_checks.verify_dcm` with the CLI's checks of
+    ``--map`` and ``--vehicles`` and a progress bar."""
     from calib_cli.verify_cmd import check_vehicles
-    from codegen.dcm_edit import read_dcm_edits
-    from codegen.serialize import to_plain
-    from codegen.sidecar import load_sidecar
-    from firmware_sim.map_checks import verification
+    from firmware_sim.map_checks import verify_dcm as verify_edited
 
     if map_path is None or not str(map_path).endswith(".json"):
         raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
-    loaded = load_sidecar(map_path)
-    original = to_plain(loaded.as_dict())
-    original["hash"] = loaded.hash
-    edited, changes = read_dcm_edits(dcm_path, original)
-    config = parse_config(edited["config"], f"{dcm_path}: edited scalars")
-    try:
-        dataset = MapDataset.from_dict(edited, config, str(dcm_path))
-    except ValueError as exc:
-        raise CalibError(str(exc)) from None
-    check_vehicles(n_vehicles)
-    run = verification(dataset, str(dcm_path), scenario, n_vehicles, ProgressBar("verify simulation"))
-    return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])
-
-
-def _bound(limit: str) -> float:
-    # Every verify limit is one number, or an interval symmetric about 0 ("in (-1, 1)").
-    numbers = re.findall(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?", limit)
-    return abs(float(numbers[-1])) if numbers else float("nan")
-
-
-def worst_check(checks) -> Check:
-    """The check closest to (or furthest beyond) its limit: largest ``|value| / limit``."""
-    def use(c):
-        b = _bound(c.limit)
-        v = abs(float(c.value))
-        return np.inf if not np.isfinite(v) else (v / b if b > 0 else v)
-    return max(checks, key=lambda c: (not c.passed, use(c)))
+    return verify_edited(dcm_path, map_path, scenario, n_vehicles, ProgressBar("verify simulation"),
+                         check_arguments=lambda: check_vehicles(n_vehicles))
 
 
 def changes_text(changes) -> str:

@@ -9,13 +9,14 @@ EDITED.dcm`` and ``calib report`` all call :func:`verification`.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 from calib.map_dataset import MapDataset
 from calib.verify import robust_radii, robustness_box, stability_checks
 from firmware_sim.sim_checks import simulation_checks
 
-__all__ = ["VerifyRun", "verification"]
+__all__ = ["VerifyRun", "verification", "DcmVerification", "verify_dcm"]
 
 
 class VerifyRun(NamedTuple):
@@ -80,3 +81,77 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
         "simulation": sim.summary,
     }
     return VerifyRun(checks, report, sim.result, robust)
+
+
+@dataclass
+class DcmVerification:
+    """Result of verifying an edited DCM file against its map.
+
+    Attributes
+    ----------
+    config : Config
+        The map's config with the file's scalar edits.
+    edited : dict
+        The map (plain sidecar data) with the file's values; radii, verification
+        and hash still those of the original.
+    original : dict
+        The map as loaded.
+    changes : list of CellChange
+    checks : list of Check
+    simulation : dict
+        Summary of the batch simulation (as in ``verify.json``).
+    """
+
+    config: object
+    edited: dict
+    original: dict
+    changes: list
+    checks: list
+    simulation: dict
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+
+def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None,
+               check_arguments=None) -> DcmVerification:
+    """Apply ``dcm_path`` to the map sidecar ``map_path`` and run every verify check.
+
+    Parameters
+    ----------
+    dcm_path, map_path : path
+    scenario : Scenario
+        Scenario of the batch simulation.
+    n_vehicles : int, optional
+        Vehicles in the batch simulation (default ``verification.sample_vehicles``).
+    progress : callable, optional
+        Passed to :func:`verification`.
+    check_arguments : callable, optional
+        Called once the files are read, before the simulation (the CLI's
+        argument checks, so a bad file is reported before a bad flag).
+
+    Raises
+    ------
+    CalibError
+        Bad input (the sidecar or the DCM file), one line.
+    """
+    from calib.config import parse_config
+    from calib.errors import CalibError
+    from codegen.dcm_edit import read_dcm_edits
+    from codegen.serialize import to_plain
+    from codegen.sidecar import load_sidecar
+
+    loaded = load_sidecar(map_path)
+    original = to_plain(loaded.as_dict())
+    original["hash"] = loaded.hash
+    edited, changes = read_dcm_edits(dcm_path, original)
+    config = parse_config(edited["config"], f"{dcm_path}: edited scalars")
+    try:
+        dataset = MapDataset.from_dict(edited, config, str(dcm_path))
+    except ValueError as exc:
+        raise CalibError(str(exc)) from None
+    if check_arguments is not None:
+        check_arguments()
+    run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)
+    return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])

@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from calib.acceptance import failed, filter_pole_check, radius_check
+from calib.acceptance import Check, failed, filter_pole_check, radius_check, worst_check
 
 MARGIN = 0.001
 BOUND = 1.0 - MARGIN
@@ -44,3 +44,18 @@ def test_filter_pole_rule_holds_at_every_point(pole):
 def test_failures_worst_first():
     checks = [radius_check(n, [[r]], MARGIN, _where) for n, r in (("a", 0.5), ("b", 1.2), ("c", 1.0), ("d", np.nan))]
     assert [c.name for c in failed(checks)] == ["d", "b", "c"]
+
+
+def test_worst_check_ranks_failures_first_then_closeness_to_the_limit():
+    """The worst check of a DCM verification: a failed check before any passed
+    one, then the largest |value| / limit; a non-finite value is the worst."""
+    def check(name, passed, value, limit):
+        return Check(name=name, passed=passed, value=value, limit=limit, where={}, excess=0.0)
+
+    near = check("grid_radius_empc", True, 0.97, "< 0.98")
+    far = check("filter_pole", True, -0.5, "in (-1, 1)")
+    assert worst_check([far, near]) is near
+    over = check("robust_radius", False, 1.2, "< 0.98")
+    assert worst_check([near, far, over]) is over
+    nan = check("sim_settling", True, math.nan, "< 2")
+    assert worst_check([near, nan]) is nan
