@@ -50,8 +50,14 @@ def test_branch_coverage_of_the_loop(tmp_path):
     counters = tmp_path / "gcov"
     counters.mkdir()
     env = dict(os.environ, **{COVERAGE_ENV: str(counters)})
+    # Run from an empty directory: `python -m` puts the working directory first
+    # on sys.path, and from the checkout the subprocess would import the
+    # source tree while this process imports the installed package (a
+    # `pip install .`), so the counters would belong to another aj_loop.c
+    # than the one looked up below.
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
-                          *MODULES], cwd=REPO, env=env, capture_output=True, text=True, timeout=1800)
+                          "--rootdir", str(REPO), *(str(REPO / m) for m in MODULES)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=1800)
     assert run.returncode == 0, "the C-loop tests failed in the coverage build:\n" + run.stdout[-4000:]
     gcda = sorted(p.name for p in counters.rglob("*.gcda"))
     assert any("_float_" in n for n in gcda) and any("_double_" in n for n in gcda), gcda
@@ -62,7 +68,7 @@ def test_branch_coverage_of_the_loop(tmp_path):
                     "--json", str(full), "--json-summary", str(summary), str(counters)],
                    check=True, capture_output=True, text=True)
     s = json.loads(summary.read_text())
-    assert [f["filename"] for f in s["files"]] == ["aj_loop.c"]
+    assert [f["filename"] for f in s["files"]] == ["aj_loop.c"], f"no counters of {src} in {gcda}"
     record_figure("aj_loop.c line coverage [%]", f"{s['line_percent']} ({s['line_covered']}/{s['line_total']})")
     record_figure("aj_loop.c branch coverage [%]",
                   f"{s['branch_percent']} ({s['branch_covered']}/{s['branch_total']}, goal >= {BRANCH_MIN})")
