@@ -18,13 +18,14 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("calib", "calib_cli", "codegen", "firmware_sim")
+PACKAGES = ("calib", "calib_cli", "campaign", "codegen", "firmware_sim")
 #: What each package may import (besides itself).
 ALLOWED = {
     "calib": set(),
     "codegen": {"calib"},
     "firmware_sim": {"calib", "codegen"},
-    "calib_cli": {"calib", "codegen", "firmware_sim"},
+    "campaign": {"calib", "codegen", "firmware_sim"},
+    "calib_cli": {"calib", "campaign", "codegen", "firmware_sim"},
 }
 
 
