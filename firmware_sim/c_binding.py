@@ -141,8 +141,6 @@ class CLoop:
         self.options = INIT_ALLOW_UNVERIFIED if allow_unverified else 0
         self.controller = controller
         self.map = library.maps[map_kind(controller)]
-        self._in = library.Inputs()
-        self._out = library.Outputs()
 
     def init(self, n, request, mass, gear):
         """n C contexts initialised by ``aj_init`` (a ctypes array of ``aj_ctx_t``)."""
