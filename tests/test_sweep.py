@@ -129,14 +129,10 @@ def test_stale_detection_notices_a_changed_file(default_sweep, tmp_path, capsys)
 
 
 def _write_map(dataset, outdir):
-    """Every file ``calib sweep`` writes for ``dataset``, rendered into ``outdir`` (as a sweep would)."""
-    from codegen.bundle import render_bundle
-    from codegen.render import render_map
-    from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
+    """Every file ``calib sweep`` writes for ``dataset``, rendered into ``outdir`` by the sweep's own renderer."""
+    from calib_cli.sweep_cmd import _outputs
 
-    files = render_bundle(render_map(dataset), c_sources(), dataset.config.resolved(), dataset.tool_version,
-                          REQUIRED_CFLAGS, WARNING_CFLAGS)
-    for name, data in files.items():
+    for name, data in _outputs(dataset, plot=False).items():
         (outdir / name).write_bytes(data)
 
 
