@@ -26,8 +26,8 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification
 
     if map_path is None or not str(map_path).endswith(".json"):
         raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
-    return verify_edited(dcm_path, map_path, scenario, n_vehicles, ProgressBar("verify simulation"),
-                         check_arguments=lambda: check_vehicles(n_vehicles))
+    check_vehicles(n_vehicles)  # before reading the files, as calib verify MAP.json does
+    return verify_edited(dcm_path, map_path, scenario, n_vehicles, ProgressBar("verify simulation"))
 
 
 def changes_text(changes) -> str:

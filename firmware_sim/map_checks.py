@@ -114,8 +114,7 @@ class DcmVerification:
         return all(c.passed for c in self.checks)
 
 
-def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None,
-               check_arguments=None) -> DcmVerification:
+def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> DcmVerification:
     """Apply ``dcm_path`` to the map sidecar ``map_path`` and run every verify check.
 
     Parameters
@@ -127,9 +126,6 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None,
         Vehicles in the batch simulation (default ``verification.sample_vehicles``).
     progress : callable, optional
         Passed to :func:`verification`.
-    check_arguments : callable, optional
-        Called once the files are read, before the simulation (the CLI's
-        argument checks, so a bad file is reported before a bad flag).
 
     Raises
     ------
@@ -151,7 +147,5 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None,
         dataset = MapDataset.from_dict(edited, config, str(dcm_path))
     except ValueError as exc:
         raise CalibError(str(exc)) from None
-    if check_arguments is not None:
-        check_arguments()
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)
     return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])
