@@ -406,6 +406,10 @@ class Verification(_Strict):
         Worst case, per event.
     max_overshoot_pct : float
         %, worst case of the shaft-torque overshoot.
+    max_lash_impact_ratio : float
+        -, worst ratio of ``empc_lash``'s impact speed to FF + eMPC's on the
+        same vehicle, over the box with the true backlash
+        ``1 -/+ lash.size_tolerance`` times what the map assumes.
     """
 
     stability_margin: Margin = 0.001
@@ -418,6 +422,7 @@ class Verification(_Strict):
     max_settling_time: Positive = 1.0
     max_gap_openings: Annotated[int, Field(ge=0)] = 2
     max_overshoot_pct: Positive = 60.0
+    max_lash_impact_ratio: Positive = 0.6
 
 
 #: Default plausibility bands: the grid's axis widened by this factor at each
@@ -453,6 +458,35 @@ class Ecu(_Strict):
         return band
 
 
+class Lash(_Strict):
+    """Backlash traversal of ``empc_lash`` (README, "Mode-aware control through the backlash gap").
+
+    Attributes
+    ----------
+    impact_torque : float
+        N m, bound on the shaft-torque spike of the impact that closes the
+        gap, ``v sqrt(k J_eq)``: sets the approach speed at every grid point.
+    impact_fraction : float
+        -, the spike may also be this fraction of the shaft torque the
+        request asks for (a large request masks a larger spike), in [0, 1).
+    traversal_torque : float
+        N m, most motor torque the traversal uses to accelerate and brake.
+    size_tolerance : float
+        -, relative uncertainty of the backlash size ``alpha``: the approach
+        reaches its final speed ``2 size_tolerance alpha`` before the stop
+        the map assumes and keeps it until contact, at most as far beyond.
+    contact_torque : float
+        N m, contact is detected when the relative speed falls behind the
+        gap model by more than this motor torque explains.
+    """
+
+    impact_torque: Positive = 110.0
+    impact_fraction: Fraction = 0.15
+    traversal_torque: Positive = 150.0
+    size_tolerance: Fraction = 0.2
+    contact_torque: Positive = 1.5
+
+
 class Config(_Strict):
     """A whole configuration; see ``calib/data/default.yaml``."""
 
@@ -466,6 +500,7 @@ class Config(_Strict):
     grid: Grid
     verification: Verification = Verification()
     ecu: Ecu = Ecu()
+    lash: Lash = Lash()
 
     @model_validator(mode="after")
     def _bands_cover_grid(self) -> "Config":

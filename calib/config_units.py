@@ -53,8 +53,14 @@ CONFIG_UNITS = {
     "verification.max_settling_time": "s",
     "verification.max_gap_openings": "-",
     "verification.max_overshoot_pct": "%",
+    "verification.max_lash_impact_ratio": "-",
     "ecu.mass_plausible": "kg",
     "ecu.gear_plausible": "-",
+    "lash.impact_torque": "N m",
+    "lash.impact_fraction": "-",
+    "lash.traversal_torque": "N m",
+    "lash.size_tolerance": "-",
+    "lash.contact_torque": "N m",
 }
 
 

@@ -19,6 +19,7 @@ from calib.config import Config
 from calib.controllers import lqr_gains
 from calib.empc import empc_gains
 from calib.errors import ConfigError, DesignError
+from calib.lash import lash_tables
 from calib.lqr import dlqr_gain
 from calib.map_dataset import RADIUS_KEYS, TABLE_KEYS
 from calib.model import continuous_plant, discretize_zoh, modal
@@ -64,6 +65,9 @@ class Design:
         (largest first).
     cl_radius_empc, cl_radius_lqr : ndarray
         Spectral radii of those closed loops.
+    lash_gain, lash_speed, lash_rate : ndarray
+        The backlash traversal law of ``empc_lash`` (:mod:`calib.lash`):
+        N m s/rad, rad/s, rad/(s N m).
     """
 
     mass: np.ndarray
@@ -86,6 +90,9 @@ class Design:
     cl_eig_lqr: np.ndarray
     cl_radius_empc: np.ndarray
     cl_radius_lqr: np.ndarray
+    lash_gain: np.ndarray
+    lash_speed: np.ndarray
+    lash_rate: np.ndarray
 
     @property
     def filter_pole(self) -> np.ndarray:
@@ -99,7 +106,7 @@ _FIELDS = {
     "lqr": "controller.ts, controller.Q, controller.R, vehicle.k, vehicle.c, vehicle.J_m",
     "empc": "controller.ts, controller.Np, controller.Nc, controller.Q, controller.R",
     "observer": "controller.ts, observer.poles, observer.bandwidth_factor, observer.damping",
-    "result": "controller.ts, controller.Np, controller.Nc, controller.Q, controller.R, vehicle.*",
+    "result": "controller.ts, controller.Np, controller.Nc, controller.Q, controller.R, vehicle.*, lash.*",
 }
 
 
@@ -184,12 +191,14 @@ def design_batch(config: Config, mass, gear_ratio) -> Design:
     eig_empc = _sorted_eigs(closed_loop_matrix(A, B, g.K, 1.0 + g.gamma, L))
     eig_lqr = _sorted_eigs(closed_loop_matrix(A, B, lqr.K, lqr.filter_pole, L))
     hz, zeta = modal(A_c)
+    lash = lash_tables(config, J_w, gear_ratio)
     design = Design(
         mass=mass, gear_ratio=gear_ratio, J_w=J_w, A_c=A_c, B_c=B_c, A=A, B=B,
         F0=g.F0, K=g.K, alpha=g.alpha, gamma=g.gamma, L=L, observer_poles=poles,
         K_lqr=K_lqr, shuffle_hz=hz, damping_ratio=zeta,
         cl_eig_empc=eig_empc, cl_eig_lqr=eig_lqr,
         cl_radius_empc=np.abs(eig_empc[..., 0]), cl_radius_lqr=np.abs(eig_lqr[..., 0]),
+        lash_gain=lash.lash_gain, lash_speed=lash.lash_speed, lash_rate=lash.lash_rate,
     )
     for field in TABLE_KEYS + RADIUS_KEYS:
         arr = getattr(design, field)

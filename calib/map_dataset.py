@@ -23,13 +23,14 @@ __all__ = ["TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScala
            "ROUNDING_TOLERANCE", "rounding_difference"]
 
 #: Per-point design tables, in sidecar order.
-TABLE_KEYS = ("A", "B", "F0", "K", "gamma", "L", "K_lqr")
+TABLE_KEYS = ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "lash_gain", "lash_speed", "lash_rate")
 #: Per-point closed-loop spectral radii written next to the tables.
 RADIUS_KEYS = ("cl_radius_empc", "cl_radius_lqr")
 #: Trailing shape of each per-point array (after [mass][gear]).
 #: Top-level keys of a sidecar (besides ``tool_version`` and ``hash``).
 SIDECAR_KEYS = ("config", "axes", *TABLE_KEYS, *RADIUS_KEYS, "scalars", "verification", "name")
 _POINT_SHAPES = {"A": (2, 2), "B": (2,), "F0": (2,), "K": (2,), "gamma": (), "L": (2,), "K_lqr": (2,),
+                 "lash_gain": (), "lash_speed": (), "lash_rate": (),
                  "cl_radius_empc": (), "cl_radius_lqr": ()}
 
 
@@ -52,6 +53,14 @@ class MapScalars:
         outside it the input is faulty.
     gear_min, gear_max : float
         Plausible band of the gear-ratio input, - (``ecu.gear_plausible``).
+    lash_alpha : float
+        Half backlash gap the map assumes, rad (``vehicle.alpha``).
+    lash_margin : float
+        Approach margin ``2 size_tolerance alpha``, rad (``lash.size_tolerance``).
+    lash_torque : float
+        Traversal torque bound, N m (``lash.traversal_torque``).
+    lash_detect : float
+        Contact-detection threshold, N m (``lash.contact_torque``).
     """
 
     ts: float
@@ -63,6 +72,10 @@ class MapScalars:
     mass_max: float
     gear_min: float
     gear_max: float
+    lash_alpha: float
+    lash_margin: float
+    lash_torque: float
+    lash_detect: float
 
     @classmethod
     def from_config(cls, config: Config) -> "MapScalars":
@@ -71,7 +84,9 @@ class MapScalars:
         return cls(ts=config.controller.ts, torque_min=config.motor.torque_min, torque_max=config.motor.torque_max,
                    K_ff=config.feedforward.K_ff, d_min=config.feedforward.d_min,
                    mass_min=bands["mass"][0], mass_max=bands["mass"][1],
-                   gear_min=bands["gear_ratio"][0], gear_max=bands["gear_ratio"][1])
+                   gear_min=bands["gear_ratio"][0], gear_max=bands["gear_ratio"][1],
+                   lash_alpha=config.vehicle.alpha, lash_margin=2.0 * config.lash.size_tolerance * config.vehicle.alpha,
+                   lash_torque=config.lash.traversal_torque, lash_detect=config.lash.contact_torque)
 
 
 #: Keys of the sidecar's ``scalars`` object, in order.
@@ -86,7 +101,7 @@ class MapTables:
     ----------
     mass_axis, gear_axis : ndarray
         Breakpoints, kg and -.
-    A (n_m, n_g, 2, 2), B, F0, K, L (n_m, n_g, 2), gamma (n_m, n_g) : ndarray
+    A (n_m, n_g, 2, 2), B, F0, K, L (n_m, n_g, 2), gamma, lash_gain, lash_speed, lash_rate (n_m, n_g) : ndarray
         ``K`` and ``gamma`` are the controller's (see
         :func:`calib.controllers.controller_gains`: an LQR map has the LQR
         gain and ``gamma = -1``).
@@ -102,6 +117,9 @@ class MapTables:
     K: np.ndarray
     gamma: np.ndarray
     L: np.ndarray
+    lash_gain: np.ndarray
+    lash_speed: np.ndarray
+    lash_rate: np.ndarray
     scalars: MapScalars
 
 
@@ -119,7 +137,7 @@ class MapDataset:
         The resolved configuration the map was designed from.
     mass_axis, gear_axis : ndarray
         Breakpoints, kg and -.
-    A, B, F0, K, gamma, L, K_lqr : ndarray
+    A, B, F0, K, gamma, L, K_lqr, lash_gain, lash_speed, lash_rate : ndarray
         Design tables (:data:`TABLE_KEYS`), see :class:`calib.design.Design`.
     cl_radius_empc, cl_radius_lqr : ndarray
         Closed-loop spectral radii at the grid points, -.
@@ -145,6 +163,9 @@ class MapDataset:
     gamma: np.ndarray
     L: np.ndarray
     K_lqr: np.ndarray
+    lash_gain: np.ndarray
+    lash_speed: np.ndarray
+    lash_rate: np.ndarray
     cl_radius_empc: np.ndarray
     cl_radius_lqr: np.ndarray
     scalars: MapScalars
@@ -167,7 +188,8 @@ class MapDataset:
         """
         gains = controller_gains(self, controller)
         return MapTables(mass_axis=self.mass_axis, gear_axis=self.gear_axis, A=self.A, B=self.B, F0=self.F0,
-                         K=gains.K, gamma=gains.gamma, L=self.L, scalars=self.scalars)
+                         K=gains.K, gamma=gains.gamma, L=self.L, lash_gain=self.lash_gain,
+                         lash_speed=self.lash_speed, lash_rate=self.lash_rate, scalars=self.scalars)
 
     def as_dict(self) -> dict:
         """The sidecar content without ``hash`` (arrays as ndarray), in file order."""

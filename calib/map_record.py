@@ -136,6 +136,15 @@ RECORD_FIELDS = _lay_out(
         Component("L1", "-", "observer gain L[1], predictor form (Eq. 45)"))),
     RecordField("gamma", "gamma", (), "filter constant, pole 1 + gamma", None, (
         Component("gamma", "-", "filter constant, pole 1 + gamma (-1 in the LQR map)"),), bounds=(-2.0, 0.0)),
+    RecordField("lash_gain", "lash_gain", (), "traversal speed gain i J_m / ts (empc_lash)", "N m s/rad", (
+        Component("lash_gain", "N m s/rad", "empc_lash: motor torque per rad/s of relative speed in one sample"),),
+        bounds=(0.0, 3.4e38)),
+    RecordField("lash_speed", "lash_speed", (), "approach speed at the impact-torque bound (empc_lash)", "rad/s", (
+        Component("lash_speed", "rad/s", "empc_lash: approach speed, impact_torque / sqrt(k J_eq)"),),
+        bounds=(0.0, 3.4e38)),
+    RecordField("lash_rate", "lash_rate", (), "approach speed per N m of request (empc_lash)", "rad/s/N m", (
+        Component("lash_rate", "rad/(s N m)", "empc_lash: approach speed per N m of request"),),
+        bounds=(0.0, 3.4e38)),
 )
 
 #: Field by name.

@@ -98,6 +98,9 @@ verification:
   max_settling_time: 1.0         # s
   max_gap_openings: 2
   max_overshoot_pct: 60.0        # %
+  # calib verify, empc_lash: worst ratio of its impact speed to FF + eMPC's on the
+  # same vehicle, over the box with the backlash 1 -/+ lash.size_tolerance.
+  max_lash_impact_ratio: 0.6
 
 ecu:
   # Input plausibility of the ECU loop: a mass estimate or gear ratio outside
@@ -107,3 +110,13 @@ ecu:
   # inside the band, a value is clipped to the axis and flagged.
   mass_plausible: null   # kg, [min, max]
   gear_plausible: null   # -, [min, max], min > 0
+
+lash:
+  # empc_lash (README, "Mode-aware control through the backlash gap"): how the
+  # backlash gap is crossed when the request reverses the shaft torque. Chosen
+  # so every goal of the README's goal table holds at the grid's corners.
+  impact_torque: 110.0    # N m, shaft-torque spike allowed at the impact (~7 % of 1650 N m)
+  impact_fraction: 0.15   # -, or this share of the shaft torque the request asks for
+  traversal_torque: 150.0 # N m, most motor torque used to accelerate and brake in the gap
+  size_tolerance: 0.2     # -, backlash size may differ by +/-20 % from vehicle.alpha
+  contact_torque: 1.5     # N m, contact detected when the speed falls behind the gap model by more
