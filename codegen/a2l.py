@@ -62,7 +62,7 @@ MEASUREMENTS = (
     ("aj_example_out.xh[0]", "FLOAT32_IEEE", "rad", "output: observer estimate of the shaft twist", -1.0, 1.0),
     ("aj_example_out.xh[1]", "FLOAT32_IEEE", "rad/s", "output: observer estimate of the twist rate", -100.0, 100.0),
     ("aj_example_out.flags", "ULONG", "-", "output: AJ_FLAG_* bits (see the *_flag_* measurements)", 0, 4294967295),
-    ("aj_example_ctx.ctrl", "ULONG", "-", "state: controller, AJ_CTRL_* (0 none, 1 ff, 2 feedback)", 0, 2),
+    ("aj_example_ctx.ctrl", "ULONG", "-", "state: controller, AJ_CTRL_* (0 none, 1 ff, 2 feedback, 3 lash)", 0, 3),
     ("aj_example_ctx.d_ff", "FLOAT32_IEEE", "N m", "state: rate-limited request of the previous sample", "tmin",
      "tmax"),
     ("aj_example_ctx.u_prev", "FLOAT32_IEEE", "N m", "state: feedback torque of the previous sample", "-dt", "dt"),
@@ -72,6 +72,10 @@ MEASUREMENTS = (
     ("aj_example_ctx.gear", "FLOAT32_IEEE", "-", "state: last valid scheduling gear ratio (clipped)", "g0", "g1"),
     ("aj_example_ctx.mass_idx", "ULONG", "-", "state: prelookup index on the mass axis", 0, "nm"),
     ("aj_example_ctx.gear_idx", "ULONG", "-", "state: prelookup index on the gear axis", 0, "ng"),
+    ("aj_example_ctx.lash_mode", "SLONG", "-", "state: empc_lash mode estimate (-1, 0 gap, +1)", -1, 1),
+    ("aj_example_ctx.lash_q", "FLOAT32_IEEE", "rad", "state: empc_lash theta_d estimate from the gap centre", -1.0, 1.0),
+    ("aj_example_ctx.y_prev", "FLOAT32_IEEE", "rad/s", "state: relative speed of the previous sample", -1000.0, 1000.0),
+    ("aj_example_ctx.torque_prev", "FLOAT32_IEEE", "N m", "state: motor torque of the previous sample", "tmin", "tmax"),
 )
 
 _SCALARS = (

@@ -46,6 +46,9 @@ TABLES = (
     ("L1", "L", (1,), "-", "observer gain L[1], predictor form (Eq. 45)"),
     ("K_lqr0", "K_lqr", (0,), "N m/rad", "LQR feedback gain on the shaft twist"),
     ("K_lqr1", "K_lqr", (1,), "N m s/rad", "LQR feedback gain on the twist rate"),
+    ("lash_gain", "lash_gain", (), "N m s/rad", "empc_lash: motor torque per rad/s of relative speed in one sample"),
+    ("lash_speed", "lash_speed", (), "rad/s", "empc_lash: approach speed, impact_torque / sqrt(k J_eq)"),
+    ("lash_rate", "lash_rate", (), "rad/(s N m)", "empc_lash: approach speed per N m of request"),
 )
 
 #: Scalars: (suffix, unit, description).

@@ -23,7 +23,7 @@ from firmware_sim.spec_loop import CONTROLLERS
 
 __all__ = ["CLibrary", "CLoop", "CTRL", "INIT_ALLOW_UNVERIFIED", "INIT_ERRORS"]
 
-CTRL = {"none": 0, "ff": 1, "lqr": 2, "empc": 2}
+CTRL = {"none": 0, "ff": 1, "lqr": 2, "empc": 2, "empc_lash": 3}
 #: aj_init option: accept a map that failed verification.
 INIT_ALLOW_UNVERIFIED = 0x01
 #: aj_init return codes other than 0.
@@ -44,13 +44,15 @@ def _structs(real):
                     ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
                         "mass_axis", "gear_axis", "points")] + [
                     (f, real) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min",
-                                        "mass_min", "mass_max", "gear_min", "gear_max")] + [
+                                        "mass_min", "mass_max", "gear_min", "gear_max", "lash_alpha",
+                                        "lash_margin", "lash_torque", "lash_detect")] + [
                     ("verified", ctypes.c_uint32)]
 
     class Ctx(ctypes.Structure):
         _fields_ = [("map", ctypes.POINTER(Map)), ("ctrl", ctypes.c_uint32), ("d_ff", real), ("u_prev", real),
                     ("xh", real * 2), ("mass", real), ("gear", real), ("mass_idx", ctypes.c_uint32),
-                    ("gear_idx", ctypes.c_uint32)]
+                    ("gear_idx", ctypes.c_uint32), ("lash_mode", ctypes.c_int32), ("lash_q", real),
+                    ("y_prev", real), ("torque_prev", real)]
 
     return Inputs, Outputs, Map, Ctx
 
@@ -64,9 +66,10 @@ def expected_abi(structs, real) -> list[int]:
             ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
             ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
             ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
-                                                               "mass_idx", "gear_idx")),
+                                                               "mass_idx", "gear_idx", "lash_mode", "lash_q",
+                                                               "y_prev", "torque_prev")),
             ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), POINT_LEN * ctypes.sizeof(real),
-            *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "verified"))]
+            *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "lash_detect", "verified"))]
 
 
 class CLibrary:
@@ -127,7 +130,7 @@ class CLoop:
     Parameters
     ----------
     library : CLibrary
-    controller : {"none", "ff", "lqr", "empc"}
+    controller : {"none", "ff", "lqr", "empc", "empc_lash"}
         ``lqr`` runs the map's LQR records (gamma = -1) through the same code.
     allow_unverified : bool
         Pass ``AJ_INIT_ALLOW_UNVERIFIED``: run a map that failed verification
@@ -159,7 +162,9 @@ class CLoop:
         c = contexts
         return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
                         xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
-                        gear=np.array([x.gear for x in c]))
+                        gear=np.array([x.gear for x in c]), lash_mode=np.array([x.lash_mode for x in c]),
+                        lash_q=np.array([x.lash_q for x in c]), y_prev=np.array([x.y_prev for x in c]),
+                        torque_prev=np.array([x.torque_prev for x in c]))
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
         """One sample for every vehicle: ``(EcuOutput, next contexts)``.

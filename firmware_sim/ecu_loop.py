@@ -14,7 +14,7 @@ be replayed from any sample.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, TypeVar, runtime_checkable
+from typing import Optional, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -33,6 +33,11 @@ class EcuState:
     u_prev : feedback torque of the previous sample, N m (after anti-windup).
     xh : observer state ``[theta_d, dtheta_d]`` estimate for this sample.
     mass, gear : last valid (clipped) scheduling inputs, kg and -.
+    lash_mode : ``empc_lash``'s estimated mode (-1, 0 gap, +1), int.
+    lash_q : its estimated ``theta_d`` from the gap's centre, rad.
+    y_prev : relative speed ``omega_m / i - omega_w`` of the previous sample, rad/s.
+    torque_prev : motor torque command of the previous sample, N m.
+    (The last four are None where a loop does not expose them.)
     """
 
     d_ff: np.ndarray
@@ -40,6 +45,10 @@ class EcuState:
     xh: np.ndarray
     mass: np.ndarray
     gear: np.ndarray
+    lash_mode: Optional[np.ndarray] = None
+    lash_q: Optional[np.ndarray] = None
+    y_prev: Optional[np.ndarray] = None
+    torque_prev: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,9 @@ in signal order, each a method named as in ``aj_loop.c``:
    (Eqs. 36-44);
 6. ``_saturate``: ``T = d_ff + u`` within the motor limits, NaN-safe (NaN
    gives ``d_ff``); anti-windup: the stored ``u(k-1)`` is ``T - d_ff``;
+   ``empc_lash`` first runs ``_lash_mode`` (mode and position in the backlash
+   gap from the measured speeds) and, in the gap, ``_lash_law`` (the
+   minimum-time traversal) instead of the control law and ``_saturate``;
 7. ``_observer``: predictor form (Eq. 45), ``xh+ = A xh + B T + L (y - xh_2)``,
    ``y = omega_m / i - omega_w`` with the validated gear ratio;
 8. ``_fault_handling``: every fault reaction in one place. A faulty input
@@ -25,7 +28,8 @@ in signal order, each a method named as in ``aj_loop.c``:
 
 Controllers: ``none`` (request passed through, clipped to the motor limits),
 ``ff`` (feedforward only), ``lqr`` (FF + LQR table, ``1 + gamma = 0``),
-``empc`` (FF + eMPC).
+``empc`` (FF + eMPC), ``empc_lash`` (FF + eMPC in contact, the traversal law
+in the gap; README, "Mode-aware control through the backlash gap").
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ __all__ = [
     "MAX_MOTOR_SPEED", "MAX_WHEEL_SPEED", "prelookup",
 ]
 
-CONTROLLERS = ("none", "ff", "lqr", "empc")
+CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash")
 
 FLAG_FAULT = 1 << 0            # an input was non-finite or implausible: safe output
 FLAG_MASS_CLIPPED = 1 << 1     # vehicle mass outside the map's axis
@@ -51,6 +55,11 @@ FLAG_GEAR_CLIPPED = 1 << 2     # gear ratio outside the map's axis
 FLAG_REQUEST_CLIPPED = 1 << 3  # torque request beyond the motor limits
 FLAG_SATURATED = 1 << 4        # d_ff + u beyond the motor limits (anti-windup active)
 FLAG_STATE_RESET = 1 << 5      # the loop state was non-finite: reset as for a fault
+
+#: Share of the traversal torque ``empc_lash``'s switching curve brakes with
+#: (``AJ_LASH_BRAKE_SHARE``): the rest is margin for the road load and the
+#: position estimate, so the law can follow the curve to its end.
+LASH_BRAKE_SHARE = 0.8
 
 #: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
 MAX_MOTOR_SPEED = 3000.0
@@ -97,6 +106,7 @@ def _bilinear(table, jm, fm, jg, fg):
 
 # First index of each field in the record (the C loop's AJ_P_*), from the one field table.
 _A, _B, _F0, _K, _L, _GAMMA = (FIELD[name].offset for name in ("A", "B", "F0", "K", "L", "gamma"))
+_LASH_GAIN, _LASH_SPEED, _LASH_RATE = (FIELD[name].offset for name in ("lash_gain", "lash_speed", "lash_rate"))
 _F0_BOTH = FIELD["F0"].index
 
 
@@ -107,14 +117,14 @@ class SpecLoop:
     ----------
     tables : MapTables
         ``MapDataset.tables(controller)``.
-    controller : {"none", "ff", "lqr", "empc"}
+    controller : {"none", "ff", "lqr", "empc", "empc_lash"}
 
     Implements :class:`~firmware_sim.ecu_loop.EcuLoop`.
     """
 
     #: Controllers this class runs, and those of them with feedback.
     ACCEPTS = CONTROLLERS
-    FEEDBACK = ("lqr", "empc")
+    FEEDBACK = ("lqr", "empc", "empc_lash")
 
     def __init__(self, tables: MapTables, controller: str = "empc"):
         if controller not in self.ACCEPTS:
@@ -138,7 +148,17 @@ class SpecLoop:
         jm, fm, _ = prelookup(t.mass_axis, mass)
         jg, fg, _ = prelookup(t.gear_axis, gear)
         F0 = _bilinear(t.F0, jm, fm, jg, fg)
-        return EcuState(d_ff=d, u_prev=np.zeros(n), xh=F0 * d[:, None], mass=mass, gear=gear)
+        xh = F0 * d[:, None]
+        mode, q = self._lash_rest(d, xh)
+        return EcuState(d_ff=d, u_prev=np.zeros(n), xh=xh, mass=mass, gear=gear, lash_mode=mode, lash_q=q,
+                        y_prev=np.zeros(n), torque_prev=d.copy())
+
+    def _lash_rest(self, d_ff, xh):
+        """Mode and ``lash_q`` of the safe state: in contact on the side of
+        ``d_ff`` (positive for 0 N m), ``lash_q = side alpha + xh_1``."""
+        alpha = self.tables.scalars.lash_alpha
+        side = d_ff >= 0
+        return np.where(side, 1, -1), np.where(side, alpha, -alpha) + xh[:, 0]
 
     # --- the blocks of Fig. 14 -------------------------------------------------
 
@@ -196,6 +216,43 @@ class SpecLoop:
         flags |= np.where(finite, 0, FLAG_STATE_RESET)
         return np.where(finite, np.clip(total, sc.torque_min, sc.torque_max), d_ff)
 
+    def _lash_mode(self, P, state, d, y):
+        """Mode estimator (``aj_lash_mode``): ``(mode, lash_q, closed)``, where
+        ``closed`` marks the vehicles whose gap closes this sample (their
+        estimate restarts at ``[0, y]`` with an empty filter)."""
+        sc = self.tables.scalars
+        mode, xh0 = state.lash_mode, state.xh[:, 0]
+        side = np.where(mode > 0, 1.0, -1.0)
+        q_contact = side * sc.lash_alpha + xh0
+        sigma = np.where(d >= 0, 1.0, -1.0)
+        reach = sc.lash_alpha + sc.lash_margin
+        q_gap = state.lash_q + (0.5 * sc.ts) * (state.y_prev + y)
+        drop = sigma * (P[:, _LASH_GAIN] * (state.y_prev - y) + state.torque_prev)
+        near = (sc.lash_alpha - sigma * q_gap) <= sc.lash_margin
+        gap_mode = np.where(q_gap >= reach, 1, np.where(q_gap <= -reach, -1, np.where(
+            near & (drop > sc.lash_detect), np.where(sigma > 0, 1, -1), 0)))
+        contact = mode != 0
+        new_mode = np.where(contact, np.where((side * xh0 < 0) & (side * sigma < 0), 0, mode), gap_mode)
+        return new_mode, np.where(contact, q_contact, q_gap), ~contact & (new_mode != 0)
+
+    def _lash_law(self, P, q, d, y):
+        """Traversal law in the gap (``aj_lash_law``): motor torque, N m."""
+        sc = self.tables.scalars
+        sigma = np.where(d >= 0, 1.0, -1.0)
+        gain = P[:, _LASH_GAIN]
+        dist = sc.lash_alpha - sigma * q
+        v = sigma * y
+        vb = P[:, _LASH_RATE] * np.abs(d)
+        vb = np.where(~(vb >= P[:, _LASH_SPEED]), P[:, _LASH_SPEED], vb)
+        h = (LASH_BRAKE_SHARE * sc.lash_torque) / gain
+        rad = (vb * vb + h * ((2.0 * (dist - sc.lash_margin)) / sc.ts - v)) + (0.25 * h) * h
+        c = np.sqrt(np.where(rad > 0, rad, 0.0)) - 0.5 * h
+        vn = np.where((dist > sc.lash_margin) & (rad > 0) & (c > vb), c, vb)
+        t = gain * (vn - v)
+        T = sc.lash_torque
+        t = np.where(~np.isfinite(t), 0.0, np.where(t > T, T, np.where(t < -T, -T, t)))
+        return np.clip(sigma * t, sc.torque_min, sc.torque_max)
+
     @staticmethod
     def _observer(P, xh, torque, y):
         """Predictor form (Eq. 45): ``A xh + B T + L (y - xh_2)``."""
@@ -208,7 +265,8 @@ class SpecLoop:
         """Every fault reaction (``aj_fault_handling``): ``(state, outputs)`` to keep."""
         sc = self.tables.scalars
         fault = (out.flags & FLAG_FAULT) != 0
-        state_bad = ~(np.isfinite(new.d_ff) & np.isfinite(new.xh).all(axis=1)) | ((out.flags & FLAG_STATE_RESET) != 0)
+        state_bad = ~(np.isfinite(new.d_ff) & np.isfinite(new.xh).all(axis=1) & np.isfinite(new.lash_q)
+                      & np.isfinite(new.y_prev)) | ((out.flags & FLAG_STATE_RESET) != 0)
         act = fault | state_bad
         if not act.any():
             return new, out
@@ -223,8 +281,11 @@ class SpecLoop:
                         new.d_ff)
         xh_safe = P[:, _F0_BOTH] * d_ff[:, None]
         flags = np.where(act, (out.flags | np.where(reset, FLAG_STATE_RESET, 0)) & ~FLAG_SATURATED, out.flags)
+        mode_safe, q_safe = self._lash_rest(d_ff, xh_safe)
         kept = EcuState(d_ff=d_ff, u_prev=np.where(act, 0.0, new.u_prev),
-                        xh=np.where(act[:, None], xh_safe, new.xh), mass=new.mass, gear=new.gear)
+                        xh=np.where(act[:, None], xh_safe, new.xh), mass=new.mass, gear=new.gear,
+                        lash_mode=np.where(act, mode_safe, new.lash_mode), lash_q=np.where(act, q_safe, new.lash_q),
+                        y_prev=np.where(act, 0.0, new.y_prev), torque_prev=new.torque_prev)
         shown = EcuOutput(torque=np.where(act, d_ff, out.torque), d_ff=d_ff, u=np.where(act, 0.0, out.u),
                           xh=np.where((act & reset)[:, None], xh_safe, out.xh), flags=flags)
         return kept, shown
@@ -238,14 +299,34 @@ class SpecLoop:
             d = self._limit_request(request, flags)
             d_ff = self._feedforward(state, d)
             P, m_used, g_used = self._interpolate(mass, gear, flags)
+            mode, q, y_prev, xh_used = state.lash_mode, state.lash_q, state.y_prev, state.xh
             if self.controller in self.FEEDBACK:
-                u = self._control_law(P, d_ff, state, ~fault)
-                torque = self._saturate(d_ff, u, flags)
+                y = omega_m / gear - omega_w
+                gap = np.zeros(y.shape, dtype=bool)
+                used = state
+                if self.controller == "empc_lash":
+                    # Skipped with a faulty input, as in C (the fault handling resets it).
+                    m_new, q_new, closed = self._lash_mode(P, state, d, y)
+                    mode, q = np.where(fault, mode, m_new), np.where(fault, q, q_new)
+                    closed &= ~fault
+                    gap = ~fault & (mode == 0)
+                    xh_used = np.where(closed[:, None], np.stack([np.zeros_like(y), y], axis=1), state.xh)
+                    used = EcuState(d_ff=state.d_ff, u_prev=np.where(closed, 0.0, state.u_prev), xh=xh_used,
+                                    mass=state.mass, gear=state.gear)
+                u = self._control_law(P, d_ff, used, ~fault)
+                law_flags = np.zeros_like(flags)
+                torque = self._saturate(d_ff, u, law_flags)
+                flags |= np.where(gap, 0, law_flags)
+                if gap.any():
+                    torque = np.where(gap, self._lash_law(P, q, d, y), torque)
                 u = torque - d_ff
-                xh_next = self._observer(P, state.xh, torque, omega_m / gear - omega_w)
+                xh_next = self._observer(P, xh_used, torque, y)
+                y_prev = y
             else:
                 u, torque, xh_next = np.zeros_like(d_ff), d_ff, state.xh
-            new = EcuState(d_ff=d_ff, u_prev=u, xh=xh_next, mass=m_used, gear=g_used)
-            out = EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=state.xh, flags=flags)
-            new, out = self._fault_handling(P, d, state.xh, new, out)
+            new = EcuState(d_ff=d_ff, u_prev=u, xh=xh_next, mass=m_used, gear=g_used, lash_mode=mode, lash_q=q,
+                           y_prev=y_prev, torque_prev=torque)
+            out = EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=xh_used, flags=flags)
+            new, out = self._fault_handling(P, d, xh_used, new, out)
+            new.torque_prev = out.torque
         return out, new

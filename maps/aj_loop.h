@@ -23,12 +23,13 @@
 /* Version of the interface between loop, maps and bindings (the layout of
  * aj_map_t and the public structs); every generated map carries the number
  * it was generated for, and aj_init refuses a map with another. */
-#define AJ_ABI_VERSION 3u
+#define AJ_ABI_VERSION 4u
 
 /* Controller structure (what runs on top of the torque limits). */
 #define AJ_CTRL_NONE 0u     /* request passed through (clipped to the motor limits) */
 #define AJ_CTRL_FF 1u       /* feedforward rate limiter only */
 #define AJ_CTRL_FEEDBACK 2u /* FF + map's feedback (eMPC map, or LQR map with gamma = -1) */
+#define AJ_CTRL_LASH 3u     /* FF + eMPC in contact, traversal law through the backlash gap (eMPC map) */
 
 /* Status flags of aj_outputs_t.flags. */
 #define AJ_FLAG_FAULT 0x01u           /* an input non-finite or implausible: safe output, observer/filter reset */
@@ -76,6 +77,10 @@ typedef struct aj_ctx {
     aj_real_t gear;      /* last valid scheduling gear ratio (clipped), - */
     uint32_t mass_idx;   /* previous prelookup index on the mass axis (search hint) */
     uint32_t gear_idx;   /* previous prelookup index on the gear axis */
+    int32_t lash_mode;   /* AJ_CTRL_LASH: estimated mode, -1 negative contact, 0 gap, +1 positive contact */
+    aj_real_t lash_q;    /* AJ_CTRL_LASH: estimated theta_d from the gap's centre, rad */
+    aj_real_t y_prev;    /* relative speed omega_m / i - omega_w of the previous sample, rad/s */
+    aj_real_t torque_prev; /* motor torque command of the previous sample, N m */
 } aj_ctx_t;
 
 /*
@@ -87,6 +92,7 @@ typedef struct aj_ctx {
  * another version's map may have another layout), its axes are finite and strictly increasing (2 to
  * 10000 breakpoints), every table value is finite, torque_min < torque_max,
  * ts > 0, K_ff >= 0, d_min > 0, mass_min < mass_max, 0 < gear_min < gear_max,
+ * lash_alpha, lash_margin, lash_torque and lash_detect >= 0,
  * and each axis lies within its band [mass_min, mass_max], [gear_min, gear_max].
  * options: 0, or AJ_INIT_ALLOW_UNVERIFIED to run a map that failed verification.
  * Returns AJ_INIT_OK, AJ_INIT_EINVAL or AJ_INIT_EUNVERIFIED (ctx untouched).

@@ -4,13 +4,16 @@
  *
  * v[] holds these fields in this order, each row-major, then zeros up to
  * AJ_POINT_LEN; AJ_P_<FIELD> is the index of a field's first value.
- *   A[2][2]  discrete state matrix; -, s, 1/s, -
- *   B[2]     input vector; rad/(N m), rad/(s N m)
- *   F0[2]    reference gain (I - A)^-1 B; rad/(N m), rad/(s N m)
- *   K[2]     feedback gain on r - xh; N m/rad, N m s/rad
- *   L[2]     observer gain, PREDICTOR form (Eq. 45); s, -
- *   gamma    filter constant, pole 1 + gamma; -
- *   3 zeros  padding to 16 values
+ *   A[2][2]     discrete state matrix; -, s, 1/s, -
+ *   B[2]        input vector; rad/(N m), rad/(s N m)
+ *   F0[2]       reference gain (I - A)^-1 B; rad/(N m), rad/(s N m)
+ *   K[2]        feedback gain on r - xh; N m/rad, N m s/rad
+ *   L[2]        observer gain, PREDICTOR form (Eq. 45); s, -
+ *   gamma       filter constant, pole 1 + gamma; -
+ *   lash_gain   traversal speed gain i J_m / ts (empc_lash); N m s/rad
+ *   lash_speed  approach speed at the impact-torque bound (empc_lash); rad/s
+ *   lash_rate   approach speed per N m of request (empc_lash); rad/(s N m)
+ *   0 zeros     padding to 16 values
  */
 #ifndef AJ_RECORD_H
 #define AJ_RECORD_H
@@ -22,5 +25,8 @@
 #define AJ_P_K 8u
 #define AJ_P_L 10u
 #define AJ_P_GAMMA 12u
+#define AJ_P_LASH_GAIN 13u
+#define AJ_P_LASH_SPEED 14u
+#define AJ_P_LASH_RATE 15u
 
 #endif /* AJ_RECORD_H */

@@ -10,6 +10,10 @@
  *   aj_control_law    reference r = F0 d_ff and u = K (r - xh) + (1 + gamma) u(k-1)
  *                     (Eqs. 36-44; Eq. 44 is the filter form of the eMPC law);
  *   aj_saturate       d_ff + u to the motor limits, NaN-safe; anti-windup;
+ *   aj_lash_mode      AJ_CTRL_LASH: drivetrain mode and position in the
+ *                     backlash gap, estimated from the measured speeds;
+ *   aj_lash_law       AJ_CTRL_LASH in the gap: minimum-time traversal with
+ *                     a bounded approach speed (replaces the control law);
  *   aj_observer       predictor-form Luenberger observer (Eq. 45);
  *   aj_fault_handling every fault reaction, in one place: safe output and
  *                     observer/filter reset for a faulty input or a
@@ -43,6 +47,11 @@
 #endif
 
 #define AJ_ZERO AJ_R(0.0f, 0.0)
+
+/* Share of the traversal torque the switching curve brakes with: the rest
+ * is margin for what the gap model leaves out (road load, the trapezoidal
+ * position estimate), so the law can follow the curve to its end. */
+#define AJ_LASH_BRAKE_SHARE AJ_R(0.8f, 0.8)
 #define AJ_ONE AJ_R(1.0f, 1.0)
 
 /* Largest grid side aj_init accepts (the config's limit), so that
@@ -278,6 +287,107 @@ static AJ_INLINE aj_real_t aj_saturate(const aj_map_t *m, aj_real_t d_ff, aj_rea
     return torque;
 }
 
+/*
+ * Mode estimator of AJ_CTRL_LASH (README, "Mode-aware control through the
+ * backlash gap"). lash_q estimates theta_d measured from the gap's centre:
+ * in contact side * alpha + xh[0] (the observer's twist), in the gap the
+ * trapezoidal integral of the measured y. The gap opens when the twist
+ * estimate changes sign while the request asks for the other side. It
+ * closes at the target stop, sigma = sign of the
+ * request: within lash_margin of it when the measured y falls behind the
+ * gap model (y_prev + T_prev / lash_gain) by more than lash_detect explains,
+ * or at the latest lash_margin beyond either stop. At contact the eMPC takes
+ * over from the twist 0 at the measured y, its filter emptied. Returns 1 in
+ * the gap.
+ */
+static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_real_t y)
+{
+    const aj_map_t *m = ctx->map;
+    int32_t mode = ctx->lash_mode;
+    aj_real_t sigma = (d >= AJ_ZERO) ? AJ_ONE : -AJ_ONE;
+    aj_real_t q;
+    if (mode != 0) {
+        aj_real_t side = (mode > 0) ? AJ_ONE : -AJ_ONE;
+        q = (side * m->lash_alpha) + ctx->xh[0];
+        /* Only a request for the other side starts a traversal; near the
+         * stop it asks for, the eMPC keeps the contact as it always does. */
+        if (((side * ctx->xh[0]) < AJ_ZERO) && ((side * sigma) < AJ_ZERO)) {
+            mode = 0;
+        }
+    } else {
+        aj_real_t reach = m->lash_alpha + m->lash_margin;
+        q = ctx->lash_q + ((AJ_R(0.5f, 0.5) * m->ts) * (ctx->y_prev + y));
+        if (q >= reach) {
+            mode = 1;
+        } else if (q <= -reach) {
+            mode = -1;
+        } else if ((m->lash_alpha - (sigma * q)) <= m->lash_margin) {
+            aj_real_t drop = sigma * ((p->v[AJ_P_LASH_GAIN] * (ctx->y_prev - y)) + ctx->torque_prev);
+            if (drop > m->lash_detect) {
+                mode = (sigma > AJ_ZERO) ? 1 : -1;
+            }
+        } else {
+            /* in the gap, short of the approach zone */
+        }
+        if (mode != 0) {
+            ctx->xh[0] = AJ_ZERO;
+            ctx->xh[1] = y;
+            ctx->u_prev = AJ_ZERO;
+        }
+    }
+    ctx->lash_q = q;
+    ctx->lash_mode = mode;
+    return (mode == 0) ? 1u : 0u;
+}
+
+/*
+ * Traversal law of AJ_CTRL_LASH in the gap. With the distance D to the
+ * target stop and the speed v towards it, the speed aimed at for the next
+ * sample is the exact discrete switching curve of the minimum-time
+ * traversal, sqrt(v_b^2 + 2 a_b (D - margin) - h v + h^2 / 4) - h / 2 with
+ * h = a_b ts = AJ_LASH_BRAKE_SHARE lash_torque / lash_gain, at least v_b = max(lash_speed,
+ * lash_rate |d|); within the margin v_b. The torque that reaches it in one
+ * sample is limited to +/- lash_torque (a non-finite value, from an unusable
+ * table, gives 0) and to the motor limits.
+ */
+static AJ_INLINE aj_real_t aj_lash_law(const aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_real_t y)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t sigma = (d >= AJ_ZERO) ? AJ_ONE : -AJ_ONE;
+    aj_real_t gain = p->v[AJ_P_LASH_GAIN];
+    aj_real_t dist = m->lash_alpha - (sigma * ctx->lash_q);
+    aj_real_t v = sigma * y;
+    aj_real_t vb = p->v[AJ_P_LASH_RATE] * AJ_FABS(d);
+    aj_real_t vn;
+    aj_real_t t;
+    if (!(vb >= p->v[AJ_P_LASH_SPEED])) {
+        vb = p->v[AJ_P_LASH_SPEED];
+    }
+    vn = vb;
+    if (dist > m->lash_margin) {
+        aj_real_t h = (AJ_LASH_BRAKE_SHARE * m->lash_torque) / gain;
+        aj_real_t rad = ((vb * vb) + (h * (((AJ_R(2.0f, 2.0) * (dist - m->lash_margin)) / m->ts) - v))) +
+                        ((AJ_R(0.25f, 0.25) * h) * h);
+        if (rad > AJ_ZERO) {
+            aj_real_t c = AJ_SQRT(rad) - (AJ_R(0.5f, 0.5) * h);
+            if (c > vb) {
+                vn = c;
+            }
+        }
+    }
+    t = gain * (vn - v);
+    if (aj_is_finite(t) == 0u) {
+        t = AJ_ZERO; /* NaN or an overflow: an unusable table value */
+    } else if (t > m->lash_torque) {
+        t = m->lash_torque;
+    } else if (t < -m->lash_torque) {
+        t = -m->lash_torque;
+    } else {
+        /* within the bound */
+    }
+    return aj_clip(sigma * t, m->torque_min, m->torque_max);
+}
+
 /* Observer, predictor form (Eq. 45): xh(k+1) = A xh + B T + L (y - C xh),
  * C xh = xh_2; y = omega_m / i - omega_w with the VALIDATED gear ratio. */
 static AJ_INLINE void aj_observer(const aj_point_t *p, aj_ctx_t *ctx, aj_real_t torque, aj_real_t y)
@@ -299,6 +409,11 @@ static void aj_safe_state(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d_ff)
     ctx->u_prev = AJ_ZERO;
     ctx->xh[0] = p->v[AJ_P_F0] * d_ff;
     ctx->xh[1] = p->v[AJ_P_F0 + 1u] * d_ff;
+    /* In contact on the side of d_ff (positive for 0 N m), at rest. */
+    ctx->lash_mode = (d_ff >= AJ_ZERO) ? 1 : -1;
+    ctx->lash_q = ((d_ff >= AJ_ZERO) ? ctx->map->lash_alpha : -ctx->map->lash_alpha) + ctx->xh[0];
+    ctx->y_prev = AJ_ZERO;
+    ctx->torque_prev = d_ff;
 }
 
 /* The reaction of aj_fault_handling (out of line: the rare path). */
@@ -345,9 +460,10 @@ static void aj_fault_reset(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_o
  */
 static AJ_INLINE void aj_fault_handling(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_outputs_t *out)
 {
-    /* x - x is +0 for finite x and NaN otherwise: one test for the three.
+    /* x - x is +0 for finite x and NaN otherwise: one test for the five.
      * u(k-1) = T - d_ff needs none: T is finite whenever d_ff is. */
-    aj_real_t s = (ctx->d_ff - ctx->d_ff) + ((ctx->xh[0] - ctx->xh[0]) + (ctx->xh[1] - ctx->xh[1]));
+    aj_real_t s = ((ctx->d_ff - ctx->d_ff) + ((ctx->xh[0] - ctx->xh[0]) + (ctx->xh[1] - ctx->xh[1]))) +
+                  ((ctx->lash_q - ctx->lash_q) + (ctx->y_prev - ctx->y_prev));
     if (((out->flags & (AJ_FLAG_FAULT | AJ_FLAG_STATE_RESET)) != 0u) || !(s <= AJ_ZERO)) {
         aj_fault_reset(ctx, p, d, out);
     }
@@ -382,12 +498,12 @@ static int aj_map_usable(const aj_map_t *m)
     if (ok != 0) {
         /* Scalars finite and meaningful (every test is false for NaN): ordered
          * limits and bands, a gear band above 0 (the loop divides by the gear
-         * ratio), ts and d_min above 0, K_ff not negative. */
+         * ratio), ts and d_min above 0, K_ff and the lash scalars not negative. */
         uint32_t k;
         uint32_t e;
         uint32_t count = m->n_mass * m->n_gear;
         /* x - x is +0 for finite x and NaN otherwise, and a NaN stays in a
-         * sum: z is +0 when the nine scalars and every table value are finite. */
+         * sum: z is +0 when the thirteen scalars and every table value are finite. */
         aj_real_t z = (((m->ts - m->ts) + (m->torque_min - m->torque_min)) + ((m->torque_max - m->torque_max) +
                                                                                (m->K_ff - m->K_ff))) +
                       (((m->d_min - m->d_min) + (m->mass_min - m->mass_min)) +
@@ -397,9 +513,12 @@ static int aj_map_usable(const aj_map_t *m)
                 z += m->points[k].v[e] - m->points[k].v[e];
             }
         }
+        z += ((m->lash_alpha - m->lash_alpha) + (m->lash_margin - m->lash_margin)) +
+             ((m->lash_torque - m->lash_torque) + (m->lash_detect - m->lash_detect));
         ok = ((z <= AJ_ZERO) && (m->torque_min < m->torque_max) && (m->ts > AJ_ZERO) && (m->K_ff >= AJ_ZERO) &&
               (m->d_min > AJ_ZERO) && (m->mass_min < m->mass_max) && (m->gear_min > AJ_ZERO) &&
-              (m->gear_min < m->gear_max))
+              (m->gear_min < m->gear_max) && (m->lash_alpha >= AJ_ZERO) && (m->lash_margin >= AJ_ZERO) &&
+              (m->lash_torque >= AJ_ZERO) && (m->lash_detect >= AJ_ZERO))
                  ? 1
                  : 0;
     }
@@ -424,6 +543,10 @@ void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
         ctx->u_prev = AJ_ZERO;
         ctx->xh[0] = AJ_ZERO;
         ctx->xh[1] = AJ_ZERO;
+        ctx->lash_mode = 1;
+        ctx->lash_q = AJ_ZERO;
+        ctx->y_prev = AJ_ZERO;
+        ctx->torque_prev = AJ_ZERO;
         ctx->mass = m->mass_axis[0]; /* what an implausible mass or gear falls back to */
         ctx->gear = m->gear_axis[0];
         in.omega_m = AJ_R(2.0f, 2.0) * (aj_real_t)AJ_MAX_MOTOR_SPEED; /* implausible: twice the limit */
@@ -439,7 +562,7 @@ int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request
             uint32_t options)
 {
     int rc = AJ_INIT_OK;
-    if ((ctx == NULL) || (ctrl > AJ_CTRL_FEEDBACK) || ((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
+    if ((ctx == NULL) || (ctrl > AJ_CTRL_LASH) || ((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
         (aj_map_usable(map) == 0)) {
         rc = AJ_INIT_EINVAL;
     } else if ((map->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
@@ -473,14 +596,26 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
     mass = v.mass; /* copies: the interpolation clips them, the measurement needs the gear unclipped */
     gear = v.gear;
     aj_interpolate(ctx, &mass, &gear, &p, &flags);
-    out->xh[0] = ctx->xh[0];
-    out->xh[1] = ctx->xh[1];
-    if (ctx->ctrl == AJ_CTRL_FEEDBACK) {
-        u = aj_control_law(&p, ctx, d_ff);
-        torque = aj_saturate(m, d_ff, u, &flags);
+    if (ctx->ctrl >= AJ_CTRL_FEEDBACK) {
+        aj_real_t y = (in->omega_m / v.gear) - in->omega_w;
+        uint32_t gap = 0u;
+        if ((ctx->ctrl == AJ_CTRL_LASH) && ((flags & AJ_FLAG_FAULT) == 0u)) {
+            gap = aj_lash_mode(ctx, &p, d, y);
+        }
+        out->xh[0] = ctx->xh[0];
+        out->xh[1] = ctx->xh[1];
+        if (gap != 0u) {
+            torque = aj_lash_law(ctx, &p, d, y);
+        } else {
+            u = aj_control_law(&p, ctx, d_ff);
+            torque = aj_saturate(m, d_ff, u, &flags);
+        }
         u = torque - d_ff;
-        aj_observer(&p, ctx, torque, (in->omega_m / v.gear) - in->omega_w);
+        aj_observer(&p, ctx, torque, y);
+        ctx->y_prev = y;
     } else {
+        out->xh[0] = ctx->xh[0];
+        out->xh[1] = ctx->xh[1];
         torque = d_ff; /* within the limits: d and the previous d_ff are */
     }
     ctx->d_ff = d_ff;
@@ -492,6 +627,7 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
     out->u = u;
     out->flags = flags;
     aj_fault_handling(ctx, &p, d, out);
+    ctx->torque_prev = out->torque;
 }
 
 /* Sizes and offsets (bytes) of the public structs, checked by the ctypes binding. */
@@ -520,6 +656,10 @@ static const uint32_t aj_abi[] = {
     (uint32_t)offsetof(aj_ctx_t, gear),
     (uint32_t)offsetof(aj_ctx_t, mass_idx),
     (uint32_t)offsetof(aj_ctx_t, gear_idx),
+    (uint32_t)offsetof(aj_ctx_t, lash_mode),
+    (uint32_t)offsetof(aj_ctx_t, lash_q),
+    (uint32_t)offsetof(aj_ctx_t, y_prev),
+    (uint32_t)offsetof(aj_ctx_t, torque_prev),
     (uint32_t)sizeof(aj_map_t),
     (uint32_t)offsetof(aj_map_t, n_mass),
     (uint32_t)offsetof(aj_map_t, mass_axis),
@@ -529,6 +669,7 @@ static const uint32_t aj_abi[] = {
     (uint32_t)offsetof(aj_map_t, d_min),
     (uint32_t)offsetof(aj_map_t, mass_min),
     (uint32_t)offsetof(aj_map_t, gear_max),
+    (uint32_t)offsetof(aj_map_t, lash_detect),
     (uint32_t)offsetof(aj_map_t, verified),
 };
 

@@ -30,6 +30,7 @@ typedef float aj_real_t;
  * States x = [theta_d (rad), dtheta_d (rad/s)], theta_d = theta_m / i - theta_w.
  * Observer (predictor form): xh(k+1) = A xh(k) + B (u(k) + d(k)) + L (y(k) - xh_2(k)),
  * y = omega_m / i - omega_w. Control law: u(k) = K (F0 d_ff(k) - xh(k)) + (1 + gamma) u(k-1).
+ * Backlash traversal of AJ_CTRL_LASH: lash_gain (N m s/rad), lash_speed (rad/s), lash_rate (rad/s/N m).
  */
 typedef struct aj_point {
     aj_real_t v[AJ_POINT_LEN];
@@ -56,6 +57,10 @@ typedef struct aj_map {
     aj_real_t mass_max;          /*   outside it the mass input is faulty (AJ_FLAG_FAULT) */
     aj_real_t gear_min;          /* -, plausible gear-ratio band [gear_min, gear_max], */
     aj_real_t gear_max;          /*   gear_min > 0; outside it the gear input is faulty */
+    aj_real_t lash_alpha;        /* rad, half backlash gap the map assumes (AJ_CTRL_LASH) */
+    aj_real_t lash_margin;       /* rad, approach margin 2 size_tolerance alpha */
+    aj_real_t lash_torque;       /* N m, traversal torque bound */
+    aj_real_t lash_detect;       /* N m, contact-detection threshold */
     uint32_t verified;           /* 1 when every point and cell midpoint passed; aj_init
                                     refuses any other value unless AJ_INIT_ALLOW_UNVERIFIED */
 } aj_map_t;
