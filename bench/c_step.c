@@ -39,7 +39,7 @@
 #include "c_workspace.h"
 #endif
 
-static double run_aj(long n, int print)
+static double run_aj(long n, int print, uint32_t ctrl)
 {
     aj_ctx_t ctx;
     aj_inputs_t in;
@@ -49,7 +49,7 @@ static double run_aj(long n, int print)
     for (k = 0; k < n; ++k) {
         const float *s = &seq_inputs[5 * (k % QP_CASES)];
         if (k % QP_CASES == 0 &&
-            aj_init(&ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, SEQ_INIT_REQUEST, SEQ_INIT_MASS, SEQ_INIT_GEAR,
+            aj_init(&ctx, &thesis_van_empc_map, ctrl, SEQ_INIT_REQUEST, SEQ_INIT_MASS, SEQ_INIT_GEAR,
                     0u) != AJ_INIT_OK) {
             exit(1);
         }
@@ -199,7 +199,10 @@ int main(int argc, char **argv)
     double sum;
     struct timespec t0, t1;
     clock_gettime(CLOCK_MONOTONIC, &t0);
-    sum = strcmp(mode, "aj") == 0 ? run_aj(n, print) : run_peer(mode, n, print, eps, check);
+    /* "aj": FF + eMPC (AJ_CTRL_FEEDBACK); "lash": empc_lash (AJ_CTRL_LASH), same sequence. */
+    sum = strcmp(mode, "aj") == 0     ? run_aj(n, print, AJ_CTRL_FEEDBACK)
+          : strcmp(mode, "lash") == 0 ? run_aj(n, print, AJ_CTRL_LASH)
+                                      : run_peer(mode, n, print, eps, check);
     clock_gettime(CLOCK_MONOTONIC, &t1);
     if (timed) {
         double ns = ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n;

@@ -292,6 +292,11 @@ def bench_cstep(quick: bool) -> list[dict]:
                                               "on the closed-loop sequence",
                                  Measure("instructions/step (callgrind, aj_step inclusive)", [aj.instr], "instr"),
                                  300.0))
+            lash = _callgrind(exe, "lash", "aj_step", n_cg)
+            rows.append(goal_row("callgrind_lash", "instructions per aj_step with AJ_CTRL_LASH (empc_lash: mode "
+                                                   "estimator + traversal law), same sequence",
+                                 Measure("instructions/step (callgrind, aj_step inclusive)", [lash], "instr"),
+                                 450.0))
 
         # The QP and its reference first moves.
         d = design_point(cfg)

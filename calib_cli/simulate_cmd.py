@@ -14,9 +14,9 @@ from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "run_controllers", "CHOICES"]
 
-CHOICES = ("none", "ff", "lqr", "empc", "impc")
+CHOICES = ("none", "ff", "lqr", "empc", "empc_lash", "impc")
 #: Controllers the C loop runs (impc is a Python benchmark: an online QP).
-C_CONTROLLERS = ("none", "ff", "lqr", "empc")
+C_CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash")
 
 
 def register(sub) -> None:
@@ -32,7 +32,8 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
                    help=f"built-in scenario ({', '.join(BUILTIN_SCENARIOS)}) or a YAML file")
     p.add_argument("--controller", default="all", choices=CHOICES + ("all",),
-                   help="controller to run (default: all; with --engine c: none, ff, lqr, empc); impc is the "
+                   help="controller to run (default: all; with --engine c: none, ff, lqr, empc, empc_lash); empc_lash is "
+                   "FF + eMPC with the mode-aware traversal of the backlash gap; impc is the "
                    "implicit MPC benchmark, the same QP solved online with the motor limits as constraints "
                    "(Python only)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")

@@ -1,4 +1,4 @@
-"""Files of a simulation run: metrics JSON, CSV time series, response figures."""
+"""Files of a simulation run: metrics JSON, CSV time series, response and backlash-traversal figures."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import json
 
 import numpy as np
 
+from firmware_sim.plant import GAP
 from firmware_sim.simulate import SIGNALS
 
-__all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "batch_figure", "event_figures",
-           "comparison_table"]
+__all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "traversal_figure", "batch_figure",
+           "event_figures", "traversal_figures", "comparison_table"]
 
 
 def metrics_json(metrics: dict) -> bytes:
@@ -29,7 +30,7 @@ def timeseries_csv(result, vehicle: int = 0) -> bytes:
 
 #: Colour of each controller (the same in every panel and figure).
 CONTROLLER_COLORS = {"none": "tab:gray", "ff": "tab:blue", "lqr": "tab:green", "empc": "tab:red",
-                     "impc": "tab:purple"}
+                     "empc_lash": "tab:orange", "impc": "tab:purple"}
 
 #: Controllers drawn as a wide translucent band under the others: the
 #: implicit MPC equals the eMPC wherever no constraint binds, and a thin line
@@ -44,6 +45,7 @@ _SIGNAL_STYLE = {
     "theta_b": ("--", r"$\theta_b$ backlash position"),
     "omega_mi": ("-", r"$\omega_m / i$ motor (wheel side)"),
     "omega_w": ("--", r"$\omega_w$ wheel"),
+    "shaft_torque_i": ("-", "shaft torque / i (motor side)"),
 }
 
 _YLABELS = ("torque, N m", "shaft torque, N m", "angle, rad", "speed, rad/s", r"acceleration, m/s$^2$")
@@ -68,6 +70,17 @@ def _style_legend(ax, keys, extra=()):
     handles = [Line2D([], [], color="black", ls=_SIGNAL_STYLE[k][0], lw=1.4, label=_SIGNAL_STYLE[k][1]) for k in keys]
     handles += list(extra)
     ax.legend(handles=handles, loc="best", framealpha=0.85)
+
+
+def _controller_legend(fig, results, title):
+    """Title and the controller colours (one line each, as drawn) on top of ``fig``."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=CONTROLLER_COLORS.get(c, "black"), lw=4.5 if c in _UNDERLAY else 2.0,
+                      alpha=0.35 if c in _UNDERLAY else 1.0, label=f"{c} (wide band)" if c in _UNDERLAY else c)
+               for c in results]
+    fig.suptitle(title, y=0.995)
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.975), frameon=False)
 
 
 def response_figure(plt, results: dict, title: str, t0: float, t1: float):
@@ -112,11 +125,65 @@ def response_figure(plt, results: dict, title: str, t0: float, t1: float):
         ax.set_ylabel(lab)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time, s")
-    handles = [Line2D([], [], color=CONTROLLER_COLORS.get(c, "black"), lw=4.5 if c in _UNDERLAY else 2.0,
-                      alpha=0.35 if c in _UNDERLAY else 1.0, label=f"{c} (wide band)" if c in _UNDERLAY else c)
-               for c in results]
-    fig.suptitle(title, y=0.995)
-    fig.legend(handles=handles, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.975), frameon=False)
+    _controller_legend(fig, results, title)
+    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    return fig
+
+
+def traversal_figure(plt, results: dict, title: str, t0: float, t1: float):
+    """Zoom on a backlash traversal over ``[t0, t1]`` (s): how each controller crosses the gap.
+
+    Panels sharing the time axis: (a) backlash position ``theta_b`` (rad)
+    with the gap edges ``+-alpha`` dashed; (b) relative speed
+    ``omega_m / i - omega_w`` (rad/s), each gap closing marked at its
+    impact speed (the plant's located switch, not a logged sample);
+    (c) motor torque (N m, solid) and shaft torque divided by the gear ratio
+    (N m on the motor side, thin), so the two share one scale. One colour
+    per controller (:data:`CONTROLLER_COLORS`); vehicle 0 of each result is
+    drawn. Returns the Figure.
+
+    Parameters
+    ----------
+    plt : module
+        ``matplotlib.pyplot``.
+    results : dict
+        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+    title : str
+    t0, t1 : float
+        Time window, s.
+    """
+    from matplotlib.lines import Line2D
+
+    fig, axes = plt.subplots(3, 1, figsize=(8.5, 8.0), sharex=True)
+    for ctl, res in results.items():
+        w = (res.t >= t0) & (res.t <= t1)
+        t, s = res.t[w], {k: v[w, 0] for k, v in res.signals.items()}
+        i = float(res.plant.params.i[0])
+        color = CONTROLLER_COLORS.get(ctl, "black")
+        _draw(axes[0], t, s["theta_b"], ctl, "-")
+        _draw(axes[1], t, s["omega_m"] / i - s["omega_w"], ctl, "-")
+        _draw(axes[2], t, s["motor_torque"], ctl, "-", step=True)
+        axes[2].plot(t, s["shaft_torque"] / i, color=color, lw=0.7, zorder=2)
+        closings = [(e.t, e.rel_speed) for e in res.events if e.vehicle == 0 and e.old == GAP and t0 <= e.t <= t1]
+        if closings:
+            axes[1].plot(*zip(*closings), ls="none", marker="o", ms=6, mfc=color, mec="black", mew=0.6, zorder=4)
+    alpha = float(next(iter(results.values())).plant.params.alpha[0])
+    for a in (alpha, -alpha):
+        axes[0].axhline(a, color="black", ls="--", lw=0.9)
+    axes[1].axhline(0.0, color="black", lw=0.6)
+    edge = Line2D([], [], color="black", ls="--", lw=0.9, label=rf"$\pm\alpha$ = $\pm${alpha:g} rad gap edges")
+    axes[0].legend(handles=[edge], loc="best", framealpha=0.85)
+    hit = Line2D([], [], ls="none", marker="o", ms=6, mfc="white", mec="black", label="gap closes (impact speed)")
+    axes[1].legend(handles=[hit], loc="best", framealpha=0.85)
+    thin = Line2D([], [], color="black", lw=0.7, label=_SIGNAL_STYLE["shaft_torque_i"][1])
+    _style_legend(axes[2], ["motor_torque"], [thin])
+    labels = (r"$\theta_b$ backlash position, rad", r"$\omega_m / i - \omega_w$, rad/s", "torque, N m")
+    for ax, lab in zip(axes, labels):
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time, s")
+    axes[-1].set_xlim(t0, t1)
+    _controller_legend(fig, results, title)
     fig.tight_layout(rect=(0, 0, 1, 0.955))
     return fig
 
@@ -179,8 +246,46 @@ def event_figures(results: dict, scenario, fmt: str = "png", pre: float = 0.25, 
     spans = [(e.name, e.time - pre, e.time + post) for e in scenario.events]
     spans.append(("overview", 0.0, scenario.duration))
     with style() as plt:
-        return {f"{name}.{fmt}": figure_bytes(response_figure(plt, results, f"{scenario.name}: {name}", t0, t1), fmt)
+        figs = {f"{name}.{fmt}": figure_bytes(response_figure(plt, results, f"{scenario.name}: {name}", t0, t1), fmt)
                 for name, t0, t1 in spans}
+    figs.update(traversal_figures(results, scenario, fmt))
+    return figs
+
+
+def traversal_figures(results: dict, scenario, fmt: str = "png", pre: float = 0.05, post: float = 0.6) -> dict:
+    """One :func:`traversal_figure` per event after which the gap opens: ``<event>_traversal.<fmt>``.
+
+    An event gets a figure when, in any controller's run, vehicle 0 enters
+    the gap between the event's time and the next event (or the end of the
+    scenario); events without a traversal get none. The window is fixed,
+    ``[time - pre, time + post]``, so the figure does not move with the
+    controllers' timing.
+
+    Parameters
+    ----------
+    results : dict
+        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+    scenario : Scenario
+    fmt : {"png", "svg", "pdf"}
+    pre, post : float
+        Window before and after the event, s.
+
+    Returns
+    -------
+    dict
+        File name -> figure bytes.
+    """
+    from codegen.figure_io import figure_bytes, style
+
+    events = list(scenario.events)
+    ends = [e.time for e in events[1:]] + [scenario.duration]
+    opened = [e for e, end in zip(events, ends)
+              if any(x.vehicle == 0 and x.new == GAP and e.time <= x.t < end for r in results.values() for x in r.events)]
+    with style() as plt:
+        return {f"{e.name}_traversal.{fmt}":
+                figure_bytes(traversal_figure(plt, results, f"{scenario.name}: {e.name}, backlash traversal",
+                                              e.time - pre, e.time + post), fmt)
+                for e in opened}
 
 
 def _fmt(v):

@@ -4,11 +4,17 @@ A scenario runs with the map's eMPC loop over vehicles drawn uniformly from
 the robustness box (mass, stiffness and damping errors, seeded), while the
 ECU is told the nominal mass; the worst value of each limited metric over
 vehicles and events is checked against its limit.
+
+The same vehicles then run FF + eMPC and ``empc_lash`` with the true
+backlash ``1 - size_tolerance`` (even vehicles) or ``1 + size_tolerance``
+(odd) times what the map assumes: ``empc_lash``'s impact speed must stay
+below ``max_lash_impact_ratio`` times eMPC's on the same vehicle and event,
+and its settling time within ``max_settling_time`` (nothing unstable).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -20,10 +26,10 @@ from calib.acceptance import upper_limit_check
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
-from firmware_sim.simulate import SimResult, simulate
+from firmware_sim.simulate import SimResult, simulate, simulate_metrics
 from firmware_sim.spec_loop import SpecLoop
 
-__all__ = ["SimulationChecks", "simulation_checks", "LIMITED_METRICS"]
+__all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "LIMITED_METRICS"]
 
 #: (check name, metric, verification limit key, limit format): what the batch run checks.
 LIMITED_METRICS = (
@@ -100,6 +106,51 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
                         key=lambda it: np.inf if it[1]["value"] is None else abs(it[1]["value"]))
         value = np.inf if entry["value"] is None else abs(entry["value"])
         checks.append(upper_limit_check(name, value, limit, fmt.format(limit), {"event": ev, **entry["vehicle"]}))
+    lash, lash_summary = lash_checks(config, dataset, scenario, params, m0, i0, hz)
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
-               "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst}
-    return SimulationChecks(checks, summary, res)
+               "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst, "lash": lash_summary}
+    return SimulationChecks(checks + lash, summary, res)
+
+
+def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params: PlantParams, m0: float, i0: float,
+                hz: float):
+    """The robust checks of ``empc_lash`` (module docstring) on the box vehicles ``params``.
+
+    Returns
+    -------
+    checks : list of Check
+        ``sim_lash_impact_ratio`` and ``sim_lash_settling_time``.
+    summary : dict
+        ``alpha_factors`` and the worst ratio and settling time with event and vehicle.
+    """
+    ver, tol = config.verification, config.lash.size_tolerance
+    n = params.n
+    factors = np.where(np.arange(n) % 2 == 0, 1.0 - tol, 1.0 + tol)
+    lashed = replace(params, alpha=params.alpha * factors)
+    runs = {ctl: simulate_metrics(scenario, SpecLoop(dataset.tables(ctl), ctl), HybridPlant(lashed, config.controller.ts),
+                                  hz, ecu_mass=m0, ecu_gear=i0) for ctl in ("empc", "empc_lash")}
+    ratio, settle = (-np.inf, None, None), (-np.inf, None, None)
+    for v in range(n):
+        for ev, m in runs["empc_lash"][v].items():
+            ref = runs["empc"][v][ev]["impact_speed"]
+            if ref:
+                r = (m["impact_speed"] or 0.0) / ref
+                ratio = max(ratio, (r, ev, v), key=lambda it: it[0])
+            st = np.inf if m["settling_time"] is None else m["settling_time"]
+            settle = max(settle, (st, ev, v), key=lambda it: it[0])
+
+    def where(v, ev):
+        return {"event": ev, "mass": float(params.mass[v]), "k": float(params.k[v]), "c": float(params.c[v]),
+                "alpha": float(lashed.alpha[v])}
+
+    checks = []
+    if ratio[1] is not None:
+        checks.append(upper_limit_check("sim_lash_impact_ratio", ratio[0], ver.max_lash_impact_ratio,
+                                        f"<= {ver.max_lash_impact_ratio:g}", where(ratio[2], ratio[1])))
+    checks.append(upper_limit_check("sim_lash_settling_time", settle[0], ver.max_settling_time,
+                                    f"<= {ver.max_settling_time:g} s", where(settle[2], settle[1])))
+    summary = {"controller": "empc_lash", "alpha_factors": [1.0 - tol, 1.0 + tol],
+               "worst_impact_ratio": None if ratio[1] is None else {"value": float(ratio[0]), **where(ratio[2], ratio[1])},
+               "worst_settling_time": {"value": None if not np.isfinite(settle[0]) else float(settle[0]),
+                                       **where(settle[2], settle[1])}}
+    return checks, summary

@@ -1,0 +1,12 @@
+# Backlash goals of empc_lash (README, "Mode-aware control through the backlash
+# gap"): a tip-out and a tip-in, each through the gap, at the heaviest grid mass, highest gear ratio
+# of the built-in vehicle's grid.
+name: lash_heavy_high
+duration: 7.0
+initial_speed: 8.0
+initial_request: 80.0
+mass: 3150.0
+gear_ratio: 12.0
+events:
+  - {name: tip_out, time: 1.0, request: -20.0}     # gap traversal to negative contact
+  - {name: tip_in_200, time: 4.0, request: 200.0}  # gap traversal to positive contact
