@@ -80,7 +80,8 @@ def test_pya2ldb_reads_every_table_with_its_shape(side):
     expected = {"A00": 4 * offs["A"], "A01": 4 * offs["A"] + 4, "A10": 4 * offs["A"] + 8, "A11": 4 * offs["A"] + 12,
                 "B0": 4 * offs["B"], "B1": 4 * offs["B"] + 4, "F0_0": 4 * offs["F0"], "F0_1": 4 * offs["F0"] + 4,
                 "K0": 4 * offs["K"], "K1": 4 * offs["K"] + 4, "L0": 4 * offs["L"], "L1": 4 * offs["L"] + 4,
-                "gamma": 4 * offs["GAMMA"]}
+                "gamma": 4 * offs["GAMMA"], "lash_gain": 4 * offs["LASH_GAIN"], "lash_speed": 4 * offs["LASH_SPEED"],
+                "lash_rate": 4 * offs["LASH_RATE"]}
     assert comps == expected
     units = {cm.name: cm.unit for cm in db.query(model.CompuMethod).all()}
     for tc in db.query(model.TypedefCharacteristic).all():
@@ -156,7 +157,8 @@ def test_elf_round_trip_equals_the_sidecar(firmware, side):
                     "B0": np.asarray(side["B"])[..., 0], "B1": np.asarray(side["B"])[..., 1],
                     "F0_0": np.asarray(side["F0"])[..., 0], "F0_1": np.asarray(side["F0"])[..., 1],
                     "K0": gain[kind][..., 0], "K1": gain[kind][..., 1],
-                    "L0": np.asarray(side["L"])[..., 0], "L1": np.asarray(side["L"])[..., 1], "gamma": gamma[kind]}
+                    "L0": np.asarray(side["L"])[..., 0], "L1": np.asarray(side["L"])[..., 1], "gamma": gamma[kind],
+                    **{key: np.asarray(side[key]) for key in ("lash_gain", "lash_speed", "lash_rate")}}
         for comp in ts.structure_component:
             dtype = layouts[typedefs[comp.typedefName].deposit].fnc_values.datatype
             got = np.array([[struct.unpack(_FMT[dtype], read(inst.address + (i * n_gear + j) * ts.size

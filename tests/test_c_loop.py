@@ -69,7 +69,7 @@ def test_abi_info_beyond_the_table_is_zero(libs):
     """aj_abi_info(k) for k >= aj_abi_count() returns 0 (no read past the table)."""
     for lib in libs.values():
         n = lib.lib.aj_abi_count()
-        assert n == 34 and lib.lib.aj_abi_info(0) == 3 and lib.lib.aj_abi_info(n - 1) != 0
+        assert n == 39 and lib.lib.aj_abi_info(0) == 4 and lib.lib.aj_abi_info(n - 1) != 0
         assert [lib.lib.aj_abi_info(k) for k in (n, n + 1, 1000, 0x7FFFFFFF, 0xFFFFFFFF)] == [0] * 5
 
 
@@ -100,7 +100,7 @@ def _recorded_inputs(default_config, dataset, controller):
 
 
 @pytest.mark.parametrize("precision", ["float", "double"])
-@pytest.mark.parametrize("controller", ["none", "ff", "lqr", "empc"])
+@pytest.mark.parametrize("controller", ["none", "ff", "lqr", "empc", "empc_lash"])
 def test_replay_of_thesis_scenario(default_config, dataset, libs, precision, controller):
     inputs = _recorded_inputs(default_config, dataset, controller)
     init = (10.0, 1800.0, 8.658)
@@ -141,14 +141,20 @@ def _random_inputs(seed, n=3000):
 
 
 @pytest.mark.parametrize("precision", ["float", "double"])
-@pytest.mark.parametrize("controller", ["ff", "lqr", "empc"])
+@pytest.mark.parametrize("controller", ["ff", "lqr", "empc", "empc_lash"])
 @pytest.mark.parametrize("seed", [1, 2])
 def test_replay_of_random_sequences(dataset, libs, precision, controller, seed):
     inputs = _random_inputs(seed)
     init = (0.0, 2000.0, 8.0)
     ref = _replay(SpecLoop(dataset.tables(controller), controller), inputs, init)
     got = _replay(CLoop(libs[precision], controller), inputs, init)
-    _compare(ref, got, TOL[precision], f"random {seed} {controller}/{precision}")
+    # In the gap empc_lash's law multiplies the speed error by its deadbeat
+    # gain i J_m / ts (95-175 N m per rad/s): the float32 rounding of the
+    # measured speeds (ulp ~1.5e-5 rad/s at 160 rad/s), integrated open loop
+    # over these replays, gives up to 7.4e-3 N m. In closed loop it stays
+    # below 1e-3 (tests/test_lash.py).
+    tol = 1e-2 if (controller, precision) == ("empc_lash", "float") else TOL[precision]
+    _compare(ref, got, tol, f"random {seed} {controller}/{precision}")
     flags = ref[:, 5].astype(int)
     assert (flags & FLAG_MASS_CLIPPED).any() and (flags & FLAG_GEAR_CLIPPED).any()
     assert (flags & FLAG_REQUEST_CLIPPED).any() and not (flags & FLAG_FAULT).any()
@@ -188,7 +194,7 @@ def test_closed_loop_metrics_agree(default_config, dataset, libs):
     """C loop (float build) + Python plant vs Python loop + plant: every metric within 1 %."""
     sc = load_scenario("thesis")
     hz = float(design_point(default_config).shuffle_hz)
-    for controller in ("lqr", "empc"):
+    for controller in ("lqr", "empc", "empc_lash"):
         tables = dataset.tables(controller)
         py = event_metrics(simulate(sc, SpecLoop(tables, controller), scenario_plant(default_config, sc)), sc, hz)
         c = event_metrics(simulate(sc, CLoop(libs["float"], controller), scenario_plant(default_config, sc)), sc, hz)
@@ -206,9 +212,10 @@ BAD = [np.nan, np.inf, -np.inf, 1e30, -1e30]
 
 
 @pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("controller", ["empc", "empc_lash"])
 @pytest.mark.parametrize("field", range(5), ids=["omega_m", "omega_w", "request", "mass", "gear"])
-def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision, field):
-    t = dataset.tables()
+def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision, controller, field):
+    t = dataset.tables(controller)
     good = np.array([8.658 * 20.0, 20.0, 120.0, 1800.0, 8.658])
     seq = [good] * 20
     for bad in BAD:
@@ -217,8 +224,8 @@ def test_faults_give_finite_limited_torque_and_recover(dataset, libs, precision,
         seq += [row] * 3 + [good] * 30
     seq = np.array(seq)
     init = (120.0, 1800.0, 8.658)
-    got = _replay(CLoop(libs[precision], "empc"), seq, init)
-    ref = _replay(SpecLoop(t, "empc"), seq, init)
+    got = _replay(CLoop(libs[precision], controller), seq, init)
+    ref = _replay(SpecLoop(t, controller), seq, init)
     assert np.all(np.isfinite(got[:, :5]))
     assert np.all((got[:, 0] >= t.scalars.torque_min) & (got[:, 0] <= t.scalars.torque_max))
     flags = got[:, 5].astype(int)

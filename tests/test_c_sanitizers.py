@@ -117,15 +117,17 @@ def test_stress_driver_under_sanitizers(build_dir, precision):
         assert all(c[k] == 0 for k in CLASSES), line
         assert c["state_resets"] == 0, line
         # Every mode and every kind of operation was exercised, not just some.
-        assert min(c["none"], c["ff"], c["empc"], c["lqr"]) > STEPS // 20, line
-        assert c["none"] + c["ff"] + c["empc"] + c["lqr"] == STEPS
+        assert min(c["none"], c["ff"], c["empc"], c["lqr"], c["lash"]) > STEPS // 20, line
+        assert c["none"] + c["ff"] + c["empc"] + c["lqr"] + c["lash"] == STEPS
+        assert c["lash_gap"] > STEPS // 1000, line  # the traversal law ran, not only its contact mode
         assert c["faults"] > STEPS // 50 and c["saturated"] > 0, line
         assert c["inits"] > 100 and c["refused"] > 10 and c["resets"] > 100 and c["null_calls"] > 10, line
         assert c["corrupt_accepted"] > 0 and c["corrupt_inits"] > c["corrupt_accepted"], line
         lines[cc] = line
         record_figure(f"sanitizer stress {cc} {precision} (seed {SEED}): steps, violations, sanitizer reports; "
-                      "steps none/ff/empc/lqr; faults; inits, refused, resets; corrupted maps accepted",
-                      f"{c['steps']}, {c['violations']}, 0; {c['none']}/{c['ff']}/{c['empc']}/{c['lqr']}; "
+                      "steps none/ff/empc/lqr/empc_lash (in the gap); faults; inits, refused, resets; corrupted maps accepted",
+                      f"{c['steps']}, {c['violations']}, 0; {c['none']}/{c['ff']}/{c['empc']}/{c['lqr']}/{c['lash']} "
+                      f"({c['lash_gap']}); "
                       f"{c['faults']}; {c['inits'] + c['corrupt_inits']}, {c['refused']}, {c['resets']}; "
                       f"{c['corrupt_accepted']} of {c['corrupt_inits']}")
     # The same random sequence and the same decisions with both compilers.

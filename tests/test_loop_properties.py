@@ -101,7 +101,8 @@ def _run(loop, lib, init, rows, reset_at, reset_args):
         snap = state if lib is None else loop.snapshot(state)
         outs.append([out.torque[0], out.d_ff[0], out.u[0], out.xh[0, 0], out.xh[0, 1]])
         flags.append(int(out.flags[0]))
-        states.append([snap.d_ff[0], snap.u_prev[0], snap.xh[0, 0], snap.xh[0, 1], snap.mass[0], snap.gear[0]])
+        states.append([snap.d_ff[0], snap.u_prev[0], snap.xh[0, 0], snap.xh[0, 1], snap.mass[0], snap.gear[0],
+                       snap.lash_mode[0], snap.lash_q[0], snap.y_prev[0], snap.torque_prev[0]])
     return np.array(outs), np.array(flags), np.array(states)
 
 
@@ -116,7 +117,7 @@ def _f32(x):
 def test_invariants_over_the_input_space(dataset, libs, data):
     strat = _strategies(dataset)
     s = dataset.scalars
-    controller = data.draw(st.sampled_from(["none", "ff", "lqr", "empc"]), "controller")
+    controller = data.draw(st.sampled_from(["none", "ff", "lqr", "empc", "empc_lash"]), "controller")
     arg = st.tuples(strat["request"], strat["mass"], strat["gear"])
     init = data.draw(arg, "init")
     rows = data.draw(st.lists(st.tuples(*strat.values()), min_size=1, max_size=25), "rows")
@@ -138,18 +139,33 @@ def test_invariants_over_the_input_space(dataset, libs, data):
         expected = [_rule_fault(r, s, "float" if name == "float" else "double") for r in rows]
         assert [bool(f & FLAG_FAULT) for f in flags] == expected, name
         assert not any(f & FLAG_STATE_RESET for f in flags), name
+        mode, q = states[:, 6], states[:, 7]
+        assert np.all(np.isin(mode, (-1, 0, 1))), name
+        # In the gap the estimate lies strictly between the latest stops (else the gap has closed).
+        assert np.all(np.abs(q[mode == 0]) < s.lash_alpha + s.lash_margin), name
     for a, b in zip(runs["python"], runs["double"]):
         np.testing.assert_array_equal(a, b)  # bit for bit (-0 == +0)
     ref, got = runs["python_f32"], runs["float"]
-    if np.array_equal(ref[1], got[1]):  # same decisions (a band limit rounds differently in float32)
-        assert np.abs(ref[0][:, :3] - got[0][:, :3]).max() <= 1e-3
+    # Same decisions (a band limit rounds differently in float32; so may a mode switch of empc_lash).
+    if np.array_equal(ref[1], got[1]) and np.array_equal(ref[2][:, 6], got[2][:, 6]):
+        tol = 1e-3
+        if controller == "empc_lash":
+            # The traversal law's deadbeat gain (< 200 N m s/rad) times a few
+            # float32 ulps of the measured speed terms.
+            with np.errstate(all="ignore"):
+                terms = np.abs(np.array([r[0] for r in rows]) / np.array([r[4] for r in rows]))
+                terms += np.abs(np.array([r[1] for r in rows]))
+            speed = float(np.max(np.where(np.isfinite(terms), terms, 0.0)))
+            tol += 200.0 * 8 * 2.0 ** -24 * speed
+        assert np.abs(ref[0][:, :3] - got[0][:, :3]).max() <= tol
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(map_field=st.sampled_from(["ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
-                                  "gear_min", "gear_max", "mass_axis", "gear_axis", "points"]),
+                                  "gear_min", "gear_max", "lash_alpha", "lash_margin", "lash_torque",
+                                  "lash_detect", "mass_axis", "gear_axis", "points"]),
        value=st.sampled_from(EDGES + [250.0, -250.0, 8.658, 1800.0, 6.5, 12.0, 1e-3]),
-       index=st.integers(0, 10), ctrl=st.integers(0, 3), options=st.integers(0, 3),
+       index=st.integers(0, 10), ctrl=st.integers(0, 4), options=st.integers(0, 3),
        request=st.sampled_from(EDGES), mass=st.sampled_from(EDGES + [1800.0]), gear=st.sampled_from(EDGES + [8.0]))
 def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, ctrl, options, request, mass, gear):
     """aj_init against the usability rule written out here; accepted, the state is finite."""
@@ -176,13 +192,14 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
     m.points = ctypes.cast(points, type(m.points))
     ax_ok = all(all(math.isfinite(v) for v in a) and all(y > x for x, y in zip(a, a[1:]))
                 for a in (list(mass_axis), list(gear_axis)))
-    sc = [m.ts, m.torque_min, m.torque_max, m.K_ff, m.d_min, m.mass_min, m.mass_max, m.gear_min, m.gear_max]
+    lash = [m.lash_alpha, m.lash_margin, m.lash_torque, m.lash_detect]
+    sc = [m.ts, m.torque_min, m.torque_max, m.K_ff, m.d_min, m.mass_min, m.mass_max, m.gear_min, m.gear_max, *lash]
     usable = (ax_ok and all(math.isfinite(v) for v in sc) and all(math.isfinite(v) for v in points)
-              and m.torque_min < m.torque_max and m.ts > 0 and m.K_ff >= 0 and m.d_min > 0
+              and m.torque_min < m.torque_max and m.ts > 0 and m.K_ff >= 0 and m.d_min > 0 and min(lash) >= 0
               and m.mass_min < m.mass_max and 0 < m.gear_min < m.gear_max
               and m.mass_min <= mass_axis[0] and mass_axis[n_m - 1] <= m.mass_max
               and m.gear_min <= gear_axis[0] and gear_axis[n_g - 1] <= m.gear_max)
-    expected = 0 if usable and ctrl <= 2 and options <= 1 else -1
+    expected = 0 if usable and ctrl <= 3 and options <= 1 else -1
     ctx = lib.Ctx()
     rc = lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), ctrl, request, mass, gear, options)
     assert rc == expected
@@ -210,7 +227,7 @@ RECOVERY_HOLD = 1.0
                                                                   HealthCheck.filter_too_much])
 # Found by hypothesis at a 2 s bound: 1.15 N m 2.0 s after the burst (0.001 N m at 2.5 s).
 @example(controller="empc", engine="python", r0=-54.0, r1=0.0, k_step=0, k0=7, length=30, field=0, bad=math.nan)
-@given(controller=st.sampled_from(["ff", "lqr", "empc"]), engine=st.sampled_from(["python", "float"]),
+@given(controller=st.sampled_from(["ff", "lqr", "empc", "empc_lash"]), engine=st.sampled_from(["python", "float"]),
        r0=st.floats(-100.0, 200.0), r1=st.floats(-100.0, 200.0), k_step=st.integers(0, 100),
        k0=st.integers(0, 100), length=st.integers(1, 50), field=st.integers(0, 4),
        bad=st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, 1e-40, 1e30, -5.0]))
@@ -251,7 +268,7 @@ def test_recovery_after_fault_bursts(default_config, dataset, libs, controller, 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data(), precision=st.sampled_from(["float", "double"]),
-       controller=st.sampled_from(["none", "ff", "lqr", "empc"]))
+       controller=st.sampled_from(["none", "ff", "lqr", "empc", "empc_lash"]))
 def test_batch_step_equals_single_steps(dataset, libs, data, precision, controller):
     """``CLoop.step`` steps n vehicles in one C call (``aj_sim_step_batch``);
     every output bit and every context byte equals n calls of ``aj_step``

@@ -224,14 +224,15 @@ def _break_map(m, arrays, field, value):
 #: exactly that field: (field, value); an axis or the records take
 #: (index, value), None for a NULL pointer.
 BROKEN_MAPS = [
-    ("abi_version", 0), ("abi_version", 4), ("abi_version", 0xFFFFFFFF),
+    ("abi_version", 0), ("abi_version", 3), ("abi_version", 5), ("abi_version", 0xFFFFFFFF),
     ("points", None), ("mass_axis", None), ("gear_axis", None),
     ("n_mass", 0), ("n_mass", 1), ("n_gear", 1), ("n_mass", 10001), ("n_gear", 0xFFFFFFFF),
     ("mass_axis", (0, np.nan)), ("mass_axis", (3, np.inf)), ("gear_axis", (-1, -np.inf)),
     ("mass_axis", (1, 1650.0)), ("gear_axis", (2, 6.5)), ("gear_axis", (-1, 1.0)),  # equal / decreasing
     ("points", (0, np.nan)), ("points", (-1, np.inf)), ("points", (12 * POINT_LEN + 9, -np.inf)),
     *[(f, np.nan) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
-                            "gear_min", "gear_max")],
+                            "gear_min", "gear_max", "lash_alpha", "lash_margin", "lash_torque", "lash_detect")],
+    *[(f, v) for f in ("lash_alpha", "lash_margin", "lash_torque", "lash_detect") for v in (-1e-9, -np.inf, np.inf)],
     ("torque_max", np.inf), ("torque_min", -np.inf), ("mass_max", np.inf), ("gear_max", np.inf),
     ("torque_min", 250.0), ("torque_max", -300.0),  # torque_min >= torque_max
     ("ts", 0.0), ("ts", -0.0), ("ts", -0.01),

@@ -16,7 +16,7 @@ def test_single_event_scenario_writes_everything(capsys, tmp_path):
     code, stdout, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "-o", out)
     assert code == 0, err
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"none", "ff", "lqr", "empc", "impc"}
+    assert set(metrics) == {"none", "ff", "lqr", "empc", "empc_lash", "impc"}
     assert set(metrics["empc"]["tip_in_80"]) == set(METRIC_NAMES)
     for ctl in metrics:
         rows = list(csv.reader((out / f"{ctl}.csv").open()))

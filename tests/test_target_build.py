@@ -5,7 +5,7 @@ arm-none-eabi-gcc, ``-mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16
 errors (a warning fails the build). Budgets of the float build: no
 double-precision soft-float helper (``__aeabi_d*``: a double operation that
 slipped in would run in software, about 10x slower), loop ``.text`` at most
-2048 B, ``aj_step`` stack at most 160 B (``-fstack-usage``, static).
+3072 B, ``aj_step`` stack at most 192 B (``-fstack-usage``, static).
 """
 
 import pytest
@@ -14,8 +14,11 @@ from calib_cli.main import main
 from conftest import record_figure, require_tool
 from firmware_sim.cross_build import cross_build
 
-TEXT_BUDGET = 2048  # B, .text of aj_loop.o
-STACK_BUDGET = 160  # B, aj_step
+# Until empc_lash the budgets were 2048 B and 160 B (measured 2020 B, 160 B);
+# its mode estimator and traversal law (AJ_CTRL_LASH) add 764 B of code and
+# 24 B of aj_step frame (measured 2784 B, 184 B): README, "Mode-aware control".
+TEXT_BUDGET = 3072  # B, .text of aj_loop.o
+STACK_BUDGET = 192  # B, aj_step
 
 
 @pytest.fixture(scope="module")

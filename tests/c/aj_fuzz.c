@@ -70,8 +70,8 @@ static int read_reals(reader_t *r, aj_real_t *x, uint32_t n)
 /* Controller and options from one byte each: valid values mostly, some invalid. */
 static uint32_t decode_ctrl(uint8_t b)
 {
-    static const uint32_t invalid[] = {3u, 4u, 0x80000000u, 0xFFFFFFFFu};
-    return (b < 240u) ? (uint32_t)(b % 3u) : invalid[b % 4u];
+    static const uint32_t invalid[] = {4u, 5u, 0x80000000u, 0xFFFFFFFFu};
+    return (b < 240u) ? (uint32_t)(b % 4u) : invalid[b % 4u];
 }
 
 static uint32_t decode_options(uint8_t b)

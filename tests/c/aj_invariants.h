@@ -139,13 +139,14 @@ static inline uint32_t aj_inv_check_step(const aj_ctx_t *ctx, const aj_map_t *m,
         v |= AJ_INV_FAULT_RULE;
     }
     if (!(aj_inv_finite(ctx->d_ff) && aj_inv_finite(ctx->u_prev) && aj_inv_finite(ctx->xh[0]) &&
-          aj_inv_finite(ctx->xh[1]) && aj_inv_finite(ctx->mass) && aj_inv_finite(ctx->gear))) {
+          aj_inv_finite(ctx->xh[1]) && aj_inv_finite(ctx->mass) && aj_inv_finite(ctx->gear) &&
+          aj_inv_finite(ctx->lash_q) && aj_inv_finite(ctx->y_prev) && aj_inv_finite(ctx->torque_prev))) {
         v |= AJ_INV_STATE_NONFINITE;
     }
     if ((strict != 0) && ((out->flags & AJ_FLAG_STATE_RESET) != 0u)) {
         v |= AJ_INV_STATE_RESET;
     }
-    if ((faulty != 0) || (ctrl != AJ_CTRL_FEEDBACK)) {
+    if ((faulty != 0) || (ctrl < AJ_CTRL_FEEDBACK)) {
         if (!(aj_inv_same(out->torque, out->d_ff) && aj_inv_same(out->u, (aj_real_t)0))) {
             v |= AJ_INV_SAFE_OUTPUT;
         }
@@ -170,7 +171,10 @@ static inline uint32_t aj_inv_check_step(const aj_ctx_t *ctx, const aj_map_t *m,
     if ((ctx->map != m) || (ctx->ctrl != ctrl) || (ctx->mass_idx > (m->n_mass - 2u)) ||
         (ctx->gear_idx > (m->n_gear - 2u)) ||
         (aj_inv_within(ctx->mass, m->mass_axis[0], m->mass_axis[m->n_mass - 1u]) == 0) ||
-        (aj_inv_within(ctx->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0)) {
+        (aj_inv_within(ctx->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0) ||
+        (ctx->lash_mode < -1) || (ctx->lash_mode > 1) || !aj_inv_same(ctx->torque_prev, out->torque) ||
+        /* in the gap the estimate lies strictly between the latest stops */
+        ((ctx->lash_mode == 0) && !(fabs((double)ctx->lash_q) < (double)(aj_real_t)(m->lash_alpha + m->lash_margin)))) {
         v |= AJ_INV_CTX;
     }
     return v;
@@ -202,7 +206,8 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
     }
     if (!(isfinite(m->ts) && isfinite(m->torque_min) && isfinite(m->torque_max) && isfinite(m->K_ff) &&
           isfinite(m->d_min) && isfinite(m->mass_min) && isfinite(m->mass_max) && isfinite(m->gear_min) &&
-          isfinite(m->gear_max))) {
+          isfinite(m->gear_max) && isfinite(m->lash_alpha) && isfinite(m->lash_margin) && isfinite(m->lash_torque) &&
+          isfinite(m->lash_detect))) {
         return 0;
     }
     count = m->n_mass * m->n_gear;
@@ -216,6 +221,8 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
     }
     return ((m->torque_min < m->torque_max) && (m->ts > zero) && (m->K_ff >= zero) && (m->d_min > zero) &&
             (m->mass_min < m->mass_max) && (m->gear_min > zero) && (m->gear_min < m->gear_max) &&
+            (m->lash_alpha >= zero) && (m->lash_margin >= zero) && (m->lash_torque >= zero) &&
+            (m->lash_detect >= zero) &&
             !(m->mass_axis[0] < m->mass_min) && !(m->mass_axis[m->n_mass - 1u] > m->mass_max) &&
             !(m->gear_axis[0] < m->gear_min) && !(m->gear_axis[m->n_gear - 1u] > m->gear_max))
                ? 1
@@ -226,7 +233,7 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
 static inline int aj_inv_init_expected(const aj_ctx_t *ctx, const aj_map_t *m, uint32_t ctrl, uint32_t options)
 {
     int rc = AJ_INIT_OK;
-    if ((ctx == NULL) || (ctrl > AJ_CTRL_FEEDBACK) || ((options & ~(uint32_t)AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
+    if ((ctx == NULL) || (ctrl > AJ_CTRL_LASH) || ((options & ~(uint32_t)AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
         (aj_inv_map_usable(m) == 0)) {
         rc = AJ_INIT_EINVAL;
     } else if ((m->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {

@@ -270,7 +270,7 @@ static void drive_sample(drive_t *d, const aj_map_t *m, aj_real_t x[N_FIELDS])
 }
 
 typedef struct counts {
-    uint64_t steps, per_mode[4], faults, state_resets, saturated;
+    uint64_t steps, per_mode[5], lash_gap, faults, state_resets, saturated;
     uint64_t inits, refused, resets, corrupt_inits, corrupt_accepted, corrupt_steps, null_calls;
     uint64_t violations, per_class[AJ_INV_N_CLASSES];
 } counts_t;
@@ -305,8 +305,8 @@ static void report(uint64_t step, const char *op, uint32_t v, const aj_inputs_t 
 
 static uint32_t random_ctrl(void)
 {
-    static const uint32_t invalid[] = {3u, 4u, 0x80000000u, 0xFFFFFFFFu};
-    return rng_one_in(10u) ? invalid[rng_below(4u)] : rng_below(3u);
+    static const uint32_t invalid[] = {4u, 5u, 0x80000000u, 0xFFFFFFFFu};
+    return rng_one_in(10u) ? invalid[rng_below(4u)] : rng_below(4u);
 }
 
 static uint32_t random_options(void)
@@ -433,8 +433,9 @@ int main(int argc, char **argv)
         in.gear = x[4];
         v = aj_h_step(&h, &in, &out);
         cnt.steps++;
-        mode = (h.ctrl == AJ_CTRL_FEEDBACK) ? (2u + h.kind) : h.ctrl;
+        mode = (h.ctrl == AJ_CTRL_FEEDBACK) ? (2u + h.kind) : ((h.ctrl == AJ_CTRL_LASH) ? 4u : h.ctrl);
         cnt.per_mode[mode]++;
+        cnt.lash_gap += ((h.ctrl == AJ_CTRL_LASH) && (h.ctx.lash_mode == 0)) ? 1u : 0u;
         if (!h.strict) {
             cnt.corrupt_steps++;
         }
@@ -450,12 +451,12 @@ int main(int argc, char **argv)
     for (k = 0u; k < AJ_INV_N_CLASSES; ++k) {
         printf(" %s=%llu", aj_inv_names[k], (unsigned long long)cnt.per_class[k]);
     }
-    printf(" none=%llu ff=%llu empc=%llu lqr=%llu faults=%llu saturated=%llu state_resets=%llu inits=%llu"
+    printf(" none=%llu ff=%llu empc=%llu lqr=%llu lash=%llu lash_gap=%llu faults=%llu saturated=%llu state_resets=%llu inits=%llu"
            " refused=%llu resets=%llu corrupt_inits=%llu corrupt_accepted=%llu corrupt_steps=%llu"
            " null_calls=%llu\n",
            (unsigned long long)cnt.per_mode[0], (unsigned long long)cnt.per_mode[1],
            (unsigned long long)cnt.per_mode[2], (unsigned long long)cnt.per_mode[3],
-           (unsigned long long)cnt.faults, (unsigned long long)cnt.saturated,
+           (unsigned long long)cnt.per_mode[4], (unsigned long long)cnt.lash_gap, (unsigned long long)cnt.faults, (unsigned long long)cnt.saturated,
            (unsigned long long)cnt.state_resets, (unsigned long long)cnt.inits, (unsigned long long)cnt.refused,
            (unsigned long long)cnt.resets, (unsigned long long)cnt.corrupt_inits,
            (unsigned long long)cnt.corrupt_accepted, (unsigned long long)cnt.corrupt_steps,
