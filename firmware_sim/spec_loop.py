@@ -232,8 +232,11 @@ class SpecLoop:
         gap_mode = np.where(q_gap >= reach, 1, np.where(q_gap <= -reach, -1, np.where(
             near & (drop > sc.lash_detect), np.where(sigma > 0, 1, -1), 0)))
         contact = mode != 0
-        new_mode = np.where(contact, np.where((side * xh0 < 0) & (side * sigma < 0), 0, mode), gap_mode)
-        return new_mode, np.where(contact, q_contact, q_gap), ~contact & (new_mode != 0)
+        opened = contact & (side * xh0 < 0) & (side * sigma < 0)
+        # Right after the gap opened, a twist estimate beyond the other stop puts it there at once.
+        at_stop = np.where(q_contact >= reach, 1, np.where(q_contact <= -reach, -1, 0))
+        new_mode = np.where(contact, np.where(opened, at_stop, mode), gap_mode)
+        return new_mode, np.where(contact, q_contact, q_gap), (opened | ~contact) & (new_mode != 0)
 
     def _lash_law(self, P, q, d, y):
         """Traversal law in the gap (``aj_lash_law``): motor torque, N m."""

@@ -304,9 +304,11 @@ static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_re
 {
     const aj_map_t *m = ctx->map;
     int32_t mode = ctx->lash_mode;
+    uint32_t in_gap = (mode == 0) ? 1u : 0u;
     aj_real_t sigma = (d >= AJ_ZERO) ? AJ_ONE : -AJ_ONE;
+    aj_real_t reach = m->lash_alpha + m->lash_margin;
     aj_real_t q;
-    if (mode != 0) {
+    if (in_gap == 0u) {
         aj_real_t side = (mode > 0) ? AJ_ONE : -AJ_ONE;
         q = (side * m->lash_alpha) + ctx->xh[0];
         /* Only a request for the other side starts a traversal; near the
@@ -315,19 +317,22 @@ static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_re
             mode = 0;
         }
     } else {
-        aj_real_t reach = m->lash_alpha + m->lash_margin;
         q = ctx->lash_q + ((AJ_R(0.5f, 0.5) * m->ts) * (ctx->y_prev + y));
+    }
+    if (mode == 0) {
+        /* Also right after the gap opened: a twist estimate beyond the other
+         * stop puts the drivetrain there at once. */
         if (q >= reach) {
             mode = 1;
         } else if (q <= -reach) {
             mode = -1;
-        } else if ((m->lash_alpha - (sigma * q)) <= m->lash_margin) {
+        } else if ((in_gap != 0u) && ((m->lash_alpha - (sigma * q)) <= m->lash_margin)) {
             aj_real_t drop = sigma * ((p->v[AJ_P_LASH_GAIN] * (ctx->y_prev - y)) + ctx->torque_prev);
             if (drop > m->lash_detect) {
                 mode = (sigma > AJ_ZERO) ? 1 : -1;
             }
         } else {
-            /* in the gap, short of the approach zone */
+            /* in the gap */
         }
         if (mode != 0) {
             ctx->xh[0] = AJ_ZERO;

@@ -190,7 +190,8 @@ def test_engine_c_all_runs_the_c_controllers_and_says_so(capsys, tmp_path, short
     code, out, err = run_cli(capsys, "simulate", "--scenario", short_scenario, "--engine", "c", "--no-plots",
                              "-o", tmp_path / "o")
     assert code == 0, err
-    assert set(json.loads((tmp_path / "o" / "metrics.json").read_text())) == {"none", "ff", "lqr", "empc"}
+    assert set(json.loads((tmp_path / "o" / "metrics.json").read_text())) == {"none", "ff", "lqr", "empc",
+                                                                                 "empc_lash"}
     assert "impc has no c engine, not run" in out
 
 

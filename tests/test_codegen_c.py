@@ -40,7 +40,8 @@ int main(void) {
     field("K", m, AJ_P_K, 2u); field("gamma", m, AJ_P_GAMMA, 1u); field("L", m, AJ_P_L, 2u);
     field("K_lqr", q, AJ_P_K, 2u); field("gamma_lqr", q, AJ_P_GAMMA, 1u);
     field("A_lqr", q, AJ_P_A, 4u); field("L_lqr", q, AJ_P_L, 2u); field("F0_lqr", q, AJ_P_F0, 2u);
-    field("pad", m, AJ_P_GAMMA + 1u, 3u);
+    field("lash_gain", m, AJ_P_GAMMA + 1u, 1u); field("lash_speed", m, AJ_P_GAMMA + 2u, 1u);
+    field("lash_rate", m, AJ_P_GAMMA + 3u, 1u); field("lash_lqr", q, AJ_P_GAMMA + 1u, 3u);
     /* The [mass][gear] array and the map's pointer are the same records. */
     for (p = 0; p < m->n_mass * m->n_gear; ++p)
         if (&thesis_van_empc_points[p / THESIS_VAN_N_GEAR][p % THESIS_VAN_N_GEAR] != &m->points[p]) return 3;
@@ -82,13 +83,15 @@ def test_tables_compile_and_match_sidecar(generated, double):
         lambda a: np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64))
     np.testing.assert_array_equal(got["mass"], cast(side["axes"]["mass"]))
     np.testing.assert_array_equal(got["gear_ratio"], cast(side["axes"]["gear_ratio"]))
-    for key in ("A", "B", "F0", "K", "gamma", "L", "K_lqr"):
+    for key in ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "lash_gain", "lash_speed", "lash_rate"):
         # Exactly the float32 (or double) nearest the sidecar's float64.
         np.testing.assert_array_equal(got[key], cast(np.ravel(side[key])), err_msg=key)
     np.testing.assert_array_equal(got["gamma_lqr"], -np.ones(got["gamma"].size))
     for key in ("A", "L", "F0"):  # the LQR records share the model and observer
         np.testing.assert_array_equal(got[f"{key}_lqr"], got[key])
-    assert not got["pad"].any()
+    # The traversal law fills the record after gamma (both maps, the LQR one too).
+    np.testing.assert_array_equal(got["lash_lqr"], np.column_stack([got["lash_gain"], got["lash_speed"],
+                                                                    got["lash_rate"]]).ravel())
     assert got["hash"] == [side["hash"]]
     cfg = side["config"]
     np.testing.assert_array_equal(

@@ -66,7 +66,7 @@ def _synthetic(values, n_mass, n_gear):
                       "gear_ratio": np.cumsum(0.5 + np.abs(take(n_gear)) % 3).tolist()},
              "scalars": {s: float(next(it)) for s, _, _ in SCALARS}}
     for key, shape in (("A", (2, 2)), ("B", (2,)), ("F0", (2,)), ("K", (2,)), ("gamma", ()), ("L", (2,)),
-                       ("K_lqr", (2,))):
+                       ("K_lqr", (2,)), ("lash_gain", ()), ("lash_speed", ()), ("lash_rate", ())):
         plain[key] = take(n_mass, n_gear, *shape).tolist()
     return plain
 
@@ -83,7 +83,8 @@ def test_dcm_round_trip_is_exact_for_any_float32_tables(n_mass, n_gear, values):
     # and applying the untouched file to the map changes nothing
     edited, changes = apply_dcm(plain, blocks)
     assert changes == []
-    assert all(edited[k] == plain[k] for k in ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "scalars"))
+    assert all(edited[k] == plain[k] for k in ("A", "B", "F0", "K", "gamma", "L", "K_lqr", "lash_gain", "lash_speed",
+                                               "lash_rate", "scalars"))
 
 
 def test_repository_dcm_equals_the_c_tables(side):

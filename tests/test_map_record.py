@@ -26,7 +26,7 @@ SIDECAR = REPO / "maps" / "thesis_van.json"
 #: Fingerprint of the record layout each loop ABI version was released with.
 #: A failure here means the field table changed: bump AJ_ABI_VERSION
 #: (firmware_sim/c/aj_loop.h) and add the new version's fingerprint.
-LAYOUT_BY_ABI = {3: "be7cbb18d003f961"}
+LAYOUT_BY_ABI = {3: "be7cbb18d003f961", 4: "3436bdce2ddcc54e"}
 
 
 def _fingerprint() -> str:
@@ -59,7 +59,8 @@ def test_records_hold_the_sidecar_tables(kind):
     assert rec.shape == (n_mass, n_gear, POINT_LEN)
     expected = {"A": ds.A, "B": ds.B, "F0": ds.F0, "L": ds.L,
                 "K": ds.K if kind == "empc" else ds.K_lqr,
-                "gamma": ds.gamma if kind == "empc" else np.full(ds.gamma.shape, -1.0)}
+                "gamma": ds.gamma if kind == "empc" else np.full(ds.gamma.shape, -1.0),
+                "lash_gain": ds.lash_gain, "lash_speed": ds.lash_speed, "lash_rate": ds.lash_rate}
     assert set(expected) == set(FIELD)
     for name, table in expected.items():
         np.testing.assert_array_equal(rec[..., FIELD[name].index], table.reshape(rec[..., FIELD[name].index].shape),

@@ -34,7 +34,7 @@ def test_asammdf_reads_every_csv_signal(run):
 
     mdf = MDF(run / "traces.mf4")
     ctls = [g.channel_group.acq_name for g in mdf.groups]
-    assert ctls == ["none", "ff", "lqr", "empc", "impc"]
+    assert ctls == ["none", "ff", "lqr", "empc", "empc_lash", "impc"]
     assert "scenario tip_in_80" in mdf.header.description and "content hash " in mdf.header.description
     for gi, ctl in enumerate(ctls):
         header, data, rows = _csv(run / f"{ctl}.csv")
@@ -53,7 +53,7 @@ def test_mdfreader_reads_the_same(run):
 
     y = mdfreader.Mdf(str(run / "traces.mf4"))
     masters = list(y.masterChannelList.items())
-    ctls = ["none", "ff", "lqr", "empc", "impc"]
+    ctls = ["none", "ff", "lqr", "empc", "empc_lash", "impc"]
     assert len(masters) == len(ctls)
     for (master, channels), ctl in zip(masters, ctls):
         header, data, rows = _csv(run / f"{ctl}.csv")

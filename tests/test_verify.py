@@ -17,7 +17,7 @@ from conftest import run_cli
 REPO = Path(__file__).resolve().parents[1]
 CHECKS = ["grid_stability_empc", "midpoint_stability_empc", "grid_stability_lqr", "midpoint_stability_lqr",
           "filter_pole", "robust_stability_empc", "robust_stability_lqr", "sim_settling_time",
-          "sim_gap_openings", "sim_overshoot_pct"]
+          "sim_gap_openings", "sim_overshoot_pct", "sim_lash_impact_ratio", "sim_lash_settling_time"]
 
 
 
@@ -92,7 +92,8 @@ def test_failing_limits_exit_1_and_name_them(capsys, default_data, write_config,
     assert "sim_settling_time" in err and "robust_stability_empc" in err
     rep = json.loads((tmp_path / "verify.json").read_text())
     failed = {c["name"] for c in rep["checks"] if not c["passed"]}
-    assert failed == {"sim_settling_time", "robust_stability_empc", "robust_stability_lqr"}
+    # max_settling_time limits empc_lash's settling too (its robust check).
+    assert failed == {"sim_settling_time", "robust_stability_empc", "robust_stability_lqr", "sim_lash_settling_time"}
     assert rep["passed"] is False
 
 
