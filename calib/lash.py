@@ -8,7 +8,9 @@ minimum-time problem of a double integrator with a bounded input (the
 traversal torque ``T_tr``) and a bounded final speed ``v_b`` (Lagerberg &
 Egardt, IFAC 2005). Its explicit solution is bang-bang with the switching
 curve ``v = sqrt(v_b^2 + 2 a_b D)``: accelerate with ``T_tr`` until the
-curve, brake along it with ``a_b = T_tr / (i J_m)``, arrive at ``v_b``.
+curve, brake along it, arrive at ``v_b``. The loop brakes with
+``a_b = 0.8 T_tr / (i J_m)`` (``AJ_LASH_BRAKE_SHARE``): the rest of the
+torque is margin for the road load and the position estimate.
 
 What depends on the grid point is stored per point (``calib.map_record``):
 

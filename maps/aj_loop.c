@@ -503,7 +503,9 @@ static int aj_map_usable(const aj_map_t *m)
     if (ok != 0) {
         /* Scalars finite and meaningful (every test is false for NaN): ordered
          * limits and bands, a gear band above 0 (the loop divides by the gear
-         * ratio), ts and d_min above 0, K_ff and the lash scalars not negative. */
+         * ratio), ts and d_min above 0, K_ff not negative; for AJ_CTRL_LASH
+         * alpha, margin and detect not negative with alpha + margin finite,
+         * the traversal torque and every lash_gain above 0. */
         uint32_t k;
         uint32_t e;
         uint32_t count = m->n_mass * m->n_gear;
@@ -513,9 +515,13 @@ static int aj_map_usable(const aj_map_t *m)
                                                                                (m->K_ff - m->K_ff))) +
                       (((m->d_min - m->d_min) + (m->mass_min - m->mass_min)) +
                        ((m->mass_max - m->mass_max) + ((m->gear_min - m->gear_min) + (m->gear_max - m->gear_max))));
+        uint32_t gains_ok = 1u;
         for (k = 0u; k < count; ++k) {
             for (e = 0u; e < AJ_POINT_LEN; ++e) {
                 z += m->points[k].v[e] - m->points[k].v[e];
+            }
+            if (!(m->points[k].v[AJ_P_LASH_GAIN] > AJ_ZERO)) {
+                gains_ok = 0u; /* the traversal law divides by it */
             }
         }
         z += ((m->lash_alpha - m->lash_alpha) + (m->lash_margin - m->lash_margin)) +
@@ -523,7 +529,8 @@ static int aj_map_usable(const aj_map_t *m)
         ok = ((z <= AJ_ZERO) && (m->torque_min < m->torque_max) && (m->ts > AJ_ZERO) && (m->K_ff >= AJ_ZERO) &&
               (m->d_min > AJ_ZERO) && (m->mass_min < m->mass_max) && (m->gear_min > AJ_ZERO) &&
               (m->gear_min < m->gear_max) && (m->lash_alpha >= AJ_ZERO) && (m->lash_margin >= AJ_ZERO) &&
-              (m->lash_torque >= AJ_ZERO) && (m->lash_detect >= AJ_ZERO))
+              (aj_is_finite(m->lash_alpha + m->lash_margin) != 0u) && (m->lash_torque > AJ_ZERO) &&
+              (m->lash_detect >= AJ_ZERO) && (gains_ok != 0u))
                  ? 1
                  : 0;
     }

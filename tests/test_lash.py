@@ -142,7 +142,7 @@ def test_readme_goal_table_holds_the_measured_values(goal_metrics):
             assert float(shown) == pytest.approx(value, rel=5e-5, abs=1e-9), (scenario, event, metric, ctl)
 
 
-@pytest.mark.parametrize("scenario", ["thesis", "lash_heavy_high"])
+@pytest.mark.parametrize("scenario", GOAL_SCENARIOS)
 def test_c_loop_back_to_back_in_closed_loop(default_config, dataset, libs, scenario):
     """Double build bit for bit the spec, float within 1e-3 N m, every metric within 1 %."""
     sc = load_scenario(scenario)
@@ -161,8 +161,10 @@ def test_c_loop_back_to_back_in_closed_loop(default_config, dataset, libs, scena
             assert (want is None) == (got is None), (ev, name)
             if want is not None:
                 assert got == pytest.approx(want, rel=0.01, abs=0.0026 if "time" in name else 1e-6), (ev, name)
-    # The traversal law ran: the gap was crossed in the estimator's gap mode.
-    assert (ref.signals["mode"] == 0).any()
+    # The traversal law ran: only it commands exactly the traversal torque
+    # (FF + eMPC never does on these events).
+    T_tr = default_config.lash.traversal_torque
+    assert (np.abs(ref.signals["motor_torque"]) == T_tr).any()
 
 
 def test_robust_check_runs_in_verify_and_can_fail(default_config, dataset):

@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, example, given, settings, strategies as st
 
+from calib.map_record import FIELD
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from firmware_sim.c_binding import CLibrary, CLoop
@@ -196,6 +197,8 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
     sc = [m.ts, m.torque_min, m.torque_max, m.K_ff, m.d_min, m.mass_min, m.mass_max, m.gear_min, m.gear_max, *lash]
     usable = (ax_ok and all(math.isfinite(v) for v in sc) and all(math.isfinite(v) for v in points)
               and m.torque_min < m.torque_max and m.ts > 0 and m.K_ff >= 0 and m.d_min > 0 and min(lash) >= 0
+              and m.lash_torque > 0 and math.isfinite(m.lash_alpha + m.lash_margin)
+              and all(points[k * 16 + FIELD["lash_gain"].offset] > 0 for k in range(n_m * n_g))
               and m.mass_min < m.mass_max and 0 < m.gear_min < m.gear_max
               and m.mass_min <= mass_axis[0] and mass_axis[n_m - 1] <= m.mass_max
               and m.gear_min <= gear_axis[0] and gear_axis[n_g - 1] <= m.gear_max)

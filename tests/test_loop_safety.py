@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from calib.errors import CalibError
-from calib.map_record import POINT_LEN
+from calib.map_record import FIELD, POINT_LEN
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from firmware_sim.c_binding import CLibrary, CLoop
@@ -233,6 +233,8 @@ BROKEN_MAPS = [
     *[(f, np.nan) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
                             "gear_min", "gear_max", "lash_alpha", "lash_margin", "lash_torque", "lash_detect")],
     *[(f, v) for f in ("lash_alpha", "lash_margin", "lash_torque", "lash_detect") for v in (-1e-9, -np.inf, np.inf)],
+    ("lash_torque", 0.0), ("lash_torque", -0.0),
+    ("points", (12 * POINT_LEN + FIELD["lash_gain"].offset, 0.0)), ("points", (FIELD["lash_gain"].offset, -1.0)),
     ("torque_max", np.inf), ("torque_min", -np.inf), ("mass_max", np.inf), ("gear_max", np.inf),
     ("torque_min", 250.0), ("torque_max", -300.0),  # torque_min >= torque_max
     ("ts", 0.0), ("ts", -0.0), ("ts", -0.01),

@@ -92,7 +92,8 @@ typedef struct aj_ctx {
  * another version's map may have another layout), its axes are finite and strictly increasing (2 to
  * 10000 breakpoints), every table value is finite, torque_min < torque_max,
  * ts > 0, K_ff >= 0, d_min > 0, mass_min < mass_max, 0 < gear_min < gear_max,
- * lash_alpha, lash_margin, lash_torque and lash_detect >= 0,
+ * lash_alpha, lash_margin, lash_detect >= 0 with lash_alpha + lash_margin finite,
+ * lash_torque > 0, every record's lash_gain > 0,
  * and each axis lies within its band [mass_min, mass_max], [gear_min, gear_max].
  * options: 0, or AJ_INIT_ALLOW_UNVERIFIED to run a map that failed verification.
  * Returns AJ_INIT_OK, AJ_INIT_EINVAL or AJ_INIT_EUNVERIFIED (ctx untouched).

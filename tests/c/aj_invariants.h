@@ -218,11 +218,14 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
                 return 0;
             }
         }
+        if (!(m->points[k].v[AJ_P_LASH_GAIN] > zero)) {
+            return 0;
+        }
     }
     return ((m->torque_min < m->torque_max) && (m->ts > zero) && (m->K_ff >= zero) && (m->d_min > zero) &&
             (m->mass_min < m->mass_max) && (m->gear_min > zero) && (m->gear_min < m->gear_max) &&
-            (m->lash_alpha >= zero) && (m->lash_margin >= zero) && (m->lash_torque >= zero) &&
-            (m->lash_detect >= zero) &&
+            (m->lash_alpha >= zero) && (m->lash_margin >= zero) && isfinite(m->lash_alpha + m->lash_margin) &&
+            (m->lash_torque > zero) && (m->lash_detect >= zero) &&
             !(m->mass_axis[0] < m->mass_min) && !(m->mass_axis[m->n_mass - 1u] > m->mass_max) &&
             !(m->gear_axis[0] < m->gear_min) && !(m->gear_axis[m->n_gear - 1u] > m->gear_max))
                ? 1
