@@ -480,7 +480,7 @@ class Lash(_Strict):
         gap model by more than this motor torque explains.
     """
 
-    impact_torque: Positive = 110.0
+    impact_torque: Positive = 89.0
     impact_fraction: Fraction = 0.15
     traversal_torque: Positive = 150.0
     size_tolerance: Fraction = 0.2

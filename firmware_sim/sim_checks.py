@@ -7,7 +7,8 @@ vehicles and events is checked against its limit.
 
 The same vehicles then run FF + eMPC and ``empc_lash`` with the true
 backlash ``1 - size_tolerance`` (even vehicles) or ``1 + size_tolerance``
-(odd) times what the map assumes: ``empc_lash``'s impact speed must stay
+(odd) times what the map assumes, over every event that reverses the request
+(:func:`reversal_scenarios`): ``empc_lash``'s impact speed must stay
 below ``max_lash_impact_ratio`` times eMPC's on the same vehicle and event,
 and its settling time within ``max_settling_time`` (nothing unstable).
 """
@@ -25,11 +26,11 @@ from calib.map_dataset import MapDataset
 from calib.acceptance import upper_limit_check
 from firmware_sim.metrics import event_metrics
 from firmware_sim.plant import HybridPlant, PlantParams
-from firmware_sim.scenario import Scenario
+from firmware_sim.scenario import Scenario, ScenarioEvent
 from firmware_sim.simulate import SimResult, simulate, simulate_metrics
 from firmware_sim.spec_loop import SpecLoop
 
-__all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "LIMITED_METRICS"]
+__all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS"]
 
 #: (check name, metric, verification limit key, limit format): what the batch run checks.
 LIMITED_METRICS = (
@@ -112,6 +113,37 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
     return SimulationChecks(checks + lash, summary, res)
 
 
+#: Settled time before each reversal in :func:`reversal_scenarios`, s.
+REVERSAL_LEAD = 0.5
+
+
+def reversal_scenarios(scenario: Scenario) -> list:
+    """One short scenario per event that reverses the sign of the request
+    (the events with a gap traversal), each starting settled at the request
+    before it, ``REVERSAL_LEAD`` s before the event, and running over the
+    event's metric window: the robust check of ``empc_lash`` simulates only
+    these (the thesis scenario's 30 s become twice 3.5 s).
+
+    Returns
+    -------
+    list of Scenario
+        Named ``<scenario>_<event>``, the event keeping its name.
+    """
+    from firmware_sim.metrics import WINDOW_MAX
+
+    out = []
+    prev = scenario.initial_request
+    times = [e.time for e in scenario.events] + [scenario.duration]
+    for ev, t_next in zip(scenario.events, times[1:]):
+        if (prev >= 0.0) != (ev.request >= 0.0):
+            out.append(Scenario(name=f"{scenario.name}_{ev.name}", duration=REVERSAL_LEAD + min(t_next - ev.time, WINDOW_MAX),
+                                initial_speed=scenario.initial_speed, initial_request=prev, mass=scenario.mass,
+                                gear_ratio=scenario.gear_ratio,
+                                events=[ScenarioEvent(name=ev.name, time=REVERSAL_LEAD, request=ev.request, ramp=ev.ramp)]))
+        prev = ev.request
+    return out
+
+
 def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params: PlantParams, m0: float, i0: float,
                 hz: float):
     """The robust checks of ``empc_lash`` (module docstring) on the box vehicles ``params``.
@@ -127,8 +159,13 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params:
     n = params.n
     factors = np.where(np.arange(n) % 2 == 0, 1.0 - tol, 1.0 + tol)
     lashed = replace(params, alpha=params.alpha * factors)
-    runs = {ctl: simulate_metrics(scenario, SpecLoop(dataset.tables(ctl), ctl), HybridPlant(lashed, config.controller.ts),
-                                  hz, ecu_mass=m0, ecu_gear=i0) for ctl in ("empc", "empc_lash")}
+    runs = {"empc": [dict() for _ in range(n)], "empc_lash": [dict() for _ in range(n)]}
+    for part in reversal_scenarios(scenario):
+        for ctl in runs:
+            got = simulate_metrics(part, SpecLoop(dataset.tables(ctl), ctl), HybridPlant(lashed, config.controller.ts),
+                                   hz, ecu_mass=m0, ecu_gear=i0)
+            for v in range(n):
+                runs[ctl][v].update(got[v])
     ratio, settle = (-np.inf, None, None), (-np.inf, None, None)
     for v in range(n):
         for ev, m in runs["empc_lash"][v].items():

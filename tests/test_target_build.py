@@ -15,8 +15,8 @@ from conftest import record_figure, require_tool
 from firmware_sim.cross_build import cross_build
 
 # Until empc_lash the budgets were 2048 B and 160 B (measured 2020 B, 160 B);
-# its mode estimator and traversal law (AJ_CTRL_LASH) add 828 B of code and
-# 16 B of aj_step frame (measured 2848 B, 176 B): README, "Mode-aware control".
+# its mode estimator and traversal law (AJ_CTRL_LASH) add 880 B of code and
+# 16 B of aj_step frame (measured 2900 B, 176 B): README, "Mode-aware control".
 TEXT_BUDGET = 3072  # B, .text of aj_loop.o
 STACK_BUDGET = 192  # B, aj_step
 

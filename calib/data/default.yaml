@@ -115,7 +115,7 @@ lash:
   # empc_lash (README, "Mode-aware control through the backlash gap"): how the
   # backlash gap is crossed when the request reverses the shaft torque. Chosen
   # so every goal of the README's goal table holds at the grid's corners.
-  impact_torque: 110.0    # N m, shaft-torque spike allowed at the impact (~7 % of 1650 N m)
+  impact_torque: 89.0     # N m, shaft-torque spike allowed at the impact (5 % of 1650 N m)
   impact_fraction: 0.15   # -, or this share of the shaft torque the request asks for
   traversal_torque: 150.0 # N m, most motor torque used to accelerate and brake in the gap
   size_tolerance: 0.2     # -, backlash size may differ by +/-20 % from vehicle.alpha
