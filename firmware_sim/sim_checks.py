@@ -151,7 +151,8 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params:
     Returns
     -------
     checks : list of Check
-        ``sim_lash_impact_ratio`` and ``sim_lash_settling_time``.
+        ``sim_lash_impact_ratio`` and ``sim_lash_settling_time``; none when
+        no event of the scenario reverses the request.
     summary : dict
         ``alpha_factors`` and the worst ratio and settling time with event and vehicle.
     """
@@ -159,8 +160,12 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params:
     n = params.n
     factors = np.where(np.arange(n) % 2 == 0, 1.0 - tol, 1.0 + tol)
     lashed = replace(params, alpha=params.alpha * factors)
+    parts = reversal_scenarios(scenario)
+    if not parts:
+        # No event reverses the request: no traversal to check.
+        return [], {"controller": "empc_lash", "alpha_factors": [1.0 - tol, 1.0 + tol], "events": []}
     runs = {"empc": [dict() for _ in range(n)], "empc_lash": [dict() for _ in range(n)]}
-    for part in reversal_scenarios(scenario):
+    for part in parts:
         for ctl in runs:
             got = simulate_metrics(part, SpecLoop(dataset.tables(ctl), ctl), HybridPlant(lashed, config.controller.ts),
                                    hz, ecu_mass=m0, ecu_gear=i0)
@@ -186,7 +191,7 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params:
                                         f"<= {ver.max_lash_impact_ratio:g}", where(ratio[2], ratio[1])))
     checks.append(upper_limit_check("sim_lash_settling_time", settle[0], ver.max_settling_time,
                                     f"<= {ver.max_settling_time:g} s", where(settle[2], settle[1])))
-    summary = {"controller": "empc_lash", "alpha_factors": [1.0 - tol, 1.0 + tol],
+    summary = {"controller": "empc_lash", "alpha_factors": [1.0 - tol, 1.0 + tol], "events": [p.events[0].name for p in parts],
                "worst_impact_ratio": None if ratio[1] is None else {"value": float(ratio[0]), **where(ratio[2], ratio[1])},
                "worst_settling_time": {"value": None if not np.isfinite(settle[0]) else float(settle[0]),
                                        **where(settle[2], settle[1])}}
