@@ -13,7 +13,6 @@ whole mass x gear-ratio grid.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 __all__ = [
     "continuous_plant",
@@ -21,6 +20,7 @@ __all__ = [
     "load_inertia",
     "continuous_matrices",
     "discretize_zoh",
+    "expm_batch",
     "C_MEAS",
     "modal",
 ]
@@ -109,8 +109,139 @@ def discretize_zoh(A_c, B_c, ts):
     M = np.zeros(A_c.shape[:-2] + (n + 1, n + 1))
     M[..., :n, :n] = A_c * ts
     M[..., :n, n] = B_c * ts
-    E = expm(M)
+    E = expm_batch(M)
     return E[..., :n, :n].copy(), E[..., :n, n].copy()
+
+
+#: Pade approximants of exp used by :func:`expm_batch` (Al-Mohy and Higham
+#: 2009, Table 3.1 and Eq. 3.4): per degree m, the bound ``theta_m`` on the
+#: matrix's scaled powers, the coefficients b_0 ... b_m, and
+#: ``|c_{2m+1}|``, the leading coefficient of the backward-error series
+#: (for the overscaling correction ``ell``).
+_PADE = {
+    3: (1.495585217958292e-2, (120.0, 60.0, 12.0, 1.0), 1.0 / 100800.0),
+    5: (2.539398330063230e-1, (30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0), 1.0 / 10059033600.0),
+    7: (9.504178996162932e-1, (17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0),
+        1.0 / 4487938430976000.0),
+    9: (2.097847961257068, (17643225600.0, 8821612800.0, 2075673600.0, 302702400.0, 30270240.0, 2162160.0,
+                            110880.0, 3960.0, 90.0, 1.0), 1.0 / 5914384781877411840000.0),
+    13: (4.25, (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+                129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+                40840800.0, 960960.0, 16380.0, 182.0, 1.0), 1.0 / 113250775606021113483283660800000000.0),
+}
+_UNIT_ROUNDOFF = 2.0 ** -53
+
+
+def _norm1(X):
+    """1-norm (largest column sum of magnitudes) of every matrix of a stack."""
+    return np.abs(X).sum(axis=-2).max(axis=-1)
+
+
+def _ell(abs_power_norm, norm, m):
+    """Al-Mohy and Higham's ``ell(A, m)``: extra squarings so that the
+    backward error of degree m stays below the unit roundoff, from
+    ``||(|A|)^(2m+1)||_1`` and ``||A||_1``."""
+    alpha = _PADE[m][2] * abs_power_norm / np.where(norm > 0, norm, 1.0)
+    with np.errstate(divide="ignore"):
+        ell = np.ceil(np.log2(alpha / _UNIT_ROUNDOFF) / (2 * m))
+    return np.where(alpha > 0, np.maximum(ell, 0.0), 0.0)
+
+
+def _pade(m, X, X2, X4, X6):
+    """``r_m(X) = I + 2 (V - U)^-1 U`` of the degree-m approximant, for a stack."""
+    b = _PADE[m][1]
+    eye = np.eye(X.shape[-1])
+    if m == 13:
+        U = X @ (X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2) + b[7] * X6 + b[5] * X4 + b[3] * X2 + b[1] * eye)
+        V = X6 @ (b[12] * X6 + b[10] * X4 + b[8] * X2) + b[6] * X6 + b[4] * X4 + b[2] * X2 + b[0] * eye
+    else:
+        powers = (eye, X2, X4, X6, X4 @ X4)[: m // 2 + 1]
+        U = X @ sum(b[2 * j + 1] * P for j, P in enumerate(powers))
+        V = sum(b[2 * j] * P for j, P in enumerate(powers))
+    # U and V - U are polynomials in X, so they commute: (V - U)^-1 U is also
+    # U (V - U)^-1, solved from the LU factors of (V - U)^T, as scipy does.
+    # Row pivoting on V - U itself loses the small entries (B[0] of the
+    # augmented model, 1e-5 of the largest) to 1e-14 of their value; with
+    # the transpose they keep their own last digit.
+    T = lambda Z: np.swapaxes(Z, -1, -2)  # noqa: E731
+    return eye + 2.0 * T(np.linalg.solve(T(V - U), T(U)))
+
+
+def expm_batch(M):
+    """Matrix exponential of every matrix of a stack, in one batched computation.
+
+    The scaling and squaring algorithm of Al-Mohy and Higham (2009,
+    Algorithm 3.1), which ``scipy.linalg.expm`` runs one matrix at a time in
+    a Python loop (10^4 small matrices for a 100 x 100 sweep): per matrix,
+    the Pade degree m (3, 5, 7, 9 or 13) and the scaling ``2^-s`` are chosen
+    from the norms of its powers (``||X^k||^(1/k)``, so a badly scaled
+    matrix such as the augmented drivetrain model, entries 0.01 and 17, is
+    not over-scaled) with the correction ``ell`` that keeps the backward
+    error below the unit roundoff; each degree is then evaluated for all the
+    matrices that chose it with stacked products and one stacked solve, as
+    ``I + 2 (V - U)^-1 U``, and each result is squared its own ``s`` times.
+    Diagonal matrices get ``exp`` of the diagonal. ``tests/test_model.py``
+    compares the results with ``scipy.linalg.expm`` on the design's matrices
+    (every entry within 1e-14 of its table's scale) and with 40-digit
+    ``mpmath.expm`` on random ones (within 20 unit roundoffs times the norm).
+
+    Parameters
+    ----------
+    M : array_like, shape (..., n, n)
+
+    Returns
+    -------
+    ndarray, shape (..., n, n)
+        ``expm(M)``; NaN for a matrix with a non-finite entry.
+    """
+    M = np.asarray(M, dtype=float)
+    if M.ndim < 2 or M.shape[-1] != M.shape[-2]:
+        raise ValueError(f"expm_batch: a stack of square matrices is needed (got shape {M.shape})")
+    shape, n = M.shape, M.shape[-1]
+    X = M.reshape((-1, n, n))
+    if X.shape[0] == 0:
+        return np.empty(shape)
+    finite = np.isfinite(X).all(axis=(-2, -1))
+    X = np.where(finite[:, None, None], X, 0.0)
+    absX = np.abs(X)
+    norm = _norm1(X)
+    with np.errstate(over="ignore", invalid="ignore"):  # powers of a huge matrix: its s follows its norm
+        X2 = X @ X
+        X4 = X2 @ X2
+        X6 = X4 @ X2
+        d4, d6 = _norm1(X4) ** 0.25, _norm1(X6) ** (1 / 6)
+        d8, d10 = _norm1(X4 @ X4) ** 0.125, _norm1(X4 @ X6) ** 0.1
+        # ||(|X|)^k||_1 for k = 7, 11, 15, 19 (one row vector through |X|, exact for |X| >= 0)
+        v, abs_norms = np.ones((X.shape[0], 1, n)), {}
+        for k in range(1, 20):
+            v = v @ absX
+            if k in (7, 11, 15, 19):
+                abs_norms[(k - 1) // 2] = v.max(axis=(-2, -1))
+    eta1, eta2 = np.maximum(d4, d6), np.maximum(d6, d8)
+    degree = np.full(X.shape[0], 13)
+    for m, eta in ((9, eta2), (7, eta2), (5, eta1), (3, eta1)):  # the lowest degree that suffices wins
+        ok = (eta < _PADE[m][0]) & (_ell(abs_norms[m], norm, m) == 0)
+        degree = np.where(ok, m, degree)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        eta = np.minimum(eta2, np.maximum(d8, d10))
+        eta = np.where(np.isfinite(eta), eta, norm)  # powers that overflow: the 1-norm bounds them
+        s = np.where(eta > 0, np.clip(np.ceil(np.log2(eta / _PADE[13][0])), 0.0, 1100.0), 0.0)
+    scaled = absX * np.ldexp(1.0, -s.astype(np.int64))[:, None, None]
+    v = np.ones((X.shape[0], 1, n))
+    for _ in range(27):
+        v = v @ scaled
+    s = np.where(degree == 13, s + _ell(v.max(axis=(-2, -1)), _norm1(scaled), 13), 0.0).astype(np.int64)
+    E = np.empty_like(X)
+    for m in np.unique(degree):
+        i = degree == m
+        c = np.ldexp(1.0, -s[i])[:, None, None]
+        E[i] = _pade(int(m), X[i] * c, X2[i] * c**2, X4[i] * c**4, X6[i] * c**6)
+    for k in range(int(s.max())):
+        E = np.where((s > k)[:, None, None], E @ E, E)
+    diagonal = ~(X * (1.0 - np.eye(n))).any(axis=(-2, -1))
+    if diagonal.any():
+        E[diagonal] = np.eye(n) * np.exp(np.diagonal(X[diagonal], axis1=-2, axis2=-1))[:, None, :]
+    return np.where(finite[:, None, None], E, np.nan).reshape(shape)
 
 
 def modal(A_c):

@@ -32,8 +32,8 @@ inputs (motor torque held by ZOH over the controller sample, road load
 frozen at its value at the start of the sample), so the step is exact, by a
 precomputed matrix exponential. Where a switching function leaves its mode's
 domain, the switching time is located by root-finding on the exact solution
-(a Taylor series of the matrix exponential, validated against ``expm`` at
-construction), the mode is switched, and the rest of the interval continues
+(a Taylor series of the matrix exponential, validated against the
+exponential at construction), the mode is switched, and the rest of the interval continues
 in the new mode. Near zero shaft torque a contact that would chatter is
 held after a bounded number of switches, so the simulation never stalls.
 
@@ -47,9 +47,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import expm
 
-from calib.model import load_inertia
+from calib.model import expm_batch, load_inertia
 
 __all__ = ["PlantParams", "PlantState", "HybridPlant", "Event", "NEG_CONTACT", "GAP", "POS_CONTACT"]
 
@@ -260,7 +259,7 @@ class HybridPlant:
         self.substeps = int(substeps)
         while True:
             h = self.ts / self.substeps
-            self.Phi = expm(self.M * h)  # (n, 2, 6, 6)
+            self.Phi = expm_batch(self.M * h)  # (n, 2, 6, 6), every vehicle and mode at once
             # In contact theta_b is constant: exactly, not to rounding.
             self.Phi[:, 0, 3, :] = 0.0
             self.Phi[:, 0, 3, 3] = 1.0
