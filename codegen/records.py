@@ -12,6 +12,7 @@ from __future__ import annotations
 from calib.controllers import MAP_KINDS, record_source
 from calib.map_dataset import MapDataset
 from calib.map_record import POINT_LEN, RECORD_FIELDS, RECORD_USED, pack_records
+from codegen.literals import c_real_array
 
 __all__ = ["record_layout", "record_sets"]
 
@@ -60,8 +61,20 @@ def record_sets(dataset: MapDataset) -> list[dict]:
         One per :data:`~calib.controllers.MAP_KINDS`, in that order: ``kind``;
         ``comment``, the lines of the comment above the array; ``planes``, per
         mass breakpoint ``{"mass": kg, "points": [...]}`` with, per gear ratio,
-        ``{"gear": -, "lines": [[value, ...], ...]}``: the record's values in
-        record order, one line per field and one for the padding.
+        ``{"gear": -, "lines": [text, ...]}``: the record's values in record
+        order as ``AJ_R(float, double)`` literals (:func:`codegen.literals.c_real`),
+        one comma-separated text per field and one for the padding.
+
+    Raises
+    ------
+    ValueError
+        A value that cannot be written as a literal (NaN, Inf, beyond float32).
+
+    Notes
+    -----
+    Every literal of a record set is formatted in one call
+    (:func:`codegen.literals.c_real_array`), not one filter call per value in
+    the template: a 100 x 100 grid has 320k of them.
     """
     sets = []
     for kind in MAP_KINDS:
@@ -73,10 +86,16 @@ def record_sets(dataset: MapDataset) -> list[dict]:
         if not isinstance(gamma, str):
             comment.append(f"gamma = {gamma:g}: filter pole 1 + gamma = {1.0 + gamma:g}, the LQR law.")
         records = pack_records(dataset.tables(kind))
+        literals = c_real_array(records)  # C order: point by point, POINT_LEN each
         bounds = [(f.offset, f.offset + f.length) for f in RECORD_FIELDS] + [(RECORD_USED, POINT_LEN)]
-        planes = [{"mass": float(m),
-                   "points": [{"gear": float(g), "lines": [[float(x) for x in records[a, b, lo:hi]] for lo, hi in bounds]}
-                              for b, g in enumerate(dataset.gear_axis)]}
-                  for a, m in enumerate(dataset.mass_axis)]
+        n_gear = len(dataset.gear_axis)
+        planes = []
+        for a, m in enumerate(dataset.mass_axis):
+            points = []
+            for b, g in enumerate(dataset.gear_axis):
+                base = (a * n_gear + b) * POINT_LEN
+                points.append({"gear": float(g),
+                               "lines": [", ".join(literals[base + lo:base + hi]) for lo, hi in bounds]})
+            planes.append({"mass": float(m), "points": points})
         sets.append({"kind": kind, "comment": comment, "planes": planes})
     return sets

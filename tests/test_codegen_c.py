@@ -113,3 +113,61 @@ def test_two_calibrations_link_into_one_image(generated, tmp_path, default_data,
     subprocess.run(["gcc", *STRICT, "-I", str(generated), str(tmp_path / "two.c"), str(generated / "thesis_van.c"),
                     str(generated / "other_van.c"), "-o", str(exe)], check=True, capture_output=True)
     assert subprocess.run([str(exe)]).returncode == 0
+
+
+# --- C literals formatted in bulk (codegen.literals.*_array) == one value at a time ---------------
+
+def _edge_values():
+    """Float64 values at every edge of both formats: zeros, subnormals of both, float32 limits and
+    their neighbours, integers (which need ".0"), and values that round to 9 or 17 digits."""
+    f32 = np.finfo(np.float32)
+    edges = [0.0, -0.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1e-310, float(f32.smallest_subnormal),
+             float(f32.smallest_subnormal) / 2, float(f32.smallest_subnormal) * 0.7, float(f32.tiny), 1e-45,
+             float(f32.max), -float(f32.max), float(np.nextafter(f32.max, np.float32(0))), 1.0, -1.0, 2.0, 10.0,
+             100.0, 123456789.0, 999999999.0, 999999999.5, 1e9, 16777217.0, 0.1, 1 / 3, 6.5, -8.658, 1e-7, 1e16,
+             1e17, 9007199254740993.0, 3.4e38]
+    return np.array(edges)
+
+
+def _random_values(seed, n):
+    """Random float64: random bit patterns (every exponent, subnormals) and random decimals."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2**64, size=n, dtype=np.uint64).view(np.float64)
+    bits = bits[np.isfinite(bits)]
+    decimals = rng.normal(size=n) * 10.0 ** rng.integers(-40, 40, size=n)
+    return np.concatenate([bits, decimals, _edge_values()])
+
+
+def test_bulk_double_literals_equal_the_per_value_ones():
+    from codegen.literals import c_double, c_double_array
+
+    v = _random_values(1, 20000)  # up to 1.8e308
+    assert c_double_array(v) == [c_double(x) for x in v]
+
+
+def test_bulk_float_and_real_literals_equal_the_per_value_ones():
+    from codegen.literals import c_float, c_float_array, c_real, c_real_array
+
+    v = _random_values(2, 20000)
+    v = v[np.abs(v) <= np.finfo(np.float32).max]  # beyond, both refuse (below)
+    assert c_float_array(v) == [c_float(x) for x in v]
+    assert c_real_array(v) == [c_real(x) for x in v]
+    grid = v[:4800].reshape(10, 30, 16)  # any shape, C order
+    assert c_real_array(grid) == [c_real(x) for x in grid.ravel()]
+    assert c_real_array(np.array([])) == []
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e39, -3.5e38])
+def test_bulk_literals_refuse_the_first_bad_value_as_the_per_value_ones(bad):
+    from codegen.literals import c_double, c_double_array, c_float, c_float_array, c_real, c_real_array
+
+    values = np.array([1.0, -0.0, bad, np.nan, 2.0])
+    for bulk, one in ((c_float_array, c_float), (c_real_array, c_real), (c_double_array, c_double)):
+        try:
+            expected = [one(x) for x in values]
+        except ValueError as exc:
+            with pytest.raises(ValueError) as got:
+                bulk(values)
+            assert str(got.value) == str(exc)
+        else:
+            assert bulk(values) == expected  # c_double writes 1e39
