@@ -69,7 +69,14 @@ def report(exc: CalibError, stream=None) -> int:
 
 
 def main(argv=None) -> int:
-    """Run the CLI; returns the exit code (also used by the console script)."""
+    """Run the CLI; returns the exit code (also used by the console script).
+
+    Asks for one BLAS thread first, before any sub-command imports NumPy
+    (:func:`calib.blas_threads.one_blas_thread`: every matrix is tiny).
+    """
+    from calib.blas_threads import one_blas_thread
+
+    one_blas_thread()
     from codegen.files import producer
 
     parser = build_parser()

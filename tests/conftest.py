@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import copy
 
-import pytest
-import yaml
+# One BLAS thread for the whole session (its workers and subprocesses too),
+# set before anything imports NumPy: see calib/blas_threads.py.
+from calib.blas_threads import one_blas_thread
 
-from calib.config import default_config_text, load_config, parse_config
+one_blas_thread()
+
+import pytest  # noqa: E402
+import yaml  # noqa: E402
+
+from calib.config import default_config_text, load_config, parse_config  # noqa: E402
 
 
 @pytest.fixture(scope="session")
