@@ -125,11 +125,101 @@ def record_figure(name, value):
     _FIGURES.append((str(name), str(value)))
 
 
+def pytest_sessionfinish(session):
+    # An xdist worker hands its figures to the controller, which prints them.
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:
+        workeroutput["aj_figures"] = list(_FIGURES)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    _FIGURES.extend(tuple(f) for f in getattr(node, "workeroutput", {}).get("aj_figures", []))
+
+
 def pytest_terminal_summary(terminalreporter):
     if _FIGURES:
         terminalreporter.section("figures")
-        for name, value in _FIGURES:
+        for name, value in sorted(_FIGURES):  # the workers' figures arrive in any order
             terminalreporter.write_line(f"{name}: {value}")
+
+
+# --- running in parallel: pytest-xdist (addopts: -n auto --dist loadgroup) ------------
+# Each worker process collects every test and runs the ones it is sent; tmp_path and
+# tmp_path_factory are per worker. What the workers would otherwise share or build twice:
+#
+# * the hypothesis example database (.hypothesis/ in the working directory): one per
+#   process, in a temporary directory removed at the end (CI's fresh clone never had one
+#   to replay from; a failure prints its example and seed either way);
+# * fixtures that take seconds to build: the tests that use them run on one worker (an
+#   xdist group), so each is built once per run, not once per worker;
+# * the order: groups and the longest tests are sent first, so no worker is left with a
+#   long test at the end while the other idles.
+
+#: Session fixtures that take tens of seconds: every test using one goes to one worker.
+ONE_WORKER_FIXTURES = ("default_report",)
+#: Modules whose module-scoped fixtures cost seconds or hold processes: one worker each.
+ONE_WORKER_MODULES = {
+    "test_c_sanitizers.py": "sanitized stress drivers (clang and gcc) and the libFuzzer builds",
+    "test_c_static.py": "cppcheck's MISRA run over both precisions",
+    "test_lash.py": "the goal scenarios' closed-loop runs",
+    "test_mc_campaign.py": "a Dask LocalCluster with two worker processes",
+    "test_qp_peers.py": "the bench's C driver with OSQP's generated code",
+    "test_target_run.py": "the Cortex-M4F cross build and its emulator",
+    "test_thesis_claims.py": "the thesis scenario's closed-loop runs",
+}
+#: Sent first (longest first): modules with a test of 15 s or more on this machine.
+FIRST = ("test_c_coverage.py", "test_report.py", "test_c_sanitizers.py", "test_target_run.py",
+         "test_bench_smoke.py", "test_metrics_stream.py", "test_verify.py", "test_thesis_claims.py")
+
+
+def pytest_configure(config):
+    import shutil
+    import tempfile
+
+    from hypothesis import settings
+    from hypothesis.database import DirectoryBasedExampleDatabase
+
+    if config.getoption("hypothesis_profile", None) is None:
+        folder = tempfile.mkdtemp(prefix="aj_hypothesis_")
+        config.add_cleanup(lambda: shutil.rmtree(folder, ignore_errors=True))
+        settings.register_profile("aj_per_process", database=DirectoryBasedExampleDatabase(folder))
+        settings.load_profile("aj_per_process")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = next((f for f in ONE_WORKER_FIXTURES if f in getattr(item, "fixturenames", ())), None)
+        if group is None and item.path.name in ONE_WORKER_MODULES:
+            group = item.path.stem
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    rank = {name: k for k, name in enumerate(FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: each module keeps its order
+
+
+# --- the built-in map and its C builds, once per test process --------------------
+
+@pytest.fixture(scope="session")
+def default_dataset(default_config):
+    """The map dataset of the built-in default (``calib sweep``'s): read it, never change it."""
+    from calib.sweep import map_dataset, sweep
+
+    return map_dataset(sweep(default_config))
+
+
+@pytest.fixture(scope="session")
+def default_libs(default_dataset, tmp_path_factory):
+    """``{"float": CLibrary, "double": CLibrary}``: the loop built with the default map.
+
+    Shared by every test of the process: a test that breaks a map works on a copy
+    (``lib.Map.from_buffer_copy``), never on ``lib.maps``.
+    """
+    from codegen.render import render_map
+    from firmware_sim.c_binding import CLibrary
+
+    files, work = render_map(default_dataset), tmp_path_factory.mktemp("default_libs")
+    return {p: CLibrary(files, default_dataset.name, p, workdir=work) for p in ("float", "double")}
 
 
 # --- the release report of the built-in map, built once per run -----------------

@@ -49,15 +49,19 @@ def test_branch_coverage_of_the_loop(tmp_path):
     require_tool("gcov", "reads the coverage counters (part of gcc)")
     counters = tmp_path / "gcov"
     counters.mkdir()
-    env = dict(os.environ, **{COVERAGE_ENV: str(counters)})
+    # Not an xdist worker itself (this test may run in one): the subprocess gets
+    # none of the worker's variables, and runs its tests in one process (-n 0),
+    # beside the other worker of this run rather than on top of it.
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST")}
+    env[COVERAGE_ENV] = str(counters)
     # Run from an empty directory: `python -m` puts the working directory first
     # on sys.path, and from the checkout the subprocess would import the
     # source tree while this process imports the installed package (a
     # `pip install .`), so the counters would belong to another aj_loop.c
     # than the one looked up below.
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
-                          "--rootdir", str(REPO), *(str(REPO / m) for m in MODULES)], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=1800)
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
+                          "--hypothesis-seed=0", "--rootdir", str(REPO), *(str(REPO / m) for m in MODULES)],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1800)
     assert run.returncode == 0, "the C-loop tests failed in the coverage build:\n" + run.stdout[-4000:]
     gcda = sorted(p.name for p in counters.rglob("*.gcda"))
     assert any("_float_" in n for n in gcda) and any("_double_" in n for n in gcda), gcda

@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 
 from calib.design import design_point
-from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from firmware_sim.build import c_sources, compile_object, stage_sources
 from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.c_binding import CLibrary, CLoop, _structs
+from firmware_sim.c_binding import CLoop, _structs
 from firmware_sim.ecu_loop import EcuLoop
 from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
                                   SpecLoop)
@@ -30,15 +29,13 @@ TOL = {"float": 1e-3, "double": 1e-9}
 
 
 @pytest.fixture(scope="module")
-def dataset(default_config):
-    return map_dataset(sweep(default_config))
+def dataset(default_dataset):
+    return default_dataset
 
 
 @pytest.fixture(scope="module")
-def libs(dataset, tmp_path_factory):
-    files = render_map(dataset)
-    work = tmp_path_factory.mktemp("cbuild")
-    return {p: CLibrary(files, "thesis_van", p, workdir=work) for p in ("float", "double")}
+def libs(default_libs):
+    return default_libs
 
 
 @pytest.mark.parametrize("precision", ["float", "double"])

@@ -29,14 +29,13 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 @pytest.fixture(scope="module")
-def dataset(default_config):
-    return map_dataset(sweep(default_config))
+def dataset(default_dataset):
+    return default_dataset
 
 
 @pytest.fixture(scope="module")
-def libs(dataset, default_config, tmp_path_factory):
-    files = render_map(dataset)
-    return {p: CLibrary(files, default_config.name, p, workdir=tmp_path_factory.mktemp(p)) for p in ("float", "double")}
+def libs(default_libs):
+    return default_libs
 
 
 def test_design_tables_against_the_physics(default_config, dataset):

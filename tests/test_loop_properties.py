@@ -27,9 +27,7 @@ import pytest
 from hypothesis import HealthCheck, assume, example, given, settings, strategies as st
 
 from calib.map_record import FIELD
-from calib.sweep import map_dataset, sweep
-from codegen.render import render_map
-from firmware_sim.c_binding import CLibrary, CLoop
+from firmware_sim.c_binding import CLoop
 from firmware_sim.plant import HybridPlant, PlantParams
 from firmware_sim.spec_loop import FLAG_FAULT, FLAG_STATE_RESET, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
 
@@ -42,14 +40,13 @@ EDGES = [0.0, -0.0, 5e-324, 1e-40, -1e-40, 1.1754943508222875e-38, 2.22507385850
 
 
 @pytest.fixture(scope="module")
-def dataset(default_config):
-    return map_dataset(sweep(default_config))
+def dataset(default_dataset):
+    return default_dataset
 
 
 @pytest.fixture(scope="module")
-def libs(dataset, tmp_path_factory):
-    work = tmp_path_factory.mktemp("props")
-    return {p: CLibrary(render_map(dataset), "thesis_van", p, workdir=work) for p in ("float", "double")}
+def libs(default_libs):
+    return default_libs
 
 
 def _around(x):

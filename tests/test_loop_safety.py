@@ -27,14 +27,13 @@ BAD_GEARS = [0.0, -0.0, 1e-40, 1e-20, -8.658, 1e-3]
 
 
 @pytest.fixture(scope="module")
-def dataset(default_config):
-    return map_dataset(sweep(default_config))
+def dataset(default_dataset):
+    return default_dataset
 
 
 @pytest.fixture(scope="module")
-def libs(dataset, tmp_path_factory):
-    work = tmp_path_factory.mktemp("safety")
-    return {p: CLibrary(render_map(dataset), "thesis_van", p, workdir=work) for p in ("float", "double")}
+def libs(default_libs):
+    return default_libs
 
 
 def _loops(dataset, libs, controller="empc"):

@@ -13,11 +13,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calib.design import design_point
-from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
 from conftest import record_figure, require_tool
 from firmware_sim.build import c_sources
-from firmware_sim.c_binding import CLibrary, CLoop
+from firmware_sim.c_binding import CLoop
 from firmware_sim.cross_build import cross_build
 from firmware_sim.metrics import event_metrics
 from firmware_sim.scenario import load_scenario
@@ -31,8 +30,8 @@ INIT = (10.0, 1800.0, 8.658)
 
 
 @pytest.fixture(scope="module")
-def dataset(default_config):
-    return map_dataset(sweep(default_config))
+def dataset(default_dataset):
+    return default_dataset
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +46,9 @@ def target(target_build):
 
 
 @pytest.fixture(scope="module")
-def host(dataset, tmp_path_factory):
+def host(request):
     require_tool("gcc", "the x86-64 build")
-    return CLibrary(render_map(dataset), "thesis_van", "float", workdir=tmp_path_factory.mktemp("x86"))
+    return request.getfixturevalue("default_libs")["float"]  # the session's float build
 
 
 #: Every NaN compares as this pattern: the payload of a NaN an operation
