@@ -137,14 +137,14 @@ def _norm1(X):
     return np.abs(X).sum(axis=-2).max(axis=-1)
 
 
-def _ell(abs_power_norm, norm, m):
+def _ell(log2_abs_power_norm, norm, m):
     """Al-Mohy and Higham's ``ell(A, m)``: extra squarings so that the
     backward error of degree m stays below the unit roundoff, from
-    ``||(|A|)^(2m+1)||_1`` and ``||A||_1``."""
-    alpha = _PADE[m][2] * abs_power_norm / np.where(norm > 0, norm, 1.0)
-    with np.errstate(divide="ignore"):
-        ell = np.ceil(np.log2(alpha / _UNIT_ROUNDOFF) / (2 * m))
-    return np.where(alpha > 0, np.maximum(ell, 0.0), 0.0)
+    ``log2 ||(|A|)^(2m+1)||_1`` and ``||A||_1`` (logarithms: no overflow)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log2_alpha = np.log2(_PADE[m][2]) + log2_abs_power_norm - np.log2(norm)
+        ell = np.ceil((log2_alpha - np.log2(_UNIT_ROUNDOFF)) / (2 * m))
+    return np.where(norm > 0, np.nan_to_num(np.maximum(ell, 0.0), nan=0.0, posinf=1000.0), 0.0)
 
 
 def _pade(m, X, X2, X4, X6):
@@ -205,32 +205,34 @@ def expm_batch(M):
     X = np.where(finite[:, None, None], X, 0.0)
     absX = np.abs(X)
     norm = _norm1(X)
-    with np.errstate(over="ignore", invalid="ignore"):  # powers of a huge matrix: its s follows its norm
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a huge matrix: s follows its norm
         X2 = X @ X
         X4 = X2 @ X2
         X6 = X4 @ X2
         d4, d6 = _norm1(X4) ** 0.25, _norm1(X6) ** (1 / 6)
         d8, d10 = _norm1(X4 @ X4) ** 0.125, _norm1(X4 @ X6) ** 0.1
-        # ||(|X|)^k||_1 for k = 7, 11, 15, 19 (one row vector through |X|, exact for |X| >= 0)
-        v, abs_norms = np.ones((X.shape[0], 1, n)), {}
-        for k in range(1, 20):
-            v = v @ absX
-            if k in (7, 11, 15, 19):
-                abs_norms[(k - 1) // 2] = v.max(axis=(-2, -1))
+        # log2 ||(|X|)^k||_1, k = 7, 11, 15, 19, 27: a row of ones through powers of
+        # |X| (its largest entry is the 1-norm, exactly, as |X| >= 0)
+        P2 = absX @ absX
+        P4 = P2 @ P2
+        w = np.ones((X.shape[0], 1, n)) @ absX @ P2 @ P4
+        log2_abs = {}
+        for m in (3, 5, 7, 9):
+            log2_abs[m] = np.log2(w.max(axis=(-2, -1)))
+            w = w @ P4
+        log2_abs[13] = np.log2((w @ P4).max(axis=(-2, -1)))  # w is |X|^23 here
     eta1, eta2 = np.maximum(d4, d6), np.maximum(d6, d8)
     degree = np.full(X.shape[0], 13)
     for m, eta in ((9, eta2), (7, eta2), (5, eta1), (3, eta1)):  # the lowest degree that suffices wins
-        ok = (eta < _PADE[m][0]) & (_ell(abs_norms[m], norm, m) == 0)
+        ok = (eta < _PADE[m][0]) & (_ell(log2_abs[m], norm, m) == 0)
         degree = np.where(ok, m, degree)
     with np.errstate(divide="ignore", invalid="ignore"):
         eta = np.minimum(eta2, np.maximum(d8, d10))
         eta = np.where(np.isfinite(eta), eta, norm)  # powers that overflow: the 1-norm bounds them
-        s = np.where(eta > 0, np.clip(np.ceil(np.log2(eta / _PADE[13][0])), 0.0, 1100.0), 0.0)
-    scaled = absX * np.ldexp(1.0, -s.astype(np.int64))[:, None, None]
-    v = np.ones((X.shape[0], 1, n))
-    for _ in range(27):
-        v = v @ scaled
-    s = np.where(degree == 13, s + _ell(v.max(axis=(-2, -1)), _norm1(scaled), 13), 0.0).astype(np.int64)
+        s = np.where(eta > 0, np.clip(np.ceil(np.log2(eta / _PADE[13][0])), 0.0, 1000.0), 0.0)
+    # ell of the scaled matrix 2^-s X: its |.|^27 norm is 2^(-27 s) that of X, its norm 2^-s
+    ell = _ell(log2_abs[13] - 26.0 * s, norm, 13)
+    s = np.where(degree == 13, np.minimum(s + ell, 1000.0), 0.0).astype(np.int64)
     E = np.empty_like(X)
     for m in np.unique(degree):
         i = degree == m
