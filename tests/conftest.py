@@ -150,7 +150,7 @@ def pytest_terminal_summary(terminalreporter):
 #
 # * the hypothesis example database (.hypothesis/ in the working directory): one per
 #   process, in a temporary directory removed at the end (CI's fresh clone never had one
-#   to replay from; a failure prints its example and seed either way);
+#   to replay from; a failure prints its example and seed either way); no deadlines;
 # * fixtures that take seconds to build: the tests that use them run on one worker (an
 #   xdist group), so each is built once per run, not once per worker;
 # * the order: groups and the longest tests are sent first, so no worker is left with a
@@ -183,7 +183,9 @@ def pytest_configure(config):
     if config.getoption("hypothesis_profile", None) is None:
         folder = tempfile.mkdtemp(prefix="aj_hypothesis_")
         config.add_cleanup(lambda: shutil.rmtree(folder, ignore_errors=True))
-        settings.register_profile("aj_per_process", database=DirectoryBasedExampleDatabase(folder))
+        # deadline=None: no timed assertions (DESIGN.md), and a test process shares the
+        # cores with the other workers: a pause is load, not a slow example.
+        settings.register_profile("aj_per_process", database=DirectoryBasedExampleDatabase(folder), deadline=None)
         settings.load_profile("aj_per_process")
 
 

@@ -48,3 +48,18 @@ def test_bench_quick_runs(tmp_path, capsys):
         c_rows = [r for r in peers if r["name"] in ("law", "chol") or r["name"].startswith("osqp")]
         assert all(r["ours_instr"] and r["reference_instr"] for r in c_rows if not r["unavailable"])
     assert "ratio" in capsys.readouterr().out
+
+
+def test_fast_paths_quick_runs(tmp_path, capsys):
+    """bench/fast_paths.py: every row measured on both sides (the old code
+    paths it keeps still run, and render the same bytes: it asserts that)."""
+    spec = importlib.util.spec_from_file_location("bench_fast_paths", BENCH.parent / "fast_paths.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    out = tmp_path / "f.json"
+    assert mod.main(["--quick", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert [r["name"] for r in rows] == ["zoh", "sweep", "plant", "render", "blas_wall", "blas_cpu"]
+    assert all(r["ours"] > 0 and r["reference"] > 0 and r["ours_runs"] == r["reference_runs"] for r in rows)
+    assert "ratio" in capsys.readouterr().out

@@ -1,0 +1,278 @@
+"""The fast paths of issue 28 against the code they replaced, measured in one run.
+
+    python -m bench.fast_paths [--quick] [--json FILE]
+
+Rows (each side the same repetitions, interleaved, median and minimum):
+
+* ``zoh``: the exact ZOH of every point of a 100 x 100 grid (10^4 augmented
+  3x3 models): :func:`calib.model.discretize_zoh` with the batched
+  exponential against scipy's ``expm`` on the stack (one matrix at a time
+  in a Python loop, the code before);
+* ``sweep``: :func:`calib.sweep.sweep` of that grid (design, grid and
+  midpoint verification) with either exponential;
+* ``plant``: building the hybrid plant of 1000 vehicles (2000 6x6
+  exponentials, with the series check) with either exponential;
+* ``render``: :func:`codegen.render.render_map` of that map (320k C
+  literals in ``map.c``) with the literals formatted in bulk against the
+  template's per-value filter (the template and record lines before, kept
+  here); the outputs are checked to be byte-identical;
+* ``blas_wall``, ``blas_cpu``: ``calib verify maps/thesis_van.json`` in a
+  fresh process with one BLAS thread (what ``calib`` now asks for) against
+  one per core (what OpenBLAS starts by default), wall and CPU time.
+
+The in-process rows run with one BLAS thread on both sides, so that they
+measure the code change alone. The old code is not in the package: the
+minimal copies below are the functions as they were.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib.util
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+
+from calib.blas_threads import BLAS_THREAD_VARIABLES, one_blas_thread  # noqa: E402
+
+one_blas_thread()  # before NumPy: both sides of the in-process rows with one thread
+
+import numpy as np  # noqa: E402
+
+
+def _bench_run():
+    """bench/run.py (Measure, row, format_row), loaded from its file."""
+    spec = importlib.util.spec_from_file_location("bench_run_for_fast_paths", HERE / "run.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+# ----- the code before, kept for the comparison ------------------------------------------------
+
+def old_expm_stack(M):
+    """The exponential as ``calib.model.discretize_zoh`` and ``HybridPlant`` called it."""
+    from scipy.linalg import expm
+
+    return expm(M)
+
+
+OLD_MAP_C_RECORDS = '''{% for plane in records.planes %}
+    { /* mass {{ plane.mass | f64 }} kg */
+{% for point in plane.points %}
+        { { /* gear {{ point.gear | f64 }} */
+{% for values in point.lines %}
+            {{ values | map("real") | join(", ") }}{{ " } }," if loop.last else "," }}
+{% endfor %}
+{% endfor %}
+    },
+{% endfor %}
+'''
+
+
+def old_record_sets(dataset):
+    """``codegen.records.record_sets`` as it was: the values as floats, formatted by the template."""
+    from calib.controllers import MAP_KINDS, record_source
+    from calib.map_record import POINT_LEN, RECORD_FIELDS, RECORD_USED, pack_records
+    from codegen import records
+
+    sets = []
+    for kind in MAP_KINDS:
+        sources = {f.table: record_source(kind, f.table) for f in RECORD_FIELDS}
+        labels = [c.c_label(sources[f.table] if isinstance(sources[f.table], str) else f.table)
+                  for f in RECORD_FIELDS for c in f.components] + ["0"] * (POINT_LEN - RECORD_USED)
+        comment = [f"{kind} points [mass][gear], each", "{ " + ", ".join(labels) + " }:", records._units_line()]
+        gamma = sources["gamma"]
+        if not isinstance(gamma, str):
+            comment.append(f"gamma = {gamma:g}: filter pole 1 + gamma = {1.0 + gamma:g}, the LQR law.")
+        recs = pack_records(dataset.tables(kind))
+        bounds = [(f.offset, f.offset + f.length) for f in RECORD_FIELDS] + [(RECORD_USED, POINT_LEN)]
+        planes = [{"mass": float(m),
+                   "points": [{"gear": float(g), "lines": [[float(x) for x in recs[a, b, lo:hi]] for lo, hi in bounds]}
+                              for b, g in enumerate(dataset.gear_axis)]}
+                  for a, m in enumerate(dataset.mass_axis)]
+        sets.append({"kind": kind, "comment": comment, "planes": planes})
+    return sets
+
+
+@contextlib.contextmanager
+def old_exponential():
+    """calib.model and firmware_sim.plant with scipy's expm, as before."""
+    import calib.model
+    import firmware_sim.plant
+
+    saved = calib.model.expm_batch, firmware_sim.plant.expm_batch
+    calib.model.expm_batch = firmware_sim.plant.expm_batch = old_expm_stack
+    try:
+        yield
+    finally:
+        calib.model.expm_batch, firmware_sim.plant.expm_batch = saved
+
+
+@contextlib.contextmanager
+def old_literals():
+    """codegen.render with the per-value template filters, as before."""
+    import jinja2
+
+    import codegen.render as render
+
+    new_env, new_sets = render.environment, render.record_sets
+
+    def environment():
+        env = new_env()
+        text = env.loader.get_source(env, "map.c.j2")[0]
+        start = text.index("{% for plane in records.planes %}")
+        end = text.index("};", start)
+        old = text[:start] + OLD_MAP_C_RECORDS + text[end:]
+        env.loader = jinja2.ChoiceLoader([jinja2.DictLoader({"map.c.j2": old}), env.loader])
+        return env
+
+    render.environment, render.record_sets = environment, old_record_sets
+    try:
+        yield
+    finally:
+        render.environment, render.record_sets = new_env, new_sets
+
+
+# ----- rows ---------------------------------------------------------------------------------------
+
+def _grid_config(n):
+    from calib.config import load_config, parse_config
+
+    data = load_config().model_dump()
+    data["grid"] = {"mass": {"start": 1650.0, "stop": 3150.0, "count": n},
+                    "gear_ratio": {"start": 6.5, "stop": 12.0, "count": n}}
+    return parse_config(data)
+
+
+def _pair(fn_new, fn_old, reps):
+    """Interleaved wall times (s) of ``fn_new()`` and ``fn_old()`` (under the old code)."""
+    new, old = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn_new()
+        new.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        fn_old()
+        old.append(time.perf_counter() - t0)
+    return new, old
+
+
+def bench_python(quick, B):
+    from calib.model import continuous_plant, discretize_zoh
+    from calib.sweep import map_dataset, sweep
+    from codegen.render import render_map
+    from firmware_sim.plant import HybridPlant
+    from firmware_sim.vehicle_batch import spread_batch
+
+    n, n_veh, reps = (10, 20, 1) if quick else (100, 1000, 5)
+    cfg = _grid_config(n)
+    mass, gear = np.meshgrid(cfg.grid.mass_values(), cfg.grid.gear_values(), indexing="ij")
+    _, A_c, B_c = continuous_plant(cfg, mass, gear)
+    ts = cfg.controller.ts
+
+    def old(fn):
+        def run():
+            with old_exponential():
+                fn()
+        return run
+
+    zoh = lambda: discretize_zoh(A_c, B_c, ts)  # noqa: E731
+    with old_exponential():
+        A0, B0 = zoh()
+    A1, B1 = zoh()
+    zoh_diff = max(np.abs(A1 - A0).max() / np.abs(A0).max(), np.abs(B1 - B0).max() / np.abs(B0).max())
+    t_new, t_old = _pair(zoh, old(zoh), reps)
+    rows = [B.row("zoh", f"exact ZOH of a {n}x{n} grid ({n * n} augmented 3x3 models; results within "
+                         f"{zoh_diff:.1e} of the old, relative to each table's largest value)",
+                  B.Measure("batched exponential (calib.model.expm_batch)", t_new),
+                  B.Measure("scipy.linalg.expm on the stack (before)", t_old))]
+
+    run_sweep = lambda: sweep(cfg)  # noqa: E731
+    t_new, t_old = _pair(run_sweep, old(run_sweep), max(1, reps - 2))
+    rows.append(B.row("sweep", f"calib.sweep.sweep of the {n}x{n} grid (design, grid and midpoint verification)",
+                      B.Measure("batched exponential", t_new), B.Measure("scipy expm (before)", t_old)))
+
+    params = spread_batch(cfg, n_veh)
+    plant = lambda: HybridPlant(params, ts)  # noqa: E731
+    t_new, t_old = _pair(plant, old(plant), reps)
+    rows.append(B.row("plant", f"HybridPlant of {n_veh} vehicles ({2 * n_veh} 6x6 exponentials and the series check)",
+                      B.Measure("batched exponential", t_new), B.Measure("scipy expm (before)", t_old)))
+
+    dataset = map_dataset(sweep(cfg))
+    with old_literals():
+        before = render_map(dataset)
+    assert render_map(dataset) == before, "bulk literals changed the rendered bytes"
+
+    def old_render():
+        with old_literals():
+            render_map(dataset)
+
+    t_new, t_old = _pair(lambda: render_map(dataset), old_render, max(1, reps - 2))
+    count = 2 * n * n * 16
+    rows.append(B.row("render", f"render_map of the {n}x{n} map ({count} C literals in map.c; every file "
+                                "byte-identical to the old rendering)",
+                      B.Measure("literals formatted in bulk", t_new),
+                      B.Measure("per-value template filters (before)", t_old)))
+    return rows
+
+
+def _cli(args, threads, cwd):
+    """Wall and CPU seconds (user + sys) of one ``calib`` run in a fresh process."""
+    env = dict(os.environ, **{v: str(threads) for v in BLAS_THREAD_VARIABLES})
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "calib_cli.main", *args], cwd=cwd, env=env, check=True,
+                   stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def bench_blas(quick, B):
+    cores = os.cpu_count() or 1
+    reps = 1 if quick else 5
+    with tempfile.TemporaryDirectory() as tmp:
+        args = (["--version"] if quick else
+                ["verify", str(REPO / "maps" / "thesis_van.json"), "-o", str(Path(tmp) / "v")])
+        one, many = [], []
+        for _ in range(reps):
+            one.append(_cli(args, 1, tmp))
+            many.append(_cli(args, cores, tmp))
+    what = f"calib {args[0]}{' MAP' if len(args) > 1 else ''} in a fresh process, {cores} cores"
+    label_one, label_many = "one BLAS thread (calib now)", f"{cores} BLAS threads (OpenBLAS default, before)"
+    return [B.row("blas_wall", what + ", wall time", B.Measure(label_one, [w for w, _ in one]),
+                  B.Measure(label_many, [w for w, _ in many])),
+            B.row("blas_cpu", what + ", CPU time (user + sys)", B.Measure(label_one, [c for _, c in one], "s CPU"),
+                  B.Measure(label_many, [c for _, c in many], "s CPU"))]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.fast_paths", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    args = p.parse_args(argv)
+    B = _bench_run()
+    rows = bench_python(args.quick, B) + bench_blas(args.quick, B)
+    load = os.getloadavg()[0]
+    print(f"fast paths ({'quick' if args.quick else 'full'}; load average {load:.2f} at the end)")
+    for r in rows:
+        print(B.format_row(r))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
