@@ -26,7 +26,8 @@ import numpy as np
 
 from calib.errors import ConfigError
 
-__all__ = ["TABLES", "SCALARS", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "table_values"]
+__all__ = ["TABLES", "SCALARS", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "f32_texts",
+           "table_values"]
 
 #: Calibratable tables: (suffix, sidecar key, index into the per-point array, unit, description).
 #: The eMPC map's K and gamma, the LQR map's K, and the model tables both maps share.
@@ -122,6 +123,20 @@ def f32_text(value) -> str:
     return "%.9g" % float(np.float32(v))
 
 
+def f32_texts(values) -> list[str]:
+    """:func:`f32_text` of every value (flattened in C order), checked and rounded
+    by NumPy and formatted with one ``%`` over all of them; the same strings,
+    and the same error for the first bad value."""
+    v = np.asarray(values, dtype=float).ravel()
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(v) | (np.abs(v) >= _F32_OVERFLOW)
+    if bad.any():
+        f32_text(v[int(np.argmax(bad))])  # raises
+    if v.size == 0:
+        return []
+    return (("%.9g\0" * v.size) % tuple(v.astype(np.float32).astype(float).tolist())).split("\0")[:-1]
+
+
 def table_values(plain: dict, key: str, index: tuple) -> np.ndarray:
     """The [mass][gear] table of one field of a per-point sidecar array (float64)."""
     arr = np.asarray(plain[key], dtype=float)
@@ -129,9 +144,8 @@ def table_values(plain: dict, key: str, index: tuple) -> np.ndarray:
 
 
 def _rows(keyword, values):
-    vals = list(values)
-    return [f"   {keyword:<6} " + " ".join(f32_text(v) for v in vals[i:i + _PER_LINE])
-            for i in range(0, len(vals), _PER_LINE)]
+    texts = f32_texts(list(values))
+    return [f"   {keyword:<6} " + " ".join(texts[i:i + _PER_LINE]) for i in range(0, len(texts), _PER_LINE)]
 
 
 def _quote(text):

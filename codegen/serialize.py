@@ -25,6 +25,15 @@ def to_plain(obj: Any, where: str = "") -> Any:
     if isinstance(obj, (list, tuple)):
         return [to_plain(v, f"{where}[{i}]") for i, v in enumerate(obj)]
     if isinstance(obj, np.ndarray):
+        if obj.dtype.kind == "f":
+            # A float array is checked and converted by NumPy (a 100 x 100 map holds
+            # 300k values); the error names the same first element, in C order.
+            bad = ~np.isfinite(obj)
+            if bad.any():
+                index = tuple(int(i) for i in np.argwhere(bad)[0])
+                path = where + "".join(f"[{i}]" for i in index)
+                raise ValueError(f"{path} is {float(obj[index])!r}: NaN and Inf are never written")
+            return obj.tolist()
         return to_plain(obj.tolist(), where)
     if isinstance(obj, (bool, np.bool_)):
         return bool(obj)

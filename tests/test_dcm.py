@@ -288,3 +288,24 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
     code, _, err = run_cli(capsys, "verify", tmp_path / "new" / "thesis_van.json", "-o", tmp_path / "v4",
                            "--vehicles", "2")
     assert code == 0, err
+
+
+def test_bulk_float32_texts_equal_the_per_value_ones():
+    """f32_texts (every table row of the file in one call) == f32_text value by value: random bit
+    patterns and decimals, both zeros, subnormals of both formats, and the float32 overflow edge
+    (values just below 2^128 - 2^103 round to the largest float32 and are written as it)."""
+    from codegen.dcm import _F32_OVERFLOW, f32_text, f32_texts
+
+    rng = np.random.default_rng(3)
+    bits = rng.integers(0, 2**64, size=20000, dtype=np.uint64).view(np.float64)
+    edges = [0.0, -0.0, 5e-324, 1e-45, 7e-46, 1.4e-45, float(np.finfo(np.float32).max),
+             float(np.nextafter(_F32_OVERFLOW, 0.0)), -float(np.nextafter(_F32_OVERFLOW, 0.0)), 1.0, 60.0, 0.01]
+    v = np.concatenate([bits, rng.normal(size=5000) * 10.0 ** rng.integers(-45, 38, size=5000), edges])
+    v = v[np.isfinite(v) & (np.abs(v) < _F32_OVERFLOW)]
+    assert f32_texts(v) == [f32_text(x) for x in v]
+    for bad in (np.nan, np.inf, _F32_OVERFLOW, -1e39):
+        with pytest.raises(ValueError) as one:
+            f32_text(bad)
+        with pytest.raises(ValueError) as bulk:
+            f32_texts([1.0, bad, np.nan])
+        assert str(bulk.value) == str(one.value)

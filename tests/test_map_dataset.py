@@ -74,3 +74,36 @@ def test_every_loop_implements_the_interface(default_config):
     loops = [SpecLoop(ds.tables("empc")), ImplicitMpcLoop(ds.tables("impc"), "impc", c.Np, c.Nc, c.Q, c.R)]
     assert all(isinstance(loop, EcuLoop) for loop in loops)
     assert not isinstance(object(), EcuLoop)
+
+
+def test_to_plain_of_float_arrays_is_the_element_by_element_conversion():
+    """codegen.serialize.to_plain converts float arrays with NumPy: the same lists, and the
+    same message (the key path of the first NaN or Inf in C order) as element by element."""
+    import math
+
+    from codegen.serialize import to_plain
+
+    def by_element(obj, where=""):
+        if isinstance(obj, np.ndarray):
+            return by_element(obj.tolist(), where)
+        if isinstance(obj, list):
+            return [by_element(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+        if not math.isfinite(obj):
+            raise ValueError(f"{where} is {obj!r}: NaN and Inf are never written")
+        return obj
+
+    rng = np.random.default_rng(4)
+    for shape in [(), (3,), (4, 5), (2, 3, 4), (0, 2)]:
+        a = rng.normal(size=shape)
+        assert to_plain({"K": a}) == {"K": by_element(a, "K")}
+        if a.size:
+            for bad in (np.nan, -np.inf):
+                b = a.copy()
+                b.flat[rng.integers(a.size)] = bad
+                b.flat[-1] = np.inf
+                with pytest.raises(ValueError) as ours:
+                    to_plain({"K": b})
+                with pytest.raises(ValueError) as ref:
+                    by_element(b, "K")
+                assert str(ours.value) == str(ref.value)
+    assert to_plain(np.array([1, 2], dtype=np.int64)) == [1, 2] and to_plain(np.array([True])) == [True]
