@@ -15,10 +15,19 @@ Rows (each side the same repetitions, interleaved, median and minimum):
 * ``render``: :func:`codegen.render.render_map` of that map (320k C
   literals in ``map.c``) with the literals formatted in bulk against the
   template's per-value filter (the template and record lines before, kept
-  here); the outputs are checked to be byte-identical;
+  here), and the float arrays of ``to_plain`` and the DCM values converted
+  in bulk against one at a time; the outputs are checked to be
+  byte-identical;
+* ``blas_old``: the code before (scipy's ``expm`` on the 10^4 stack) in a
+  fresh process with one BLAS thread against one per core (what OpenBLAS
+  starts by default), wall and CPU time of the computation: what the
+  spinning second thread cost;
+* ``zoh_all``: both changes together, the way a process ran before (scipy,
+  one BLAS thread per core) against now (batched, one thread), fresh
+  processes;
 * ``blas_wall``, ``blas_cpu``: ``calib verify maps/thesis_van.json`` in a
-  fresh process with one BLAS thread (what ``calib`` now asks for) against
-  one per core (what OpenBLAS starts by default), wall and CPU time.
+  fresh process, one BLAS thread (what ``calib`` now asks for) against one
+  per core, wall and CPU time.
 
 The in-process rows run with one BLAS thread on both sides, so that they
 measure the code change alone. The old code is not in the package: the
@@ -119,14 +128,49 @@ def old_exponential():
         calib.model.expm_batch, firmware_sim.plant.expm_batch = saved
 
 
+def old_to_plain(obj, where=""):
+    """``codegen.serialize.to_plain`` as it was: element by element."""
+    import math
+
+    if isinstance(obj, dict):
+        return {str(k): old_to_plain(v, f"{where}.{k}" if where else str(k)) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [old_to_plain(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, np.ndarray):
+        return old_to_plain(obj.tolist(), where)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        if not math.isfinite(v):
+            raise ValueError(f"{where} is {v!r}: NaN and Inf are never written")
+        return v
+    if obj is None or isinstance(obj, str):
+        return obj
+    raise TypeError(f"{where}: cannot serialise {type(obj).__name__}")
+
+
+def old_dcm_rows(keyword, values):
+    """``codegen.dcm._rows`` as it was: one ``f32_text`` call per value."""
+    from codegen.dcm import _PER_LINE, f32_text
+
+    vals = list(values)
+    return [f"   {keyword:<6} " + " ".join(f32_text(v) for v in vals[i:i + _PER_LINE])
+            for i in range(0, len(vals), _PER_LINE)]
+
+
 @contextlib.contextmanager
-def old_literals():
-    """codegen.render with the per-value template filters, as before."""
+def old_rendering():
+    """codegen.render as before: per-value template filters for the C literals,
+    element-by-element to_plain, one DCM value at a time."""
     import jinja2
 
+    import codegen.dcm as dcm
     import codegen.render as render
 
-    new_env, new_sets = render.environment, render.record_sets
+    new_env, new_sets, new_plain, new_rows = render.environment, render.record_sets, render.to_plain, dcm._rows
 
     def environment():
         env = new_env()
@@ -137,11 +181,12 @@ def old_literals():
         env.loader = jinja2.ChoiceLoader([jinja2.DictLoader({"map.c.j2": old}), env.loader])
         return env
 
-    render.environment, render.record_sets = environment, old_record_sets
+    render.environment, render.record_sets, render.to_plain, dcm._rows = (environment, old_record_sets, old_to_plain,
+                                                                          old_dcm_rows)
     try:
         yield
     finally:
-        render.environment, render.record_sets = new_env, new_sets
+        render.environment, render.record_sets, render.to_plain, dcm._rows = new_env, new_sets, new_plain, new_rows
 
 
 # ----- rows ---------------------------------------------------------------------------------------
@@ -210,21 +255,70 @@ def bench_python(quick, B):
                       B.Measure("batched exponential", t_new), B.Measure("scipy expm (before)", t_old)))
 
     dataset = map_dataset(sweep(cfg))
-    with old_literals():
+    with old_rendering():
         before = render_map(dataset)
     assert render_map(dataset) == before, "bulk literals changed the rendered bytes"
 
     def old_render():
-        with old_literals():
+        with old_rendering():
             render_map(dataset)
 
     t_new, t_old = _pair(lambda: render_map(dataset), old_render, max(1, reps - 2))
     count = 2 * n * n * 16
     rows.append(B.row("render", f"render_map of the {n}x{n} map ({count} C literals in map.c; every file "
                                 "byte-identical to the old rendering)",
-                      B.Measure("literals formatted in bulk", t_new),
-                      B.Measure("per-value template filters (before)", t_old)))
+                      B.Measure("C literals, to_plain and DCM values in bulk", t_new),
+                      B.Measure("per-value template filters, to_plain and DCM values one by one (before)", t_old)))
     return rows
+
+
+def _zoh_child(which, n):
+    """In a fresh process: wall and CPU seconds of the ZOH of an n x n grid (``which``: old or new)."""
+    from calib.model import continuous_plant, discretize_zoh
+
+    cfg = _grid_config(n)
+    mass, gear = np.meshgrid(cfg.grid.mass_values(), cfg.grid.gear_values(), indexing="ij")
+    _, A_c, B_c = continuous_plant(cfg, mass, gear)
+    discretize_zoh(A_c[:1, :1], B_c[:1, :1], cfg.controller.ts)  # libraries loaded and warm, both ways
+    with old_exponential():
+        discretize_zoh(A_c[:1, :1], B_c[:1, :1], cfg.controller.ts)
+    c0, t0 = time.process_time(), time.perf_counter()
+    if which == "old":
+        with old_exponential():
+            discretize_zoh(A_c, B_c, cfg.controller.ts)
+    else:
+        discretize_zoh(A_c, B_c, cfg.controller.ts)
+    print(time.perf_counter() - t0, time.process_time() - c0)
+
+
+def _zoh_in_child(which, n, threads):
+    env = dict(os.environ, **{v: str(threads) for v in BLAS_THREAD_VARIABLES})
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", which, str(n)], env=env,
+                         check=True, capture_output=True, text=True).stdout.split()
+    return float(out[0]), float(out[1])
+
+
+def bench_blas_zoh(quick, B):
+    cores = os.cpu_count() or 1
+    n, reps = (10, 1) if quick else (100, 5)
+    runs = {key: [] for key in ("old1", "oldN", "new1")}
+    for _ in range(reps):
+        runs["old1"].append(_zoh_in_child("old", n, 1))
+        runs["oldN"].append(_zoh_in_child("old", n, cores))
+        runs["new1"].append(_zoh_in_child("new", n, 1))
+    wall = {k: [w for w, _ in v] for k, v in runs.items()}
+    cpu = {k: [c for _, c in v] for k, v in runs.items()}
+    what = f"exact ZOH of a {n}x{n} grid in a fresh process, {cores} cores"
+    return [
+        B.row("blas_old", what + ", scipy expm (the code before): wall time",
+              B.Measure("one BLAS thread", wall["old1"]), B.Measure(f"{cores} BLAS threads (default)", wall["oldN"])),
+        B.row("blas_oldc", what + ", scipy expm (the code before): CPU time",
+              B.Measure("one BLAS thread", cpu["old1"], "s CPU"),
+              B.Measure(f"{cores} BLAS threads (default)", cpu["oldN"], "s CPU")),
+        B.row("zoh_all", what + ": now (batched, one thread) against before (scipy, default threads), wall time",
+              B.Measure("batched, one BLAS thread", wall["new1"]),
+              B.Measure(f"scipy expm, {cores} BLAS threads", wall["oldN"])),
+    ]
 
 
 def _cli(args, threads, cwd):
@@ -261,9 +355,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.fast_paths", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    p.add_argument("--child", nargs=2, metavar=("WHICH", "N"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.child:
+        _zoh_child(args.child[0], int(args.child[1]))
+        return 0
     B = _bench_run()
-    rows = bench_python(args.quick, B) + bench_blas(args.quick, B)
+    rows = bench_python(args.quick, B) + bench_blas_zoh(args.quick, B) + bench_blas(args.quick, B)
     load = os.getloadavg()[0]
     print(f"fast paths ({'quick' if args.quick else 'full'}; load average {load:.2f} at the end)")
     for r in rows:

@@ -60,6 +60,7 @@ def test_fast_paths_quick_runs(tmp_path, capsys):
     out = tmp_path / "f.json"
     assert mod.main(["--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert [r["name"] for r in rows] == ["zoh", "sweep", "plant", "render", "blas_wall", "blas_cpu"]
+    assert [r["name"] for r in rows] == ["zoh", "sweep", "plant", "render", "blas_old", "blas_oldc", "zoh_all",
+                                         "blas_wall", "blas_cpu"]
     assert all(r["ours"] > 0 and r["reference"] > 0 and r["ours_runs"] == r["reference_runs"] for r in rows)
     assert "ratio" in capsys.readouterr().out
