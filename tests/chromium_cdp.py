@@ -55,6 +55,8 @@ class PageLoad:
     title : str
     screenshot : bytes
         PNG of the top of the page at the viewport size.
+    values : dict
+        Name -> value (JSON) of each expression passed as ``evaluate``, evaluated after the load.
     """
 
     images: list = field(default_factory=list)
@@ -62,6 +64,7 @@ class PageLoad:
     requests: list = field(default_factory=list)
     title: str = ""
     screenshot: bytes = b""
+    values: dict = field(default_factory=dict)
 
 
 class _Pipe:
@@ -132,7 +135,7 @@ def _high(fd: int) -> int:
 
 
 def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeout: float = 90.0,
-              anchor: str | None = None) -> PageLoad:
+              anchor: str | None = None, evaluate: dict | None = None) -> PageLoad:
     """Open ``path`` (a local HTML file) in a fresh headless Chromium and inspect it.
 
     Parameters
@@ -147,6 +150,10 @@ def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeou
         Seconds for the whole run, after which it fails.
     anchor : str, optional
         Id of the element at the top of the screenshot (default: the top of the page).
+    evaluate : dict, optional
+        Name -> JavaScript expression, evaluated in the loaded page (after the
+        images decoded); the values (returned by value, so JSON) are in
+        ``PageLoad.values``. An expression that throws raises RuntimeError.
     """
     url = Path(path).resolve().as_uri()
     profile = tempfile.mkdtemp(prefix="calib-chromium-")
@@ -175,6 +182,12 @@ def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeou
                            returnByValue=True)["result"]["value"]
         title = pipe.call("Runtime.evaluate", session, expression="document.title",
                           returnByValue=True)["result"]["value"]
+        values = {}
+        for name, expression in (evaluate or {}).items():
+            got = pipe.call("Runtime.evaluate", session, expression=expression, returnByValue=True)
+            if "exceptionDetails" in got:
+                raise RuntimeError(f"{name}: {got['exceptionDetails'].get('exception', {}).get('description')}")
+            values[name] = got["result"].get("value")
         clip = {}
         if anchor is not None:
             top = pipe.call("Runtime.evaluate", session, returnByValue=True, expression=(
@@ -186,7 +199,7 @@ def load_page(chromium: str, path, width: int = 1280, height: int = 2000, timeou
         requests = [ev["params"]["request"]["url"] for ev in pipe.events
                     if ev.get("method") == "Network.requestWillBeSent"]
         result = PageLoad(images=[tuple(i) for i in images], errors=_errors(pipe.events), requests=requests,
-                          title=title, screenshot=shot)
+                          title=title, screenshot=shot, values=values)
         try:
             pipe.call("Browser.close")
         except (RuntimeError, TimeoutError):
