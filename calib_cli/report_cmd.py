@@ -6,11 +6,12 @@ from pathlib import Path
 
 from calib.config import load_config
 from calib.errors import CalibError, ConfigError, VerificationFailed
+from calib_cli.simulate_cmd import CHOICES
 
 __all__ = ["register", "run", "REPORT_CONTROLLERS"]
 
-#: Controllers whose responses the report compares (all of ``calib simulate``).
-REPORT_CONTROLLERS = ("none", "ff", "lqr", "empc", "impc")
+#: Controllers whose responses the report compares: every one ``calib simulate`` runs on a map.
+REPORT_CONTROLLERS = CHOICES
 
 
 def register(sub) -> None:
@@ -75,20 +76,27 @@ def _robust_figures(dataset, scenario, verified):
 
 
 def _responses(dataset, scenario):
+    """Metrics, response figures (per event and of the whole run) and backlash-traversal figures
+    (per event after which the gap opens) of every controller of :data:`REPORT_CONTROLLERS`."""
     from calib_cli.simulate_cmd import run_controllers
     from codegen.figure_io import figure_bytes, style
     from codegen.report_html import Figure
-    from firmware_sim.outputs import response_figure
+    from firmware_sim.outputs import response_figure, traversal_figures
 
     results, metrics = run_controllers(dataset, scenario, REPORT_CONTROLLERS)
+    names = ", ".join(results)
     spans = [(f"event {e.name} at {e.time:g} s", e.time - 0.25, e.time + 2.0) for e in scenario.events]
     spans.append(("whole scenario", 0.0, scenario.duration))
     figures = []
     with style() as plt:
         for caption, t0, t1 in spans:
             fig = response_figure(plt, results, f"{scenario.name}: {caption}", t0, t1)
-            figures.append(Figure(f"{scenario.name}, {caption}: every controller", figure_bytes(fig)))
-    return metrics, figures
+            figures.append(Figure(f"{scenario.name}, {caption}: {names}", figure_bytes(fig)))
+    traversals = [Figure(f"{scenario.name}, event {file.rsplit('_traversal.', 1)[0]}: backlash traversal of {names} "
+                         f"(backlash position, relative speed with each gap closing at its impact speed, motor "
+                         f"and shaft torque)", data)
+                  for file, data in traversal_figures(results, scenario).items()]
+    return metrics, figures, traversals
 
 
 def run(args) -> int:
@@ -118,7 +126,7 @@ def run(args) -> int:
     check_vehicles(args.vehicles)
     verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
     checks, verify = verified.checks, verified.report
-    metrics, response_figures = _responses(dataset, scenario)
+    metrics, response_figures, traversal_figures = _responses(dataset, scenario)
     inputs = ReportInputs(
         dataset=dataset,
         source=source,
@@ -132,6 +140,7 @@ def run(args) -> int:
         metrics=metrics,
         metric_units=METRIC_UNITS,
         response_figures=response_figures,
+        traversal_figures=traversal_figures,
         epk=epk_string(dataset.name, dataset.hash, dataset.tool_version, abi),
         abi_version=abi,
     )

@@ -23,7 +23,8 @@ from calib.config_units import CONFIG_UNITS, config_differences, flat_config
 from calib.map_dataset import MapDataset
 from codegen.render import _template_dir
 
-__all__ = ["Figure", "ReportInputs", "render_report", "data_uri", "unit_html", "format_value"]
+__all__ = ["Figure", "ReportInputs", "render_report", "data_uri", "unit_html", "format_value", "limit_holds",
+           "verdict", "relative_change"]
 
 TEMPLATE = "report.html.j2"
 
@@ -31,7 +32,7 @@ _MIME = {"png": "image/png", "svg": "image/svg+xml"}
 
 #: Units of the keys of a check's ``where`` (the operating point or vehicle of the worst case).
 WHERE_UNITS = {"mass": "kg", "gear_ratio": "", "k": "N m/rad", "c": "N m s/rad", "mass_error": "",
-               "stiffness_error": "", "damping_error": "", "event": ""}
+               "stiffness_error": "", "damping_error": "", "event": "", "alpha": "rad"}
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,9 @@ class ReportInputs:
     metric_units : dict
         Metric -> unit.
     response_figures : list of Figure
+        Per event and of the whole run: every controller of ``metrics``.
+    traversal_figures : list of Figure
+        Per event after which the gap opens: the backlash traversal of every controller.
     epk : str
         The map's EPK version string (``<name>_epk`` in its ``.c``).
     abi_version : int
@@ -104,6 +108,7 @@ class ReportInputs:
     metrics: dict
     metric_units: dict
     response_figures: list
+    traversal_figures: list
     epk: str
     abi_version: int
 
@@ -167,22 +172,170 @@ def _check_rows(verify: dict) -> list[dict]:
 
 
 def _metric_rows(metrics: dict, units: dict) -> tuple[list[str], list[dict]]:
+    """Comparison rows: every (event, metric) any controller has, in first-seen order; one value per
+    controller (``-`` where a controller has no such metric)."""
     controllers = list(metrics)
-    first = metrics[controllers[0]]
-    rows = []
-    for ev, per_metric in first.items():
-        for m in per_metric:
-            rows.append({"event": ev, "metric": m, "unit": units.get(m, ""),
-                         "values": [format_value(metrics[c][ev][m]) for c in controllers]})
+    keys = {}
+    for c in controllers:
+        for ev, per_metric in metrics[c].items():
+            for m in per_metric:
+                keys.setdefault((ev, m), None)
+    rows = [{"event": ev, "metric": m, "unit": units.get(m, ""),
+             "values": [format_value(metrics[c].get(ev, {}).get(m)) for c in controllers]} for ev, m in keys]
     return controllers, rows
 
 
-def _dcm_import(verification: dict):
+def verdict(verify: dict, recorded: dict, name: str) -> dict:
+    """Today's verdict (this run of the ``calib verify`` checks) and the map's recorded one.
+
+    ``recorded`` is the sidecar's ``verification`` object: ``passed`` is what
+    ``calib sweep`` (or ``calib import-dcm``, when it holds ``dcm_import``)
+    wrote, the same value as the ``<NAME>_VERIFIED`` macro of the header.
+
+    Returns
+    -------
+    dict
+        ``passed`` and ``detail`` (today), ``failed`` (names), ``recorded``
+        (text), ``agrees``; ``differs`` (how today differs from the record)
+        and ``discrepancy`` (the whole sentence), None when both agree.
+    """
+    failed = [c["name"] for c in verify["checks"] if not c["passed"]]
+    n = len(verify["checks"])
+    today = bool(verify["passed"]) and not failed
+    rec = bool(recorded.get("passed"))
+    writer = "calib import-dcm" if isinstance(recorded.get("dcm_import"), dict) else "calib sweep"
+    if not rec and recorded.get("allow_unstable"):
+        writer += " --allow-unstable"
+    macro = f"{name.upper()}_VERIFIED {1 if rec else 0}u"
+    recorded_text = (f"{'verified' if rec else 'not verified'} by {writer} "
+                     f"(sidecar verification.passed {'true' if rec else 'false'}, {macro})")
+    if today:
+        detail = f"all {n} checks of calib verify pass"
+    else:
+        detail = f"{len(failed)} of {n} checks of calib verify fail{'s' if len(failed) == 1 else ''}: {', '.join(failed)}"
+    differs = None
+    if rec and not today:
+        differs = f"fails today's checks: {', '.join(failed)}"
+    elif not rec and today:
+        differs = "passes today's checks"
+    return {"passed": today, "detail": detail, "failed": failed, "recorded": recorded_text,
+            "agrees": differs is None, "differs": differs,
+            "discrepancy": differs and f"recorded as {'verified' if rec else 'not verified'} by {writer} ({macro}), {differs}"}
+
+
+_NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def limit_holds(value, limit: str):
+    """Whether ``value`` meets a check's ``limit`` text, as :mod:`calib.acceptance` writes it:
+    ``"< B"``, ``"<= B"`` (a unit may follow) or ``"in (A, B)"`` (open interval).
+
+    Returns
+    -------
+    bool or None
+        None when the text is none of these forms; a missing or non-finite
+        value fails.
+    """
+    text = str(limit).strip()
+    upper = re.fullmatch(rf"(<=|<)\s*({_NUMBER})(?:\s.*)?", text)
+    interval = re.fullmatch(rf"in \(\s*({_NUMBER})\s*,\s*({_NUMBER})\s*\)", text)
+    if upper is None and interval is None:
+        return None
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        return False
+    if upper is not None:
+        bound = float(upper.group(2))
+        return value <= bound if upper.group(1) == "<=" else value < bound
+    return float(interval.group(1)) < value < float(interval.group(2))
+
+
+def relative_change(old, new) -> str:
+    """``(new - old) / old`` as text (``+50 %`` for a x1.5 edit, whatever the sign of ``old``);
+    ``n/a (old = 0)`` when ``old`` is 0, ``-`` when a value is missing."""
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (old, new)):
+        return "-"
+    if old == 0:
+        return "n/a (old = 0)"
+    return f"{100 * (new - old) / old:+.3g} %"
+
+
+def _import_checks(recorded: dict, verify: dict) -> list[dict]:
+    """Rows of the checks recorded at import: value, limit and result.
+
+    A recorded entry is a value (what ``calib import-dcm`` writes) or a dict
+    with ``value`` and optionally ``limit`` and ``passed``. A missing limit is
+    today's limit of the check of that name (the map's own config sets it);
+    a missing result is the recorded value against that limit.
+    """
+    today = {c["name"]: c for c in verify["checks"]}
+    rows = []
+    for name, entry in recorded.items():
+        entry = entry if isinstance(entry, dict) else {"value": entry}
+        value = entry.get("value")
+        limit = entry.get("limit", today[name]["limit"] if name in today else None)
+        passed = entry.get("passed", None if limit is None else limit_holds(value, limit))
+        rows.append({"name": name, "value": format_value(value), "limit": limit or "not among today's checks",
+                     "passed": passed, "result": "-" if passed is None else ("pass" if passed else "FAIL")})
+    return rows
+
+
+def _lash_summary(simulation: dict, checks: list, config) -> dict | None:
+    """The robust check of the mode-aware controller (``verify.json`` ``simulation.lash``), or None.
+
+    Returns ``facts`` (every other entry of the summary: controller, backlash
+    factors, events, ...) and ``worst`` rows, one per ``worst_*`` entry: the
+    check it is (same value and worst case), its result and limit, the event,
+    the vehicle against what the map assumes, and the true backlash as a
+    factor of the map's.
+    """
+    summary = simulation.get("lash")
+    if not isinstance(summary, dict):
+        return None
+    veh = config.vehicle
+    assumed = simulation.get("assumed_mass", veh.mass_nominal)
+    facts, worst = [], []
+    for key, entry in summary.items():
+        if not (key.startswith("worst_") and isinstance(entry, dict)):
+            facts.append((key, ", ".join(format_value(v) for v in entry) if isinstance(entry, list)
+                          else format_value(entry)))
+            continue
+        where = {k: v for k, v in entry.items() if k != "value"}
+        check = next((c for c in checks if c["where"] == where and c["value"] == entry.get("value")), None)
+        vehicle, rest = [], {}
+        for k, v in where.items():
+            if k == "mass" and isinstance(v, (int, float)):
+                vehicle.append(f"mass {format_value(v)} kg ({100 * (v / assumed - 1):+.3g} % against the "
+                               f"{format_value(assumed)} kg the ECU is told)")
+            elif k in ("k", "c") and isinstance(v, (int, float)):
+                nominal = getattr(veh, k)
+                vehicle.append(f"{k} {format_value(v)} {WHERE_UNITS[k]}"
+                               + (f" ({100 * (v / nominal - 1):+.3g} %)" if nominal else ""))
+            elif k not in ("event", "alpha"):
+                rest[k] = v
+        if rest:
+            vehicle.append(_where(rest))
+        alpha = where.get("alpha")
+        backlash = "-"
+        if isinstance(alpha, (int, float)):
+            backlash = f"alpha {format_value(alpha)} rad"
+            if veh.alpha:
+                backlash += f" = {format_value(alpha / veh.alpha)} x the map's {format_value(veh.alpha)} rad"
+        worst.append({"key": key, "quantity": key[len("worst_"):].replace("_", " "),
+                      "value": format_value(entry.get("value")), "check": check["name"] if check else "-",
+                      "limit": check["limit"] if check else "-", "passed": check["passed"] if check else None,
+                      "event": format_value(where.get("event")), "vehicle": ", ".join(vehicle) or "-",
+                      "backlash": backlash})
+    return {"controller": summary.get("controller", "-"), "facts": facts, "worst": worst,
+            "events": summary.get("events")}
+
+
+def _dcm_import(verification: dict, verify: dict):
     """The DCM import record of a map made by ``calib import-dcm`` (``verification.dcm_import``), or None.
 
     Returns ``source``, ``parent_hash``, the re-verification ``checks``
-    (name -> value) and ``changes`` rows (table, mass, gear ratio, index,
-    old and new float32 value, relative change).
+    (rows of :func:`_import_checks`) and ``changes`` rows (table, mass, gear
+    ratio, index, old and new float32 value, relative change
+    ``(new - old) / old``).
     """
     rec = verification.get("dcm_import")
     if not isinstance(rec, dict):
@@ -190,14 +343,12 @@ def _dcm_import(verification: dict):
     rows = []
     for c in rec.get("changes", []):
         old, new = c.get("old"), c.get("new")
-        rel = (new - old) / abs(old) if isinstance(old, (int, float)) and isinstance(new, (int, float)) and old else None
         rows.append({"table": c.get("table"), "mass": format_value(c.get("mass")),
                      "gear_ratio": format_value(c.get("gear_ratio")),
                      "index": ", ".join(str(i) for i in c.get("index", [])) or "scalar",
-                     "old": format_value(old), "new": format_value(new),
-                     "rel": "-" if rel is None else f"{100 * rel:+.3g} %"})
+                     "old": format_value(old), "new": format_value(new), "rel": relative_change(old, new)})
     return {"source": rec.get("source"), "parent_hash": rec.get("parent_hash"),
-            "checks": {k: format_value(v) for k, v in (rec.get("checks") or {}).items()}, "changes": rows}
+            "checks": _import_checks(rec.get("checks") or {}, verify), "changes": rows}
 
 
 def _environment() -> jinja2.Environment:
@@ -237,7 +388,7 @@ def render_report(inputs: ReportInputs) -> bytes:
         "epk": inputs.epk,
         "abi_version": inputs.abi_version,
         "source": inputs.source,
-        "sidecar_verification": d.verification,
+        "verdict": verdict(inputs.verify, d.verification, d.name),
         "axes": {"mass": d.mass_axis.tolist(), "gear_ratio": d.gear_axis.tolist()},
         "config_rows": config_rows,
         "n_differ": sum(r["differs"] for r in config_rows),
@@ -246,11 +397,14 @@ def render_report(inputs: ReportInputs) -> bytes:
         "checks": _check_rows(inputs.verify),
         "gain_figures": inputs.gain_figures,
         "robust_figures": inputs.robust_figures,
+        "lash": _lash_summary(inputs.verify["simulation"], inputs.verify["checks"], d.config),
+        "nominal_alpha": d.config.vehicle.alpha,
         "scenario": inputs.scenario,
         "events": inputs.events,
         "controllers": controllers,
         "metric_rows": metric_rows,
         "response_figures": inputs.response_figures,
-        "dcm": _dcm_import(d.verification),
+        "traversal_figures": inputs.traversal_figures,
+        "dcm": _dcm_import(d.verification, inputs.verify),
     }
     return _environment().get_template(TEMPLATE).render(**context).encode("utf-8")

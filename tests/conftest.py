@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 
 import pytest
 import yaml
@@ -145,3 +147,65 @@ def default_report(tmp_path_factory):
     assert main(["report", str(sidecar), "-o", str(out / "r")]) == 0
     assert main(["verify", str(sidecar), "-o", str(out / "v")]) == 0
     return out / "r" / "report.html", json.loads((out / "v" / "verify.json").read_text())
+
+
+#: What the record of :func:`discrepant_report` holds under ``checks``: a value
+#: as ``calib import-dcm`` writes it, a dict with its own limit and result, a
+#: check that today's verification does not have.
+DISCREPANT_IMPORT_CHECKS = {"grid_stability_empc": 0.91, "filter_pole": -0.5, "sim_lash_impact_ratio": 0.45,
+                            "sim_settling_time": {"value": 0.5, "limit": "<= 1 s", "passed": True},
+                            "sim_retired_check": 1.0}
+
+
+@pytest.fixture(scope="session")
+def discrepant_report(tmp_path_factory):
+    """The report of a map recorded as verified that fails today's checks, built once per run.
+
+    The built-in van on a 3 x 3 grid with ``verification.max_lash_impact_ratio``
+    0.05 (the robust check of ``empc_lash`` fails on any vehicle), written as
+    ``calib import-dcm`` writes an edited map: ``verification.passed`` true,
+    the cell K[1, 2, 0] (negative) times 1.5 in float32, and a
+    ``dcm_import`` record of that change with :data:`DISCREPANT_IMPORT_CHECKS`.
+    ``calib report --scenario tip_out --vehicles 1``.
+
+    Returns
+    -------
+    dict
+        ``path`` (report.html), ``code`` and ``err`` of the report command,
+        ``verified_macro`` (the ``<NAME>_VERIFIED`` line of the map's header),
+        ``old`` and ``new`` of the edited cell.
+    """
+    import dataclasses
+    import re
+
+    import numpy as np
+
+    from calib.sweep import map_dataset, sweep
+    from calib_cli.main import main
+    from codegen.render import render_map
+
+    data = yaml.safe_load(default_config_text())
+    data["grid"]["mass"] = [1650.0, 2400.0, 3150.0]
+    data["grid"]["gear_ratio"] = [6.5, 8.658, 12.0]
+    data["verification"]["max_lash_impact_ratio"] = 0.05
+    ds = map_dataset(sweep(parse_config(data)))
+    K = ds.K.copy()
+    old = float(np.float32(K[1, 2, 0]))
+    assert old < 0, "the edit under test is x1.5 of a negative gain"
+    K[1, 2, 0] = new = float(np.float32(old * 1.5))
+    record = {"source": "edited.dcm", "parent_hash": "ab" * 32, "checks": DISCREPANT_IMPORT_CHECKS,
+              "changes": [{"table": "thesis_van_K0", "mass": 2400.0, "gear_ratio": 12.0, "index": [1, 2],
+                           "old": old, "new": new}]}
+    ds = dataclasses.replace(ds, K=K, verification={**ds.verification, "passed": True, "allow_unstable": False,
+                                                    "dcm_import": record})
+    files = render_map(ds)
+    out = tmp_path_factory.mktemp("discrepant")
+    (out / "m").mkdir()
+    (out / "m" / "thesis_van.json").write_bytes(files["thesis_van.json"])
+    macro = re.search(r"#define (THESIS_VAN_VERIFIED \w+)", files["thesis_van.h"].decode()).group(1)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(["report", str(out / "m" / "thesis_van.json"), "--scenario", "tip_out", "--vehicles", "1",
+                     "-o", str(out / "r")])
+    return {"path": out / "r" / "report.html", "code": code, "err": err.getvalue(), "verified_macro": macro,
+            "old": old, "new": new}

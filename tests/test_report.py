@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 from calib.config import default_config_text, load_config
 from calib.config_units import CONFIG_UNITS, config_differences, flat_config
 from calib_cli.main import main
-from codegen.report_html import format_value, unit_html
-from conftest import run_cli
+from codegen.report_html import format_value, limit_holds, relative_change, unit_html, verdict
+from conftest import DISCREPANT_IMPORT_CHECKS, run_cli
 
 MAPS = Path(__file__).resolve().parent.parent / "maps"
 
@@ -273,41 +273,197 @@ def test_format_value_edges(value, text):
     assert format_value(value) == text
 
 
-def test_dcm_imported_map_lists_the_changed_cells(tmp_path):
+def test_dcm_imported_map_lists_the_changed_cells(discrepant_report):
     """A map whose sidecar records a DCM import (``verification.dcm_import``, written by
-    ``calib import-dcm``) gets a section with every changed cell."""
-    import dataclasses
-
-    import numpy as np
-
-    from calib.config import parse_config
-    from calib.sweep import map_dataset, sweep
-    from codegen.render import render_map
-
-    data = yaml.safe_load(default_config_text())
-    data["grid"]["mass"] = [1650.0, 2400.0, 3150.0]
-    data["grid"]["gear_ratio"] = [6.5, 8.658, 12.0]
-    ds = map_dataset(sweep(parse_config(data)))
-    K = ds.K.copy()
-    old = float(np.float32(K[1, 2, 0]))
-    K[1, 2, 0] = new = float(np.float32(old * 1.05))
-    record = {"source": "edited.dcm", "parent_hash": "ab" * 32, "checks": {"grid_stability_empc": 0.9},
-              "changes": [{"table": "thesis_van_K0", "mass": 2400.0, "gear_ratio": 12.0, "index": [1, 2],
-                           "old": old, "new": new}]}
-    ds = dataclasses.replace(ds, K=K, verification={**ds.verification, "dcm_import": record})
-    files = render_map(ds)
-    (tmp_path / "m").mkdir()
-    (tmp_path / "m" / "thesis_van.json").write_bytes(files["thesis_van.json"])
-    assert main(["report", str(tmp_path / "m" / "thesis_van.json"), "--scenario", "tip_in_80", "--vehicles", "1",
-                 "-o", str(tmp_path / "r")]) == 0
-    html = (tmp_path / "r" / "report.html").read_text(encoding="utf-8")
+    ``calib import-dcm``) gets a section with every changed cell; x1.5 of a negative gain
+    is +50 % (``(new - old) / old``), under a column label that says so."""
+    html = discrepant_report["path"].read_text(encoding="utf-8")
     p = _Page(html)
+    old, new = discrepant_report["old"], discrepant_report["new"]
+    assert old < 0 and new == pytest.approx(1.5 * old, rel=1e-6)
     assert p.by_id["dcm-parent"]["text"] == "ab" * 32
+    assert htmllib.unescape(p.by_id["dcm-rel-label"]["text"]) == "relative change (new \u2212 old) / old"
     rows = re.findall(r'<tr class="dcm-change">(.*?)</tr>', html, re.S)
     assert len(rows) == 1
     cells = [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", rows[0], re.S)]
-    assert cells == ["thesis_van_K0", "2400", "12", "1, 2", f"{old:.6g}", f"{new:.6g}", f"{100 * (new - old) / abs(old):+.3g} %"]
+    assert cells == ["thesis_van_K0", "2400", "12", "1, 2", f"{old:.6g}", f"{new:.6g}", "+50 %"]
     assert 'href="#dcm"' in html and "edited.dcm" in html
+
+
+def test_checks_at_import_with_limit_and_result(discrepant_report):
+    """Every recorded import check with its value, the map's limit (today's check of that name, or the
+    record's own) and the value judged against it; a check today's run does not have says so."""
+    html = discrepant_report["path"].read_text(encoding="utf-8")
+    today = {}
+    for row_id in re.findall(r'<tr id="(check-[^"]+)"', html):
+        name, _, _, limit, _ = _cells(html, row_id)
+        today[name] = htmllib.unescape(limit)
+    expected = {"grid_stability_empc": ("pass", "0.91", today["grid_stability_empc"]),
+                "filter_pole": ("pass", "-0.5", "in (-1, 1)"),
+                "sim_lash_impact_ratio": ("FAIL", "0.45", "<= 0.05"),  # the map's limit is 0.05
+                "sim_settling_time": ("pass", "0.5", "<= 1 s"),
+                "sim_retired_check": ("-", "1", "not among today's checks")}
+    assert set(expected) == set(DISCREPANT_IMPORT_CHECKS)
+    assert today["sim_lash_impact_ratio"] == "<= 0.05" and today["grid_stability_empc"].startswith("< ")
+    table = re.search(r'<table id="dcm-checks">(.*?)</table>', html, re.S).group(1)
+    assert re.findall(r"<th>(.*?)</th>", table) == ["check", "result", "value at import", "limit"]
+    assert re.findall(r'<tr id="dcm-check-([^"]+)"', table) == list(DISCREPANT_IMPORT_CHECKS)
+    for name, (result, value, limit) in expected.items():
+        cells = [htmllib.unescape(c) for c in _cells(html, f"dcm-check-{name}")]
+        assert cells == [name, result, value, limit], name
+
+
+def test_discrepant_map_one_verdict_and_the_discrepancy_named(discrepant_report):
+    """Recorded as verified (sidecar and header macro) but failing today's checks: the page gives
+    today's verdict once and names the discrepancy, with no row that contradicts it."""
+    html = discrepant_report["path"].read_text(encoding="utf-8")
+    p = _Page(html)
+    assert discrepant_report["code"] == 1 and "sim_lash_impact_ratio" in discrepant_report["err"]
+    assert discrepant_report["verified_macro"] == "THESIS_VAN_VERIFIED 1u"
+    failed = [k[len("check-"):] for k, v in p.by_id.items()
+              if k.startswith("check-") and v["attrs"].get("data-passed") == "false"]
+    assert "sim_lash_impact_ratio" in failed
+    assert html.count('class="verdict ') == 1 and p.by_id["verdict"]["text"] == "FAILED"
+    assert p.by_id["verdict-detail"]["text"] == (f"{len(failed)} of {len([k for k in p.by_id if k.startswith('check-')])} "
+                                                 f"checks of calib verify fail{'s' if len(failed) == 1 else ''}: "
+                                                 + ", ".join(failed))
+    assert htmllib.unescape(p.by_id["discrepancy"]["text"]) == (
+        f"Discrepancy: recorded as verified by calib import-dcm ({discrepant_report['verified_macro']}), "
+        f"fails today's checks: {', '.join(failed)}.")
+    assert htmllib.unescape(p.by_id["recorded-verdict"]["text"]) == (
+        f"verified by calib import-dcm (sidecar verification.passed true, {discrepant_report['verified_macro']}); "
+        f"DISCREPANCY: fails today's checks: {', '.join(failed)}")
+    assert "written as verified" not in html and "agree" not in p.by_id["recorded-verdict"]["text"]
+
+
+def test_built_in_map_one_verdict_recorded_and_today_agree(default_report, page):
+    path, verify = default_report
+    html = path.read_text(encoding="utf-8")
+    macro = re.search(r"#define (THESIS_VAN_VERIFIED \w+)", (MAPS / "thesis_van.h").read_text()).group(1)
+    assert verify["passed"] and macro == "THESIS_VAN_VERIFIED 1u"
+    assert html.count('class="verdict ') == 1 and page.by_id["verdict"]["text"] == "all checks pass"
+    assert page.by_id["verdict-detail"]["text"] == f"all {len(verify['checks'])} checks of calib verify pass"
+    assert htmllib.unescape(page.by_id["recorded-verdict"]["text"]) == (
+        f"verified by calib sweep (sidecar verification.passed true, {macro}); today's checks agree")
+    assert "discrepancy" not in page.by_id and "written as verified" not in html
+
+
+@pytest.mark.parametrize("recorded, today_failed, text, discrepancy", [
+    ({"passed": True}, [], "verified by calib sweep (sidecar verification.passed true, VAN_VERIFIED 1u)", None),
+    ({"passed": True}, ["sim_lash_impact_ratio"], "verified by calib sweep (sidecar verification.passed true, VAN_VERIFIED 1u)",
+     "recorded as verified by calib sweep (VAN_VERIFIED 1u), fails today's checks: sim_lash_impact_ratio"),
+    ({"passed": True, "dcm_import": {}}, ["a_check", "b_check"],
+     "verified by calib import-dcm (sidecar verification.passed true, VAN_VERIFIED 1u)",
+     "recorded as verified by calib import-dcm (VAN_VERIFIED 1u), fails today's checks: a_check, b_check"),
+    ({"passed": False, "allow_unstable": True}, [],
+     "not verified by calib sweep --allow-unstable (sidecar verification.passed false, VAN_VERIFIED 0u)",
+     "recorded as not verified by calib sweep --allow-unstable (VAN_VERIFIED 0u), passes today's checks"),
+    ({"passed": False, "allow_unstable": True}, ["filter_pole"],
+     "not verified by calib sweep --allow-unstable (sidecar verification.passed false, VAN_VERIFIED 0u)", None),
+])
+def test_recorded_verdict_against_todays(recorded, today_failed, text, discrepancy):
+    """Over every combination of recorded and today's verdict, whatever the check names."""
+    checks = [{"name": n, "passed": n not in today_failed} for n in ["grid_stability_empc", *today_failed]]
+    v = verdict({"passed": not today_failed, "checks": checks}, recorded, "van")
+    assert v["passed"] is (not today_failed) and v["failed"] == today_failed
+    assert v["recorded"] == text and v["discrepancy"] == discrepancy and v["agrees"] is (discrepancy is None)
+
+
+@pytest.mark.parametrize("old, new, text", [(-104.0, -156.0, "+50 %"), (104.0, 156.0, "+50 %"), (-2.0, -1.0, "-50 %"),
+                                            (-2.0, 2.0, "-200 %"), (0.0, 3.0, "n/a (old = 0)"), (None, 1.0, "-"),
+                                            (1.0, 1.25, "+25 %")])
+def test_relative_change_is_signed_new_minus_old_over_old(old, new, text):
+    assert relative_change(old, new) == text
+
+
+@pytest.mark.parametrize("value, limit, holds", [
+    (0.5, "< 0.999", True), (0.999, "< 0.999", False), (1.0, "<= 1 s", True), (60.5, "<= 60 %", False),
+    (2, "<= 2", True), (-0.5, "in (-1, 1)", True), (1.0, "in (-1, 1)", False), (-1.5, "in (-1, 1)", False),
+    (None, "< 0.999", False), (float("inf"), "<= 1 s", False), (float("nan"), "< 1", False), (0.5, "finite", None),
+    (3e-7, "<= 1e-6", True)])
+def test_limit_holds_every_form_of_limit(value, limit, holds):
+    assert limit_holds(value, limit) is holds
+
+
+def test_limit_holds_agrees_with_verify(default_report):
+    """The limit texts judged by the report give calib verify's own results (its checks are the oracle)."""
+    _, verify = default_report
+    for check in verify["checks"]:
+        assert limit_holds(check["value"], check["limit"]) is check["passed"], check["name"]
+
+
+def test_every_controller_in_the_comparison_and_the_figures(default_report, tmp_path):
+    """Every controller ``calib simulate`` runs, empc_lash included, has a column of the comparison table
+    (the empc_lash one equal to ``calib simulate --controller empc_lash``) and is drawn in every response and
+    traversal figure (its colour's pixels, not only the caption)."""
+    import io
+
+    from matplotlib.colors import to_rgb
+    from PIL import Image
+
+    from calib_cli.simulate_cmd import CHOICES
+    from firmware_sim.outputs import CONTROLLER_COLORS
+
+    path, _ = default_report
+    html = path.read_text(encoding="utf-8")
+    assert "empc_lash" in CHOICES
+    table = re.search(r'<table id="comparison">(.*?)</table>', html, re.S).group(1)
+    rows = re.findall(r"<tr>(.*?)</tr>", table, re.S)
+    assert re.findall(r"<th>(.*?)</th>", rows[0]) == ["event", "metric", "unit", *CHOICES]
+    assert main(["simulate", "--controller", "empc_lash", "--no-plots", "-o", str(tmp_path / "s")]) == 0
+    oracle = json.loads((tmp_path / "s" / "metrics.json").read_text())["empc_lash"]
+    column = CHOICES.index("empc_lash")
+    seen = set()
+    for row in rows[1:]:
+        cells = [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)]
+        assert len(cells) == 3 + len(CHOICES)
+        event, metric = cells[:2]
+        assert cells[3 + column] == format_value(oracle[event][metric]), (event, metric)
+        seen.add((event, metric))
+    assert seen == {(e, m) for e, per in oracle.items() for m in per}
+    section = re.search(r'<section id="responses">(.*?)</section>', html, re.S).group(1)
+    figures = re.findall(r'<img src="data:image/png;base64,([^"]+)" alt="([^"]+)"', section)
+    traversals = [alt for _, alt in figures if "backlash traversal" in alt]
+    assert len(figures) == 4 + 2  # three events and the whole run; the two events that traverse the gap
+    assert [a.split(": ")[0] for a in traversals] == ["thesis, event tip_out", "thesis, event tip_in_200"]
+    lash = tuple(round(255 * x) for x in to_rgb(CONTROLLER_COLORS["empc_lash"]))
+    for data, alt in figures:
+        assert ", ".join(CHOICES) in alt
+        with Image.open(io.BytesIO(base64.b64decode(data))) as im:
+            colours = im.convert("RGB").getcolors(maxcolors=1 << 22)
+        drawn = sum(n for n, c in colours if max(abs(a - b) for a, b in zip(c, lash)) <= 3)
+        assert drawn > 500, (alt, drawn)  # more than the legend's line: the curves
+
+
+def test_lash_robust_check_in_the_robustness_section(default_report, page):
+    """verify.json ``simulation.lash`` (calib verify's own run, the oracle): every worst case with its
+    check, result, limit, event, vehicle and backlash factor."""
+    path, verify = default_report
+    html = path.read_text(encoding="utf-8")
+    lash = verify["simulation"]["lash"]
+    section = re.search(r'<section id="robustness">(.*?)</section>', html, re.S).group(1)
+    assert 'id="lash-robust"' in section and lash["controller"] == "empc_lash"
+    assert "empc_lash" in page.by_id["lash-robust"]["text"]
+    facts = dict(re.findall(r'<tr><th class="mono">(.*?)</th><td class="mono">(.*?)</td></tr>',
+                            re.search(r'<table id="lash-facts">(.*?)</table>', section, re.S).group(1)))
+    assert facts["events"] == ", ".join(lash["events"]) and facts["alpha_factors"] == "0.8, 1.2"
+    worst = [k for k in lash if k.startswith("worst_")]
+    assert worst and len(re.findall(r'<tr id="lash-', section)) == len(worst)
+    alpha = load_config().vehicle.alpha
+    for key in worst:
+        entry = lash[key]
+        check = next(c for c in verify["checks"]
+                     if c["value"] == entry["value"] and c["where"] == {k: v for k, v in entry.items() if k != "value"})
+        quantity, name, result, value, limit, event, vehicle, backlash = (
+            htmllib.unescape(c) for c in _cells(html, f"lash-{key}"))
+        assert (name, result, limit) == (check["name"], "pass" if check["passed"] else "FAIL", check["limit"])
+        assert (value, event) == (format_value(entry["value"]), entry["event"])
+        assert vehicle.startswith(f"mass {format_value(entry['mass'])} kg")
+        assert f"k {format_value(entry['k'])} N m/rad" in vehicle and f"c {format_value(entry['c'])} N m s/rad" in vehicle
+        factor = entry["alpha"] / alpha
+        assert min(abs(factor - f) for f in lash["alpha_factors"]) < 1e-9
+        assert backlash == f"alpha {format_value(entry['alpha'])} rad = {format_value(factor)} x the map's 0.05 rad"
+    assert "sim_lash_impact_ratio" in {c["name"] for c in verify["checks"]}
 
 
 def test_map_without_dcm_import_has_no_dcm_section(page):
@@ -315,7 +471,8 @@ def test_map_without_dcm_import_has_no_dcm_section(page):
 
 
 def test_report_of_a_map_imported_from_an_edited_dcm(tmp_path):
-    """End to end: one cell of the exported DCM edited, ``calib import-dcm``, then the report lists that cell."""
+    """End to end: one cell of the exported DCM times 1.5, ``calib import-dcm``, then the report lists that cell
+    (+50 %, the gain is negative) and every check import-dcm recorded, each passed against today's limit."""
     import numpy as np
 
     lines, inside, edited = [], False, None
@@ -324,7 +481,7 @@ def test_report_of_a_map_imported_from_an_edited_dcm(tmp_path):
         if w and w[0] == "GRUPPENKENNFELD":
             inside = w[1] == "thesis_van_K0"
         if inside and edited is None and w and w[0] == "WERT":
-            edited = float(np.float32(float(w[1]) * 1.1))
+            edited = float(np.float32(float(w[1]) * 1.5))
             line = "   WERT " + " ".join([repr(edited)] + w[2:])
         lines.append(line)
     dcm = tmp_path / "edited.dcm"
@@ -339,6 +496,12 @@ def test_report_of_a_map_imported_from_an_edited_dcm(tmp_path):
     assert len(rows) == 1
     cells = [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", rows[0], re.S)]
     old = float(np.float32(side["K"][0][0][0]))
-    assert cells[:6] == ["thesis_van_K0", format_value(side["axes"]["mass"][0]),
-                         format_value(side["axes"]["gear_ratio"][0]), "0, 0", f"{old:.6g}", f"{edited:.6g}"]
+    assert old < 0
+    assert cells == ["thesis_van_K0", format_value(side["axes"]["mass"][0]),
+                     format_value(side["axes"]["gear_ratio"][0]), "0, 0", f"{old:.6g}", f"{edited:.6g}", "+50 %"]
     assert _Page(html).by_id["dcm-parent"]["text"] == side["hash"]
+    recorded = json.loads((tmp_path / "new" / "thesis_van.json").read_text())["verification"]["dcm_import"]["checks"]
+    assert recorded and re.findall(r'<tr id="dcm-check-([^"]+)"', html) == list(recorded)
+    for name, value in recorded.items():
+        today_limit = _cells(html, f"check-{name}")[3]
+        assert _cells(html, f"dcm-check-{name}") == [name, "pass", format_value(value), today_limit]
