@@ -212,15 +212,17 @@ def verdict(verify: dict, recorded: dict, name: str) -> dict:
     if today:
         detail = f"all {n} checks of calib verify pass"
     else:
-        detail = f"{len(failed)} of {n} checks of calib verify fail{'s' if len(failed) == 1 else ''}: {', '.join(failed)}"
+        verb = "fails" if len(failed) == 1 else "fail"
+        detail = f"{len(failed)} of {n} checks of calib verify {verb}: {', '.join(failed)}"
     differs = None
     if rec and not today:
         differs = f"fails today's checks: {', '.join(failed)}"
     elif not rec and today:
         differs = "passes today's checks"
+    discrepancy = None if differs is None else \
+        f"recorded as {'verified' if rec else 'not verified'} by {writer} ({macro}), {differs}"
     return {"passed": today, "detail": detail, "failed": failed, "recorded": recorded_text,
-            "agrees": differs is None, "differs": differs,
-            "discrepancy": differs and f"recorded as {'verified' if rec else 'not verified'} by {writer} ({macro}), {differs}"}
+            "agrees": differs is None, "differs": differs, "discrepancy": discrepancy}
 
 
 _NUMBER = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
@@ -325,8 +327,7 @@ def _lash_summary(simulation: dict, checks: list, config) -> dict | None:
                       "limit": check["limit"] if check else "-", "passed": check["passed"] if check else None,
                       "event": format_value(where.get("event")), "vehicle": ", ".join(vehicle) or "-",
                       "backlash": backlash})
-    return {"controller": summary.get("controller", "-"), "facts": facts, "worst": worst,
-            "events": summary.get("events")}
+    return {"controller": summary.get("controller", "-"), "facts": facts, "worst": worst}
 
 
 def _dcm_import(verification: dict, verify: dict):
