@@ -3,6 +3,11 @@
 a2ltool updates every object that has a ``SYMBOL_LINK`` but not ``MOD_PAR
 ADDR_EPK``; the A2L describes the EPK string as the CHARACTERISTIC
 ``<name>_epk`` too, so its (updated) address is copied into ``ADDR_EPK``.
+
+It writes exactly one file, ``FW.a2l`` in place or ``OUT.a2l``, through a
+temporary file renamed over it in the same folder
+(:func:`codegen.files.write_file_atomic`): no manifest, nothing else in
+that folder (a firmware build, the user's other A2L files) is touched.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from codegen.a2l import set_addr_epk
-    from codegen.files import write_files_atomic
+    from codegen.files import write_file_atomic
 
     src = Path(args.a2l)
     try:
@@ -47,7 +52,7 @@ def run(args) -> int:
         raise CalibError(f"{src}: {module.group(1)}_epk has address 0x0: run a2ltool --update ADDRESSES first")
     dst = Path(args.output) if args.output else src
     try:
-        write_files_atomic(dst.parent, {dst.name: out.encode("utf-8")})
+        write_file_atomic(dst, out.encode("utf-8"))
     except OSError as exc:
         raise CalibError(f"{dst}: cannot write ({exc.strerror or exc})") from None
     address = re.search(r"ADDR_EPK\s+(0x[0-9A-Fa-f]+)", out).group(1)

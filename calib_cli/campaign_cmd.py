@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.errors import CalibError
-from codegen.files import check_output_dir
+from codegen.files import check_output_dir, foreign_files
 
 __all__ = ["register", "run", "build_spec", "write_outputs", "StderrProgress"]
 
@@ -113,9 +113,13 @@ def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
     for name, data in files.items():
         d, _, base = name.rpartition("/")
         by_dir.setdefault(d, {})[base] = data
+    groups = [(check_output_dir(Path(outdir) / d if d else Path(outdir)), group) for d, group in sorted(by_dir.items())]
+    foreign = [line for folder, group in groups for line in foreign_files(folder, group)]
+    if foreign:  # before any folder is written, so the results are all new or all old
+        raise CalibError(foreign)
     try:
-        for d, group in sorted(by_dir.items()):
-            write_files_atomic(Path(outdir) / d if d else Path(outdir), group)
+        for folder, group in groups:
+            write_files_atomic(folder, group)
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None
     return summary
@@ -134,7 +138,7 @@ def _table(summary) -> str:
 
 
 def run(args) -> int:
-    from campaign.runner import dask_client, run_campaign, worker_peak_rss_mib
+    from campaign.runner import check_campaign_dir, dask_client, run_campaign, worker_peak_rss_mib
 
     if args.vehicles < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
@@ -146,6 +150,10 @@ def run(args) -> int:
     if workers < 1:
         raise CalibError(f"--workers: must be at least 1 (got {workers})")
     outdir = check_output_dir(args.output)
+    foreign = foreign_files(outdir, {"summary.json": None})  # before anything is simulated or written
+    if foreign:
+        raise CalibError(foreign)
+    check_campaign_dir(outdir)
     spec, label = build_spec(args.source, args.scenario, args.distribution, args.engine, args.precision)
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from calib.config import default_config_text
@@ -26,6 +24,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from codegen.files import write_file_atomic
+
     text = default_config_text()
     if args.file is None:
         sys.stdout.write(text)
@@ -38,14 +38,7 @@ def run(args) -> int:
         raise ConfigError(f"FILE {path}: exists; nothing written (--force overwrites it)")
     if not path.parent.is_dir():
         raise ConfigError(f"FILE {path}: the directory {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # One file the user named: temp file + rename beside it, no manifest.
+    write_file_atomic(path, text.encode("utf-8"))
     print(f"written {path} (the built-in default; edit it, or keep only the keys you change)", file=sys.stderr)
     return 0

@@ -12,6 +12,12 @@ Layout of ``OUTDIR``::
     variants/part-SSSSSSSSSSSS-EEEEEEEEEEEE.parquet
                                         rows of variants S .. E-1
 
+``variants/`` is the campaign's own folder: it is created together with
+``campaign.json``, and a run refuses an OUTDIR whose ``variants/`` exists
+without one. In it, a run removes only chunk files of the same campaign
+(name and schema of a chunk) that its plan no longer holds; nothing else
+there or in OUTDIR is removed.
+
 A chunk is written to a temp file and renamed, so a file that exists is
 complete. A worker that dies mid-chunk loses nothing: the scheduler runs
 the chunk again on another worker (and the result is the same, see
@@ -25,6 +31,7 @@ import io
 import json
 import logging
 import os
+import re
 import tempfile
 import time
 from contextlib import contextmanager
@@ -35,7 +42,7 @@ from typing import Callable, Optional
 from calib.errors import CalibError, ConfigError
 from campaign.chunk import CampaignSpec, run_chunk
 
-__all__ = ["worker_peak_rss_mib", "ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
+__all__ = ["check_campaign_dir", "worker_peak_rss_mib", "ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
            "chunk_files", "CampaignRun", "BYTES_PER_WINDOW_ROW", "CHUNK_MEMORY_BYTES"]
 
 #: Memory the metrics-only simulation holds per vehicle and row of an open
@@ -61,6 +68,9 @@ class ChunkPlan:
     @property
     def name(self) -> str:
         return f"part-{self.start:012d}-{self.stop:012d}.parquet"
+
+
+_CHUNK_NAME = re.compile(r"part-\d{12}-\d{12}\.parquet")
 
 
 def plan_chunks(n_variants: int, chunk_size: int) -> list[ChunkPlan]:
@@ -196,6 +206,40 @@ def _write_chunk(path: Path, table) -> None:
     _atomic_write(path, buf.getvalue())
 
 
+def check_campaign_dir(outdir) -> None:
+    """Refuse an OUTDIR whose ``variants/`` the campaign did not create.
+
+    ``variants/`` is the campaign's own folder, created together with
+    ``campaign.json``: one without it holds someone else's files.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the folder; nothing is written.
+    """
+    outdir = Path(outdir)
+    variants = outdir / "variants"
+    if (variants.exists() or variants.is_symlink()) and not (outdir / "campaign.json").exists():
+        raise ConfigError(f"{variants}: exists and calib campaign did not write it (no {outdir / 'campaign.json'}); "
+                          "nothing written: use another OUTDIR")
+
+
+def _is_chunk_of(path: Path, spec: CampaignSpec) -> bool:
+    """True for a chunk file this campaign writes: a plain file with a chunk's
+    name (``part-<12 digits>-<12 digits>.parquet``) and the chunk schema.
+    Anything else in ``variants/`` is not the campaign's and stays."""
+    import pyarrow.parquet as pq
+
+    from campaign.chunk import chunk_schema
+
+    if not (_CHUNK_NAME.fullmatch(path.name) and path.is_file() and not path.is_symlink()):
+        return False
+    try:
+        return pq.read_schema(path).equals(chunk_schema(spec), check_metadata=False)
+    except (OSError, ValueError, TypeError):  # not a Parquet file (pyarrow's errors subclass these)
+        return False
+
+
 def _manifest(outdir: Path, key: dict) -> None:
     """Write ``campaign.json``, or check an existing one matches ``key``."""
     path = outdir / "campaign.json"
@@ -247,10 +291,12 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     if outdir.exists() and not outdir.is_dir():
         raise CalibError(f"{outdir}: exists and is not a directory")
     key = campaign_key(spec, chunk_size)
+    check_campaign_dir(outdir)
+    variants = outdir / "variants"
     try:
         outdir.mkdir(parents=True, exist_ok=True)
         _manifest(outdir, key)
-        (outdir / "variants").mkdir(exist_ok=True)
+        variants.mkdir(exist_ok=True)
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write ({exc.strerror or exc})") from None
     plan = plan_chunks(n_variants, chunk_size)
@@ -258,8 +304,8 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     # Chunks of this campaign with another N (the manifest matched): not
     # part of this plan, and they would duplicate rows in variants/.
     keep = {f.name for f in files}
-    for stray in (outdir / "variants").glob("part-*.parquet"):
-        if stray.name not in keep:
+    for stray in sorted(variants.iterdir()):
+        if stray.name not in keep and _is_chunk_of(stray, spec):
             stray.unlink()
     todo = [(c, f) for c, f in zip(plan, files) if not f.exists()]
     done = sum(c.stop - c.start for c, f in zip(plan, files) if f.exists())

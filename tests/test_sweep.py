@@ -200,9 +200,11 @@ def test_plot_writes_heatmaps(capsys, tmp_path):
 
 @pytest.fixture()
 def populated(tmp_path):
+    """An OUTDIR holding an older sweep's header (in its manifest) and a file of the user's."""
+    from codegen.files import write_files_atomic
+
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "thesis_van.h").write_text("/* an older map */\n")
+    write_files_atomic(out, {"thesis_van.h": b"/* an older map */\n"}, run="sweep thesis_van")
     (out / "keep.txt").write_text("unrelated\n")
     return out
 
