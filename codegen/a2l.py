@@ -24,7 +24,14 @@ n_gear``: so the A2L says precisely where every value is, and a tool shows
 
 Addresses are ``0x0`` placeholders plus a ``SYMBOL_LINK`` on every object;
 ``a2ltool --update ADDRESSES --update-mode STRICT`` fills them from the
-firmware ELF (README, "Using the maps in a calibration tool").
+firmware ELF (README, "Using the maps in a calibration tool"). STRICT also
+compares each object's data type with the ELF's debug info, so every type
+here is what gcc x86-64 and arm-none-eabi-gcc both emit by default:
+FLOAT32_IEEE for ``aj_real_t`` (float build), ULONG / SLONG for
+``uint32_t`` / ``int32_t`` (``unsigned int`` on x86-64, ``unsigned long`` on
+ARM: 4 bytes either way), and UBYTE for the EPK string, which the C source
+declares ``unsigned char`` because plain ``char`` is signed on x86-64 and
+unsigned on ARM EABI (an SBYTE or ``char`` EPK fails STRICT on one of them).
 """
 
 from __future__ import annotations
@@ -170,7 +177,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
         "    /end RECORD_LAYOUT",
         "    /begin RECORD_LAYOUT AJ_RL_AXIS_F32", "      AXIS_PTS_X 1 FLOAT32_IEEE INDEX_INCR DIRECT",
         "    /end RECORD_LAYOUT",
-        "    /begin RECORD_LAYOUT AJ_RL_ASCII", "      FNC_VALUES 1 SBYTE ROW_DIR DIRECT", "    /end RECORD_LAYOUT",
+        "    /begin RECORD_LAYOUT AJ_RL_ASCII", "      FNC_VALUES 1 UBYTE ROW_DIR DIRECT", "    /end RECORD_LAYOUT",
     ]
     for suffix, key, axis, unit, text in (("mass_axis", "mass", mass, "kg", "vehicle mass breakpoints"),
                                           ("gear_axis", "gear_ratio", gear, "-", "gear ratio breakpoints")):
@@ -178,7 +185,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
               f"NO_INPUT_QUANTITY AJ_RL_AXIS_F32 0 {_cm(unit)} {len(axis)} {_num(axis[0])} {_num(axis[-1])}",
               "      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_{suffix}')} 0", "    /end AXIS_PTS"]
     L += [f"    /begin CHARACTERISTIC {name}_epk {_q('EPK version string: map, content hash, tool, ABI version')} "
-          f"VAL_BLK 0x0 AJ_RL_ASCII 0 NO_COMPU_METHOD -128 127",
+          f"VAL_BLK 0x0 AJ_RL_ASCII 0 NO_COMPU_METHOD 0 255",
           f"      MATRIX_DIM {len(epk) + 1}", "      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_epk')} 0",
           "    /end CHARACTERISTIC"]
     for kind in ("empc", "lqr"):

@@ -36,14 +36,14 @@ static uint32_t aj_example_faults; /* samples that ran the safe fallback */
  */
 static int aj_example_epk_matches(void)
 {
-    static const char expected[] = THESIS_VAN_EPK;
+    static const unsigned char expected[] = THESIS_VAN_EPK;
     size_t k;
     for (k = 0u; k < sizeof expected; ++k) {
         if (thesis_van_epk[k] != expected[k]) {
             return 0;
         }
     }
-    return thesis_van_empc_map.epk == thesis_van_epk;
+    return thesis_van_empc_map.epk == (const char *)thesis_van_epk;
 }
 
 /*

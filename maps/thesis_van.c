@@ -5,8 +5,10 @@
  */
 #include "thesis_van.h"
 
-/* EPK version string (see thesis_van.h). */
-const char thesis_van_epk[sizeof(THESIS_VAN_EPK)] = THESIS_VAN_EPK;
+/* EPK version string (see thesis_van.h): unsigned char, the type every
+ * target gives it (plain char is signed on x86-64, unsigned on ARM EABI, and
+ * the A2L describes it as UBYTE); map->epk views it as a C string. */
+const unsigned char thesis_van_epk[sizeof(THESIS_VAN_EPK)] = THESIS_VAN_EPK;
 
 const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS] = {
     AJ_R(1650.0f, 1650.0),
@@ -1546,7 +1548,7 @@ const aj_point_t thesis_van_lqr_points[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR] = {
 
 const aj_map_t thesis_van_empc_map = {
     THESIS_VAN_ABI_VERSION,
-    thesis_van_epk,
+    (const char *)thesis_van_epk,
     "thesis_van",
     THESIS_VAN_HASH,
     THESIS_VAN_N_MASS,
@@ -1572,7 +1574,7 @@ const aj_map_t thesis_van_empc_map = {
 
 const aj_map_t thesis_van_lqr_map = {
     THESIS_VAN_ABI_VERSION,
-    thesis_van_epk,
+    (const char *)thesis_van_epk,
     "thesis_van",
     THESIS_VAN_HASH,
     THESIS_VAN_N_MASS,

@@ -47,8 +47,9 @@
 #define THESIS_VAN_LASH_TORQUE AJ_R(150.0f, 150.0)
 #define THESIS_VAN_LASH_DETECT AJ_R(1.5f, 1.5)
 
-/* EPK version string in the calibration data (referenced by the A2L as ADDR_EPK). */
-extern const char thesis_van_epk[sizeof(THESIS_VAN_EPK)];
+/* EPK version string in the calibration data (referenced by the A2L as ADDR_EPK;
+ * unsigned char on every target, UBYTE in the A2L). */
+extern const unsigned char thesis_van_epk[sizeof(THESIS_VAN_EPK)];
 extern const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS];  /* kg */
 extern const aj_real_t thesis_van_gear_axis[THESIS_VAN_N_GEAR];  /* - */
 /* Per grid point [mass][gear]: A, B, F0, K, L, gamma (see aj_point_t in aj_map.h). */

@@ -1,5 +1,6 @@
-"""A2L (ASAP2 1.71): a2ltool checks it, pya2ldb reads it, and after the ELF address update the bytes at every
-described address equal the sidecar's tables (float32 exact)."""
+"""A2L (ASAP2 1.71): a2ltool checks it, pya2ldb reads it, and after the STRICT ELF address update, against
+an x86-64 gcc ELF and an arm-none-eabi-gcc (Cortex-M4F) ELF, the bytes at every described address equal the
+sidecar's tables (float32 exact)."""
 
 import json
 import re
@@ -15,6 +16,7 @@ import pytest
 from calib_cli.main import main
 from codegen.a2l import MEASUREMENTS, POINT_FIELDS, POINT_STRIDE, parse_flags
 from conftest import record_figure, require_tool
+from firmware_sim.cross_build import CORTEX_M4F
 
 REPO = Path(__file__).resolve().parents[1]
 MAPS = REPO / "maps"
@@ -32,22 +34,44 @@ def side():
     return json.loads((MAPS / f"{NAME}.json").read_text())
 
 
-@pytest.fixture(scope="module")
-def firmware(tmp_path_factory):
-    """The repository bundle built with debug info, its A2L updated from the ELF (the integrator's commands)."""
-    gcc = require_tool("gcc", "builds the ELF the A2L addresses come from")
-    tool = a2ltool()
-    work = tmp_path_factory.mktemp("fw")
+#: The ELFs the A2L must update against with STRICT, each built by its compiler's defaults (no
+#: -fsigned-char / -funsigned-char): plain char is signed on x86-64 and unsigned on ARM EABI.
+TARGETS = {
+    "x86-64": ("gcc", ("-O2",)),
+    "cortex-m4f": ("arm-none-eabi-gcc", (*CORTEX_M4F, "-Os", "-DAJ_EXAMPLE_NO_MAIN", "-nostartfiles",
+                                         "-Wl,-e,aj_example_init")),
+}
+
+
+def build_elf(target, work, sources, name="fw.elf"):
+    """``work/name`` linked from ``sources`` with debug info, as an integrator builds the firmware."""
+    cc, flags = TARGETS[target]
+    exe = require_tool(cc, f"builds the {target} ELF the A2L addresses come from")
+    elf = work / name
+    proc = subprocess.run([exe, "-g", *flags, "-std=c99", "-ffp-contract=off", "-I.", "-o", str(elf), *sources,
+                           "-lm"], cwd=work, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return elf
+
+
+def update_strict(a2l, elf, out, cwd):
+    """``a2ltool A2L --elffile ELF --update ADDRESSES --update-mode STRICT --output OUT``."""
+    return subprocess.run([a2ltool(), str(a2l), "--elffile", str(elf), "--update", "ADDRESSES", "--update-mode",
+                           "STRICT", "--output", str(out)], cwd=cwd, capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module", params=list(TARGETS))
+def firmware(request, tmp_path_factory):
+    """The repository bundle built with debug info for each target, its A2L updated from the ELF with
+    STRICT and its EPK address set (the integrator's commands, README "A2L")."""
+    work = tmp_path_factory.mktemp(f"fw_{request.param}")
     for p in MAPS.iterdir():
         shutil.copy(p, work / p.name)
-    elf = work / "fw.elf"
-    subprocess.run([gcc, "-g", "-O2", "-std=c99", "-ffp-contract=off", "-I.", "-o", str(elf), "aj_example.c",
-                    f"{NAME}.c", "aj_loop.c", "-lm"], cwd=work, check=True, capture_output=True)
-    proc = subprocess.run([tool, f"{NAME}.a2l", "--elffile", str(elf), "--update", "ADDRESSES", "--update-mode",
-                           "STRICT", "--output", "fw.a2l"], cwd=work, capture_output=True, text=True)
+    elf = build_elf(request.param, work, ["aj_example.c", f"{NAME}.c", "aj_loop.c"])
+    proc = update_strict(f"{NAME}.a2l", elf, "fw.a2l", work)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert main(["a2l-epk", str(work / "fw.a2l")]) == 0
-    return work, elf, work / "fw.a2l"
+    return work, elf, work / "fw.a2l", request.param
 
 
 def _load(path):
@@ -138,7 +162,7 @@ _FMT = {"FLOAT32_IEEE": "<f", "SBYTE": "<b", "UBYTE": "<B", "ULONG": "<I"}
 
 
 def test_elf_round_trip_equals_the_sidecar(firmware, side):
-    work, elf, a2l = firmware
+    work, elf, a2l, target = firmware
     db, model = _load(a2l)
     read, symbols, fh = _reader(elf)
     layouts = {r.name: r for r in db.query(model.RecordLayout).all()}
@@ -190,7 +214,18 @@ def test_elf_round_trip_equals_the_sidecar(firmware, side):
         base = m.symbol_link.symbolName.split(".")[0]
         assert symbols[base] <= m.ecu_address.address < symbols[base] + 64, m.name
     fh.close()
-    record_figure("A2L ELF round trip (float32 values equal to the sidecar)", checked)
+    record_figure(f"A2L ELF round trip, {target} (STRICT update; float32 values equal to the sidecar)", checked)
+
+
+def test_strict_update_checks_the_epk_type(firmware):
+    """The EPK was SBYTE against a plain char array: STRICT stopped on whichever target's char differs
+    (ARM EABI). Both ELFs declare it unsigned char; an A2L saying SBYTE fails on both."""
+    work, elf, _, _ = firmware
+    text = (work / f"{NAME}.a2l").read_text()
+    assert "FNC_VALUES 1 UBYTE ROW_DIR DIRECT" in text
+    (work / "sbyte.a2l").write_text(text.replace("FNC_VALUES 1 UBYTE ROW_DIR DIRECT", "FNC_VALUES 1 SBYTE ROW_DIR DIRECT"))
+    proc = update_strict("sbyte.a2l", elf, "sbyte_fw.a2l", work)
+    assert proc.returncode != 0 and f"CHARACTERISTIC {NAME}_epk" in proc.stdout + proc.stderr
 
 
 def test_a2l_epk_refuses_an_a2l_without_addresses(tmp_path, capsys):
