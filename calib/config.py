@@ -50,6 +50,7 @@ __all__ = [
     "Grid",
     "Verification",
     "Ecu",
+    "A2l",
     "PLAUSIBLE_MARGIN",
     "load_config",
     "default_config_text",
@@ -59,6 +60,7 @@ __all__ = [
     "load_yaml_text",
     "format_validation_error",
     "C_IDENTIFIER",
+    "C_SYMBOL_PATH",
     "RESERVED_FILES",
     "MIN_STABILITY_MARGIN",
     "MAX_SAMPLES_PER_SHUFFLE_PERIOD",
@@ -67,6 +69,13 @@ __all__ = [
 #: A C identifier that is not reserved for the implementation (no leading
 #: underscore) and short enough for every linker we know of.
 C_IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,30}$")
+
+#: A variable of the firmware, or a member of one (``ecu_state.aj_in``): C
+#: identifiers joined by ``.``, as an A2L ``SYMBOL_LINK`` names it.
+C_SYMBOL_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*$")
+#: Longest symbol path accepted (ASAP2 allows 1024 characters per name, and
+#: each MEASUREMENT name is the path plus a member).
+MAX_SYMBOL_CHARS = 200
 
 _C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern "
@@ -487,6 +496,48 @@ class Lash(_Strict):
     contact_torque: Positive = 1.5
 
 
+class A2l(_Strict):
+    """Firmware symbols the A2L's MEASUREMENTs read (``a2ltool --update`` resolves them in the ELF).
+
+    Each is a variable of the firmware, or a member path into one
+    (``ecu_state.aj_in``), of the loop's type. The defaults are the
+    variables of the bundle's ``aj_example.c``.
+
+    Attributes
+    ----------
+    inputs : str
+        The ``aj_inputs_t`` passed to ``aj_step``.
+    outputs : str
+        The ``aj_outputs_t`` it fills (its ``flags`` also give one bit
+        MEASUREMENT per ``AJ_FLAG_*``).
+    context : str
+        The ``aj_ctx_t`` of the loop.
+    """
+
+    inputs: str = "aj_example_in"
+    outputs: str = "aj_example_out"
+    context: str = "aj_example_ctx"
+
+    @field_validator("inputs", "outputs", "context")
+    @classmethod
+    def _symbol(cls, path: str) -> str:
+        if (len(path) > MAX_SYMBOL_CHARS or not C_SYMBOL_PATH.match(path)
+                or any(part in _C_KEYWORDS for part in path.split("."))):
+            raise ValueError(f"must be a C variable or a member path into one (C identifiers joined by '.', "
+                             f"no C keyword, at most {MAX_SYMBOL_CHARS} characters)")
+        return path
+
+    @model_validator(mode="after")
+    def _distinct(self) -> "A2l":
+        seen: dict[str, str] = {}
+        for key in ("inputs", "outputs", "context"):
+            path = getattr(self, key)
+            if path in seen:
+                raise _cross_field(key, f"must differ from a2l.{seen[path]} (both {path!r})", path)
+            seen[path] = key
+        return self
+
+
 class Config(_Strict):
     """A whole configuration; see ``calib/data/default.yaml``."""
 
@@ -501,6 +552,7 @@ class Config(_Strict):
     verification: Verification = Verification()
     ecu: Ecu = Ecu()
     lash: Lash = Lash()
+    a2l: A2l = A2l()
 
     @model_validator(mode="after")
     def _bands_cover_grid(self) -> "Config":

@@ -61,6 +61,9 @@ CONFIG_UNITS = {
     "lash.traversal_torque": "N m",
     "lash.size_tolerance": "-",
     "lash.contact_torque": "N m",
+    "a2l.inputs": "-",
+    "a2l.outputs": "-",
+    "a2l.context": "-",
 }
 
 

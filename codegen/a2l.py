@@ -43,7 +43,8 @@ import numpy as np
 
 from calib.map_record import POINT_LEN, RECORD_FIELDS
 
-__all__ = ["POINT_FIELDS", "POINT_STRIDE", "MEASUREMENTS", "a2l_text", "set_addr_epk", "parse_flags", "loop_header"]
+__all__ = ["POINT_FIELDS", "POINT_STRIDE", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk",
+           "parse_flags", "loop_header"]
 
 #: Fields of ``aj_point_t`` in memory order: (component, float index, unit, description, lower, upper),
 #: one per real of :data:`calib.map_record.RECORD_FIELDS`. Limits: a field's bounds, else the float32
@@ -55,34 +56,36 @@ POINT_FIELDS = tuple(
 #: Bytes between two grid points (``sizeof(aj_point_t)`` of the float build: POINT_LEN float32).
 POINT_STRIDE = 4 * POINT_LEN
 
-#: Loop signals: (MEASUREMENT name = symbol path, datatype, unit, description, lower, upper).
-#: The symbols are the example's instances (``aj_example.c``): rename them to yours.
+#: Loop signals: (struct, member, datatype, unit, description, lower, upper). ``struct`` is the key of
+#: the config's ``a2l`` section that names the firmware variable (``a2l.inputs``, ``a2l.outputs``,
+#: ``a2l.context``; by default the example's ``aj_example_in``, ``aj_example_out``, ``aj_example_ctx``):
+#: the MEASUREMENT is ``<symbol>.<member>``.
 MEASUREMENTS = (
-    ("aj_example_in.omega_m", "FLOAT32_IEEE", "rad/s", "input: motor speed", -3000.0, 3000.0),
-    ("aj_example_in.omega_w", "FLOAT32_IEEE", "rad/s", "input: wheel speed", -500.0, 500.0),
-    ("aj_example_in.request", "FLOAT32_IEEE", "N m", "input: driver torque request at the motor", "tmin", "tmax"),
-    ("aj_example_in.mass", "FLOAT32_IEEE", "kg", "input: vehicle mass estimate", "m0", "m1"),
-    ("aj_example_in.gear", "FLOAT32_IEEE", "-", "input: engaged gear ratio", "g0", "g1"),
-    ("aj_example_out.torque", "FLOAT32_IEEE", "N m", "output: motor torque command", "tmin", "tmax"),
-    ("aj_example_out.d_ff", "FLOAT32_IEEE", "N m", "output: rate-limited request (Eq. 21)", "tmin", "tmax"),
-    ("aj_example_out.u", "FLOAT32_IEEE", "N m", "output: feedback torque applied (after anti-windup)", "-dt", "dt"),
-    ("aj_example_out.xh[0]", "FLOAT32_IEEE", "rad", "output: observer estimate of the shaft twist", -1.0, 1.0),
-    ("aj_example_out.xh[1]", "FLOAT32_IEEE", "rad/s", "output: observer estimate of the twist rate", -100.0, 100.0),
-    ("aj_example_out.flags", "ULONG", "-", "output: AJ_FLAG_* bits (see the *_flag_* measurements)", 0, 4294967295),
-    ("aj_example_ctx.ctrl", "ULONG", "-", "state: controller, AJ_CTRL_* (0 none, 1 ff, 2 feedback, 3 lash)", 0, 3),
-    ("aj_example_ctx.d_ff", "FLOAT32_IEEE", "N m", "state: rate-limited request of the previous sample", "tmin",
+    ("inputs", "omega_m", "FLOAT32_IEEE", "rad/s", "input: motor speed", -3000.0, 3000.0),
+    ("inputs", "omega_w", "FLOAT32_IEEE", "rad/s", "input: wheel speed", -500.0, 500.0),
+    ("inputs", "request", "FLOAT32_IEEE", "N m", "input: driver torque request at the motor", "tmin", "tmax"),
+    ("inputs", "mass", "FLOAT32_IEEE", "kg", "input: vehicle mass estimate", "m0", "m1"),
+    ("inputs", "gear", "FLOAT32_IEEE", "-", "input: engaged gear ratio", "g0", "g1"),
+    ("outputs", "torque", "FLOAT32_IEEE", "N m", "output: motor torque command", "tmin", "tmax"),
+    ("outputs", "d_ff", "FLOAT32_IEEE", "N m", "output: rate-limited request (Eq. 21)", "tmin", "tmax"),
+    ("outputs", "u", "FLOAT32_IEEE", "N m", "output: feedback torque applied (after anti-windup)", "-dt", "dt"),
+    ("outputs", "xh[0]", "FLOAT32_IEEE", "rad", "output: observer estimate of the shaft twist", -1.0, 1.0),
+    ("outputs", "xh[1]", "FLOAT32_IEEE", "rad/s", "output: observer estimate of the twist rate", -100.0, 100.0),
+    ("outputs", "flags", "ULONG", "-", "output: AJ_FLAG_* bits (see the *_flag_* measurements)", 0, 4294967295),
+    ("context", "ctrl", "ULONG", "-", "state: controller, AJ_CTRL_* (0 none, 1 ff, 2 feedback, 3 lash)", 0, 3),
+    ("context", "d_ff", "FLOAT32_IEEE", "N m", "state: rate-limited request of the previous sample", "tmin",
      "tmax"),
-    ("aj_example_ctx.u_prev", "FLOAT32_IEEE", "N m", "state: feedback torque of the previous sample", "-dt", "dt"),
-    ("aj_example_ctx.xh[0]", "FLOAT32_IEEE", "rad", "state: observer shaft twist for this sample", -1.0, 1.0),
-    ("aj_example_ctx.xh[1]", "FLOAT32_IEEE", "rad/s", "state: observer twist rate for this sample", -100.0, 100.0),
-    ("aj_example_ctx.mass", "FLOAT32_IEEE", "kg", "state: last valid scheduling mass (clipped)", "m0", "m1"),
-    ("aj_example_ctx.gear", "FLOAT32_IEEE", "-", "state: last valid scheduling gear ratio (clipped)", "g0", "g1"),
-    ("aj_example_ctx.mass_idx", "ULONG", "-", "state: prelookup index on the mass axis", 0, "nm"),
-    ("aj_example_ctx.gear_idx", "ULONG", "-", "state: prelookup index on the gear axis", 0, "ng"),
-    ("aj_example_ctx.lash_mode", "SLONG", "-", "state: empc_lash mode estimate (-1, 0 gap, +1)", -1, 1),
-    ("aj_example_ctx.lash_q", "FLOAT32_IEEE", "rad", "state: empc_lash theta_d estimate from the gap centre", -1.0, 1.0),
-    ("aj_example_ctx.y_prev", "FLOAT32_IEEE", "rad/s", "state: relative speed of the previous sample", -1000.0, 1000.0),
-    ("aj_example_ctx.torque_prev", "FLOAT32_IEEE", "N m", "state: motor torque of the previous sample", "tmin", "tmax"),
+    ("context", "u_prev", "FLOAT32_IEEE", "N m", "state: feedback torque of the previous sample", "-dt", "dt"),
+    ("context", "xh[0]", "FLOAT32_IEEE", "rad", "state: observer shaft twist for this sample", -1.0, 1.0),
+    ("context", "xh[1]", "FLOAT32_IEEE", "rad/s", "state: observer twist rate for this sample", -100.0, 100.0),
+    ("context", "mass", "FLOAT32_IEEE", "kg", "state: last valid scheduling mass (clipped)", "m0", "m1"),
+    ("context", "gear", "FLOAT32_IEEE", "-", "state: last valid scheduling gear ratio (clipped)", "g0", "g1"),
+    ("context", "mass_idx", "ULONG", "-", "state: prelookup index on the mass axis", 0, "nm"),
+    ("context", "gear_idx", "ULONG", "-", "state: prelookup index on the gear axis", 0, "ng"),
+    ("context", "lash_mode", "SLONG", "-", "state: empc_lash mode estimate (-1, 0 gap, +1)", -1, 1),
+    ("context", "lash_q", "FLOAT32_IEEE", "rad", "state: empc_lash theta_d estimate from the gap centre", -1.0, 1.0),
+    ("context", "y_prev", "FLOAT32_IEEE", "rad/s", "state: relative speed of the previous sample", -1000.0, 1000.0),
+    ("context", "torque_prev", "FLOAT32_IEEE", "N m", "state: motor torque of the previous sample", "tmin", "tmax"),
 )
 
 _SCALARS = (
@@ -92,6 +95,12 @@ _SCALARS = (
     ("K_ff", "N m^0.5/s", "feedforward rate gain (Eq. 21)"),
     ("d_min", "N m", "floor of |d| in the feedforward rate"),
 )
+
+
+def measurement_names(symbols: dict) -> list[str]:
+    """MEASUREMENT names (= SYMBOL_LINK paths) of :data:`MEASUREMENTS` for the config's ``a2l`` section
+    ``symbols`` (``{"inputs": ..., "outputs": ..., "context": ...}``), in order."""
+    return [f"{symbols[struct]}.{member}" for struct, member, *_ in MEASUREMENTS]
 
 
 def loop_header() -> str:
@@ -143,7 +152,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
               "g0": gear[0], "g1": gear[-1], "nm": len(mass) - 1, "ng": len(gear) - 1}
     flags = parse_flags(loop_header)
     units = sorted({u for _, _, u, *_ in POINT_FIELDS} | {u for _, u, _ in _SCALARS} | {"kg", "-"}
-                   | {m[2] for m in MEASUREMENTS})
+                   | {m[3] for m in MEASUREMENTS})
     L = [
         "ASAP2_VERSION 1 71",
         f"/begin PROJECT {name} {_q(f'anti-jerk calibration {name}')}",
@@ -213,14 +222,16 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
         L += [f"    /begin INSTANCE {name}_{kind}_points {_q(text)} aj_point_t 0x0",
               f"      MATRIX_DIM {len(mass)} {len(gear)}", f"      SYMBOL_LINK {_q(f'{name}_{kind}_points')} 0",
               "    /end INSTANCE"]
-    for meas, dtype, unit, text, lo, hi in MEASUREMENTS:
+    symbols = plain["config"]["a2l"]
+    for meas, (_, _, dtype, unit, text, lo, hi) in zip(measurement_names(symbols), MEASUREMENTS):
         lo, hi = (bounds.get(v, v) if isinstance(v, str) else v for v in (lo, hi))
         L += [f"    /begin MEASUREMENT {meas} {_q(text)} {dtype} {_cm(unit)} 0 0 {_num(lo)} {_num(hi)}",
               "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q(meas)} 0", "    /end MEASUREMENT"]
+    out_flags = f"{symbols['outputs']}.flags"
     for flag, mask, text in flags:
-        L += [f"    /begin MEASUREMENT aj_example_out.flags.{flag} {_q(f'AJ_FLAG_{flag} (0x{mask:02X}): {text}')} "
+        L += [f"    /begin MEASUREMENT {out_flags}.{flag} {_q(f'AJ_FLAG_{flag} (0x{mask:02X}): {text}')} "
               "ULONG AJ_CM_flag 0 0 0 1",
-              f"      BIT_MASK 0x{mask:X}", "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q('aj_example_out.flags')} 0",
+              f"      BIT_MASK 0x{mask:X}", "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q(out_flags)} 0",
               "    /end MEASUREMENT"]
     groups = [f"{name}_epk", f"{name}_mass_axis", f"{name}_gear_axis"] + \
         [f"{p}_{s}" for p in (name, f"{name}_lqr") for s, _, _ in _SCALARS]

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from calib_cli.main import main
-from codegen.a2l import MEASUREMENTS, POINT_FIELDS, POINT_STRIDE, parse_flags
-from conftest import record_figure, require_tool
+from calib.config import load_config
+from codegen.a2l import POINT_FIELDS, POINT_STRIDE, measurement_names, parse_flags
+from conftest import record_figure, require_tool, run_cli
 from firmware_sim.cross_build import CORTEX_M4F
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,18 +37,23 @@ def side():
 
 #: The ELFs the A2L must update against with STRICT, each built by its compiler's defaults (no
 #: -fsigned-char / -funsigned-char): plain char is signed on x86-64 and unsigned on ARM EABI.
+#: The Cortex-M4F ELF is linked without start-up code (as firmware_sim/cross_build.py does).
 TARGETS = {
     "x86-64": ("gcc", ("-O2",)),
-    "cortex-m4f": ("arm-none-eabi-gcc", (*CORTEX_M4F, "-Os", "-DAJ_EXAMPLE_NO_MAIN", "-nostartfiles",
-                                         "-Wl,-e,aj_example_init")),
+    "cortex-m4f": ("arm-none-eabi-gcc", (*CORTEX_M4F, "-Os", "-nostartfiles")),
 }
 
 
-def build_elf(target, work, sources, name="fw.elf"):
-    """``work/name`` linked from ``sources`` with debug info, as an integrator builds the firmware."""
+def build_elf(target, work, sources, entry="main"):
+    """``work/fw.elf`` linked from ``sources`` with debug info, as an integrator builds the firmware.
+
+    On the target, ``aj_example.c`` is compiled without its host ``main`` and ``entry`` is the ELF's entry.
+    """
     cc, flags = TARGETS[target]
     exe = require_tool(cc, f"builds the {target} ELF the A2L addresses come from")
-    elf = work / name
+    if target != "x86-64":
+        flags = (*flags, f"-Wl,-e,{entry}", *(["-DAJ_EXAMPLE_NO_MAIN"] if "aj_example.c" in sources else []))
+    elf = work / "fw.elf"
     proc = subprocess.run([exe, "-g", *flags, "-std=c99", "-ffp-contract=off", "-I.", "-o", str(elf), *sources,
                            "-lm"], cwd=work, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
@@ -67,7 +73,7 @@ def firmware(request, tmp_path_factory):
     work = tmp_path_factory.mktemp(f"fw_{request.param}")
     for p in MAPS.iterdir():
         shutil.copy(p, work / p.name)
-    elf = build_elf(request.param, work, ["aj_example.c", f"{NAME}.c", "aj_loop.c"])
+    elf = build_elf(request.param, work, ["aj_example.c", f"{NAME}.c", "aj_loop.c"], entry="aj_example_init")
     proc = update_strict(f"{NAME}.a2l", elf, "fw.a2l", work)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert main(["a2l-epk", str(work / "fw.a2l")]) == 0
@@ -137,7 +143,9 @@ def test_measurements_cover_the_loop_structs():
             if typ == "aj_map_t":
                 continue
             names |= {f"{inst}.{member}[{k}]" for k in range(int(dim))} if dim else {f"{inst}.{member}"}
-    assert names == {m[0] for m in MEASUREMENTS}
+    # the default symbols are the example's variables (config a2l.inputs, a2l.outputs, a2l.context)
+    assert names == set(measurement_names(load_config().a2l.model_dump()))
+    assert (MAPS / "aj_example.c").read_text().count("static aj_inputs_t aj_example_in;") == 1
 
 
 def _reader(elf):
@@ -248,3 +256,99 @@ def test_a2l_is_deterministic_and_names_the_map(side):
     files = render_map(load_sidecar(MAPS / f"{NAME}.json"))
     assert files[f"{NAME}.a2l"] == (MAPS / f"{NAME}.a2l").read_bytes()
     assert side["hash"] in files[f"{NAME}.a2l"].decode()
+
+
+# ---- the firmware's own symbol names: config a2l.inputs / outputs / context ---------------------------
+
+#: A firmware that keeps the loop's structs under names of its own, one of them inside a struct.
+OWN_FIRMWARE = """/* fw_main.c - a firmware with its own names for the loop's structs. */
+#include "aj_loop.h"
+#include "thesis_van.h"
+
+int main(void);
+
+aj_inputs_t motor_in;
+struct drive_state {
+    uint32_t tick;
+    aj_outputs_t out;
+    aj_ctx_t ctx;
+} drive_state;
+
+int main(void)
+{
+    if (aj_init(&drive_state.ctx, &thesis_van_empc_map, AJ_CTRL_FEEDBACK, 10.0f, 1800.0f, 8.658f, 0u) != 0) {
+        return 1;
+    }
+    motor_in.omega_w = 20.0f;
+    motor_in.omega_m = 8.658f * motor_in.omega_w;
+    motor_in.request = 80.0f;
+    motor_in.mass = 1800.0f;
+    motor_in.gear = 8.658f;
+    aj_step(&drive_state.ctx, &motor_in, &drive_state.out);
+    ++drive_state.tick;
+    return drive_state.out.flags == 0u ? 0 : 1;
+}
+"""
+OWN_SYMBOLS = {"inputs": "motor_in", "outputs": "drive_state.out", "context": "drive_state.ctx"}
+
+
+@pytest.fixture(scope="module")
+def own_bundle(tmp_path_factory):
+    """A sweep whose config names the firmware's variables (and nothing else differs)."""
+    work = tmp_path_factory.mktemp("own")
+    cfg = work / "van.yaml"
+    cfg.write_text("a2l:\n" + "".join(f"  {k}: {v}\n" for k, v in OWN_SYMBOLS.items()))
+    assert main(["sweep", str(cfg), "-o", str(work / "bundle")]) == 0
+    return work / "bundle"
+
+
+def _symbol_spans(elf):
+    from elftools.elf.elffile import ELFFile
+
+    with open(elf, "rb") as fh:
+        return {s.name: (s["st_value"], s["st_size"]) for s in ELFFile(fh).get_section_by_name(".symtab").iter_symbols()}
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+def test_a2l_of_a_firmware_with_its_own_names_updates_with_strict(own_bundle, tmp_path, target):
+    """The MEASUREMENTs name the config's symbols, so STRICT resolves them in a firmware without the
+    example (on both targets), each inside its variable; no hand edit of the A2L."""
+    work = tmp_path / "fw"
+    shutil.copytree(own_bundle, work)
+    (work / "fw_main.c").write_text(OWN_FIRMWARE)
+    elf = build_elf(target, work, ["fw_main.c", f"{NAME}.c", "aj_loop.c"])
+    text = (work / f"{NAME}.a2l").read_text()
+    assert "aj_example_" not in text
+    proc = update_strict(f"{NAME}.a2l", elf, "fw.a2l", work)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    db, model = _load(work / "fw.a2l")
+    spans = _symbol_spans(elf)
+    meas = {m.name: m for m in db.query(model.Measurement).all()}
+    expected = set(measurement_names(OWN_SYMBOLS)) | {f"drive_state.out.flags.{f}" for f, _, _ in
+                                                      parse_flags((work / "aj_loop.h").read_text())}
+    assert set(meas) == expected
+    for m in meas.values():
+        base = m.symbol_link.symbolName.split(".")[0]
+        start, size = spans[base]
+        assert start != 0 and start <= m.ecu_address.address < start + size, m.name
+    # the outputs and the context are the members of drive_state after its uint32_t tick
+    assert meas["drive_state.out.torque"].ecu_address.address == spans["drive_state"][0] + 4
+    assert meas["motor_in.omega_m"].ecu_address.address == spans["motor_in"][0]
+
+
+@pytest.mark.parametrize("value,rule", [
+    ({"inputs": "motor in"}, "a2l.inputs: must be a C variable or a member path"),
+    ({"outputs": "state.int"}, "a2l.outputs: must be a C variable or a member path"),
+    ({"context": "ctx[0]"}, "a2l.context: must be a C variable or a member path"),
+    ({"context": "x" * 201}, "a2l.context: must be a C variable or a member path"),
+    ({"outputs": "aj_example_in"}, "a2l.outputs: must differ from a2l.inputs"),
+    ({"inputs": 3}, "a2l.inputs: Input should be a valid string"),
+    ({"symbols": "a,b,c"}, "a2l.symbols: unknown key"),
+])
+def test_a2l_symbols_are_checked(capsys, tmp_path, value, rule):
+    cfg = tmp_path / "van.yaml"
+    cfg.write_text(json.dumps({"a2l": value}))
+    out = tmp_path / "o"
+    code, _, err = run_cli(capsys, "sweep", cfg, "-o", out)
+    assert code == 2 and err.count("\n") == 1 and rule in err, err
+    assert not out.exists()

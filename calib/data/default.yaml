@@ -120,3 +120,12 @@ lash:
   traversal_torque: 150.0 # N m, most motor torque used to accelerate and brake in the gap
   size_tolerance: 0.2     # -, backlash size may differ by +/-20 % from vehicle.alpha
   contact_torque: 1.5     # N m, contact detected when the speed falls behind the gap model by more
+
+a2l:
+  # Firmware variables the A2L's MEASUREMENTs read (a2ltool --update finds
+  # them in the ELF): a variable name, or a member path into one
+  # (ecu_state.aj_in). The defaults are the variables of the bundle's
+  # aj_example.c; name yours here and the A2L updates without hand edits.
+  inputs: aj_example_in     # aj_inputs_t passed to aj_step
+  outputs: aj_example_out   # aj_outputs_t it fills (flags bits as well)
+  context: aj_example_ctx   # aj_ctx_t of the loop
