@@ -93,12 +93,62 @@ uint32_t aj_example_fault_samples(void)
 }
 
 #ifndef AJ_EXAMPLE_NO_MAIN
+#include <stdio.h> /* the host demonstration prints what it does; the loop and the map need no stdio */
+
+/* Names of the AJ_FLAG_* bits, for the demonstration's printout. */
+static const struct {
+    uint32_t mask;
+    const char *name;
+} aj_example_flag_names[] = {
+    {AJ_FLAG_FAULT, "FAULT"},
+    {AJ_FLAG_MASS_CLIPPED, "MASS_CLIPPED"},
+    {AJ_FLAG_GEAR_CLIPPED, "GEAR_CLIPPED"},
+    {AJ_FLAG_REQUEST_CLIPPED, "REQUEST_CLIPPED"},
+    {AJ_FLAG_SATURATED, "SATURATED"},
+    {AJ_FLAG_STATE_RESET, "STATE_RESET"},
+};
+
+/* What an aj_example_init() result means. */
+static const char *aj_example_init_text(int rc)
+{
+    const char *text = "unknown result";
+    if (rc == AJ_INIT_OK) {
+        text = "ok, the loop runs";
+    } else if (rc == AJ_EXAMPLE_EPK_MISMATCH) {
+        text = "EPK mismatch: calibration data of another sweep, tool or ABI version";
+    } else if (rc == AJ_EXAMPLE_UNVERIFIED) {
+        text = "the map failed verification";
+    } else if (rc == AJ_INIT_EUNVERIFIED) {
+        text = "aj_init refused an unverified map";
+    } else if (rc == AJ_INIT_EINVAL) {
+        text = "aj_init refused the map (ABI version or contents)";
+    }
+    return text;
+}
+
+/* One line of the printout: sample, time, inputs, torque command and flags. */
+static void aj_example_print_sample(uint32_t k, aj_real_t torque)
+{
+    size_t j;
+    printf("aj_example: %5lu %6.2f %9.2f %9.2f %10.3f  0x%02lx", (unsigned long)k,
+           (double)k * (double)THESIS_VAN_TS, (double)aj_example_in.omega_m, (double)aj_example_in.request,
+           (double)torque, (unsigned long)aj_example_out.flags);
+    for (j = 0u; j < sizeof aj_example_flag_names / sizeof aj_example_flag_names[0]; ++j) {
+        if ((aj_example_out.flags & aj_example_flag_names[j].mask) != 0u) {
+            printf(" %s", aj_example_flag_names[j].name);
+        }
+    }
+    printf("\n");
+}
+
 /*
  * Host demonstration: 2 s at a wheel speed of 20 rad/s on a rigid
  * drivetrain (omega_m = i omega_w), a tip-in from 10 to 80 N m at 0.5 s and
- * one sample with an implausible motor speed at 1.5 s. Exits 0 when start-up
- * succeeded, exactly that sample was flagged as a fault, and every command
- * was within the motor limits.
+ * one sample with an implausible motor speed at 1.5 s. Prints the EPK check,
+ * the start-up result, every 25th sample, each flagged sample and the one
+ * after it (torque command, N m, and flags), and a summary. Exits 0 when
+ * start-up succeeded, exactly that sample was flagged as a fault, and every
+ * command was within the motor limits.
  */
 int main(void)
 {
@@ -107,9 +157,18 @@ int main(void)
     aj_inputs_t in;
     uint32_t k;
     int bad = 0;
-    if (aj_example_init(AJ_R(10.0f, 10.0), mass, gear) != 0) {
+    int previous_flagged = 0;
+    int rc;
+    printf("aj_example: map %s, EPK %s\n", thesis_van_empc_map.name, thesis_van_empc_map.epk);
+    printf("aj_example: EPK check: %s\n", aj_example_epk_matches() ? "match"
+           : "MISMATCH (the calibration data is not the map this code was compiled against)");
+    rc = aj_example_init(AJ_R(10.0f, 10.0), mass, gear);
+    printf("aj_example: init at 10 N m, mass %g kg, gear ratio %g: %d (%s)\n", (double)mass, (double)gear, rc,
+           aj_example_init_text(rc));
+    if (rc != 0) {
         return 1;
     }
+    printf("aj_example: %5s %6s %9s %9s %10s  %s\n", "k", "t/s", "omega_m", "request", "torque/Nm", "flags");
     for (k = 0u; k < 200u; ++k) {
         aj_real_t torque;
         in.omega_w = AJ_R(20.0f, 20.0);
@@ -121,7 +180,14 @@ int main(void)
         if (!(torque >= THESIS_VAN_TORQUE_MIN && torque <= THESIS_VAN_TORQUE_MAX)) {
             bad = 1;
         }
+        if (k % 25u == 0u || aj_example_out.flags != 0u || previous_flagged) {
+            aj_example_print_sample(k, torque);
+        }
+        previous_flagged = aj_example_out.flags != 0u;
     }
+    printf("aj_example: %lu samples, %lu with AJ_FLAG_FAULT, every torque within [%g, %g] N m: %s\n",
+           (unsigned long)k, (unsigned long)aj_example_fault_samples(), (double)THESIS_VAN_TORQUE_MIN,
+           (double)THESIS_VAN_TORQUE_MAX, bad ? "no" : "yes");
     return (bad || aj_example_fault_samples() != 1u) ? 1 : 0;
 }
 #endif

@@ -51,16 +51,79 @@ def test_bundle_holds_loop_sources_as_shipped(bundle):
         assert (bundle / name).read_bytes() == data, name
 
 
+#: One printed sample of the example: k, t (s), omega_m (rad/s), request, torque (N m), flags, flag names.
+SAMPLE = re.compile(r"^aj_example: +(\d+) +([\d.]+) +([\d.]+) +([\d.-]+) +([\d.-]+)  0x([0-9a-f]{2})((?: [A-Z_]+)*)$")
+
+
+def parse_example_output(text):
+    """``(lines, samples)`` of the example's printout; ``samples``: {k: (t, omega_m, request, torque, flags, names)}."""
+    lines = text.splitlines()
+    assert lines and all(line.startswith("aj_example: ") for line in lines), text
+    samples = {}
+    for line in lines:
+        m = SAMPLE.match(line)
+        if m:
+            samples[int(m.group(1))] = (*(float(m.group(i)) for i in range(2, 6)), int(m.group(6), 16),
+                                        m.group(7).split())
+    return lines, samples
+
+
+def check_example_output(text, bundle):
+    """The example says what it did: EPK, its check, the start-up result, the samples, the summary."""
+    lines, samples = parse_example_output(text)
+    epk = re.search(r'^#define THESIS_VAN_EPK "([^"]*)"$', (bundle / "thesis_van.h").read_text(), re.M).group(1)
+    assert lines[0] == f"aj_example: map thesis_van, EPK {epk}"
+    assert lines[1] == "aj_example: EPK check: match"
+    assert lines[2] == "aj_example: init at 10 N m, mass 1800 kg, gear ratio 8.658: 0 (ok, the loop runs)"
+    # every 25th sample, the flagged one (the implausible motor speed at k = 150) and the one after it
+    assert sorted(samples) == [0, 25, 50, 75, 100, 125, 150, 151, 175]
+    for k, (t, omega_m, request, torque, flags, names) in samples.items():
+        assert t == pytest.approx(0.01 * k, abs=1e-9) and request == (10.0 if k < 50 else 80.0)
+        assert -250.0 <= torque <= 250.0
+        assert (flags, names) == ((0x01, ["FAULT"]) if k == 150 else (0, [])), k
+        assert omega_m == (1e6 if k == 150 else pytest.approx(173.16, abs=5e-3))
+    assert samples[0][3] == 10.0 and 10.0 < samples[50][3] < 80.0  # settled, then rate-limited after the tip-in
+    assert lines[-1] == "aj_example: 200 samples, 1 with AJ_FLAG_FAULT, every torque within [-250, 250] N m: yes"
+    return samples
+
+
 @pytest.mark.parametrize("precision", ["float", "double"])
 @pytest.mark.parametrize("cc", ["gcc", "clang"])
 def test_bundle_compiles_and_example_runs_on_its_own(bundle, tmp_path, cc, precision):
-    """`CC <strict flags> *.c` in a copy of the folder: the example's main exits 0."""
+    """`CC <strict flags> *.c` in a copy of the folder: the example's main prints what it did and exits 0."""
     exe = require_tool(cc, "the bundle must build with gcc and clang")
     folder = _alone(bundle, tmp_path)
     defines = ["-DAJ_REAL_IS_DOUBLE"] if precision == "double" else []
     sources = sorted(p.name for p in folder.glob("*.c"))
     _run([exe, *STRICT, "-O2", *defines, *sources, "-o", "example", "-lm"], folder)
-    assert subprocess.run([str(folder / "example")]).returncode == 0
+    proc = subprocess.run([str(folder / "example")], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stdout + proc.stderr
+    check_example_output(proc.stdout, bundle)
+
+
+def test_example_prints_the_torque_the_loop_commands(bundle, tmp_path):
+    """Oracle: the Python reference loop (float64) on the example's inputs gives the printed torques
+    (3 decimals; the C build is float) and flags."""
+    import numpy as np
+
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.spec_loop import SpecLoop
+
+    exe = require_tool("gcc", "builds the example")
+    folder = _alone(bundle, tmp_path)
+    _run([exe, *STRICT, "-O2", *sorted(p.name for p in folder.glob("*.c")), "-o", "example", "-lm"], folder)
+    samples = check_example_output(_run([str(folder / "example")], folder).stdout, bundle)
+    dataset = load_sidecar(bundle / "thesis_van.json")
+    loop = SpecLoop(dataset.tables("empc"), "empc")
+    mass, gear = float(np.float32(1800.0)), float(np.float32(8.658))
+    omega_m = float(np.float32(np.float32(gear) * np.float32(20.0)))
+    state = loop.init(1, 10.0, mass, gear)
+    for k in range(200):
+        out, state = loop.step(state, [1e6 if k == 150 else omega_m], [20.0], [10.0 if k < 50 else 80.0], [mass],
+                               [gear])
+        if k in samples:
+            assert samples[k][3] == pytest.approx(float(out.torque[0]), abs=5e-3), k
+            assert samples[k][4] == int(out.flags[0]), k
 
 
 def test_make_fragment_builds_the_example_from_elsewhere(bundle, tmp_path):
@@ -111,10 +174,20 @@ def test_example_refuses_calibration_data_of_another_sweep(bundle, tmp_path, def
     assert (other / "thesis_van.h").read_text() != (folder / "thesis_van.h").read_text()
     _run(["gcc", *STRICT, "-c", "thesis_van.c", "-o", str(tmp_path / "other_map.o")], other)
     _run(["gcc", *STRICT, "aj_example.c", "aj_loop.c", str(tmp_path / "other_map.o"), "-o", "mixed", "-lm"], folder)
-    assert subprocess.run([str(folder / "mixed")]).returncode == 1
+    mixed = subprocess.run([str(folder / "mixed")], capture_output=True, text=True)
+    assert mixed.returncode == 1
+    lines = mixed.stdout.splitlines()
+    other_epk = re.search(r'^#define THESIS_VAN_EPK "([^"]*)"$', (other / "thesis_van.h").read_text(), re.M).group(1)
+    assert lines == [f"aj_example: map thesis_van, EPK {other_epk}",  # what is in memory: the other sweep's
+                     "aj_example: EPK check: MISMATCH (the calibration data is not the map this code was compiled "
+                     "against)",
+                     "aj_example: init at 10 N m, mass 1800 kg, gear ratio 8.658: -100 (EPK mismatch: calibration "
+                     "data of another sweep, tool or ABI version)"], mixed.stdout
     # The same link with its own map object starts.
     _run(["gcc", *STRICT, "aj_example.c", "aj_loop.c", "thesis_van.c", "-o", "own", "-lm"], folder)
-    assert subprocess.run([str(folder / "own")]).returncode == 0
+    own = subprocess.run([str(folder / "own")], capture_output=True, text=True)
+    assert own.returncode == 0
+    check_example_output(own.stdout, bundle)
 
 
 def test_init_refuses_a_map_of_another_abi_version(tmp_path):
