@@ -319,6 +319,8 @@ def test_a2l_of_a_firmware_with_its_own_names_updates_with_strict(own_bundle, tm
     elf = build_elf(target, work, ["fw_main.c", f"{NAME}.c", "aj_loop.c"])
     text = (work / f"{NAME}.a2l").read_text()
     assert "aj_example_" not in text
+    check = subprocess.run([a2ltool(), f"{NAME}.a2l", "--check", "--strict"], cwd=work, capture_output=True, text=True)
+    assert check.returncode == 0 and "No problems found" in check.stdout, check.stdout + check.stderr
     proc = update_strict(f"{NAME}.a2l", elf, "fw.a2l", work)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     db, model = _load(work / "fw.a2l")
