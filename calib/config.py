@@ -733,6 +733,11 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
     ConfigError
         Missing or unreadable file, YAML syntax error, duplicate keys, or
         invalid content (one line per problem).
+
+    Notes
+    -----
+    A file is an overlay holding the keys that differ from the default, so
+    an empty one (no text, only comments, or ``{}``) is the default itself.
     """
     if path is None:
         text, source = default_config_text(), "built-in default"
@@ -746,4 +751,6 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
             raise ConfigError(f"{source}: is a directory, expected a YAML file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{source}: cannot read: {exc}") from None
-    return parse_config(load_yaml_text(text, source), source)
+    data = load_yaml_text(text, source)
+    # An empty overlay (no text, only comments) differs from the default in no key.
+    return parse_config({} if data is None else data, source)

@@ -97,7 +97,7 @@ CASES = [
      ["vehicle.k: duplicate key at line 3 (first at line 2)"], 1),
     ("cfg-yaml-syntax", SWEEP, {CFG: "vehicle: {k: 1\n"}, ["YAML syntax error at line"], 1),
     ("cfg-top-list", SWEEP, {CFG: "- 1\n- 2\n"}, ["top level must be a mapping"], 1),
-    ("cfg-empty", SWEEP, {CFG: ""}, ["top level must be a mapping", "empty document"], 1),
+    ("cfg-top-scalar", SWEEP, {CFG: "8000\n"}, ["top level must be a mapping of keys, got int"], 1),
     ("cfg-many", SWEEP, {CFG: "vehicle: {k: -1, J_m: abc}\nmotor: {torque_max: .nan}\n"},
      ["vehicle.k:", "vehicle.J_m:", "motor.torque_max:"], 3),
     ("cfg-huge-value", SWEEP, {CFG: "name: " + "x" * 200000}, ["name: ", "..."], 1),

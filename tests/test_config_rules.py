@@ -50,6 +50,30 @@ def test_partial_config_is_an_overlay(capsys, write_config):
     assert cfg.resolved()["vehicle"]["J_m"] == DEFAULT["vehicle"]["J_m"]
 
 
+@pytest.mark.parametrize("text", ["", "\n\n", "# only a comment\n  # and another\n", "{}\n", "---\n"],
+                         ids=["empty", "blank-lines", "comments", "empty-mapping", "empty-document"])
+def test_empty_overlay_is_the_default(capsys, tmp_path, text):
+    # A config holds the keys that differ from the default: none at all is the default.
+    path = tmp_path / "empty.yaml"
+    path.write_text(text)
+    assert load_config(path) == load_config()
+    code, out, err = run_cli(capsys, "design", "--json", path)
+    assert code == 0 and err == "", err
+    assert out == run_cli(capsys, "design", "--json")[1]
+
+
+def test_sweep_of_an_empty_overlay_writes_the_default_map(capsys, tmp_path):
+    path = tmp_path / "empty.yaml"
+    path.write_text("# nothing differs from the built-in default\n")
+    assert run_cli(capsys, "sweep", "-o", tmp_path / "default")[0] == 0
+    code, _, err = run_cli(capsys, "sweep", path, "-o", tmp_path / "empty")
+    assert code == 0, err
+    files = sorted(p.name for p in (tmp_path / "default").iterdir())
+    assert files == sorted(p.name for p in (tmp_path / "empty").iterdir())
+    for name in files:
+        assert (tmp_path / "empty" / name).read_bytes() == (tmp_path / "default" / name).read_bytes(), name
+
+
 def test_overlay_merges_mappings_per_key_and_lists_replace():
     base = {"a": {"x": 1, "y": [1, 2, 3]}, "b": {"start": 1, "stop": 2, "count": 3}}
     assert overlay(base, {"a": {"y": [9]}, "b": {"count": 7}}) == {
