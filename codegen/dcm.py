@@ -242,7 +242,8 @@ def parse_dcm(text: str, source: str = "DCM") -> dict[str, DcmBlock]:
         ``KONSERVIERUNG_FORMAT 2.0`` line, a block kind a map never holds, a
         duplicate name, an unknown keyword inside a block, a non-numeric or
         out-of-range value, counts that differ from the header, a block
-        without ``END``.
+        without ``END`` (before the next block header, or the end of the
+        file).
     """
     blocks: dict[str, DcmBlock] = {}
     block = None
@@ -307,6 +308,10 @@ def parse_dcm(text: str, source: str = "DCM") -> dict[str, DcmBlock]:
                 raise DcmError(f"{source}:{lineno}: {label}: ST/Y takes one value, got {len(vals)}")
             block.y.extend(vals)
             block.values.append([])
+        elif key in _KINDS or key in _OTHER_KINDS or key == "KONSERVIERUNG_FORMAT":
+            # A block header inside a block: the open block lacks its END.
+            raise DcmError(f"{source}:{block.line}: block {label} (line {block.line}): missing END before "
+                           f"line {lineno} ({' '.join(words[:2])})")
         else:
             raise DcmError(f"{source}:{lineno}: {label}: unknown keyword {key!r}")
     if block is not None:

@@ -139,6 +139,8 @@ CASES = [
      ["FESTWERT thesis_van_ts: the sample time cannot be edited"], 1),
     ("dcm-missing-block", VERIFY_DCM, {**MAP, DCM: _dcm_without("FESTWERT thesis_van_K_ff")},
      ["FESTWERT thesis_van_K_ff: missing"], 1),
+    ("dcm-no-end", VERIFY_DCM, {**MAP, DCM: DCM_TEXT.replace("WERT 60\nEND\n", "WERT 60\n", 1)},
+     ["block FESTWERT thesis_van_K_ff (line ", "missing END before line "], 1),
     ("dcm-truncated", IMPORT_DCM, {**MAP, DCM: DCM_TEXT[:DCM_TEXT.rindex("END")]}, ["no END before the end"], 1),
     ("dcm-no-map", ["verify", DCM, "-o", "{OUT}"], {DCM: DCM_TEXT}, ["--map:"], 1),
     ("dcm-edited-map", IMPORT_DCM, {SIDE: _edited_sidecar(), DCM: DCM_TEXT}, ["content hash mismatch"], 1),

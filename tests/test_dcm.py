@@ -169,6 +169,23 @@ def test_bad_dcm_names_block_and_line(side, edit, block, msg):
         text.splitlines()[max(0, n - 30):n]), (n, line)
 
 
+@pytest.mark.parametrize("block", ["FESTWERT thesis_van_K_ff", "GRUPPENKENNFELD thesis_van_K0 ",
+                                   "STUETZSTELLENVERTEILUNG thesis_van_mass_axis"])
+def test_block_without_end_says_missing_end(block):
+    # The END of one block deleted: the next block header is where it should have been.
+    lines = DCM.read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(block))
+    end = next(i for i in range(start, len(lines)) if lines[i].strip() == "END")
+    del lines[end]
+    nxt = next(i for i in range(end, len(lines)) if lines[i].split()[:1]
+               and lines[i].split()[0] in ("FESTWERT", "STUETZSTELLENVERTEILUNG", "GRUPPENKENNFELD"))
+    with pytest.raises(DcmError) as err:
+        parse_dcm("\n".join(lines), "e.dcm")
+    label = " ".join(block.split()[:2])
+    assert str(err.value) == (f"e.dcm:{start + 1}: block {label} (line {start + 1}): missing END before line "
+                              f"{nxt + 1} ({' '.join(lines[nxt].split()[:2])})")
+
+
 def test_missing_table_is_named(side):
     text = DCM.read_text()
     start = text.index("GRUPPENKENNFELD thesis_van_gamma ")
