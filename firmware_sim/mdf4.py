@@ -2,7 +2,10 @@
 
 One channel group per controller (acquisition name = the controller), every
 CSV signal as a float64 channel with its unit and a comment, over the
-group's master channel ``t`` (s). The file comment names the scenario, the
+group's master channel (s). Channel names are unique in the file,
+``<controller>.<signal>`` (:func:`channel_name`: ``empc.shaft_torque``, the
+master ``empc.time``), so a reader finds a channel by name alone
+(``MDF.get("empc.shaft_torque")``, no group index). The file comment names the scenario, the
 map and its content hash. The file is deterministic: the header and the one
 file-history block carry a fixed time stamp (1970-01-01 UTC, the scenario's
 own time starts at 0), not the time of writing.
@@ -17,7 +20,7 @@ import numpy as np
 
 from firmware_sim.simulate import SIGNALS
 
-__all__ = ["SIGNAL_COMMENTS", "traces_mf4"]
+__all__ = ["SIGNAL_COMMENTS", "MASTER", "channel_name", "traces_mf4"]
 
 #: Channel comments, one per logged signal (keys of :data:`firmware_sim.simulate.SIGNALS`).
 SIGNAL_COMMENTS = {
@@ -41,6 +44,16 @@ SIGNAL_COMMENTS = {
 }
 
 _EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
+#: Signal part of each group's master (time) channel name.
+MASTER = "time"
+#: MDF4 sync type of a time master channel.
+_SYNC_TIME = 1
+
+
+def channel_name(controller: str, signal: str) -> str:
+    """Name of ``signal`` (a CSV column, or :data:`MASTER`) in the group of ``controller``: ``controller.signal``."""
+    return f"{controller}.{signal}"
+
 
 
 def traces_mf4(results: dict, scenario: str, map_name: str, map_hash: str, tool_version: str,
@@ -74,8 +87,10 @@ def traces_mf4(results: dict, scenario: str, map_name: str, map_hash: str, tool_
     mdf.file_history.append(history)
     for ctl, res in results.items():
         t = np.asarray(res.t, dtype=float)
-        signals = [Signal(np.ascontiguousarray(res.signals[k][:, vehicle], dtype=float), t, name=k, unit=u,
-                          comment=SIGNAL_COMMENTS[k]) for k, u in SIGNALS.items()]
+        master = (channel_name(ctl, MASTER), _SYNC_TIME)
+        signals = [Signal(np.ascontiguousarray(res.signals[k][:, vehicle], dtype=float), t,
+                          name=channel_name(ctl, k), unit=u, comment=SIGNAL_COMMENTS[k], master_metadata=master)
+                   for k, u in SIGNALS.items()]
         mdf.append(signals, acq_name=ctl, comment=f"controller {ctl}; scenario {scenario}; map hash {map_hash}",
                    common_timebase=True)
     buf = io.BytesIO()

@@ -1,13 +1,12 @@
 """``calib simulate --mdf4``: traces.mf4 read back with asammdf and with mdfreader equals the CSV files."""
 
 import csv
-import re
 
 import numpy as np
 import pytest
 
 from calib_cli.main import main
-from firmware_sim.mdf4 import SIGNAL_COMMENTS
+from firmware_sim.mdf4 import MASTER, SIGNAL_COMMENTS, channel_name
 from firmware_sim.simulate import SIGNALS
 
 
@@ -40,11 +39,28 @@ def test_asammdf_reads_every_csv_signal(run):
         header, data, rows = _csv(run / f"{ctl}.csv")
         assert header[1:] == list(SIGNALS)
         for k, name in enumerate(header[1:], start=1):
-            sig = mdf.get(name, group=gi)
+            sig = mdf.get(channel_name(ctl, name), group=gi)
             assert sig.unit == SIGNALS[name] and sig.comment == SIGNAL_COMMENTS[name]
             # the CSV holds %.10g of the same float64: printed the same way they must be equal as text
             assert [f"{v:.10g}" for v in sig.samples] == [r[k] for r in rows[1:]], (ctl, name)
             assert [f"{v:.10g}" for v in sig.timestamps] == [r[0] for r in rows[1:]]
+    mdf.close()
+
+
+def test_channel_names_are_unique_so_a_name_alone_finds_the_channel(run):
+    # Every channel, masters included, is <controller>.<signal>: MDF.get(name) needs no group.
+    from asammdf import MDF
+
+    mdf = MDF(run / "traces.mf4")
+    names = [ch.name for g in mdf.groups for ch in g.channels]
+    ctls = [g.channel_group.acq_name for g in mdf.groups]
+    assert len(names) == len(set(names)) == len(ctls) * (len(SIGNALS) + 1)
+    for gi, ctl in enumerate(ctls):
+        assert mdf.groups[gi].channels[0].name == channel_name(ctl, MASTER) == f"{ctl}.time"
+        header, data, rows = _csv(run / f"{ctl}.csv")
+        sig = mdf.get(f"{ctl}.shaft_torque")  # no group= needed
+        assert [f"{v:.10g}" for v in sig.samples] == [r[header.index("shaft_torque")] for r in rows[1:]]
+        assert [f"{v:.10g}" for v in mdf.get_master(gi)] == [r[0] for r in rows[1:]]
     mdf.close()
 
 
@@ -57,11 +73,12 @@ def test_mdfreader_reads_the_same(run):
     assert len(masters) == len(ctls)
     for (master, channels), ctl in zip(masters, ctls):
         header, data, rows = _csv(run / f"{ctl}.csv")
+        assert master == channel_name(ctl, MASTER)
         t = np.asarray(y.get_channel_data(master), dtype=float)
         assert [f"{v:.10g}" for v in t] == [r[0] for r in rows[1:]]
         for k, name in enumerate(header[1:], start=1):
-            # mdfreader makes names unique across groups by appending the group's block address
-            (chan,) = [c for c in channels if c == name or re.fullmatch(rf"{name}_\d+_\d+", c)]
+            chan = channel_name(ctl, name)  # unique: mdfreader keeps the name as written
+            assert chan in channels
             vals = np.asarray(y.get_channel_data(chan), dtype=float)
             assert [f"{v:.10g}" for v in vals] == [r[k] for r in rows[1:]], (ctl, name)
             assert y.get_channel_unit(chan) == SIGNALS[name]
