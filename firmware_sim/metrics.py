@@ -40,13 +40,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from calib.errors import CalibError
 
 __all__ = ["event_metrics", "window_metrics", "event_windows", "StreamingMetrics", "METRIC_NAMES", "METRIC_UNITS",
            "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
-           "SETTLE_BAND_MIN", "JERK_FILTER_HZ"]
+           "SETTLE_BAND_MIN", "JERK_FILTER_HZ", "jerk_filter", "lowpass_settled_state", "lowpass"]
 
 WINDOW_MAX = 3.0          # s
 FINAL_SPAN = 0.5          # s
@@ -103,8 +102,72 @@ def event_windows(scenario, t):
 
 
 def jerk_filter(dt):
-    """Second-order sections of the jerk low-pass for sample spacing ``dt`` (s)."""
-    return butter(2, JERK_FILTER_HZ, btype="low", fs=1.0 / dt, output="sos")
+    """The jerk low-pass for sample spacing ``dt`` (s): one second-order section ``[b0, b1, b2, 1, a1, a2]``.
+
+    A 2nd-order Butterworth low-pass at :data:`JERK_FILTER_HZ`, discretised
+    by the bilinear transform with the cut-off pre-warped, in closed form:
+    with ``K = tan(pi fc dt)`` and ``n = 1 + sqrt(2) K + K^2``,
+    ``b = K^2 / n [1, 2, 1]``, ``a1 = 2 (K^2 - 1) / n``,
+    ``a2 = (1 - sqrt(2) K + K^2) / n``. This is what
+    ``scipy.signal.butter(2, fc, fs=1/dt, output="sos")`` returns (to 1e-12,
+    ``tests/test_metrics.py``), without importing ``scipy.signal`` (0.75 s).
+    """
+    fc_dt = JERK_FILTER_HZ * float(dt)
+    if not 0.0 < fc_dt < 0.5:
+        raise ValueError(f"jerk filter: {JERK_FILTER_HZ:g} Hz needs a sample spacing below {0.5 / JERK_FILTER_HZ:g} s "
+                         f"(got {dt!r})")
+    k = math.tan(math.pi * fc_dt)
+    r2 = math.sqrt(2.0)
+    n = 1.0 + r2 * k + k * k
+    b0 = k * k / n
+    return np.array([b0, 2.0 * b0, b0, 1.0, 2.0 * (k * k - 1.0) / n, (1.0 - r2 * k + k * k) / n])
+
+
+def lowpass_settled_state(sos, x0):
+    """State ``(2,) + shape(x0)`` of :func:`lowpass` settled on the constant input ``x0``
+    (as ``scipy.signal.sosfilt_zi(sos) * x0``)."""
+    b0, b1, b2, _, a1, a2 = sos
+    gain = (b0 + b1 + b2) / (1.0 + a1 + a2)  # DC gain (1 up to rounding)
+    x0 = np.asarray(x0, dtype=float)
+    return np.stack([(gain - b0) * x0, (b2 - a2 * gain) * x0])
+
+
+def lowpass(sos, x, z):
+    """Filter ``x`` along axis 0 with the section ``sos`` from state ``z``; returns ``(y, z_end)``.
+
+    Direct form II transposed, the recursion (and operation order) of
+    ``scipy.signal.sosfilt``: ``y = b0 x + z0``, ``z0 <- b1 x - a1 y + z1``,
+    ``z1 <- b2 x - a2 y``. Filtering in pieces, each from the state the last
+    one ended in, gives bit-identical output to filtering the whole.
+
+    Parameters
+    ----------
+    sos : ndarray, (6,)
+        From :func:`jerk_filter`.
+    x : ndarray, (m,) or (m, n)
+    z : ndarray, (2,) or (2, n)
+    """
+    b0, b1, b2, _, a1, a2 = (float(c) for c in sos)
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        # Python floats: the same IEEE double operations, without per-sample array overhead.
+        z0, z1 = float(z[0]), float(z[1])
+        out = []
+        for xk in x.tolist():
+            yk = b0 * xk + z0
+            z0 = b1 * xk - a1 * yk + z1
+            z1 = b2 * xk - a2 * yk
+            out.append(yk)
+        return np.array(out, dtype=float), np.array([z0, z1])
+    y = np.empty_like(x)
+    z0, z1 = np.array(z[0], dtype=float), np.array(z[1], dtype=float)
+    for k in range(x.shape[0]):
+        xk = x[k]
+        yk = b0 * xk + z0
+        z0 = b1 * xk - a1 * yk + z1
+        z1 = b2 * xk - a2 * yk
+        y[k] = yk
+    return y, np.stack([z0, z1])
 
 
 def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) -> dict:
@@ -124,7 +187,7 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
     dt = t[1] - t[0]
     # Start the filter settled on the initial acceleration (no start-up jerk).
     sos = jerk_filter(dt)
-    acc_f, _ = sosfilt(sos, sig["accel"], zi=sosfilt_zi(sos) * sig["accel"][0])
+    acc_f, _ = lowpass(sos, sig["accel"], lowpass_settled_state(sos, sig["accel"][0]))
     jerk = np.gradient(acc_f, dt)
     events = [e for e in result.events if e.vehicle == vehicle]
     out = {}
@@ -278,8 +341,8 @@ class StreamingMetrics:
         accel = sig["accel"]
         if self.zi is None:
             # Settled on the initial acceleration, as event_metrics starts it.
-            self.zi = sosfilt_zi(self.sos)[:, :, None] * accel[0][None, None, :]
-        acc_f, self.zi = sosfilt(self.sos, accel, axis=0, zi=self.zi)
+            self.zi = lowpass_settled_state(self.sos, accel[0])
+        acc_f, self.zi = lowpass(self.sos, accel, self.zi)
         for w in self.windows:
             if w["closed"]:
                 continue

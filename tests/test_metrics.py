@@ -1,5 +1,7 @@
 """Metrics on synthetic signals with known answers."""
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
@@ -44,3 +46,75 @@ def test_no_oscillation_gives_null_frequency():
     sc = Scenario(name="s", duration=4.0, events=[{"name": "e", "time": 1.0, "request": 100.0}])
     m = event_metrics(_result(t, Ts), sc, design_shuffle_hz=5.0)["e"]
     assert m["shuffle_hz"] is None and m["traversal_time"] is None and m["gap_openings"] == 0
+
+
+# --- the jerk low-pass: closed form against scipy.signal ------------------------
+
+DT_CASES = [0.0025, 0.001, 0.01, 1e-4, 0.02, 0.049]
+
+
+@pytest.mark.parametrize("dt", DT_CASES)
+def test_jerk_filter_is_scipys_butterworth(dt):
+    from scipy.signal import butter
+
+    from firmware_sim.metrics import JERK_FILTER_HZ, jerk_filter
+
+    ref = butter(2, JERK_FILTER_HZ, btype="low", fs=1.0 / dt, output="sos")
+    assert ref.shape == (1, 6)
+    np.testing.assert_allclose(jerk_filter(dt), ref[0], rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("dt", DT_CASES)
+def test_lowpass_is_scipys_sosfilt_settled_start(dt):
+    from scipy.signal import sosfilt, sosfilt_zi
+
+    from firmware_sim.metrics import jerk_filter, lowpass, lowpass_settled_state
+
+    rng = np.random.default_rng(7)
+    sos = jerk_filter(dt)
+    x = np.cumsum(rng.standard_normal((3000, 4)), axis=0) + 3.0  # a wandering signal per column
+    # The settled state is exact for these coefficients (rational arithmetic); scipy's linear solve
+    # loses digits to the cancellation in 1 + a1 + a2 at very fine sampling (3.9e-12 at dt 1e-4).
+    b0, b1, b2, _, a1, a2 = (Fraction(float(c)) for c in sos)
+    gain = (b0 + b1 + b2) / (1 + a1 + a2)
+    exact = np.array([float(gain - b0), float(b2 - a2 * gain)])
+    np.testing.assert_allclose(lowpass_settled_state(sos, 1.0), exact, rtol=1e-14)
+    np.testing.assert_allclose(lowpass_settled_state(sos, 1.0), sosfilt_zi(sos[None, :])[0],
+                               rtol=1e-12 if dt >= 1e-3 else 1e-11)
+    z0 = lowpass_settled_state(sos, x[0])
+    y, z = lowpass(sos, x, z0)
+    y_ref, z_ref = sosfilt(sos[None, :], x, axis=0, zi=z0[None])
+    scale = np.abs(x).max()
+    np.testing.assert_allclose(y, y_ref, rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_allclose(z, z_ref[0], rtol=1e-12, atol=1e-12 * scale)
+    # one column (the 1-D path) equals its column of the batch bit for bit
+    y1, z1 = lowpass(sos, x[:, 2], z0[:, 2])
+    assert np.array_equal(y1, y[:, 2]) and np.array_equal(z1, z[:, 2])
+    # a constant input stays where the settled state starts it (at the DC gain of the rounded coefficients)
+    yc, _ = lowpass(sos, np.full(500, 2.5), lowpass_settled_state(sos, 2.5))
+    np.testing.assert_allclose(yc, 2.5 * float(gain), rtol=1e-14)
+
+
+def test_lowpass_in_pieces_is_bit_identical():
+    from firmware_sim.metrics import jerk_filter, lowpass, lowpass_settled_state
+
+    rng = np.random.default_rng(3)
+    sos = jerk_filter(0.0025)
+    x = rng.standard_normal((1001, 3))
+    z = lowpass_settled_state(sos, x[0])
+    whole, z_whole = lowpass(sos, x, z)
+    parts = []
+    for a, b in ((0, 1), (1, 80), (80, 81), (81, 1001)):
+        y, z = lowpass(sos, x[a:b], z)
+        parts.append(y)
+    assert np.array_equal(np.concatenate(parts), whole) and np.array_equal(z, z_whole)
+
+
+def test_metrics_do_not_import_scipy_signal():
+    import subprocess
+    import sys
+
+    code = ("import sys, firmware_sim.metrics as m, numpy as np; m.lowpass(m.jerk_filter(0.0025), np.ones(5), "
+            "np.zeros(2)); print('scipy.signal' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
