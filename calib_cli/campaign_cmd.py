@@ -37,7 +37,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, metavar="K",
                    help="worker processes of the LocalCluster (default: the number of CPUs)")
     p.add_argument("--chunk-size", type=int, metavar="C",
-                   help="variants per task (default: as many as fit in 256 MiB of simulation)")
+                   help="variants per task (default: N split evenly into a multiple of the worker count of chunks, "
+                   "each within 256 MiB of simulation and at most 1000; a resumed campaign keeps its chunk size)")
     p.add_argument("--engine", default="python", choices=("python", "c"),
                    help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc on each worker")
     p.add_argument("--precision", default="float", choices=("float", "double"),

@@ -68,14 +68,30 @@ def plan_chunks(n_variants: int, chunk_size: int) -> list[ChunkPlan]:
     return [ChunkPlan(a, min(a + chunk_size, n_variants)) for a in range(0, n_variants, chunk_size)]
 
 
-def default_chunk_size(spec: CampaignSpec, substeps: int = 4) -> int:
-    """Largest chunk whose simulation stays within :data:`CHUNK_MEMORY_BYTES`
-    (at most :data:`MAX_CHUNK`, where the per-chunk overhead is already small)."""
+def default_chunk_size(spec: CampaignSpec, n_variants: Optional[int] = None, n_workers: int = 1, *,
+                       substeps: int = 4) -> int:
+    """Default variants per chunk.
+
+    At most the largest chunk whose simulation stays within
+    :data:`CHUNK_MEMORY_BYTES` and at most :data:`MAX_CHUNK` (where the
+    per-chunk overhead is already small); that cap alone when
+    ``n_variants`` is None. Given ``n_variants``, the fewest chunks within
+    the cap are rounded up to a multiple of ``n_workers`` and the variants
+    spread evenly over them, so every worker gets work and all finish
+    together: 200 variants on 2 workers are 2 chunks of 100, 2500 are 4 of
+    625. Chunking never changes a row (:mod:`campaign.chunk`).
+    """
     from firmware_sim.metrics import WINDOW_MAX
 
     window = min(WINDOW_MAX, spec.scenario.duration)
     rows = int(round(window / spec.config.controller.ts)) * substeps + 1
-    return max(1, min(MAX_CHUNK, CHUNK_MEMORY_BYTES // (BYTES_PER_WINDOW_ROW * rows)))
+    cap = max(1, min(MAX_CHUNK, CHUNK_MEMORY_BYTES // (BYTES_PER_WINDOW_ROW * rows)))
+    if n_variants is None:
+        return cap
+    workers = max(1, int(n_workers))
+    n_chunks = -(-n_variants // cap)
+    n_chunks = -(-n_chunks // workers) * workers
+    return max(1, -(-n_variants // n_chunks))
 
 
 def campaign_key(spec: CampaignSpec, chunk_size: int) -> dict:
@@ -213,6 +229,20 @@ def _manifest(outdir: Path, key: dict) -> None:
     _atomic_write(path, text.encode())
 
 
+def _n_workers(client) -> int:
+    """Workers connected to ``client``'s scheduler (at least 1)."""
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
+def _recorded_chunk_size(outdir: Path) -> Optional[int]:
+    """The chunk size of the campaign ``outdir/campaign.json`` records, if readable."""
+    try:
+        size = json.loads((outdir / "campaign.json").read_text(encoding="utf-8"))["key"]["chunk_size"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return None  # absent or unreadable: _manifest reports an unreadable one
+    return size if type(size) is int and size >= 1 else None
+
+
 def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size: Optional[int] = None,
                  progress: Optional[Callable[[int, int, float], None]] = None,
                  on_chunk: Optional[Callable[[ChunkPlan], None]] = None) -> CampaignRun:
@@ -225,7 +255,10 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     outdir : path
     client : dask.distributed.Client
     chunk_size : int, optional
-        Variants per task (default :func:`default_chunk_size`).
+        Variants per task. Default: the chunk size ``campaign.json`` in
+        ``outdir`` records (a resumed or extended campaign keeps its
+        chunks), else :func:`default_chunk_size` for ``n_variants`` and the
+        cluster's workers.
     progress : callable, optional
         ``progress(done_variants, n_variants, elapsed_s)`` after each chunk.
     on_chunk : callable, optional
@@ -240,12 +273,13 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
 
     if n_variants < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {n_variants})")
-    chunk_size = chunk_size or default_chunk_size(spec)
-    if chunk_size < 1:
-        raise CalibError(f"--chunk-size: must be at least 1 (got {chunk_size})")
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise CalibError(f"{outdir}: exists and is not a directory")
+    if chunk_size is None:
+        chunk_size = _recorded_chunk_size(outdir) or default_chunk_size(spec, n_variants, _n_workers(client))
+    if chunk_size < 1:
+        raise CalibError(f"--chunk-size: must be at least 1 (got {chunk_size})")
     key = campaign_key(spec, chunk_size)
     try:
         outdir.mkdir(parents=True, exist_ok=True)

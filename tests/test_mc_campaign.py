@@ -64,6 +64,42 @@ def test_two_workers_two_chunk_sizes_match_one_process(spec, reference, cluster,
     assert len(set(reference.column("mass").to_pylist())) == N
 
 
+@pytest.mark.parametrize("workers", [1, 2, 3, 4, 16])
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 120, 200, 999, 1000, 1001, 2500, 10_000, 100_001])
+def test_default_chunks_give_every_worker_work(spec, n, workers):
+    # Invariant: the default plan is the fewest chunks within the memory cap rounded up to a multiple
+    # of the workers (each worker gets the same number), equal sizes but the last; only below
+    # workers^2 variants can equal sizes leave fewer chunks than that (5 variants, 4 workers: 2+2+1).
+    cap = runner.default_chunk_size(spec)
+    size = runner.default_chunk_size(spec, n, workers)
+    plan = plan_chunks(n, size)
+    sizes = [c.stop - c.start for c in plan]
+    assert 1 <= size <= cap and sum(sizes) == n and set(sizes[:-1]) <= {size}
+    wanted = -(-(-(-n // cap)) // workers) * workers
+    assert len(plan) <= wanted
+    if n >= workers * workers:
+        assert len(plan) == wanted
+    if workers <= 2 and n >= workers:
+        assert len(plan) % workers == 0
+
+
+def test_default_chunking_uses_both_workers_and_is_kept_on_resume(spec, reference, cluster, tmp_path):
+    # 120 variants on 2 workers: 2 chunks of 60, not one chunk that leaves a worker idle; the rows
+    # are the reference's. Re-run, or extended to more variants, the campaign keeps its chunks.
+    _, client = cluster
+    out = tmp_path / "default"
+    run = run_campaign(spec, N, out, client)
+    assert [(c.start, c.stop) for c in run.plan] == [(0, 60), (60, 120)] and run.computed == 2
+    assert _read(out, N, 60).equals(reference)
+    assert json.loads((out / "campaign.json").read_text())["key"]["chunk_size"] == 60
+    run = run_campaign(spec, N, out, client)
+    assert (run.skipped, run.computed) == (2, 0)
+    run = run_campaign(spec, 130, out, client)  # the default for 130 would be 65: the recorded 60 is kept
+    assert [(c.start, c.stop) for c in run.plan] == [(0, 60), (60, 120), (120, 130)]
+    assert (run.skipped, run.computed) == (2, 1)
+    assert _read(out, 130, 60).slice(0, N).equals(reference)
+
+
 def test_killed_worker_loses_no_chunk(spec, reference, cluster, tmp_path):
     _, client = cluster
     killed = {}
