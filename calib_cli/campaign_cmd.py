@@ -73,12 +73,12 @@ class StderrProgress:
 def build_spec(source, scenario_spec, distribution, engine="python", precision="float"):
     """``(CampaignSpec, label)`` from the command's inputs (errors: one-line CalibError)."""
     from calib.design import design_point
-    from calib_cli.verify_cmd import load_map
+    from calib_cli.inputs import load_map
     from campaign.chunk import CampaignSpec
     from campaign.distributions import load_distributions
     from firmware_sim.scenario import load_scenario
 
-    dataset = load_map(source)
+    dataset = load_map(source, "campaign")
     if dataset.hash is None:
         # A map swept from a config in this run: identify it like a sidecar would.
         from codegen.serialize import content_hash, to_plain

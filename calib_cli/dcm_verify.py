@@ -10,22 +10,29 @@ from __future__ import annotations
 import json
 import sys
 
-from calib.acceptance import worst_check
 from calib.errors import CalibError
-from calib_cli.progress import ProgressBar
-from firmware_sim.map_checks import DcmVerification
 
 __all__ = ["verify_dcm", "run", "changes_text", "print_result", "report_dict", "load_checked_scenario"]
 
 
-def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None) -> DcmVerification:
+def check_inputs(dcm_path, map_path, command: str) -> None:
+    """Refuse a missing ``--map``, or a source or ``--map`` of the wrong kind (one line each)."""
+    from calib_cli.inputs import DCM, SIDECAR, source_kind
+
+    source_kind(dcm_path, command, (DCM,))
+    if map_path is None:
+        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
+    source_kind(map_path, f"{command} EDITED.dcm --map", (SIDECAR,))
+
+
+def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, command="verify"):
     """:func:`firmware_sim.map_checks.verify_dcm` with the CLI's checks of
-    ``--map`` and ``--vehicles`` and a progress bar."""
+    the inputs and ``--vehicles`` and a progress bar; returns its ``DcmVerification``."""
+    from calib_cli.progress import ProgressBar
     from calib_cli.verify_cmd import check_vehicles
     from firmware_sim.map_checks import verify_dcm as verify_edited
 
-    if map_path is None or not str(map_path).endswith(".json"):
-        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
+    check_inputs(dcm_path, map_path, command)
     check_vehicles(n_vehicles)  # before reading the files, as calib verify MAP.json does
     return verify_edited(dcm_path, map_path, scenario, n_vehicles, ProgressBar("verify simulation"))
 
@@ -52,6 +59,8 @@ def changes_text(changes) -> str:
 
 def report_dict(result: DcmVerification, dcm_path) -> dict:
     """The ``verify.json`` of a DCM verification."""
+    from calib.acceptance import worst_check
+
     ver = result.config.verification
     worst = worst_check(result.checks)
     return {
@@ -68,6 +77,7 @@ def report_dict(result: DcmVerification, dcm_path) -> dict:
 
 def print_result(result: DcmVerification) -> None:
     """Changed cells, the check table and the worst check, on stdout."""
+    from calib.acceptance import worst_check
     from calib_cli.verify_cmd import _table
 
     print(changes_text(result.changes))
@@ -97,8 +107,7 @@ def run(args) -> int:
     from codegen.sidecar import load_sidecar
 
     outdir = None if args.output is None else check_output_dir(args.output)
-    if args.map is None or not str(args.map).endswith(".json"):
-        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
+    check_inputs(args.source, args.map, "verify")
     scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = verify_dcm(args.source, args.map, scenario, args.vehicles)
     text = json.dumps(report_dict(result, args.source), indent=2, allow_nan=False, default=lambda o: None) + "\n"

@@ -5,15 +5,9 @@ from __future__ import annotations
 import json
 import sys
 
-import numpy as np
-
-from calib.config import load_config
-from calib.design import design_point
 from calib.errors import UnstableDesignError
-from calib.acceptance import failed
-from calib.report import design_checks, design_record
 
-__all__ = ["register", "run", "table_rows", "format_table"]
+__all__ = ["register", "run", "table_rows", "format_table", "map_note"]
 
 
 def register(sub) -> None:
@@ -23,7 +17,9 @@ def register(sub) -> None:
         description="Design at one operating point (default: nominal mass and gear ratio) "
         "and print it as a table, or as one JSON object with --json.",
     )
-    p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
+    p.add_argument("config", nargs="?", metavar="CONFIG|MAP.json",
+                   help="vehicle config YAML, or a map sidecar JSON whose recorded config is designed from "
+                   "(default: built-in thesis van)")
     p.add_argument("--mass", type=float, metavar="KG", help="vehicle mass, kg (default: vehicle.mass_nominal)")
     p.add_argument("--gear", type=float, metavar="RATIO", help="gear ratio (default: vehicle.gear_ratio)")
     p.add_argument("--json", action="store_true", help="print one JSON object (float64, full precision)")
@@ -31,6 +27,8 @@ def register(sub) -> None:
 
 
 def _vec(v) -> str:
+    import numpy as np
+
     return "[" + ", ".join(f"{x: .6g}" for x in np.ravel(v)) + "]"
 
 
@@ -72,14 +70,69 @@ def format_table(rec: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def map_note(dataset, design, source) -> str:
+    """One line: the design is the map's config designed afresh; how the map's own tables compare there.
+
+    At a grid point the map's tables are compared with the design (each
+    table relative to its largest magnitude over the grid, within
+    :data:`calib.map_dataset.ROUNDING_TOLERANCE`); off the grid points the
+    ECU interpolates the tables instead.
+    """
+    import numpy as np
+
+    from calib.map_dataset import ROUNDING_TOLERANCE, TABLE_KEYS
+
+    m, g = float(np.ravel(design.mass)[0]), float(np.ravel(design.gear_ratio)[0])
+    head = f"map: designed from the config recorded in {source}"
+    i = np.flatnonzero(np.isclose(dataset.mass_axis, m, rtol=1e-12, atol=0.0))
+    j = np.flatnonzero(np.isclose(dataset.gear_axis, g, rtol=1e-12, atol=0.0))
+    if not (i.size and j.size):
+        return (f"{head}; mass {m:g} kg, gear {g:g} is not a grid point: the ECU interpolates the map's own "
+                f"tables here (calib simulate {source} runs them)")
+    i, j = int(i[0]), int(j[0])
+    differ = []
+    for key in TABLE_KEYS:
+        table = np.asarray(getattr(dataset, key), dtype=float)
+        mine = np.asarray(getattr(design, key), dtype=float).reshape(table.shape[2:])
+        scale = float(np.max(np.abs(table))) or 1.0
+        rel = float(np.max(np.abs(table[i, j] - mine))) / scale
+        if rel > ROUNDING_TOLERANCE:
+            differ.append(f"{key} ({rel:.3g} of its scale)")
+    where = f"grid point [{i}][{j}] (mass {dataset.mass_axis[i]:g} kg, gear {dataset.gear_axis[j]:g})"
+    if not differ:
+        return f"{head}; the map's own tables at {where} equal this design (within {ROUNDING_TOLERANCE:g})"
+    edited = dataset.verification.get("dcm_import")
+    why = f"imported from an edited {edited['source']}" if isinstance(edited, dict) else "not this config's design"
+    return (f"{head}; the map's own tables at {where} differ from it in {', '.join(differ)}: the map's tables are "
+            f"{why}; calib simulate {source} runs the map's tables")
+
+
 def run(args) -> int:
-    config = load_config(args.config)
+    from calib.acceptance import failed
+    from calib.config import load_config
+    from calib.design import design_point
+    from calib.report import design_checks, design_record
+    from calib_cli.inputs import SIDECAR, source_kind
+
+    dataset = None
+    if source_kind(args.config, "design") == SIDECAR:
+        from codegen.sidecar import load_sidecar
+
+        dataset = load_sidecar(args.config)
+        config = dataset.config
+    else:
+        config = load_config(args.config)
     design = design_point(config, args.mass, args.gear)
     rec = design_record(config, design)
+    note = None if dataset is None else map_note(dataset, design, args.config)
     if args.json:
         print(json.dumps(rec, indent=2))
+        if note:
+            print(f"calib: note: {note}", file=sys.stderr)  # stdout stays one JSON object
     else:
         print(format_table(rec))
+        if note:
+            print(f"\n{note}")
     sys.stdout.flush()
     problems = failed(design_checks(config, design))
     if problems:

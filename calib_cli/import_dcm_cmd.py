@@ -37,12 +37,12 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-def imported_map(result: dcm_verify.DcmVerification, dcm_name: str):
+def imported_map(result, dcm_name: str):
     """The edited map as a :class:`~calib.map_dataset.MapDataset`: radii and verification of the edited tables.
 
     Parameters
     ----------
-    result : DcmVerification
+    result : firmware_sim.map_checks.DcmVerification
         A passed verification.
     dcm_name : str
         File name recorded in ``verification.dcm_import.source``.
@@ -87,8 +87,9 @@ def run(args) -> int:
     from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
     outdir = check_output_dir(args.output)
+    dcm_verify.check_inputs(args.source, args.map, "import-dcm")
     scenario = dcm_verify.load_checked_scenario(args, load_sidecar(args.map).config)
-    result = dcm_verify.verify_dcm(args.source, args.map, scenario, args.vehicles)
+    result = dcm_verify.verify_dcm(args.source, args.map, scenario, args.vehicles, "import-dcm")
     dcm_verify.print_result(result)
     if not result.passed:
         failed = [c for c in result.checks if not c.passed]

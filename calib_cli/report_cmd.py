@@ -96,7 +96,9 @@ def run(args) -> int:
     from calib.report import design_record
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
-    from calib_cli.verify_cmd import check_vehicles, load_map
+    from calib_cli.inputs import SIDECAR, source_kind
+    from calib_cli.verify_cmd import check_vehicles
+    from codegen.sidecar import load_sidecar
     from codegen.epk import epk_string, loop_abi_version
     from codegen.files import check_output_dir, write_files_atomic
     from codegen.report_html import ReportInputs, render_report
@@ -104,10 +106,9 @@ def run(args) -> int:
     from firmware_sim.metrics import METRIC_UNITS
     from firmware_sim.scenario import load_scenario, outside_grid
 
-    if not str(args.map).endswith(".json"):
-        raise CalibError(f"{args.map}: expected a map sidecar MAP.json (calib sweep writes <name>.json)")
+    source_kind(args.map, "report", (SIDECAR,))
     outdir = check_output_dir(args.output)
-    dataset = load_map(args.map)
+    dataset = load_sidecar(args.map)
     config = dataset.config
     abi = loop_abi_version()
     scenario = load_scenario(args.scenario)

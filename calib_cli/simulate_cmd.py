@@ -5,11 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from calib_cli.progress import ProgressBar
-from calib.config import load_config
-from calib.design import design_point
 from calib.errors import CalibError, ConfigError, ToolError, VerificationFailed
-from calib.sweep import map_dataset, sweep
 from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "run_controllers", "CHOICES"]
@@ -26,8 +22,10 @@ def register(sub) -> None:
         description="Simulate a scenario with the hybrid backlash plant and the ECU loop; write "
         "OUTDIR/metrics.json, a CSV time series per controller and figures (PNG, SVG or PDF).",
     )
-    p.add_argument("config", nargs="?", help="vehicle config YAML (default: built-in thesis van)")
-    from firmware_sim.scenario import BUILTIN_SCENARIOS
+    p.add_argument("config", nargs="?", metavar="CONFIG|MAP.json",
+                   help="vehicle config YAML, swept in memory, or a map sidecar JSON, whose own tables run "
+                   "(default: built-in thesis van)")
+    from firmware_sim.scenarios import BUILTIN_SCENARIOS
 
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
                    help=f"built-in scenario ({', '.join(BUILTIN_SCENARIOS)}) or a YAML file")
@@ -47,7 +45,7 @@ def register(sub) -> None:
                    "it to the edge; the output says so)")
     p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
     p.add_argument("--allow-large", action="store_true",
-                   help="sweep even above the work/memory limits estimated from the config")
+                   help="sweep a CONFIG even above the work/memory limits estimated from it")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--mdf4", action="store_true",
                    help="also write OUTDIR/traces.mf4 (MDF4: one channel group per controller, every CSV signal)")
@@ -102,6 +100,8 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
     metrics : dict
         ``{controller: {event: {metric: value}}}``.
     """
+    from calib.design import design_point
+    from calib_cli.progress import ProgressBar
     from firmware_sim.metrics import event_metrics
     from firmware_sim.simulate import scenario_plant, simulate
 
@@ -139,7 +139,11 @@ def _arm_target(dataset, name, precision):
 
 
 def run(args) -> int:
+    from calib.config import load_config
+    from calib.sweep import map_dataset, sweep
+    from calib_cli.inputs import SIDECAR, source_kind
     from codegen.files import write_files_atomic
+    from codegen.sidecar import load_sidecar
     from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
     from firmware_sim.scenario import beyond_motor_limits, load_scenario, outside_grid
     from codegen.files import check_output_dir
@@ -152,15 +156,27 @@ def run(args) -> int:
                           "precision)")
     if args.engine != "python" and args.controller == "impc":
         raise ConfigError(f"--controller impc: the implicit MPC runs in Python only; it has no --engine {args.engine}")
-    config = load_config(args.config)
+    from_map = source_kind(args.config, "simulate") == SIDECAR
+    if from_map and args.allow_large:
+        raise ConfigError("--allow-large: only applies to a CONFIG (the map of a MAP.json is not swept)")
+    if from_map:
+        dataset = load_sidecar(args.config)  # its own tables, e.g. a map imported from an edited DCM
+        config = dataset.config
+    else:
+        config = load_config(args.config)
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, config)
     if extrapolated and not args.allow_extrapolation:
         raise ConfigError([f"{line} (--allow-extrapolation runs it anyway, flagged)" for line in extrapolated])
-    result = sweep(config, allow_large=args.allow_large)
-    if not result.ok and not args.allow_unstable:
-        raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
-    dataset = map_dataset(result, allow_unstable=args.allow_unstable)
+    if from_map:
+        if not dataset.passed and not args.allow_unstable:
+            raise VerificationFailed(f"{args.config}: the map was written although it failed verification "
+                                     "(verification.passed is false); nothing simulated (--allow-unstable runs anyway)")
+    else:
+        result = sweep(config, allow_large=args.allow_large)
+        if not result.ok and not args.allow_unstable:
+            raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
+        dataset = map_dataset(result, allow_unstable=args.allow_unstable)
     library = None
     if args.engine == "c":
         from codegen.render import render_map
@@ -188,7 +204,9 @@ def run(args) -> int:
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc}); nothing written") from None
     print(comparison_table(metrics))
-    notes = [f"engine: {args.engine}" + (f" ({args.precision or 'float'})" if args.engine != "python" else "")
+    notes = [f"map: {args.config}, its own tables (hash {dataset.hash[:16]}...)" if from_map
+             else f"map: swept from {args.config or 'the built-in default'} in memory"]
+    notes += [f"engine: {args.engine}" + (f" ({args.precision or 'float'})" if args.engine != "python" else "")
              + f"; controllers: {', '.join(controllers)}"
              + (f"; impc has no {args.engine} engine, not run" if args.engine != "python" and args.controller == "all"
                 else "")]

@@ -137,11 +137,13 @@ def freshness_problems(outdir: Path, files: dict, command: str) -> list[str]:
 
 
 def run(args) -> int:
+    from calib_cli.inputs import CONFIG, source_kind
     from codegen.files import check_output_dir, write_files_atomic
 
     outdir = check_output_dir(args.output)
     if args.plot_format is not None and not args.plot:
         raise CalibError("--plot-format: only applies with --plot")
+    source_kind(args.config, "sweep", (CONFIG,))
     config = load_config(args.config)
     n_points = config.grid.mass_values().size * config.grid.gear_values().size
     bar = ProgressBar("sweep", enabled=n_points >= PROGRESS_MIN_POINTS)

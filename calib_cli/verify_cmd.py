@@ -6,16 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from calib.config import load_config
 from calib.errors import CalibError, ConfigError, VerificationFailed
-from calib.map_dataset import MapDataset
-from calib.sweep import map_dataset, sweep
-from calib_cli.progress import ProgressBar
-from codegen.sidecar import load_sidecar
-from firmware_sim.map_checks import verification
-from firmware_sim.scenario import load_scenario
 
-__all__ = ["register", "run", "load_map", "check_vehicles", "write_verify_json"]
+__all__ = ["register", "run", "check_vehicles", "write_verify_json"]
 
 
 def register(sub) -> None:
@@ -44,13 +37,6 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-def load_map(source, allow_large=False) -> MapDataset:
-    """The map of a sidecar path, or the map a config path (or None) sweeps to."""
-    if source is not None and str(source).endswith(".json"):
-        return load_sidecar(source)
-    return map_dataset(sweep(load_config(source), allow_large=allow_large), allow_unstable=True)
-
-
 def _table(checks) -> str:
     lines = [f"{'check':<26} {'result':<6} {'worst':>12}  {'limit':<14} where"]
     for c in checks:
@@ -76,10 +62,13 @@ def write_verify_json(outdir: Path, text: str) -> None:
 
 
 def run(args) -> int:
+    from calib_cli.inputs import DCM, MAP_INPUTS, load_map, source_kind
+    from calib_cli.progress import ProgressBar
     from codegen.files import check_output_dir
-    from firmware_sim.scenario import outside_grid
+    from firmware_sim.map_checks import verification
+    from firmware_sim.scenario import load_scenario, outside_grid
 
-    if args.source is not None and str(args.source).lower().endswith(".dcm"):
+    if source_kind(args.source, "verify", MAP_INPUTS + (DCM,)) == DCM:
         from calib_cli import dcm_verify
 
         return dcm_verify.run(args)
@@ -87,7 +76,7 @@ def run(args) -> int:
         raise CalibError("--map: only with an EDITED.dcm source")
     outdir = None if args.output is None else check_output_dir(args.output)
     check_vehicles(args.vehicles)
-    dataset = load_map(args.source, args.allow_large)
+    dataset = load_map(args.source, "verify", args.allow_large)
     label = str(args.source) if args.source is not None else "built-in default"
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, dataset.config)

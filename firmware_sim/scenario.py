@@ -18,11 +18,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from calib.config import format_validation_error, load_yaml_text
 from calib.errors import ConfigError
+from firmware_sim.scenarios import BUILTIN_SCENARIOS
 
 __all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS", "outside_grid", "beyond_motor_limits"]
 
-BUILTIN_SCENARIOS = ("thesis", "tip_in_80", "tip_out", "tip_in_200", "tip_in_limit", "lash_light_low", "lash_light_high",
-                     "lash_heavy_low", "lash_heavy_high")
 _EVENT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 
 

@@ -52,6 +52,12 @@ def _sidecar_without(*keys):
 # (id, argv with {OUT} {CFG} {SC} {SIDE} {DIR} placeholders, files {placeholder: text}, fields, lines)
 # ``fields``: each must appear in some error line; ``lines``: how many problems.
 CFG, SC, SIDE, DCM = "{CFG}", "{SC}", "{SIDE}", "{DCM}"
+A2L, CSV, JSON, DIST = "{A2L}", "{CSV}", "{JSON}", "{DIST}"
+A2L_TEXT = (REPO / "maps" / "thesis_van.a2l").read_text()
+CSV_TEXT = "t [s],request [N m]\n0,10\n0.0025,10\n"
+VERIFY_JSON = json.dumps({"passed": True, "checks": [], "map_hash": SIDECAR["hash"]})
+DIST_TEXT = "parameters:\n  mass: {dist: uniform, low: 1600, high: 2000}\n"
+TAKES_MAP = "takes CONFIG (a vehicle config YAML) or MAP.json (a map sidecar written by calib sweep or calib import-dcm)"
 SWEEP = ["sweep", CFG, "-o", "{OUT}"]
 SIM = ["simulate", "--scenario", SC, "--controller", "ff", "--no-plots", "-o", "{OUT}"]
 VERIFY = ["verify", SIDE, "-o", "{OUT}"]
@@ -131,6 +137,38 @@ CASES = [
      ["not a readable map sidecar"], 1),
     ("side-missing-file", ["verify", "{DIR}/nope.json", "-o", "{OUT}"], {}, ["nope.json: no such file"], 1),
     ("side-report", ["report", SIDE, "-o", "{OUT}"], {SIDE: _edited_sidecar()}, ["content hash mismatch"], 1),
+    # --- the wrong kind of file: one line saying what it is and what the command takes
+    ("kind-sim-dcm", ["simulate", DCM, "--no-plots", "-o", "{OUT}"], {DCM: DCM_TEXT},
+     ["a.dcm: a DCM calibration data file", "calib simulate " + TAKES_MAP], 1),
+    ("kind-sim-a2l", ["simulate", A2L, "-o", "{OUT}"], {A2L: A2L_TEXT}, ["map.a2l: an A2L description", TAKES_MAP], 1),
+    ("kind-sim-csv", ["simulate", CSV, "-o", "{OUT}"], {CSV: CSV_TEXT}, ["t.csv: a CSV table", TAKES_MAP], 1),
+    ("kind-sim-json", ["simulate", JSON, "-o", "{OUT}"], {JSON: VERIFY_JSON},
+     ["other.json: JSON that is neither a vehicle config nor a map sidecar (top-level keys: checks, map_hash, passed)",
+      TAKES_MAP], 1),
+    ("kind-sim-scenario", ["simulate", SC, "-o", "{OUT}"], {SC: SCENARIO},
+     ["scenario.yaml: a scenario file (commands take it with --scenario FILE)", TAKES_MAP], 1),
+    ("kind-sim-large", ["simulate", SIDE, "--allow-large", "-o", "{OUT}"], MAP,
+     ["--allow-large: only applies to a CONFIG"], 1),
+    ("kind-design-dcm", ["design", DCM], {DCM: DCM_TEXT}, ["a.dcm: a DCM calibration data file", "calib design " + TAKES_MAP], 1),
+    ("kind-design-a2l", ["design", A2L], {A2L: A2L_TEXT}, ["map.a2l: an A2L description", TAKES_MAP], 1),
+    ("kind-design-csv", ["design", CSV], {CSV: CSV_TEXT}, ["t.csv: a CSV table", TAKES_MAP], 1),
+    ("kind-design-json", ["design", JSON], {JSON: VERIFY_JSON}, ["other.json: JSON that is neither", TAKES_MAP], 1),
+    ("kind-design-scenario", ["design", SC], {SC: SCENARIO}, ["scenario.yaml: a scenario file", TAKES_MAP], 1),
+    ("kind-design-distribution", ["design", DIST], {DIST: DIST_TEXT},
+     ["dist.yaml: a parameter distribution file (calib campaign takes it with --distribution FILE)"], 1),
+    ("kind-design-directory", ["design", "{DIR}"], {}, ["is a directory", TAKES_MAP], 1),
+    ("kind-sweep-sidecar", ["sweep", SIDE, "-o", "{OUT}"], MAP,
+     ["map.json: a map sidecar; calib sweep takes CONFIG (a vehicle config YAML)"], 1),
+    ("kind-verify-a2l", ["verify", A2L, "-o", "{OUT}"], {A2L: A2L_TEXT},
+     ["map.a2l: an A2L description", "calib verify takes CONFIG", "or EDITED.dcm (with --map MAP.json)"], 1),
+    ("kind-report-config", ["report", CFG, "-o", "{OUT}"], {CFG: "vehicle: {k: 9000}\n"},
+     ["vehicle.yaml: a vehicle config; calib report takes MAP.json"], 1),
+    ("kind-campaign-dcm", ["campaign", DCM, "--vehicles", "2", "-o", "{OUT}"], {DCM: DCM_TEXT},
+     ["a.dcm: a DCM calibration data file", "calib campaign " + TAKES_MAP], 1),
+    ("kind-import-map-config", ["import-dcm", DCM, "--map", CFG, "-o", "{OUT}"], {DCM: DCM_TEXT, CFG: "name: x\n"},
+     ["vehicle.yaml: a vehicle config; calib import-dcm EDITED.dcm --map takes MAP.json"], 1),
+    ("kind-import-source-sidecar", ["import-dcm", SIDE, "--map", SIDE, "-o", "{OUT}"], MAP,
+     ["map.json: a map sidecar; calib import-dcm takes EDITED.dcm"], 1),
     # --- DCM files (calib verify EDITED.dcm --map, calib import-dcm)
     ("dcm-not-dcm", VERIFY_DCM, {**MAP, DCM: "hello\n"}, ["a.dcm:1: hello: expected 'KONSERVIERUNG_FORMAT 2.0'"], 1),
     ("dcm-not-number", VERIFY_DCM, {**MAP, DCM: DCM_TEXT.replace("WERT -250", "WERT abc", 1)},
@@ -163,7 +201,8 @@ assert len(CASES) >= 40
 
 
 def _materialise(argv, files, tmp: Path, out: Path):
-    paths = {CFG: tmp / "vehicle.yaml", SC: tmp / "scenario.yaml", SIDE: tmp / "map.json", DCM: tmp / "a.dcm"}
+    paths = {CFG: tmp / "vehicle.yaml", SC: tmp / "scenario.yaml", SIDE: tmp / "map.json", DCM: tmp / "a.dcm",
+             A2L: tmp / "map.a2l", CSV: tmp / "t.csv", JSON: tmp / "other.json", DIST: tmp / "dist.yaml"}
     for key, text in files.items():
         paths[key].write_text(text)
     subst = {**{k: str(v) for k, v in paths.items()}, "{OUT}": str(out), "{DIR}": str(tmp)}

@@ -305,3 +305,26 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
     code, _, err = run_cli(capsys, "verify", tmp_path / "new" / "thesis_van.json", "-o", tmp_path / "v4",
                            "--vehicles", "2")
     assert code == 0, err
+
+    # ... and calib simulate runs its own (edited) tables: the eMPC response changes, the feedforward's does not
+    runs = {}
+    for label, source in (("parent", MAP), ("edited", tmp_path / "new" / "thesis_van.json")):
+        code, out, err = run_cli(capsys, "simulate", source, "--scenario", "tip_in_80", "--controller", "all",
+                                 "--no-plots", "-o", tmp_path / f"sim-{label}")
+        assert code == 0, err
+        assert f"map: {source}, its own tables" in out
+        runs[label] = json.loads((tmp_path / f"sim-{label}" / "metrics.json").read_text())
+    parent, edited = runs["parent"]["empc"]["tip_in_80"], runs["edited"]["empc"]["tip_in_80"]
+    assert abs(edited["settling_time"] - parent["settling_time"]) > 0.05, (parent, edited)
+    shaft = {label: np.loadtxt(tmp_path / f"sim-{label}" / "empc.csv", delimiter=",", skiprows=1)[:, 4]
+             for label in runs}
+    assert np.abs(shaft["edited"] - shaft["parent"]).max() > 1.0  # N m
+    assert runs["edited"]["ff"] == runs["parent"]["ff"] and runs["edited"]["none"] == runs["parent"]["none"]
+    assert runs["edited"]["lqr"] == runs["parent"]["lqr"]  # K_lqr was not edited
+    # calib design of the imported map: designed from its config, and it says the map's K differs there
+    code, out, err = run_cli(capsys, "design", tmp_path / "new" / "thesis_van.json")
+    assert code == 0, err
+    note = out.strip().splitlines()[-1]
+    assert note.startswith(f"map: designed from the config recorded in {tmp_path / 'new' / 'thesis_van.json'}")
+    assert "differ from it in K (" in note and "imported from an edited k15.dcm" in note, note
+    assert "K_lqr" not in note and "gamma" not in note

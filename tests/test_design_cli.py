@@ -146,3 +146,20 @@ def test_unstable_table_says_so(capsys, default_data, write_config):
     default_data["controller"]["Q"] = [[1e-9, 0.0], [0.0, 10.0]]
     code, out, _ = run_cli(capsys, "design", str(write_config(default_data)))
     assert code == 1 and "UNSTABLE" in out
+
+
+def test_a_sidecar_is_designed_from_its_recorded_config(capsys):
+    # MAP.json: the design of the config the map records (here the built-in default's), and a note
+    # saying how the map's own tables compare at that point (stdout stays one JSON object with --json).
+    from pathlib import Path
+
+    side = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
+    code, out, err = run_cli(capsys, "design", "--json", side)
+    assert code == 0 and out == run_cli(capsys, "design", "--json")[1]
+    assert err.startswith(f"calib: note: map: designed from the config recorded in {side}; the map's own tables at "
+                          "grid point [1][2] (mass 1800 kg, gear 8.658) equal this design"), err
+    code, out, err = run_cli(capsys, "design", side, "--mass", "1900")
+    assert code == 0 and err == ""
+    assert out.strip().splitlines()[-1] == (f"map: designed from the config recorded in {side}; mass 1900 kg, gear "
+                                            f"8.658 is not a grid point: the ECU interpolates the map's own tables "
+                                            f"here (calib simulate {side} runs them)")

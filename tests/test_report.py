@@ -193,7 +193,8 @@ def outdir(tmp_path):
 
 @pytest.mark.parametrize("make_source, message", [
     (lambda d: d / "missing.json", "no such file"),
-    (lambda d: d / "van.yaml", "expected a map sidecar"),
+    (lambda d: d / "van.yaml", "van.yaml: no such file"),
+    (lambda d: _write(d / "van.yaml", "vehicle: {k: 9000}\n"), "van.yaml: a vehicle config; calib report takes MAP.json"),
     (lambda d: _tampered(d), "hash mismatch"),
     (lambda d: _write(d / "bad.json", "{not json"), "not a readable map sidecar"),
 ])

@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
@@ -9,6 +10,7 @@ from firmware_sim.metrics import METRIC_NAMES
 
 from conftest import run_cli
 
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_single_event_scenario_writes_everything(capsys, tmp_path):
@@ -32,6 +34,40 @@ def test_one_controller(capsys, tmp_path):
                          "-o", tmp_path / "s")
     assert code == 0
     assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [".calib-manifest.json", "ff.csv", "metrics.json"]
+
+
+def test_a_sidecar_runs_its_own_tables(capsys, tmp_path):
+    # The committed map is the built-in default's sweep: simulating the sidecar gives what sweeping
+    # the default in memory gives (up to the last bits another machine may round the design in).
+    side = REPO / "maps" / "thesis_van.json"
+    code, out, err = run_cli(capsys, "simulate", side, "--scenario", "tip_in_80", "--controller", "empc",
+                             "--no-plots", "-o", tmp_path / "map")
+    assert code == 0, err
+    assert f"map: {side}, its own tables (hash {json.loads(side.read_text())['hash'][:16]}" in out
+    code, out, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "--controller", "empc", "--no-plots",
+                             "-o", tmp_path / "config")
+    assert code == 0 and "map: swept from the built-in default in memory" in out, err
+    a, b = (json.loads((tmp_path / d / "metrics.json").read_text())["empc"]["tip_in_80"] for d in ("map", "config"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == (b[k] if b[k] is None else pytest.approx(b[k], rel=1e-9, abs=1e-12)), k
+    # a sidecar is not swept: --allow-large would be ignored, so it is refused
+    code, _, err = run_cli(capsys, "simulate", side, "--allow-large", "-o", tmp_path / "large")
+    assert code == 2 and "--allow-large: only applies to a CONFIG" in err and not (tmp_path / "large").exists()
+
+
+def test_an_unverified_sidecar_needs_allow_unstable(capsys, tmp_path):
+    cfg = tmp_path / "unstable.yaml"
+    cfg.write_text("controller: {Q: [[1.0e-9, 0.0], [0.0, 10.0]]}\n")
+    assert run_cli(capsys, "sweep", cfg, "--allow-unstable", "-o", tmp_path / "m")[0] == 0
+    side = tmp_path / "m" / "thesis_van.json"
+    code, out, err = run_cli(capsys, "simulate", side, "--scenario", "tip_in_80", "--controller", "ff",
+                             "--no-plots", "-o", tmp_path / "s")
+    assert code == 1 and out == "" and "failed verification" in err and "--allow-unstable" in err, err
+    assert not (tmp_path / "s").exists()
+    code, _, err = run_cli(capsys, "simulate", side, "--scenario", "tip_in_80", "--controller", "ff", "--no-plots",
+                           "--allow-unstable", "-o", tmp_path / "s")
+    assert code == 0, err
 
 
 SCENARIO = """name: s
