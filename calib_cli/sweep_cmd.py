@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -37,6 +38,9 @@ def register(sub) -> None:
                    help="also write figures of every table: heatmaps and lines vs mass per gear ratio")
     p.add_argument("--plot-format", choices=PLOT_FORMATS,
                    help="file format of the --plot figures (default: png)")
+    p.add_argument("--plot-dir", metavar="DIR",
+                   help="where the --plot figures go (default: <OUTDIR>-figures beside OUTDIR, so the firmware "
+                   "bundle holds no figures; --plot-dir OUTDIR puts them in the bundle)")
     p.add_argument("--allow-large", action="store_true",
                    help="sweep even above the work/memory limits estimated from the config")
     p.add_argument("--check", action="store_true",
@@ -76,20 +80,52 @@ def summary_table(result, written) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _outputs(dataset, plot, plot_format="png"):
-    """Every file a sweep writes for ``dataset``."""
+def figure_dir(outdir, plot_dir=None) -> Path:
+    """Where ``--plot`` writes: ``--plot-dir``, else ``<OUTDIR>-figures`` beside OUTDIR.
+
+    The default is a folder of its own, so a firmware bundle copied from
+    OUTDIR carries no figures (``maps`` -> ``maps-figures``, ``out/van`` ->
+    ``out/van-figures``; an OUTDIR of ``.`` or ``..`` is named by its absolute path).
+    """
+    if plot_dir is not None:
+        return Path(plot_dir)
+    out = Path(outdir)
+    if out.name in ("", ".", ".."):
+        out = Path(os.path.abspath(out))
+    if not out.name:
+        raise CalibError(f"-o {outdir}: has no name to derive the figure folder from; give --plot-dir DIR")
+    return out.with_name(out.name + "-figures")
+
+
+def _same_dir(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _outputs(dataset, outdir: Path, plot_dir=None, plot_format="png") -> dict:
+    """Every file a sweep writes for ``dataset``: ``{folder: {name: bytes}}``.
+
+    The bundle goes to ``outdir``; with ``plot_dir`` the figures go there
+    (into the bundle when it is ``outdir`` itself).
+    """
     from codegen.bundle import render_bundle
     from codegen.render import render_map
     from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
     try:
         map_files = render_map(dataset)
-        files = render_bundle(map_files, c_sources(), dataset.config.resolved(), dataset.tool_version,
-                              REQUIRED_CFLAGS, WARNING_CFLAGS)
-        if plot:
+        files = {outdir: render_bundle(map_files, c_sources(), dataset.config.resolved(), dataset.tool_version,
+                                       REQUIRED_CFLAGS, WARNING_CFLAGS)}
+        if plot_dir is not None:
             from codegen.plots import gain_figures
 
-            files.update(gain_figures(dataset, plot_format))
+            figures = gain_figures(dataset, plot_format)
+            if Path(plot_dir) == outdir or _same_dir(Path(plot_dir), outdir):
+                files[outdir].update(figures)
+            else:
+                files[Path(plot_dir)] = figures
     except ValueError as exc:
         raise CalibError(f"cannot write the map: {exc}") from None
     return files
@@ -137,12 +173,18 @@ def freshness_problems(outdir: Path, files: dict, command: str) -> list[str]:
 
 
 def run(args) -> int:
+    from calib.config import load_config
+    from calib.sweep import map_dataset, sweep
     from calib_cli.inputs import CONFIG, source_kind
+    from calib_cli.progress import ProgressBar
     from codegen.files import check_output_dir, write_files_atomic
 
     outdir = check_output_dir(args.output)
     if args.plot_format is not None and not args.plot:
         raise CalibError("--plot-format: only applies with --plot")
+    if args.plot_dir is not None and not args.plot:
+        raise CalibError("--plot-dir: only applies with --plot")
+    plot_dir = check_output_dir(figure_dir(outdir, args.plot_dir), "--plot-dir") if args.plot else None
     source_kind(args.config, "sweep", (CONFIG,))
     config = load_config(args.config)
     n_points = config.grid.mass_values().size * config.grid.gear_values().size
@@ -158,9 +200,9 @@ def run(args) -> int:
                                      "(--allow-unstable writes anyway)")
         print(f"calib: warning: writing a map that failed verification: {detail}", file=sys.stderr)
     dataset = map_dataset(result, allow_unstable=args.allow_unstable)
-    files = _outputs(dataset, args.plot, args.plot_format or "png")
+    files = _outputs(dataset, outdir, plot_dir, args.plot_format or "png")
     if args.check:
-        problems = freshness_problems(outdir, files, run_name(config))
+        problems = [p for d, f in files.items() for p in freshness_problems(d, f, run_name(config))]
         note = ""
         committed = _committed_dataset(outdir, config.name) if problems else None
         if committed is not None:
@@ -169,18 +211,23 @@ def run(args) -> int:
             # within rounding and every file is what they render to.
             diff = rounding_difference(committed, dataset)
             if diff <= ROUNDING_TOLERANCE:
-                files = _outputs(committed, args.plot, args.plot_format or "png")
-                problems = freshness_problems(outdir, files, run_name(config))
+                files = _outputs(committed, outdir, plot_dir, args.plot_format or "png")
+                problems = [p for d, f in files.items() for p in freshness_problems(d, f, run_name(config))]
                 note = (f"; its design values are within {diff:.1e} of this machine's sweep (relative to each "
                         f"table's scale, tolerance {ROUNDING_TOLERANCE:g}: rounding of the numerical libraries)")
         if problems:
             raise CheckFailed(problems + [f"{outdir}: not up to date; regenerate with: calib sweep"
                                           f"{' ' + args.config if args.config else ''} -o {outdir}"])
-        print(f"{outdir}: up to date ({len(files)} files){note}")
+        print(f"{' and '.join(map(str, files))}: up to date ({sum(map(len, files.values()))} files){note}")
         return 0
-    try:
-        written = write_files_atomic(outdir, files, run=run_name(config))
-    except OSError as exc:
-        raise CalibError(f"{outdir}: cannot write the map ({exc.strerror or exc}); nothing written") from None
+    written = []
+    # The figures first: if they cannot be written, the bundle is left as it was.
+    for folder, group in sorted(files.items(), key=lambda kv: kv[0] == outdir):
+        try:
+            written += write_files_atomic(folder, group, run=run_name(config))
+        except OSError as exc:
+            what = "the map" if folder == outdir else "the figures"
+            raise CalibError(f"{folder}: cannot write {what} ({exc.strerror or exc}); "
+                             f"{'nothing' if not written else 'the map was not'} written") from None
     print(summary_table(result, written))
     return 0

@@ -157,12 +157,13 @@ def test_gain_figures_names(dataset):
 
 
 def test_sweep_plot_format_svg(capsys, tmp_path):
-    code, _, err = run_cli(capsys, "sweep", "--plot", "--plot-format", "svg", "-o", tmp_path)
+    code, _, err = run_cli(capsys, "sweep", "--plot", "--plot-format", "svg", "-o", tmp_path / "m")
     assert code == 0, err
-    svgs = sorted(p.name for p in tmp_path.glob("*.svg"))
-    assert len(svgs) == 2 * len(GAIN_PANELS) and not list(tmp_path.glob("*.png"))
-    assert all((tmp_path / n).read_bytes().startswith(SIGNATURES["svg"]) for n in svgs)
-    assert json.loads((tmp_path / "thesis_van.json").read_text())["name"] == "thesis_van"
+    figs = tmp_path / "m-figures"
+    svgs = sorted(p.name for p in figs.glob("*.svg"))
+    assert len(svgs) == 2 * len(GAIN_PANELS) and not list(figs.glob("*.png"))
+    assert all((figs / n).read_bytes().startswith(SIGNATURES["svg"]) for n in svgs)
+    assert json.loads((tmp_path / "m" / "thesis_van.json").read_text())["name"] == "thesis_van"
 
 
 def test_sweep_plot_format_needs_plot(capsys, tmp_path):

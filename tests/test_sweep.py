@@ -187,13 +187,50 @@ def test_summary_table(capsys, tmp_path):
     assert "66 points" in out and "worst radius" in out and "verification   passed" in out
 
 
-def test_plot_writes_heatmaps(capsys, tmp_path):
-    code, _, _ = run_cli(capsys, "sweep", "--plot", "-o", tmp_path)
-    assert code == 0
-    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+def test_plot_writes_heatmaps_beside_the_bundle(capsys, tmp_path):
+    # --plot: the figures go to <OUTDIR>-figures, so the firmware bundle in OUTDIR holds none;
+    # a file of the user's in that folder stays.
+    out, figs = tmp_path / "maps", tmp_path / "maps-figures"
+    figs.mkdir()
+    (figs / "notes.txt").write_text("mine")
+    code, stdout, err = run_cli(capsys, "sweep", "--plot", "-o", out)
+    assert code == 0, err
+    assert not list(out.glob("*.png")) and not (out / "figures").exists()
+    pngs = sorted(p.name for p in figs.glob("*.png"))
     assert "thesis_van_K_theta.png" in pngs and "thesis_van_gamma.png" in pngs and len(pngs) == 18
     assert "thesis_van_radius_lqr.png" in pngs and "thesis_van_K_theta_vs_mass.png" in pngs
-    assert (tmp_path / "thesis_van_gamma.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (figs / "thesis_van_gamma.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (figs / "notes.txt").read_text() == "mine" and str(figs / "thesis_van_gamma.png") in stdout
+    # the bundle is what a sweep without --plot writes, byte for byte
+    assert run_cli(capsys, "sweep", "-o", tmp_path / "plain")[0] == 0
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == {p.name: p.read_bytes() for p in (tmp_path / "plain").iterdir()}
+    # --check covers both folders: a figure changed is stale, the bundle alone is up to date
+    (figs / "thesis_van_gamma.png").write_bytes(b"x")
+    code, _, err = run_cli(capsys, "sweep", "--plot", "--check", "-o", out)
+    assert code == 1 and f"{figs / 'thesis_van_gamma.png'}: stale" in err and err.count("stale") == 1, err
+    assert run_cli(capsys, "sweep", "--check", "-o", out)[0] == 0
+
+
+def test_plot_dir_chooses_the_figure_folder(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "sweep", "--plot", "--plot-dir", tmp_path / "figs", "-o", tmp_path / "m")
+    assert code == 0, err
+    assert len(list((tmp_path / "figs").glob("*.png"))) == 18 and not list((tmp_path / "m").glob("*.png"))
+    assert not (tmp_path / "m-figures").exists()
+    # asked for: the figures in the bundle folder, one run in one manifest (nothing of the bundle removed)
+    code, _, err = run_cli(capsys, "sweep", "--plot", "--plot-dir", tmp_path / "m", "-o", tmp_path / "m")
+    assert code == 0, err
+    names = {p.name for p in (tmp_path / "m").iterdir()}
+    assert len([n for n in names if n.endswith(".png")]) == 18 and {"thesis_van.h", "thesis_van.json"} <= names
+    assert run_cli(capsys, "sweep", "--plot", "--plot-dir", tmp_path / "m", "--check", "-o", tmp_path / "m")[0] == 0
+
+
+def test_plot_dir_needs_plot_and_a_folder(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "sweep", "--plot-dir", tmp_path / "f", "-o", tmp_path / "m")
+    assert code == 2 and "--plot-dir: only applies with --plot" in err and not (tmp_path / "m").exists()
+    (tmp_path / "file").write_text("x")
+    code, _, err = run_cli(capsys, "sweep", "--plot", "--plot-dir", tmp_path / "file", "-o", tmp_path / "m")
+    assert code == 2 and f"--plot-dir {tmp_path / 'file'}: exists and is not a directory" in err
+    assert not (tmp_path / "m").exists()
 
 
 # ---- bad input: clear error, exit 2, OUTDIR as it was -----------------------------------
