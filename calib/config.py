@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import re
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Optional, Union
 
@@ -35,6 +34,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from calib.data import default_config_text
 from calib.errors import ConfigError
 from calib.yaml_text import load_yaml_text
 
@@ -709,11 +709,6 @@ def parse_config(data: Any, source: str = "config", *, overlay_default: bool = T
     if problems:
         raise ConfigError(f"{source}: {field}: {rule}" for field, rule in problems)
     return cfg
-
-
-def default_config_text() -> str:
-    """Text of the built-in default configuration (the thesis van)."""
-    return resources.files("calib.data").joinpath("default.yaml").read_text(encoding="utf-8")
 
 
 def load_config(path: Optional[Union[str, Path]] = None) -> Config:

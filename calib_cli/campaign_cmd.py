@@ -8,10 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from calib.errors import CalibError
-from codegen.files import check_output_dir
 
 __all__ = ["register", "run", "build_spec", "write_outputs", "StderrProgress"]
 
@@ -72,6 +69,8 @@ class StderrProgress:
 
 def build_spec(source, scenario_spec, distribution, engine="python", precision="float"):
     """``(CampaignSpec, label)`` from the command's inputs (errors: one-line CalibError)."""
+    import numpy as np
+
     from calib.design import design_point
     from calib_cli.inputs import load_map
     from campaign.chunk import CampaignSpec
@@ -136,6 +135,7 @@ def _table(summary) -> str:
 
 def run(args) -> int:
     from campaign.runner import dask_client, run_campaign, worker_peak_rss_mib
+    from codegen.files import check_output_dir
 
     if args.vehicles < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")

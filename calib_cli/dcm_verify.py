@@ -10,7 +10,12 @@ from __future__ import annotations
 import json
 import sys
 
+from typing import TYPE_CHECKING
+
 from calib.errors import CalibError
+
+if TYPE_CHECKING:  # the annotations only: importing it at run time would load the whole verification
+    from firmware_sim.map_checks import DcmVerification
 
 __all__ = ["verify_dcm", "run", "changes_text", "print_result", "report_dict", "load_checked_scenario"]
 

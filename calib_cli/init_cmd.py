@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 from pathlib import Path
 
-from calib.config import default_config_text
+from calib.data import default_config_text
 from calib.errors import ConfigError
 
 __all__ = ["register", "run"]
@@ -38,6 +37,8 @@ def run(args) -> int:
         raise ConfigError(f"FILE {path}: exists; nothing written (--force overwrites it)")
     if not path.parent.is_dir():
         raise ConfigError(f"FILE {path}: the directory {path.parent} does not exist")
+    import tempfile
+
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:

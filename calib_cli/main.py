@@ -15,22 +15,44 @@ classes in :mod:`calib.errors` carry them):
 
 Errors are one line per problem on stderr, never a traceback (set
 ``CALIB_TRACEBACK=1`` to see one for an internal error).
+
+Start-up: only the module of the sub-command being run is imported (and it
+imports numpy, scipy, pydantic, matplotlib, Dask only where it uses them),
+so ``calib --help``, ``calib init`` and the argument errors of every command
+start at once (``tests/test_cli_startup.py``; ``python bench/startup.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 
 from calib import __version__
 from calib.errors import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK, EXIT_TOOL_FAILED, CalibError
 
-__all__ = ["main", "build_parser", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_TOOL_FAILED",
+__all__ = ["main", "build_parser", "COMMANDS", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_INPUT", "EXIT_TOOL_FAILED",
            "EXIT_INTERNAL"]
 
 EXIT_FAILED = EXIT_CHECK_FAILED
 EXIT_INTERNAL = 4
+
+#: Every sub-command, in the order of ``calib --help``: (name, module in
+#: ``calib_cli``, one-line help). The help is the one the module's
+#: ``register`` gives (``tests/test_cli_startup.py`` checks they agree); it
+#: is repeated here so listing the commands imports none of them.
+COMMANDS = (
+    ("init", "init_cmd", "write the annotated default config (to stdout without FILE)"),
+    ("design", "design_cmd", "design eMPC, LQR and observer at one operating point"),
+    ("sweep", "sweep_cmd", "design, verify and write gain maps over mass x gear ratio"),
+    ("simulate", "simulate_cmd", "run a scenario in closed loop with the hybrid backlash plant"),
+    ("verify", "verify_cmd", "re-check a map: stability, robustness box, closed-loop batch simulation"),
+    ("report", "report_cmd", "write the release report of a map: one self-contained HTML page"),
+    ("import-dcm", "import_dcm_cmd", "re-verify a DCM file edited in a calibration tool and write a new map bundle"),
+    ("a2l-epk", "a2l_epk_cmd", "copy the address of <name>_epk into ADDR_EPK of an A2L updated from the ELF"),
+    ("campaign", "campaign_cmd", "Monte-Carlo campaign: many vehicle variants in closed loop, on a Dask cluster"),
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,25 +61,36 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"calib: error: {' '.join(message.split())} (see: {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every sub-command registered."""
-    from calib_cli import (a2l_epk_cmd, campaign_cmd, design_cmd, import_dcm_cmd, init_cmd, report_cmd,
-                           simulate_cmd, sweep_cmd, verify_cmd)
+def build_parser(commands=None) -> argparse.ArgumentParser:
+    """The argument parser.
 
+    Parameters
+    ----------
+    commands : collection of str, optional
+        Sub-commands whose modules are imported and whose arguments are
+        registered in full; the others are listed by name and help only.
+        Default: every sub-command.
+    """
     parser = _Parser(prog="calib", description="Anti-jerk eMPC calibration toolchain.")
     parser.add_argument("--version", action="version", version=f"calib {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    init_cmd.register(sub)
-    design_cmd.register(sub)
-    sweep_cmd.register(sub)
-    simulate_cmd.register(sub)
-    verify_cmd.register(sub)
-    report_cmd.register(sub)
-    import_dcm_cmd.register(sub)
-    a2l_epk_cmd.register(sub)
-    campaign_cmd.register(sub)
+    for name, module, help_text in COMMANDS:
+        if commands is None or name in commands:
+            importlib.import_module(f"calib_cli.{module}").register(sub)
+        else:
+            sub.add_parser(name, help=help_text)
     return parser
+
+
+def _command_of(argv) -> str | None:
+    """The sub-command named in ``argv`` (its first word that is not an option), if any."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word
+        if word == "--":
+            return None
+    return None
 
 
 def report(exc: CalibError, stream=None) -> int:
@@ -70,10 +103,11 @@ def report(exc: CalibError, stream=None) -> int:
 
 def main(argv=None) -> int:
     """Run the CLI; returns the exit code (also used by the console script)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser({_command_of(argv)})
+    args = parser.parse_args(argv)
     from codegen.files import producer
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
     # Every file a command writes belongs to that command's run (manifest).
     token = producer.set(args.command)
     try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from calib.config import load_config
 from calib.errors import CalibError, ConfigError, VerificationFailed
 
 __all__ = ["register", "run", "REPORT_CONTROLLERS"]
@@ -92,6 +91,7 @@ def _responses(dataset, scenario):
 
 
 def run(args) -> int:
+    from calib.config import load_config
     from calib.design import design_point
     from calib.report import design_record
     from calib_cli.design_cmd import table_rows

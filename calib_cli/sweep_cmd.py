@@ -6,14 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from calib_cli.progress import ProgressBar
-from calib.acceptance import stability_limit
-from calib.config import load_config
 from calib.errors import CalibError, CheckFailed, VerificationFailed
-from calib.map_dataset import ROUNDING_TOLERANCE, rounding_difference
-from calib.sweep import map_dataset, sweep
 from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "summary_table"]
@@ -49,11 +42,15 @@ def register(sub) -> None:
 
 
 def _range(arr) -> str:
+    import numpy as np
+
     return f"{np.min(arr): .6g} .. {np.max(arr): .6g}"
 
 
 def summary_table(result, written) -> str:
     """Plain-text summary of a sweep: grid, gain ranges, worst radius, files."""
+    from calib.acceptance import stability_limit
+
     d = result.design
     worst = result.worst_radius
     rows = [
@@ -174,6 +171,7 @@ def freshness_problems(outdir: Path, files: dict, command: str) -> list[str]:
 
 def run(args) -> int:
     from calib.config import load_config
+    from calib.map_dataset import ROUNDING_TOLERANCE, rounding_difference
     from calib.sweep import map_dataset, sweep
     from calib_cli.inputs import CONFIG, source_kind
     from calib_cli.progress import ProgressBar
