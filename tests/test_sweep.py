@@ -132,7 +132,7 @@ def _write_map(dataset, outdir):
     """Every file ``calib sweep`` writes for ``dataset``, rendered into ``outdir`` by the sweep's own renderer."""
     from calib_cli.sweep_cmd import _outputs
 
-    for name, data in _outputs(dataset, plot=False).items():
+    for name, data in _outputs(dataset, outdir)[outdir].items():
         (outdir / name).write_bytes(data)
 
 
