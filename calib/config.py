@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import re
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Optional, Union
 
@@ -35,6 +34,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from calib.data import default_config_text
 from calib.errors import ConfigError
 from calib.yaml_text import load_yaml_text
 
@@ -763,11 +763,6 @@ def parse_config(data: Any, source: str = "config", *, overlay_default: bool = T
     return cfg
 
 
-def default_config_text() -> str:
-    """Text of the built-in default configuration (the thesis van)."""
-    return resources.files("calib.data").joinpath("default.yaml").read_text(encoding="utf-8")
-
-
 def load_config(path: Optional[Union[str, Path]] = None) -> Config:
     """Load and validate a configuration file.
 
@@ -785,6 +780,11 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
     ConfigError
         Missing or unreadable file, YAML syntax error, duplicate keys, or
         invalid content (one line per problem).
+
+    Notes
+    -----
+    A file is an overlay holding the keys that differ from the default, so
+    an empty one (no text, only comments, or ``{}``) is the default itself.
     """
     if path is None:
         text, source = default_config_text(), "built-in default"
@@ -798,4 +798,6 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
             raise ConfigError(f"{source}: is a directory, expected a YAML file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{source}: cannot read: {exc}") from None
-    return parse_config(load_yaml_text(text, source), source)
+    data = load_yaml_text(text, source)
+    # An empty overlay (no text, only comments) differs from the default in no key.
+    return parse_config({} if data is None else data, source)

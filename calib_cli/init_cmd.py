@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from calib.config import default_config_text
+from calib.data import default_config_text
 from calib.errors import ConfigError
 
 __all__ = ["register", "run"]

@@ -169,6 +169,23 @@ def test_bad_dcm_names_block_and_line(side, edit, block, msg):
         text.splitlines()[max(0, n - 30):n]), (n, line)
 
 
+@pytest.mark.parametrize("block", ["FESTWERT thesis_van_K_ff", "GRUPPENKENNFELD thesis_van_K0 ",
+                                   "STUETZSTELLENVERTEILUNG thesis_van_mass_axis"])
+def test_block_without_end_says_missing_end(block):
+    # The END of one block deleted: the next block header is where it should have been.
+    lines = DCM.read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(block))
+    end = next(i for i in range(start, len(lines)) if lines[i].strip() == "END")
+    del lines[end]
+    nxt = next(i for i in range(end, len(lines)) if lines[i].split()[:1]
+               and lines[i].split()[0] in ("FESTWERT", "STUETZSTELLENVERTEILUNG", "GRUPPENKENNFELD"))
+    with pytest.raises(DcmError) as err:
+        parse_dcm("\n".join(lines), "e.dcm")
+    label = " ".join(block.split()[:2])
+    assert str(err.value) == (f"e.dcm:{start + 1}: block {label} (line {start + 1}): missing END before line "
+                              f"{nxt + 1} ({' '.join(lines[nxt].split()[:2])})")
+
+
 def test_missing_table_is_named(side):
     text = DCM.read_text()
     start = text.index("GRUPPENKENNFELD thesis_van_gamma ")
@@ -288,3 +305,26 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
     code, _, err = run_cli(capsys, "verify", tmp_path / "new" / "thesis_van.json", "-o", tmp_path / "v4",
                            "--vehicles", "2")
     assert code == 0, err
+
+    # ... and calib simulate runs its own (edited) tables: the eMPC response changes, the feedforward's does not
+    runs = {}
+    for label, source in (("parent", MAP), ("edited", tmp_path / "new" / "thesis_van.json")):
+        code, out, err = run_cli(capsys, "simulate", source, "--scenario", "tip_in_80", "--controller", "all",
+                                 "--no-plots", "-o", tmp_path / f"sim-{label}")
+        assert code == 0, err
+        assert f"map: {source}, its own tables" in out
+        runs[label] = json.loads((tmp_path / f"sim-{label}" / "metrics.json").read_text())
+    parent, edited = runs["parent"]["empc"]["tip_in_80"], runs["edited"]["empc"]["tip_in_80"]
+    assert abs(edited["settling_time"] - parent["settling_time"]) > 0.05, (parent, edited)
+    shaft = {label: np.loadtxt(tmp_path / f"sim-{label}" / "empc.csv", delimiter=",", skiprows=1)[:, 4]
+             for label in runs}
+    assert np.abs(shaft["edited"] - shaft["parent"]).max() > 1.0  # N m
+    assert runs["edited"]["ff"] == runs["parent"]["ff"] and runs["edited"]["none"] == runs["parent"]["none"]
+    assert runs["edited"]["lqr"] == runs["parent"]["lqr"]  # K_lqr was not edited
+    # calib design of the imported map: designed from its config, and it says the map's K differs there
+    code, out, err = run_cli(capsys, "design", tmp_path / "new" / "thesis_van.json")
+    assert code == 0, err
+    note = out.strip().splitlines()[-1]
+    assert note.startswith(f"map: designed from the config recorded in {tmp_path / 'new' / 'thesis_van.json'}")
+    assert "differ from it in K (" in note and "imported from an edited k15.dcm" in note, note
+    assert "K_lqr" not in note and "gamma" not in note
