@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import re
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Optional, Union
 
@@ -35,6 +34,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from calib.data import default_config_text
 from calib.errors import ConfigError
 from calib.yaml_text import load_yaml_text
 
@@ -50,6 +50,7 @@ __all__ = [
     "Grid",
     "Verification",
     "Ecu",
+    "A2l",
     "PLAUSIBLE_MARGIN",
     "load_config",
     "default_config_text",
@@ -59,6 +60,7 @@ __all__ = [
     "load_yaml_text",
     "format_validation_error",
     "C_IDENTIFIER",
+    "C_SYMBOL_PATH",
     "RESERVED_FILES",
     "MIN_STABILITY_MARGIN",
     "MAX_SAMPLES_PER_SHUFFLE_PERIOD",
@@ -67,6 +69,13 @@ __all__ = [
 #: A C identifier that is not reserved for the implementation (no leading
 #: underscore) and short enough for every linker we know of.
 C_IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,30}$")
+
+#: A variable of the firmware, or a member of one (``ecu_state.aj_in``): C
+#: identifiers joined by ``.``, as an A2L ``SYMBOL_LINK`` names it.
+C_SYMBOL_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*$")
+#: Longest symbol path accepted (ASAP2 allows 1024 characters per name, and
+#: each MEASUREMENT name is the path plus a member).
+MAX_SYMBOL_CHARS = 200
 
 _C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern "
@@ -487,6 +496,48 @@ class Lash(_Strict):
     contact_torque: Positive = 1.5
 
 
+class A2l(_Strict):
+    """Firmware symbols the A2L's MEASUREMENTs read (``a2ltool --update`` resolves them in the ELF).
+
+    Each is a variable of the firmware, or a member path into one
+    (``ecu_state.aj_in``), of the loop's type. The defaults are the
+    variables of the bundle's ``aj_example.c``.
+
+    Attributes
+    ----------
+    inputs : str
+        The ``aj_inputs_t`` passed to ``aj_step``.
+    outputs : str
+        The ``aj_outputs_t`` it fills (its ``flags`` also give one bit
+        MEASUREMENT per ``AJ_FLAG_*``).
+    context : str
+        The ``aj_ctx_t`` of the loop.
+    """
+
+    inputs: str = "aj_example_in"
+    outputs: str = "aj_example_out"
+    context: str = "aj_example_ctx"
+
+    @field_validator("inputs", "outputs", "context")
+    @classmethod
+    def _symbol(cls, path: str) -> str:
+        if (len(path) > MAX_SYMBOL_CHARS or not C_SYMBOL_PATH.match(path)
+                or any(part in _C_KEYWORDS for part in path.split("."))):
+            raise ValueError(f"must be a C variable or a member path into one (C identifiers joined by '.', "
+                             f"no C keyword, at most {MAX_SYMBOL_CHARS} characters)")
+        return path
+
+    @model_validator(mode="after")
+    def _distinct(self) -> "A2l":
+        seen: dict[str, str] = {}
+        for key in ("inputs", "outputs", "context"):
+            path = getattr(self, key)
+            if path in seen:
+                raise _cross_field(key, f"must differ from a2l.{seen[path]} (both {path!r})", path)
+            seen[path] = key
+        return self
+
+
 class Config(_Strict):
     """A whole configuration; see ``calib/data/default.yaml``."""
 
@@ -501,6 +552,7 @@ class Config(_Strict):
     verification: Verification = Verification()
     ecu: Ecu = Ecu()
     lash: Lash = Lash()
+    a2l: A2l = A2l()
 
     @model_validator(mode="after")
     def _bands_cover_grid(self) -> "Config":
@@ -711,11 +763,6 @@ def parse_config(data: Any, source: str = "config", *, overlay_default: bool = T
     return cfg
 
 
-def default_config_text() -> str:
-    """Text of the built-in default configuration (the thesis van)."""
-    return resources.files("calib.data").joinpath("default.yaml").read_text(encoding="utf-8")
-
-
 def load_config(path: Optional[Union[str, Path]] = None) -> Config:
     """Load and validate a configuration file.
 
@@ -733,6 +780,11 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
     ConfigError
         Missing or unreadable file, YAML syntax error, duplicate keys, or
         invalid content (one line per problem).
+
+    Notes
+    -----
+    A file is an overlay holding the keys that differ from the default, so
+    an empty one (no text, only comments, or ``{}``) is the default itself.
     """
     if path is None:
         text, source = default_config_text(), "built-in default"
@@ -746,4 +798,6 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
             raise ConfigError(f"{source}: is a directory, expected a YAML file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{source}: cannot read: {exc}") from None
-    return parse_config(load_yaml_text(text, source), source)
+    data = load_yaml_text(text, source)
+    # An empty overlay (no text, only comments) differs from the default in no key.
+    return parse_config({} if data is None else data, source)

@@ -8,10 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from calib.errors import CalibError
-from codegen.files import check_output_dir
 
 __all__ = ["register", "run", "build_spec", "write_outputs", "StderrProgress"]
 
@@ -37,7 +34,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, metavar="K",
                    help="worker processes of the LocalCluster (default: the number of CPUs)")
     p.add_argument("--chunk-size", type=int, metavar="C",
-                   help="variants per task (default: as many as fit in 256 MiB of simulation)")
+                   help="variants per task (default: N split evenly into a multiple of the worker count of chunks, "
+                   "each within 256 MiB of simulation and at most 1000; a resumed campaign keeps its chunk size)")
     p.add_argument("--engine", default="python", choices=("python", "c"),
                    help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc on each worker")
     p.add_argument("--precision", default="float", choices=("float", "double"),
@@ -71,13 +69,15 @@ class StderrProgress:
 
 def build_spec(source, scenario_spec, distribution, engine="python", precision="float"):
     """``(CampaignSpec, label)`` from the command's inputs (errors: one-line CalibError)."""
+    import numpy as np
+
     from calib.design import design_point
-    from calib_cli.verify_cmd import load_map
+    from calib_cli.inputs import load_map
     from campaign.chunk import CampaignSpec
     from campaign.distributions import load_distributions
     from firmware_sim.scenario import load_scenario
 
-    dataset = load_map(source)
+    dataset = load_map(source, "campaign")
     if dataset.hash is None:
         # A map swept from a config in this run: identify it like a sidecar would.
         from codegen.serialize import content_hash, to_plain
@@ -100,6 +100,7 @@ def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
     from campaign.plots import metric_figures_png, worst_case_outputs
     from campaign.runner import campaign_key
     from campaign.summary import summarize, summary_json
+    from codegen.files import check_output_dir, foreign_files
 
     summary = summarize(spec, run.files, n_variants)
     key = campaign_key(spec, run.plan[0].stop - run.plan[0].start)
@@ -113,9 +114,13 @@ def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
     for name, data in files.items():
         d, _, base = name.rpartition("/")
         by_dir.setdefault(d, {})[base] = data
+    groups = [(check_output_dir(Path(outdir) / d if d else Path(outdir)), group) for d, group in sorted(by_dir.items())]
+    foreign = [line for folder, group in groups for line in foreign_files(folder, group)]
+    if foreign:  # before any folder is written, so the results are all new or all old
+        raise CalibError(foreign)
     try:
-        for d, group in sorted(by_dir.items()):
-            write_files_atomic(Path(outdir) / d if d else Path(outdir), group)
+        for folder, group in groups:
+            write_files_atomic(folder, group)
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None
     return summary
@@ -134,7 +139,8 @@ def _table(summary) -> str:
 
 
 def run(args) -> int:
-    from campaign.runner import dask_client, run_campaign, worker_peak_rss_mib
+    from campaign.runner import check_campaign_dir, dask_client, run_campaign, worker_peak_rss_mib
+    from codegen.files import check_output_dir, foreign_files
 
     if args.vehicles < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {args.vehicles})")
@@ -146,6 +152,10 @@ def run(args) -> int:
     if workers < 1:
         raise CalibError(f"--workers: must be at least 1 (got {workers})")
     outdir = check_output_dir(args.output)
+    foreign = foreign_files(outdir, {"summary.json": None})  # before anything is simulated or written
+    if foreign:
+        raise CalibError(foreign)
+    check_campaign_dir(outdir)
     spec, label = build_spec(args.source, args.scenario, args.distribution, args.engine, args.precision)
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:

@@ -12,6 +12,12 @@ Layout of ``OUTDIR``::
     variants/part-SSSSSSSSSSSS-EEEEEEEEEEEE.parquet
                                         rows of variants S .. E-1
 
+``variants/`` is the campaign's own folder: it is created together with
+``campaign.json``, and a run refuses an OUTDIR whose ``variants/`` exists
+without one. In it, a run removes only chunk files of the same campaign
+(name and schema of a chunk) that its plan no longer holds; nothing else
+there or in OUTDIR is removed.
+
 A chunk is written to a temp file and renamed, so a file that exists is
 complete. A worker that dies mid-chunk loses nothing: the scheduler runs
 the chunk again on another worker (and the result is the same, see
@@ -25,6 +31,7 @@ import io
 import json
 import logging
 import os
+import re
 import tempfile
 import time
 from contextlib import contextmanager
@@ -35,7 +42,7 @@ from typing import Callable, Optional
 from calib.errors import CalibError, ConfigError
 from campaign.chunk import CampaignSpec, run_chunk
 
-__all__ = ["worker_peak_rss_mib", "ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
+__all__ = ["check_campaign_dir", "worker_peak_rss_mib", "ChunkPlan", "plan_chunks", "default_chunk_size", "campaign_key", "run_campaign", "dask_client",
            "chunk_files", "CampaignRun", "BYTES_PER_WINDOW_ROW", "CHUNK_MEMORY_BYTES"]
 
 #: Memory the metrics-only simulation holds per vehicle and row of an open
@@ -63,19 +70,38 @@ class ChunkPlan:
         return f"part-{self.start:012d}-{self.stop:012d}.parquet"
 
 
+_CHUNK_NAME = re.compile(r"part-\d{12}-\d{12}\.parquet")
+
+
 def plan_chunks(n_variants: int, chunk_size: int) -> list[ChunkPlan]:
     """Consecutive chunks covering ``0 .. n_variants-1``."""
     return [ChunkPlan(a, min(a + chunk_size, n_variants)) for a in range(0, n_variants, chunk_size)]
 
 
-def default_chunk_size(spec: CampaignSpec, substeps: int = 4) -> int:
-    """Largest chunk whose simulation stays within :data:`CHUNK_MEMORY_BYTES`
-    (at most :data:`MAX_CHUNK`, where the per-chunk overhead is already small)."""
+def default_chunk_size(spec: CampaignSpec, n_variants: Optional[int] = None, n_workers: int = 1, *,
+                       substeps: int = 4) -> int:
+    """Default variants per chunk.
+
+    At most the largest chunk whose simulation stays within
+    :data:`CHUNK_MEMORY_BYTES` and at most :data:`MAX_CHUNK` (where the
+    per-chunk overhead is already small); that cap alone when
+    ``n_variants`` is None. Given ``n_variants``, the fewest chunks within
+    the cap are rounded up to a multiple of ``n_workers`` and the variants
+    spread evenly over them, so every worker gets work and all finish
+    together: 200 variants on 2 workers are 2 chunks of 100, 2500 are 4 of
+    625. Chunking never changes a row (:mod:`campaign.chunk`).
+    """
     from firmware_sim.metrics import WINDOW_MAX
 
     window = min(WINDOW_MAX, spec.scenario.duration)
     rows = int(round(window / spec.config.controller.ts)) * substeps + 1
-    return max(1, min(MAX_CHUNK, CHUNK_MEMORY_BYTES // (BYTES_PER_WINDOW_ROW * rows)))
+    cap = max(1, min(MAX_CHUNK, CHUNK_MEMORY_BYTES // (BYTES_PER_WINDOW_ROW * rows)))
+    if n_variants is None:
+        return cap
+    workers = max(1, int(n_workers))
+    n_chunks = -(-n_variants // cap)
+    n_chunks = -(-n_chunks // workers) * workers
+    return max(1, -(-n_variants // n_chunks))
 
 
 def campaign_key(spec: CampaignSpec, chunk_size: int) -> dict:
@@ -196,6 +222,40 @@ def _write_chunk(path: Path, table) -> None:
     _atomic_write(path, buf.getvalue())
 
 
+def check_campaign_dir(outdir) -> None:
+    """Refuse an OUTDIR whose ``variants/`` the campaign did not create.
+
+    ``variants/`` is the campaign's own folder, created together with
+    ``campaign.json``: one without it holds someone else's files.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the folder; nothing is written.
+    """
+    outdir = Path(outdir)
+    variants = outdir / "variants"
+    if (variants.exists() or variants.is_symlink()) and not (outdir / "campaign.json").exists():
+        raise ConfigError(f"{variants}: exists and calib campaign did not write it (no {outdir / 'campaign.json'}); "
+                          "nothing written: use another OUTDIR")
+
+
+def _is_chunk_of(path: Path, spec: CampaignSpec) -> bool:
+    """True for a chunk file this campaign writes: a plain file with a chunk's
+    name (``part-<12 digits>-<12 digits>.parquet``) and the chunk schema.
+    Anything else in ``variants/`` is not the campaign's and stays."""
+    import pyarrow.parquet as pq
+
+    from campaign.chunk import chunk_schema
+
+    if not (_CHUNK_NAME.fullmatch(path.name) and path.is_file() and not path.is_symlink()):
+        return False
+    try:
+        return pq.read_schema(path).equals(chunk_schema(spec), check_metadata=False)
+    except (OSError, ValueError, TypeError):  # not a Parquet file (pyarrow's errors subclass these)
+        return False
+
+
 def _manifest(outdir: Path, key: dict) -> None:
     """Write ``campaign.json``, or check an existing one matches ``key``."""
     path = outdir / "campaign.json"
@@ -213,6 +273,20 @@ def _manifest(outdir: Path, key: dict) -> None:
     _atomic_write(path, text.encode())
 
 
+def _n_workers(client) -> int:
+    """Workers connected to ``client``'s scheduler (at least 1)."""
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
+def _recorded_chunk_size(outdir: Path) -> Optional[int]:
+    """The chunk size of the campaign ``outdir/campaign.json`` records, if readable."""
+    try:
+        size = json.loads((outdir / "campaign.json").read_text(encoding="utf-8"))["key"]["chunk_size"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return None  # absent or unreadable: _manifest reports an unreadable one
+    return size if type(size) is int and size >= 1 else None
+
+
 def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size: Optional[int] = None,
                  progress: Optional[Callable[[int, int, float], None]] = None,
                  on_chunk: Optional[Callable[[ChunkPlan], None]] = None) -> CampaignRun:
@@ -225,7 +299,10 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     outdir : path
     client : dask.distributed.Client
     chunk_size : int, optional
-        Variants per task (default :func:`default_chunk_size`).
+        Variants per task. Default: the chunk size ``campaign.json`` in
+        ``outdir`` records (a resumed or extended campaign keeps its
+        chunks), else :func:`default_chunk_size` for ``n_variants`` and the
+        cluster's workers.
     progress : callable, optional
         ``progress(done_variants, n_variants, elapsed_s)`` after each chunk.
     on_chunk : callable, optional
@@ -240,17 +317,20 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
 
     if n_variants < 1:
         raise CalibError(f"--vehicles: must be at least 1 (got {n_variants})")
-    chunk_size = chunk_size or default_chunk_size(spec)
-    if chunk_size < 1:
-        raise CalibError(f"--chunk-size: must be at least 1 (got {chunk_size})")
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise CalibError(f"{outdir}: exists and is not a directory")
+    if chunk_size is None:
+        chunk_size = _recorded_chunk_size(outdir) or default_chunk_size(spec, n_variants, _n_workers(client))
+    if chunk_size < 1:
+        raise CalibError(f"--chunk-size: must be at least 1 (got {chunk_size})")
     key = campaign_key(spec, chunk_size)
+    check_campaign_dir(outdir)
+    variants = outdir / "variants"
     try:
         outdir.mkdir(parents=True, exist_ok=True)
         _manifest(outdir, key)
-        (outdir / "variants").mkdir(exist_ok=True)
+        variants.mkdir(exist_ok=True)
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write ({exc.strerror or exc})") from None
     plan = plan_chunks(n_variants, chunk_size)
@@ -258,8 +338,8 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     # Chunks of this campaign with another N (the manifest matched): not
     # part of this plan, and they would duplicate rows in variants/.
     keep = {f.name for f in files}
-    for stray in (outdir / "variants").glob("part-*.parquet"):
-        if stray.name not in keep:
+    for stray in sorted(variants.iterdir()):
+        if stray.name not in keep and _is_chunk_of(stray, spec):
             stray.unlink()
     todo = [(c, f) for c, f in zip(plan, files) if not f.exists()]
     done = sum(c.stop - c.start for c, f in zip(plan, files) if f.exists())

@@ -24,8 +24,8 @@ def test_the_cli_asks_before_numpy_is_loaded():
     code = ("import os, sys\n"
             "import calib_cli.main as m\n"
             "before = 'numpy' in sys.modules\n"
-            "try:\n    m.main(['--version'])\nexcept SystemExit:\n    pass\n"
-            f"print(before, [os.environ.get(v) for v in {BLAS_THREAD_VARIABLES!r}], 'numpy' in sys.modules)\n")
+            "rc = m.main(['design'])\n"
+            f"print(before, [os.environ.get(v) for v in {BLAS_THREAD_VARIABLES!r}], 'numpy' in sys.modules, rc)\n")
     env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    assert out.split("\n")[-2] == "False ['1', '1', '1'] True"
+    assert out.split("\n")[-2] == "False ['1', '1', '1'] True 0"  # NumPy came with the design, after the call
