@@ -162,6 +162,7 @@ def pytest_terminal_summary(terminalreporter):
 ONE_WORKER_FIXTURES = ("default_report", "discrepant_report")
 #: Modules whose module-scoped fixtures cost seconds or hold processes: one worker each.
 ONE_WORKER_MODULES = {
+    "test_a2l.py": "the firmware ELF of each target (gcc, arm-none-eabi-gcc) and its a2ltool update",
     "test_c_sanitizers.py": "sanitized stress drivers (clang and gcc) and the libFuzzer builds",
     "test_c_static.py": "cppcheck's MISRA run over both precisions",
     "test_lash.py": "the goal scenarios' closed-loop runs",
