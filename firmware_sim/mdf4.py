@@ -41,6 +41,8 @@ SIGNAL_COMMENTS = {
              "0x10 saturated; aj_loop.h), held over the sample",
     "ecu_mass": "ECU loop: scheduling mass after clipping to the map's axis, held over the sample",
     "ecu_gear": "ECU loop: scheduling gear ratio after clipping to the map's axis, held over the sample",
+    "ecu_omega_m": "ECU loop: motor speed it read (the sensor model's output), held over the sample",
+    "ecu_omega_w": "ECU loop: wheel speed it read (the sensor model's output), held over the sample",
 }
 
 _EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)

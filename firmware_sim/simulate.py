@@ -19,14 +19,16 @@ from firmware_sim.metrics import StreamingMetrics
 from firmware_sim.ecu_loop import EcuLoop, EcuState
 from firmware_sim.plant import Event, HybridPlant, PlantParams
 from firmware_sim.scenario import Scenario
+from firmware_sim.sensors import make_sensors
 
 __all__ = ["SimResult", "simulate", "simulate_metrics", "scenario_plant", "SIGNALS"]
 
 #: Logged signals, with units (the CSV columns after ``t``). After the plant's
 #: signals come what the ECU loop did each sample (held over the sample, like
 #: the inputs): its feedback torque ``u``, both observer estimates, its flags
-#: (``AJ_FLAG_*`` bits) and the scheduling mass and gear ratio it used (after
-#: clipping to the map's axes).
+#: (``AJ_FLAG_*`` bits), the scheduling mass and gear ratio it used (after
+#: clipping to the map's axes) and the motor and wheel speeds it read (the
+#: sensor model's output; the plant's own speeds with ideal sensors).
 ECU_SIGNALS = {
     "u": "N m",
     "xh_theta_d": "rad",
@@ -34,6 +36,8 @@ ECU_SIGNALS = {
     "flags": "-",
     "ecu_mass": "kg",
     "ecu_gear": "-",
+    "ecu_omega_m": "rad/s",
+    "ecu_omega_w": "rad/s",
 }
 SIGNALS = {
     "request": "N m",
@@ -103,6 +107,8 @@ def simulate(
     progress: Optional[Callable[[int, int], None]] = None,
     ecu_mass=None,
     ecu_gear=None,
+    sensors=None,
+    sensor_keys=None,
 ) -> SimResult:
     """Run a scenario in closed loop.
 
@@ -123,13 +129,18 @@ def simulate(
     ecu_mass, ecu_gear : array_like, optional
         Scheduling inputs given to the ECU (kg, -); default the plant's own
         mass and ratio. Robustness runs pass the mass the map assumes.
+    sensors : calib.sensor_config.Sensors, optional
+        What the ECU reads (:mod:`firmware_sim.sensors`); default ideal:
+        the plant's speeds and the given mass and ratio, unchanged.
+    sensor_keys : array_like of int, optional
+        Noise stream of each vehicle (default ``0 .. n-1``).
 
     Returns
     -------
     SimResult
     """
     return _run(scenario, loop, plant, progress, ecu_mass, ecu_gear,
-                lambda n_samples, state: _FullLog(loop.controller, plant, n_samples, state))
+                lambda n_samples, state: _FullLog(loop.controller, plant, n_samples, state), sensors, sensor_keys)
 
 
 def simulate_metrics(
@@ -142,6 +153,8 @@ def simulate_metrics(
     ecu_mass=None,
     ecu_gear=None,
     chunk_samples: int = 20,
+    sensors=None,
+    sensor_keys=None,
 ) -> list:
     """Run a scenario in closed loop and keep only the event metrics.
 
@@ -155,7 +168,7 @@ def simulate_metrics(
 
     Parameters
     ----------
-    scenario, loop, plant, progress, ecu_mass, ecu_gear
+    scenario, loop, plant, progress, ecu_mass, ecu_gear, sensors, sensor_keys
         As :func:`simulate`.
     design_shuffle_hz : float
         Shuffle frequency of the design model, Hz (sets the accel_p2p span,
@@ -182,10 +195,10 @@ def simulate_metrics(
     if chunk_samples < 1:
         raise ValueError(f"chunk_samples: must be at least 1 (got {chunk_samples})")
     return _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, lambda n_samples, state: _MetricsLog(
-        plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples))
+        plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples), sensors, sensor_keys)
 
 
-def _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, make_log):
+def _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, make_log, sensors=None, sensor_keys=None):
     """The closed loop shared by :func:`simulate` and :func:`simulate_metrics`;
     ``make_log(n_samples, state)`` says where the plant log goes."""
     params = plant.params
@@ -199,16 +212,26 @@ def _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, make_log):
     ecu_gear = params.i if ecu_gear is None else np.broadcast_to(np.asarray(ecu_gear, dtype=float), (n,))
 
     state = plant.settled_state(scenario.initial_request, scenario.initial_speed / params.r_w)
-    ecu = loop.init(n, scenario.initial_request, ecu_mass, ecu_gear)
+    model = make_sensors(sensors, params, ts, plant.substeps, sensor_keys)
+    # aj_init gets the mass the ECU reads (the estimate), as a real ECU's start-up does.
+    init_mass = ecu_mass if model is None else model.mass_estimate(ecu_mass)
+    ecu = loop.init(n, scenario.initial_request, init_mass, ecu_gear)
     log = make_log(n_samples, state)
     events: list[Event] = []
     request_vec = np.empty(n)
     for k in range(n_samples):
         request_vec.fill(requests[k])
-        out, ecu = loop.step(ecu, state.omega_m, state.omega_w, request_vec, ecu_mass, ecu_gear)
+        if model is None:
+            seen = (state.omega_m, state.omega_w, ecu_mass, ecu_gear)
+        else:
+            seen = model.measure(state, ecu_mass, ecu_gear)
+        out, ecu = loop.step(ecu, seen[0], seen[1], request_vec, seen[2], seen[3])
         log_z, log_mode = log.rows(k)
+        before = state
         state = plant.step(state, out.torque, log_z=log_z, log_mode=log_mode, events=events)
-        log.record(k, request_vec, out, events, loop, ecu)
+        if model is not None:
+            model.advance(before, log_z)
+        log.record(k, request_vec, out, events, loop, ecu, seen)
         if progress is not None and (k % 100 == 0 or k == n_samples - 1):
             progress(k + 1, n_samples)
     return log.finish(events)
@@ -234,12 +257,13 @@ class _FullLog:
         rows = slice(1 + k * self.sub, 1 + (k + 1) * self.sub)
         return self.z[rows], self.mode[rows]
 
-    def record(self, k, request_vec, out, events, loop, ecu):
+    def record(self, k, request_vec, out, events, loop, ecu, seen):
         self.flags[k] = out.flags
         cmd = slice(k * self.sub, (k + 1) * self.sub)
         mass, gear = _scheduling(loop, ecu)
         xh = np.asarray(out.xh)
-        for j, v in enumerate((request_vec, out.d_ff, out.torque, out.u, xh[:, 0], xh[:, 1], out.flags, mass, gear)):
+        for j, v in enumerate((request_vec, out.d_ff, out.torque, out.u, xh[:, 0], xh[:, 1], out.flags, mass, gear,
+                               seen[0], seen[1])):
             self.held[cmd, j] = v
 
     def finish(self, events):
@@ -281,7 +305,7 @@ class _MetricsLog:
         j = (k % self.chunk) * self.sub
         return self.z[1 + j:1 + j + self.sub], self.mode[1 + j:1 + j + self.sub]
 
-    def record(self, k, request_vec, out, events, loop=None, ecu=None):
+    def record(self, k, request_vec, out, events, loop=None, ecu=None, seen=None):
         j = (k % self.chunk) * self.sub
         self.motor[j:j + self.sub] = out.torque
         last = k == self.n_samples - 1
