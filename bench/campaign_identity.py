@@ -51,8 +51,11 @@ def _run(spec, n, outdir, workers, chunk, kill=False):
 def main(argv=None) -> int:
     import pyarrow.parquet as pq
 
-    from calib_cli.campaign_cmd import build_spec, write_outputs
+    from calib_cli.campaign_cmd import write_outputs
     from campaign.runner import default_chunk_size
+    from campaign.spec import build_spec
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=10**4)
@@ -60,7 +63,7 @@ def main(argv=None) -> int:
     ap.add_argument("-o", "--output", default="campaign-identity", metavar="OUTDIR")
     args = ap.parse_args(argv)
     source = str(ROOT / "maps" / "thesis_van.json")
-    spec, label = build_spec(source, args.scenario, None)
+    spec, label = build_spec(load_sidecar(source), load_scenario(args.scenario)), source
     out = Path(args.output)
     chunk = default_chunk_size(spec)
     other = max(1, int(chunk * 0.64))

@@ -44,8 +44,7 @@ def _campaign(spec, n, workers, chunk):
 
 
 def main(argv=None) -> int:
-    from calib_cli.campaign_cmd import build_spec
-
+    
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -53,7 +52,11 @@ def main(argv=None) -> int:
                     help="ECU loop of the campaign: the Python spec or the float C loop (default: python)")
     args = ap.parse_args(argv)
     scenario = "tip_out" if args.quick else "thesis"
-    spec = build_spec(str(ROOT / "maps" / "thesis_van.json"), scenario, None, args.engine)[0]
+    from campaign.spec import build_spec
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.scenario import load_scenario
+
+    spec = build_spec(load_sidecar(ROOT / "maps" / "thesis_van.json"), load_scenario(scenario), None, args.engine)
     from campaign.runner import default_chunk_size
 
     chunk = 10 if args.quick else default_chunk_size(spec)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 import time
@@ -10,7 +9,7 @@ from pathlib import Path
 
 from calib.errors import CalibError
 
-__all__ = ["register", "run", "build_spec", "write_outputs", "StderrProgress"]
+__all__ = ["register", "run", "write_outputs", "StderrProgress"]
 
 
 def register(sub) -> None:
@@ -40,6 +39,8 @@ def register(sub) -> None:
                    help="ECU loop: Python float64 reference (default) or the C99 loop built with gcc on each worker")
     p.add_argument("--precision", default="float", choices=("float", "double"),
                    help="real type of the C loop with --engine c (default: float)")
+    p.add_argument("--sensors", metavar="ideal|realistic|FILE",
+                   help="what the ECU reads, as calib simulate --sensors (default: the config's sensors section)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures and the worst-case traces")
     p.set_defaults(run=run)
 
@@ -66,32 +67,6 @@ class StderrProgress:
             self.stream.write(text + "\n")
         self.stream.flush()
 
-
-def build_spec(source, scenario_spec, distribution, engine="python", precision="float"):
-    """``(CampaignSpec, label)`` from the command's inputs (errors: one-line CalibError)."""
-    import numpy as np
-
-    from calib.design import design_point
-    from calib_cli.inputs import load_map
-    from campaign.chunk import CampaignSpec
-    from campaign.distributions import load_distributions
-    from firmware_sim.scenario import load_scenario
-
-    dataset = load_map(source, "campaign")
-    if dataset.hash is None:
-        # A map swept from a config in this run: identify it like a sidecar would.
-        from codegen.serialize import content_hash, to_plain
-
-        dataset = dataclasses.replace(dataset, hash=content_hash(to_plain(dataset.as_dict())))
-    config = dataset.config
-    label = str(source) if source is not None else "built-in default"
-    scenario = load_scenario(scenario_spec)
-    dists = load_distributions(distribution, config, scenario)
-    m0, i0 = dists.nominal_mass, dists.nominal_gear_ratio
-    hz = float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
-                            np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
-    return CampaignSpec(config=config, dataset=dataset, scenario=scenario, distributions=dists, engine=engine,
-                        precision=precision, shuffle_hz=hz), label
 
 
 def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
@@ -156,7 +131,13 @@ def run(args) -> int:
     if foreign:
         raise CalibError(foreign)
     check_campaign_dir(outdir)
-    spec, label = build_spec(args.source, args.scenario, args.distribution, args.engine, args.precision)
+    from calib_cli.inputs import load_map
+    from campaign.spec import build_spec
+    from firmware_sim.scenario import load_scenario
+
+    label = str(args.source) if args.source is not None else "built-in default"
+    spec = build_spec(load_map(args.source, "campaign"), load_scenario(args.scenario), args.distribution, args.engine,
+                      args.precision, args.sensors)
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:
         n_workers = len(client.scheduler_info().get("workers", {}))

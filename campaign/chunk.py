@@ -21,7 +21,7 @@ __all__ = ["CampaignSpec", "run_chunk", "simulate_variants", "simulate_variant_m
            "chunk_schema", "INT_METRICS"]
 
 #: Metrics that are counts (stored as int64; every other metric is float64).
-INT_METRICS = ("gap_openings",)
+INT_METRICS = ("gap_openings", "impact_count")
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,10 @@ class CampaignSpec:
     shuffle_hz : float
         Design shuffle frequency at the nominal point, Hz (sets accel_p2p's span).
     controller : str
+    sensors : calib.sensor_config.Sensors or None
+        What the ECU reads (None: ideal); variant ``j`` draws its sensor
+        noise from its own stream (key ``j``), so its metrics do not depend
+        on the chunking either.
     """
 
     config: object
@@ -51,6 +55,7 @@ class CampaignSpec:
     precision: str = "float"
     shuffle_hz: float = 5.0
     controller: str = "empc"
+    sensors: object = None
 
     @property
     def events(self) -> list[str]:
@@ -128,7 +133,8 @@ def simulate_variants(spec: CampaignSpec, params: dict, rows=None):
 
     rows = np.arange(len(params["variant"])) if rows is None else np.asarray(rows)
     plant, sel = _plant(spec, params, rows)
-    return simulate(spec.scenario, _loop(spec), plant, ecu_mass=sel["ecu_mass"], ecu_gear=sel["ecu_gear_ratio"])
+    return simulate(spec.scenario, _loop(spec), plant, ecu_mass=sel["ecu_mass"], ecu_gear=sel["ecu_gear_ratio"],
+                    sensors=spec.sensors, sensor_keys=np.asarray(params["variant"])[rows])
 
 
 class _FaultCounter:
@@ -165,7 +171,8 @@ def simulate_variant_metrics(spec: CampaignSpec, params: dict, rows=None):
     plant, sel = _plant(spec, params, rows)
     loop = _FaultCounter(_loop(spec))
     metrics = simulate_metrics(spec.scenario, loop, plant, spec.shuffle_hz, ecu_mass=sel["ecu_mass"],
-                               ecu_gear=sel["ecu_gear_ratio"])
+                               ecu_gear=sel["ecu_gear_ratio"], sensors=spec.sensors,
+                               sensor_keys=np.asarray(params["variant"])[rows])
     return metrics, loop.samples
 
 

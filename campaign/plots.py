@@ -55,7 +55,8 @@ def metric_figures_png(spec: CampaignSpec, files) -> dict[str, bytes]:
     out = {}
     for ev in spec.events:
         cols = read_columns(files, [metric_column(ev, m) for m in METRIC_NAMES])
-        fig, axes = plt.subplots(2, 5, figsize=(16, 6.4), dpi=80)
+        rows = -(-len(METRIC_NAMES) // 5)
+        fig, axes = plt.subplots(rows, 5, figsize=(16, 3.2 * rows), dpi=80)
         for ax, m in zip(axes.ravel(), METRIC_NAMES):
             v = cols[metric_column(ev, m)][ok]
             v = v[np.isfinite(v)]

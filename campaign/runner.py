@@ -122,6 +122,7 @@ def campaign_key(spec: CampaignSpec, chunk_size: int) -> dict:
         "precision": spec.precision if spec.engine == "c" else None,
         "distributions": spec.distributions.as_plain(),
         "chunk_size": chunk_size,
+        **({} if spec.sensors is None or spec.sensors.ideal else {"sensors": spec.sensors.model_dump(mode="json")}),
     }
 
 

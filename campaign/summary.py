@@ -6,7 +6,7 @@ chunks.
 
 Worst case of a metric: the largest magnitude over the variants that ran
 (a tip-out's most negative peak torque is its worst). ``settling_time``
-and ``time_to_demand`` that never happened (null) are worse than any
+``time_to_demand`` and ``shaft_time_to_demand`` that never happened (null) are worse than any
 value; for the other metrics null means "did not occur" (no gap traversal,
 no sustained oscillation) and is never the worst. Ties go to the lowest
 variant index, so the summary is deterministic.
@@ -20,17 +20,16 @@ import numpy as np
 
 from campaign.chunk import CampaignSpec, metric_column
 from campaign.distributions import PARAMETERS
-from firmware_sim.metrics import METRIC_NAMES
+from firmware_sim.metrics import METRIC_NAMES, METRIC_UNITS as _METRIC_UNITS
 
 __all__ = ["METRIC_UNITS", "QUANTILES", "NULL_IS_WORST", "read_columns", "summarize", "summary_json",
            "worst_variants"]
 
-METRIC_UNITS = {"peak_shaft_torque": "N m", "overshoot_pct": "%", "settling_time": "s", "gap_openings": "-",
-                "traversal_time": "s", "impact_speed": "rad/s", "time_to_demand": "s", "accel_p2p": "m/s^2",
-                "jerk_rms": "m/s^3", "shuffle_hz": "Hz"}
+#: Unit of each metric (the one definition, :mod:`firmware_sim.metrics`).
+METRIC_UNITS = _METRIC_UNITS
 #: Quantile levels reported, with their JSON keys.
 QUANTILES = {"min": 0.0, "p01": 0.01, "p05": 0.05, "p50": 0.5, "p95": 0.95, "p99": 0.99, "max": 1.0}
-NULL_IS_WORST = ("settling_time", "time_to_demand")
+NULL_IS_WORST = ("settling_time", "time_to_demand", "shaft_time_to_demand")
 #: Errors listed in full in the summary (the rest are counted).
 MAX_LISTED_ERRORS = 20
 

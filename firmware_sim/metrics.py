@@ -18,10 +18,36 @@ event (or the end), at most :data:`WINDOW_MAX` seconds. Definitions:
 ``traversal_time`` (s)
     Duration of the first gap traversal in the window; ``null`` if none.
 ``impact_speed`` (rad/s)
-    ``|omega_m / i - omega_w|`` when that traversal ends in contact; ``null`` if none.
+    ``|omega_m / i - omega_w|`` when that traversal ends in contact; ``null``
+    if none. Only the first traversal opened in the window: see
+    ``impact_count`` and ``impact_speed_max`` for every closing.
 ``time_to_demand`` (s)
     Time after the event until the motor torque first comes within
-    ``max(1 %, 1 N m)`` of the request.
+    ``max(1 %, 1 N m)`` of the request. What the ECU commands, not what the
+    driver feels: kept for comparison; see ``shaft_time_to_demand``.
+``shaft_time_to_demand`` (s)
+    Time after the event until the shaft torque first comes within
+    ``max(SETTLE_BAND_REL |step|, SETTLE_BAND_MIN)`` of the shaft torque the
+    request demands, ``T_s* = (J_w i d + i^2 J_m T_l) / (J_w + i^2 J_m)``
+    (the quasi-steady shaft torque of a motor torque ``d`` against the road
+    load ``T_l`` at that moment), ``step = T_s*(event) - T_s(event)``: when
+    the wheels get the torque. No motor-torque profile can meet it while the
+    gap is still open.
+``impact_count`` (-)
+    Gap closings (gap -> contact) in the window, whenever the gap opened.
+``impact_speed_max`` (rad/s)
+    The largest ``|omega_m / i - omega_w|`` of those closings (the hardest
+    clunk); ``null`` if none.
+``shaft_delivered_pct`` (%)
+    ``100 (peak - T_s(event)) / (T_s*(end) - T_s(event))``: how much of the
+    demanded shaft-torque change the window delivered at its peak (100: the
+    demand was reached; above it, overshoot); ``null`` for a step below
+    ``SETTLE_BAND_MIN``. Short windows (rapid reversals) show whether the
+    torque arrives at all.
+``torque_ripple`` (N m)
+    Standard deviation of the motor torque command over the window's last
+    ``FINAL_SPAN`` seconds: how much the command moves once the manoeuvre
+    is over (sensor noise through the loop).
 ``accel_p2p`` (m/s^2)
     Peak-to-peak vehicle acceleration over the first shuffle period after
     the event (``1 / shuffle_hz`` of the design model).
@@ -44,6 +70,7 @@ import numpy as np
 from calib.errors import CalibError
 
 __all__ = ["event_metrics", "window_metrics", "event_windows", "StreamingMetrics", "METRIC_NAMES", "METRIC_UNITS",
+           "demand_coefficients",
            "WINDOW_MAX", "FINAL_SPAN", "SETTLE_BAND_REL",
            "SETTLE_BAND_MIN", "JERK_FILTER_HZ", "jerk_filter", "lowpass_settled_state", "lowpass"]
 
@@ -54,12 +81,14 @@ SETTLE_BAND_MIN = 10.0    # N m
 JERK_FILTER_HZ = 10.0     # Hz
 
 METRIC_NAMES = ("peak_shaft_torque", "overshoot_pct", "settling_time", "gap_openings", "traversal_time",
-                "impact_speed", "time_to_demand", "accel_p2p", "jerk_rms", "shuffle_hz")
+                "impact_speed", "time_to_demand", "accel_p2p", "jerk_rms", "shuffle_hz", "shaft_time_to_demand",
+                "impact_count", "impact_speed_max", "shaft_delivered_pct", "torque_ripple")
 
 #: Unit of each metric (ASCII, ``^`` for exponents), as in the definitions above.
 METRIC_UNITS = {"peak_shaft_torque": "N m", "overshoot_pct": "%", "settling_time": "s", "gap_openings": "-",
                 "traversal_time": "s", "impact_speed": "rad/s", "time_to_demand": "s", "accel_p2p": "m/s^2",
-                "jerk_rms": "m/s^3", "shuffle_hz": "Hz"}
+                "jerk_rms": "m/s^3", "shuffle_hz": "Hz", "shaft_time_to_demand": "s", "impact_count": "-",
+                "impact_speed_max": "rad/s", "shaft_delivered_pct": "%", "torque_ripple": "N m"}
 
 
 def _none_if_nan(x):
@@ -99,6 +128,15 @@ def event_windows(scenario, t):
         out.append((ev, prev_request, t0, t1, rows))
         prev_request = ev.request
     return out
+
+
+def demand_coefficients(params, vehicle):
+    """``(a, b)`` with the demanded shaft torque ``T_s* = a d + b T_l`` of vehicle ``vehicle``
+    (``a = J_w i / (J_w + i^2 J_m)``, ``b = i^2 J_m / (J_w + i^2 J_m)``; ``d`` motor torque, ``T_l``
+    road load, both N m)."""
+    J_w, J_m, i = (float(np.asarray(x)[vehicle]) for x in (params.J_w, params.J_m, params.i))
+    total = J_w + i * i * J_m
+    return J_w * i / total, i * i * J_m / total
 
 
 def jerk_filter(dt):
@@ -190,15 +228,19 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
     acc_f, _ = lowpass(sos, sig["accel"], lowpass_settled_state(sos, sig["accel"][0]))
     jerk = np.gradient(acc_f, dt)
     events = [e for e in result.events if e.vehicle == vehicle]
+    params = result.plant.params
+    load = params.road_load(result.signals["omega_w"])[:, vehicle]
+    coef = demand_coefficients(params, vehicle)
     out = {}
     for ev, prev_request, t0, t1, w in event_windows(scenario, t):
         out[ev.name] = window_metrics(ev, prev_request, t0, t1, t[w], sig["shaft_torque"][w],
                                       sig["motor_torque"][w], sig["accel"][w], jerk[w], events,
-                                      design_shuffle_hz)
+                                      design_shuffle_hz, load[w], coef)
     return out
 
 
-def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events, design_shuffle_hz) -> dict:
+def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events, design_shuffle_hz, load,
+                   demand_coef) -> dict:
     """Metrics of one event from its window's samples (the definitions above).
 
     Parameters
@@ -217,6 +259,10 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
         This vehicle's mode switches (any time; the window's are picked).
     design_shuffle_hz : float
         Hz.
+    load : ndarray, (m,)
+        Road load ``T_l`` over the window, N m.
+    demand_coef : (float, float)
+        :func:`demand_coefficients` of the vehicle.
 
     Returns
     -------
@@ -245,6 +291,18 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
     tol = max(0.01 * abs(ev.request), 1.0)
     reached = np.nonzero(np.abs(motor - ev.request) <= tol)[0]
     to_demand = float(tw[reached[0]] - t0) if reached.size else float("nan")
+    closings = [e for e in in_win if e.old == 0]
+    impact_max = max((abs(e.rel_speed) for e in closings), default=float("nan"))
+    a, b = demand_coef
+    demand = a * ev.request + b * load
+    shaft_step = demand[0] - initial
+    shaft_band = max(SETTLE_BAND_REL * abs(shaft_step), SETTLE_BAND_MIN)
+    there = np.nonzero(np.abs(Ts - demand) <= shaft_band)[0]
+    shaft_to_demand = float(tw[there[0]] - t0) if there.size else float("nan")
+    delivered_step = demand[-1] - initial
+    delivered = (100.0 * (peak - initial) / delivered_step if abs(delivered_step) >= SETTLE_BAND_MIN
+                 else float("nan"))
+    ripple = float(np.std(motor[tw >= t1 - FINAL_SPAN]))
     p = (tw >= t0) & (tw <= t0 + 1.0 / design_shuffle_hz)
     acc = accel[p]
     p2p = float(acc.max() - acc.min())
@@ -279,6 +337,11 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
         "accel_p2p": p2p,
         "jerk_rms": jerk_rms,
         "shuffle_hz": _none_if_nan(hz),
+        "shaft_time_to_demand": _none_if_nan(shaft_to_demand),
+        "impact_count": len(closings),
+        "impact_speed_max": _none_if_nan(impact_max),
+        "shaft_delivered_pct": _none_if_nan(delivered),
+        "torque_ripple": ripple,
     }
 
 
@@ -339,6 +402,7 @@ class StreamingMetrics:
         r0, r1 = self.done, self.done + m
         sig = self.plant.signals(z, mode)
         accel = sig["accel"]
+        load = self.plant.params.road_load(z[..., 2])
         if self.zi is None:
             # Settled on the initial acceleration, as event_metrics starts it.
             self.zi = lowpass_settled_state(self.sos, accel[0])
@@ -349,13 +413,14 @@ class StreamingMetrics:
             if w["buf"] is None and w["fa"] < r1 and w["fb"] >= r0:
                 L, F = w["b"] - w["a"] + 1, w["fb"] - w["fa"] + 1
                 w["buf"] = {"Ts": np.empty((L, self.n)), "motor": np.empty((L, self.n)),
-                            "accel": np.empty((L, self.n)), "acc_f": np.empty((F, self.n))}
+                            "accel": np.empty((L, self.n)), "load": np.empty((L, self.n)),
+                            "acc_f": np.empty((F, self.n))}
             if w["buf"] is None:
                 continue
             buf = w["buf"]
             lo, hi = max(w["a"], r0), min(w["b"] + 1, r1)
             if lo < hi:
-                for key, src in (("Ts", sig["shaft_torque"]), ("motor", motor), ("accel", accel)):
+                for key, src in (("Ts", sig["shaft_torque"]), ("motor", motor), ("accel", accel), ("load", load)):
                     buf[key][lo - w["a"]:hi - w["a"]] = src[lo - r0:hi - r0]
             lo, hi = max(w["fa"], r0), min(w["fb"] + 1, r1)
             buf["acc_f"][lo - w["fa"]:hi - w["fa"]] = acc_f[lo - r0:hi - r0]
@@ -376,7 +441,8 @@ class StreamingMetrics:
         for v in range(self.n):
             self.metrics[v][w["ev"].name] = window_metrics(
                 w["ev"], w["prev"], w["t0"], w["t1"], tw, col(buf["Ts"][:, v]), col(buf["motor"][:, v]),
-                col(buf["accel"][:, v]), col(jerk[:, v]), by_vehicle[v], self.hz)
+                col(buf["accel"][:, v]), col(jerk[:, v]), by_vehicle[v], self.hz, col(buf["load"][:, v]),
+                demand_coefficients(self.plant.params, v))
 
     def result(self) -> list:
         """Per-vehicle metrics, ``[{event_name: {metric: value}}]`` (every window closed)."""

@@ -21,7 +21,14 @@ import pytest
 import yaml
 
 from calib.errors import ConfigError
-from calib_cli.campaign_cmd import build_spec
+from campaign.spec import build_spec as _build_spec
+from codegen.sidecar import load_sidecar
+from firmware_sim.scenario import load_scenario
+
+
+def build_spec(map_path, scenario, distribution=None, engine="python"):
+    """The spec ``calib campaign MAP --scenario S [--distribution F] [--engine E]`` builds, and its label."""
+    return _build_spec(load_sidecar(map_path), load_scenario(scenario), distribution, engine), str(map_path)
 from calib_cli.main import main
 from campaign import chunk as chunk_mod
 from campaign import runner

@@ -11,6 +11,17 @@ from firmware_sim.plant import Event
 from firmware_sim.scenario import Scenario
 
 
+def _plant():
+    """The default vehicle (its inertias and ratio set the demanded shaft torque); the wheel
+    stands still in these signals, so the road load is 0."""
+    from types import SimpleNamespace
+
+    from calib.config import load_config
+    from firmware_sim.plant import PlantParams
+
+    return SimpleNamespace(params=PlantParams.from_config(load_config()))
+
+
 def _result(t, ts_sig, events=(), accel=None, motor=None):
     n = t.size
     sig = {k: np.zeros((n, 1)) for k in ("request", "d_ff", "motor_torque", "shaft_torque", "theta_d",
@@ -18,7 +29,13 @@ def _result(t, ts_sig, events=(), accel=None, motor=None):
     sig["shaft_torque"][:, 0] = ts_sig
     sig["accel"][:, 0] = ts_sig / 1000.0 if accel is None else accel
     sig["motor_torque"][:, 0] = 100.0 if motor is None else motor
-    return SimResult("x", t, sig, list(events), None, 0.01)
+    return SimResult("x", t, sig, list(events), _plant(), 0.01)
+
+
+def _shaft_per_request():
+    p = _plant().params
+    J_w, J_m, i = p.J_w[0], p.J_m[0], p.i[0]
+    return J_w * i / (J_w + i * i * J_m)
 
 
 def test_damped_oscillation():
@@ -38,6 +55,33 @@ def test_damped_oscillation():
     assert m["traversal_time"] == pytest.approx(0.05) and m["impact_speed"] == pytest.approx(2.5)
     assert m["time_to_demand"] == pytest.approx(0.2 - 0.0025, abs=0.003)
     assert m["overshoot_pct"] == pytest.approx(100 * (Ts.max() - 700.0) / 500.0, rel=1e-3)
+
+
+def test_shaft_metrics_every_closing_and_the_ripple():
+    """The metrics the driver feels, on a signal with known answers: the
+    shaft reaches the demanded torque a d (a = J_w i / (J_w + i^2 J_m), no
+    road load at standstill) within the 5 % band of the step; two gap
+    closings in the window are both counted, the hardest is the max (the
+    first-traversal metric keeps the first); the delivered share is the
+    peak over the demand; the ripple is the spread of the last 0.5 s."""
+    t = np.arange(0, 4.0001, 0.0025)
+    a = _shaft_per_request()
+    demand = a * 100.0
+    Ts = np.where(t >= 1.0, np.minimum(200.0 + 1000.0 * (t - 1.0), 1.1 * demand), 200.0)
+    Ts = np.where(t >= 2.0, demand, Ts)
+    motor = np.where(t >= 3.5, 100.0 + np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0), 100.0)
+    sc = Scenario(name="s", duration=4.0, initial_request=20.0, events=[{"name": "e", "time": 1.0, "request": 100.0}])
+    ev = [Event(0, 1.1, 1, 0, 0.0), Event(0, 1.2, 0, 1, 0.8), Event(0, 1.3, 1, 0, 0.0), Event(0, 1.4, 0, 1, 1.5)]
+    m = event_metrics(_result(t, Ts, ev, motor=motor), sc, design_shuffle_hz=5.0)["e"]
+    band = max(0.05 * (demand - 200.0), 10.0)
+    assert m["shaft_time_to_demand"] == pytest.approx((demand - band - 200.0) / 1000.0, abs=0.003)
+    assert m["impact_count"] == 2 and m["impact_speed_max"] == pytest.approx(1.5)
+    assert m["impact_speed"] == pytest.approx(0.8)  # the first traversal's
+    assert m["shaft_delivered_pct"] == pytest.approx(100.0 * (1.1 * demand - 200.0) / (demand - 200.0), rel=1e-9)
+    assert m["torque_ripple"] == pytest.approx(1.0, rel=1e-3)
+    # A traversal torque equal to the request reaches the demand on the motor, not on the shaft.
+    flat = event_metrics(_result(t, np.full(t.size, 0.0), motor=np.full(t.size, 100.0)), sc, 5.0)["e"]
+    assert flat["time_to_demand"] == 0.0 and flat["shaft_time_to_demand"] is None
 
 
 def test_no_oscillation_gives_null_frequency():
