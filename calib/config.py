@@ -36,6 +36,7 @@ from pydantic_core import PydanticCustomError
 
 from calib.data import default_config_text
 from calib.errors import ConfigError
+from calib.sensor_config import Sensors
 from calib.yaml_text import load_yaml_text
 
 __all__ = [
@@ -416,9 +417,16 @@ class Verification(_Strict):
     max_overshoot_pct : float
         %, worst case of the shaft-torque overshoot.
     max_lash_impact_ratio : float
-        -, worst ratio of ``empc_lash``'s impact speed to FF + eMPC's on the
-        same vehicle, over the box with the true backlash
-        ``1 -/+ lash.size_tolerance`` times what the map assumes.
+        -, worst ratio of ``empc_lash``'s hardest gap closing to FF + eMPC's
+        on the same vehicle and sensors, over the box corners (mass,
+        stiffness, damping and the backlash ``1 -/+ lash.size_tolerance``
+        times what the map assumes) at the grid's corners and nominal point.
+    max_lash_wide_ratio : float
+        -, the same ratio over the whole plausible backlash band
+        ``lash.plausible`` (1: never harder than FF + eMPC).
+    max_lash_impact_torque : float
+        N m, the shaft-torque spike of ``empc_lash``'s hardest gap closing
+        over the box, ``v sqrt(k J_eq)``: an absolute limit beside the ratio.
     """
 
     stability_margin: Margin = 0.001
@@ -432,6 +440,8 @@ class Verification(_Strict):
     max_gap_openings: Annotated[int, Field(ge=0)] = 2
     max_overshoot_pct: Positive = 60.0
     max_lash_impact_ratio: Positive = 0.6
+    max_lash_wide_ratio: Positive = 1.0
+    max_lash_impact_torque: Positive = 600.0
 
 
 #: Default plausibility bands: the grid's axis widened by this factor at each
@@ -473,27 +483,78 @@ class Lash(_Strict):
     Attributes
     ----------
     impact_torque : float
-        N m, bound on the shaft-torque spike of the impact that closes the
-        gap, ``v sqrt(k J_eq)``: sets the approach speed at every grid point.
-    impact_fraction : float
-        -, the spike may also be this fraction of the shaft torque the
-        request asks for (a large request masks a larger spike), in [0, 1).
+        N m, shaft-torque spike of the impact that closes the gap at a request
+        of ``impact_request`` (``v sqrt(k J_eq)``); the approach speed grows
+        as ``sqrt(|request|)``: it sets the approach speed at every grid point.
+    impact_request : float
+        N m, the request at which the spike is ``impact_torque``.
+    impact_torque_max : float
+        N m, the spike is never allowed above this (large requests).
+    impact_request_min : float
+        N m, a smaller request approaches as fast as this one (it also sets
+        the longest gap phase).
     traversal_torque : float
         N m, most motor torque the traversal uses to accelerate and brake.
     size_tolerance : float
-        -, relative uncertainty of the backlash size ``alpha``: the approach
-        reaches its final speed ``2 size_tolerance alpha`` before the stop
-        the map assumes and keeps it until contact, at most as far beyond.
+        -, relative uncertainty of the backlash size ``alpha`` before any
+        contact has been measured: the approach reaches its final speed
+        ``2 size_tolerance alpha`` before the stop the map assumes and keeps
+        it until contact, at most as far beyond.
+    plausible : [float, float]
+        -, the smallest and largest backlash the vehicle may have, as
+        factors of ``vehicle.alpha`` (wear, another part, temperature):
+        contact is looked for over the whole band, the learnt size stays in
+        it, and beyond its far end the gap is taken as closed.
+    early_ratio : float
+        -, where a gap smaller than expected would put the stop (the
+        plausible band's near part), the approach is at most this many times
+        the approach speed: an early contact is at most this much harder.
     contact_torque : float
-        N m, contact is detected when the relative speed falls behind the
-        gap model by more than this motor torque explains.
+        N m, contact is detected when the filtered shaft-torque estimate (the
+        motor torque the measured relative speed does not follow) exceeds
+        this, or half the request, whichever is smaller.
+    detection_filter : float
+        -, gain of the first-order filter of that estimate per sample, in
+        (0, 1]: lower rejects more sensor noise and detects later.
+    learning_gain : float
+        -, weight of each measured gap on the learnt size (exponential
+        forgetting), in [0, 1]; 0 turns learning off.
+    side_torque : float
+        N m, after start-up or a fault the contact side is unknown until the
+        observer's twist has stood beyond what this motor torque gives for
+        ``side_time``; until then the eMPC runs alone.
+    side_time : float
+        s, see ``side_torque``.
     """
 
-    impact_torque: Positive = 89.0
-    impact_fraction: Fraction = 0.15
+    impact_torque: Positive = 105.0
+    impact_request: Positive = 20.0
+    impact_torque_max: Positive = 250.0
+    impact_request_min: Positive = 5.0
     traversal_torque: Positive = 150.0
-    size_tolerance: Fraction = 0.2
-    contact_torque: Positive = 1.5
+    size_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.2
+    plausible: list[Positive] = [0.5, 2.0]
+    early_ratio: Annotated[float, Field(ge=1, le=100)] = 1.75
+    contact_torque: Positive = 10.0
+    detection_filter: Annotated[float, Field(gt=0, le=1)] = 0.15
+    learning_gain: Annotated[float, Field(ge=0, le=1)] = 0.5
+    side_torque: NonNegative = 5.0
+    side_time: Positive = 0.1
+
+    @field_validator("plausible")
+    @classmethod
+    def _band(cls, band: list[float]) -> list[float]:
+        if not (len(band) == 2 and band[0] <= 1.0 <= band[1] and band[0] < band[1]):
+            raise ValueError("must be [low, high] factors of vehicle.alpha with low <= 1 <= high, low < high")
+        return band
+
+    @model_validator(mode="after")
+    def _tolerance_inside(self) -> "Lash":
+        lo, hi = self.plausible
+        if not (lo <= 1.0 - self.size_tolerance and 1.0 + self.size_tolerance <= hi):
+            raise _cross_field("size_tolerance", f"1 -/+ size_tolerance must lie inside lash.plausible "
+                               f"[{lo:g}, {hi:g}]", self.size_tolerance)
+        return self
 
 
 class A2l(_Strict):
@@ -552,6 +613,7 @@ class Config(_Strict):
     verification: Verification = Verification()
     ecu: Ecu = Ecu()
     lash: Lash = Lash()
+    sensors: Sensors = Sensors()
     a2l: A2l = A2l()
 
     @model_validator(mode="after")

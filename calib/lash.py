@@ -17,26 +17,30 @@ What depends on the grid point is stored per point (``calib.map_record``):
 ``lash_gain`` (N m s/rad)
     ``i J_m / ts``: the motor torque that changes ``y`` by 1 rad/s within
     one sample in the gap (the deadbeat gain of the speed law).
+``lash_rate`` (rad/s per sqrt(N m))
+    ``impact_torque / sqrt(k J_eq) / sqrt(impact_request)``: the loop
+    approaches the stop at ``v_b = lash_rate sqrt(|d|)``, so a request of
+    ``impact_request`` closes the gap with a shaft-torque spike of
+    ``impact_torque``. When the gap closes at speed ``v``, the shaft absorbs
+    the relative motion of the two inertias,
+    ``J_eq = i^2 J_m J_w / (i^2 J_m + J_w)``, and its torque rises by
+    ``v sqrt(k J_eq)`` (undamped spring-mass impact). The square root
+    follows FF + eMPC, whose own impact speed grows about as ``sqrt(|d|)``
+    (README, "Mode-aware control through the backlash gap"), so the ratio
+    of the two stays about the same for small and large requests.
 ``lash_speed`` (rad/s)
-    ``impact_torque / sqrt(k J_eq)``: the approach speed whose impact
-    raises the shaft torque by at most ``impact_torque``. When the gap
-    closes at speed ``v``, the shaft absorbs the relative motion of the
-    two inertias, ``J_eq = i^2 J_m J_w / (i^2 J_m + J_w)``, and its torque
-    rises by ``v sqrt(k J_eq)`` (undamped spring-mass impact).
-``lash_rate`` (rad/s per N m)
-    ``impact_fraction i J_w / (J_w + i^2 J_m) / sqrt(k J_eq)``: the speed
-    whose impact spike is ``impact_fraction`` of the steady shaft torque a
-    request of 1 N m gives; the loop approaches at
-    ``max(lash_speed, lash_rate |d|)``.
+    ``impact_torque_max / sqrt(k J_eq)``: the largest approach speed, for
+    large requests; below ``impact_request_min`` the request counts as that.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LashTables", "lash_tables", "impact_inertia"]
+__all__ = ["LashTables", "lash_tables", "impact_inertia", "lash_scalars", "gap_time_bound"]
 
 
 @dataclass(frozen=True)
@@ -80,7 +84,71 @@ def lash_tables(config, J_w, gear_ratio) -> LashTables:
     v, lash = config.vehicle, config.lash
     J_w, gear = np.broadcast_arrays(np.asarray(J_w, dtype=float), np.asarray(gear_ratio, dtype=float))
     stiffness = np.sqrt(v.k * impact_inertia(v.J_m, J_w, gear))
-    shaft_per_request = gear * J_w / (J_w + gear**2 * v.J_m)
     return LashTables(lash_gain=gear * v.J_m / config.controller.ts,
-                      lash_speed=lash.impact_torque / stiffness,
-                      lash_rate=lash.impact_fraction * shaft_per_request / stiffness)
+                      lash_speed=lash.impact_torque_max / stiffness,
+                      lash_rate=lash.impact_torque / (stiffness * math.sqrt(lash.impact_request)))
+
+
+def gap_time_bound(config, lash_rate) -> float:
+    """Longest gap phase ``empc_lash`` allows, s: ``4 alpha_max / v_min``,
+    ``v_min = min(lash_rate) sqrt(lash.impact_request_min)``.
+
+    In the gap the law always aims at a speed towards the target stop of at
+    least the approach speed ``v_b >= v_min`` (faster everywhere but in
+    the approach band). Crossing the largest plausible gap, ``2 alpha_max``,
+    at no more than that slowest speed anywhere takes ``2 alpha_max / v_b``;
+    twice that allows for the request turning round mid-gap once. A gap
+    phase that lasts longer ends anyway (``lash_timeout``): the side is then
+    taken as unknown and the eMPC runs alone until the measured twist shows
+    a side again.
+
+    Parameters
+    ----------
+    config : Config
+    lash_rate : ndarray
+        The ``lash_rate`` table, rad/s per sqrt(N m).
+    """
+    alpha_max = config.lash.plausible[1] * config.vehicle.alpha
+    return 4.0 * alpha_max / (float(np.min(lash_rate)) * math.sqrt(config.lash.impact_request_min))
+
+
+def lash_scalars(config, lash_rate) -> dict:
+    """The map scalars of ``empc_lash`` (``aj_map_t`` members ``lash_*``), from the config.
+
+    Parameters
+    ----------
+    config : Config
+    lash_rate : ndarray
+        The ``lash_rate`` table (rad/s per sqrt(N m)): it sets the gap-phase bound.
+
+    Returns
+    -------
+    dict
+        ``lash_alpha`` (rad, the map's half gap), ``lash_margin`` (rad, the
+        approach band's half width before any gap was measured,
+        ``2 size_tolerance alpha``), ``lash_torque`` (N m), ``lash_detect``
+        (N m), ``lash_alpha_min``, ``lash_alpha_max`` (rad, the plausible
+        band), ``lash_early`` (-), ``lash_zone`` (-, the early zone's depth
+        per unit of margin, ``2 (alpha - alpha_min) / lash_margin``),
+        ``lash_filter``, ``lash_learn`` (-), ``lash_side``, ``lash_floor`` (N m),
+        ``lash_confirm`` and ``lash_timeout`` (samples, whole numbers).
+    """
+    v, lash, ts = config.vehicle, config.lash, config.controller.ts
+    margin = 2.0 * lash.size_tolerance * v.alpha
+    alpha_min, alpha_max = lash.plausible[0] * v.alpha, lash.plausible[1] * v.alpha
+    return {
+        "lash_alpha": v.alpha,
+        "lash_margin": margin,
+        "lash_torque": lash.traversal_torque,
+        "lash_detect": lash.contact_torque,
+        "lash_alpha_min": alpha_min,
+        "lash_alpha_max": alpha_max,
+        "lash_early": lash.early_ratio,
+        "lash_zone": (1.0 - lash.plausible[0]) / lash.size_tolerance,
+        "lash_filter": lash.detection_filter,
+        "lash_learn": lash.learning_gain,
+        "lash_side": lash.side_torque,
+        "lash_floor": lash.impact_request_min,
+        "lash_confirm": float(max(1, round(lash.side_time / ts))),
+        "lash_timeout": float(math.ceil(gap_time_bound(config, lash_rate) / ts)),
+    }

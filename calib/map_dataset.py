@@ -56,11 +56,30 @@ class MapScalars:
     lash_alpha : float
         Half backlash gap the map assumes, rad (``vehicle.alpha``).
     lash_margin : float
-        Approach margin ``2 size_tolerance alpha``, rad (``lash.size_tolerance``).
+        Half width of the approach band before any gap was measured,
+        ``2 size_tolerance alpha``, rad (``lash.size_tolerance``).
     lash_torque : float
         Traversal torque bound, N m (``lash.traversal_torque``).
     lash_detect : float
         Contact-detection threshold, N m (``lash.contact_torque``).
+    lash_alpha_min, lash_alpha_max : float
+        Plausible band of the half gap, rad (``lash.plausible`` x ``alpha``).
+    lash_early : float
+        Early-zone speed factor, - (``lash.early_ratio``).
+    lash_zone : float
+        Early zone depth per unit of approach margin, -.
+    lash_filter : float
+        Gain of the contact detector's filter per sample, -.
+    lash_learn : float
+        Weight of a measured gap on the learnt size, -.
+    lash_side : float
+        Motor torque whose twist makes the contact side known, N m.
+    lash_floor : float
+        Smallest request the approach speed is computed for, N m.
+    lash_confirm : float
+        Samples that twist must stand (a whole number).
+    lash_timeout : float
+        Longest gap phase, samples (a whole number; :func:`calib.lash.gap_time_bound`).
     """
 
     ts: float
@@ -76,21 +95,37 @@ class MapScalars:
     lash_margin: float
     lash_torque: float
     lash_detect: float
+    lash_alpha_min: float
+    lash_alpha_max: float
+    lash_early: float
+    lash_zone: float
+    lash_filter: float
+    lash_learn: float
+    lash_side: float
+    lash_floor: float
+    lash_confirm: float
+    lash_timeout: float
 
     @classmethod
-    def from_config(cls, config: Config) -> "MapScalars":
-        """The scalars a map designed from ``config`` carries."""
+    def from_config(cls, config: Config, lash_rate) -> "MapScalars":
+        """The scalars a map designed from ``config`` carries (``lash_rate``: its
+        ``lash_rate`` table, rad/s per sqrt(N m), which bounds the gap phase)."""
+        from calib.lash import lash_scalars
+
         bands = config.plausible_bands()
         return cls(ts=config.controller.ts, torque_min=config.motor.torque_min, torque_max=config.motor.torque_max,
                    K_ff=config.feedforward.K_ff, d_min=config.feedforward.d_min,
                    mass_min=bands["mass"][0], mass_max=bands["mass"][1],
                    gear_min=bands["gear_ratio"][0], gear_max=bands["gear_ratio"][1],
-                   lash_alpha=config.vehicle.alpha, lash_margin=2.0 * config.lash.size_tolerance * config.vehicle.alpha,
-                   lash_torque=config.lash.traversal_torque, lash_detect=config.lash.contact_torque)
+                   **lash_scalars(config, lash_rate))
 
 
 #: Keys of the sidecar's ``scalars`` object, in order.
 SCALAR_KEYS = tuple(f.name for f in fields(MapScalars))
+#: Scalars added after the first sidecars with ``lash_*`` scalars (ABI 4): a
+#: sidecar without them gets them from its config.
+_LATER_SCALARS = ("lash_alpha_min", "lash_alpha_max", "lash_early", "lash_zone", "lash_filter", "lash_learn",
+                  "lash_side", "lash_floor", "lash_confirm", "lash_timeout")
 
 
 @dataclass(frozen=True)
@@ -249,6 +284,12 @@ class MapDataset:
         arrays = {k: array(data[k], k, grid + _POINT_SHAPES[k]) for k in TABLE_KEYS + RADIUS_KEYS}
         scal = data["scalars"] if isinstance(data["scalars"], dict) else {}
         missing = [k for k in SCALAR_KEYS if k not in scal]
+        if missing and set(missing) <= set(_LATER_SCALARS):
+            # A sidecar of an earlier version: the scalars added since follow from its config.
+            from calib.lash import lash_scalars
+
+            scal = {**lash_scalars(config, arrays["lash_rate"]), **scal}
+            missing = []
         if missing:
             raise ValueError(f"{source}: scalars: missing {', '.join(missing)}")
         scalars = MapScalars(**{k: float(array(scal[k], f"scalars.{k}", ())) for k in SCALAR_KEYS})

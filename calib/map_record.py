@@ -76,8 +76,11 @@ class RecordField:
         Units as the C comments list them (None: not listed).
     components : tuple of Component
         One per real, in memory order.
-    bounds : (float, float) or None
-        Physical limits a calibration tool enforces (None: any finite value).
+    bounds : (float, float)
+        The plausible band of every value of the field: ``aj_init`` refuses a
+        map with a value outside it (``AJ_P_LO_INIT`` / ``AJ_P_HI_INIT`` of
+        ``aj_record.h``), the sweep's ``map_bands`` check fails, and the A2L
+        gives it as the limits a calibration tool enforces.
     offset : int
         Index of the first real in the record (set by the layout).
     """
@@ -88,7 +91,7 @@ class RecordField:
     description: str
     c_units: str | None
     components: tuple
-    bounds: tuple | None = None
+    bounds: tuple = (-1e30, 1e30)
     offset: int = 0
 
     @property
@@ -117,34 +120,38 @@ def _lay_out(*fields: RecordField) -> tuple:
 
 #: The record, in memory order (offsets follow from the order).
 RECORD_FIELDS = _lay_out(
+    # The bands are wide: they hold every design of every plausible vehicle
+    # and sample time (1e-4 s to 1 s), and refuse what no design gives (a
+    # steady twist of 1e37 rad per N m, a negative approach speed).
     RecordField("A", "A", (2, 2), "discrete state matrix", "-, s, 1/s, -", (
         Component("A00", "-", "discrete state matrix A[0][0]"),
         Component("A01", "s", "discrete state matrix A[0][1]"),
         Component("A10", "1/s", "discrete state matrix A[1][0]"),
-        Component("A11", "-", "discrete state matrix A[1][1]"))),
+        Component("A11", "-", "discrete state matrix A[1][1]")), bounds=(-1e4, 1e4)),
     RecordField("B", "B", (2,), "input vector", "rad/N m, rad/s/N m", (
         Component("B0", "rad/(N m)", "input vector B[0]"),
-        Component("B1", "rad/(s N m)", "input vector B[1]"))),
+        Component("B1", "rad/(s N m)", "input vector B[1]")), bounds=(-1.0, 1.0)),
     RecordField("F0", "F0", (2,), "reference gain (I - A)^-1 B", "rad/N m, rad/s/N m", (
         Component("F0_0", "rad/(N m)", "reference gain (I - A)^-1 B [0]"),
-        Component("F0_1", "rad/(s N m)", "reference gain (I - A)^-1 B [1]"))),
+        Component("F0_1", "rad/(s N m)", "reference gain (I - A)^-1 B [1]")), bounds=(-1.0, 1.0)),
     RecordField("K", "K", (2,), "feedback gain on r - xh", "N m/rad, N m s/rad", (
         Component("K0", "N m/rad", "feedback gain on the shaft twist error", "{table}_0"),
-        Component("K1", "N m s/rad", "feedback gain on the twist rate error", "{table}_1"))),
+        Component("K1", "N m s/rad", "feedback gain on the twist rate error", "{table}_1")), bounds=(-1e7, 1e7)),
     RecordField("L", "L", (2,), "observer gain, PREDICTOR form (Eq. 45)", "s, - (predictor form)", (
         Component("L0", "s", "observer gain L[0], predictor form (Eq. 45)"),
-        Component("L1", "-", "observer gain L[1], predictor form (Eq. 45)"))),
+        Component("L1", "-", "observer gain L[1], predictor form (Eq. 45)")), bounds=(-1e4, 1e4)),
     RecordField("gamma", "gamma", (), "filter constant, pole 1 + gamma", None, (
         Component("gamma", "-", "filter constant, pole 1 + gamma (-1 in the LQR map)"),), bounds=(-2.0, 0.0)),
     RecordField("lash_gain", "lash_gain", (), "traversal speed gain i J_m / ts (empc_lash)", "N m s/rad", (
         Component("lash_gain", "N m s/rad", "empc_lash: motor torque per rad/s of relative speed in one sample"),),
-        bounds=(0.0, 3.4e38)),
-    RecordField("lash_speed", "lash_speed", (), "approach speed at the impact-torque bound (empc_lash)", "rad/s", (
-        Component("lash_speed", "rad/s", "empc_lash: approach speed, impact_torque / sqrt(k J_eq)"),),
-        bounds=(0.0, 3.4e38)),
-    RecordField("lash_rate", "lash_rate", (), "approach speed per N m of request (empc_lash)", "rad/s/N m", (
-        Component("lash_rate", "rad/(s N m)", "empc_lash: approach speed per N m of request"),),
-        bounds=(0.0, 3.4e38)),
+        bounds=(1e-3, 1e6)),
+    RecordField("lash_speed", "lash_speed", (), "largest approach speed (empc_lash)", "rad/s", (
+        Component("lash_speed", "rad/s", "empc_lash: largest approach speed, impact_torque_max / sqrt(k J_eq)"),),
+        bounds=(1e-3, 100.0)),
+    RecordField("lash_rate", "lash_rate", (), "approach speed per sqrt(N m) of request (empc_lash)",
+                "rad/s/sqrt(N m)", (
+        Component("lash_rate", "rad/(s sqrt(N m))", "empc_lash: approach speed per square root of the request"),),
+        bounds=(1e-5, 100.0)),
 )
 
 #: Field by name.

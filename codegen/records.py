@@ -12,7 +12,7 @@ from __future__ import annotations
 from calib.controllers import MAP_KINDS, record_source
 from calib.map_dataset import MapDataset
 from calib.map_record import POINT_LEN, RECORD_FIELDS, RECORD_USED, pack_records
-from codegen.literals import c_real_array
+from codegen.literals import c_real, c_real_array
 
 __all__ = ["record_layout", "record_sets"]
 
@@ -29,14 +29,21 @@ def record_layout() -> dict:
     dict
         ``point_len``; ``offsets``, ``(macro, offset)`` per field; ``comment``,
         one line per field (name and shape, description, units) and one for
-        the padding.
+        the padding; ``lo``, ``hi``: the C literals of every value's band,
+        in record order (the padding's band is [0, 0]).
     """
+    lo, hi = [], []
+    for f in RECORD_FIELDS:
+        lo += [c_real(f.bounds[0])] * f.length
+        hi += [c_real(f.bounds[1])] * f.length
+    lo += [c_real(0.0)] * (POINT_LEN - RECORD_USED)
+    hi += [c_real(0.0)] * (POINT_LEN - RECORD_USED)
     width = max(len(_dims(f)) for f in RECORD_FIELDS) + 2
     comment = [f"{_dims(f):<{width}}{f.description}; {', '.join(c.unit for c in f.components)}"
                for f in RECORD_FIELDS]
     comment.append(f"{f'{POINT_LEN - RECORD_USED} zeros':<{width}}padding to {POINT_LEN} values")
     return {"point_len": POINT_LEN, "offsets": [(f"AJ_P_{f.name.upper()}", f.offset) for f in RECORD_FIELDS],
-            "comment": comment}
+            "comment": comment, "lo": lo, "hi": hi}
 
 
 def _units_line() -> str:

@@ -14,6 +14,7 @@ import shutil
 import numpy as np
 
 from calib.controllers import MAP_KINDS, map_kind
+from calib.map_dataset import SCALAR_KEYS
 from calib.errors import ToolError
 from calib.map_record import POINT_LEN
 from codegen.epk import loop_abi_version
@@ -43,15 +44,13 @@ def _structs(real):
                     ("name", ctypes.c_char_p), ("hash", ctypes.c_char_p), ("n_mass", ctypes.c_uint32),
                     ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
                         "mass_axis", "gear_axis", "points")] + [
-                    (f, real) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min",
-                                        "mass_min", "mass_max", "gear_min", "gear_max", "lash_alpha",
-                                        "lash_margin", "lash_torque", "lash_detect")] + [
-                    ("verified", ctypes.c_uint32)]
+                    (f, real) for f in SCALAR_KEYS] + [("verified", ctypes.c_uint32)]
 
     class Ctx(ctypes.Structure):
         _fields_ = [("map", ctypes.POINTER(Map)), ("ctrl", ctypes.c_uint32), ("d_ff", real), ("u_prev", real),
                     ("xh", real * 2), ("mass", real), ("gear", real), ("mass_idx", ctypes.c_uint32),
-                    ("gear_idx", ctypes.c_uint32), ("lash_mode", ctypes.c_int32), ("lash_q", real),
+                    ("gear_idx", ctypes.c_uint32), ("lash_mode", ctypes.c_int32), ("lash_from", ctypes.c_int32),
+                    ("lash_q", real), ("lash_n", real), ("lash_res", real), ("lash_ahat", real), ("lash_mhat", real),
                     ("y_prev", real), ("torque_prev", real)]
 
     return Inputs, Outputs, Map, Ctx
@@ -66,10 +65,12 @@ def expected_abi(structs, real) -> list[int]:
             ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
             ctypes.sizeof(O), *(getattr(O, f).offset for f in ("torque", "d_ff", "u", "xh", "flags")),
             ctypes.sizeof(C), *(getattr(C, f).offset for f in ("map", "ctrl", "d_ff", "u_prev", "xh", "mass", "gear",
-                                                               "mass_idx", "gear_idx", "lash_mode", "lash_q",
-                                                               "y_prev", "torque_prev")),
+                                                               "mass_idx", "gear_idx", "lash_mode", "lash_from",
+                                                               "lash_q", "lash_n", "lash_res", "lash_ahat",
+                                                               "lash_mhat", "y_prev", "torque_prev")),
             ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), POINT_LEN * ctypes.sizeof(real),
-            *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "lash_detect", "verified"))]
+            *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "lash_detect", "lash_timeout",
+                                             "verified"))]
 
 
 class CLibrary:
@@ -164,7 +165,10 @@ class CLoop:
                         xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
                         gear=np.array([x.gear for x in c]), lash_mode=np.array([x.lash_mode for x in c]),
                         lash_q=np.array([x.lash_q for x in c]), y_prev=np.array([x.y_prev for x in c]),
-                        torque_prev=np.array([x.torque_prev for x in c]))
+                        torque_prev=np.array([x.torque_prev for x in c]),
+                        lash_from=np.array([x.lash_from for x in c]), lash_n=np.array([x.lash_n for x in c]),
+                        lash_res=np.array([x.lash_res for x in c]), lash_ahat=np.array([x.lash_ahat for x in c]),
+                        lash_mhat=np.array([x.lash_mhat for x in c]))
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
         """One sample for every vehicle: ``(EcuOutput, next contexts)``.

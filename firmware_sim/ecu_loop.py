@@ -33,11 +33,15 @@ class EcuState:
     u_prev : feedback torque of the previous sample, N m (after anti-windup).
     xh : observer state ``[theta_d, dtheta_d]`` estimate for this sample.
     mass, gear : last valid (clipped) scheduling inputs, kg and -.
-    lash_mode : ``empc_lash``'s estimated mode (-1, 0 gap, +1), int.
+    lash_mode : ``empc_lash``'s estimated mode (-1, 0 gap, +1, 2 side unknown), int.
     lash_q : its estimated ``theta_d`` from the gap's centre, rad.
     y_prev : relative speed ``omega_m / i - omega_w`` of the previous sample, rad/s.
     torque_prev : motor torque command of the previous sample, N m.
-    (The last four are None where a loop does not expose them.)
+    lash_from : side the gap was entered from (-1 or +1; 0 before the first gap), int.
+    lash_n : samples in the gap, or (side unknown) samples the side test has held, a whole number.
+    lash_res : filtered shaft-torque estimate of the contact test, N m (motor side, towards the target stop).
+    lash_ahat, lash_mhat : learnt half gap and approach margin, rad.
+    (The ``lash_*``, ``y_prev`` and ``torque_prev`` fields are None where a loop does not expose them.)
     """
 
     d_ff: np.ndarray
@@ -49,6 +53,11 @@ class EcuState:
     lash_q: Optional[np.ndarray] = None
     y_prev: Optional[np.ndarray] = None
     torque_prev: Optional[np.ndarray] = None
+    lash_from: Optional[np.ndarray] = None
+    lash_n: Optional[np.ndarray] = None
+    lash_res: Optional[np.ndarray] = None
+    lash_ahat: Optional[np.ndarray] = None
+    lash_mhat: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)

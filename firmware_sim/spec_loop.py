@@ -34,6 +34,8 @@ in the gap; README, "Mode-aware control through the backlash gap").
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from calib.map_dataset import MapTables
@@ -56,6 +58,19 @@ FLAG_REQUEST_CLIPPED = 1 << 3  # torque request beyond the motor limits
 FLAG_SATURATED = 1 << 4        # d_ff + u beyond the motor limits (anti-windup active)
 FLAG_STATE_RESET = 1 << 5      # the loop state was non-finite: reset as for a fault
 
+#: ``empc_lash``'s mode while the contact side is unknown (``AJ_LASH_UNKNOWN``).
+LASH_UNKNOWN = 2
+#: Smallest learnt approach margin, as a share of the map's ``lash_margin``
+#: (``AJ_LASH_MARGIN_FLOOR``): the position estimate is never trusted closer.
+#: It is also the unit of the estimate's error allowances: the contact
+#: test's start at the smallest plausible gap, the end of the braking curve
+#: (three before the approach band), and the early zone, which begins two
+#: of it sooner (the position at the opening can be that far off with real
+#: sensors and a stiffness off by 20 %).
+LASH_MARGIN_FLOOR = 0.25
+LASH_EARLY_SLACK = 2.0
+LASH_BAND_SLACK = 3.0
+
 #: Share of the traversal torque ``empc_lash``'s switching curve brakes with
 #: (``AJ_LASH_BRAKE_SHARE``): the rest is margin for the road load and the
 #: position estimate, so the law can follow the curve to its end.
@@ -69,6 +84,11 @@ MAX_WHEEL_SPEED = 500.0
 def _in_band(x, lo, hi):
     """``lo <= x <= hi``; False for NaN."""
     return (x >= lo) & (x <= hi)
+
+
+def _clip_band(x, lo, hi):
+    """``x`` within ``[lo, hi]`` (``aj_clip``: below ``lo`` gives ``lo``, above ``hi`` gives ``hi``)."""
+    return np.where(x < lo, lo, np.where(x > hi, hi, x))
 
 
 def _clip_to_axis(axis: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -138,7 +158,8 @@ class SpecLoop:
     def init(self, n: int, request, mass, gear) -> EcuState:
         """State settled at a constant request (N m): ``xh = F0 d``, ``u(k-1) = 0``
         (``aj_init``/``aj_reset``: a non-finite request counts as 0 N m, an
-        implausible mass or gear ratio as the axis' first breakpoint)."""
+        implausible mass or gear ratio as the axis' first breakpoint;
+        ``empc_lash``'s contact side unknown, its learnt gap the map's)."""
         t, sc = self.tables, self.tables.scalars
         mass, gear, request = (np.broadcast_to(np.asarray(a, dtype=float), (n,)).copy() for a in (mass, gear, request))
         mass = np.where(_in_band(mass, sc.mass_min, sc.mass_max), mass, t.mass_axis[0])
@@ -149,16 +170,18 @@ class SpecLoop:
         jg, fg, _ = prelookup(t.gear_axis, gear)
         F0 = _bilinear(t.F0, jm, fm, jg, fg)
         xh = F0 * d[:, None]
-        mode, q = self._lash_rest(d, xh)
-        return EcuState(d_ff=d, u_prev=np.zeros(n), xh=xh, mass=mass, gear=gear, lash_mode=mode, lash_q=q,
-                        y_prev=np.zeros(n), torque_prev=d.copy())
+        zeros = np.zeros(n)
+        return EcuState(d_ff=d, u_prev=zeros.copy(), xh=xh, mass=mass, gear=gear,
+                        lash_mode=np.full(n, LASH_UNKNOWN), lash_q=zeros.copy(), y_prev=zeros.copy(),
+                        torque_prev=d.copy(), lash_from=np.zeros(n, dtype=np.int64), lash_n=zeros.copy(),
+                        lash_res=zeros.copy(), lash_ahat=np.full(n, sc.lash_alpha), lash_mhat=np.full(n, sc.lash_margin))
 
-    def _lash_rest(self, d_ff, xh):
-        """Mode and ``lash_q`` of the safe state: in contact on the side of
-        ``d_ff`` (positive for 0 N m), ``lash_q = side alpha + xh_1``."""
-        alpha = self.tables.scalars.lash_alpha
-        side = d_ff >= 0
-        return np.where(side, 1, -1), np.where(side, alpha, -alpha) + xh[:, 0]
+    def _lash_learnt(self, ahat, mhat):
+        """The learnt gap and margin a reset keeps: each if within its band, else the map's."""
+        sc = self.tables.scalars
+        ok_a = _in_band(ahat, sc.lash_alpha_min, sc.lash_alpha_max)
+        ok_m = _in_band(mhat, LASH_MARGIN_FLOOR * sc.lash_margin, 2.0 * (sc.lash_alpha_max - sc.lash_alpha_min))
+        return np.where(ok_a, ahat, sc.lash_alpha), np.where(ok_m, mhat, sc.lash_margin)
 
     # --- the blocks of Fig. 14 -------------------------------------------------
 
@@ -217,44 +240,151 @@ class SpecLoop:
         return np.where(finite, np.clip(total, sc.torque_min, sc.torque_max), d_ff)
 
     def _lash_mode(self, P, state, d, y):
-        """Mode estimator (``aj_lash_mode``): ``(mode, lash_q, closed)``, where
-        ``closed`` marks the vehicles whose gap closes this sample (their
-        estimate restarts at ``[0, y]`` with an empty filter)."""
+        """Mode estimator (``aj_lash_mode``).
+
+        Returns
+        -------
+        dict
+            ``mode``, ``q``, ``n``, ``res``, ``from_``, ``ahat``, ``mhat``:
+            the next ``lash_*`` state; ``xh``: the observer state this sample
+            uses (replaced where a contact was found or the side became
+            unknown: the twist beyond the stop and the measured rate).
+        """
         sc = self.tables.scalars
         mode, xh0 = state.lash_mode, state.xh[:, 0]
-        side = np.where(mode > 0, 1.0, -1.0)
-        q_contact = side * sc.lash_alpha + xh0
         sigma = np.where(d >= 0, 1.0, -1.0)
-        reach = sc.lash_alpha + sc.lash_margin
+        ahat, mhat = state.lash_ahat, state.lash_mhat
+        F00 = P[:, _F0]
+        # Side unknown: known once |xh_1| stood beyond |F0_0| lash_side for lash_confirm samples.
+        n_unknown = np.where(np.abs(xh0) >= np.abs(F00) * sc.lash_side, state.lash_n + 1.0, 0.0)
+        known = n_unknown >= sc.lash_confirm
+        m_unknown = np.where(known, np.where(xh0 > 0, 1, -1), LASH_UNKNOWN)
+        n_unknown = np.where(known, 0.0, n_unknown)
+        # In contact: q from the twist; the gap opens when the twist changes sign
+        # while the request asks for the other side.
+        side = np.where(mode > 0, 1.0, -1.0)
+        anchor = side * ahat + xh0
+        m_floor = LASH_MARGIN_FLOOR * sc.lash_margin
+        # Clearly twisted: at the stop plus the twist. Near zero twist the
+        # drivetrain may be leaving the stop before the twist estimate shows
+        # it: follow the measured speed, within mhat of the anchor.
+        loose = np.abs(xh0) < np.abs(F00) * sc.lash_side
+        q_int = _clip_band(state.lash_q + (0.5 * sc.ts) * (state.y_prev + y), anchor - mhat, anchor + mhat)
+        q_contact = np.where(loose, q_int, anchor)
+        # Left the stop: the twist predicted for the next sample has changed
+        # sign, or the position has moved m_floor into the gap.
+        ahead = xh0 + sc.ts * state.xh[:, 1]
+        left = (side * ahead < 0) | (side * q_contact < ahat - m_floor)
+        opened = left & (side * sigma < 0)
+        # In the gap: the position integral, the sample count, the filtered residual.
         q_gap = state.lash_q + (0.5 * sc.ts) * (state.y_prev + y)
-        drop = sigma * (P[:, _LASH_GAIN] * (state.y_prev - y) + state.torque_prev)
-        near = (sc.lash_alpha - sigma * q_gap) <= sc.lash_margin
-        gap_mode = np.where(q_gap >= reach, 1, np.where(q_gap <= -reach, -1, np.where(
-            near & (drop > sc.lash_detect), np.where(sigma > 0, 1, -1), 0)))
-        contact = mode != 0
-        opened = contact & (side * xh0 < 0) & (side * sigma < 0)
-        # Right after the gap opened, a twist estimate beyond the other stop puts it there at once.
-        at_stop = np.where(q_contact >= reach, 1, np.where(q_contact <= -reach, -1, 0))
-        new_mode = np.where(contact, np.where(opened, at_stop, mode), gap_mode)
-        return new_mode, np.where(contact, q_contact, q_gap), (opened | ~contact) & (new_mode != 0)
+        res_gap = state.lash_res + sc.lash_filter * (
+            sigma * (state.torque_prev - P[:, _LASH_GAIN] * (y - state.y_prev)) - state.lash_res)
+        unknown, gap = mode == LASH_UNKNOWN, mode == 0
+        contact = ~unknown & ~gap
+        new_mode = np.where(unknown, m_unknown, np.where(contact, np.where(opened, 0, mode), 0))
+        q = np.where(unknown, state.lash_q, np.where(contact, q_contact, q_gap))
+        n = np.where(unknown, n_unknown, np.where(contact, np.where(opened, 0.0, state.lash_n), state.lash_n + 1.0))
+        res = np.where(gap, res_gap, np.where(contact & opened, 0.0, state.lash_res))
+        from_ = np.where(contact & opened, mode, state.lash_from)
+        # Where the gap is now: does it close?
+        in_gap = new_mode == 0
+        reach = (2.0 * sc.lash_alpha_max - ahat) + mhat
+        det = 0.5 * np.abs(d)
+        det = np.where(det > sc.lash_detect, sc.lash_detect, det)
+        beyond_pos, beyond_neg = q >= reach, q <= -reach
+        beyond = beyond_pos | beyond_neg
+        # A contact counts only where a stop can be: towards the far stop not
+        # before the smallest plausible gap, back towards the start stop not
+        # before its margin (elsewhere the residual is noise).
+        frm = np.where(from_ > 0, 1.0, -1.0)
+        travelled = ahat - frm * q
+        plausible = np.where(sigma * frm < 0, travelled >= 2.0 * sc.lash_alpha_min - m_floor, travelled <= mhat)
+        found = ~beyond & (res > det) & plausible
+        timeout = ~beyond & ~found & (n >= sc.lash_timeout)
+        hit = np.where(beyond_pos, 1, np.where(beyond_neg, -1, np.where(sigma > 0, 1, -1)))
+        close = in_gap & (beyond | found)
+        lost = in_gap & timeout
+        # Learning from a detected contact at the far stop.
+        # The twist beyond the stop: the filtered shaft-torque estimate times
+        # F0_0, plus what the drivetrain moved during the filter's lag
+        # ((1 - filter) / filter samples at the measured speed).
+        lag = ((1.0 - sc.lash_filter) / sc.lash_filter) * sc.ts
+        twist = F00 * np.where(res > 0, res, 0.0) + lag * np.where(sigma * y > 0, sigma * y, 0.0)
+        err = -0.5 * ((ahat + frm * q) + twist)
+        learn = in_gap & found & (sigma * frm < 0)
+        m_max = 2.0 * (sc.lash_alpha_max - sc.lash_alpha_min)
+        a_new = _clip_band(ahat + sc.lash_learn * err, sc.lash_alpha_min, sc.lash_alpha_max)
+        m_new = _clip_band((1.0 - sc.lash_learn) * mhat + sc.lash_learn * (4.0 * np.abs(err)), m_floor, m_max)
+        m_fail = np.where(2.0 * mhat > m_max, m_max, 2.0 * mhat)
+        ahat_out = np.where(learn, a_new, ahat)
+        mhat_out = np.where(learn, m_new, np.where((close & beyond) | lost, m_fail, mhat))
+        new_mode = np.where(close, hit, np.where(lost, LASH_UNKNOWN, new_mode))
+        n = np.where(lost, 0.0, n)
+        # Hand-over: the twist beyond the stop from the shaft-torque estimate, the measured rate.
+        twist_hand = np.where(close & found, hit * twist, 0.0)
+        handed = close | lost
+        xh = np.where(handed[:, None], np.stack([twist_hand, y], axis=1), state.xh)
+        return {"mode": new_mode, "q": q, "n": n, "res": res, "from_": from_, "ahat": ahat_out, "mhat": mhat_out,
+                "xh": xh, "handed": handed}
 
-    def _lash_law(self, P, q, d, y):
-        """Traversal law in the gap (``aj_lash_law``): motor torque, N m."""
+    def _lash_law(self, P, state, d, y):
+        """Traversal law in the gap (``aj_lash_law``): motor torque, N m; ``state``
+        holds this sample's ``lash_q``, ``lash_ahat``, ``lash_mhat``, ``lash_from``."""
         sc = self.tables.scalars
         sigma = np.where(d >= 0, 1.0, -1.0)
         gain = P[:, _LASH_GAIN]
-        dist = sc.lash_alpha - sigma * q
+        mh = state.lash_mhat
+        dist = state.lash_ahat - sigma * state.lash_q
         v = sigma * y
-        vb = P[:, _LASH_RATE] * np.abs(d)
-        vb = np.where(~(vb >= P[:, _LASH_SPEED]), P[:, _LASH_SPEED], vb)
+        mag = np.abs(d)
+        vb = P[:, _LASH_RATE] * np.sqrt(np.where(mag > sc.lash_floor, mag, sc.lash_floor))
+        vb = np.where(vb > P[:, _LASH_SPEED], P[:, _LASH_SPEED], vb)
         h = (LASH_BRAKE_SHARE * sc.lash_torque) / gain
-        rad = (vb * vb + h * ((2.0 * (dist - sc.lash_margin)) / sc.ts - v)) + (0.25 * h) * h
-        c = np.sqrt(np.where(rad > 0, rad, 0.0)) - 0.5 * h
-        vn = np.where((dist > sc.lash_margin) & (rad > 0) & (c > vb), c, vb)
+        hh = (0.25 * h) * h
+        # The curve ends at v_b LASH_BAND_SLACK floor margins before the band: the
+        # braking is over before the earliest expected contact, even with the
+        # estimate's error (a stiffness 20 % off biases the twist estimate).
+        rad = (vb * vb + h * ((2.0 * (dist - (mh + LASH_BAND_SLACK * (LASH_MARGIN_FLOOR * sc.lash_margin)))) / sc.ts
+                              - v)) + hh
+        c = np.where(rad > 0, np.sqrt(np.where(rad > 0, rad, 0.0)) - 0.5 * h, vb)
+        # Towards the far stop: at most lash_early vb in the early zone, which
+        # starts where the smallest plausible gap (or lash_zone margins, as the
+        # learnt size tightens) would put the stop, less the estimate's slack.
+        far = np.where(sigma > 0, state.lash_from < 0, state.lash_from > 0)
+        ve = sc.lash_early * vb
+        de = 2.0 * (state.lash_ahat - sc.lash_alpha_min)
+        dz = sc.lash_zone * mh
+        de = np.where(dz < de, dz, de) + LASH_EARLY_SLACK * (LASH_MARGIN_FLOOR * sc.lash_margin)
+        rade = (ve * ve + h * ((2.0 * (dist - de)) / sc.ts - v)) + hh
+        ce = np.where((dist > de) & (rade > 0), np.sqrt(np.where(rade > 0, rade, 0.0)) - 0.5 * h, ve)
+        c = np.where(far & (ce < c), ce, c)
+        outside = dist > mh
+        vn = np.where(outside & (c > vb), c, vb)
+        # In the band: push at most with the request (at least lash_detect), within lash_torque.
+        push = np.abs(d)
+        push = np.where(push < sc.lash_detect, sc.lash_detect, push)
+        push = np.where(push > sc.lash_torque, sc.lash_torque, push)
+        push = np.where(outside, sc.lash_torque, push)
         t = gain * (vn - v)
-        T = sc.lash_torque
-        t = np.where(~np.isfinite(t), 0.0, np.where(t > T, T, np.where(t < -T, -T, t)))
+        t = np.where(~np.isfinite(t), 0.0, np.where(t > push, push, np.where(t < -sc.lash_torque, -sc.lash_torque, t)))
         return np.clip(sigma * t, sc.torque_min, sc.torque_max)
+
+    def _lash_restart(self, P, state, twist, d, d_ff):
+        """The feedforward at a hand-over (``aj_lash_restart``): restarted from
+        the torque the law just applied, or from the torque whose steady
+        twist the drivetrain already has (``xh_1 / F0_0``, when ``F0_0 > 0``)
+        if that is further on, so the command continues without a step;
+        never beyond where the feedforward already is."""
+        sc = self.tables.scalars
+        sigma = np.where(d >= 0, 1.0, -1.0)
+        F00 = P[:, _F0]
+        base = state.torque_prev
+        t_eq = np.where(F00 > 0, twist / np.where(F00 > 0, F00, 1.0), base)
+        base = np.where(np.isfinite(t_eq) & (sigma * t_eq > sigma * base), t_eq, base)
+        base = np.where(base < sc.torque_min, sc.torque_min, np.where(base > sc.torque_max, sc.torque_max, base))
+        restarted = self._feedforward(replace(state, d_ff=base), d)
+        return np.where(sigma * restarted > sigma * d_ff, d_ff, restarted)
 
     @staticmethod
     def _observer(P, xh, torque, y):
@@ -268,8 +398,11 @@ class SpecLoop:
         """Every fault reaction (``aj_fault_handling``): ``(state, outputs)`` to keep."""
         sc = self.tables.scalars
         fault = (out.flags & FLAG_FAULT) != 0
-        state_bad = ~(np.isfinite(new.d_ff) & np.isfinite(new.xh).all(axis=1) & np.isfinite(new.lash_q)
-                      & np.isfinite(new.y_prev)) | ((out.flags & FLAG_STATE_RESET) != 0)
+        finite = np.isfinite(new.d_ff) & np.isfinite(new.xh).all(axis=1)
+        if self.controller == "empc_lash":
+            finite &= (np.isfinite(new.lash_q) & np.isfinite(new.y_prev) & np.isfinite(new.lash_res)
+                       & np.isfinite(new.lash_ahat) & np.isfinite(new.lash_mhat))
+        state_bad = ~finite | ((out.flags & FLAG_STATE_RESET) != 0)
         act = fault | state_bad
         if not act.any():
             return new, out
@@ -284,11 +417,15 @@ class SpecLoop:
                         new.d_ff)
         xh_safe = P[:, _F0_BOTH] * d_ff[:, None]
         flags = np.where(act, (out.flags | np.where(reset, FLAG_STATE_RESET, 0)) & ~FLAG_SATURATED, out.flags)
-        mode_safe, q_safe = self._lash_rest(d_ff, xh_safe)
+        # The safe state: side unknown (the request says nothing about it), the learnt gap kept when plausible.
+        ahat, mhat = self._lash_learnt(new.lash_ahat, new.lash_mhat)
         kept = EcuState(d_ff=d_ff, u_prev=np.where(act, 0.0, new.u_prev),
                         xh=np.where(act[:, None], xh_safe, new.xh), mass=new.mass, gear=new.gear,
-                        lash_mode=np.where(act, mode_safe, new.lash_mode), lash_q=np.where(act, q_safe, new.lash_q),
-                        y_prev=np.where(act, 0.0, new.y_prev), torque_prev=new.torque_prev)
+                        lash_mode=np.where(act, LASH_UNKNOWN, new.lash_mode), lash_q=np.where(act, 0.0, new.lash_q),
+                        y_prev=np.where(act, 0.0, new.y_prev), torque_prev=np.where(act, d_ff, new.torque_prev),
+                        lash_from=np.where(act, 0, new.lash_from), lash_n=np.where(act, 0.0, new.lash_n),
+                        lash_res=np.where(act, 0.0, new.lash_res), lash_ahat=np.where(act, ahat, new.lash_ahat),
+                        lash_mhat=np.where(act, mhat, new.lash_mhat))
         shown = EcuOutput(torque=np.where(act, d_ff, out.torque), d_ff=d_ff, u=np.where(act, 0.0, out.u),
                           xh=np.where((act & reset)[:, None], xh_safe, out.xh), flags=flags)
         return kept, shown
@@ -302,34 +439,45 @@ class SpecLoop:
             d = self._limit_request(request, flags)
             d_ff = self._feedforward(state, d)
             P, m_used, g_used = self._interpolate(mass, gear, flags)
-            mode, q, y_prev, xh_used = state.lash_mode, state.lash_q, state.y_prev, state.xh
+            lash = {"mode": state.lash_mode, "q": state.lash_q, "n": state.lash_n, "res": state.lash_res,
+                    "from_": state.lash_from, "ahat": state.lash_ahat, "mhat": state.lash_mhat}
+            xh_used, y_prev, torque_prev = state.xh, state.y_prev, state.torque_prev
             if self.controller in self.FEEDBACK:
                 y = omega_m / gear - omega_w
                 gap = np.zeros(y.shape, dtype=bool)
-                used = state
                 if self.controller == "empc_lash":
                     # Skipped with a faulty input, as in C (the fault handling resets it).
-                    m_new, q_new, closed = self._lash_mode(P, state, d, y)
-                    mode, q = np.where(fault, mode, m_new), np.where(fault, q, q_new)
-                    closed &= ~fault
-                    gap = ~fault & (mode == 0)
-                    xh_used = np.where(closed[:, None], np.stack([np.zeros_like(y), y], axis=1), state.xh)
-                    used = EcuState(d_ff=state.d_ff, u_prev=np.where(closed, 0.0, state.u_prev), xh=xh_used,
-                                    mass=state.mass, gear=state.gear)
+                    found = self._lash_mode(P, state, d, y)
+                    ok = ~fault
+                    lash = {k: np.where(ok, found[k], v) for k, v in lash.items()}
+                    xh_used = np.where(ok[:, None], found["xh"], state.xh)
+                    gap = ok & (lash["mode"] == 0)
+                    y_prev = y
+                    # Hand-over: the eMPC starts from the estimate with its filter emptied.
+                    handed = ok & found["handed"]
+                    u_prev_used = np.where(handed, 0.0, state.u_prev)
+                    if handed.any():
+                        d_ff = np.where(handed, self._lash_restart(P, state, found["xh"][:, 0], d, d_ff), d_ff)
+                else:
+                    u_prev_used = state.u_prev
+                used = EcuState(d_ff=state.d_ff, u_prev=u_prev_used, xh=xh_used, mass=state.mass, gear=state.gear)
                 u = self._control_law(P, d_ff, used, ~fault)
                 law_flags = np.zeros_like(flags)
                 torque = self._saturate(d_ff, u, law_flags)
                 flags |= np.where(gap, 0, law_flags)
                 if gap.any():
-                    torque = np.where(gap, self._lash_law(P, q, d, y), torque)
+                    now = EcuState(d_ff=d_ff, u_prev=u, xh=xh_used, mass=m_used, gear=g_used, lash_q=lash["q"],
+                                   lash_from=lash["from_"], lash_ahat=lash["ahat"], lash_mhat=lash["mhat"])
+                    torque = np.where(gap, self._lash_law(P, now, d, y), torque)
                 u = torque - d_ff
                 xh_next = self._observer(P, xh_used, torque, y)
-                y_prev = y
             else:
                 u, torque, xh_next = np.zeros_like(d_ff), d_ff, state.xh
-            new = EcuState(d_ff=d_ff, u_prev=u, xh=xh_next, mass=m_used, gear=g_used, lash_mode=mode, lash_q=q,
-                           y_prev=y_prev, torque_prev=torque)
+            new = EcuState(d_ff=d_ff, u_prev=u, xh=xh_next, mass=m_used, gear=g_used, lash_mode=lash["mode"],
+                           lash_q=lash["q"], y_prev=y_prev, torque_prev=torque_prev, lash_from=lash["from_"],
+                           lash_n=lash["n"], lash_res=lash["res"], lash_ahat=lash["ahat"], lash_mhat=lash["mhat"])
             out = EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=xh_used, flags=flags)
             new, out = self._fault_handling(P, d, xh_used, new, out)
-            new.torque_prev = out.torque
+            if self.controller == "empc_lash":
+                new.torque_prev = out.torque
         return out, new

@@ -162,8 +162,10 @@ def _reader(elf):
                 return s.data()[off:off + n]
         raise AssertionError(f"0x{addr:x}: not in a loaded section with contents")
 
-    symbols = {sym.name: sym["st_value"] for sym in ef.get_section_by_name(".symtab").iter_symbols()}
-    return read, symbols, fh
+    symtab = list(ef.get_section_by_name(".symtab").iter_symbols())
+    symbols = {sym.name: sym["st_value"] for sym in symtab}
+    sizes = {sym.name: sym["st_size"] for sym in symtab}
+    return read, (symbols, sizes), fh
 
 
 _FMT = {"FLOAT32_IEEE": "<f", "SBYTE": "<b", "UBYTE": "<B", "ULONG": "<I"}
@@ -172,7 +174,7 @@ _FMT = {"FLOAT32_IEEE": "<f", "SBYTE": "<b", "UBYTE": "<B", "ULONG": "<I"}
 def test_elf_round_trip_equals_the_sidecar(firmware, side):
     work, elf, a2l, target = firmware
     db, model = _load(a2l)
-    read, symbols, fh = _reader(elf)
+    read, (symbols, sizes), fh = _reader(elf)
     layouts = {r.name: r for r in db.query(model.RecordLayout).all()}
     n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
     checked = 0
@@ -208,7 +210,7 @@ def test_elf_round_trip_equals_the_sidecar(firmware, side):
         if ch.type == "VALUE":
             prefix, suffix = (f"{NAME}_lqr_", "lqr") if ch.name.startswith(f"{NAME}_lqr_") else (f"{NAME}_", "empc")
             scalar = ch.name[len(prefix):]
-            assert symbols[f"{NAME}_{suffix}_map"] < ch.address < symbols[f"{NAME}_{suffix}_map"] + 96, ch.name
+            assert symbols[f"{NAME}_{suffix}_map"] < ch.address < symbols[f"{NAME}_{suffix}_map"] + sizes[f"{NAME}_{suffix}_map"], ch.name
             (v,) = struct.unpack("<f", read(ch.address, 4))
             assert np.float32(v) == np.float32(side["scalars"][scalar]), ch.name
             checked += 1
@@ -220,7 +222,7 @@ def test_elf_round_trip_equals_the_sidecar(firmware, side):
     meas = db.query(model.Measurement).all()
     for m in meas:
         base = m.symbol_link.symbolName.split(".")[0]
-        assert symbols[base] <= m.ecu_address.address < symbols[base] + 64, m.name
+        assert symbols[base] <= m.ecu_address.address < symbols[base] + sizes[base], m.name
     fh.close()
     record_figure(f"A2L ELF round trip, {target} (STRICT update; float32 values equal to the sidecar)", checked)
 

@@ -259,9 +259,9 @@ def test_cli_bad_dcm_exit_2_one_line(capsys, tmp_path):
 # --- re-verification and import -------------------------------------------------
 
 def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
-    x15 = tmp_path / "k15.dcm"
-    x15.write_text(scaled(DCM.read_text(), "thesis_van_K0", 1.5))
-    code, out, err = run_cli(capsys, "verify", x15, "--map", MAP, "-o", tmp_path / "v", "--vehicles", "2")
+    x13 = tmp_path / "k13.dcm"
+    x13.write_text(scaled(DCM.read_text(), "thesis_van_K0", 1.3))
+    code, out, err = run_cli(capsys, "verify", x13, "--map", MAP, "-o", tmp_path / "v", "--vehicles", "2")
     assert code == 0, err
     n_cells = len(side["axes"]["mass"]) * len(side["axes"]["gear_ratio"])
     assert f"{n_cells} changed values in 1 object" in out and "thesis_van_K0: 66 cells: [0][0] (mass 1650 kg" in out
@@ -270,10 +270,10 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
     assert rep["passed"] and len(rep["changes"]) == n_cells and rep["map_hash"] == side["hash"]
     k0 = np.asarray(side["K"])[..., 0]
     k0_text = np.asarray(parse_dcm(DCM.read_text())["thesis_van_K0"].values, dtype=float).T
-    k0_x15 = (k0_text * 1.5).astype(np.float32)  # what the edited file says, as the C table would hold it
+    k0_x13 = (k0_text * 1.3).astype(np.float32)  # what the edited file says, as the C table would hold it
     for ch in rep["changes"]:
         a, b = ch["index"]
-        assert ch["table"] == "thesis_van_K0" and ch["new"] == float(k0_x15[a, b])
+        assert ch["table"] == "thesis_van_K0" and ch["new"] == float(k0_x13[a, b])
 
     # x3 destabilises: verify exits 1 naming the failed checks; import-dcm writes nothing
     x3 = tmp_path / "k3.dcm"
@@ -288,19 +288,19 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
         assert code == 1 and "nothing written" in err
     assert not (tmp_path / "none").exists() and sorted(p.name for p in existing.iterdir()) == ["keep.txt"]
 
-    # x1.5 imports: a new bundle, a new hash, the record of the import; the new DCM holds the new values
-    code, out, err = run_cli(capsys, "import-dcm", x15, "--map", MAP, "-o", tmp_path / "new", "--vehicles", "2")
+    # x1.3 imports: a new bundle, a new hash, the record of the import; the new DCM holds the new values
+    code, out, err = run_cli(capsys, "import-dcm", x13, "--map", MAP, "-o", tmp_path / "new", "--vehicles", "2")
     assert code == 0, err
     names = sorted(p.name for p in (tmp_path / "new").iterdir())
     assert names == sorted(p.name for p in (REPO / "maps").iterdir())  # the bundle calib sweep writes
     new = json.loads((tmp_path / "new" / "thesis_van.json").read_text())
     rec = new["verification"]["dcm_import"]
-    assert new["hash"] != side["hash"] and rec["parent_hash"] == side["hash"] and rec["source"] == "k15.dcm"
+    assert new["hash"] != side["hash"] and rec["parent_hash"] == side["hash"] and rec["source"] == "k13.dcm"
     assert len(rec["changes"]) == n_cells and new["verification"]["passed"]
     assert new["hash"] in (tmp_path / "new" / "thesis_van.c").read_text()
     assert np.asarray(new["K"])[..., 1].tolist() == np.asarray(side["K"])[..., 1].tolist()
     blocks = parse_dcm((tmp_path / "new" / "thesis_van.dcm").read_text())
-    assert (np.asarray(blocks["thesis_van_K0"].values).T.astype(np.float32) == k0_x15).all()
+    assert (np.asarray(blocks["thesis_van_K0"].values).T.astype(np.float32) == k0_x13).all()
     # the imported sidecar is a map calib verify accepts (hash intact) and it passes
     code, _, err = run_cli(capsys, "verify", tmp_path / "new" / "thesis_van.json", "-o", tmp_path / "v4",
                            "--vehicles", "2")
@@ -326,7 +326,7 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
     assert code == 0, err
     note = out.strip().splitlines()[-1]
     assert note.startswith(f"map: designed from the config recorded in {tmp_path / 'new' / 'thesis_van.json'}")
-    assert "differ from it in K (" in note and "imported from an edited k15.dcm" in note, note
+    assert "differ from it in K (" in note and "imported from an edited k13.dcm" in note, note
     assert "K_lqr" not in note and "gamma" not in note
 
 def test_bulk_float32_texts_equal_the_per_value_ones():

@@ -5,7 +5,7 @@ arm-none-eabi-gcc, ``-mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16
 errors (a warning fails the build). Budgets of the float build: no
 double-precision soft-float helper (``__aeabi_d*``: a double operation that
 slipped in would run in software, about 10x slower), loop ``.text`` at most
-3072 B, ``aj_step`` stack at most 192 B (``-fstack-usage``, static).
+6144 B, ``aj_step`` stack at most 256 B (``-fstack-usage``, static).
 """
 
 import pytest
@@ -15,10 +15,13 @@ from conftest import record_figure, require_tool
 from firmware_sim.cross_build import cross_build
 
 # Until empc_lash the budgets were 2048 B and 160 B (measured 2020 B, 160 B);
-# its mode estimator and traversal law (AJ_CTRL_LASH) add 880 B of code and
-# 16 B of aj_step frame (measured 2900 B, 176 B): README, "Mode-aware control".
-TEXT_BUDGET = 3072  # B, .text of aj_loop.o
-STACK_BUDGET = 192  # B, aj_step
+# its first mode estimator and traversal law added 880 B of code and 16 B of
+# aj_step frame (2900 B, 176 B, budgets 3072 B / 192 B); the contact test,
+# time bound, learnt gap, hand-over and the plausible bands of every map
+# value in aj_init (issue 22) bring it to 5048 B and 208 B: a few kB of the
+# 256 kB-1 MB of flash of a Cortex-M4F ECU (README, "ECU loop safety").
+TEXT_BUDGET = 6144  # B, .text of aj_loop.o
+STACK_BUDGET = 256  # B, aj_step
 
 
 @pytest.fixture(scope="module")

@@ -98,9 +98,14 @@ verification:
   max_settling_time: 1.0         # s
   max_gap_openings: 2
   max_overshoot_pct: 60.0        # %
-  # calib verify, empc_lash: worst ratio of its impact speed to FF + eMPC's on the
-  # same vehicle, over the box with the backlash 1 -/+ lash.size_tolerance.
+  # calib verify, empc_lash, with ideal and realistic sensors: worst ratio of its
+  # hardest gap closing to FF + eMPC's on the same vehicle, over the box's corners
+  # (and the backlash 1 -/+ lash.size_tolerance) at the grid's corners and nominal point;
+  # the same over the whole plausible backlash band lash.plausible (1: never harder
+  # than FF + eMPC); and the shaft-torque spike of that closing, an absolute limit.
   max_lash_impact_ratio: 0.6
+  max_lash_wide_ratio: 1.0
+  max_lash_impact_torque: 600.0  # N m
 
 ecu:
   # Input plausibility of the ECU loop: a mass estimate or gear ratio outside
@@ -113,13 +118,30 @@ ecu:
 
 lash:
   # empc_lash (README, "Mode-aware control through the backlash gap"): how the
-  # backlash gap is crossed when the request reverses the shaft torque. Chosen
-  # so every goal of the README's goal table holds at the grid's corners.
-  impact_torque: 89.0     # N m, shaft-torque spike allowed at the impact (5 % of 1650 N m)
-  impact_fraction: 0.15   # -, or this share of the shaft torque the request asks for
+  # backlash gap is crossed when the request reverses the shaft torque.
+  impact_torque: 105.0    # N m, shaft-torque spike allowed at the impact of a request of impact_request,
+  impact_request: 20.0    # N m    growing as sqrt(|request|) (as FF + eMPC's own impact speed does)
+  impact_torque_max: 250.0 # N m, never more than this (large requests)
+  impact_request_min: 5.0 # N m, smaller requests approach as fast as this one (sets the longest gap phase)
   traversal_torque: 150.0 # N m, most motor torque used to accelerate and brake in the gap
-  size_tolerance: 0.2     # -, backlash size may differ by +/-20 % from vehicle.alpha
-  contact_torque: 1.5     # N m, contact detected when the speed falls behind the gap model by more
+  size_tolerance: 0.2     # -, backlash size may differ by +/-20 % from vehicle.alpha before it is learnt
+  plausible: [0.5, 2.0]   # -, smallest and largest backlash the vehicle may have, x vehicle.alpha
+  early_ratio: 1.75       # -, approach at most this x faster where a smaller gap would put the stop
+  contact_torque: 10.0    # N m, contact when the filtered shaft-torque estimate (motor side) exceeds this
+  detection_filter: 0.15  # -, gain of that estimate's first-order filter per sample
+  learning_gain: 0.5      # -, weight of each measured gap on the learnt size (0: no learning)
+  side_torque: 5.0        # N m, after start-up or a fault: the side is known once the twist
+  side_time: 0.1          # s,   stood beyond what this motor torque gives for this long
+
+sensors:
+  # What the ECU reads (README, "Sensors"). ideal: the plant's own speeds and
+  # mass (a test setting). realistic: resolver speed with 0.5 rad/s RMS noise,
+  # 0.024 rad/s steps and 1x/2x ripple; wheel speed by edge timing of a
+  # 48-tooth wheel (0.3 % pitch error) over CAN every 10 ms, one frame late;
+  # the mass estimate 5 % high in 10 kg steps. Any field of motor_speed,
+  # wheel_speed or mass given here overrides the preset's value.
+  preset: ideal
+  seed: 0          # noise, tooth pattern and ripple phases (per vehicle)
 
 a2l:
   # Firmware variables the A2L's MEASUREMENTs read (a2ltool --update finds

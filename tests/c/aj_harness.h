@@ -35,12 +35,11 @@
 extern const aj_map_t AJ_HARNESS_EMPC;
 extern const aj_map_t AJ_HARNESS_LQR;
 
-/* Largest magnitude a corrupted table value gets (infinities keep theirs, so
- * aj_init's refusal is still tested). A known limit of the loop, not fixed:
- * aj_init accepts any finite table, but with |F0| d_ff beyond the real
- * type's range (|F0| > 1e36 rad/N m at 250 N m; designs give about 1e-3) the
- * safe state xh = F0 d_ff itself overflows, so no reset can make the state
- * finite. aj_fuzz.c found it; the harness stays below it. */
+/* Largest magnitude a corrupted table value gets (infinities keep theirs):
+ * aj_init refuses every value outside its record band (aj_record.h), so
+ * larger ones test only the refusal, which 1e6 already exceeds for most
+ * fields (and not for A, K, L, whose bands are wider: those are accepted
+ * and run). */
 #define AJ_H_MAX_TABLE ((aj_real_t)1e6)
 #define AJ_H_MAX_AXIS 256u
 #define AJ_H_MAX_POINTS 4096u
@@ -49,8 +48,10 @@ extern const aj_map_t AJ_HARNESS_LQR;
 #define AJ_H_EMPC 0u
 #define AJ_H_LQR 1u
 
-/* Fields a corruption can replace (aj_h_corrupt). */
-#define AJ_H_N_FIELDS 15u
+/* Fields a corruption can replace (aj_h_corrupt): 0-8 the scalars up to
+ * gear_max, 9-10 an axis value, 11 a table value, 12 a size, 13 the
+ * verification or ABI version, 14-27 the lash scalars, 28 a NULL map. */
+#define AJ_H_N_FIELDS 29u
 
 /* A corrupted copy of a map, with its own axes and table. */
 typedef struct aj_h_slot {
@@ -96,7 +97,11 @@ static inline uint32_t aj_h_check_settled(const aj_harness_t *h)
     if ((c->map != m) || (c->ctrl != h->ctrl) || (c->mass_idx > (m->n_mass - 2u)) ||
         (c->gear_idx > (m->n_gear - 2u)) ||
         (aj_inv_within(c->mass, m->mass_axis[0], m->mass_axis[m->n_mass - 1u]) == 0) ||
-        (aj_inv_within(c->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0)) {
+        (aj_inv_within(c->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0) ||
+        /* the contact side unknown after init and reset: the request says nothing about it;
+         * the learnt gap the map's */
+        (c->lash_mode != AJ_LASH_UNKNOWN) || (c->lash_from != 0) ||
+        !aj_inv_same(c->lash_ahat, m->lash_alpha) || !aj_inv_same(c->lash_mhat, m->lash_margin)) {
         v |= AJ_INV_CTX;
     }
     return v;
@@ -193,6 +198,20 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
             s->map.abi_version = AJ_ABI_VERSION + (index >> 1);
         }
         break;
+    case 14u: s->map.lash_alpha = value; break;
+    case 15u: s->map.lash_margin = value; break;
+    case 16u: s->map.lash_torque = value; break;
+    case 17u: s->map.lash_detect = value; break;
+    case 18u: s->map.lash_alpha_min = value; break;
+    case 19u: s->map.lash_alpha_max = value; break;
+    case 20u: s->map.lash_early = value; break;
+    case 21u: s->map.lash_zone = value; break;
+    case 22u: s->map.lash_filter = value; break;
+    case 23u: s->map.lash_learn = value; break;
+    case 24u: s->map.lash_side = value; break;
+    case 25u: s->map.lash_floor = value; break;
+    case 26u: s->map.lash_confirm = value; break;
+    case 27u: s->map.lash_timeout = value; break;
     default: /* a NULL map */
         return aj_h_init_map(h, NULL, which, 0, ctrl, options, request, mass, gear);
     }

@@ -140,7 +140,9 @@ static inline uint32_t aj_inv_check_step(const aj_ctx_t *ctx, const aj_map_t *m,
     }
     if (!(aj_inv_finite(ctx->d_ff) && aj_inv_finite(ctx->u_prev) && aj_inv_finite(ctx->xh[0]) &&
           aj_inv_finite(ctx->xh[1]) && aj_inv_finite(ctx->mass) && aj_inv_finite(ctx->gear) &&
-          aj_inv_finite(ctx->lash_q) && aj_inv_finite(ctx->y_prev) && aj_inv_finite(ctx->torque_prev))) {
+          aj_inv_finite(ctx->lash_q) && aj_inv_finite(ctx->y_prev) && aj_inv_finite(ctx->torque_prev) &&
+          aj_inv_finite(ctx->lash_n) && aj_inv_finite(ctx->lash_res) && aj_inv_finite(ctx->lash_ahat) &&
+          aj_inv_finite(ctx->lash_mhat))) {
         v |= AJ_INV_STATE_NONFINITE;
     }
     if ((strict != 0) && ((out->flags & AJ_FLAG_STATE_RESET) != 0u)) {
@@ -172,64 +174,92 @@ static inline uint32_t aj_inv_check_step(const aj_ctx_t *ctx, const aj_map_t *m,
         (ctx->gear_idx > (m->n_gear - 2u)) ||
         (aj_inv_within(ctx->mass, m->mass_axis[0], m->mass_axis[m->n_mass - 1u]) == 0) ||
         (aj_inv_within(ctx->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0) ||
-        (ctx->lash_mode < -1) || (ctx->lash_mode > 1) || !aj_inv_same(ctx->torque_prev, out->torque) ||
-        /* in the gap the estimate lies strictly between the latest stops */
-        ((ctx->lash_mode == 0) && !(fabs((double)ctx->lash_q) < (double)(aj_real_t)(m->lash_alpha + m->lash_margin)))) {
+        (ctx->lash_mode < -1) || (ctx->lash_mode > 2) || (ctx->lash_from < -1) || (ctx->lash_from > 1) ||
+        ((ctrl == AJ_CTRL_LASH) && !aj_inv_same(ctx->torque_prev, out->torque)) ||
+        /* the learnt gap and margin within their bands */
+        !(((double)ctx->lash_ahat >= (double)m->lash_alpha_min) && ((double)ctx->lash_ahat <= (double)m->lash_alpha_max)) ||
+        !((double)ctx->lash_mhat >= 0.0) ||
+        /* in the gap: the estimate strictly inside the farthest plausible stops, and the phase
+         * shorter than its bound (the time-out ends it at lash_timeout samples) */
+        ((ctx->lash_mode == 0) &&
+         (!(fabs((double)ctx->lash_q) < (2.0 * (double)m->lash_alpha_max - (double)ctx->lash_ahat) +
+                                            (double)ctx->lash_mhat + 1e-6) ||
+          !((double)ctx->lash_n < (double)m->lash_timeout))) ||
+        /* side unknown: the confirmation count below its target */
+        ((ctx->lash_mode == 2) && !((double)ctx->lash_n < (double)m->lash_confirm))) {
         v |= AJ_INV_CTX;
     }
     return v;
 }
 
-static inline int aj_inv_axis_usable(const aj_real_t *axis, uint32_t n)
+static inline int aj_inv_axis_usable(const aj_real_t *axis, uint32_t n, double lo, double hi)
 {
     uint32_t k;
     if ((axis == NULL) || (n < 2u) || (n > 10000u)) {
         return 0;
     }
     for (k = 0u; k < n; ++k) {
-        if (!isfinite(axis[k]) || ((k > 0u) && !(axis[k] > axis[k - 1u]))) {
+        double a = (double)axis[k];
+        if (!isfinite(a) || (a < lo) || (a > hi) || ((k > 0u) && !(axis[k] > axis[k - 1u]))) {
             return 0;
         }
     }
     return 1;
 }
 
-/* The usability rule of aj_loop.h (aj_init), restated. */
+static inline int aj_inv_in(double x, double lo, double hi)
+{
+    return (isfinite(x) && (x >= lo) && (x <= hi)) ? 1 : 0;
+}
+
+/* The usability rule of aj_loop.h (aj_init), restated in double: every
+ * scalar and record value within its band, the relations, the axes. The
+ * band values are the header's (data); the bands are compared in double
+ * with each value as the build holds it. */
 static inline int aj_inv_map_usable(const aj_map_t *m)
 {
-    const aj_real_t zero = (aj_real_t)0;
+    static const aj_real_t lo[AJ_POINT_LEN] = AJ_P_LO_INIT;
+    static const aj_real_t hi[AJ_POINT_LEN] = AJ_P_HI_INIT;
     uint32_t k;
     uint32_t count;
-    if ((m == NULL) || (m->abi_version != AJ_ABI_VERSION) || (m->points == NULL) ||
-        !aj_inv_axis_usable(m->mass_axis, m->n_mass) || !aj_inv_axis_usable(m->gear_axis, m->n_gear)) {
+    if ((m == NULL) || (m->abi_version != AJ_ABI_VERSION) || (m->points == NULL)) {
         return 0;
     }
-    if (!(isfinite(m->ts) && isfinite(m->torque_min) && isfinite(m->torque_max) && isfinite(m->K_ff) &&
-          isfinite(m->d_min) && isfinite(m->mass_min) && isfinite(m->mass_max) && isfinite(m->gear_min) &&
-          isfinite(m->gear_max) && isfinite(m->lash_alpha) && isfinite(m->lash_margin) && isfinite(m->lash_torque) &&
-          isfinite(m->lash_detect))) {
+#define AJ_INV_B(x, name) aj_inv_in((double)(x), (double)(aj_real_t)AJ_B_##name##_MIN, (double)(aj_real_t)AJ_B_##name##_MAX)
+    if (!(AJ_INV_B(m->ts, TS) && AJ_INV_B(m->torque_min, TORQUE) && AJ_INV_B(m->torque_max, TORQUE) &&
+          AJ_INV_B(m->K_ff, K_FF) && AJ_INV_B(m->d_min, D_MIN) && AJ_INV_B(m->mass_min, MASS) &&
+          AJ_INV_B(m->mass_max, MASS) && AJ_INV_B(m->gear_min, GEAR) && AJ_INV_B(m->gear_max, GEAR) &&
+          AJ_INV_B(m->lash_alpha, LASH_ALPHA) && AJ_INV_B(m->lash_alpha_min, LASH_ALPHA) &&
+          AJ_INV_B(m->lash_alpha_max, LASH_ALPHA) && AJ_INV_B(m->lash_margin, LASH_MARGIN) &&
+          AJ_INV_B(m->lash_torque, LASH_TORQUE) && AJ_INV_B(m->lash_detect, LASH_DETECT) &&
+          AJ_INV_B(m->lash_early, LASH_EARLY) && AJ_INV_B(m->lash_zone, LASH_ZONE) &&
+          AJ_INV_B(m->lash_filter, LASH_FILTER) && AJ_INV_B(m->lash_learn, LASH_LEARN) &&
+          AJ_INV_B(m->lash_side, LASH_SIDE) && AJ_INV_B(m->lash_floor, LASH_FLOOR) &&
+          AJ_INV_B(m->lash_confirm, LASH_CONFIRM) && AJ_INV_B(m->lash_timeout, LASH_TIMEOUT))) {
+        return 0;
+    }
+#undef AJ_INV_B
+    /* the relations, in the build's precision as the loop computes them */
+    if (!((m->torque_min < m->torque_max) && (m->mass_min < m->mass_max) && (m->gear_min < m->gear_max) &&
+          (m->lash_alpha_min <= m->lash_alpha) && (m->lash_alpha <= m->lash_alpha_max) &&
+          (m->lash_margin <= ((aj_real_t)2 * (m->lash_alpha_max - m->lash_alpha_min))) &&
+          ((m->lash_timeout * m->ts) <= (aj_real_t)AJ_B_LASH_GAP_MAX_S))) {
+        return 0;
+    }
+    if (!aj_inv_axis_usable(m->mass_axis, m->n_mass, (double)m->mass_min, (double)m->mass_max) ||
+        !aj_inv_axis_usable(m->gear_axis, m->n_gear, (double)m->gear_min, (double)m->gear_max)) {
         return 0;
     }
     count = m->n_mass * m->n_gear;
     for (k = 0u; k < count; ++k) {
         uint32_t e;
         for (e = 0u; e < AJ_POINT_LEN; ++e) {
-            if (!isfinite(m->points[k].v[e])) {
+            if (!aj_inv_in((double)m->points[k].v[e], (double)lo[e], (double)hi[e])) {
                 return 0;
             }
         }
-        if (!(m->points[k].v[AJ_P_LASH_GAIN] > zero)) {
-            return 0;
-        }
     }
-    return ((m->torque_min < m->torque_max) && (m->ts > zero) && (m->K_ff >= zero) && (m->d_min > zero) &&
-            (m->mass_min < m->mass_max) && (m->gear_min > zero) && (m->gear_min < m->gear_max) &&
-            (m->lash_alpha >= zero) && (m->lash_margin >= zero) && isfinite(m->lash_alpha + m->lash_margin) &&
-            (m->lash_torque > zero) && (m->lash_detect >= zero) &&
-            !(m->mass_axis[0] < m->mass_min) && !(m->mass_axis[m->n_mass - 1u] > m->mass_max) &&
-            !(m->gear_axis[0] < m->gear_min) && !(m->gear_axis[m->n_gear - 1u] > m->gear_max))
-               ? 1
-               : 0;
+    return 1;
 }
 
 /* What aj_init(ctx, m, ctrl, ..., options) must return. */
