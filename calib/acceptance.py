@@ -29,7 +29,34 @@ from typing import Callable
 import numpy as np
 
 __all__ = ["Check", "worst_check", "stability_limit", "radius_check", "filter_pole_check", "upper_limit_check",
-           "map_stability_checks", "failed"]
+           "map_stability_checks", "failed", "CHECK_HINTS", "check_hint"]
+
+#: What to change when a check fails (the config keys that move it), by check name.
+CHECK_HINTS = {
+    "grid_stability_empc": "retune controller.Q, controller.R or the observer, or shorten controller.ts",
+    "grid_stability_lqr": "retune controller.Q, controller.R or the observer, or shorten controller.ts",
+    "midpoint_stability_empc": "add grid breakpoints where the tables change fast (grid.mass, grid.gear_ratio)",
+    "midpoint_stability_lqr": "add grid breakpoints where the tables change fast (grid.mass, grid.gear_ratio)",
+    "filter_pole": "retune controller.Q / controller.R (the eMPC's filter constant gamma)",
+    "robust_stability_empc": "retune controller.Q / controller.R for more margin, or narrow verification.robust_*_fraction "
+                             "to the real spread",
+    "robust_stability_lqr": "retune controller.Q / controller.R for more margin, or narrow verification.robust_*_fraction "
+                            "to the real spread",
+    "sim_settling_time": "retune controller.Q / controller.R (more damping) or lower feedforward.K_ff",
+    "sim_gap_openings": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
+    "sim_overshoot_pct": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
+    "sim_lash_impact_ratio": "lower lash.impact_torque (the approach speed) or raise lash.size_tolerance",
+    "sim_lash_wide_ratio": "lower lash.early_ratio, or narrow lash.plausible to the real backlash spread",
+    "sim_lash_impact_torque": "lower lash.impact_torque / lash.impact_torque_max",
+    "sim_lash_settling_time": "raise lash.impact_torque (a faster approach) or retune controller.Q / controller.R",
+    "sim_lash_gap_time": "raise lash.impact_request_min (the slowest approach) or narrow lash.plausible",
+    "map_bands": "a table value or scalar is outside the ECU's plausible band: check the config value it comes from",
+}
+
+
+def check_hint(name: str) -> str:
+    """What to change when the check ``name`` fails (one phrase; empty when unknown)."""
+    return CHECK_HINTS.get(name, "")
 
 
 @dataclass(frozen=True)

@@ -200,7 +200,24 @@ def sweep(config: Config, progress: Optional[Callable[[int, int], None]] = None,
     mid = midpoint_radii(config, mass_axis, gear_axis, design)
     checks = map_stability_checks(config.verification.stability_margin, mass_axis, gear_axis,
                                   {"empc": design.cl_radius_empc, "lqr": design.cl_radius_lqr}, design.filter_pole, mid)
-    return SweepResult(config, mass_axis, gear_axis, design, mid["empc"], mid["lqr"], checks)
+    return SweepResult(config, mass_axis, gear_axis, design, mid["empc"], mid["lqr"],
+                       checks + [_bands(config, design)])
+
+
+def _bands(config: Config, design: Design):
+    """``map_bands`` of the tables and scalars the map would carry (:mod:`calib.map_bands`)."""
+    from dataclasses import asdict
+    from types import SimpleNamespace
+
+    from calib.map_bands import band_check
+
+    sets = {}
+    for kind in MAP_KINDS:
+        gains = controller_gains(design, kind)
+        sets[kind] = SimpleNamespace(A=design.A, B=design.B, F0=design.F0, K=gains.K, L=design.L, gamma=gains.gamma,
+                                     lash_gain=design.lash_gain, lash_speed=design.lash_speed,
+                                     lash_rate=design.lash_rate)
+    return band_check(asdict(MapScalars.from_config(config, design.lash_rate)), sets)
 
 
 def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> MapDataset:
@@ -222,7 +239,7 @@ def map_dataset(result: SweepResult, *, allow_unstable: bool = False) -> MapData
         mass_axis=result.mass_axis,
         gear_axis=result.gear_axis,
         **{key: getattr(d, key) for key in TABLE_KEYS + RADIUS_KEYS},
-        scalars=MapScalars.from_config(cfg),
+        scalars=MapScalars.from_config(cfg, d.lash_rate),
         verification={
             "passed": result.ok,
             "allow_unstable": bool(allow_unstable and not result.ok),

@@ -36,9 +36,14 @@ def stability_checks(config: Config, t: MapDataset) -> list[Check]:
     t : MapDataset
         The map's tables.
     """
+    from dataclasses import asdict
+
+    from calib.map_bands import band_check
+
     mid = midpoint_radii(config, t.mass_axis, t.gear_axis, t)
     return map_stability_checks(config.verification.stability_margin, t.mass_axis, t.gear_axis,
-                                grid_radii(config, t), controller_gains(t, "empc").filter_pole, mid)
+                                grid_radii(config, t), controller_gains(t, "empc").filter_pole, mid) + [
+        band_check(asdict(t.scalars), {kind: t.tables(kind) for kind in MAP_KINDS})]
 
 
 def grid_radii(config: Config, t: MapDataset) -> dict:

@@ -47,8 +47,9 @@ def _range(arr) -> str:
     return f"{np.min(arr): .6g} .. {np.max(arr): .6g}"
 
 
-def summary_table(result, written) -> str:
-    """Plain-text summary of a sweep: grid, gain ranges, worst radius, files."""
+def summary_table(result, written, gate_checks=None) -> str:
+    """Plain-text summary of a sweep: grid, gain ranges, worst radius, the
+    release gate's checks with their margins, files."""
     from calib.acceptance import stability_limit
 
     d = result.design
@@ -69,12 +70,28 @@ def summary_table(result, written) -> str:
         ("worst radius", f"{worst.radius:.6f} ({worst.controller}, {worst.where} mass {worst.mass:g} kg, "
                          f"gear {worst.gear_ratio:g})"),
         ("limit", f"< {stability_limit(result.config.verification.stability_margin):g} (1 - stability_margin)"),
-        ("verification", "passed" if result.ok else f"FAILED ({len(result.violations)} checks)"),
     ]
+    checks = result.checks if gate_checks is None else gate_checks
+    bad = [c for c in checks if not c.passed]
+    rows.append(("verification", (f"passed: all {len(checks)} checks of calib verify" if not bad else
+                                  f"FAILED ({len(bad)} of {len(checks)} checks: {', '.join(c.name for c in bad)})")))
     if written:
         rows.append(("written", ", ".join(str(p) for p in written)))
     width = max(len(k) for k, _ in rows)
-    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+    text = "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+    if gate_checks is not None:
+        text += "\n\n" + gate_table(gate_checks)
+    return text
+
+
+def gate_table(checks) -> str:
+    """The release gate's checks: result, worst value, limit and the margin left (limit - worst)."""
+    lines = [f"{'check':<26} {'result':<6} {'worst':>12}  {'limit':<24} {'margin':>10}"]
+    for c in checks:
+        margin = 0.0 - c.excess  # 0.0 - 0.0 is +0: no "-0" for a check at its limit
+        lines.append(f"{c.name:<26} {'pass' if c.passed else 'FAIL':<6} {c.value:>12.6g}  {c.limit:<24} "
+                     f"{margin:>10.4g}")
+    return "\n".join(lines)
 
 
 def figure_dir(outdir, plot_dir=None) -> Path:
@@ -171,8 +188,10 @@ def freshness_problems(outdir: Path, files: dict, command: str) -> list[str]:
 
 def run(args) -> int:
     from calib.config import load_config
+    from calib.acceptance import check_hint, failed
     from calib.map_dataset import ROUNDING_TOLERANCE, rounding_difference
-    from calib.sweep import map_dataset, sweep
+    from calib.sweep import sweep
+    from firmware_sim.map_checks import release_gate
     from calib_cli.inputs import CONFIG, source_kind
     from calib_cli.progress import ProgressBar
     from codegen.files import check_output_dir, write_files_atomic
@@ -188,16 +207,22 @@ def run(args) -> int:
     n_points = config.grid.mass_values().size * config.grid.gear_values().size
     bar = ProgressBar("sweep", enabled=n_points >= PROGRESS_MIN_POINTS)
     result = sweep(config, progress=bar, allow_large=args.allow_large)
-    if not result.ok:
-        worst = result.violations[0]
-        more = len(result.violations) - 1
+    # The one release gate: every check of calib verify, simulations included.
+    dataset, gate = release_gate(result, allow_unstable=args.allow_unstable,
+                                 progress=ProgressBar("sweep gate simulation"))
+    failed_checks = failed(gate.checks)
+    if failed_checks:
+        worst = failed_checks[0]
+        more = len(failed_checks) - 1
         detail = f"{worst}" + (f" [and {more} more failed check{'s' if more > 1 else ''}]" if more else "")
+        hints = [f"{c.name}: {check_hint(c.name)}" for c in failed_checks if check_hint(c.name)]
         if not args.allow_unstable:
-            print(summary_table(result, []), file=sys.stderr)
-            raise VerificationFailed(f"map verification failed: {detail}; nothing written "
-                                     "(--allow-unstable writes anyway)")
-        print(f"calib: warning: writing a map that failed verification: {detail}", file=sys.stderr)
-    dataset = map_dataset(result, allow_unstable=args.allow_unstable)
+            print(summary_table(result, [], gate.checks), file=sys.stderr)
+            raise VerificationFailed([f"map verification failed: {detail}; nothing written "
+                                      "(--allow-unstable writes it, marked unverified)"]
+                                     + [f"to change: {h}" for h in hints])
+        print(f"calib: warning: writing a map that failed verification (marked unverified, {config.name.upper()}"
+              f"_VERIFIED 0u): {detail}", file=sys.stderr)
     files = _outputs(dataset, outdir, plot_dir, args.plot_format or "png")
     if args.check:
         problems = [p for d, f in files.items() for p in freshness_problems(d, f, run_name(config))]
@@ -227,5 +252,5 @@ def run(args) -> int:
             what = "the map" if folder == outdir else "the figures"
             raise CalibError(f"{folder}: cannot write {what} ({exc.strerror or exc}); "
                              f"{'nothing' if not written else 'the map was not'} written") from None
-    print(summary_table(result, written))
+    print(summary_table(result, written, gate.checks))
     return 0

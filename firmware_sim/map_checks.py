@@ -12,11 +12,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
 from calib.map_dataset import MapDataset
 from calib.verify import robust_radii, robustness_box, stability_checks
 from firmware_sim.sim_checks import simulation_checks
 
-__all__ = ["VerifyRun", "verification", "DcmVerification", "verify_dcm"]
+__all__ = ["VerifyRun", "verification", "release_gate", "DcmVerification", "verify_dcm", "GATE_SCENARIO"]
+
+#: The scenario of the release gate's batch simulation (``calib verify``'s default).
+GATE_SCENARIO = "thesis"
 
 
 class VerifyRun(NamedTuple):
@@ -81,6 +86,54 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
         "simulation": sim.summary,
     }
     return VerifyRun(checks, report, sim.result, robust)
+
+
+def release_gate(result, *, allow_unstable: bool = False, progress=None):
+    """The one release gate of a swept map: every check of ``calib verify``.
+
+    The map is marked verified (sidecar ``verification.passed``, the
+    ``<NAME>_VERIFIED`` macro, hence what ``aj_init`` accepts) only when
+    the stability checks of the sweep *and* every check of
+    :func:`verification` on the map, with its default scenario
+    (:data:`GATE_SCENARIO`) and vehicles, pass. ``calib verify``, ``calib
+    report`` and ``calib import-dcm`` run the same function on the same
+    tables, so each gives the same verdict.
+
+    Parameters
+    ----------
+    result : calib.sweep.SweepResult
+    allow_unstable : bool
+        Record that the map is written although it failed.
+    progress : callable, optional
+
+    Returns
+    -------
+    dataset : MapDataset
+        The map, its ``verification`` record holding the gate's verdict:
+        ``passed``, ``allow_unstable``, ``violations`` (the failed checks,
+        worst first) and ``gate`` (scenario, vehicles and every check's
+        name, verdict, value and limit), besides the sweep's stability
+        record.
+    run : VerifyRun
+    """
+    from dataclasses import replace
+
+    from calib.acceptance import failed
+    from calib.sweep import map_dataset
+    from firmware_sim.scenario import load_scenario
+
+    dataset = map_dataset(result, allow_unstable=allow_unstable)
+    run = verification(dataset, "calib sweep", load_scenario(GATE_SCENARIO), None, progress)
+    passed = all(c.passed for c in run.checks)
+    ver = dict(dataset.verification)
+    ver["passed"] = passed
+    ver["allow_unstable"] = bool(allow_unstable and not passed)
+    ver["violations"] = [str(c) for c in failed(run.checks)]
+    ver["gate"] = {"scenario": GATE_SCENARIO, "vehicles": int(dataset.config.verification.sample_vehicles),
+                   "checks": [{"name": c.name, "passed": bool(c.passed),
+                               "value": float(c.value) if np.isfinite(c.value) else None, "limit": c.limit}
+                              for c in run.checks]}
+    return replace(dataset, verification=ver), run
 
 
 @dataclass

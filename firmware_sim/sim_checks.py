@@ -30,7 +30,8 @@ from firmware_sim.scenario import Scenario, ScenarioEvent
 from firmware_sim.simulate import SimResult, simulate, simulate_metrics
 from firmware_sim.spec_loop import SpecLoop
 
-__all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS"]
+__all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS",
+           "LASH_CHECKS", "GapWatch", "lash_points", "lash_vehicles", "wide_factors"]
 
 #: (check name, metric, verification limit key, limit format): what the batch run checks.
 LIMITED_METRICS = (
@@ -107,7 +108,7 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
                         key=lambda it: np.inf if it[1]["value"] is None else abs(it[1]["value"]))
         value = np.inf if entry["value"] is None else abs(entry["value"])
         checks.append(upper_limit_check(name, value, limit, fmt.format(limit), {"event": ev, **entry["vehicle"]}))
-    lash, lash_summary = lash_checks(config, dataset, scenario, params, m0, i0, hz)
+    lash, lash_summary = lash_checks(config, dataset, scenario, n_vehicles, hz)
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst, "lash": lash_summary}
     return SimulationChecks(checks + lash, summary, res)
@@ -144,55 +145,200 @@ def reversal_scenarios(scenario: Scenario) -> list:
     return out
 
 
-def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, params: PlantParams, m0: float, i0: float,
-                hz: float):
-    """The robust checks of ``empc_lash`` (module docstring) on the box vehicles ``params``.
+class GapWatch:
+    """An :class:`~firmware_sim.ecu_loop.EcuLoop` that records, per vehicle,
+    the longest run of consecutive samples ``empc_lash`` spent in gap mode
+    (``longest``, samples), around another loop whose state has ``lash_mode``."""
+
+    def __init__(self, loop):
+        self.loop = loop
+        self.controller = loop.controller
+        self.longest = None
+        self._run = None
+
+    def init(self, n, request, mass, gear):
+        self._run = np.zeros(n, dtype=np.int64)
+        self.longest = np.zeros(n, dtype=np.int64)
+        return self.loop.init(n, request, mass, gear)
+
+    def step(self, state, omega_m, omega_w, request, mass, gear):
+        out, new = self.loop.step(state, omega_m, omega_w, request, mass, gear)
+        self._run = np.where(np.asarray(new.lash_mode) == 0, self._run + 1, 0)
+        self.longest = np.maximum(self.longest, self._run)
+        return out, new
+
+
+def lash_points(config):
+    """The grid points the robust check of ``empc_lash`` runs at: the grid's
+    four corners and the nominal point (clipped into the grid), ``[(mass, gear)]``."""
+    m, g = config.grid.mass_values(), config.grid.gear_values()
+    nominal = (float(np.clip(config.vehicle.mass_nominal, m[0], m[-1])),
+               float(np.clip(config.vehicle.gear_ratio, g[0], g[-1])))
+    corners = [(float(a), float(b)) for a in (m[0], m[-1]) for b in (g[0], g[-1])]
+    return corners + ([nominal] if nominal not in corners else [])
+
+
+def wide_factors(config):
+    """Backlash factors of the no-worse-than-eMPC rule, over the plausible
+    band ``lash.plausible = [lo, hi]``: ``lo``, ``lo + 0.4 (1 - lo)``,
+    ``1 + 0.5 (hi - 1)``, ``hi`` (0.5, 0.7, 1.5, 2 for the default)."""
+    lo, hi = config.lash.plausible
+    return (lo, lo + 0.4 * (1.0 - lo), 1.0 + 0.5 * (hi - 1.0), hi)
+
+
+def lash_vehicles(config, n_random: int):
+    """The vehicles of the robust check of ``empc_lash``.
+
+    Returns
+    -------
+    dict
+        ``mass``, ``k``, ``c``, ``alpha_factor`` (plant, arrays), ``ecu_mass``,
+        ``gear`` (what the ECU is told and the ratio), ``kind`` (``"corner"``,
+        ``"random"``, ``"wide"``): at every point of :func:`lash_points`, the
+        16 corners of the box (mass, stiffness, damping and backlash
+        ``1 -/+ size_tolerance``) and the nominal vehicle with the backlash
+        at every :func:`wide_factors`; at the nominal point also ``n_random``
+        vehicles drawn uniformly from the box (seeded by ``verification.seed``).
+    """
+    ver, veh, tol = config.verification, config.vehicle, config.lash.size_tolerance
+    rows = []
+    points = lash_points(config)
+    signs = (-1.0, 1.0)
+    for mass, gear in points:
+        for sm in signs:
+            for sk in signs:
+                for sc in signs:
+                    for sa in signs:
+                        rows.append((mass * (1 + sm * ver.robust_mass_fraction), veh.k * (1 + sk * ver.robust_stiffness_fraction),
+                                     veh.c * (1 + sc * ver.robust_damping_fraction), 1 + sa * tol, mass, gear, "corner"))
+        for f in wide_factors(config):
+            rows.append((mass, veh.k, veh.c, f, mass, gear, "wide"))
+    rng = np.random.default_rng(ver.seed)
+    mass, gear = points[-1]
+    for dm, dk, dc, da in zip(*(rng.uniform(-f, f, n_random) for f in (
+            ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction, tol))):
+        rows.append((mass * (1 + dm), veh.k * (1 + dk), veh.c * (1 + dc), 1 + da, mass, gear, "random"))
+    cols = list(zip(*rows))
+    out = {key: np.array(col, dtype=float) for key, col in zip(("mass", "k", "c", "alpha_factor", "ecu_mass", "gear"),
+                                                                cols[:6])}
+    out["kind"] = np.array(cols[6])
+    return out
+
+
+#: Checks of the robust ``empc_lash`` check (pinned names), in report order.
+LASH_CHECKS = ("sim_lash_impact_ratio", "sim_lash_wide_ratio", "sim_lash_impact_torque", "sim_lash_settling_time",
+               "sim_lash_gap_time")
+
+
+def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_random: int, hz: float):
+    """The robust checks of ``empc_lash`` (module docstring).
+
+    Every event of ``scenario`` that reverses the request
+    (:func:`reversal_scenarios`) runs FF + eMPC and ``empc_lash`` on the
+    vehicles of :func:`lash_vehicles`, once with ideal sensors and once with
+    the ``realistic`` preset (:mod:`calib.sensor_config`), the ECU told the
+    grid point's mass and gear ratio. Checks:
+
+    ``sim_lash_impact_ratio``
+        Box corners and random vehicles: ``empc_lash``'s hardest gap
+        closing (``impact_speed_max``) at most ``max_lash_impact_ratio``
+        times FF + eMPC's on the same vehicle, event and sensors (where FF +
+        eMPC closes a gap).
+    ``sim_lash_wide_ratio``
+        The same over the whole plausible backlash band (:func:`wide_factors`),
+        at most ``max_lash_wide_ratio`` (1: never worse than FF + eMPC).
+    ``sim_lash_impact_torque``
+        Box corners and random vehicles: the shaft-torque spike of that
+        closing, ``v sqrt(k J_eq)``, at most ``max_lash_impact_torque``.
+    ``sim_lash_settling_time``
+        Box corners and random vehicles: ``empc_lash`` settles within
+        ``max_settling_time``.
+    ``sim_lash_gap_time``
+        Every vehicle: the longest gap phase is shorter than the map's bound
+        ``lash_timeout ts`` (the time-out never had to end one).
 
     Returns
     -------
     checks : list of Check
-        ``sim_lash_impact_ratio`` and ``sim_lash_settling_time``; none when
-        no event of the scenario reverses the request.
+        In :data:`LASH_CHECKS` order; none when no event reverses the request.
     summary : dict
-        ``alpha_factors`` and the worst ratio and settling time with event and vehicle.
+        The vehicles' description, and per check its worst case with event,
+        sensors and vehicle.
     """
-    ver, tol = config.verification, config.lash.size_tolerance
-    n = params.n
-    factors = np.where(np.arange(n) % 2 == 0, 1.0 - tol, 1.0 + tol)
-    lashed = replace(params, alpha=params.alpha * factors)
+    from calib.lash import impact_inertia
+    from calib.model import load_inertia
+    from calib.sensor_config import sensors_preset
+
+    ver = config.verification
     parts = reversal_scenarios(scenario)
+    veh = lash_vehicles(config, n_random)
+    n = veh["mass"].size
+    described = {"controller": "empc_lash", "compared_with": "empc", "points": [list(p) for p in lash_points(config)],
+                 "box_corners": 16, "random": int(n_random), "wide_factors": list(wide_factors(config)),
+                 "alpha_factors": [1.0 - config.lash.size_tolerance, 1.0 + config.lash.size_tolerance],
+                 "sensors": ["ideal", "realistic"], "events": [p.events[0].name for p in parts]}
     if not parts:
-        # No event reverses the request: no traversal to check.
-        return [], {"controller": "empc_lash", "alpha_factors": [1.0 - tol, 1.0 + tol], "events": []}
-    runs = {"empc": [dict() for _ in range(n)], "empc_lash": [dict() for _ in range(n)]}
-    for part in parts:
-        for ctl in runs:
-            got = simulate_metrics(part, SpecLoop(dataset.tables(ctl), ctl), HybridPlant(lashed, config.controller.ts),
-                                   hz, ecu_mass=m0, ecu_gear=i0)
+        return [], described
+    params = PlantParams.from_config(config, mass=veh["mass"], gear_ratio=veh["gear"], k=veh["k"], c=veh["c"])
+    params = replace(params, alpha=params.alpha * veh["alpha_factor"])
+    stiff = np.sqrt(params.k * impact_inertia(params.J_m, params.J_w, params.i))
+    box = veh["kind"] != "wide"
+    settings = ("ideal", "realistic")
+    worst = {(name, sensors): (-np.inf, None) for name in LASH_CHECKS for sensors in settings}
+
+    def consider(name, value, where):
+        key = (name, where["sensors"])
+        if value > worst[key][0]:
+            worst[key] = (value, where)
+
+    ts = config.controller.ts
+    bound = dataset.scalars.lash_timeout * ts
+    plant = HybridPlant(params, ts)  # one plant for every run: its matrices depend on the vehicles only
+    for sensors in settings:
+        spec = sensors_preset(sensors, config.sensors.seed)
+        for part in parts:
+            runs, gaps = {}, None
+            for ctl in ("empc", "empc_lash"):
+                loop = SpecLoop(dataset.tables(ctl), ctl)
+                if ctl == "empc_lash":
+                    loop = GapWatch(loop)
+                runs[ctl] = simulate_metrics(part, loop, plant, hz, ecu_mass=veh["ecu_mass"],
+                                             ecu_gear=veh["gear"], sensors=spec)
+                if ctl == "empc_lash":
+                    gaps = loop.longest
+            ev = part.events[0].name
             for v in range(n):
-                runs[ctl][v].update(got[v])
-    ratio, settle = (-np.inf, None, None), (-np.inf, None, None)
-    for v in range(n):
-        for ev, m in runs["empc_lash"][v].items():
-            ref = runs["empc"][v][ev]["impact_speed"]
-            if ref:
-                r = (m["impact_speed"] or 0.0) / ref
-                ratio = max(ratio, (r, ev, v), key=lambda it: it[0])
-            st = np.inf if m["settling_time"] is None else m["settling_time"]
-            settle = max(settle, (st, ev, v), key=lambda it: it[0])
-
-    def where(v, ev):
-        return {"event": ev, "mass": float(params.mass[v]), "k": float(params.k[v]), "c": float(params.c[v]),
-                "alpha": float(lashed.alpha[v])}
-
-    checks = []
-    if ratio[1] is not None:
-        checks.append(upper_limit_check("sim_lash_impact_ratio", ratio[0], ver.max_lash_impact_ratio,
-                                        f"<= {ver.max_lash_impact_ratio:g}", where(ratio[2], ratio[1])))
-    checks.append(upper_limit_check("sim_lash_settling_time", settle[0], ver.max_settling_time,
-                                    f"<= {ver.max_settling_time:g} s", where(settle[2], settle[1])))
-    summary = {"controller": "empc_lash", "alpha_factors": [1.0 - tol, 1.0 + tol], "events": [p.events[0].name for p in parts],
-               "worst_impact_ratio": None if ratio[1] is None else {"value": float(ratio[0]), **where(ratio[2], ratio[1])},
-               "worst_settling_time": {"value": None if not np.isfinite(settle[0]) else float(settle[0]),
-                                       **where(settle[2], settle[1])}}
+                where = {"event": ev, "sensors": sensors, "kind": str(veh["kind"][v]), "mass": float(params.mass[v]),
+                         "gear_ratio": float(params.i[v]), "k": float(params.k[v]), "c": float(params.c[v]),
+                         "alpha": float(params.alpha[v]), "alpha_factor": float(veh["alpha_factor"][v])}
+                a, b = runs["empc"][v][ev], runs["empc_lash"][v][ev]
+                lash_imp = b["impact_speed_max"] or 0.0
+                if a["impact_speed_max"]:
+                    consider("sim_lash_impact_ratio" if box[v] else "sim_lash_wide_ratio",
+                             lash_imp / a["impact_speed_max"], where)
+                if box[v]:
+                    consider("sim_lash_impact_torque", lash_imp * float(stiff[v]), where)
+                if box[v]:
+                    consider("sim_lash_settling_time", np.inf if b["settling_time"] is None else b["settling_time"],
+                             where)
+                consider("sim_lash_gap_time", float(gaps[v]) * ts, where)
+    limits = {"sim_lash_impact_ratio": (ver.max_lash_impact_ratio, f"<= {ver.max_lash_impact_ratio:g}"),
+              "sim_lash_wide_ratio": (ver.max_lash_wide_ratio, f"<= {ver.max_lash_wide_ratio:g}"),
+              "sim_lash_impact_torque": (ver.max_lash_impact_torque, f"<= {ver.max_lash_impact_torque:g} N m"),
+              "sim_lash_settling_time": (ver.max_settling_time, f"<= {ver.max_settling_time:g} s"),
+              "sim_lash_gap_time": (bound, f"< {bound:g} s (lash_timeout)")}
+    checks, summary = [], dict(described)
+    for name in LASH_CHECKS:
+        value, where = max((worst[(name, s)] for s in settings), key=lambda vw: vw[0])
+        if where is None:
+            continue  # FF + eMPC closes no gap on this scenario: nothing to compare with
+        limit, text = limits[name]
+        check = upper_limit_check(name, value, limit, text, where)
+        if name == "sim_lash_gap_time":
+            check = replace(check, passed=bool(value < limit))
+        checks.append(check)
+        summary[name] = {"value": None if not np.isfinite(value) else float(value), "limit": float(limit), **where,
+                         "by_sensors": {s: (None if worst[(name, s)][1] is None else
+                                            {"value": float(worst[(name, s)][0]), **worst[(name, s)][1]})
+                                        for s in settings}}
     return checks, summary
