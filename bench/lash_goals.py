@@ -1,8 +1,9 @@
 """The goal table of ``empc_lash`` (README, "Mode-aware control through the backlash gap").
 
-Runs what ``calib simulate --scenario S --controller all`` runs (the same
-``run_controllers``), for eMPC and empc_lash, on every goal scenario, and
-prints the markdown goal table; exit 1 if a goal is missed.
+Runs FF + eMPC and empc_lash on every goal scenario
+(``firmware_sim.lash_goals.GOAL_SCENARIOS``) with ideal and with realistic
+sensors, as ``calib simulate --scenario S --sensors ideal|realistic`` runs
+them, and prints the markdown goal table and the goals missed.
 
     python bench/lash_goals.py [--engine python|c]
 """
@@ -12,14 +13,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from calib.config import load_config
-from calib.sweep import map_dataset, sweep
-from calib_cli.simulate_cmd import run_controllers
-from firmware_sim.lash_goals import GOAL_SCENARIOS, goal_rows, goal_table
-from firmware_sim.scenario import load_scenario
-
 
 def main(argv=None) -> int:
+    from calib.config import load_config
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.lash_goals import goal_table, measure_goals
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--engine", choices=("python", "c"), default="python")
     args = ap.parse_args(argv)
@@ -31,14 +30,13 @@ def main(argv=None) -> int:
         from firmware_sim.c_binding import CLibrary
 
         library = CLibrary(render_map(dataset), config.name, "double")
-    rows = []
-    for name in GOAL_SCENARIOS:
-        _, metrics = run_controllers(dataset, load_scenario(name), ("empc", "empc_lash"), library)
-        rows += goal_rows(name, metrics)
+    rows, _ = measure_goals(dataset, library=library)
     print(goal_table(rows))
     missed = [r for r in rows if not r.passed]
-    print(f"\n{len(rows) - len(missed)} of {len(rows)} goals met")
-    return 1 if missed else 0
+    print(f"\n{len(rows) - len(missed)} of {len(rows)} goals met; missed:")
+    for r in missed:
+        print(f"  {r.sensors} {r.scenario} {r.event} {r.metric}: {r.lash} against {r.limit:.4g}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from calib.errors import CalibError, ConfigError, VerificationFailed
-from calib_cli.simulate_cmd import CHOICES
+from firmware_sim.runs import CONTROLLERS
 
 __all__ = ["register", "run", "REPORT_CONTROLLERS"]
 
 #: Controllers whose responses the report compares: every one ``calib simulate`` runs on a map.
-REPORT_CONTROLLERS = CHOICES
+REPORT_CONTROLLERS = CONTROLLERS
 
 
 def register(sub) -> None:
@@ -77,7 +77,7 @@ def _robust_figures(dataset, scenario, verified):
 def _responses(dataset, scenario):
     """Metrics, response figures (per event and of the whole run) and backlash-traversal figures
     (per event after which the gap opens) of every controller of :data:`REPORT_CONTROLLERS`."""
-    from calib_cli.simulate_cmd import run_controllers
+    from firmware_sim.runs import run_controllers
     from codegen.figure_io import figure_bytes, style
     from codegen.report_html import Figure
     from firmware_sim.outputs import response_figure, traversal_figures

@@ -10,9 +10,7 @@ from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "run_controllers", "CHOICES"]
 
-CHOICES = ("none", "ff", "lqr", "empc", "empc_lash", "impc")
-#: Controllers the C loop runs (impc is a Python benchmark: an online QP).
-C_CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash")
+from firmware_sim.runs import C_CONTROLLERS, CONTROLLERS as CHOICES  # noqa: E402  (light: no numpy at import)
 
 
 def register(sub) -> None:
@@ -46,6 +44,9 @@ def register(sub) -> None:
     p.add_argument("--allow-unstable", action="store_true", help="simulate a map that fails verification")
     p.add_argument("--allow-large", action="store_true",
                    help="sweep a CONFIG even above the work/memory limits estimated from it")
+    p.add_argument("--sensors", metavar="ideal|realistic|FILE",
+                   help="what the ECU reads: the ideal or realistic preset, or a YAML file holding a sensors "
+                   "section (default: the config's sensors section, ideal unless it says otherwise)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--mdf4", action="store_true",
                    help="also write OUTDIR/traces.mf4 (MDF4: one channel group per controller, every CSV signal)")
@@ -54,66 +55,13 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-def _loop(config, dataset, controller, library, allow_unverified=False):
-    """The ECU loop of ``controller``: the C loop when a library is given, else
-    the Python spec loop; ``impc`` is always the Python implicit MPC.
-    ``allow_unverified`` lets ``aj_init`` accept a map that failed verification."""
-    if controller == "impc":
-        from firmware_sim.impc import ImplicitMpcLoop
-
-        c = config.controller
-        return ImplicitMpcLoop(dataset.tables(controller), controller, c.Np, c.Nc, c.Q, c.R)
-    if library is not None:
-        from firmware_sim.c_binding import CLibrary, CLoop
-
-        if isinstance(library, CLibrary):
-            return CLoop(library, controller, allow_unverified=allow_unverified)
-        from firmware_sim.arm_emulator import ArmLoop
-
-        from firmware_sim.c_binding import INIT_ALLOW_UNVERIFIED
-
-        return ArmLoop(library, controller, init_options=INIT_ALLOW_UNVERIFIED if allow_unverified else 0)
-    from firmware_sim.spec_loop import SpecLoop
-
-    return SpecLoop(dataset.tables(controller), controller)
-
-
-def run_controllers(dataset, scenario, controllers, library=None, allow_unverified=False):
-    """Run ``scenario`` in closed loop with each controller on the map ``dataset``.
-
-    Parameters
-    ----------
-    dataset : MapDataset
-    scenario : Scenario
-    controllers : sequence of str
-        Names from :data:`CHOICES`.
-    library : CLibrary or ArmTarget, optional
-        Run the C loop of this library (or of this emulated target build)
-        instead of the Python spec loop.
-    allow_unverified : bool
-        The C loop's ``aj_init`` gets ``AJ_INIT_ALLOW_UNVERIFIED`` (``--allow-unstable``).
-
-    Returns
-    -------
-    results : dict
-        Controller -> SimResult.
-    metrics : dict
-        ``{controller: {event: {metric: value}}}``.
-    """
-    from calib.design import design_point
+def run_controllers(dataset, scenario, controllers, library=None, allow_unverified=False, sensors=None):
+    """:func:`firmware_sim.runs.run_controllers` with a progress bar per controller on stderr."""
     from calib_cli.progress import ProgressBar
-    from firmware_sim.metrics import event_metrics
-    from firmware_sim.simulate import scenario_plant, simulate
+    from firmware_sim.runs import run_controllers as run
 
-    config = dataset.config
-    hz = float(design_point(config).shuffle_hz)
-    results, metrics = {}, {}
-    for ctl in controllers:
-        loop = _loop(config, dataset, ctl, library, allow_unverified)
-        res = simulate(scenario, loop, scenario_plant(config, scenario), progress=ProgressBar(f"simulate {ctl:>4}"))
-        results[ctl] = res
-        metrics[ctl] = event_metrics(res, scenario, hz)
-    return results, metrics
+    return run(dataset, scenario, controllers, library, allow_unverified, sensors,
+               progress=lambda ctl: ProgressBar(f"simulate {ctl:>4}"))
 
 
 def _arm_target(dataset, name, precision):
@@ -187,7 +135,11 @@ def run(args) -> int:
         library = _arm_target(dataset, config.name, args.precision or "float")
     every = C_CONTROLLERS if args.engine != "python" else CHOICES
     controllers = every if args.controller == "all" else (args.controller,)
-    results, metrics = run_controllers(dataset, scenario, controllers, library, allow_unverified=args.allow_unstable)
+    from calib.sensor_config import describe_sensors, sensors_option
+
+    sensors = sensors_option(args.sensors, config.sensors)
+    results, metrics = run_controllers(dataset, scenario, controllers, library, allow_unverified=args.allow_unstable,
+                                       sensors=sensors)
     files = {"metrics.json": metrics_json(metrics)}
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)
@@ -210,6 +162,7 @@ def run(args) -> int:
              + f"; controllers: {', '.join(controllers)}"
              + (f"; impc has no {args.engine} engine, not run" if args.engine != "python" and args.controller == "all"
                 else "")]
+    notes += [f"sensors: {describe_sensors(sensors)}"]
     notes += [f"EXTRAPOLATED: {line}" for line in extrapolated]
     notes += [f"clipped: {line}" for line in beyond_motor_limits(scenario, config)]
     print("\n" + "\n".join(notes))

@@ -1,29 +1,50 @@
 """The goals of ``empc_lash`` against FF + eMPC in the same run (README goal table).
 
-Every goal compares the two controllers on the same scenario event:
+Every goal compares the two controllers on the same scenario event, with
+the same sensors (:mod:`calib.sensor_config`: ``ideal`` or ``realistic``):
 
-``impact_speed``
-    ``empc_lash <= IMPACT_RATIO x empc`` (when eMPC's gap closes in the window);
-``time_to_demand``
-    ``empc_lash <= empc + DEMAND_SLACK`` (s);
+``impact_speed_max``
+    ``empc_lash <= ratio x empc``, the hardest gap closing of the window
+    (``ratio`` :data:`IMPACT_RATIO` with ideal sensors, :data:`IMPACT_RATIO_REAL`
+    with realistic ones), where eMPC closes a gap in the window;
+``shaft_time_to_demand``
+    ``empc_lash <= empc +`` :data:`DEMAND_SLACK` s: the wheels get the
+    torque no later;
 ``gap_openings``
-    ``empc_lash <= empc`` (a traversal closes once, no rebound);
+    ``empc_lash <= empc`` (no added opening);
 ``jerk_rms``, ``peak_shaft_torque``
-    no worse than eMPC's (``|peak|`` for the shaft torque).
+    no worse than eMPC's (``|peak|`` for the shaft torque), ideal sensors;
+``torque_ripple``
+    no more than eMPC's plus :data:`RIPPLE_SLACK` N m, realistic sensors,
+    on windows of at least :data:`RIPPLE_WINDOW` s (the metric is the
+    command's spread over a window's last 0.5 s: the manoeuvre must be over);
+``shaft_delivered_pct``
+    at least eMPC's less :data:`DELIVERED_SLACK` points, on windows shorter
+    than 1 s (rapid reversals: does the torque arrive before the next one).
 
-The scenarios are the thesis manoeuvre and a tip-out plus a tip-in at the
-four corners of the built-in vehicle's grid (:data:`GOAL_SCENARIOS`).
+The scenarios are :data:`GOAL_SCENARIOS`: the thesis manoeuvre, a tip-out
+and a tip-in at the four corners of the built-in vehicle's grid, a slow
+0.5 s ramp, a creep reversal at 0.1 m/s, reversals every 0.3 s and regen to
+drive at the heaviest mass.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["GOAL_SCENARIOS", "IMPACT_RATIO", "DEMAND_SLACK", "Goal", "goal_rows", "goal_table"]
+__all__ = ["GOAL_SCENARIOS", "IMPACT_RATIO", "IMPACT_RATIO_REAL", "DEMAND_SLACK", "RIPPLE_SLACK", "RIPPLE_WINDOW",
+           "DELIVERED_SLACK", "SENSOR_SETTINGS", "Goal", "goal_rows", "goal_table", "measure_goals", "window_lengths"]
 
-GOAL_SCENARIOS = ("thesis", "lash_light_low", "lash_light_high", "lash_heavy_low", "lash_heavy_high")
-IMPACT_RATIO = 0.4
+GOAL_SCENARIOS = ("thesis", "lash_light_low", "lash_light_high", "lash_heavy_low", "lash_heavy_high", "lash_slow_ramp",
+                  "lash_creep", "lash_reversals", "lash_regen_drive")
+#: The sensor settings the goals are measured with.
+SENSOR_SETTINGS = ("ideal", "realistic")
+IMPACT_RATIO = 0.35
+IMPACT_RATIO_REAL = 0.5
 DEMAND_SLACK = 0.05  # s
+RIPPLE_SLACK = 0.1   # N m: the spread of one noise realisation moves by about this much
+RIPPLE_WINDOW = 1.5  # s
+DELIVERED_SLACK = 10.0  # percentage points
 
 
 @dataclass(frozen=True)
@@ -32,36 +53,46 @@ class Goal:
 
     Attributes
     ----------
-    scenario, event, metric : str
-    empc, lash : float
+    scenario, event, metric, sensors : str
+    empc, lash : float or None
         The metric of FF + eMPC and of ``empc_lash``, in the metric's unit.
     limit : float
-        What ``lash`` may be at most (for the peak: its magnitude).
+        The bound ``lash`` must meet (for the peak: its magnitude at most;
+        for ``shaft_delivered_pct``: at least).
     passed : bool
     """
 
     scenario: str
     event: str
     metric: str
+    sensors: str
     empc: float
     lash: float
     limit: float
     passed: bool
 
 
-def _goals(empc: dict, lash: dict):
-    """``(metric, empc value, lash value, limit)`` for one event's metrics."""
-    if empc["impact_speed"] is not None:
-        yield "impact_speed", empc["impact_speed"], lash["impact_speed"], IMPACT_RATIO * empc["impact_speed"]
-    if empc["time_to_demand"] is not None:
-        yield "time_to_demand", empc["time_to_demand"], lash["time_to_demand"], empc["time_to_demand"] + DEMAND_SLACK
-    yield "gap_openings", empc["gap_openings"], lash["gap_openings"], empc["gap_openings"]
-    yield "jerk_rms", empc["jerk_rms"], lash["jerk_rms"], empc["jerk_rms"]
-    yield "peak_shaft_torque", empc["peak_shaft_torque"], lash["peak_shaft_torque"], abs(empc["peak_shaft_torque"])
+def _goals(empc: dict, lash: dict, sensors: str, window: float):
+    """``(metric, empc value, lash value, limit, at_least)`` for one event's metrics."""
+    ratio = IMPACT_RATIO if sensors == "ideal" else IMPACT_RATIO_REAL
+    if empc["impact_speed_max"] is not None:
+        yield "impact_speed_max", empc["impact_speed_max"], lash["impact_speed_max"], ratio * empc["impact_speed_max"], False
+    if empc["shaft_time_to_demand"] is not None:
+        yield ("shaft_time_to_demand", empc["shaft_time_to_demand"], lash["shaft_time_to_demand"],
+               empc["shaft_time_to_demand"] + DEMAND_SLACK, False)
+    yield "gap_openings", empc["gap_openings"], lash["gap_openings"], empc["gap_openings"], False
+    if sensors == "ideal":
+        yield "jerk_rms", empc["jerk_rms"], lash["jerk_rms"], empc["jerk_rms"], False
+        yield "peak_shaft_torque", empc["peak_shaft_torque"], lash["peak_shaft_torque"], abs(empc["peak_shaft_torque"]), False
+    elif window >= RIPPLE_WINDOW:
+        yield "torque_ripple", empc["torque_ripple"], lash["torque_ripple"], empc["torque_ripple"] + RIPPLE_SLACK, False
+    if window < 1.0 and empc["shaft_delivered_pct"] is not None:
+        yield ("shaft_delivered_pct", empc["shaft_delivered_pct"], lash["shaft_delivered_pct"],
+               empc["shaft_delivered_pct"] - DELIVERED_SLACK, True)
 
 
-def goal_rows(scenario: str, metrics: dict, events=None) -> list:
-    """The goals of every event with a gap traversal (or of ``events``).
+def goal_rows(scenario, metrics: dict, sensors: str = "ideal", windows: dict | None = None) -> list:
+    """The goals of every event where FF + eMPC's gap opens.
 
     Parameters
     ----------
@@ -69,33 +100,85 @@ def goal_rows(scenario: str, metrics: dict, events=None) -> list:
     metrics : dict
         ``{controller: {event: {metric: value}}}`` with ``empc`` and
         ``empc_lash`` (``calib simulate``'s ``metrics.json``).
-    events : sequence of str, optional
-        Default: the events where eMPC's gap opens.
+    sensors : {"ideal", "realistic"}
+    windows : dict, optional
+        ``{event: window length, s}``; default 3 s each.
 
     Returns
     -------
     list of Goal
     """
     empc, lash = metrics["empc"], metrics["empc_lash"]
-    names = events if events is not None else [e for e, m in empc.items() if m["gap_openings"] > 0]
     rows = []
-    for ev in names:
-        for metric, a, b, limit in _goals(empc[ev], lash[ev]):
+    for ev in [e for e, m in empc.items() if m["gap_openings"] > 0]:
+        window = 3.0 if windows is None else windows[ev]
+        for metric, a, b, limit, at_least in _goals(empc[ev], lash[ev], sensors, window):
             value = None if b is None else (abs(b) if metric == "peak_shaft_torque" else b)
-            rows.append(Goal(scenario, ev, metric, a, b, limit, value is not None and value <= limit))
+            ok = value is not None and (value >= limit if at_least else value <= limit)
+            rows.append(Goal(scenario, ev, metric, sensors, a, b, limit, ok))
     return rows
+
+
+_UNITS = {"impact_speed_max": "rad/s", "shaft_time_to_demand": "s", "gap_openings": "-", "jerk_rms": "m/s^3",
+          "peak_shaft_torque": "N m", "torque_ripple": "N m", "shaft_delivered_pct": "%"}
+
+
+def _bound(r: Goal) -> str:
+    return {"impact_speed_max": f"<= {IMPACT_RATIO if r.sensors == 'ideal' else IMPACT_RATIO_REAL:g} x empc",
+            "shaft_time_to_demand": f"<= empc + {DEMAND_SLACK:g} s", "gap_openings": "<= empc",
+            "jerk_rms": "<= empc", "peak_shaft_torque": "abs <= abs(empc)",
+            "torque_ripple": f"<= empc + {RIPPLE_SLACK:g} N m",
+            "shaft_delivered_pct": f">= empc - {DELIVERED_SLACK:g}"}[r.metric]
 
 
 def goal_table(rows: list) -> str:
     """Markdown table of goal rows (the README's goal table)."""
-    unit = {"impact_speed": "rad/s", "time_to_demand": "s", "gap_openings": "-", "jerk_rms": "m/s^3",
-            "peak_shaft_torque": "N m"}
-    bound = {"impact_speed": f"<= {IMPACT_RATIO:g} x empc", "time_to_demand": f"<= empc + {DEMAND_SLACK:g} s",
-             "gap_openings": "<= empc", "jerk_rms": "<= empc", "peak_shaft_torque": "abs <= abs(empc)"}
-    lines = ["| scenario | event | metric | empc | empc_lash | goal | limit | met |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| sensors | scenario | event | metric | empc | empc_lash | goal | limit | met |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         fmt = (lambda v: "-" if v is None else (str(v) if isinstance(v, int) else f"{v:.5g}"))
-        lines.append(f"| {r.scenario} | {r.event} | {r.metric} [{unit[r.metric]}] | {fmt(r.empc)} | {fmt(r.lash)} | "
-                     f"{bound[r.metric]} | {fmt(r.limit)} | {'yes' if r.passed else 'NO'} |")
+        lines.append(f"| {r.sensors} | {r.scenario} | {r.event} | {r.metric} [{_UNITS[r.metric]}] | {fmt(r.empc)} | "
+                     f"{fmt(r.lash)} | {_bound(r)} | {fmt(r.limit)} | {'yes' if r.passed else 'NO'} |")
     return "\n".join(lines)
+
+
+def window_lengths(scenario) -> dict:
+    """``{event: metric window length, s}`` (to the next event, at most ``WINDOW_MAX``)."""
+    from firmware_sim.metrics import WINDOW_MAX
+
+    times = [e.time for e in scenario.events] + [scenario.duration]
+    return {e.name: min(t - e.time, WINDOW_MAX) for e, t in zip(scenario.events, times[1:])}
+
+
+def measure_goals(dataset, scenarios=GOAL_SCENARIOS, settings=SENSOR_SETTINGS, library=None):
+    """Run FF + eMPC and ``empc_lash`` on every goal scenario and sensor setting.
+
+    Parameters
+    ----------
+    dataset : MapDataset
+    scenarios : sequence of str
+        Built-in scenario names.
+    settings : sequence of str
+        Sensor presets (:mod:`calib.sensor_config`).
+    library : CLibrary, optional
+        Run the C loop of this build instead of the Python spec.
+
+    Returns
+    -------
+    rows : list of Goal
+    metrics : dict
+        ``{(sensors, scenario): {controller: {event: {metric: value}}}}``.
+    """
+    from calib.sensor_config import sensors_preset
+    from firmware_sim.runs import run_controllers
+    from firmware_sim.scenario import load_scenario
+
+    rows, metrics = [], {}
+    for sensors in settings:
+        spec = sensors_preset(sensors, dataset.config.sensors.seed)
+        for name in scenarios:
+            scenario = load_scenario(name)
+            _, m = run_controllers(dataset, scenario, ("empc", "empc_lash"), library, sensors=spec)
+            metrics[(sensors, name)] = m
+            rows += goal_rows(name, m, sensors, window_lengths(scenario))
+    return rows, metrics

@@ -1,0 +1,86 @@
+"""Running controllers on a scenario with a map: the closed loops ``calib simulate`` and ``calib report`` show.
+
+``run_controllers(dataset, scenario, controllers)`` builds each
+controller's ECU loop (the Python spec, the C loop of a built library, the
+loop cross-built for an emulated Cortex-M4F, or the implicit-MPC peer),
+runs the scenario against the scenario's plant with the given sensors, and
+returns the time series and the event metrics. The CLI only adds a
+progress bar.
+"""
+
+from __future__ import annotations
+
+__all__ = ["run_controllers", "ecu_loop", "CONTROLLERS", "C_CONTROLLERS"]
+
+#: Every controller a run can have: the five of the ECU loop and the implicit-MPC peer.
+CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash", "impc")
+#: The ones the C loop runs (impc is a Python benchmark: an online QP).
+C_CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash")
+
+
+def ecu_loop(config, dataset, controller, library=None, allow_unverified=False):
+    """The ECU loop of ``controller``: the C loop when a library is given, else
+    the Python spec loop; ``impc`` is always the Python implicit MPC.
+    ``allow_unverified`` lets ``aj_init`` accept a map that failed verification."""
+    if controller == "impc":
+        from firmware_sim.impc import ImplicitMpcLoop
+
+        c = config.controller
+        return ImplicitMpcLoop(dataset.tables(controller), controller, c.Np, c.Nc, c.Q, c.R)
+    if library is not None:
+        from firmware_sim.c_binding import CLibrary, CLoop
+
+        if isinstance(library, CLibrary):
+            return CLoop(library, controller, allow_unverified=allow_unverified)
+        from firmware_sim.arm_emulator import ArmLoop
+
+        from firmware_sim.c_binding import INIT_ALLOW_UNVERIFIED
+
+        return ArmLoop(library, controller, init_options=INIT_ALLOW_UNVERIFIED if allow_unverified else 0)
+    from firmware_sim.spec_loop import SpecLoop
+
+    return SpecLoop(dataset.tables(controller), controller)
+
+
+def run_controllers(dataset, scenario, controllers, library=None, allow_unverified=False, sensors=None,
+                    progress=None):
+    """Run ``scenario`` in closed loop with each controller on the map ``dataset``.
+
+    Parameters
+    ----------
+    dataset : MapDataset
+    scenario : Scenario
+    controllers : sequence of str
+        ``none``, ``ff``, ``lqr``, ``empc``, ``empc_lash``, ``impc``.
+    library : CLibrary or ArmTarget, optional
+        Run the C loop of this library (or of this emulated target build)
+        instead of the Python spec loop.
+    allow_unverified : bool
+        The C loop's ``aj_init`` gets ``AJ_INIT_ALLOW_UNVERIFIED`` (``--allow-unstable``).
+    sensors : calib.sensor_config.Sensors, optional
+        What the ECU reads (default: the map config's ``sensors``).
+    progress : callable, optional
+        ``progress(controller)`` gives the progress callback of that run.
+
+    Returns
+    -------
+    results : dict
+        Controller -> SimResult.
+    metrics : dict
+        ``{controller: {event: {metric: value}}}``.
+    """
+    from calib.design import design_point
+    from firmware_sim.metrics import event_metrics
+    from firmware_sim.simulate import scenario_plant, simulate
+
+    config = dataset.config
+    sensors = config.sensors if sensors is None else sensors
+    hz = float(design_point(config).shuffle_hz)
+    results, metrics = {}, {}
+    for ctl in controllers:
+        loop = ecu_loop(config, dataset, ctl, library, allow_unverified)
+        res = simulate(scenario, loop, scenario_plant(config, scenario),
+                       progress=None if progress is None else progress(ctl), sensors=sensors)
+        results[ctl] = res
+        metrics[ctl] = event_metrics(res, scenario, hz)
+    return results, metrics
