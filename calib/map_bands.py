@@ -101,5 +101,5 @@ def band_check(scalars: dict, record_sets: dict) -> Check:
     problems = []
     for kind, tables in record_sets.items():
         problems += [f"{kind}: {p}" for p in band_problems(scalars, tables)]
-    return Check("map_bands", not problems, float(len(problems)), "no value outside its band",
+    return Check("map_bands", not problems, float(len(problems)), "<= 0 values outside their band",
                  {"first": problems[0]} if problems else {}, float(len(problems)))

@@ -210,7 +210,11 @@ def run(args) -> int:
     # The one release gate: every check of calib verify, simulations included.
     dataset, gate = release_gate(result, allow_unstable=args.allow_unstable,
                                  progress=ProgressBar("sweep gate simulation"))
-    failed_checks = failed(gate.checks)
+    # The design's own stability checks first: when one fails, the
+    # simulation checks fail because of it, and it is what to change.
+    design = {c.name for c in result.checks}
+    failed_checks = failed([c for c in gate.checks if c.name in design])
+    failed_checks += [c for c in failed(gate.checks) if c.name not in design]
     if failed_checks:
         worst = failed_checks[0]
         more = len(failed_checks) - 1

@@ -284,49 +284,59 @@ def _import_checks(recorded: dict, verify: dict) -> list[dict]:
 def _lash_summary(simulation: dict, checks: list, config) -> dict | None:
     """The robust check of the mode-aware controller (``verify.json`` ``simulation.lash``), or None.
 
-    Returns ``facts`` (every other entry of the summary: controller, backlash
-    factors, events, ...) and ``worst`` rows, one per ``worst_*`` entry: the
-    check it is (same value and worst case), its result and limit, the event,
-    the vehicle against what the map assumes, and the true backlash as a
-    factor of the map's.
+    Returns ``facts`` (how the vehicles were drawn: checked points, box
+    corners, random draws, backlash factors, sensor settings, events) and
+    ``worst`` rows, one per lash check (``sim_lash_*``): its worst case over
+    both sensor settings with result and limit (from ``verify.json``
+    ``checks``), the event, the sensors, the vehicle against what the map
+    assumes, the true backlash as a factor of the map's, and the worst value
+    under each sensor setting.
     """
     summary = simulation.get("lash")
     if not isinstance(summary, dict):
         return None
     veh = config.vehicle
     assumed = simulation.get("assumed_mass", veh.mass_nominal)
+    by_name = {c["name"]: c for c in checks}
     facts, worst = [], []
     for key, entry in summary.items():
-        if not (key.startswith("worst_") and isinstance(entry, dict)):
-            facts.append((key, ", ".join(format_value(v) for v in entry) if isinstance(entry, list)
-                          else format_value(entry)))
+        if not (isinstance(entry, dict) and "value" in entry):
+            if key == "points":  # [[mass, gear], ...]
+                text = ", ".join(f"{format_value(m)} kg / {format_value(g)}" for m, g in entry)
+            elif isinstance(entry, list):
+                text = ", ".join(format_value(v) for v in entry)
+            else:
+                text = format_value(entry)
+            facts.append((key, text))
             continue
-        where = {k: v for k, v in entry.items() if k != "value"}
-        check = next((c for c in checks if c["where"] == where and c["value"] == entry.get("value")), None)
-        vehicle, rest = [], {}
-        for k, v in where.items():
-            if k == "mass" and isinstance(v, (int, float)):
-                vehicle.append(f"mass {format_value(v)} kg ({100 * (v / assumed - 1):+.3g} % against the "
-                               f"{format_value(assumed)} kg the ECU is told)")
-            elif k in ("k", "c") and isinstance(v, (int, float)):
+        check = by_name.get(key)
+        vehicle = []
+        if isinstance(entry.get("kind"), str):
+            vehicle.append(entry["kind"])
+        if isinstance(entry.get("mass"), (int, float)):
+            vehicle.append(f"mass {format_value(entry['mass'])} kg ({100 * (entry['mass'] / assumed - 1):+.3g} % "
+                           f"against the {format_value(assumed)} kg the ECU is told)")
+        if isinstance(entry.get("gear_ratio"), (int, float)):
+            vehicle.append(f"gear {format_value(entry['gear_ratio'])}")
+        for k in ("k", "c"):
+            v = entry.get(k)
+            if isinstance(v, (int, float)):
                 nominal = getattr(veh, k)
                 vehicle.append(f"{k} {format_value(v)} {WHERE_UNITS[k]}"
                                + (f" ({100 * (v / nominal - 1):+.3g} %)" if nominal else ""))
-            elif k not in ("event", "alpha"):
-                rest[k] = v
-        if rest:
-            vehicle.append(_where(rest))
-        alpha = where.get("alpha")
+        alpha = entry.get("alpha")
         backlash = "-"
         if isinstance(alpha, (int, float)):
             backlash = f"alpha {format_value(alpha)} rad"
             if veh.alpha:
                 backlash += f" = {format_value(alpha / veh.alpha)} x the map's {format_value(veh.alpha)} rad"
-        worst.append({"key": key, "quantity": key[len("worst_"):].replace("_", " "),
-                      "value": format_value(entry.get("value")), "check": check["name"] if check else "-",
+        per = entry.get("by_sensors") or {}
+        sensors = "; ".join(f"{s}: {format_value(w['value']) if isinstance(w, dict) else '-'}"
+                            for s, w in per.items())
+        worst.append({"key": key, "value": format_value(entry.get("value")), "check": key,
                       "limit": check["limit"] if check else "-", "passed": check["passed"] if check else None,
-                      "event": format_value(where.get("event")), "vehicle": ", ".join(vehicle) or "-",
-                      "backlash": backlash})
+                      "event": format_value(entry.get("event")), "sensors": format_value(entry.get("sensors")),
+                      "vehicle": ", ".join(vehicle) or "-", "backlash": backlash, "by_sensors": sensors or "-"})
     return {"controller": summary.get("controller", "-"), "facts": facts, "worst": worst}
 
 
@@ -400,6 +410,7 @@ def render_report(inputs: ReportInputs) -> bytes:
         "robust_figures": inputs.robust_figures,
         "lash": _lash_summary(inputs.verify["simulation"], inputs.verify["checks"], d.config),
         "nominal_alpha": d.config.vehicle.alpha,
+        "lash_tolerance": d.config.lash.size_tolerance,
         "scenario": inputs.scenario,
         "events": inputs.events,
         "controllers": controllers,

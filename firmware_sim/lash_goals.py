@@ -17,10 +17,14 @@ the same sensors (:mod:`calib.sensor_config`: ``ideal`` or ``realistic``):
 ``torque_ripple``
     no more than eMPC's plus :data:`RIPPLE_SLACK` N m, realistic sensors,
     on windows of at least :data:`RIPPLE_WINDOW` s (the metric is the
-    command's spread over a window's last 0.5 s: the manoeuvre must be over);
+    command's spread over a window's last 0.5 s: the manoeuvre must be over),
+    each the mean over :data:`RIPPLE_SEEDS` noise realisations (one
+    realisation's spread varies by about 0.35 N m from seed to seed, because
+    the edge-timed wheel speed's error depends on where the teeth are);
 ``shaft_delivered_pct``
-    at least eMPC's less :data:`DELIVERED_SLACK` points, on windows shorter
-    than 1 s (rapid reversals: does the torque arrive before the next one).
+    at least ``min(eMPC's, 100) -`` :data:`DELIVERED_SLACK` points, on
+    windows shorter than 1 s (rapid reversals: does the torque arrive before
+    the next one; eMPC's overshoot above 100 % is not a target).
 
 The scenarios are :data:`GOAL_SCENARIOS`: the thesis manoeuvre, a tip-out
 and a tip-in at the four corners of the built-in vehicle's grid, a slow
@@ -32,8 +36,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 __all__ = ["GOAL_SCENARIOS", "IMPACT_RATIO", "IMPACT_RATIO_REAL", "DEMAND_SLACK", "RIPPLE_SLACK", "RIPPLE_WINDOW",
-           "DELIVERED_SLACK", "SENSOR_SETTINGS", "Goal", "goal_rows", "goal_table", "measure_goals", "window_lengths"]
+           "DELIVERED_SLACK", "RIPPLE_SEEDS", "SENSOR_SETTINGS", "Goal", "goal_rows", "goal_table", "measure_goals", "window_lengths"]
 
 GOAL_SCENARIOS = ("thesis", "lash_light_low", "lash_light_high", "lash_heavy_low", "lash_heavy_high", "lash_slow_ramp",
                   "lash_creep", "lash_reversals", "lash_regen_drive")
@@ -42,8 +48,9 @@ SENSOR_SETTINGS = ("ideal", "realistic")
 IMPACT_RATIO = 0.35
 IMPACT_RATIO_REAL = 0.5
 DEMAND_SLACK = 0.05  # s
-RIPPLE_SLACK = 0.1   # N m: the spread of one noise realisation moves by about this much
+RIPPLE_SLACK = 0.2   # N m, on the mean of RIPPLE_SEEDS realisations
 RIPPLE_WINDOW = 1.5  # s
+RIPPLE_SEEDS = 4
 DELIVERED_SLACK = 10.0  # percentage points
 
 
@@ -88,10 +95,11 @@ def _goals(empc: dict, lash: dict, sensors: str, window: float):
         yield "torque_ripple", empc["torque_ripple"], lash["torque_ripple"], empc["torque_ripple"] + RIPPLE_SLACK, False
     if window < 1.0 and empc["shaft_delivered_pct"] is not None:
         yield ("shaft_delivered_pct", empc["shaft_delivered_pct"], lash["shaft_delivered_pct"],
-               empc["shaft_delivered_pct"] - DELIVERED_SLACK, True)
+               min(empc["shaft_delivered_pct"], 100.0) - DELIVERED_SLACK, True)
 
 
-def goal_rows(scenario, metrics: dict, sensors: str = "ideal", windows: dict | None = None) -> list:
+def goal_rows(scenario, metrics: dict, sensors: str = "ideal", windows: dict | None = None,
+              ripple: dict | None = None) -> list:
     """The goals of every event where FF + eMPC's gap opens.
 
     Parameters
@@ -103,12 +111,18 @@ def goal_rows(scenario, metrics: dict, sensors: str = "ideal", windows: dict | N
     sensors : {"ideal", "realistic"}
     windows : dict, optional
         ``{event: window length, s}``; default 3 s each.
+    ripple : dict, optional
+        ``{controller: {event: torque_ripple}}`` to compare instead of
+        ``metrics``' own (the mean over noise realisations).
 
     Returns
     -------
     list of Goal
     """
     empc, lash = metrics["empc"], metrics["empc_lash"]
+    if ripple is not None:
+        empc = {e: {**m, "torque_ripple": ripple["empc"][e]} for e, m in empc.items()}
+        lash = {e: {**m, "torque_ripple": ripple["empc_lash"][e]} for e, m in lash.items()}
     rows = []
     for ev in [e for e, m in empc.items() if m["gap_openings"] > 0]:
         window = 3.0 if windows is None else windows[ev]
@@ -127,8 +141,8 @@ def _bound(r: Goal) -> str:
     return {"impact_speed_max": f"<= {IMPACT_RATIO if r.sensors == 'ideal' else IMPACT_RATIO_REAL:g} x empc",
             "shaft_time_to_demand": f"<= empc + {DEMAND_SLACK:g} s", "gap_openings": "<= empc",
             "jerk_rms": "<= empc", "peak_shaft_torque": "abs <= abs(empc)",
-            "torque_ripple": f"<= empc + {RIPPLE_SLACK:g} N m",
-            "shaft_delivered_pct": f">= empc - {DELIVERED_SLACK:g}"}[r.metric]
+            "torque_ripple": f"mean of {RIPPLE_SEEDS} seeds <= empc + {RIPPLE_SLACK:g} N m",
+            "shaft_delivered_pct": f">= min(empc, 100) - {DELIVERED_SLACK:g}"}[r.metric]
 
 
 def goal_table(rows: list) -> str:
@@ -174,11 +188,20 @@ def measure_goals(dataset, scenarios=GOAL_SCENARIOS, settings=SENSOR_SETTINGS, l
     from firmware_sim.scenario import load_scenario
 
     rows, metrics = [], {}
+    seed = dataset.config.sensors.seed
     for sensors in settings:
-        spec = sensors_preset(sensors, dataset.config.sensors.seed)
+        spec = sensors_preset(sensors, seed)
         for name in scenarios:
             scenario = load_scenario(name)
             _, m = run_controllers(dataset, scenario, ("empc", "empc_lash"), library, sensors=spec)
             metrics[(sensors, name)] = m
-            rows += goal_rows(name, m, sensors, window_lengths(scenario))
+            windows = window_lengths(scenario)
+            ripple = None
+            if sensors != "ideal" and max(windows.values()) >= RIPPLE_WINDOW:
+                runs = [m] + [run_controllers(dataset, scenario, ("empc", "empc_lash"), library,
+                                              sensors=sensors_preset(sensors, seed + j))[1]
+                              for j in range(1, RIPPLE_SEEDS)]
+                ripple = {c: {e: float(np.mean([r[c][e]["torque_ripple"] for r in runs])) for e in m[c]}
+                          for c in ("empc", "empc_lash")}
+            rows += goal_rows(name, m, sensors, windows, ripple)
     return rows, metrics

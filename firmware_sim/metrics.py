@@ -46,8 +46,9 @@ event (or the end), at most :data:`WINDOW_MAX` seconds. Definitions:
     torque arrives at all.
 ``torque_ripple`` (N m)
     Standard deviation of the motor torque command over the window's last
-    ``FINAL_SPAN`` seconds: how much the command moves once the manoeuvre
-    is over (sensor noise through the loop).
+    ``FINAL_SPAN`` seconds, the window's end sample left out (it answers the
+    next event): how much the command moves once the manoeuvre is over
+    (sensor noise through the loop).
 ``accel_p2p`` (m/s^2)
     Peak-to-peak vehicle acceleration over the first shuffle period after
     the event (``1 / shuffle_hz`` of the design model).
@@ -302,7 +303,9 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
     delivered_step = demand[-1] - initial
     delivered = (100.0 * (peak - initial) / delivered_step if abs(delivered_step) >= SETTLE_BAND_MIN
                  else float("nan"))
-    ripple = float(np.std(motor[tw >= t1 - FINAL_SPAN]))
+    # The sample at t1 already answers the next event's request: not ripple.
+    last = (tw >= t1 - FINAL_SPAN) & (tw < t1 - 1e-9)
+    ripple = float(np.std(motor[last])) if last.sum() >= 2 else float("nan")
     p = (tw >= t0) & (tw <= t0 + 1.0 / design_shuffle_hz)
     acc = accel[p]
     p2p = float(acc.max() - acc.min())

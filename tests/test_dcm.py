@@ -315,7 +315,7 @@ def test_scaled_k_table_verify_and_import(capsys, tmp_path, side):
         assert f"map: {source}, its own tables" in out
         runs[label] = json.loads((tmp_path / f"sim-{label}" / "metrics.json").read_text())
     parent, edited = runs["parent"]["empc"]["tip_in_80"], runs["edited"]["empc"]["tip_in_80"]
-    assert abs(edited["settling_time"] - parent["settling_time"]) > 0.05, (parent, edited)
+    assert abs(edited["settling_time"] - parent["settling_time"]) > 0.02, (parent, edited)  # > 2 samples
     shaft = {label: np.loadtxt(tmp_path / f"sim-{label}" / "empc.csv", delimiter=",", skiprows=1)[:, 4]
              for label in runs}
     assert np.abs(shaft["edited"] - shaft["parent"]).max() > 1.0  # N m

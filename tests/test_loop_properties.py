@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, example, given, settings, strategies as st
 
-from calib.map_record import FIELD
+from calib.map_bands import GAP_TIME_MAX, SCALAR_BANDS
+from calib.map_record import POINT_LEN, RECORD_FIELDS
 from firmware_sim.c_binding import CLoop
 from firmware_sim.plant import HybridPlant, PlantParams
 from firmware_sim.spec_loop import FLAG_FAULT, FLAG_STATE_RESET, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
@@ -100,7 +101,8 @@ def _run(loop, lib, init, rows, reset_at, reset_args):
         outs.append([out.torque[0], out.d_ff[0], out.u[0], out.xh[0, 0], out.xh[0, 1]])
         flags.append(int(out.flags[0]))
         states.append([snap.d_ff[0], snap.u_prev[0], snap.xh[0, 0], snap.xh[0, 1], snap.mass[0], snap.gear[0],
-                       snap.lash_mode[0], snap.lash_q[0], snap.y_prev[0], snap.torque_prev[0]])
+                       snap.lash_mode[0], snap.lash_q[0], snap.y_prev[0], snap.torque_prev[0], snap.lash_from[0],
+                       snap.lash_n[0], snap.lash_res[0], snap.lash_ahat[0], snap.lash_mhat[0]])
     return np.array(outs), np.array(flags), np.array(states)
 
 
@@ -137,10 +139,17 @@ def test_invariants_over_the_input_space(dataset, libs, data):
         expected = [_rule_fault(r, s, "float" if name == "float" else "double") for r in rows]
         assert [bool(f & FLAG_FAULT) for f in flags] == expected, name
         assert not any(f & FLAG_STATE_RESET for f in flags), name
-        mode, q = states[:, 6], states[:, 7]
-        assert np.all(np.isin(mode, (-1, 0, 1))), name
-        # In the gap the estimate lies strictly between the latest stops (else the gap has closed).
-        assert np.all(np.abs(q[mode == 0]) < s.lash_alpha + s.lash_margin), name
+        mode, q, side, n_count, ahat, mhat = (states[:, j] for j in (6, 7, 10, 11, 13, 14))
+        # Modes: -1 / +1 in contact on that side, 0 in the gap, 2 side unknown.
+        assert np.all(np.isin(mode, (-1, 0, 1, 2))) and np.all(np.isin(side, (-1, 0, 1))), name
+        # The learnt gap stays in the plausible band; the learnt margin is >= 0.
+        assert np.all((ahat >= s.lash_alpha_min) & (ahat <= s.lash_alpha_max)) and np.all(mhat >= 0), name
+        # In the gap the estimate lies within the reach bound (beyond it the
+        # gap has closed) and the phase is shorter than the time-out; an
+        # unknown side is decided within lash_confirm samples of evidence.
+        gap = mode == 0
+        assert np.all(np.abs(q[gap]) < 2 * s.lash_alpha_max - ahat[gap] + mhat[gap] + 1e-6), name
+        assert np.all(n_count[gap] < s.lash_timeout) and np.all(n_count[mode == 2] < s.lash_confirm), name
     for a, b in zip(runs["python"], runs["double"]):
         np.testing.assert_array_equal(a, b)  # bit for bit (-0 == +0)
     ref, got = runs["python_f32"], runs["float"]
@@ -158,15 +167,21 @@ def test_invariants_over_the_input_space(dataset, libs, data):
         assert np.abs(ref[0][:, :3] - got[0][:, :3]).max() <= tol
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(map_field=st.sampled_from(["ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
-                                  "gear_min", "gear_max", "lash_alpha", "lash_margin", "lash_torque",
-                                  "lash_detect", "mass_axis", "gear_axis", "points"]),
-       value=st.sampled_from(EDGES + [250.0, -250.0, 8.658, 1800.0, 6.5, 12.0, 1e-3]),
+#: The record's band per value, in v[] order (calib.map_record's field table).
+_POINT_BANDS = [f.bounds for f in RECORD_FIELDS for _ in range(f.length)]
+#: Band edges and their neighbours in both precisions, for every scalar.
+_BAND_EDGES = sorted({v for lo_hi in SCALAR_BANDS.values() for lim in lo_hi for v in _around(lim)})
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(map_field=st.sampled_from([*SCALAR_BANDS, "mass_axis", "gear_axis", "points"]),
+       value=st.sampled_from(EDGES + _BAND_EDGES + [250.0, -250.0, 8.658, 1800.0, 6.5, 12.0, 1e-3, 0.06, 1e37]),
        index=st.integers(0, 10), ctrl=st.integers(0, 4), options=st.integers(0, 3),
        request=st.sampled_from(EDGES), mass=st.sampled_from(EDGES + [1800.0]), gear=st.sampled_from(EDGES + [8.0]))
 def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, ctrl, options, request, mass, gear):
-    """aj_init against the usability rule written out here; accepted, the state is finite."""
+    """aj_init against the usability rule written out here (every scalar in
+    its band, the relations, the axes, every record value in its band);
+    accepted, the state is finite."""
     lib = libs["double"]
     real = lib.real
     m = lib.Map.from_buffer_copy(lib.maps["empc"])
@@ -174,7 +189,7 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
     keep = {}
     mass_axis = (real * n_m)(*m.mass_axis[:n_m])
     gear_axis = (real * n_g)(*m.gear_axis[:n_g])
-    n_v = n_m * n_g * 16
+    n_v = n_m * n_g * POINT_LEN
     points = (real * n_v)()
     ctypes.memmove(points, m.points, ctypes.sizeof(points))
     keep.update(a=mass_axis, b=gear_axis, c=points)
@@ -188,17 +203,18 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
     m.mass_axis = ctypes.cast(mass_axis, type(m.mass_axis))
     m.gear_axis = ctypes.cast(gear_axis, type(m.gear_axis))
     m.points = ctypes.cast(points, type(m.points))
-    ax_ok = all(all(math.isfinite(v) for v in a) and all(y > x for x, y in zip(a, a[1:]))
-                for a in (list(mass_axis), list(gear_axis)))
-    lash = [m.lash_alpha, m.lash_margin, m.lash_torque, m.lash_detect]
-    sc = [m.ts, m.torque_min, m.torque_max, m.K_ff, m.d_min, m.mass_min, m.mass_max, m.gear_min, m.gear_max, *lash]
-    usable = (ax_ok and all(math.isfinite(v) for v in sc) and all(math.isfinite(v) for v in points)
-              and m.torque_min < m.torque_max and m.ts > 0 and m.K_ff >= 0 and m.d_min > 0 and min(lash) >= 0
-              and m.lash_torque > 0 and math.isfinite(m.lash_alpha + m.lash_margin)
-              and all(points[k * 16 + FIELD["lash_gain"].offset] > 0 for k in range(n_m * n_g))
-              and m.mass_min < m.mass_max and 0 < m.gear_min < m.gear_max
-              and m.mass_min <= mass_axis[0] and mass_axis[n_m - 1] <= m.mass_max
-              and m.gear_min <= gear_axis[0] and gear_axis[n_g - 1] <= m.gear_max)
+
+    def axis_ok(a, lo, hi):
+        return all(lo <= v <= hi for v in a) and all(y > x for x, y in zip(a, a[1:]))
+
+    usable = (all(lo <= getattr(m, key) <= hi for key, (lo, hi) in SCALAR_BANDS.items())
+              and m.torque_min < m.torque_max and m.mass_min < m.mass_max and m.gear_min < m.gear_max
+              and m.lash_alpha_min <= m.lash_alpha <= m.lash_alpha_max
+              and m.lash_margin <= 2 * (m.lash_alpha_max - m.lash_alpha_min)
+              and m.lash_timeout * m.ts <= GAP_TIME_MAX
+              and axis_ok(list(mass_axis), m.mass_min, m.mass_max) and axis_ok(list(gear_axis), m.gear_min, m.gear_max)
+              and all(_POINT_BANDS[k % POINT_LEN][0] <= v <= _POINT_BANDS[k % POINT_LEN][1]
+                      for k, v in enumerate(points)))
     expected = 0 if usable and ctrl <= 3 and options <= 1 else -1
     ctx = lib.Ctx()
     rc = lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), ctrl, request, mass, gear, options)

@@ -4,12 +4,15 @@ non-finite-state reset, in the Python spec loop and both C builds."""
 
 import ctypes
 import dataclasses
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from calib.errors import CalibError
+from calib.map_bands import GAP_TIME_MAX, SCALAR_BANDS
 from calib.map_record import FIELD, POINT_LEN
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
@@ -209,7 +212,10 @@ def _map_copy(lib, kind="empc"):
 
 
 def _break_map(m, arrays, field, value):
-    if field in arrays:
+    if isinstance(field, dict):  # several fields at once
+        for f, v in field.items():
+            _break_map(m, arrays, f, v)
+    elif field in arrays:
         if value is None:  # the pointer itself
             setattr(m, field, None)
         else:
@@ -219,43 +225,83 @@ def _break_map(m, arrays, field, value):
         setattr(m, field, value)
 
 
+def _record(field, point=12):
+    """Index of ``field`` of grid point ``point`` in the records array."""
+    return point * POINT_LEN + FIELD[field].offset
+
+
+#: The reals just outside each scalar's band, both precisions: the next
+#: representable value beyond the band edge as aj_init reads it.
+def _outside(precision):
+    dtype = np.float32 if precision == "float" else np.float64
+    out = []
+    for key, (lo, hi) in SCALAR_BANDS.items():
+        out += [(key, float(np.nextafter(dtype(lo), dtype(-np.inf)))),
+                (key, float(np.nextafter(dtype(hi), dtype(np.inf))))]
+    return out
+
+
 #: Every check of aj_init's usability rule (aj_loop.h), each map broken in
 #: exactly that field: (field, value); an axis or the records take
-#: (index, value), None for a NULL pointer.
+#: (index, value), None for a NULL pointer; a dict breaks several fields.
+#: The second block is the issue's list of settings that were accepted and
+#: disabled or distorted the controller.
 BROKEN_MAPS = [
-    ("abi_version", 0), ("abi_version", 3), ("abi_version", 5), ("abi_version", 0xFFFFFFFF),
+    ("abi_version", 0), ("abi_version", 4), ("abi_version", 6), ("abi_version", 0xFFFFFFFF),
     ("points", None), ("mass_axis", None), ("gear_axis", None),
     ("n_mass", 0), ("n_mass", 1), ("n_gear", 1), ("n_mass", 10001), ("n_gear", 0xFFFFFFFF),
     ("mass_axis", (0, np.nan)), ("mass_axis", (3, np.inf)), ("gear_axis", (-1, -np.inf)),
     ("mass_axis", (1, 1650.0)), ("gear_axis", (2, 6.5)), ("gear_axis", (-1, 1.0)),  # equal / decreasing
     ("points", (0, np.nan)), ("points", (-1, np.inf)), ("points", (12 * POINT_LEN + 9, -np.inf)),
-    *[(f, np.nan) for f in ("ts", "torque_min", "torque_max", "K_ff", "d_min", "mass_min", "mass_max",
-                            "gear_min", "gear_max", "lash_alpha", "lash_margin", "lash_torque", "lash_detect")],
-    *[(f, v) for f in ("lash_alpha", "lash_margin", "lash_torque", "lash_detect") for v in (-1e-9, -np.inf, np.inf)],
+    *[(f, v) for f in SCALAR_BANDS for v in (np.nan, np.inf, -np.inf)],
+    # the issue's cases
+    ("K_ff", 0.0), ("K_ff", -0.0),  # the command froze at its init value
+    ("points", (_record("lash_speed"), -1.0)), ("points", (_record("lash_rate"), -0.5)),
+    ("lash_torque", 1e-40),  # denormal in both precisions
+    ("lash_detect", 1e30), ("lash_alpha", 1e3), ("ts", 1e-30),
+    ("gear_min", 1e-310), ("gear_min", 5e-324), ("gear_min", 1e-30),  # omega_m / gear became Inf
+    ("points", (_record("F0"), 1e37)),  # xh and the context went non-finite
+    # more of the same kind
     ("lash_torque", 0.0), ("lash_torque", -0.0),
-    ("points", (12 * POINT_LEN + FIELD["lash_gain"].offset, 0.0)), ("points", (FIELD["lash_gain"].offset, -1.0)),
-    ("torque_max", np.inf), ("torque_min", -np.inf), ("mass_max", np.inf), ("gear_max", np.inf),
+    ("points", (_record("lash_gain"), 0.0)), ("points", (_record("lash_gain", 0), -1.0)),
+    ("points", (_record("gamma"), 0.5)), ("points", (_record("gamma"), -2.5)),
+    ("points", (_record("K") + 1, 1e30)),
+    ("ts", 0.0), ("ts", -0.0), ("ts", -0.01), ("K_ff", -1e-3),
+    ("d_min", 0.0), ("d_min", -1.0), ("gear_min", 0.0), ("gear_min", -0.0), ("gear_min", -4.0),
+    # relations between scalars
     ("torque_min", 250.0), ("torque_max", -300.0),  # torque_min >= torque_max
-    ("ts", 0.0), ("ts", -0.0), ("ts", -0.01),
-    ("K_ff", -1e-3), ("K_ff", -np.inf),
-    ("d_min", 0.0), ("d_min", -1.0),
-    ("mass_min", 1e6), ("mass_max", 0.0),  # mass_min >= mass_max
-    ("gear_min", 0.0), ("gear_min", -0.0), ("gear_min", -4.0), ("gear_min", 5e-324),
+    ("mass_min", 1e6), ("mass_max", 1.0),  # mass_min >= mass_max
     ("gear_max", 1.0),  # gear_min >= gear_max
+    ("lash_alpha_min", 0.06), ("lash_alpha_max", 0.04),  # lash_alpha outside [min, max]
+    ("lash_margin", 0.2),  # more than twice the plausible band's width
+    ("lash_timeout", 1001.0),  # a gap phase of 10.01 s
+    ("ts", 1.0),  # 349 samples of 1 s: a gap phase of 349 s
 ]
 
 
+def _broken_id(case):
+    return f"{case[0]}={case[1]}"
+
+
 @pytest.mark.parametrize("precision", ["float", "double"])
-@pytest.mark.parametrize("field,value", BROKEN_MAPS, ids=[f"{f}={v}" for f, v in BROKEN_MAPS])
+@pytest.mark.parametrize("field,value", BROKEN_MAPS, ids=[_broken_id(c) for c in BROKEN_MAPS])
 def test_aj_init_rejects_a_map_broken_in_one_field(libs, precision, field, value):
     """AJ_INIT_EINVAL for the broken map, also when it is unverified too (the
     usability check comes first) and with AJ_INIT_ALLOW_UNVERIFIED; the
     context is left as it was. The same copy unbroken is accepted."""
-    lib = libs[precision]
+    _assert_refused(libs[precision], field, value)
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_aj_init_rejects_every_scalar_just_outside_its_band(libs, precision):
+    """Each scalar at the next real beyond either end of its AJ_B_* band."""
+    for field, value in _outside(precision):
+        _assert_refused(libs[precision], field, value)
+
+
+def _assert_refused(lib, field, value):
     good, keep = _map_copy(lib)
     bad, keep_bad = _map_copy(lib)
-    if field == "gear_min" and value == 5e-324:  # a positive gear_min is fine
-        value = 0.0 if precision == "float" else -5e-324  # 5e-324 rounds to +0 in float32
     _break_map(bad, keep_bad, field, value)
     ctx = lib.Ctx()
     for options in (0, 1):
@@ -263,23 +309,58 @@ def test_aj_init_rejects_a_map_broken_in_one_field(libs, precision, field, value
             bad.verified = verified
             ctypes.memset(ctypes.byref(ctx), 0xA5, ctypes.sizeof(ctx))
             rc = lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(bad), 2, 50.0, 1800.0, 8.658, options)
-            assert rc == -1, (options, verified)
+            assert rc == -1, (field, value, options, verified)
             assert bytes(ctx) == b"\xa5" * ctypes.sizeof(ctx)
     assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(good), 2, 50.0, 1800.0, 8.658, 0) == 0
     assert ctx.d_ff == 50.0 and ctx.u_prev == 0.0
 
 
+#: Maps with one scalar (or a few, where a relation ties them) at an end of
+#: its band, and a record value at an end of its band: all usable.
+JUST_INSIDE = [
+    {"ts": 1e-4}, {"ts": 1.0, "lash_timeout": 10.0}, {"torque_min": -1e5}, {"torque_max": 1e5},
+    {"torque_min": 249.99}, {"K_ff": 1e-3}, {"K_ff": 1e6}, {"d_min": 1e-3}, {"d_min": 1e5},
+    {"mass_min": 1.0}, {"mass_max": 1e6}, {"gear_min": 1e-2}, {"gear_max": 1e3},
+    {"lash_alpha": 1e-4, "lash_alpha_min": 1e-4}, {"lash_alpha": 1.0, "lash_alpha_max": 1.0},
+    {"lash_margin": 1e-5}, {"lash_margin": 0.149}, {"lash_torque": 0.1}, {"lash_torque": 1e5},
+    {"lash_detect": 1e-3}, {"lash_detect": 1e4}, {"lash_early": 1.0}, {"lash_early": 100.0},
+    {"lash_zone": 0.0}, {"lash_zone": -0.0}, {"lash_zone": 1e3}, {"lash_filter": 1e-3}, {"lash_filter": 1.0},
+    {"lash_learn": 0.0}, {"lash_learn": 1.0}, {"lash_side": 0.0}, {"lash_side": 1e4},
+    {"lash_floor": 1e-3}, {"lash_floor": 1e4}, {"lash_confirm": 1.0}, {"lash_confirm": 1e4},
+    {"lash_timeout": 1.0}, {"lash_timeout": 999.0}, {"lash_timeout": 1e4, "ts": 1e-3},
+    {"mass_axis": (1, 1650.0001)}, {"points": (_record("F0"), 1.0)}, {"points": (_record("lash_speed"), 1e-3)},
+    {"points": (_record("gamma"), -2.0)}, {"points": (_record("gamma"), 0.0)},
+]
+
+
 @pytest.mark.parametrize("precision", ["float", "double"])
-@pytest.mark.parametrize("field,value", [("K_ff", 0.0), ("K_ff", -0.0), ("ts", 5e-324), ("gear_min", 1e-30),
-                                         ("mass_axis", (1, 1650.0001)), ("torque_min", 249.99)])
-def test_aj_init_accepts_a_map_just_inside_each_limit(libs, precision, field, value):
+@pytest.mark.parametrize("fields", JUST_INSIDE, ids=[",".join(f"{k}={v}" for k, v in c.items()) for c in JUST_INSIDE])
+def test_aj_init_accepts_a_map_just_inside_each_limit(libs, precision, fields):
     lib = libs[precision]
     m, keep = _map_copy(lib)
-    if field == "ts" and precision == "float":
-        value = 1e-45  # the smallest float32 denormal
-    _break_map(m, keep, field, value)
+    _break_map(m, keep, fields, None)
     ctx = lib.Ctx()
     assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), 2, 50.0, 1800.0, 8.658, 0) == 0
+
+
+def _header_bands():
+    """The AJ_B_*_MIN / _MAX pairs of aj_loop.h as {NAME: (min, max)}."""
+    text = (Path(__file__).parents[1] / "firmware_sim" / "c" / "aj_loop.h").read_text()
+    found = dict(re.findall(r"#define AJ_B_(\w+) \(?([-+0-9.e]+)\)?", text))
+    names = {k[:-4] for k in found if k.endswith("_MIN") and k[:-4] + "_MAX" in found}
+    return {n: (float(found[n + "_MIN"]), float(found[n + "_MAX"])) for n in names}
+
+
+def test_the_python_bands_are_the_c_header_bands():
+    """calib.map_bands (the sweep's map_bands check) states the same bands as aj_loop.h."""
+    header = _header_bands()
+    macro = {"torque_min": "TORQUE", "torque_max": "TORQUE", "mass_min": "MASS", "mass_max": "MASS",
+             "gear_min": "GEAR", "gear_max": "GEAR", "lash_alpha_min": "LASH_ALPHA", "lash_alpha_max": "LASH_ALPHA"}
+    for key, band in SCALAR_BANDS.items():
+        assert header[macro.get(key, key.upper())] == band, key
+    assert set(header) == {macro.get(k, k.upper()) for k in SCALAR_BANDS}
+    text = (Path(__file__).parents[1] / "firmware_sim" / "c" / "aj_loop.h").read_text()
+    assert float(re.search(r"#define AJ_B_LASH_GAP_MAX_S ([0-9.e]+)", text).group(1)) == GAP_TIME_MAX
 
 
 #: aj_reset arguments -> the settled state: (request, mass, gear) in, and the

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from calib.config import default_config_text, load_config
 from calib.config_units import CONFIG_UNITS, config_differences, flat_config
 from calib_cli.main import main
+from firmware_sim.sim_checks import LASH_CHECKS
 from codegen.report_html import format_value, limit_holds, relative_change, unit_html, verdict
 from conftest import DISCREPANT_IMPORT_CHECKS, run_cli
 
@@ -171,7 +172,10 @@ def test_failed_check_exit_1_page_written_with_the_failure(tmp_path, capsys):
     data["verification"]["max_settling_time"] = 0.05  # no controller settles a tip-in that fast
     cfg = tmp_path / "van.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    assert main(["sweep", str(cfg), "-o", str(tmp_path / "m")]) == 0
+    # the release gate fails it too: written only as unverified
+    assert main(["sweep", str(cfg), "-o", str(tmp_path / "m")]) == 1
+    assert main(["sweep", str(cfg), "-o", str(tmp_path / "m"), "--allow-unstable"]) == 0
+    assert "THESIS_VAN_VERIFIED 0u" in (tmp_path / "m" / "thesis_van.h").read_text()
     capsys.readouterr()
     code = main(["report", str(tmp_path / "m" / "thesis_van.json"), "--scenario", "tip_in_80", "--vehicles", "1",
                  "-o", str(tmp_path / "r")])
@@ -448,22 +452,25 @@ def test_lash_robust_check_in_the_robustness_section(default_report, page):
     facts = dict(re.findall(r'<tr><th class="mono">(.*?)</th><td class="mono">(.*?)</td></tr>',
                             re.search(r'<table id="lash-facts">(.*?)</table>', section, re.S).group(1)))
     assert facts["events"] == ", ".join(lash["events"]) and facts["alpha_factors"] == "0.8, 1.2"
-    worst = [k for k in lash if k.startswith("worst_")]
-    assert worst and len(re.findall(r'<tr id="lash-', section)) == len(worst)
+    assert facts["sensors"] == "ideal, realistic" and facts["box_corners"] == "16"
+    assert facts["points"].count(" kg / ") == len(lash["points"]) == 5  # the grid's four corners and the nominal point
+    names = [c["name"] for c in verify["checks"] if c["name"].startswith("sim_lash_")]
+    assert names == list(LASH_CHECKS) and len(re.findall(r'<tr id="lash-', section)) == len(names)
     alpha = load_config().vehicle.alpha
-    for key in worst:
-        entry = lash[key]
-        check = next(c for c in verify["checks"]
-                     if c["value"] == entry["value"] and c["where"] == {k: v for k, v in entry.items() if k != "value"})
-        quantity, name, result, value, limit, event, vehicle, backlash = (
-            htmllib.unescape(c) for c in _cells(html, f"lash-{key}"))
-        assert (name, result, limit) == (check["name"], "pass" if check["passed"] else "FAIL", check["limit"])
-        assert (value, event) == (format_value(entry["value"]), entry["event"])
-        assert vehicle.startswith(f"mass {format_value(entry['mass'])} kg")
+    for name in names:
+        entry, check = lash[name], next(c for c in verify["checks"] if c["name"] == name)
+        assert check["value"] == pytest.approx(entry["value"]) and check["where"]["event"] == entry["event"]
+        cells = [htmllib.unescape(c) for c in _cells(html, f"lash-{name}")]
+        check_name, result, value, limit, event, sensors, vehicle, backlash, per = cells
+        assert (check_name, result, limit) == (name, "pass" if check["passed"] else "FAIL", check["limit"])
+        assert (value, event, sensors) == (format_value(entry["value"]), entry["event"], entry["sensors"])
+        assert f"mass {format_value(entry['mass'])} kg" in vehicle and f"gear {format_value(entry['gear_ratio'])}" in vehicle
         assert f"k {format_value(entry['k'])} N m/rad" in vehicle and f"c {format_value(entry['c'])} N m s/rad" in vehicle
         factor = entry["alpha"] / alpha
-        assert min(abs(factor - f) for f in lash["alpha_factors"]) < 1e-9
+        assert abs(factor - entry["alpha_factor"]) < 1e-9
         assert backlash == f"alpha {format_value(entry['alpha'])} rad = {format_value(factor)} x the map's 0.05 rad"
+        for s_name, w in entry["by_sensors"].items():
+            assert f"{s_name}: {format_value(w['value'])}" in per
     assert "sim_lash_impact_ratio" in {c["name"] for c in verify["checks"]}
 
 

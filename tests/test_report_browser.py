@@ -69,10 +69,11 @@ def test_report_renders_in_chromium(chromium, default_report, tmp_path_factory):
                                "today's checks agree"
     assert seen["discrepancy"] is None and seen["dcm_label"] is None
     assert seen["comparison_head"] == ["event", "metric", "unit", *CHOICES] and "empc_lash" in CHOICES
-    worst = [k for k in verify["simulation"]["lash"] if k.startswith("worst_")]
-    assert [r[0] for r in seen["lash_rows"]] == [f"lash-{k}" for k in worst] and worst
+    lash_checks = [c["name"] for c in verify["checks"] if c["name"].startswith("sim_lash_")]
+    assert [r[0] for r in seen["lash_rows"]] == [f"lash-{k}" for k in lash_checks] and lash_checks
     for _, height, cells in seen["lash_rows"]:
-        assert height > 0 and cells[2] == "pass" and " x the map's 0.05 rad" in cells[7]
+        assert height > 0 and cells[1] == "pass" and " x the map's 0.05 rad" in cells[7]
+        assert cells[5] in ("ideal", "realistic") and "ideal: " in cells[8] and "realistic: " in cells[8]
     assert [alt.split(":")[0] for alt, _ in seen["traversals"]] == ["thesis, event tip_out", "thesis, event tip_in_200"]
     assert all(h > 200 and "empc_lash" in alt for alt, h in seen["traversals"])
     decoded = {alt for w, h, alt in load.images if w > 0 and h > 0}
@@ -124,7 +125,7 @@ def test_discrepant_report_renders_in_chromium(chromium, discrepant_report):
     assert text == f"Discrepancy: recorded as verified by calib import-dcm ({macro}), fails today's checks: {failed}."
     assert height > 0 and colour == "rgb(251, 225, 223)"
     assert seen["recorded"].endswith(f"DISCREPANCY: fails today's checks: {failed}")
-    assert [r[2][1:3] for r in seen["lash_rows"] if r[0] == "lash-worst_impact_ratio"] == [["sim_lash_impact_ratio", "FAIL"]]
+    assert [r[2][:2] for r in seen["lash_rows"] if r[0] == "lash-sim_lash_impact_ratio"] == [["sim_lash_impact_ratio", "FAIL"]]
     assert seen["dcm_label"] == "relative change (new \u2212 old) / old" and seen["dcm_changes"] == ["+50 %"]
     rows = {cells[0]: cells[1:] for height, cells in seen["dcm_checks"] if height > 0}
     assert rows["sim_lash_impact_ratio"] == ["FAIL", "0.45", "<= 0.05"]

@@ -275,9 +275,14 @@ def test_unstable_weights_name_the_worst_point(capsys, default_data, write_confi
     before = snapshot(populated)
     code, _, err = run_cli(capsys, "sweep", write_config(default_data), "-o", populated)
     assert code == 1  # the result fails its check: not bad input
-    last = err.strip().splitlines()[-1]
+    lines = err.strip().splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("calib: failed: "))
+    last = lines[first]
     assert last.startswith("calib: failed: map verification failed: grid_stability_empc ")
     assert "mass" in last and "gear ratio" in last and "nothing written" in last
+    # then what to change for each failed check, and nothing else
+    assert lines[first + 1:] and all(line.startswith("calib: failed: to change: ") for line in lines[first + 1:])
+    assert any("grid_stability_empc: " in line for line in lines[first + 1:])
     assert snapshot(populated) == before
 
 

@@ -16,8 +16,9 @@ from conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 CHECKS = ["grid_stability_empc", "midpoint_stability_empc", "grid_stability_lqr", "midpoint_stability_lqr",
-          "filter_pole", "robust_stability_empc", "robust_stability_lqr", "sim_settling_time",
-          "sim_gap_openings", "sim_overshoot_pct", "sim_lash_impact_ratio", "sim_lash_settling_time"]
+          "filter_pole", "map_bands", "robust_stability_empc", "robust_stability_lqr", "sim_settling_time",
+          "sim_gap_openings", "sim_overshoot_pct", "sim_lash_impact_ratio", "sim_lash_wide_ratio",
+          "sim_lash_impact_torque", "sim_lash_settling_time", "sim_lash_gap_time"]
 
 
 
@@ -115,7 +116,7 @@ def test_design_sweep_and_verify_share_the_check_names(default_config, default_d
 
     res = sweep(default_config)
     ds = load_sidecar(REPO / "maps" / "thesis_van.json")
-    assert [c.name for c in res.checks] == [c.name for c in stability_checks(default_config, ds)] == CHECKS[:5]
+    assert [c.name for c in res.checks] == [c.name for c in stability_checks(default_config, ds)] == CHECKS[:6]
     point = design_checks(default_config, design_point(default_config, res.mass_axis[2], res.gear_axis[1]))
     assert [c.name for c in point] == ["grid_stability_empc", "grid_stability_lqr", "filter_pole"]
     grid = {c.name: c for c in res.checks}
