@@ -11,9 +11,10 @@
  *                     (Eqs. 36-44; Eq. 44 is the filter form of the eMPC law);
  *   aj_saturate       d_ff + u to the motor limits, NaN-safe; anti-windup;
  *   aj_lash_mode      AJ_CTRL_LASH: drivetrain mode and position in the
- *                     backlash gap, estimated from the measured speeds;
+ *                     backlash gap, estimated from the measured speeds; the
+ *                     contact test, the gap's time bound, the learnt gap size;
  *   aj_lash_law       AJ_CTRL_LASH in the gap: minimum-time traversal with
- *                     a bounded approach speed (replaces the control law);
+ *                     bounded approach speeds (replaces the control law);
  *   aj_observer       predictor-form Luenberger observer (Eq. 45);
  *   aj_fault_handling every fault reaction, in one place: safe output and
  *                     observer/filter reset for a faulty input or a
@@ -52,7 +53,17 @@
  * is margin for what the gap model leaves out (road load, the trapezoidal
  * position estimate), so the law can follow the curve to its end. */
 #define AJ_LASH_BRAKE_SHARE AJ_R(0.8f, 0.8)
+/* Smallest learnt approach margin, as a share of lash_margin: the position
+ * estimate is never trusted closer. It is also the unit of the estimate's
+ * error allowances: the contact test starts that much before the smallest
+ * plausible gap, the braking curve ends AJ_LASH_BAND_SLACK of it before the
+ * approach band, the early zone AJ_LASH_EARLY_SLACK of it before its edge. */
+#define AJ_LASH_MARGIN_FLOOR AJ_R(0.25f, 0.25)
+#define AJ_LASH_EARLY_SLACK AJ_R(2.0f, 2.0)
+#define AJ_LASH_BAND_SLACK AJ_R(3.0f, 3.0)
 #define AJ_ONE AJ_R(1.0f, 1.0)
+#define AJ_HALF AJ_R(0.5f, 0.5)
+#define AJ_TWO AJ_R(2.0f, 2.0)
 
 /* Largest grid side aj_init accepts (the config's limit), so that
  * n_mass * n_gear * AJ_POINT_LEN cannot overflow uint32_t. */
@@ -288,103 +299,259 @@ static AJ_INLINE aj_real_t aj_saturate(const aj_map_t *m, aj_real_t d_ff, aj_rea
 }
 
 /*
+ * A contact was found on the stop `side` (AJ_CTRL_LASH): the eMPC takes
+ * over from the twist beyond the stop and the measured rate, its filter
+ * emptied (the state it would hold settled at that twist).
+ */
+static void aj_lash_contact(aj_ctx_t *ctx, int32_t side, aj_real_t twist, aj_real_t y)
+{
+    ctx->lash_mode = side;
+    ctx->xh[0] = twist;
+    ctx->xh[1] = y;
+    ctx->u_prev = AJ_ZERO;
+}
+
+/*
+ * A gap closed without a measured contact (beyond the farthest plausible
+ * stop, or after lash_timeout samples): the learnt margin doubles (within
+ * its band), as the estimate has just been wrong.
+ */
+static void aj_lash_distrust(aj_ctx_t *ctx)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t m_max = AJ_TWO * (m->lash_alpha_max - m->lash_alpha_min);
+    aj_real_t twice = AJ_TWO * ctx->lash_mhat;
+    ctx->lash_mhat = (twice > m_max) ? m_max : twice;
+}
+
+/*
+ * The gap size measured by a contact on the far stop (AJ_CTRL_LASH),
+ * learnt with forgetting: err is the measured half gap less the learnt
+ * one, rad; the learnt half gap moves lash_learn of the way, within
+ * [lash_alpha_min, lash_alpha_max]; the margin follows 4 |err| (twice the
+ * far stop's error) with the same weight, within
+ * [AJ_LASH_MARGIN_FLOOR lash_margin, 2 (lash_alpha_max - lash_alpha_min)].
+ */
+static void aj_lash_learn(aj_ctx_t *ctx, aj_real_t err)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t m_floor = AJ_LASH_MARGIN_FLOOR * m->lash_margin;
+    aj_real_t m_max = AJ_TWO * (m->lash_alpha_max - m->lash_alpha_min);
+    ctx->lash_ahat = aj_clip(ctx->lash_ahat + (m->lash_learn * err), m->lash_alpha_min, m->lash_alpha_max);
+    ctx->lash_mhat = aj_clip(((AJ_ONE - m->lash_learn) * ctx->lash_mhat) + (m->lash_learn * (AJ_R(4.0f, 4.0) * AJ_FABS(err))),
+                             m_floor, m_max);
+}
+
+/*
  * Mode estimator of AJ_CTRL_LASH (README, "Mode-aware control through the
- * backlash gap"). lash_q estimates theta_d measured from the gap's centre:
- * in contact side * alpha + xh[0] (the observer's twist), in the gap the
- * trapezoidal integral of the measured y. The gap opens when the twist
- * estimate changes sign while the request asks for the other side. It
- * closes at the target stop, sigma = sign of the
- * request: within lash_margin of it when the measured y falls behind the
- * gap model (y_prev + T_prev / lash_gain) by more than lash_detect explains,
- * or at the latest lash_margin beyond either stop. At contact the eMPC takes
- * over from the twist 0 at the measured y, its filter emptied. Returns 1 in
- * the gap.
+ * backlash gap"). lash_q estimates theta_d measured from the gap's centre
+ * (the stops at +/- lash_ahat, the learnt half gap).
+ *  - Side unknown: the eMPC runs alone until the observer's twist has stood
+ *    beyond what lash_side N m gives (|F0_0| lash_side) for lash_confirm
+ *    samples; its sign is the side.
+ *  - In contact on side s: lash_q = s lash_ahat + xh[0] while the twist is
+ *    clear; near zero twist the trapezoidal integral of y within lash_mhat
+ *    of that (the drivetrain may be leaving the stop before the twist
+ *    estimate shows it). The gap opens when the request asks for the other
+ *    side and the twist predicted for the next sample has changed sign, or
+ *    lash_q has moved AJ_LASH_MARGIN_FLOOR lash_margin into the gap.
+ *  - In the gap: lash_q integrates y; lash_res filters the shaft-torque
+ *    estimate sigma (T(k-1) - lash_gain (y(k) - y(k-1))), the motor torque
+ *    the measured speed did not follow. The gap closes (a) at a contact:
+ *    lash_res above min(lash_detect, |d| / 2) where a stop can be (towards
+ *    the far stop from the smallest plausible gap on, less a floor margin;
+ *    back towards the start stop within lash_mhat of it); a contact on the
+ *    far stop also teaches the gap size; (b) beyond the farthest plausible
+ *    stop, 2 lash_alpha_max - lash_ahat + lash_mhat from the centre; (c)
+ *    after lash_timeout samples (the side is then unknown). At (a) and (b)
+ *    the eMPC takes over in contact, at (c) with the side unknown.
+ * Returns 1 in the gap.
  */
 static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_real_t y)
 {
     const aj_map_t *m = ctx->map;
     int32_t mode = ctx->lash_mode;
-    uint32_t in_gap = (mode == 0) ? 1u : 0u;
     aj_real_t sigma = (d >= AJ_ZERO) ? AJ_ONE : -AJ_ONE;
-    aj_real_t reach = m->lash_alpha + m->lash_margin;
-    aj_real_t q;
-    if (in_gap == 0u) {
+    aj_real_t ahat = ctx->lash_ahat;
+    aj_real_t mhat = ctx->lash_mhat;
+    aj_real_t f00 = p->v[AJ_P_F0];
+    aj_real_t m_floor = AJ_LASH_MARGIN_FLOOR * m->lash_margin;
+    aj_real_t q = ctx->lash_q;
+    aj_real_t n = ctx->lash_n;
+    aj_real_t res = ctx->lash_res;
+    if (mode == AJ_LASH_UNKNOWN) {
+        n = (AJ_FABS(ctx->xh[0]) >= (AJ_FABS(f00) * m->lash_side)) ? (n + AJ_ONE) : AJ_ZERO;
+        if (n >= m->lash_confirm) {
+            mode = (ctx->xh[0] > AJ_ZERO) ? AJ_LASH_POSITIVE : AJ_LASH_NEGATIVE;
+            n = AJ_ZERO;
+        }
+    } else if (mode != AJ_LASH_GAP) {
         aj_real_t side = (mode > 0) ? AJ_ONE : -AJ_ONE;
-        q = (side * m->lash_alpha) + ctx->xh[0];
-        /* Only a request for the other side starts a traversal; near the
-         * stop it asks for, the eMPC keeps the contact as it always does. */
-        if (((side * ctx->xh[0]) < AJ_ZERO) && ((side * sigma) < AJ_ZERO)) {
-            mode = 0;
+        aj_real_t anchor = (side * ahat) + ctx->xh[0];
+        aj_real_t ahead = ctx->xh[0] + (m->ts * ctx->xh[1]);
+        if (AJ_FABS(ctx->xh[0]) < (AJ_FABS(f00) * m->lash_side)) {
+            q = aj_clip(q + ((AJ_HALF * m->ts) * (ctx->y_prev + y)), anchor - mhat, anchor + mhat);
+        } else {
+            q = anchor;
+        }
+        if ((((side * ahead) < AJ_ZERO) || ((side * q) < (ahat - m_floor))) && ((side * sigma) < AJ_ZERO)) {
+            ctx->lash_from = mode;
+            mode = AJ_LASH_GAP;
+            n = AJ_ZERO;
+            res = AJ_ZERO;
         }
     } else {
-        q = ctx->lash_q + ((AJ_R(0.5f, 0.5) * m->ts) * (ctx->y_prev + y));
-    }
-    if (mode == 0) {
-        /* Also right after the gap opened: a twist estimate beyond the other
-         * stop puts the drivetrain there at once. */
-        if (q >= reach) {
-            mode = 1;
-        } else if (q <= -reach) {
-            mode = -1;
-        } else if ((in_gap != 0u) && ((m->lash_alpha - (sigma * q)) <= m->lash_margin)) {
-            aj_real_t drop = sigma * ((p->v[AJ_P_LASH_GAIN] * (ctx->y_prev - y)) + ctx->torque_prev);
-            if (drop > m->lash_detect) {
-                mode = (sigma > AJ_ZERO) ? 1 : -1;
-            }
-        } else {
-            /* in the gap */
-        }
-        if (mode != 0) {
-            ctx->xh[0] = AJ_ZERO;
-            ctx->xh[1] = y;
-            ctx->u_prev = AJ_ZERO;
-        }
+        q = q + ((AJ_HALF * m->ts) * (ctx->y_prev + y));
+        n = n + AJ_ONE;
+        res = res + (m->lash_filter * ((sigma * (ctx->torque_prev - (p->v[AJ_P_LASH_GAIN] * (y - ctx->y_prev)))) - res));
     }
     ctx->lash_q = q;
+    ctx->lash_n = n;
+    ctx->lash_res = res;
     ctx->lash_mode = mode;
-    return (mode == 0) ? 1u : 0u;
+    if (mode == AJ_LASH_GAP) {
+        aj_real_t reach = ((AJ_TWO * m->lash_alpha_max) - ahat) + mhat;
+        aj_real_t det = AJ_HALF * AJ_FABS(d);
+        aj_real_t from = (ctx->lash_from > 0) ? AJ_ONE : -AJ_ONE;
+        aj_real_t travelled = ahat - (from * q);
+        uint32_t far = ((sigma * from) < AJ_ZERO) ? 1u : 0u;
+        if (det > m->lash_detect) {
+            det = m->lash_detect;
+        }
+        if (q >= reach) {
+            aj_lash_distrust(ctx);
+            aj_lash_contact(ctx, AJ_LASH_POSITIVE, AJ_ZERO, y);
+        } else if (q <= -reach) {
+            aj_lash_distrust(ctx);
+            aj_lash_contact(ctx, AJ_LASH_NEGATIVE, AJ_ZERO, y);
+        } else if ((res > det) && ((far != 0u) ? (travelled >= ((AJ_TWO * m->lash_alpha_min) - m_floor))
+                                                : (travelled <= mhat))) {
+            /* The twist beyond the stop: the shaft-torque estimate times F0_0,
+             * plus what the drivetrain moved during the filter's lag. */
+            aj_real_t lag = ((AJ_ONE - m->lash_filter) / m->lash_filter) * m->ts;
+            aj_real_t v = sigma * y;
+            aj_real_t twist = (f00 * ((res > AJ_ZERO) ? res : AJ_ZERO)) + (lag * ((v > AJ_ZERO) ? v : AJ_ZERO));
+            if (far != 0u) {
+                aj_lash_learn(ctx, -AJ_HALF * ((ahat + (from * q)) + twist));
+            }
+            aj_lash_contact(ctx, (sigma > AJ_ZERO) ? AJ_LASH_POSITIVE : AJ_LASH_NEGATIVE, sigma * twist, y);
+        } else if (n >= m->lash_timeout) {
+            aj_lash_distrust(ctx);
+            aj_lash_contact(ctx, AJ_LASH_UNKNOWN, AJ_ZERO, y);
+            ctx->lash_n = AJ_ZERO;
+        } else {
+            /* still in the gap */
+        }
+    }
+    return (ctx->lash_mode == AJ_LASH_GAP) ? 1u : ((mode == AJ_LASH_GAP) ? 2u : 0u);
+}
+
+/*
+ * The feedforward at a hand-over of AJ_CTRL_LASH: restarted from the torque
+ * the law just applied, or from the torque whose steady twist the drivetrain
+ * already has (xh[0] / F0_0, when F0_0 > 0 and finite) if that is further
+ * on, within the motor limits, so the command continues without a step; never
+ * beyond where the feedforward already is (d_ff).
+ */
+static aj_real_t aj_lash_restart(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_real_t d_ff)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t sigma = (d >= AJ_ZERO) ? AJ_ONE : -AJ_ONE;
+    aj_real_t f00 = p->v[AJ_P_F0];
+    aj_real_t base = ctx->torque_prev;
+    aj_real_t keep = ctx->d_ff;
+    aj_real_t restarted;
+    if (f00 > AJ_ZERO) {
+        aj_real_t t_eq = ctx->xh[0] / f00;
+        if ((aj_is_finite(t_eq) != 0u) && ((sigma * t_eq) > (sigma * base))) {
+            base = t_eq;
+        }
+    }
+    ctx->d_ff = aj_clip(base, m->torque_min, m->torque_max);
+    restarted = aj_feedforward(ctx, d);
+    ctx->d_ff = keep;
+    return ((sigma * restarted) > (sigma * d_ff)) ? d_ff : restarted;
 }
 
 /*
  * Traversal law of AJ_CTRL_LASH in the gap. With the distance D to the
- * target stop and the speed v towards it, the speed aimed at for the next
- * sample is the exact discrete switching curve of the minimum-time
- * traversal, sqrt(v_b^2 + 2 a_b (D - margin) - h v + h^2 / 4) - h / 2 with
- * h = a_b ts = AJ_LASH_BRAKE_SHARE lash_torque / lash_gain, at least v_b = max(lash_speed,
- * lash_rate |d|); within the margin v_b. The torque that reaches it in one
- * sample is limited to +/- lash_torque (a non-finite value, from an unusable
- * table, gives 0) and to the motor limits.
+ * target stop (lash_ahat - sigma lash_q) and the speed v towards it, the
+ * speed aimed at for the next sample is the exact discrete switching curve
+ * of the minimum-time traversal, sqrt(v_t^2 + 2 a_b (D - D_t) - h v + h^2 / 4) - h / 2
+ * with h = a_b ts = AJ_LASH_BRAKE_SHARE lash_torque / lash_gain, towards the
+ * target points (D_t, v_t): the approach band's edge less AJ_LASH_BAND_SLACK
+ * floor margins (lash_mhat + 3 AJ_LASH_MARGIN_FLOOR lash_margin, v_b), and,
+ * towards the far stop, the early zone's edge (D_e, lash_early v_b), where
+ * a gap smaller than expected would put the stop: D_e = min(2 (lash_ahat -
+ * lash_alpha_min), lash_zone lash_mhat) + AJ_LASH_EARLY_SLACK floor margins.
+ * v_b = lash_rate sqrt(max(|d|, lash_floor)), at most lash_speed. Within
+ * the band it aims at v_b, and pushes towards the stop with at most the
+ * request (at least lash_detect): after a contact the motor gives no more
+ * than the driver asked for. The torque that reaches the speed in one
+ * sample is limited to +/- lash_torque (a non-finite value, from an
+ * unusable table, gives 0) and to the motor limits.
  */
 static AJ_INLINE aj_real_t aj_lash_law(const aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_real_t y)
 {
     const aj_map_t *m = ctx->map;
     aj_real_t sigma = (d >= AJ_ZERO) ? AJ_ONE : -AJ_ONE;
     aj_real_t gain = p->v[AJ_P_LASH_GAIN];
-    aj_real_t dist = m->lash_alpha - (sigma * ctx->lash_q);
+    aj_real_t mh = ctx->lash_mhat;
+    aj_real_t dist = ctx->lash_ahat - (sigma * ctx->lash_q);
     aj_real_t v = sigma * y;
-    aj_real_t vb = p->v[AJ_P_LASH_RATE] * AJ_FABS(d);
+    aj_real_t mag = AJ_FABS(d);
+    aj_real_t vb = p->v[AJ_P_LASH_RATE] * AJ_SQRT((mag > m->lash_floor) ? mag : m->lash_floor);
     aj_real_t vn;
+    aj_real_t push = m->lash_torque;
     aj_real_t t;
-    if (!(vb >= p->v[AJ_P_LASH_SPEED])) {
+    if (vb > p->v[AJ_P_LASH_SPEED]) {
         vb = p->v[AJ_P_LASH_SPEED];
     }
     vn = vb;
-    if (dist > m->lash_margin) {
+    if (dist > mh) {
         aj_real_t h = (AJ_LASH_BRAKE_SHARE * m->lash_torque) / gain;
-        aj_real_t rad = ((vb * vb) + (h * (((AJ_R(2.0f, 2.0) * (dist - m->lash_margin)) / m->ts) - v))) +
-                        ((AJ_R(0.25f, 0.25) * h) * h);
-        if (rad > AJ_ZERO) {
-            aj_real_t c = AJ_SQRT(rad) - (AJ_R(0.5f, 0.5) * h);
-            if (c > vb) {
-                vn = c;
+        aj_real_t hh = (AJ_R(0.25f, 0.25) * h) * h;
+        /* The curve ends at v_b AJ_LASH_BAND_SLACK floor margins before the
+         * band: the braking is over before the earliest expected contact, even
+         * with the estimate's error. */
+        aj_real_t rad =
+            ((vb * vb) +
+             (h * (((AJ_TWO * (dist - (mh + (AJ_LASH_BAND_SLACK * (AJ_LASH_MARGIN_FLOOR * m->lash_margin))))) / m->ts) - v))) +
+            hh;
+        aj_real_t c = (rad > AJ_ZERO) ? (AJ_SQRT(rad) - (AJ_HALF * h)) : vb;
+        if ((sigma > AJ_ZERO) ? (ctx->lash_from < 0) : (ctx->lash_from > 0)) {
+            aj_real_t ve = m->lash_early * vb;
+            aj_real_t de = AJ_TWO * (ctx->lash_ahat - m->lash_alpha_min);
+            aj_real_t dz = m->lash_zone * mh;
+            aj_real_t ce = ve;
+            de = ((dz < de) ? dz : de) + (AJ_LASH_EARLY_SLACK * (AJ_LASH_MARGIN_FLOOR * m->lash_margin));
+            if (dist > de) {
+                aj_real_t rade = ((ve * ve) + (h * (((AJ_TWO * (dist - de)) / m->ts) - v))) + hh;
+                if (rade > AJ_ZERO) {
+                    ce = AJ_SQRT(rade) - (AJ_HALF * h);
+                }
             }
+            if (ce < c) {
+                c = ce;
+            }
+        }
+        if (c > vb) {
+            vn = c;
+        }
+    } else {
+        push = mag;
+        if (push < m->lash_detect) {
+            push = m->lash_detect;
+        }
+        if (push > m->lash_torque) {
+            push = m->lash_torque;
         }
     }
     t = gain * (vn - v);
     if (aj_is_finite(t) == 0u) {
         t = AJ_ZERO; /* NaN or an overflow: an unusable table value */
-    } else if (t > m->lash_torque) {
-        t = m->lash_torque;
+    } else if (t > push) {
+        t = push;
     } else if (t < -m->lash_torque) {
         t = -m->lash_torque;
     } else {
@@ -410,13 +577,25 @@ static AJ_INLINE void aj_observer(const aj_point_t *p, aj_ctx_t *ctx, aj_real_t 
 /* The safe state: observer at the steady state of d_ff, filter emptied. */
 static void aj_safe_state(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d_ff)
 {
+    const aj_map_t *m = ctx->map;
     ctx->d_ff = d_ff;
     ctx->u_prev = AJ_ZERO;
     ctx->xh[0] = p->v[AJ_P_F0] * d_ff;
     ctx->xh[1] = p->v[AJ_P_F0 + 1u] * d_ff;
-    /* In contact on the side of d_ff (positive for 0 N m), at rest. */
-    ctx->lash_mode = (d_ff >= AJ_ZERO) ? 1 : -1;
-    ctx->lash_q = ((d_ff >= AJ_ZERO) ? ctx->map->lash_alpha : -ctx->map->lash_alpha) + ctx->xh[0];
+    /* The contact side is unknown: the request says nothing about it. The
+     * learnt gap is kept where it is plausible (a property of the vehicle). */
+    ctx->lash_mode = AJ_LASH_UNKNOWN;
+    ctx->lash_from = 0;
+    ctx->lash_q = AJ_ZERO;
+    ctx->lash_n = AJ_ZERO;
+    ctx->lash_res = AJ_ZERO;
+    if (aj_in_band(ctx->lash_ahat, m->lash_alpha_min, m->lash_alpha_max) == 0u) {
+        ctx->lash_ahat = m->lash_alpha;
+    }
+    if (aj_in_band(ctx->lash_mhat, AJ_LASH_MARGIN_FLOOR * m->lash_margin,
+                   AJ_TWO * (m->lash_alpha_max - m->lash_alpha_min)) == 0u) {
+        ctx->lash_mhat = m->lash_margin;
+    }
     ctx->y_prev = AJ_ZERO;
     ctx->torque_prev = d_ff;
 }
@@ -465,10 +644,14 @@ static void aj_fault_reset(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_o
  */
 static AJ_INLINE void aj_fault_handling(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_outputs_t *out)
 {
-    /* x - x is +0 for finite x and NaN otherwise: one test for the five.
-     * u(k-1) = T - d_ff needs none: T is finite whenever d_ff is. */
-    aj_real_t s = ((ctx->d_ff - ctx->d_ff) + ((ctx->xh[0] - ctx->xh[0]) + (ctx->xh[1] - ctx->xh[1]))) +
-                  ((ctx->lash_q - ctx->lash_q) + (ctx->y_prev - ctx->y_prev));
+    /* x - x is +0 for finite x and NaN otherwise: one test for the three
+     * (eight with AJ_CTRL_LASH). u(k-1) = T - d_ff needs none: T is finite
+     * whenever d_ff is; the lash counters are bounded. */
+    aj_real_t s = (ctx->d_ff - ctx->d_ff) + ((ctx->xh[0] - ctx->xh[0]) + (ctx->xh[1] - ctx->xh[1]));
+    if (ctx->ctrl == AJ_CTRL_LASH) {
+        s += ((ctx->lash_q - ctx->lash_q) + (ctx->y_prev - ctx->y_prev)) +
+             ((ctx->lash_res - ctx->lash_res) + ((ctx->lash_ahat - ctx->lash_ahat) + (ctx->lash_mhat - ctx->lash_mhat)));
+    }
     if (((out->flags & (AJ_FLAG_FAULT | AJ_FLAG_STATE_RESET)) != 0u) || !(s <= AJ_ZERO)) {
         aj_fault_reset(ctx, p, d, out);
     }
@@ -491,48 +674,72 @@ static int aj_axis_usable(const aj_real_t *axis, uint32_t n, aj_real_t lo, aj_re
     return ok;
 }
 
+/* Every scalar within its band AJ_B_* (aj_loop.h) and the relations between
+ * them; each test is a band check, false for NaN, so also a finiteness test. */
+static uint32_t aj_scalars_usable(const aj_map_t *m)
+{
+    const aj_real_t a_lo = (aj_real_t)AJ_B_LASH_ALPHA_MIN;
+    const aj_real_t a_hi = (aj_real_t)AJ_B_LASH_ALPHA_MAX;
+    uint32_t ok = aj_in_band(m->ts, (aj_real_t)AJ_B_TS_MIN, (aj_real_t)AJ_B_TS_MAX);
+    ok &= aj_in_band(m->torque_min, (aj_real_t)AJ_B_TORQUE_MIN, (aj_real_t)AJ_B_TORQUE_MAX);
+    ok &= aj_in_band(m->torque_max, (aj_real_t)AJ_B_TORQUE_MIN, (aj_real_t)AJ_B_TORQUE_MAX);
+    ok &= aj_in_band(m->K_ff, (aj_real_t)AJ_B_K_FF_MIN, (aj_real_t)AJ_B_K_FF_MAX);
+    ok &= aj_in_band(m->d_min, (aj_real_t)AJ_B_D_MIN_MIN, (aj_real_t)AJ_B_D_MIN_MAX);
+    ok &= aj_in_band(m->mass_min, (aj_real_t)AJ_B_MASS_MIN, (aj_real_t)AJ_B_MASS_MAX);
+    ok &= aj_in_band(m->mass_max, (aj_real_t)AJ_B_MASS_MIN, (aj_real_t)AJ_B_MASS_MAX);
+    ok &= aj_in_band(m->gear_min, (aj_real_t)AJ_B_GEAR_MIN, (aj_real_t)AJ_B_GEAR_MAX);
+    ok &= aj_in_band(m->gear_max, (aj_real_t)AJ_B_GEAR_MIN, (aj_real_t)AJ_B_GEAR_MAX);
+    ok &= aj_in_band(m->lash_alpha, a_lo, a_hi);
+    ok &= aj_in_band(m->lash_alpha_min, a_lo, a_hi);
+    ok &= aj_in_band(m->lash_alpha_max, a_lo, a_hi);
+    ok &= aj_in_band(m->lash_margin, (aj_real_t)AJ_B_LASH_MARGIN_MIN, (aj_real_t)AJ_B_LASH_MARGIN_MAX);
+    ok &= aj_in_band(m->lash_torque, (aj_real_t)AJ_B_LASH_TORQUE_MIN, (aj_real_t)AJ_B_LASH_TORQUE_MAX);
+    ok &= aj_in_band(m->lash_detect, (aj_real_t)AJ_B_LASH_DETECT_MIN, (aj_real_t)AJ_B_LASH_DETECT_MAX);
+    ok &= aj_in_band(m->lash_early, (aj_real_t)AJ_B_LASH_EARLY_MIN, (aj_real_t)AJ_B_LASH_EARLY_MAX);
+    ok &= aj_in_band(m->lash_zone, (aj_real_t)AJ_B_LASH_ZONE_MIN, (aj_real_t)AJ_B_LASH_ZONE_MAX);
+    ok &= aj_in_band(m->lash_filter, (aj_real_t)AJ_B_LASH_FILTER_MIN, (aj_real_t)AJ_B_LASH_FILTER_MAX);
+    ok &= aj_in_band(m->lash_learn, (aj_real_t)AJ_B_LASH_LEARN_MIN, (aj_real_t)AJ_B_LASH_LEARN_MAX);
+    ok &= aj_in_band(m->lash_side, (aj_real_t)AJ_B_LASH_SIDE_MIN, (aj_real_t)AJ_B_LASH_SIDE_MAX);
+    ok &= aj_in_band(m->lash_floor, (aj_real_t)AJ_B_LASH_FLOOR_MIN, (aj_real_t)AJ_B_LASH_FLOOR_MAX);
+    ok &= aj_in_band(m->lash_confirm, (aj_real_t)AJ_B_LASH_CONFIRM_MIN, (aj_real_t)AJ_B_LASH_CONFIRM_MAX);
+    ok &= aj_in_band(m->lash_timeout, (aj_real_t)AJ_B_LASH_TIMEOUT_MIN, (aj_real_t)AJ_B_LASH_TIMEOUT_MAX);
+    if (ok != 0u) {
+        ok = ((m->torque_min < m->torque_max) && (m->mass_min < m->mass_max) && (m->gear_min < m->gear_max) &&
+              (m->lash_alpha_min <= m->lash_alpha) && (m->lash_alpha <= m->lash_alpha_max) &&
+              (m->lash_margin <= (AJ_TWO * (m->lash_alpha_max - m->lash_alpha_min))) &&
+              ((m->lash_timeout * m->ts) <= (aj_real_t)AJ_B_LASH_GAP_MAX_S))
+                 ? 1u
+                 : 0u;
+    }
+    return ok;
+}
+
 static int aj_map_usable(const aj_map_t *m)
 {
     /* The version first: another version's map may have another layout, so no
-     * other field of it is read. */
+     * other field of it is read; then the scalars (the axes are checked
+     * against the map's own mass and gear bands). */
     int ok = ((m != NULL) && (m->abi_version == AJ_ABI_VERSION) && (m->points != NULL) &&
+              (aj_scalars_usable(m) != 0u) &&
               (aj_axis_usable(m->mass_axis, m->n_mass, m->mass_min, m->mass_max) != 0) &&
               (aj_axis_usable(m->gear_axis, m->n_gear, m->gear_min, m->gear_max) != 0))
                  ? 1
                  : 0;
     if (ok != 0) {
-        /* Scalars finite and meaningful (every test is false for NaN): ordered
-         * limits and bands, a gear band above 0 (the loop divides by the gear
-         * ratio), ts and d_min above 0, K_ff not negative; for AJ_CTRL_LASH
-         * alpha, margin and detect not negative with alpha + margin finite,
-         * the traversal torque and every lash_gain above 0. */
+        /* Every record value within its band (so finite: a NaN fails), in v[]
+         * order (aj_record.h, generated from the record field table). */
+        static const aj_real_t aj_point_lo[AJ_POINT_LEN] = AJ_P_LO_INIT;
+        static const aj_real_t aj_point_hi[AJ_POINT_LEN] = AJ_P_HI_INIT;
         uint32_t k;
         uint32_t e;
         uint32_t count = m->n_mass * m->n_gear;
-        /* x - x is +0 for finite x and NaN otherwise, and a NaN stays in a
-         * sum: z is +0 when the thirteen scalars and every table value are finite. */
-        aj_real_t z = (((m->ts - m->ts) + (m->torque_min - m->torque_min)) + ((m->torque_max - m->torque_max) +
-                                                                               (m->K_ff - m->K_ff))) +
-                      (((m->d_min - m->d_min) + (m->mass_min - m->mass_min)) +
-                       ((m->mass_max - m->mass_max) + ((m->gear_min - m->gear_min) + (m->gear_max - m->gear_max))));
-        uint32_t gains_ok = 1u;
+        uint32_t in = 1u;
         for (k = 0u; k < count; ++k) {
             for (e = 0u; e < AJ_POINT_LEN; ++e) {
-                z += m->points[k].v[e] - m->points[k].v[e];
-            }
-            if (!(m->points[k].v[AJ_P_LASH_GAIN] > AJ_ZERO)) {
-                gains_ok = 0u; /* the traversal law divides by it */
+                in &= aj_in_band(m->points[k].v[e], aj_point_lo[e], aj_point_hi[e]);
             }
         }
-        z += ((m->lash_alpha - m->lash_alpha) + (m->lash_margin - m->lash_margin)) +
-             ((m->lash_torque - m->lash_torque) + (m->lash_detect - m->lash_detect));
-        ok = ((z <= AJ_ZERO) && (m->torque_min < m->torque_max) && (m->ts > AJ_ZERO) && (m->K_ff >= AJ_ZERO) &&
-              (m->d_min > AJ_ZERO) && (m->mass_min < m->mass_max) && (m->gear_min > AJ_ZERO) &&
-              (m->gear_min < m->gear_max) && (m->lash_alpha >= AJ_ZERO) && (m->lash_margin >= AJ_ZERO) &&
-              (aj_is_finite(m->lash_alpha + m->lash_margin) != 0u) && (m->lash_torque > AJ_ZERO) &&
-              (m->lash_detect >= AJ_ZERO) && (gains_ok != 0u))
-                 ? 1
-                 : 0;
+        ok = (in != 0u) ? 1 : 0;
     }
     return ok;
 }
@@ -555,8 +762,13 @@ void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
         ctx->u_prev = AJ_ZERO;
         ctx->xh[0] = AJ_ZERO;
         ctx->xh[1] = AJ_ZERO;
-        ctx->lash_mode = 1;
+        ctx->lash_mode = AJ_LASH_UNKNOWN;
+        ctx->lash_from = 0;
         ctx->lash_q = AJ_ZERO;
+        ctx->lash_n = AJ_ZERO;
+        ctx->lash_res = AJ_ZERO;
+        ctx->lash_ahat = m->lash_alpha;
+        ctx->lash_mhat = m->lash_margin;
         ctx->y_prev = AJ_ZERO;
         ctx->torque_prev = AJ_ZERO;
         ctx->mass = m->mass_axis[0]; /* what an implausible mass or gear falls back to */
@@ -612,7 +824,11 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
         aj_real_t y = (in->omega_m / v.gear) - in->omega_w;
         uint32_t gap = 0u;
         if ((ctx->ctrl == AJ_CTRL_LASH) && ((flags & AJ_FLAG_FAULT) == 0u)) {
-            gap = aj_lash_mode(ctx, &p, d, y);
+            uint32_t lash = aj_lash_mode(ctx, &p, d, y);
+            gap = lash & 1u;
+            if ((lash & 2u) != 0u) {
+                d_ff = aj_lash_restart(ctx, &p, d, d_ff);
+            }
         }
         out->xh[0] = ctx->xh[0];
         out->xh[1] = ctx->xh[1];
@@ -624,7 +840,9 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
         }
         u = torque - d_ff;
         aj_observer(&p, ctx, torque, y);
-        ctx->y_prev = y;
+        if (ctx->ctrl == AJ_CTRL_LASH) {
+            ctx->y_prev = y;
+        }
     } else {
         out->xh[0] = ctx->xh[0];
         out->xh[1] = ctx->xh[1];
@@ -639,7 +857,9 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
     out->u = u;
     out->flags = flags;
     aj_fault_handling(ctx, &p, d, out);
-    ctx->torque_prev = out->torque;
+    if (ctx->ctrl == AJ_CTRL_LASH) {
+        ctx->torque_prev = out->torque;
+    }
 }
 
 /* Sizes and offsets (bytes) of the public structs, checked by the ctypes binding. */
@@ -669,7 +889,12 @@ static const uint32_t aj_abi[] = {
     (uint32_t)offsetof(aj_ctx_t, mass_idx),
     (uint32_t)offsetof(aj_ctx_t, gear_idx),
     (uint32_t)offsetof(aj_ctx_t, lash_mode),
+    (uint32_t)offsetof(aj_ctx_t, lash_from),
     (uint32_t)offsetof(aj_ctx_t, lash_q),
+    (uint32_t)offsetof(aj_ctx_t, lash_n),
+    (uint32_t)offsetof(aj_ctx_t, lash_res),
+    (uint32_t)offsetof(aj_ctx_t, lash_ahat),
+    (uint32_t)offsetof(aj_ctx_t, lash_mhat),
     (uint32_t)offsetof(aj_ctx_t, y_prev),
     (uint32_t)offsetof(aj_ctx_t, torque_prev),
     (uint32_t)sizeof(aj_map_t),
@@ -682,6 +907,7 @@ static const uint32_t aj_abi[] = {
     (uint32_t)offsetof(aj_map_t, mass_min),
     (uint32_t)offsetof(aj_map_t, gear_max),
     (uint32_t)offsetof(aj_map_t, lash_detect),
+    (uint32_t)offsetof(aj_map_t, lash_timeout),
     (uint32_t)offsetof(aj_map_t, verified),
 };
 

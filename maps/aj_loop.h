@@ -23,7 +23,7 @@
 /* Version of the interface between loop, maps and bindings (the layout of
  * aj_map_t and the public structs); every generated map carries the number
  * it was generated for, and aj_init refuses a map with another. */
-#define AJ_ABI_VERSION 4u
+#define AJ_ABI_VERSION 5u
 
 /* Controller structure (what runs on top of the torque limits). */
 #define AJ_CTRL_NONE 0u     /* request passed through (clipped to the motor limits) */
@@ -51,6 +51,60 @@
 #define AJ_MAX_MOTOR_SPEED 3000
 #define AJ_MAX_WHEEL_SPEED 500
 
+/* Modes of AJ_CTRL_LASH (aj_ctx_t.lash_mode). */
+#define AJ_LASH_NEGATIVE (-1) /* in contact on the negative stop */
+#define AJ_LASH_GAP 0         /* in the backlash gap: the traversal law runs */
+#define AJ_LASH_POSITIVE 1    /* in contact on the positive stop */
+#define AJ_LASH_UNKNOWN 2     /* contact side unknown (after aj_init, aj_reset, a fault, a gap time-out): eMPC alone */
+
+/*
+ * Plausible bands of the map scalars: aj_init refuses a map with any scalar
+ * outside its band [AJ_B_<NAME>_MIN, AJ_B_<NAME>_MAX] (units of aj_map.h;
+ * README, "ECU loop safety"), besides the relations between them. Every
+ * record value has its own band too (AJ_P_LO_INIT / AJ_P_HI_INIT in the
+ * generated aj_record.h). A value outside these is a broken or foreign
+ * calibration, not a vehicle: e.g. a sample time of 1e-30 s, a feedforward
+ * gain of 0 (the command would never follow the request), a denormal gear
+ * ratio (the measurement would divide by it), a backlash of 1 km.
+ */
+#define AJ_B_TS_MIN 1e-4 /* s */
+#define AJ_B_TS_MAX 1.0
+#define AJ_B_TORQUE_MIN (-1e5) /* N m, both motor limits */
+#define AJ_B_TORQUE_MAX 1e5
+#define AJ_B_K_FF_MIN 1e-3 /* N m^0.5/s */
+#define AJ_B_K_FF_MAX 1e6
+#define AJ_B_D_MIN_MIN 1e-3 /* N m */
+#define AJ_B_D_MIN_MAX 1e5
+#define AJ_B_MASS_MIN 1.0 /* kg, both ends of the mass band */
+#define AJ_B_MASS_MAX 1e6
+#define AJ_B_GEAR_MIN 1e-2 /* -, both ends of the gear band */
+#define AJ_B_GEAR_MAX 1e3
+#define AJ_B_LASH_ALPHA_MIN 1e-4 /* rad: lash_alpha, lash_alpha_min, lash_alpha_max */
+#define AJ_B_LASH_ALPHA_MAX 1.0
+#define AJ_B_LASH_MARGIN_MIN 1e-5 /* rad */
+#define AJ_B_LASH_MARGIN_MAX 1.0
+#define AJ_B_LASH_TORQUE_MIN 0.1 /* N m */
+#define AJ_B_LASH_TORQUE_MAX 1e5
+#define AJ_B_LASH_DETECT_MIN 1e-3 /* N m */
+#define AJ_B_LASH_DETECT_MAX 1e4
+#define AJ_B_LASH_EARLY_MIN 1.0 /* - */
+#define AJ_B_LASH_EARLY_MAX 100.0
+#define AJ_B_LASH_ZONE_MIN 0.0 /* - */
+#define AJ_B_LASH_ZONE_MAX 1e3
+#define AJ_B_LASH_FILTER_MIN 1e-3 /* - */
+#define AJ_B_LASH_FILTER_MAX 1.0
+#define AJ_B_LASH_LEARN_MIN 0.0 /* - */
+#define AJ_B_LASH_LEARN_MAX 1.0
+#define AJ_B_LASH_SIDE_MIN 0.0 /* N m */
+#define AJ_B_LASH_SIDE_MAX 1e4
+#define AJ_B_LASH_FLOOR_MIN 1e-3 /* N m */
+#define AJ_B_LASH_FLOOR_MAX 1e4
+#define AJ_B_LASH_CONFIRM_MIN 1.0 /* samples, a whole number */
+#define AJ_B_LASH_CONFIRM_MAX 1e4
+#define AJ_B_LASH_TIMEOUT_MIN 1.0 /* samples, a whole number; also lash_timeout ts <= AJ_B_LASH_GAP_MAX_S */
+#define AJ_B_LASH_TIMEOUT_MAX 1e4
+#define AJ_B_LASH_GAP_MAX_S 10.0 /* s, longest gap phase a map may allow */
+
 typedef struct aj_inputs {
     aj_real_t omega_m; /* motor speed, rad/s */
     aj_real_t omega_w; /* wheel speed, rad/s */
@@ -77,10 +131,15 @@ typedef struct aj_ctx {
     aj_real_t gear;      /* last valid scheduling gear ratio (clipped), - */
     uint32_t mass_idx;   /* previous prelookup index on the mass axis (search hint) */
     uint32_t gear_idx;   /* previous prelookup index on the gear axis */
-    int32_t lash_mode;   /* AJ_CTRL_LASH: estimated mode, -1 negative contact, 0 gap, +1 positive contact */
+    int32_t lash_mode;   /* AJ_CTRL_LASH: estimated mode, AJ_LASH_* */
+    int32_t lash_from;   /* AJ_CTRL_LASH: the stop the gap was entered from (-1, +1; 0 before any gap) */
     aj_real_t lash_q;    /* AJ_CTRL_LASH: estimated theta_d from the gap's centre, rad */
-    aj_real_t y_prev;    /* relative speed omega_m / i - omega_w of the previous sample, rad/s */
-    aj_real_t torque_prev; /* motor torque command of the previous sample, N m */
+    aj_real_t lash_n;    /* AJ_CTRL_LASH: samples in the gap, or (side unknown) samples the side test held */
+    aj_real_t lash_res;  /* AJ_CTRL_LASH: filtered shaft-torque estimate of the contact test, N m (motor side) */
+    aj_real_t lash_ahat; /* AJ_CTRL_LASH: learnt half gap, rad */
+    aj_real_t lash_mhat; /* AJ_CTRL_LASH: learnt approach margin, rad */
+    aj_real_t y_prev;    /* AJ_CTRL_LASH: relative speed omega_m / i - omega_w of the previous sample, rad/s */
+    aj_real_t torque_prev; /* AJ_CTRL_LASH: motor torque command of the previous sample, N m */
 } aj_ctx_t;
 
 /*
@@ -88,13 +147,17 @@ typedef struct aj_ctx {
  * d_ff = request (clipped to the limits), xh = F0 d_ff, u(k-1) = 0, at the
  * scheduling point (mass, gear) clipped to the axes. A non-finite request
  * counts as 0 N m, an implausible mass or gear as the axis' first breakpoint.
+ * AJ_CTRL_LASH starts with the contact side unknown (AJ_LASH_UNKNOWN: the
+ * request says nothing about it) and the map's backlash as the learnt one.
  * A map is usable when its abi_version is AJ_ABI_VERSION (checked first:
- * another version's map may have another layout), its axes are finite and strictly increasing (2 to
- * 10000 breakpoints), every table value is finite, torque_min < torque_max,
- * ts > 0, K_ff >= 0, d_min > 0, mass_min < mass_max, 0 < gear_min < gear_max,
- * lash_alpha, lash_margin, lash_detect >= 0 with lash_alpha + lash_margin finite,
- * lash_torque > 0, every record's lash_gain > 0,
- * and each axis lies within its band [mass_min, mass_max], [gear_min, gear_max].
+ * another version's map may have another layout), its axes are strictly
+ * increasing (2 to 10000 breakpoints) and each lies within its band
+ * [mass_min, mass_max], [gear_min, gear_max], every scalar lies within its
+ * band AJ_B_* above, every record value within its band (AJ_P_LO_INIT,
+ * AJ_P_HI_INIT of aj_record.h), torque_min < torque_max, mass_min <
+ * mass_max, gear_min < gear_max, lash_alpha_min <= lash_alpha <=
+ * lash_alpha_max and lash_timeout ts <= AJ_B_LASH_GAP_MAX_S. Every test is
+ * false for NaN.
  * options: 0, or AJ_INIT_ALLOW_UNVERIFIED to run a map that failed verification.
  * Returns AJ_INIT_OK, AJ_INIT_EINVAL or AJ_INIT_EUNVERIFIED (ctx untouched).
  */
@@ -102,7 +165,8 @@ int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request
             uint32_t options);
 
 /* Re-settle an initialised ctx (same map and ctrl) at a request, with the
- * argument rules of aj_init. A NULL ctx is ignored. */
+ * argument rules of aj_init (the learnt backlash back to the map's). A NULL
+ * ctx is ignored. */
 void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear);
 
 /* One sample: read in, write out, update ctx. */

@@ -30,7 +30,8 @@ typedef float aj_real_t;
  * States x = [theta_d (rad), dtheta_d (rad/s)], theta_d = theta_m / i - theta_w.
  * Observer (predictor form): xh(k+1) = A xh(k) + B (u(k) + d(k)) + L (y(k) - xh_2(k)),
  * y = omega_m / i - omega_w. Control law: u(k) = K (F0 d_ff(k) - xh(k)) + (1 + gamma) u(k-1).
- * Backlash traversal of AJ_CTRL_LASH: lash_gain (N m s/rad), lash_speed (rad/s), lash_rate (rad/s/N m).
+ * Backlash traversal of AJ_CTRL_LASH: lash_gain (N m s/rad), lash_speed (rad/s), lash_rate
+ * (rad/s per sqrt(N m)).
  */
 typedef struct aj_point {
     aj_real_t v[AJ_POINT_LEN];
@@ -58,9 +59,19 @@ typedef struct aj_map {
     aj_real_t gear_min;          /* -, plausible gear-ratio band [gear_min, gear_max], */
     aj_real_t gear_max;          /*   gear_min > 0; outside it the gear input is faulty */
     aj_real_t lash_alpha;        /* rad, half backlash gap the map assumes (AJ_CTRL_LASH) */
-    aj_real_t lash_margin;       /* rad, approach margin 2 size_tolerance alpha */
+    aj_real_t lash_margin;       /* rad, approach band half width before a gap is measured */
     aj_real_t lash_torque;       /* N m, traversal torque bound */
-    aj_real_t lash_detect;       /* N m, contact-detection threshold */
+    aj_real_t lash_detect;       /* N m, contact-detection threshold of the filtered shaft-torque estimate */
+    aj_real_t lash_alpha_min;    /* rad, smallest plausible half gap */
+    aj_real_t lash_alpha_max;    /* rad, largest plausible half gap */
+    aj_real_t lash_early;        /* -, approach speed factor in the early zone */
+    aj_real_t lash_zone;         /* -, early zone depth per unit of approach margin */
+    aj_real_t lash_filter;       /* -, gain of the contact detector's filter per sample */
+    aj_real_t lash_learn;        /* -, weight of a measured gap on the learnt size */
+    aj_real_t lash_side;         /* N m, motor torque whose twist makes the contact side known */
+    aj_real_t lash_floor;        /* N m, smallest request the approach speed is computed for */
+    aj_real_t lash_confirm;      /* samples (a whole number), the side test must hold this long */
+    aj_real_t lash_timeout;      /* samples (a whole number), longest gap phase */
     uint32_t verified;           /* 1 when every point and cell midpoint passed; aj_init
                                     refuses any other value unless AJ_INIT_ALLOW_UNVERIFIED */
 } aj_map_t;

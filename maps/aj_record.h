@@ -11,8 +11,8 @@
  *   L[2]        observer gain, PREDICTOR form (Eq. 45); s, -
  *   gamma       filter constant, pole 1 + gamma; -
  *   lash_gain   traversal speed gain i J_m / ts (empc_lash); N m s/rad
- *   lash_speed  approach speed at the impact-torque bound (empc_lash); rad/s
- *   lash_rate   approach speed per N m of request (empc_lash); rad/(s N m)
+ *   lash_speed  largest approach speed (empc_lash); rad/s
+ *   lash_rate   approach speed per sqrt(N m) of request (empc_lash); rad/(s sqrt(N m))
  *   0 zeros     padding to 16 values
  */
 #ifndef AJ_RECORD_H
@@ -28,5 +28,11 @@
 #define AJ_P_LASH_GAIN 13u
 #define AJ_P_LASH_SPEED 14u
 #define AJ_P_LASH_RATE 15u
+
+/* The plausible band of every value of v[], in order: aj_init refuses a map
+ * with a value outside [AJ_P_LO_INIT[e], AJ_P_HI_INIT[e]] (README, "ECU loop
+ * safety"). Initialisers for arrays of aj_real_t (AJ_R is in aj_map.h). */
+#define AJ_P_LO_INIT { AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-1.0f, -1.0), AJ_R(-1.0f, -1.0), AJ_R(-1.0f, -1.0), AJ_R(-1.0f, -1.0), AJ_R(-10000000.0f, -10000000.0), AJ_R(-10000000.0f, -10000000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-2.0f, -2.0), AJ_R(0.00100000005f, 0.001), AJ_R(0.00100000005f, 0.001), AJ_R(9.99999975e-06f, 1.0000000000000001e-05) }
+#define AJ_P_HI_INIT { AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(1.0f, 1.0), AJ_R(1.0f, 1.0), AJ_R(1.0f, 1.0), AJ_R(1.0f, 1.0), AJ_R(10000000.0f, 10000000.0), AJ_R(10000000.0f, 10000000.0), AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(0.0f, 0.0), AJ_R(1000000.0f, 1000000.0), AJ_R(100.0f, 100.0), AJ_R(100.0f, 100.0) }
 
 #endif /* AJ_RECORD_H */
