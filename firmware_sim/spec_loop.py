@@ -452,7 +452,6 @@ class SpecLoop:
                     lash = {k: np.where(ok, found[k], v) for k, v in lash.items()}
                     xh_used = np.where(ok[:, None], found["xh"], state.xh)
                     gap = ok & (lash["mode"] == 0)
-                    y_prev = y
                     # Hand-over: the eMPC starts from the estimate with its filter emptied.
                     handed = ok & found["handed"]
                     u_prev_used = np.where(handed, 0.0, state.u_prev)
@@ -471,6 +470,7 @@ class SpecLoop:
                     torque = np.where(gap, self._lash_law(P, now, d, y), torque)
                 u = torque - d_ff
                 xh_next = self._observer(P, xh_used, torque, y)
+                y_prev = y  # every feedback controller, as in C (only empc_lash reads it)
             else:
                 u, torque, xh_next = np.zeros_like(d_ff), d_ff, state.xh
             new = EcuState(d_ff=d_ff, u_prev=u, xh=xh_next, mass=m_used, gear=g_used, lash_mode=lash["mode"],
@@ -478,6 +478,5 @@ class SpecLoop:
                            lash_n=lash["n"], lash_res=lash["res"], lash_ahat=lash["ahat"], lash_mhat=lash["mhat"])
             out = EcuOutput(torque=torque, d_ff=d_ff, u=u, xh=xh_used, flags=flags)
             new, out = self._fault_handling(P, d, xh_used, new, out)
-            if self.controller == "empc_lash":
-                new.torque_prev = out.torque
+            new.torque_prev = out.torque
         return out, new

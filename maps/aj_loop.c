@@ -840,9 +840,10 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
         }
         u = torque - d_ff;
         aj_observer(&p, ctx, torque, y);
-        if (ctx->ctrl == AJ_CTRL_LASH) {
-            ctx->y_prev = y;
-        }
+        /* Kept by every feedback controller (only AJ_CTRL_LASH reads it): one
+         * store is cheaper than the test. Finite whenever the inputs are
+         * valid; a fault resets it. */
+        ctx->y_prev = y;
     } else {
         out->xh[0] = ctx->xh[0];
         out->xh[1] = ctx->xh[1];
@@ -857,9 +858,7 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
     out->u = u;
     out->flags = flags;
     aj_fault_handling(ctx, &p, d, out);
-    if (ctx->ctrl == AJ_CTRL_LASH) {
-        ctx->torque_prev = out->torque;
-    }
+    ctx->torque_prev = out->torque; /* every controller: cheaper than testing for AJ_CTRL_LASH */
 }
 
 /* Sizes and offsets (bytes) of the public structs, checked by the ctypes binding. */

@@ -175,7 +175,7 @@ static inline uint32_t aj_inv_check_step(const aj_ctx_t *ctx, const aj_map_t *m,
         (aj_inv_within(ctx->mass, m->mass_axis[0], m->mass_axis[m->n_mass - 1u]) == 0) ||
         (aj_inv_within(ctx->gear, m->gear_axis[0], m->gear_axis[m->n_gear - 1u]) == 0) ||
         (ctx->lash_mode < -1) || (ctx->lash_mode > 2) || (ctx->lash_from < -1) || (ctx->lash_from > 1) ||
-        ((ctrl == AJ_CTRL_LASH) && !aj_inv_same(ctx->torque_prev, out->torque)) ||
+        !aj_inv_same(ctx->torque_prev, out->torque) ||
         /* the learnt gap and margin within their bands */
         !(((double)ctx->lash_ahat >= (double)m->lash_alpha_min) && ((double)ctx->lash_ahat <= (double)m->lash_alpha_max)) ||
         !((double)ctx->lash_mhat >= 0.0) ||
