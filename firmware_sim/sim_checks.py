@@ -85,8 +85,9 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
     dm, dk, dc = (rng.uniform(-f, f, n_vehicles) for f in (
         ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction))
     params = PlantParams.from_config(config, mass=m0 * (1 + dm), gear_ratio=i0, k=veh.k * (1 + dk), c=veh.c * (1 + dc))
+    # What the ECU reads: the config's sensors section (ideal unless it says otherwise).
     res = simulate(scenario, SpecLoop(dataset.tables("empc"), "empc"), HybridPlant(params, config.controller.ts),
-                   progress=progress, ecu_mass=m0, ecu_gear=i0)
+                   progress=progress, ecu_mass=m0, ecu_gear=i0, sensors=config.sensors)
     hz = float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
                             np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
     per_vehicle = [event_metrics(res, scenario, hz, vehicle=v) for v in range(n_vehicles)]
@@ -110,6 +111,7 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
         checks.append(upper_limit_check(name, value, limit, fmt.format(limit), {"event": ev, **entry["vehicle"]}))
     lash, lash_summary = lash_checks(config, dataset, scenario, n_vehicles, hz)
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
+               "sensors": config.sensors.preset,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst, "lash": lash_summary}
     return SimulationChecks(checks + lash, summary, res)
 

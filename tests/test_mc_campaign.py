@@ -280,3 +280,19 @@ def test_c_engine_runs_the_shipped_loop(reference):
         assert t.column(col).equals(ref.column(col)), col
     for col in ("tip_out.peak_shaft_torque", "tip_out.overshoot_pct", "tip_out.jerk_rms"):
         np.testing.assert_allclose(t.column(col).to_pylist(), ref.column(col).to_pylist(), rtol=1e-3)
+
+
+def test_realistic_sensors_give_the_same_rows_whatever_the_chunking(spec, cluster, tmp_path):
+    """With the realistic sensor preset every vehicle draws its own noise stream (keyed by its
+    index in the campaign): two workers and two chunk sizes give the rows of one process, and
+    the noise shows (the rows differ from the ideal sensors')."""
+    _, client = cluster
+    noisy = _build_spec(load_sidecar(MAP), load_scenario(SCENARIO), None, "python", sensors="realistic")
+    n = 24
+    ref = run_chunk(noisy, 0, n)
+    for chunk in (5, 11):
+        run_campaign(noisy, n, tmp_path / f"s{chunk}", client, chunk_size=chunk)
+        assert _read(tmp_path / f"s{chunk}", n, chunk).equals(ref)
+    ideal = run_chunk(spec, 0, n)
+    assert ref.column("mass").equals(ideal.column("mass"))  # the same vehicles
+    assert not ref.equals(ideal)  # with other measurements
