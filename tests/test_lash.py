@@ -29,7 +29,7 @@ from firmware_sim.sim_checks import LASH_CHECKS, lash_checks, wide_factors
 from firmware_sim.simulate import scenario_plant, simulate
 from firmware_sim.spec_loop import (LASH_BAND_SLACK, LASH_BRAKE_SHARE, LASH_MARGIN_FLOOR, LASH_UNKNOWN, SpecLoop)
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+GOAL_PAGE = Path(__file__).resolve().parents[1] / "docs" / "empc_lash.md"
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 
 
@@ -154,7 +154,7 @@ def test_traversal_law_minimum_time_with_a_bounded_approach(dataset, request_nm)
 
 #: The goals the design misses, each (sensors, scenario, event, metric): all
 #: on shaft_time_to_demand, the responsiveness rule, and reported in the
-#: README (bench/lash_reach.py shows each is physically reachable with the
+#: docs/empc_lash.md (bench/lash_reach.py shows each is physically reachable with the
 #: backlash known exactly; the law approaches at the impact bound over the
 #: whole uncertainty band of the backlash, and that costs the time).
 KNOWN_MISSES = {("ideal", s, e) for s, e in [
@@ -198,10 +198,10 @@ def test_goals_with_ideal_and_realistic_sensors(goals):
                   f"{max(r.lash - r.limit for r in missed):+.3f} s beyond empc + {DEMAND_SLACK:g} s")
 
 
-def test_readme_goal_table_is_the_measured_one(goals):
-    """The README's goal table is goal_table() of today's measurement, row for row."""
+def test_documented_goal_table_is_the_measured_one(goals):
+    """The goal table of docs/empc_lash.md is goal_table() of today's measurement, row for row."""
     rows, _ = goals
-    text = README.read_text(encoding="utf-8")
+    text = GOAL_PAGE.read_text(encoding="utf-8")
     table = [line for line in text.splitlines() if re.match(r"\| (ideal|realistic) \| (thesis|lash_\w+) \|", line)]
     measured = goal_table(rows).splitlines()[2:]
     assert table == measured
