@@ -1,6 +1,6 @@
 /*
  * bench/blend_layout.c - instructions of the corner blend of aj_step for the two map layouts
- * (why the A2L describes the points as INSTANCEs, README "Using the maps in a calibration tool"):
+ * (why the A2L describes the points as INSTANCEs, docs/calibration-tools.md):
  *   blend_aos: today's aj_point_t records (16 floats per grid point), one 16-wide blend as in aj_loop.c;
  *   blend_soa: one contiguous [mass][gear] table per field (what a CHARACTERISTIC MAP needs), 13 gathers.
  * Run:

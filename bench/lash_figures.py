@@ -1,4 +1,4 @@
-"""README figures of the backlash traversal: docs/lash_tip_out.png and docs/lash_tip_in_200.png.
+"""Figures of the backlash traversal (docs/empc_lash.md): docs/lash_tip_out.png and docs/lash_tip_in_200.png.
 
     python bench/lash_figures.py docs/
 
@@ -26,13 +26,13 @@ def main(argv=None) -> int:
     from firmware_sim.scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("outdir", type=Path, help="directory to write into (the README's: docs/)")
+    ap.add_argument("outdir", type=Path, help="directory to write into (the docs pages': docs/)")
     args = ap.parse_args(argv)
     scenario = load_scenario("thesis")
     results, _ = run_controllers(map_dataset(sweep(load_config(None))), scenario, ("none", "ff", "empc", "empc_lash"))
     figs = traversal_figures(results, scenario)
     missing = [e for e in EVENTS if f"{e}_traversal.png" not in figs]
-    if missing:  # a README figure that silently stops being written would go stale unnoticed
+    if missing:  # a documented figure that silently stops being written would go stale unnoticed
         print(f"no gap traversal after {', '.join(missing)}; nothing written", file=sys.stderr)
         return 1
     args.outdir.mkdir(parents=True, exist_ok=True)

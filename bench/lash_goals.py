@@ -1,4 +1,4 @@
-"""The goal table of ``empc_lash`` (README, "Mode-aware control through the backlash gap").
+"""The goal table of ``empc_lash`` (docs/empc_lash.md).
 
 Runs FF + eMPC and empc_lash on every goal scenario
 (``firmware_sim.lash_goals.GOAL_SCENARIOS``) with ideal and with realistic

@@ -5,7 +5,7 @@ controller, eMPC and LQR) has spectral radius below ``1 - margin`` and the
 eMPC filter pole ``1 + gamma`` lies in (-1, 1). The same named checks are
 evaluated by ``calib design`` (at its operating point), ``calib sweep`` (at
 every grid point and cell midpoint) and ``calib verify`` (the same, plus the
-robustness box and the batch simulation); their names are pinned (README,
+robustness box and the batch simulation); their names are pinned (docs/cli.md,
 "calib verify"):
 
 ``grid_stability_empc``, ``grid_stability_lqr``

@@ -478,7 +478,7 @@ class Ecu(_Strict):
 
 
 class Lash(_Strict):
-    """Backlash traversal of ``empc_lash`` (README, "Mode-aware control through the backlash gap").
+    """Backlash traversal of ``empc_lash`` (docs/empc_lash.md).
 
     Attributes
     ----------

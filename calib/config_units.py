@@ -1,7 +1,7 @@
 """Units of every configuration key, and the config as a flat key -> value list.
 
 One table for whatever shows a config to a reader (the release report, the
-README's configuration reference states the same). Units are written in
+docs/config.md states the same). Units are written in
 plain ASCII with ``^`` for exponents (``kg m^2``); ``-`` is dimensionless.
 """
 

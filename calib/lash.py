@@ -26,7 +26,7 @@ What depends on the grid point is stored per point (``calib.map_record``):
     ``J_eq = i^2 J_m J_w / (i^2 J_m + J_w)``, and its torque rises by
     ``v sqrt(k J_eq)`` (undamped spring-mass impact). The square root
     follows FF + eMPC, whose own impact speed grows about as ``sqrt(|d|)``
-    (README, "Mode-aware control through the backlash gap"), so the ratio
+    (docs/empc_lash.md), so the ratio
     of the two stays about the same for small and large requests.
 ``lash_speed`` (rad/s)
     ``impact_torque_max / sqrt(k J_eq)``: the largest approach speed, for

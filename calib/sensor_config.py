@@ -9,8 +9,7 @@ and the two presets:
 ``ideal``
     The plant's exact speeds and mass (the default, a test setting).
 ``realistic``
-    The figures below, chosen from typical automotive parts (README,
-    "Sensors"):
+    The figures below, chosen from typical automotive parts (docs/sensors.md):
 
     * motor speed from a resolver and a resolver-to-digital converter:
       0.5 rad/s RMS white noise per sample (the speed the inverter derives

@@ -24,7 +24,7 @@ n_gear``: so the A2L says precisely where every value is, and a tool shows
 
 Addresses are ``0x0`` placeholders plus a ``SYMBOL_LINK`` on every object;
 ``a2ltool --update ADDRESSES --update-mode STRICT`` fills them from the
-firmware ELF (README, "Using the maps in a calibration tool"). STRICT also
+firmware ELF (docs/calibration-tools.md). STRICT also
 compares each object's data type with the ELF's debug info, so every type
 here is what gcc x86-64 and arm-none-eabi-gcc both emit by default:
 FLOAT32_IEEE for ``aj_real_t`` (float build), ULONG / SLONG for

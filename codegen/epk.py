@@ -2,8 +2,7 @@
 
 Calibration tools compare an EPK string in ECU memory with the one in the
 A2L file before they touch any parameter; the firmware compares it at
-start-up with the one it was compiled against (README, "Putting the loop in
-your firmware"). Each map's ``.c`` holds it as ``const unsigned char <name>_epk[]``.
+start-up with the one it was compiled against (docs/c-api.md). Each map's ``.c`` holds it as ``const unsigned char <name>_epk[]``.
 """
 
 from __future__ import annotations

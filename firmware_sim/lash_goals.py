@@ -1,4 +1,4 @@
-"""The goals of ``empc_lash`` against FF + eMPC in the same run (README goal table).
+"""The goals of ``empc_lash`` against FF + eMPC in the same run (the goal table of docs/empc_lash.md).
 
 Every goal compares the two controllers on the same scenario event, with
 the same sensors (:mod:`calib.sensor_config`: ``ideal`` or ``realistic``):
@@ -146,7 +146,7 @@ def _bound(r: Goal) -> str:
 
 
 def goal_table(rows: list) -> str:
-    """Markdown table of goal rows (the README's goal table)."""
+    """Markdown table of goal rows (the goal table of docs/empc_lash.md)."""
     lines = ["| sensors | scenario | event | metric | empc | empc_lash | goal | limit | met |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:

@@ -29,7 +29,7 @@ in signal order, each a method named as in ``aj_loop.c``:
 Controllers: ``none`` (request passed through, clipped to the motor limits),
 ``ff`` (feedforward only), ``lqr`` (FF + LQR table, ``1 + gamma = 0``),
 ``empc`` (FF + eMPC), ``empc_lash`` (FF + eMPC in contact, the traversal law
-in the gap; README, "Mode-aware control through the backlash gap").
+in the gap; docs/empc_lash.md).
 """
 
 from __future__ import annotations

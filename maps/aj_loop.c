@@ -103,7 +103,7 @@ static AJ_INLINE aj_real_t aj_clip(aj_real_t x, aj_real_t lo, aj_real_t hi)
 }
 
 /*
- * Input validation, the one rule (README, "ECU loop safety"): a speed is
+ * Input validation, the one rule (docs/safety.md): a speed is
  * valid when |omega_m| <= AJ_MAX_MOTOR_SPEED and |omega_w| <= AJ_MAX_WHEEL_SPEED,
  * the request when finite, the mass and the gear ratio when within the map's
  * plausible bands. Any other input sets AJ_FLAG_FAULT. A faulty request,
@@ -343,8 +343,7 @@ static void aj_lash_learn(aj_ctx_t *ctx, aj_real_t err)
 }
 
 /*
- * Mode estimator of AJ_CTRL_LASH (README, "Mode-aware control through the
- * backlash gap"). lash_q estimates theta_d measured from the gap's centre
+ * Mode estimator of AJ_CTRL_LASH (docs/empc_lash.md). lash_q estimates theta_d measured from the gap's centre
  * (the stops at +/- lash_ahat, the learnt half gap).
  *  - Side unknown: the eMPC runs alone until the observer's twist has stood
  *    beyond what lash_side N m gives (|F0_0| lash_side) for lash_confirm
@@ -630,7 +629,7 @@ static void aj_fault_reset(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_o
 }
 
 /*
- * Fault handling, all of it (README, "ECU loop safety"). On entry ctx holds
+ * Fault handling, all of it (docs/safety.md). On entry ctx holds
  * the next state and out this sample's outputs, both computed as if every
  * input were valid.
  *  - Faulty input (AJ_FLAG_FAULT): the output is the rate-limited request

@@ -30,8 +30,7 @@
 #define AJ_P_LASH_RATE 15u
 
 /* The plausible band of every value of v[], in order: aj_init refuses a map
- * with a value outside [AJ_P_LO_INIT[e], AJ_P_HI_INIT[e]] (README, "ECU loop
- * safety"). Initialisers for arrays of aj_real_t (AJ_R is in aj_map.h). */
+ * with a value outside [AJ_P_LO_INIT[e], AJ_P_HI_INIT[e]] (docs/safety.md). Initialisers for arrays of aj_real_t (AJ_R is in aj_map.h). */
 #define AJ_P_LO_INIT { AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-1.0f, -1.0), AJ_R(-1.0f, -1.0), AJ_R(-1.0f, -1.0), AJ_R(-1.0f, -1.0), AJ_R(-10000000.0f, -10000000.0), AJ_R(-10000000.0f, -10000000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-10000.0f, -10000.0), AJ_R(-2.0f, -2.0), AJ_R(0.00100000005f, 0.001), AJ_R(0.00100000005f, 0.001), AJ_R(9.99999975e-06f, 1.0000000000000001e-05) }
 #define AJ_P_HI_INIT { AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(1.0f, 1.0), AJ_R(1.0f, 1.0), AJ_R(1.0f, 1.0), AJ_R(1.0f, 1.0), AJ_R(10000000.0f, 10000000.0), AJ_R(10000000.0f, 10000000.0), AJ_R(10000.0f, 10000.0), AJ_R(10000.0f, 10000.0), AJ_R(0.0f, 0.0), AJ_R(1000000.0f, 1000000.0), AJ_R(100.0f, 100.0), AJ_R(100.0f, 100.0) }
 

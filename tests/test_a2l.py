@@ -69,7 +69,7 @@ def update_strict(a2l, elf, out, cwd):
 @pytest.fixture(scope="module", params=list(TARGETS))
 def firmware(request, tmp_path_factory):
     """The repository bundle built with debug info for each target, its A2L updated from the ELF with
-    STRICT and its EPK address set (the integrator's commands, README "A2L")."""
+    STRICT and its EPK address set (the integrator's commands, docs/calibration-tools.md)."""
     work = tmp_path_factory.mktemp(f"fw_{request.param}")
     for p in MAPS.iterdir():
         shutil.copy(p, work / p.name)

@@ -1,4 +1,4 @@
-"""Sanitizers and fuzzing of the C ECU loop (README, "Sanitizers and fuzzing").
+"""Sanitizers and fuzzing of the C ECU loop (docs/safety.md, "Sanitizers and fuzzing").
 
 The loop (``firmware_sim/c/aj_loop.c``) and the committed default map
 (``maps/thesis_van.c``, eMPC and LQR) are built with AddressSanitizer and

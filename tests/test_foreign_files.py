@@ -1,4 +1,4 @@
-"""No command deletes or replaces a file the tool did not write (README, "Output directories").
+"""No command deletes or replaces a file the tool did not write (docs/cli.md, "Output directories").
 
 Every command that writes runs in a folder pre-filled with foreign files: a
 user's A2L, a C file, an object file, an unrelated CSV, files named like the

@@ -1,4 +1,4 @@
-"""Invariants of the ECU loop over the whole input space (README, "ECU loop safety").
+"""Invariants of the ECU loop over the whole input space (docs/safety.md).
 
 Hypothesis draws input sequences, init/reset arguments and the controller;
 every input takes any float (NaN, +-Inf included), edge values (0, -0,

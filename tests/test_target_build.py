@@ -19,7 +19,7 @@ from firmware_sim.cross_build import cross_build
 # aj_step frame (2900 B, 176 B, budgets 3072 B / 192 B); the contact test,
 # time bound, learnt gap, hand-over and the plausible bands of every map
 # value in aj_init (issue 22) bring it to 5048 B and 208 B: a few kB of the
-# 256 kB-1 MB of flash of a Cortex-M4F ECU (README, "ECU loop safety").
+# 256 kB-1 MB of flash of a Cortex-M4F ECU (docs/safety.md).
 TEXT_BUDGET = 6144  # B, .text of aj_loop.o
 STACK_BUDGET = 256  # B, aj_step
 

@@ -1,6 +1,6 @@
 # Built-in default: the electrified utility van of the thesis (Table 2), with the
 # values the thesis does not give filled in. Units are SI throughout.
-# Every key is documented in the README's config reference.
+# Every key is documented in docs/config.md.
 
 # Used as file stem and as prefix of every generated C symbol: a C identifier.
 name: thesis_van
@@ -46,7 +46,7 @@ controller:
   # twist weight must be > 0 (else the eMPC's integral action has a mode on
   # the unit circle); the rate weight damps the shuffle; R trades damping
   # against responsiveness. These values come from a scan over the thesis
-  # scenario (README, "Choice of Q and R"): FF+eMPC settles each event
+  # scenario (docs/benchmarks.md, "Choice of Q and R"): FF+eMPC settles each event
   # within about one shuffle period, with closed-loop radius ~0.89.
   Q: [[300.0, 0.0], [0.0, 1.0]]
   R: 0.01
@@ -117,7 +117,7 @@ ecu:
   gear_plausible: null   # -, [min, max], min > 0
 
 lash:
-  # empc_lash (README, "Mode-aware control through the backlash gap"): how the
+  # empc_lash (docs/empc_lash.md): how the
   # backlash gap is crossed when the request reverses the shaft torque.
   impact_torque: 105.0    # N m, shaft-torque spike allowed at the impact of a request of impact_request,
   impact_request: 20.0    # N m    growing as sqrt(|request|) (as FF + eMPC's own impact speed does)
@@ -134,7 +134,7 @@ lash:
   side_time: 0.1          # s,   stood beyond what this motor torque gives for this long
 
 sensors:
-  # What the ECU reads (README, "Sensors"). ideal: the plant's own speeds and
+  # What the ECU reads (docs/sensors.md). ideal: the plant's own speeds and
   # mass (a test setting). realistic: resolver speed with 0.5 rad/s RMS noise,
   # 0.024 rad/s steps and 1x/2x ripple; wheel speed by edge timing of a
   # 48-tooth wheel (0.3 % pitch error) over CAN every 10 ms, one frame late;

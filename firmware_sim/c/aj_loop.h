@@ -60,7 +60,7 @@
 /*
  * Plausible bands of the map scalars: aj_init refuses a map with any scalar
  * outside its band [AJ_B_<NAME>_MIN, AJ_B_<NAME>_MAX] (units of aj_map.h;
- * README, "ECU loop safety"), besides the relations between them. Every
+ * docs/safety.md), besides the relations between them. Every
  * record value has its own band too (AJ_P_LO_INIT / AJ_P_HI_INIT in the
  * generated aj_record.h). A value outside these is a broken or foreign
  * calibration, not a vehicle: e.g. a sample time of 1e-30 s, a feedforward

@@ -1,5 +1,4 @@
-# Backlash goals of empc_lash (README, "Mode-aware control through the backlash
-# gap"): a tip-out and a tip-in, each through the gap, at the lightest grid mass, lowest gear ratio
+# Backlash goals of empc_lash (docs/empc_lash.md): a tip-out and a tip-in, each through the gap, at the lightest grid mass, lowest gear ratio
 # of the built-in vehicle's grid.
 name: lash_light_low
 duration: 7.0

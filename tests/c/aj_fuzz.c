@@ -3,7 +3,7 @@
  *
  * clang -fsanitize=fuzzer,address,undefined,float-divide-by-zero,float-cast-overflow
  * -fno-sanitize-recover=all, with aj_loop.c and a generated map
- * (tests/test_c_sanitizers.py; README, "Sanitizers and fuzzing").
+ * (tests/test_c_sanitizers.py; docs/safety.md, "Sanitizers and fuzzing").
  *
  * An input is a program. It starts with a settled aj_init (first byte: map
  * bit 0, controller (byte >> 1) % 3), then one operation per opcode byte

@@ -1,5 +1,5 @@
 /*
- * aj_invariants.h - the invariants of the ECU loop (README, "ECU loop safety"),
+ * aj_invariants.h - the invariants of the ECU loop (docs/safety.md),
  * written once in C for the sanitizer stress driver (aj_stress.c) and the
  * libFuzzer harness (aj_fuzz.c). Test code, not firmware: it may use
  * <math.h> classification macros and <string.h>.
@@ -74,7 +74,7 @@ static inline int aj_inv_within(aj_real_t x, aj_real_t lo, aj_real_t hi)
 }
 
 /*
- * The input-validation rule of the README, restated: a sample is faulty when
+ * The input-validation rule of docs/safety.md, restated: a sample is faulty when
  * any input is NaN, |omega_m| > AJ_MAX_MOTOR_SPEED, |omega_w| >
  * AJ_MAX_WHEEL_SPEED (+-Inf included), the request is +-Inf, or the mass or
  * the gear ratio lies outside the map's band [min, max].

@@ -3,8 +3,7 @@
  *
  * Built with aj_loop.c and a generated map under
  * -fsanitize=address,undefined,float-divide-by-zero,float-cast-overflow
- * -fno-sanitize-recover=all (tests/test_c_sanitizers.py; README, "Sanitizers
- * and fuzzing"). Runs `steps` random samples from a seeded splitmix64
+ * -fno-sanitize-recover=all (tests/test_c_sanitizers.py; docs/safety.md, "Sanitizers and fuzzing"). Runs `steps` random samples from a seeded splitmix64
  * generator: a realistic drive (request steps and ramps, wheel speed random
  * walk, motor speed = gear x wheel speed, mass and gear per segment, some
  * gear shifts) with special values on every input (0, -0, denormals, the
