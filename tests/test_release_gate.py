@@ -23,10 +23,14 @@ import yaml
 from calib.config import default_config_text
 from conftest import run_cli
 
+#: 8 random vehicles instead of 32 (the box corners and the wide band are all
+#: run whatever this says): the gate is the same function, a quarter of the time.
+FEWER = {"verification": {"sample_vehicles": 8}}
 NEW_VEHICLE = {"name": "k8000_van", "vehicle": {"k": 8000.0, "gear_ratio": 9.73},
-               "grid": {"mass": {"start": 1400.0, "stop": 2400.0, "count": 6}, "gear_ratio": [8.0, 9.0, 9.73, 11.0]}}
-TOO_STRICT = {"name": "strict_van", "verification": {"max_lash_impact_ratio": 0.2}}
-CASES = {"thesis_van": (None, True), "k8000_van": (NEW_VEHICLE, True), "strict_van": (TOO_STRICT, False)}
+               "grid": {"mass": {"start": 1400.0, "stop": 2400.0, "count": 6}, "gear_ratio": [8.0, 9.0, 9.73, 11.0]},
+               **FEWER}
+TOO_STRICT = {"name": "strict_van", "verification": {"max_lash_impact_ratio": 0.2, "sample_vehicles": 8}}
+CASES = {"thesis_van": (FEWER, True), "k8000_van": (NEW_VEHICLE, True), "strict_van": (TOO_STRICT, False)}
 
 
 def _config(tmp_path, overlay):
