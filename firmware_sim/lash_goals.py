@@ -52,6 +52,10 @@ RIPPLE_SLACK = 0.2   # N m, on the mean of RIPPLE_SEEDS realisations
 RIPPLE_WINDOW = 1.5  # s
 RIPPLE_SEEDS = 4
 DELIVERED_SLACK = 10.0  # percentage points
+#: Times are multiples of the plant's output step (2.5 ms); eMPC's time
+#: plus DEMAND_SLACK rounds in binary, so an equal sample could miss by an
+#: ulp: times are compared to within a nanosecond.
+TIME_TOLERANCE = 1e-9  # s
 
 
 @dataclass(frozen=True)
@@ -128,7 +132,8 @@ def goal_rows(scenario, metrics: dict, sensors: str = "ideal", windows: dict | N
         window = 3.0 if windows is None else windows[ev]
         for metric, a, b, limit, at_least in _goals(empc[ev], lash[ev], sensors, window):
             value = None if b is None else (abs(b) if metric == "peak_shaft_torque" else b)
-            ok = value is not None and (value >= limit if at_least else value <= limit)
+            tol = TIME_TOLERANCE if metric == "shaft_time_to_demand" else 0.0
+            ok = value is not None and (value >= limit if at_least else value <= limit + tol)
             rows.append(Goal(scenario, ev, metric, sensors, a, b, limit, ok))
     return rows
 

@@ -76,6 +76,15 @@ LASH_BAND_SLACK = 3.0
 #: position estimate, so the law can follow the curve to its end.
 LASH_BRAKE_SHARE = 0.8
 
+#: Share of the step between the feedforward restarted at a hand-over and
+#: where it already is that the hand-over takes at once
+#: (``AJ_LASH_RESTART_SHARE``). 0 is bumpless but slow (a tip-in to 200 N m
+#: reaches the shaft demand up to 0.085 s after eMPC + 0.05 s); 1 is fast
+#: but its jerk and peak shaft torque exceed eMPC's at gear 12 (6.34 against
+#: 6.09 m/s^3, 2234 against 2177 N m); a half step keeps both below eMPC's
+#: (docs/empc_lash.md, "Hand-over").
+LASH_RESTART_SHARE = 0.5
+
 #: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
 MAX_MOTOR_SPEED = 3000.0
 MAX_WHEEL_SPEED = 500.0
@@ -374,8 +383,9 @@ class SpecLoop:
         """The feedforward at a hand-over (``aj_lash_restart``): restarted from
         the torque the law just applied, or from the torque whose steady
         twist the drivetrain already has (``xh_1 / F0_0``, when ``F0_0 > 0``)
-        if that is further on, so the command continues without a step;
-        never beyond where the feedforward already is."""
+        if that is further on; never beyond where the feedforward already
+        is. The command then takes ``LASH_RESTART_SHARE`` of the step left
+        to the feedforward at once."""
         sc = self.tables.scalars
         sigma = np.where(d >= 0, 1.0, -1.0)
         F00 = P[:, _F0]
@@ -384,7 +394,8 @@ class SpecLoop:
         base = np.where(np.isfinite(t_eq) & (sigma * t_eq > sigma * base), t_eq, base)
         base = np.where(base < sc.torque_min, sc.torque_min, np.where(base > sc.torque_max, sc.torque_max, base))
         restarted = self._feedforward(replace(state, d_ff=base), d)
-        return np.where(sigma * restarted > sigma * d_ff, d_ff, restarted)
+        restarted = np.where(sigma * restarted > sigma * d_ff, d_ff, restarted)
+        return restarted + LASH_RESTART_SHARE * (d_ff - restarted)
 
     @staticmethod
     def _observer(P, xh, torque, y):

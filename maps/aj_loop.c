@@ -53,6 +53,11 @@
  * is margin for what the gap model leaves out (road load, the trapezoidal
  * position estimate), so the law can follow the curve to its end. */
 #define AJ_LASH_BRAKE_SHARE AJ_R(0.8f, 0.8)
+/* Share of the step left between the restarted feedforward and d_ff that a
+ * hand-over takes at once: none is bumpless but a tip-in reaches the shaft
+ * demand late, all of it gives more jerk and shaft-torque peak than eMPC at
+ * a high gear; half keeps both below eMPC's (docs/empc_lash.md). */
+#define AJ_LASH_RESTART_SHARE AJ_R(0.5f, 0.5)
 /* Smallest learnt approach margin, as a share of lash_margin: the position
  * estimate is never trusted closer. It is also the unit of the estimate's
  * error allowances: the contact test starts that much before the smallest
@@ -449,8 +454,9 @@ static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_re
  * The feedforward at a hand-over of AJ_CTRL_LASH: restarted from the torque
  * the law just applied, or from the torque whose steady twist the drivetrain
  * already has (xh[0] / F0_0, when F0_0 > 0 and finite) if that is further
- * on, within the motor limits, so the command continues without a step; never
- * beyond where the feedforward already is (d_ff).
+ * on, within the motor limits; never beyond where the feedforward already is
+ * (d_ff). The command then takes AJ_LASH_RESTART_SHARE of the step left to
+ * d_ff at once (between the two: within the limits).
  */
 static aj_real_t aj_lash_restart(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d, aj_real_t d_ff)
 {
@@ -469,7 +475,10 @@ static aj_real_t aj_lash_restart(aj_ctx_t *ctx, const aj_point_t *p, aj_real_t d
     ctx->d_ff = aj_clip(base, m->torque_min, m->torque_max);
     restarted = aj_feedforward(ctx, d);
     ctx->d_ff = keep;
-    return ((sigma * restarted) > (sigma * d_ff)) ? d_ff : restarted;
+    if ((sigma * restarted) > (sigma * d_ff)) {
+        restarted = d_ff;
+    }
+    return restarted + (AJ_LASH_RESTART_SHARE * (d_ff - restarted));
 }
 
 /*

@@ -158,17 +158,15 @@ def test_traversal_law_minimum_time_with_a_bounded_approach(dataset, request_nm)
 #: backlash known exactly; the law approaches at the impact bound over the
 #: whole uncertainty band of the backlash, and that costs the time).
 KNOWN_MISSES = {("ideal", s, e) for s, e in [
-    ("thesis", "tip_out"), ("thesis", "tip_in_200"), ("lash_light_high", "tip_out"),
-    ("lash_light_high", "tip_in_200"), ("lash_heavy_low", "tip_out"), ("lash_heavy_high", "tip_out"),
-    ("lash_heavy_high", "tip_in_200"), ("lash_slow_ramp", "tip_out"), ("lash_creep", "creep_out"),
-    ("lash_creep", "creep_in"), ("lash_regen_drive", "regen_to_drive"), ("lash_regen_drive", "drive_to_regen")]} | {
+    ("thesis", "tip_out"), ("lash_light_high", "tip_out"), ("lash_heavy_high", "tip_out"),
+    ("lash_slow_ramp", "tip_out"), ("lash_creep", "creep_out"), ("lash_creep", "creep_in"),
+    ("lash_regen_drive", "regen_to_drive"), ("lash_regen_drive", "drive_to_regen")]} | {
     ("realistic", s, e) for s, e in [
-    ("thesis", "tip_out"), ("thesis", "tip_in_200"), ("lash_light_low", "tip_in_200"),
-    ("lash_light_high", "tip_out"), ("lash_light_high", "tip_in_200"), ("lash_heavy_high", "tip_out"),
-    ("lash_heavy_high", "tip_in_200"), ("lash_slow_ramp", "tip_out"), ("lash_creep", "creep_out"),
-    ("lash_regen_drive", "regen_to_drive"), ("lash_regen_drive", "drive_to_regen")]}
-#: How late a known miss may be beyond its goal at most, s (the worst today: 0.17 s, realistic regen to drive).
-MISS_MAX = 0.2
+    ("thesis", "tip_out"), ("lash_light_high", "tip_out"), ("lash_heavy_high", "tip_out"),
+    ("lash_slow_ramp", "tip_out"), ("lash_creep", "creep_out"), ("lash_regen_drive", "regen_to_drive"),
+    ("lash_regen_drive", "drive_to_regen")]}
+#: How late a known miss may be beyond its goal at most, s (the worst today: 0.12 s, realistic regen to drive).
+MISS_MAX = 0.15
 
 
 @pytest.fixture(scope="module")
