@@ -21,8 +21,8 @@ EVENTS = ("tip_out", "tip_in_200")
 def main(argv=None) -> int:
     from calib.config import load_config
     from calib.sweep import map_dataset, sweep
-    from calib_cli.simulate_cmd import run_controllers
     from firmware_sim.outputs import traversal_figures
+    from firmware_sim.runs import run_controllers
     from firmware_sim.scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
