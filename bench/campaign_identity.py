@@ -51,7 +51,7 @@ def _run(spec, n, outdir, workers, chunk, kill=False):
 def main(argv=None) -> int:
     import pyarrow.parquet as pq
 
-    from calib_cli.campaign_cmd import write_outputs
+    from campaign.results import write_outputs
     from campaign.runner import default_chunk_size
     from campaign.spec import build_spec
     from codegen.sidecar import load_sidecar

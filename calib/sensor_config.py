@@ -198,7 +198,8 @@ def sensors_option(value, default: Sensors) -> Sensors:
         return default
     if value in PRESETS:
         return sensors_preset(value, default.seed)
-    from calib.config import format_validation_error, load_yaml_text
+    from calib.validation_errors import format_validation_error
+    from calib.yaml_text import load_yaml_text
 
     try:
         text = Path(value).read_text(encoding="utf-8")

@@ -5,11 +5,10 @@ from __future__ import annotations
 import os
 import sys
 import time
-from pathlib import Path
 
 from calib.errors import CalibError
 
-__all__ = ["register", "run", "write_outputs", "StderrProgress"]
+__all__ = ["register", "run", "StderrProgress"]
 
 
 def register(sub) -> None:
@@ -69,38 +68,6 @@ class StderrProgress:
 
 
 
-def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
-    """summary.json, plots and worst-case traces of a finished campaign; returns the summary."""
-    from codegen.files import write_files_atomic
-    from campaign.plots import metric_figures_png, worst_case_outputs
-    from campaign.runner import campaign_key
-    from campaign.summary import summarize, summary_json
-    from codegen.files import check_output_dir, foreign_files
-
-    summary = summarize(spec, run.files, n_variants)
-    key = campaign_key(spec, run.plan[0].stop - run.plan[0].start)
-    campaign = {"source": label, **key, "variants": n_variants, "chunks": len(run.plan),
-                "files": "variants/part-*.parquet"}
-    files = {"summary.json": summary_json(campaign, summary)}
-    if plots:
-        files.update(metric_figures_png(spec, run.files))
-        files.update(worst_case_outputs(spec, summary))
-    by_dir: dict = {}
-    for name, data in files.items():
-        d, _, base = name.rpartition("/")
-        by_dir.setdefault(d, {})[base] = data
-    groups = [(check_output_dir(Path(outdir) / d if d else Path(outdir)), group) for d, group in sorted(by_dir.items())]
-    foreign = [line for folder, group in groups for line in foreign_files(folder, group)]
-    if foreign:  # before any folder is written, so the results are all new or all old
-        raise CalibError(foreign)
-    try:
-        for folder, group in groups:
-            write_files_atomic(folder, group)
-    except OSError as exc:
-        raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None
-    return summary
-
-
 def _table(summary) -> str:
     lines = [f"{'event':<14} {'metric':<18} {'p50':>10} {'p99':>10} {'worst':>10}  variant"]
     for ev, mets in summary["metrics"].items():
@@ -147,6 +114,8 @@ def run(args) -> int:
         rss = worker_peak_rss_mib(client)
         print(f"campaign: {run_.computed} chunk(s) in {run_.seconds:.1f} s; peak RSS per worker "
               f"{', '.join(f'{x:.0f}' for x in rss)} MiB", file=sys.stderr)
+    from campaign.results import write_outputs
+
     summary = write_outputs(spec, run_, outdir, args.vehicles, label, plots=not args.no_plots)
     v = summary["variants"]
     print(_table(summary))

@@ -17,7 +17,7 @@ from calib.errors import CalibError
 if TYPE_CHECKING:  # the annotations only: importing it at run time would load the whole verification
     from firmware_sim.map_checks import DcmVerification
 
-__all__ = ["verify_dcm", "run", "changes_text", "print_result", "report_dict", "load_checked_scenario"]
+__all__ = ["verify_dcm", "run", "changes_text", "print_result", "check_inputs"]
 
 
 def check_inputs(dcm_path, map_path, command: str) -> None:
@@ -34,7 +34,7 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, command="verify"):
     """:func:`firmware_sim.map_checks.verify_dcm` with the CLI's checks of
     the inputs and ``--vehicles`` and a progress bar; returns its ``DcmVerification``."""
     from calib_cli.progress import ProgressBar
-    from calib_cli.verify_cmd import check_vehicles
+    from calib_cli.verify_common import check_vehicles
     from firmware_sim.map_checks import verify_dcm as verify_edited
 
     check_inputs(dcm_path, map_path, command)
@@ -62,52 +62,22 @@ def changes_text(changes) -> str:
     return "\n".join(lines)
 
 
-def report_dict(result: DcmVerification, dcm_path) -> dict:
-    """The ``verify.json`` of a DCM verification."""
-    from calib.acceptance import worst_check
-
-    ver = result.config.verification
-    worst = worst_check(result.checks)
-    return {
-        "source": str(dcm_path), "name": result.original["name"], "map_hash": result.original["hash"],
-        "passed": result.passed,
-        "changes": [c.as_dict() for c in result.changes],
-        "worst_check": worst.name,
-        "checks": [c.as_dict() for c in result.checks],
-        "robustness_box": {"mass_fraction": ver.robust_mass_fraction, "stiffness_fraction": ver.robust_stiffness_fraction,
-                           "damping_fraction": ver.robust_damping_fraction},
-        "simulation": result.simulation,
-    }
-
-
 def print_result(result: DcmVerification) -> None:
     """Changed cells, the check table and the worst check, on stdout."""
     from calib.acceptance import worst_check
-    from calib_cli.verify_cmd import _table
+    from calib_cli.verify_common import check_table
 
     print(changes_text(result.changes))
     print()
-    print(_table(result.checks))
+    print(check_table(result.checks))
     w = worst_check(result.checks)
     print(f"\nworst check: {w.name} {'pass' if w.passed else 'FAIL'} ({w.value:.6g}, limit {w.limit})")
-
-
-def load_checked_scenario(args, config):
-    """The batch-simulation scenario, refused (as ``calib verify`` does) outside the map's grid."""
-    from calib.errors import ConfigError
-    from firmware_sim.scenario import load_scenario, outside_grid
-
-    scenario = load_scenario(args.scenario)
-    extrapolated = outside_grid(scenario, config)
-    if extrapolated and not getattr(args, "allow_extrapolation", False):
-        raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
-    return scenario
 
 
 def run(args) -> int:
     """``calib verify EDITED.dcm --map MAP.json [-o OUTDIR] [--json]``: exit 0 pass, 1 a check failed, 2 bad input."""
     from calib.errors import VerificationFailed
-    from calib_cli.verify_cmd import write_verify_json
+    from calib_cli.verify_common import load_checked_scenario, write_verify_json
     from codegen.files import check_output_dir
     from codegen.sidecar import load_sidecar
 
@@ -115,7 +85,7 @@ def run(args) -> int:
     check_inputs(args.source, args.map, "verify")
     scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = verify_dcm(args.source, args.map, scenario, args.vehicles)
-    text = json.dumps(report_dict(result, args.source), indent=2, allow_nan=False, default=lambda o: None) + "\n"
+    text = json.dumps(result.report(args.source), indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
         write_verify_json(outdir, text)
     if args.json:

@@ -80,6 +80,7 @@ def imported_map(result, dcm_name: str):
 def run(args) -> int:
     from calib.errors import VerificationFailed
     from calib_cli.sweep_cmd import run_name
+    from calib_cli.verify_common import load_checked_scenario
     from codegen.bundle import render_bundle
     from codegen.files import check_output_dir, write_files_atomic
     from codegen.render import render_map
@@ -88,7 +89,7 @@ def run(args) -> int:
 
     outdir = check_output_dir(args.output)
     dcm_verify.check_inputs(args.source, args.map, "import-dcm")
-    scenario = dcm_verify.load_checked_scenario(args, load_sidecar(args.map).config)
+    scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = dcm_verify.verify_dcm(args.source, args.map, scenario, args.vehicles, "import-dcm")
     dcm_verify.print_result(result)
     if not result.passed:

@@ -105,7 +105,7 @@ def run(args) -> int:
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
     from calib_cli.inputs import SIDECAR, source_kind
-    from calib_cli.verify_cmd import check_vehicles
+    from calib_cli.verify_common import check_vehicles
     from codegen.sidecar import load_sidecar
     from codegen.epk import epk_string, loop_abi_version
     from codegen.files import check_output_dir, write_files_atomic

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
-from calib.errors import CalibError, ConfigError, VerificationFailed
+from calib.errors import CalibError, VerificationFailed
 
-__all__ = ["register", "run", "check_vehicles", "write_verify_json"]
+__all__ = ["register", "run"]
 
 
 def register(sub) -> None:
@@ -37,36 +36,12 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-def _table(checks) -> str:
-    lines = [f"{'check':<26} {'result':<6} {'worst':>12}  {'limit':<14} where"]
-    for c in checks:
-        where = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in c.where.items())
-        lines.append(f"{c.name:<26} {'pass' if c.passed else 'FAIL':<6} {c.value:>12.6g}  {c.limit:<14} {where}")
-    return "\n".join(lines)
-
-
-def check_vehicles(n_vehicles) -> None:
-    """Refuse ``--vehicles`` below 1 (one line naming the flag)."""
-    if n_vehicles is not None and n_vehicles < 1:
-        raise CalibError(f"--vehicles: must be at least 1 (got {n_vehicles})")
-
-
-def write_verify_json(outdir: Path, text: str) -> None:
-    """Write the verification report ``text`` as ``outdir/verify.json`` (atomic, with the run's manifest)."""
-    from codegen.files import write_files_atomic
-
-    try:
-        write_files_atomic(outdir, {"verify.json": text.encode()})
-    except OSError as exc:
-        raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
-
-
 def run(args) -> int:
     from calib_cli.inputs import DCM, MAP_INPUTS, load_map, source_kind
     from calib_cli.progress import ProgressBar
+    from calib_cli.verify_common import check_table, check_vehicles, load_checked_scenario, write_verify_json
     from codegen.files import check_output_dir
     from firmware_sim.map_checks import verification
-    from firmware_sim.scenario import load_scenario, outside_grid
 
     if source_kind(args.source, "verify", MAP_INPUTS + (DCM,)) == DCM:
         from calib_cli import dcm_verify
@@ -78,10 +53,7 @@ def run(args) -> int:
     check_vehicles(args.vehicles)
     dataset = load_map(args.source, "verify", args.allow_large)
     label = str(args.source) if args.source is not None else "built-in default"
-    scenario = load_scenario(args.scenario)
-    extrapolated = outside_grid(scenario, dataset.config)
-    if extrapolated and not args.allow_extrapolation:
-        raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
+    scenario = load_checked_scenario(args, dataset.config)
     checks, report, _, _ = verification(dataset, label, scenario, args.vehicles, ProgressBar("verify simulation"))
     text = json.dumps(report, indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
@@ -89,7 +61,7 @@ def run(args) -> int:
     if args.json:
         sys.stdout.write(text)
     else:
-        print(_table(checks))
+        print(check_table(checks))
         if outdir is not None:
             print(f"\nwritten {outdir / 'verify.json'}")
     failed = [c for c in checks if not c.passed]

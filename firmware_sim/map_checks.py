@@ -166,6 +166,23 @@ class DcmVerification:
     def passed(self) -> bool:
         return all(c.passed for c in self.checks)
 
+    def report(self, source) -> dict:
+        """The ``verify.json`` of this verification; ``source`` names the DCM file."""
+        from calib.acceptance import worst_check
+
+        ver = self.config.verification
+        return {
+            "source": str(source), "name": self.original["name"], "map_hash": self.original["hash"],
+            "passed": self.passed,
+            "changes": [c.as_dict() for c in self.changes],
+            "worst_check": worst_check(self.checks).name,
+            "checks": [c.as_dict() for c in self.checks],
+            "robustness_box": {"mass_fraction": ver.robust_mass_fraction,
+                               "stiffness_fraction": ver.robust_stiffness_fraction,
+                               "damping_fraction": ver.robust_damping_fraction},
+            "simulation": self.simulation,
+        }
+
 
 def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> DcmVerification:
     """Apply ``dcm_path`` to the map sidecar ``map_path`` and run every verify check.

@@ -1,0 +1,59 @@
+"""The files of a finished campaign: summary.json, metric figures, worst-case traces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from calib.errors import CalibError
+
+__all__ = ["write_outputs"]
+
+
+def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
+    """Write summary.json, the plots and the worst-case traces of a finished campaign.
+
+    Parameters
+    ----------
+    spec : campaign.chunk.CampaignSpec
+    run : campaign.runner.CampaignRun
+    outdir : path-like
+        The campaign's output folder; nothing is written when one of the
+        files would replace a file the tool did not write (``CalibError``).
+    n_variants : int
+    label : str
+        Where the map came from (``summary.json``'s ``campaign.source``).
+    plots : bool
+        Also the metric figures and the worst cases' traces.
+
+    Returns
+    -------
+    dict
+        The summary.
+    """
+    from campaign.plots import metric_figures_png, worst_case_outputs
+    from campaign.runner import campaign_key
+    from campaign.summary import summarize, summary_json
+    from codegen.files import check_output_dir, foreign_files, write_files_atomic
+
+    summary = summarize(spec, run.files, n_variants)
+    key = campaign_key(spec, run.plan[0].stop - run.plan[0].start)
+    campaign = {"source": label, **key, "variants": n_variants, "chunks": len(run.plan),
+                "files": "variants/part-*.parquet"}
+    files = {"summary.json": summary_json(campaign, summary)}
+    if plots:
+        files.update(metric_figures_png(spec, run.files))
+        files.update(worst_case_outputs(spec, summary))
+    by_dir: dict = {}
+    for name, data in files.items():
+        d, _, base = name.rpartition("/")
+        by_dir.setdefault(d, {})[base] = data
+    groups = [(check_output_dir(Path(outdir) / d if d else Path(outdir)), group) for d, group in sorted(by_dir.items())]
+    foreign = [line for folder, group in groups for line in foreign_files(folder, group)]
+    if foreign:  # before any folder is written, so the results are all new or all old
+        raise CalibError(foreign)
+    try:
+        for folder, group in groups:
+            write_files_atomic(folder, group)
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None
+    return summary
