@@ -37,12 +37,12 @@ def main(argv=None) -> int:
     from calib.config import load_config
     from calib.design import design_point
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.metrics import event_metrics
-    from firmware_sim.plant import HybridPlant
-    from firmware_sim.scenario import load_scenario
-    from firmware_sim.simulate import simulate, simulate_metrics
-    from firmware_sim.spec_loop import SpecLoop
-    from firmware_sim.vehicle_batch import spread_batch
+    from firmware_sim.closed_loop.metrics import event_metrics
+    from firmware_sim.vehicle.plant import HybridPlant
+    from firmware_sim.vehicle.scenario import load_scenario
+    from firmware_sim.closed_loop.simulate import simulate, simulate_metrics
+    from firmware_sim.ecu.spec_loop import SpecLoop
+    from firmware_sim.vehicle.vehicle_batch import spread_batch
 
     argv = sys.argv[1:] if argv is None else argv
     mode, n = argv[0], int(argv[1])

@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     from campaign.runner import default_chunk_size
     from campaign.spec import build_spec
     from codegen.sidecar import load_sidecar
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.vehicle.scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=10**4)

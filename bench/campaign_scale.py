@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     scenario = "tip_out" if args.quick else "thesis"
     from campaign.spec import build_spec
     from codegen.sidecar import load_sidecar
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.vehicle.scenario import load_scenario
 
     spec = build_spec(load_sidecar(ROOT / "maps" / "thesis_van.json"), load_scenario(scenario), None, args.engine)
     from campaign.runner import default_chunk_size

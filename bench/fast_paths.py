@@ -116,16 +116,16 @@ def old_record_sets(dataset):
 
 @contextlib.contextmanager
 def old_exponential():
-    """calib.model and firmware_sim.plant with scipy's expm, as before."""
+    """calib.model and firmware_sim.vehicle.plant with scipy's expm, as before."""
     import calib.model
-    import firmware_sim.plant
+    import firmware_sim.vehicle.plant
 
-    saved = calib.model.expm_batch, firmware_sim.plant.expm_batch
-    calib.model.expm_batch = firmware_sim.plant.expm_batch = old_expm_stack
+    saved = calib.model.expm_batch, firmware_sim.vehicle.plant.expm_batch
+    calib.model.expm_batch = firmware_sim.vehicle.plant.expm_batch = old_expm_stack
     try:
         yield
     finally:
-        calib.model.expm_batch, firmware_sim.plant.expm_batch = saved
+        calib.model.expm_batch, firmware_sim.vehicle.plant.expm_batch = saved
 
 
 def old_to_plain(obj, where=""):
@@ -217,8 +217,8 @@ def bench_python(quick, B):
     from calib.model import continuous_plant, discretize_zoh
     from calib.sweep import map_dataset, sweep
     from codegen.render import render_map
-    from firmware_sim.plant import HybridPlant
-    from firmware_sim.vehicle_batch import spread_batch
+    from firmware_sim.vehicle.plant import HybridPlant
+    from firmware_sim.vehicle.vehicle_batch import spread_batch
 
     n, n_veh, reps = (10, 20, 1) if quick else (100, 1000, 5)
     cfg = _grid_config(n)

@@ -25,11 +25,11 @@ def main() -> int:
     from calib.design import design_point
     from calib.sensor_config import sensors_preset
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.plant import HybridPlant, PlantParams
-    from firmware_sim.scenario import load_scenario
-    from firmware_sim.sim_checks import reversal_scenarios
-    from firmware_sim.simulate import simulate_metrics
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+    from firmware_sim.vehicle.scenario import load_scenario
+    from firmware_sim.evaluation.sim_checks import reversal_scenarios
+    from firmware_sim.closed_loop.simulate import simulate_metrics
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     config = load_config(None)
     dataset = map_dataset(sweep(config))

@@ -4,7 +4,7 @@
 
 The built-in thesis scenario with the built-in thesis van, controllers none,
 ff, empc and empc_lash (Python spec loop); the tip_out and tip_in_200
-traversal zooms of :func:`firmware_sim.outputs.traversal_figures`, renamed
+traversal zooms of :func:`firmware_sim.outputs.run_files.traversal_figures`, renamed
 ``lash_<event>.png``. The bytes are deterministic, so a rerun that changes a
 file means the simulation or the figure changed.
 """
@@ -21,9 +21,9 @@ EVENTS = ("tip_out", "tip_in_200")
 def main(argv=None) -> int:
     from calib.config import load_config
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.outputs import traversal_figures
-    from firmware_sim.runs import run_controllers
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.outputs.run_files import traversal_figures
+    from firmware_sim.closed_loop.runs import run_controllers
+    from firmware_sim.vehicle.scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("outdir", type=Path, help="directory to write into (the docs pages': docs/)")

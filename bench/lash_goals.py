@@ -1,7 +1,7 @@
 """The goal table of ``empc_lash`` (docs/empc_lash.md).
 
 Runs FF + eMPC and empc_lash on every goal scenario
-(``firmware_sim.lash_goals.GOAL_SCENARIOS``) with ideal and with realistic
+(``firmware_sim.evaluation.lash_goals.GOAL_SCENARIOS``) with ideal and with realistic
 sensors, as ``calib simulate --scenario S --sensors ideal|realistic`` runs
 them, and prints the markdown goal table and the goals missed.
 
@@ -17,7 +17,7 @@ import sys
 def main(argv=None) -> int:
     from calib.config import load_config
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.lash_goals import goal_table, measure_goals
+    from firmware_sim.evaluation.lash_goals import goal_table, measure_goals
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--engine", choices=("python", "c"), default="python")
@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     library = None
     if args.engine == "c":
         from codegen.render import render_map
-        from firmware_sim.c_binding import CLibrary
+        from firmware_sim.ecu.c_binding import CLibrary
 
         library = CLibrary(render_map(dataset), config.name, "double")
     rows, _ = measure_goals(dataset, library=library)

@@ -1,7 +1,7 @@
 """How fast any controller could deliver the shaft torque through the gap with a soft landing.
 
 The goal ``shaft_time_to_demand <= empc + 0.05 s`` of ``empc_lash``
-(``firmware_sim/lash_goals.py``) competes with ``impact_speed_max <= 0.35 x
+(``firmware_sim/evaluation/lash_goals.py``) competes with ``impact_speed_max <= 0.35 x
 empc``: FF + eMPC reaches the demanded shaft torque partly *by* its impact
 (the spike of a hard closing is the torque). This bench computes, per goal
 event, the earliest time any command within the motor's torque limits can
@@ -82,10 +82,10 @@ def reach_bound(dataset, scenario, event, v_max, horizon=0.2, points=16, levels=
         The time from the event, s; None when no switch meets the bound.
     """
     from calib.design import design_point
-    from firmware_sim.metrics import event_metrics
-    from firmware_sim.plant import HybridPlant, PlantParams
-    from firmware_sim.simulate import scenario_plant, simulate
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.closed_loop.metrics import event_metrics
+    from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     config = dataset.config
     ts = config.controller.ts
@@ -162,9 +162,9 @@ def reach_bound(dataset, scenario, event, v_max, horizon=0.2, points=16, levels=
 def main(argv=None) -> int:
     from calib.config import load_config
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.lash_goals import DEMAND_SLACK, GOAL_SCENARIOS, IMPACT_RATIO
-    from firmware_sim.runs import run_controllers
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.evaluation.lash_goals import DEMAND_SLACK, GOAL_SCENARIOS, IMPACT_RATIO
+    from firmware_sim.closed_loop.runs import run_controllers
+    from firmware_sim.vehicle.scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ratio", type=float, default=IMPACT_RATIO, help="impact bound, x FF + eMPC's (default %(default)s)")

@@ -1,6 +1,6 @@
 """The eMPC's QP as data for the C peers of ``aj_step`` (bench only).
 
-The implicit MPC of :mod:`firmware_sim.impc` (thesis Eqs. 35-39, Np and Nc of
+The implicit MPC of :mod:`firmware_sim.peers.impc` (thesis Eqs. 35-39, Np and Nc of
 the config) condensed to a QP in the control moves ``dU`` (Nc)::
 
     min 0.5 dU' H dU + dU' (Fx x + Fd d + Fu u_prev)
@@ -66,9 +66,9 @@ def closed_loop_sequence(config) -> ClosedLoopSequence:
     """Simulate :data:`SEQUENCE_EVENTS` (the Python spec loop, eMPC, exact-step
     plant) and log every sample's QP state and loop inputs."""
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.scenario import Scenario
-    from firmware_sim.simulate import scenario_plant, simulate
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.vehicle.scenario import Scenario
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     sc = Scenario(name="closed_loop_bench", duration=SEQUENCE_DURATION, initial_speed=5.0,
                   initial_request=10.0, events=list(SEQUENCE_EVENTS))
@@ -115,7 +115,7 @@ class CondensedQp:
 
 
 def condensed_qp(config, A, B, F0) -> CondensedQp:
-    """The QP of :class:`~firmware_sim.impc.ImplicitMpc` for model ``(A, B, F0)``."""
+    """The QP of :class:`~firmware_sim.peers.impc.ImplicitMpc` for model ``(A, B, F0)``."""
     c, m = config.controller, config.motor
     Np, Nc = c.Np, c.Nc
     Q = np.asarray(c.Q, dtype=float)
@@ -228,7 +228,7 @@ def build_driver(folder: Path, with_osqp: bool = True, eps: float = 1e-6,
     from calib.design import design_point
     from calib.sweep import map_dataset, sweep
     from codegen.render import render_map
-    from firmware_sim.build import CFLAGS, stage_sources
+    from firmware_sim.ecu.build import CFLAGS, stage_sources
 
     cfg = load_config()
     src = stage_sources(render_map(map_dataset(sweep(cfg))), folder)

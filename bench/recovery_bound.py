@@ -30,8 +30,8 @@ DELAYS = (1.0, 2.0, 2.5, 3.0, 4.0)
 def worst_after(controller, n, rng, config, dataset, horizon=5.0):
     """Per delay of DELAYS after the burst: ``(delay s, worst command difference N m, cases above 1 N m,
     largest |final request| N m among those cases or None)``."""
-    from firmware_sim.plant import HybridPlant, PlantParams
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     ts = config.controller.ts
 

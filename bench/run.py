@@ -131,12 +131,12 @@ def bench_sweep(quick: bool) -> list[dict]:
 def bench_plant(quick: bool) -> list[dict]:
     """Closed-loop thesis scenario: exact-step plant vs solve_ivp; a batch of vehicles; memory."""
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.ivp_oracle import IvpPlant
-    from firmware_sim.plant import HybridPlant
-    from firmware_sim.scenario import load_scenario
-    from firmware_sim.simulate import scenario_plant, simulate
-    from firmware_sim.spec_loop import SpecLoop
-    from firmware_sim.vehicle_batch import spread_batch
+    from firmware_sim.vehicle.ivp_oracle import IvpPlant
+    from firmware_sim.vehicle.plant import HybridPlant
+    from firmware_sim.vehicle.scenario import load_scenario
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+    from firmware_sim.ecu.spec_loop import SpecLoop
+    from firmware_sim.vehicle.vehicle_batch import spread_batch
 
     cfg = load_config()
     tables = map_dataset(sweep(cfg)).tables("empc")
@@ -255,8 +255,8 @@ def bench_cstep(quick: bool) -> list[dict]:
 
     from calib.design import design_point
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.impc import ImplicitMpc
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.peers.impc import ImplicitMpc
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     qp_mod = _qp_peers()
     cfg = load_config()
@@ -399,9 +399,9 @@ def bench_armstep(quick: bool) -> list[dict]:
                     Measure(ref_label, unit="instr/step", unavailable=why))]
     from calib.sweep import map_dataset, sweep
     from codegen.render import render_map
-    from firmware_sim.arm_emulator import CYCLE_MODEL, ArmLoop, ArmTarget
-    from firmware_sim.build import c_sources
-    from firmware_sim.cross_build import cross_build
+    from firmware_sim.ecu.arm_emulator import CYCLE_MODEL, ArmLoop, ArmTarget
+    from firmware_sim.ecu.build import c_sources
+    from firmware_sim.ecu.cross_build import cross_build
 
     cfg = load_config()
     qp_mod = _qp_peers()

@@ -18,7 +18,7 @@ robustness box and the batch simulation); their names are pinned (docs/cli.md,
 ``robust_stability_empc``, ``robust_stability_lqr``
     Radius over the model-error box, ``< 1 - robust_stability_margin``.
 ``sim_*``
-    Batch-simulation metrics against their limits (``firmware_sim.sim_checks``).
+    Batch-simulation metrics against their limits (``firmware_sim.evaluation.sim_checks``).
 """
 
 from __future__ import annotations

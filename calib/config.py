@@ -155,7 +155,7 @@ class Vehicle(_Strict):
 
 
 class RoadLoad(_Strict):
-    """Road-load coefficients for the hybrid plant (firmware_sim.plant).
+    """Road-load coefficients for the hybrid plant (firmware_sim.vehicle.plant).
 
     Attributes
     ----------

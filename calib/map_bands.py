@@ -4,7 +4,7 @@ The ECU loop refuses a map with any value outside its band (``aj_init``
 returns ``AJ_INIT_EINVAL``): a value there is a broken or foreign
 calibration, not a vehicle (a sample time of 1e-30 s, a feedforward gain of
 0, a denormal gear ratio, a steady twist of 1e37 rad per N m). The scalar
-bands are the ``AJ_B_*`` macros of ``firmware_sim/c/aj_loop.h`` (a test
+bands are the ``AJ_B_*`` macros of ``firmware_sim/ecu/c/aj_loop.h`` (a test
 compares the two); the table bands are the record field table's
 ``bounds`` (:mod:`calib.map_record`, rendered into ``aj_record.h``). The
 check :func:`band_check` (``map_bands``) applies the same rule before a map

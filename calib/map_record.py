@@ -13,7 +13,7 @@ fields ``K`` and ``gamma``: :mod:`calib.controllers` says which design table
 :class:`~calib.map_dataset.MapTables`, which already holds them.
 
 Changing the table changes the loop's ABI: bump ``AJ_ABI_VERSION``
-(``firmware_sim/c/aj_loop.h``) with it.
+(``firmware_sim/ecu/c/aj_loop.h``) with it.
 """
 
 from __future__ import annotations

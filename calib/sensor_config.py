@@ -2,7 +2,7 @@
 
 The ECU loop never sees the plant's state: it reads a motor speed from the
 inverter's resolver, a wheel speed from the brake system's tooth wheel over
-CAN and a mass estimate. The sensor model (:mod:`firmware_sim.sensors`)
+CAN and a mass estimate. The sensor model (:mod:`firmware_sim.vehicle.sensors`)
 turns the plant's state into those signals; this module holds its settings
 and the two presets:
 

@@ -100,7 +100,7 @@ def run(args) -> int:
     check_campaign_dir(outdir)
     from calib_cli.inputs import load_map
     from campaign.spec import build_spec
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.vehicle.scenario import load_scenario
 
     label = str(args.source) if args.source is not None else "built-in default"
     spec = build_spec(load_map(args.source, "campaign"), load_scenario(args.scenario), args.distribution, args.engine,

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 from calib.errors import CalibError
 
 if TYPE_CHECKING:  # the annotations only: importing it at run time would load the whole verification
-    from firmware_sim.map_checks import DcmVerification
+    from firmware_sim.evaluation.map_checks import DcmVerification
 
 __all__ = ["verify_dcm", "run", "changes_text", "print_result", "check_inputs"]
 
@@ -31,11 +31,11 @@ def check_inputs(dcm_path, map_path, command: str) -> None:
 
 
 def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, command="verify"):
-    """:func:`firmware_sim.map_checks.verify_dcm` with the CLI's checks of
+    """:func:`firmware_sim.evaluation.map_checks.verify_dcm` with the CLI's checks of
     the inputs and ``--vehicles`` and a progress bar; returns its ``DcmVerification``."""
     from calib_cli.progress import ProgressBar
     from calib_cli.verify_common import check_vehicles
-    from firmware_sim.map_checks import verify_dcm as verify_edited
+    from firmware_sim.evaluation.map_checks import verify_dcm as verify_edited
 
     check_inputs(dcm_path, map_path, command)
     check_vehicles(n_vehicles)  # before reading the files, as calib verify MAP.json does

@@ -42,7 +42,7 @@ def imported_map(result, dcm_name: str):
 
     Parameters
     ----------
-    result : firmware_sim.map_checks.DcmVerification
+    result : firmware_sim.evaluation.map_checks.DcmVerification
         A passed verification.
     dcm_name : str
         File name recorded in ``verification.dcm_import.source``.
@@ -85,7 +85,7 @@ def run(args) -> int:
     from codegen.files import check_output_dir, write_files_atomic
     from codegen.render import render_map
     from codegen.sidecar import load_sidecar
-    from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
+    from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
     outdir = check_output_dir(args.output)
     dcm_verify.check_inputs(args.source, args.map, "import-dcm")

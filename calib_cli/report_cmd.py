@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from calib.errors import CalibError, ConfigError, VerificationFailed
-from firmware_sim.runs import CONTROLLERS
+from firmware_sim.closed_loop.runs import CONTROLLERS
 
 __all__ = ["register", "run", "REPORT_CONTROLLERS"]
 
@@ -55,7 +55,7 @@ def _robust_figures(dataset, scenario, verified):
     from codegen.figure_io import figure_bytes, style
     from codegen.plots import radius_heatmaps
     from codegen.report_html import Figure
-    from firmware_sim.outputs import batch_figure
+    from firmware_sim.outputs.run_files import batch_figure
 
     config = dataset.config
     batch, summary = verified.batch, verified.report["simulation"]
@@ -77,10 +77,10 @@ def _robust_figures(dataset, scenario, verified):
 def _responses(dataset, scenario):
     """Metrics, response figures (per event and of the whole run) and backlash-traversal figures
     (per event after which the gap opens) of every controller of :data:`REPORT_CONTROLLERS`."""
-    from firmware_sim.runs import run_controllers
+    from firmware_sim.closed_loop.runs import run_controllers
     from codegen.figure_io import figure_bytes, style
     from codegen.report_html import Figure
-    from firmware_sim.outputs import response_figure, traversal_figures
+    from firmware_sim.outputs.run_files import response_figure, traversal_figures
 
     results, metrics = run_controllers(dataset, scenario, REPORT_CONTROLLERS)
     names = ", ".join(results)
@@ -110,9 +110,9 @@ def run(args) -> int:
     from codegen.epk import epk_string, loop_abi_version
     from codegen.files import check_output_dir, write_files_atomic
     from codegen.report_html import ReportInputs, render_report
-    from firmware_sim.map_checks import verification
-    from firmware_sim.metrics import METRIC_UNITS
-    from firmware_sim.scenario import load_scenario, outside_grid
+    from firmware_sim.evaluation.map_checks import verification
+    from firmware_sim.closed_loop.metrics import METRIC_UNITS
+    from firmware_sim.vehicle.scenario import load_scenario, outside_grid
 
     source_kind(args.map, "report", (SIDECAR,))
     outdir = check_output_dir(args.output)

@@ -10,7 +10,7 @@ from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "run_controllers", "CHOICES"]
 
-from firmware_sim.runs import C_CONTROLLERS, CONTROLLERS as CHOICES  # noqa: E402  (light: no numpy at import)
+from firmware_sim.closed_loop.runs import C_CONTROLLERS, CONTROLLERS as CHOICES  # noqa: E402  (light: no numpy at import)
 
 
 def register(sub) -> None:
@@ -23,7 +23,7 @@ def register(sub) -> None:
     p.add_argument("config", nargs="?", metavar="CONFIG|MAP.json",
                    help="vehicle config YAML, swept in memory, or a map sidecar JSON, whose own tables run "
                    "(default: built-in thesis van)")
-    from firmware_sim.scenarios import BUILTIN_SCENARIOS
+    from firmware_sim.vehicle.scenarios import BUILTIN_SCENARIOS
 
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE",
                    help=f"built-in scenario ({', '.join(BUILTIN_SCENARIOS)}) or a YAML file")
@@ -56,9 +56,9 @@ def register(sub) -> None:
 
 
 def run_controllers(dataset, scenario, controllers, library=None, allow_unverified=False, sensors=None):
-    """:func:`firmware_sim.runs.run_controllers` with a progress bar per controller on stderr."""
+    """:func:`firmware_sim.closed_loop.runs.run_controllers` with a progress bar per controller on stderr."""
     from calib_cli.progress import ProgressBar
-    from firmware_sim.runs import run_controllers as run
+    from firmware_sim.closed_loop.runs import run_controllers as run
 
     return run(dataset, scenario, controllers, library, allow_unverified, sensors,
                progress=lambda ctl: ProgressBar(f"simulate {ctl:>4}"))
@@ -78,9 +78,9 @@ def _arm_target(dataset, name, precision):
         raise ToolError(f"--engine arm needs the emulator ({exc.name} missing): "
                         "pip install 'antijerk-calib[arm]'") from None
     from codegen.render import render_map
-    from firmware_sim.arm_emulator import ArmTarget
-    from firmware_sim.build import c_sources
-    from firmware_sim.cross_build import cross_build
+    from firmware_sim.ecu.arm_emulator import ArmTarget
+    from firmware_sim.ecu.build import c_sources
+    from firmware_sim.ecu.cross_build import cross_build
 
     with tempfile.TemporaryDirectory(prefix="aj_arm_") as tmp:
         return ArmTarget(cross_build({**render_map(dataset), **c_sources()}, name, "float", workdir=tmp))
@@ -92,8 +92,8 @@ def run(args) -> int:
     from calib_cli.inputs import SIDECAR, source_kind
     from codegen.files import write_files_atomic
     from codegen.sidecar import load_sidecar
-    from firmware_sim.outputs import comparison_table, event_figures, metrics_json, timeseries_csv
-    from firmware_sim.scenario import beyond_motor_limits, load_scenario, outside_grid
+    from firmware_sim.outputs.run_files import comparison_table, event_figures, metrics_json, timeseries_csv
+    from firmware_sim.vehicle.scenario import beyond_motor_limits, load_scenario, outside_grid
     from codegen.files import check_output_dir
 
     outdir = check_output_dir(args.output)
@@ -128,7 +128,7 @@ def run(args) -> int:
     library = None
     if args.engine == "c":
         from codegen.render import render_map
-        from firmware_sim.c_binding import CLibrary
+        from firmware_sim.ecu.c_binding import CLibrary
 
         library = CLibrary(render_map(dataset), config.name, args.precision or "float")
     elif args.engine == "arm":
@@ -145,7 +145,7 @@ def run(args) -> int:
         files[f"{ctl}.csv"] = timeseries_csv(res)
     if args.mdf4:
         from codegen.serialize import content_hash, to_plain
-        from firmware_sim.mdf4 import traces_mf4
+        from firmware_sim.outputs.mdf4 import traces_mf4
 
         files["traces.mf4"] = traces_mf4(results, scenario.name, dataset.name,
                                          content_hash(to_plain(dataset.as_dict())), dataset.tool_version)

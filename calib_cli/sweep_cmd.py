@@ -126,7 +126,7 @@ def _outputs(dataset, outdir: Path, plot_dir=None, plot_format="png") -> dict:
     """
     from codegen.bundle import render_bundle
     from codegen.render import render_map
-    from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
+    from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
     try:
         map_files = render_map(dataset)
@@ -191,7 +191,7 @@ def run(args) -> int:
     from calib.acceptance import check_hint, failed
     from calib.map_dataset import ROUNDING_TOLERANCE, rounding_difference
     from calib.sweep import sweep
-    from firmware_sim.map_checks import release_gate
+    from firmware_sim.evaluation.map_checks import release_gate
     from calib_cli.inputs import CONFIG, source_kind
     from calib_cli.progress import ProgressBar
     from codegen.files import check_output_dir, write_files_atomic

@@ -41,7 +41,7 @@ def run(args) -> int:
     from calib_cli.progress import ProgressBar
     from calib_cli.verify_common import check_table, check_vehicles, load_checked_scenario, write_verify_json
     from codegen.files import check_output_dir
-    from firmware_sim.map_checks import verification
+    from firmware_sim.evaluation.map_checks import verification
 
     if source_kind(args.source, "verify", MAP_INPUTS + (DCM,)) == DCM:
         from calib_cli import dcm_verify

@@ -28,7 +28,7 @@ def check_vehicles(n_vehicles) -> None:
 def load_checked_scenario(args, config):
     """The batch-simulation scenario ``args.scenario``, refused outside the
     map's grid unless ``args.allow_extrapolation``."""
-    from firmware_sim.scenario import load_scenario, outside_grid
+    from firmware_sim.vehicle.scenario import load_scenario, outside_grid
 
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, config)

@@ -15,7 +15,7 @@ from typing import Optional
 import numpy as np
 
 from campaign.distributions import PARAMETERS, CampaignDistributions, draw_variants, physical_error
-from firmware_sim.metrics import METRIC_NAMES
+from firmware_sim.closed_loop.metrics import METRIC_NAMES
 
 __all__ = ["CampaignSpec", "run_chunk", "simulate_variants", "simulate_variant_metrics", "variant_parameters", "metric_column",
            "chunk_schema", "INT_METRICS"]
@@ -100,11 +100,11 @@ _C_LIBRARIES: dict = {}
 def _loop(spec: CampaignSpec):
     """A constructed ECU loop of the spec's engine (the C build cached per process)."""
     if spec.engine == "python":
-        from firmware_sim.spec_loop import SpecLoop
+        from firmware_sim.ecu.spec_loop import SpecLoop
 
         return SpecLoop(spec.dataset.tables(spec.controller), spec.controller)
     from codegen.render import render_map
-    from firmware_sim.c_binding import CLibrary, CLoop
+    from firmware_sim.ecu.c_binding import CLibrary, CLoop
 
     key = (spec.dataset.hash, spec.dataset.name, spec.precision)
     if key not in _C_LIBRARIES:
@@ -113,7 +113,7 @@ def _loop(spec: CampaignSpec):
 
 
 def _plant(spec: CampaignSpec, params: dict, rows):
-    from firmware_sim.plant import HybridPlant, PlantParams
+    from firmware_sim.vehicle.plant import HybridPlant, PlantParams
 
     sel = {k: np.asarray(v)[rows] for k, v in params.items()}
     p = PlantParams.from_config(spec.config, mass=sel["mass"], gear_ratio=sel["gear_ratio"], k=sel["k"], c=sel["c"])
@@ -129,7 +129,7 @@ def simulate_variants(spec: CampaignSpec, params: dict, rows=None):
     SimResult
         Vehicle ``v`` of the result is row ``rows[v]`` of ``params``.
     """
-    from firmware_sim.simulate import simulate
+    from firmware_sim.closed_loop.simulate import simulate
 
     rows = np.arange(len(params["variant"])) if rows is None else np.asarray(rows)
     plant, sel = _plant(spec, params, rows)
@@ -165,7 +165,7 @@ def simulate_variant_metrics(spec: CampaignSpec, params: dict, rows=None):
     fault_samples : ndarray of int64
         Samples in which the ECU raised a fault flag, per row.
     """
-    from firmware_sim.simulate import simulate_metrics
+    from firmware_sim.closed_loop.simulate import simulate_metrics
 
     rows = np.arange(len(params["variant"])) if rows is None else np.asarray(rows)
     plant, sel = _plant(spec, params, rows)

@@ -21,7 +21,7 @@ import numpy as np
 from campaign.chunk import INT_METRICS, CampaignSpec, metric_column, simulate_variants, variant_parameters
 from campaign.distributions import PARAMETERS
 from campaign.summary import METRIC_UNITS, read_columns, worst_variants
-from firmware_sim.metrics import METRIC_NAMES
+from firmware_sim.closed_loop.metrics import METRIC_NAMES
 
 __all__ = ["metric_figures_png", "worst_case_outputs", "nominal_parameters"]
 
@@ -98,7 +98,7 @@ def nominal_parameters(spec: CampaignSpec) -> dict[str, np.ndarray]:
 
 def worst_case_outputs(spec: CampaignSpec, summary: dict, pre: float = 0.25, post: float = 2.0) -> dict[str, bytes]:
     """Re-simulate every worst-case variant (one batch) and draw it per event."""
-    from firmware_sim.outputs import timeseries_csv
+    from firmware_sim.outputs.run_files import timeseries_csv
 
     plt = _pyplot()
     worst = worst_variants(summary)

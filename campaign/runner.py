@@ -91,7 +91,7 @@ def default_chunk_size(spec: CampaignSpec, n_variants: Optional[int] = None, n_w
     together: 200 variants on 2 workers are 2 chunks of 100, 2500 are 4 of
     625. Chunking never changes a row (:mod:`campaign.chunk`).
     """
-    from firmware_sim.metrics import WINDOW_MAX
+    from firmware_sim.closed_loop.metrics import WINDOW_MAX
 
     window = min(WINDOW_MAX, spec.scenario.duration)
     rows = int(round(window / spec.config.controller.ts)) * substeps + 1

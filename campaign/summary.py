@@ -20,12 +20,12 @@ import numpy as np
 
 from campaign.chunk import CampaignSpec, metric_column
 from campaign.distributions import PARAMETERS
-from firmware_sim.metrics import METRIC_NAMES, METRIC_UNITS as _METRIC_UNITS
+from firmware_sim.closed_loop.metrics import METRIC_NAMES, METRIC_UNITS as _METRIC_UNITS
 
 __all__ = ["METRIC_UNITS", "QUANTILES", "NULL_IS_WORST", "read_columns", "summarize", "summary_json",
            "worst_variants"]
 
-#: Unit of each metric (the one definition, :mod:`firmware_sim.metrics`).
+#: Unit of each metric (the one definition, :mod:`firmware_sim.closed_loop.metrics`).
 METRIC_UNITS = _METRIC_UNITS
 #: Quantile levels reported, with their JSON keys.
 QUANTILES = {"min": 0.0, "p01": 0.01, "p05": 0.05, "p50": 0.5, "p95": 0.95, "p99": 0.99, "max": 1.0}

@@ -111,7 +111,7 @@ def measurement_names(symbols: dict) -> list[str]:
 
 def loop_header() -> str:
     """Text of the shipped ``aj_loop.h`` (package data; no code of ``firmware_sim`` is imported)."""
-    return resources.files("firmware_sim.c").joinpath("aj_loop.h").read_text(encoding="utf-8")
+    return resources.files("firmware_sim.ecu.c").joinpath("aj_loop.h").read_text(encoding="utf-8")
 
 
 def parse_flags(loop_header: str) -> list[tuple[str, int, str]]:

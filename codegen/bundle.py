@@ -31,7 +31,7 @@ def render_bundle(map_files: dict[str, bytes], loop_sources: dict[str, bytes], c
         From :func:`codegen.render.render_map` (``aj_record.h``, ``<name>.h``,
         ``<name>.c``, ``<name>.json``, ...).
     loop_sources : dict
-        :data:`LOOP_FILES` as shipped (``firmware_sim.build.c_sources``).
+        :data:`LOOP_FILES` as shipped (``firmware_sim.ecu.build.c_sources``).
     config : dict
         The map's resolved config (plain): ``name`` and the nominal
         ``vehicle.mass_nominal`` (kg) and ``vehicle.gear_ratio`` (-) the

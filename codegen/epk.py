@@ -14,13 +14,13 @@ __all__ = ["epk_string", "loop_abi_version"]
 
 
 def loop_abi_version() -> int:
-    """``AJ_ABI_VERSION`` of the loop header shipped in ``firmware_sim/c``.
+    """``AJ_ABI_VERSION`` of the loop header shipped in ``firmware_sim/ecu/c``.
 
     The header is the one definition of the number; it is read as package
     data (no code of ``firmware_sim`` is imported), so the maps always carry
     the version of the loop sources they are bundled with.
     """
-    text = resources.files("firmware_sim.c").joinpath("aj_loop.h").read_text(encoding="utf-8")
+    text = resources.files("firmware_sim.ecu.c").joinpath("aj_loop.h").read_text(encoding="utf-8")
     found = re.search(r"^#define AJ_ABI_VERSION (\d+)u\b", text, re.MULTILINE)
     if found is None:
         raise RuntimeError("aj_loop.h defines no AJ_ABI_VERSION")

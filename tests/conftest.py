@@ -221,7 +221,7 @@ def default_libs(default_dataset, tmp_path_factory):
     (``lib.Map.from_buffer_copy``), never on ``lib.maps``.
     """
     from codegen.render import render_map
-    from firmware_sim.c_binding import CLibrary
+    from firmware_sim.ecu.c_binding import CLibrary
 
     files, work = render_map(default_dataset), tmp_path_factory.mktemp("default_libs")
     return {p: CLibrary(files, default_dataset.name, p, workdir=work) for p in ("float", "double")}

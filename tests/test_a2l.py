@@ -17,7 +17,7 @@ from calib_cli.main import main
 from calib.config import load_config
 from codegen.a2l import POINT_FIELDS, POINT_STRIDE, measurement_names, parse_flags
 from conftest import record_figure, require_tool, run_cli
-from firmware_sim.cross_build import CORTEX_M4F
+from firmware_sim.ecu.cross_build import CORTEX_M4F
 
 REPO = Path(__file__).resolve().parents[1]
 MAPS = REPO / "maps"
@@ -37,7 +37,7 @@ def side():
 
 #: The ELFs the A2L must update against with STRICT, each built by its compiler's defaults (no
 #: -fsigned-char / -funsigned-char): plain char is signed on x86-64 and unsigned on ARM EABI.
-#: The Cortex-M4F ELF is linked without start-up code (as firmware_sim/cross_build.py does).
+#: The Cortex-M4F ELF is linked without start-up code (as firmware_sim/ecu/cross_build.py does).
 TARGETS = {
     "x86-64": ("gcc", ("-O2",)),
     "cortex-m4f": ("arm-none-eabi-gcc", (*CORTEX_M4F, "-Os", "-nostartfiles")),

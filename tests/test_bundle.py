@@ -17,7 +17,7 @@ import pytest
 from calib_cli.main import main
 from codegen.epk import loop_abi_version
 from conftest import require_tool
-from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
+from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
 BUNDLE = {"aj_loop.c", "aj_loop.h", "aj_map.h", "aj_record.h", "thesis_van.h", "thesis_van.c", "thesis_van.a2l", "thesis_van.dcm",
           "thesis_van.json",
@@ -107,7 +107,7 @@ def test_example_prints_the_torque_the_loop_commands(bundle, tmp_path):
     import numpy as np
 
     from codegen.sidecar import load_sidecar
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     exe = require_tool("gcc", "builds the example")
     folder = _alone(bundle, tmp_path)
@@ -196,7 +196,7 @@ def test_init_refuses_a_map_of_another_abi_version(tmp_path):
     from calib.config import load_config
     from calib.sweep import map_dataset, sweep
     from codegen.render import render_map
-    from firmware_sim.c_binding import CLibrary
+    from firmware_sim.ecu.c_binding import CLibrary
 
     lib = CLibrary(render_map(map_dataset(sweep(load_config()))), "thesis_van", "float", workdir=tmp_path)
     epk = lib.maps["empc"].epk.decode()

@@ -2,9 +2,9 @@
 
 A library loaded with ctypes writes its gcov counters (``.gcda``) only when
 the process exits, so this test runs the C-loop test modules in a pytest
-subprocess with ``AJ_C_COVERAGE=DIR``: :func:`firmware_sim.build.build_shared`
+subprocess with ``AJ_C_COVERAGE=DIR``: :func:`firmware_sim.ecu.build.build_shared`
 then builds every library of that run for coverage into DIR
-(:data:`firmware_sim.build.COVERAGE_CFLAGS`: ``-O0 --coverage``, the blocks
+(:data:`firmware_sim.ecu.build.COVERAGE_CFLAGS`: ``-O0 --coverage``, the blocks
 out of line) from the shipped ``aj_loop.c`` itself, so the counters of every
 build (both precisions, every map) are counts of one file. After the
 subprocess has exited, gcovr adds them up. The subprocess runs hypothesis
@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from conftest import record_figure, require_tool
-from firmware_sim.build import COVERAGE_ENV, c_source_path
+from firmware_sim.ecu.build import COVERAGE_ENV, c_source_path
 
 REPO = Path(__file__).resolve().parent.parent
 #: The tests whose coverage of aj_loop.c is measured: every module that runs the C loop through ctypes.

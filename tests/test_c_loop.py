@@ -15,14 +15,14 @@ import pytest
 
 from calib.design import design_point
 from codegen.render import render_map
-from firmware_sim.build import c_sources, compile_object, stage_sources
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.c_binding import CLoop, _structs
-from firmware_sim.ecu_loop import EcuLoop
-from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
+from firmware_sim.ecu.build import c_sources, compile_object, stage_sources
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.c_binding import CLoop, _structs
+from firmware_sim.ecu.ecu_loop import EcuLoop
+from firmware_sim.ecu.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
                                   SpecLoop)
-from firmware_sim.metrics import event_metrics
-from firmware_sim.scenario import load_scenario
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 TOL = {"float": 1e-3, "double": 1e-9}

@@ -1,6 +1,6 @@
 """Sanitizers and fuzzing of the C ECU loop (docs/safety.md, "Sanitizers and fuzzing").
 
-The loop (``firmware_sim/c/aj_loop.c``) and the committed default map
+The loop (``firmware_sim/ecu/c/aj_loop.c``) and the committed default map
 (``maps/thesis_van.c``, eMPC and LQR) are built with AddressSanitizer and
 UBSan (``SANITIZE``), float and double, together with
 
@@ -30,11 +30,11 @@ from pathlib import Path
 import pytest
 
 from conftest import IN_CI, record_figure, require_tool
-from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS
+from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS
 
 ROOT = Path(__file__).resolve().parent.parent
 HARNESS = ROOT / "tests" / "c"
-LOOP = ROOT / "firmware_sim" / "c"
+LOOP = ROOT / "firmware_sim" / "ecu" / "c"
 MAPS = ROOT / "maps"
 MAP_SOURCE = MAPS / "thesis_van.c"
 
@@ -57,7 +57,7 @@ def _defines(precision):
 
 
 def _compile(cc, out, main_source, precision, extra=()):
-    """cc with the loop's required and warning flags (firmware_sim/build.py),
+    """cc with the loop's required and warning flags (firmware_sim/ecu/build.py),
     the sanitizers and ``extra``; the harness, the loop and the map."""
     cmd = [cc, *REQUIRED_CFLAGS, *WARNING_CFLAGS, *DEBUG, *extra, *_defines(precision),
            f"-I{LOOP}", f"-I{MAPS}", str(main_source), str(LOOP / "aj_loop.c"), str(MAP_SOURCE), "-lm", "-o", str(out)]

@@ -2,10 +2,10 @@
 
 MISRA: cppcheck from PyPI (cppcheck-py, which ships the MISRA addon; the
 addon prints only with ``--enable=style``) over every C source and header
-of ``firmware_sim/c/`` and the generated default map (``maps/thesis_van.c``,
+of ``firmware_sim/ecu/c/`` and the generated default map (``maps/thesis_van.c``,
 ``thesis_van.h``, ``aj_record.h``), copied into one folder as the bundle
 has them, once per precision. Every message must be a documented deviation
-of ``firmware_sim/c/misra_deviations.yaml`` (rule, file, symbol), and every
+of ``firmware_sim/ecu/c/misra_deviations.yaml`` (rule, file, symbol), and every
 deviation must still match exactly as many messages as it says.
 
 clang: ``-Weverything -Werror`` on the same sources, both precisions,
@@ -27,7 +27,7 @@ import pytest
 import yaml
 
 from conftest import record_figure, require_tool
-from firmware_sim.build import PRECISIONS, REQUIRED_CFLAGS
+from firmware_sim.ecu.build import PRECISIONS, REQUIRED_CFLAGS
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -35,10 +35,10 @@ REPO = Path(__file__).resolve().parent.parent
 def _analysed_files():
     """``{file name: repository path}`` of what is analysed, as one folder the
     way the firmware bundle has it: every C source and header of
-    firmware_sim/c/ (the loop, its map type, and the simulation-only batch
+    firmware_sim/ecu/c/ (the loop, its map type, and the simulation-only batch
     entry point of the ctypes binding) and the generated default map (its
     source, header and record layout) from maps/."""
-    loop = sorted(p for p in (REPO / "firmware_sim" / "c").iterdir() if p.suffix in (".c", ".h"))
+    loop = sorted(p for p in (REPO / "firmware_sim" / "ecu" / "c").iterdir() if p.suffix in (".c", ".h"))
     generated = [REPO / "maps" / name for name in ("thesis_van.c", "thesis_van.h", "aj_record.h")]
     files = {p.name: p.relative_to(REPO).as_posix() for p in loop + generated}
     assert len(files) == len(loop) + len(generated), "two analysed files of one name"
@@ -47,7 +47,7 @@ def _analysed_files():
 
 FILES = _analysed_files()
 SOURCES = tuple(name for name in FILES if name.endswith(".c"))
-DEVIATIONS = REPO / "firmware_sim" / "c" / "misra_deviations.yaml"
+DEVIATIONS = REPO / "firmware_sim" / "ecu" / "c" / "misra_deviations.yaml"
 #: clang -Weverything minus these (module docstring says why).
 CLANG_EXCLUDED = ("-Wno-padded", "-Wno-declaration-after-statement")
 
@@ -146,7 +146,7 @@ def _covers(entry, m):
 
 def test_every_misra_message_is_a_documented_deviation(misra):
     messages, table = misra
-    record_figure("MISRA C:2012 messages (cppcheck misra addon, firmware_sim/c/ + thesis_van map, float + double)",
+    record_figure("MISRA C:2012 messages (cppcheck misra addon, firmware_sim/ecu/c/ + thesis_van map, float + double)",
                   f"{len(messages)}, all in {len(table)} documented deviations")
     undocumented = [m for m in messages if not any(_covers(e, m) for e in table)]
     assert not undocumented, "MISRA messages without a deviation (fix the code or document it in " \

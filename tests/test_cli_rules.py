@@ -255,7 +255,7 @@ def test_simulate_help_lists_every_builtin_scenario(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    shipped = sorted(p.name[:-5] for p in resources.files("firmware_sim.scenarios").iterdir()
+    shipped = sorted(p.name[:-5] for p in resources.files("firmware_sim.vehicle.scenarios").iterdir()
                      if p.name.endswith(".yaml"))
     assert "tip_in_limit" in shipped
     for name in shipped:

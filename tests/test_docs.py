@@ -118,7 +118,7 @@ def test_every_c_block_compiles(tmp_path):
             src = tmp_path / f"{page.stem}_{k}.c"
             src.write_text(body)
             res = subprocess.run([cc, "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
-                                  "-I", str(ROOT / "maps"), "-I", str(ROOT / "firmware_sim" / "c"), "-c", str(src),
+                                  "-I", str(ROOT / "maps"), "-I", str(ROOT / "firmware_sim" / "ecu" / "c"), "-c", str(src),
                                   "-o", str(tmp_path / f"{src.stem}.o")], capture_output=True, text=True)
             assert res.returncode == 0, f"{page.name}, C block {k + 1}:\n{body}\n{res.stderr}"
             found += 1
@@ -163,8 +163,8 @@ def test_pinned_names_are_documented():
     from calib.config_units import CONFIG_UNITS
     from calib.map_bands import SCALAR_BANDS
     from calib.sensor_config import MassSensor, MotorSpeedSensor, WheelSpeedSensor
-    from firmware_sim.metrics import METRIC_NAMES
-    from firmware_sim.sim_checks import LASH_CHECKS, LIMITED_METRICS
+    from firmware_sim.closed_loop.metrics import METRIC_NAMES
+    from firmware_sim.evaluation.sim_checks import LASH_CHECKS, LIMITED_METRICS
 
     readme = README.read_text(encoding="utf-8")
     cli = (ROOT / "docs" / "cli.md").read_text(encoding="utf-8")
@@ -178,7 +178,7 @@ def test_pinned_names_are_documented():
     for key in CONFIG_UNITS:
         assert f"`{key}`" in config or f"`{key.split('.')[-1]}`" in config, key
     safety = (ROOT / "docs" / "safety.md").read_text(encoding="utf-8")
-    header = (ROOT / "firmware_sim" / "c" / "aj_loop.h").read_text()
+    header = (ROOT / "firmware_sim" / "ecu" / "c" / "aj_loop.h").read_text()
     for macro in sorted(set(re.findall(r"#define (AJ_B_\w+?)_(?:MIN|MAX) ", header))):
         assert f"`{macro}_MIN`" in safety, macro
     for key in SCALAR_BANDS:

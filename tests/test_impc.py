@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from calib.design import design_point
-from firmware_sim.impc import ImplicitMpc
+from firmware_sim.peers.impc import ImplicitMpc
 
 
 @pytest.fixture(scope="module")

@@ -19,15 +19,15 @@ from calib.design import design_point
 from calib.lash import gap_time_bound, impact_inertia
 from calib.sensor_config import sensors_preset
 from conftest import record_figure
-from firmware_sim.c_binding import CLoop
-from firmware_sim.lash_goals import (DEMAND_SLACK, GOAL_SCENARIOS, IMPACT_RATIO, IMPACT_RATIO_REAL, goal_table,
+from firmware_sim.ecu.c_binding import CLoop
+from firmware_sim.evaluation.lash_goals import (DEMAND_SLACK, GOAL_SCENARIOS, IMPACT_RATIO, IMPACT_RATIO_REAL, goal_table,
                                      measure_goals)
-from firmware_sim.metrics import event_metrics
-from firmware_sim.plant import GAP, HybridPlant, PlantParams, PlantState
-from firmware_sim.scenario import load_scenario
-from firmware_sim.sim_checks import LASH_CHECKS, lash_checks, wide_factors
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.spec_loop import (LASH_BAND_SLACK, LASH_BRAKE_SHARE, LASH_MARGIN_FLOOR, LASH_UNKNOWN, SpecLoop)
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.plant import GAP, HybridPlant, PlantParams, PlantState
+from firmware_sim.vehicle.scenario import load_scenario
+from firmware_sim.evaluation.sim_checks import LASH_CHECKS, lash_checks, wide_factors
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.spec_loop import (LASH_BAND_SLACK, LASH_BRAKE_SHARE, LASH_MARGIN_FLOOR, LASH_UNKNOWN, SpecLoop)
 
 GOAL_PAGE = Path(__file__).resolve().parents[1] / "docs" / "empc_lash.md"
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
@@ -288,7 +288,7 @@ def test_near_zero_request_keeps_the_contact(default_config, dataset):
     """Coasting at 0 N m (no reversal) runs the eMPC as FF + eMPC does: the
     traversal law never runs, so no creep pulses (a limit cycle hypothesis
     found when the gap mode started on any twist sign change)."""
-    from firmware_sim.scenario import Scenario, ScenarioEvent
+    from firmware_sim.vehicle.scenario import Scenario, ScenarioEvent
 
     sc = Scenario(name="coast", duration=4.0, initial_speed=5.0, initial_request=0.0,
                   events=[ScenarioEvent(name="still", time=1.0, request=0.0)])

@@ -10,10 +10,18 @@ the ones inside functions), so a new upward or cyclic import fails here.
     codegen      -> calib                          (the map dataset)
     calib        -> nothing of ours                (numerics and configuration)
 
+Inside ``firmware_sim`` the sub-packages are layered the same way:
+
+    evaluation   -> closed_loop, ecu, vehicle   (checks and goals judge runs)
+    outputs      -> closed_loop, vehicle        (what a run writes)
+    closed_loop  -> ecu, peers, vehicle         (a loop driving the vehicle; metrics)
+    peers        -> ecu                         (the implicit MPC, an ECU loop too)
+    ecu, vehicle -> none of the others
+
 Below the packages, no module imports itself through others (a test over
 the module graph): what two modules share lives in a third.
 
-codegen reads the loop's C sources as package data of ``firmware_sim.c``
+codegen reads the loop's C sources as package data of ``firmware_sim.ecu.c``
 (``importlib.resources``), which is no import of its code.
 """
 
@@ -34,6 +42,17 @@ ALLOWED = {
     # bench/startup.py and bench/fast_paths.py run the CLI as a user does (a
     # subprocess), which is no import of it.
     "bench": {"calib", "campaign", "codegen", "firmware_sim"},
+}
+
+
+#: What each sub-package of firmware_sim may import of the others.
+SUB_ALLOWED = {
+    "vehicle": set(),
+    "ecu": set(),
+    "peers": {"ecu"},
+    "closed_loop": {"ecu", "peers", "vehicle"},
+    "evaluation": {"closed_loop", "ecu", "vehicle"},
+    "outputs": {"closed_loop", "vehicle"},
 }
 
 
@@ -79,6 +98,39 @@ def test_allowed_arrows_form_no_cycle():
 
     for p in PACKAGES:
         visit(p, [])
+
+
+def _sub_arrows() -> dict[str, dict[str, list[str]]]:
+    """Sub-package of firmware_sim -> the other sub-packages it imports -> the modules that do."""
+    out = {sub: {} for sub in SUB_ALLOWED}
+    for mod, deps in module_graph().items():
+        parts = mod.split(".")
+        if parts[0] != "firmware_sim" or len(parts) < 3:
+            continue
+        for dep in deps:
+            d = dep.split(".")
+            if d[0] == "firmware_sim" and len(d) >= 2 and d[1] != parts[1]:
+                out[parts[1]].setdefault(d[1], []).append(mod)
+    return out
+
+
+def test_firmware_sim_is_sub_packages_only():
+    """Every module of firmware_sim lives in one of the sub-packages (a new one's place is chosen, not defaulted)."""
+    top = sorted(p.name for p in (REPO / "firmware_sim").glob("*.py") if p.name != "__init__.py")
+    assert top == []
+    subs = sorted(p.name for p in (REPO / "firmware_sim").iterdir() if (p / "__init__.py").is_file())
+    assert subs == sorted(SUB_ALLOWED)
+
+
+@pytest.mark.parametrize("sub", sorted(SUB_ALLOWED))
+def test_firmware_sim_sub_packages_point_one_way(sub):
+    bad = {dep: mods for dep, mods in _sub_arrows()[sub].items() if dep not in SUB_ALLOWED[sub]}
+    assert not bad, f"firmware_sim.{sub} must not import {sorted(bad)}: {bad}"
+
+
+def test_firmware_sim_sub_package_arrows_form_no_cycle():
+    assert _cycles({k: set(v) for k, v in SUB_ALLOWED.items()}) == []
+    assert "ecu" in _sub_arrows()["closed_loop"]  # the checker sees the arrows
 
 
 def test_the_checker_sees_imports():

@@ -28,9 +28,9 @@ from hypothesis import HealthCheck, assume, example, given, settings, strategies
 
 from calib.map_bands import GAP_TIME_MAX, SCALAR_BANDS
 from calib.map_record import POINT_LEN, RECORD_FIELDS
-from firmware_sim.c_binding import CLoop
-from firmware_sim.plant import HybridPlant, PlantParams
-from firmware_sim.spec_loop import FLAG_FAULT, FLAG_STATE_RESET, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
+from firmware_sim.ecu.c_binding import CLoop
+from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+from firmware_sim.ecu.spec_loop import FLAG_FAULT, FLAG_STATE_RESET, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 

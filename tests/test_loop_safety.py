@@ -16,10 +16,10 @@ from calib.map_bands import GAP_TIME_MAX, SCALAR_BANDS
 from calib.map_record import FIELD, POINT_LEN
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
-from firmware_sim.c_binding import CLibrary, CLoop
-from firmware_sim.scenario import load_scenario
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.spec_loop import FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_STATE_RESET, SpecLoop
+from firmware_sim.ecu.c_binding import CLibrary, CLoop
+from firmware_sim.vehicle.scenario import load_scenario
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.spec_loop import FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_STATE_RESET, SpecLoop
 
 from conftest import config_with
 
@@ -345,7 +345,7 @@ def test_aj_init_accepts_a_map_just_inside_each_limit(libs, precision, fields):
 
 def _header_bands():
     """The AJ_B_*_MIN / _MAX pairs of aj_loop.h as {NAME: (min, max)}."""
-    text = (Path(__file__).parents[1] / "firmware_sim" / "c" / "aj_loop.h").read_text()
+    text = (Path(__file__).parents[1] / "firmware_sim" / "ecu" / "c" / "aj_loop.h").read_text()
     found = dict(re.findall(r"#define AJ_B_(\w+) \(?([-+0-9.e]+)\)?", text))
     names = {k[:-4] for k in found if k.endswith("_MIN") and k[:-4] + "_MAX" in found}
     return {n: (float(found[n + "_MIN"]), float(found[n + "_MAX"])) for n in names}
@@ -359,7 +359,7 @@ def test_the_python_bands_are_the_c_header_bands():
     for key, band in SCALAR_BANDS.items():
         assert header[macro.get(key, key.upper())] == band, key
     assert set(header) == {macro.get(k, k.upper()) for k in SCALAR_BANDS}
-    text = (Path(__file__).parents[1] / "firmware_sim" / "c" / "aj_loop.h").read_text()
+    text = (Path(__file__).parents[1] / "firmware_sim" / "ecu" / "c" / "aj_loop.h").read_text()
     assert float(re.search(r"#define AJ_B_LASH_GAP_MAX_S ([0-9.e]+)", text).group(1)) == GAP_TIME_MAX
 
 

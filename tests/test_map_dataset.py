@@ -11,9 +11,9 @@ from calib.errors import ConfigError
 from codegen.render import render_map
 from codegen.serialize import content_hash
 from codegen.sidecar import load_sidecar
-from firmware_sim.ecu_loop import EcuLoop
-from firmware_sim.impc import ImplicitMpcLoop
-from firmware_sim.spec_loop import SpecLoop
+from firmware_sim.ecu.ecu_loop import EcuLoop
+from firmware_sim.peers.impc import ImplicitMpcLoop
+from firmware_sim.ecu.spec_loop import SpecLoop
 
 REPO = Path(__file__).resolve().parents[1]
 SIDECAR = REPO / "maps" / "thesis_van.json"

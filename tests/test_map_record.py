@@ -25,7 +25,7 @@ SIDECAR = REPO / "maps" / "thesis_van.json"
 
 #: Fingerprint of the record layout each loop ABI version was released with.
 #: A failure here means the field table changed: bump AJ_ABI_VERSION
-#: (firmware_sim/c/aj_loop.h) and add the new version's fingerprint.
+#: (firmware_sim/ecu/c/aj_loop.h) and add the new version's fingerprint.
 # ABI 5 (issue 22) keeps the record and changes aj_map_t (lash scalars) and aj_ctx_t (lash state).
 LAYOUT_BY_ABI = {3: "be7cbb18d003f961", 4: "3436bdce2ddcc54e", 5: "3436bdce2ddcc54e"}
 

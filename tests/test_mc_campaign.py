@@ -23,7 +23,7 @@ import yaml
 from calib.errors import ConfigError
 from campaign.spec import build_spec as _build_spec
 from codegen.sidecar import load_sidecar
-from firmware_sim.scenario import load_scenario
+from firmware_sim.vehicle.scenario import load_scenario
 
 
 def build_spec(map_path, scenario, distribution=None, engine="python"):
@@ -178,7 +178,7 @@ def test_failing_variants_are_recorded(spec, reference, monkeypatch):
 
 def test_rows_match_metrics_of_full_traces(spec, reference):
     # Oracle: event_metrics on the full trajectories of the same variants.
-    from firmware_sim.metrics import event_metrics
+    from firmware_sim.closed_loop.metrics import event_metrics
 
     idx = np.array([0, 17, 64, 119])
     res = chunk_mod.simulate_variants(spec, chunk_mod.variant_parameters(spec, idx))

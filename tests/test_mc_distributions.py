@@ -26,7 +26,7 @@ from scipy import stats
 from calib.errors import ConfigError
 from campaign.distributions import (PARAMETERS, Fixed, Normal, Truncated, Uniform, draw_variants, load_distributions,
                                     physical_error)
-from firmware_sim.scenario import load_scenario
+from firmware_sim.vehicle.scenario import load_scenario
 
 SCENARIO = load_scenario("tip_out")
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from calib_cli.main import main
-from firmware_sim.mdf4 import MASTER, SIGNAL_COMMENTS, channel_name
-from firmware_sim.simulate import SIGNALS
+from firmware_sim.outputs.mdf4 import MASTER, SIGNAL_COMMENTS, channel_name
+from firmware_sim.closed_loop.simulate import SIGNALS
 
 
 @pytest.fixture(scope="module")

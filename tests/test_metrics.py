@@ -5,10 +5,10 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from firmware_sim.simulate import SimResult
-from firmware_sim.metrics import event_metrics
-from firmware_sim.plant import Event
-from firmware_sim.scenario import Scenario
+from firmware_sim.closed_loop.simulate import SimResult
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.plant import Event
+from firmware_sim.vehicle.scenario import Scenario
 
 
 def _plant():
@@ -17,7 +17,7 @@ def _plant():
     from types import SimpleNamespace
 
     from calib.config import load_config
-    from firmware_sim.plant import PlantParams
+    from firmware_sim.vehicle.plant import PlantParams
 
     return SimpleNamespace(params=PlantParams.from_config(load_config()))
 
@@ -101,7 +101,7 @@ DT_CASES = [0.0025, 0.001, 0.01, 1e-4, 0.02, 0.049]
 def test_jerk_filter_is_scipys_butterworth(dt):
     from scipy.signal import butter
 
-    from firmware_sim.metrics import JERK_FILTER_HZ, jerk_filter
+    from firmware_sim.closed_loop.metrics import JERK_FILTER_HZ, jerk_filter
 
     ref = butter(2, JERK_FILTER_HZ, btype="low", fs=1.0 / dt, output="sos")
     assert ref.shape == (1, 6)
@@ -112,7 +112,7 @@ def test_jerk_filter_is_scipys_butterworth(dt):
 def test_lowpass_is_scipys_sosfilt_settled_start(dt):
     from scipy.signal import sosfilt, sosfilt_zi
 
-    from firmware_sim.metrics import jerk_filter, lowpass, lowpass_settled_state
+    from firmware_sim.closed_loop.metrics import jerk_filter, lowpass, lowpass_settled_state
 
     rng = np.random.default_rng(7)
     sos = jerk_filter(dt)
@@ -140,7 +140,7 @@ def test_lowpass_is_scipys_sosfilt_settled_start(dt):
 
 
 def test_lowpass_in_pieces_is_bit_identical():
-    from firmware_sim.metrics import jerk_filter, lowpass, lowpass_settled_state
+    from firmware_sim.closed_loop.metrics import jerk_filter, lowpass, lowpass_settled_state
 
     rng = np.random.default_rng(3)
     sos = jerk_filter(0.0025)
@@ -158,7 +158,7 @@ def test_metrics_do_not_import_scipy_signal():
     import subprocess
     import sys
 
-    code = ("import sys, firmware_sim.metrics as m, numpy as np; m.lowpass(m.jerk_filter(0.0025), np.ones(5), "
+    code = ("import sys, firmware_sim.closed_loop.metrics as m, numpy as np; m.lowpass(m.jerk_filter(0.0025), np.ones(5), "
             "np.zeros(2)); print('scipy.signal' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"

@@ -19,12 +19,12 @@ from hypothesis import strategies as st
 from calib.design import design_point
 from calib.errors import CalibError
 from calib.sweep import map_dataset, sweep
-from firmware_sim.metrics import METRIC_NAMES, event_metrics
-from firmware_sim.plant import HybridPlant
-from firmware_sim.scenario import Scenario, load_scenario
-from firmware_sim.simulate import scenario_plant, simulate, simulate_metrics
-from firmware_sim.spec_loop import SpecLoop
-from firmware_sim.vehicle_batch import spread_batch
+from firmware_sim.closed_loop.metrics import METRIC_NAMES, event_metrics
+from firmware_sim.vehicle.plant import HybridPlant
+from firmware_sim.vehicle.scenario import Scenario, load_scenario
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate, simulate_metrics
+from firmware_sim.ecu.spec_loop import SpecLoop
+from firmware_sim.vehicle.vehicle_batch import spread_batch
 
 from conftest import record_figure
 

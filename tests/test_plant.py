@@ -7,12 +7,12 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.spec_loop import SpecLoop
-from firmware_sim.ivp_oracle import IvpPlant
-from firmware_sim.metrics import event_metrics
-from firmware_sim.plant import GAP, HybridPlant, PlantParams
-from firmware_sim.scenario import load_scenario
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.spec_loop import SpecLoop
+from firmware_sim.vehicle.ivp_oracle import IvpPlant
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.plant import GAP, HybridPlant, PlantParams
+from firmware_sim.vehicle.scenario import load_scenario
 
 from conftest import config_with
 
@@ -113,7 +113,7 @@ def test_road_load_on_a_grade(default_data, grade, v):
     """The documented road load (calib.config.RoadLoad) with every term active:
     rolling m g C_rr cos(grade) sign(v) (smoothed), climbing m g sin(grade),
     drag rho c_d A v |v| / 2, all times r_w; and the ivp oracle's own copy."""
-    from firmware_sim.ivp_oracle import road_load_torque
+    from firmware_sim.vehicle.ivp_oracle import road_load_torque
 
     cfg = config_with(default_data, **{"road_load.grade": grade})
     rl, veh = cfg.road_load, cfg.vehicle

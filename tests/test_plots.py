@@ -13,7 +13,7 @@ from calib.sweep import map_dataset, sweep
 from calib_cli.main import main
 from codegen.figure_io import PLOT_FORMATS, figure_bytes, style
 from codegen.plots import GAIN_PANELS, gain_figures, heatmap_figure, lines_figure
-from firmware_sim.outputs import CONTROLLER_COLORS, response_figure
+from firmware_sim.outputs.run_files import CONTROLLER_COLORS, response_figure
 
 from conftest import run_cli
 
@@ -81,9 +81,9 @@ def test_many_gear_ratios_get_a_colorbar_not_a_legend(dataset):
 
 @pytest.fixture(scope="module")
 def responses(default_config, dataset):
-    from firmware_sim.scenario import load_scenario
-    from firmware_sim.simulate import scenario_plant, simulate
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.vehicle.scenario import load_scenario
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     scenario = load_scenario("tip_out")
     return scenario, {ctl: simulate(scenario, SpecLoop(dataset.tables(ctl), ctl), scenario_plant(default_config, scenario))
@@ -189,11 +189,11 @@ def test_simulate_plot_format_pdf(capsys, tmp_path):
 
 
 def test_batch_figure_one_line_per_vehicle_coloured_by_mass(default_config, dataset):
-    from firmware_sim.outputs import batch_figure
-    from firmware_sim.plant import HybridPlant, PlantParams
-    from firmware_sim.scenario import load_scenario
-    from firmware_sim.simulate import simulate
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.outputs.run_files import batch_figure
+    from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+    from firmware_sim.vehicle.scenario import load_scenario
+    from firmware_sim.closed_loop.simulate import simulate
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     scenario = load_scenario("tip_in_80")
     masses = np.array([1700.0, 2100.0, 2900.0])

@@ -1,6 +1,6 @@
 """The bench's online-QP peers of aj_step solve the eMPC's QP, to the stated accuracy.
 
-Oracles: qpOASES through CasADi (:class:`firmware_sim.impc.ImplicitMpc`, an
+Oracles: qpOASES through CasADi (:class:`firmware_sim.peers.impc.ImplicitMpc`, an
 active-set solver built from its own forward simulation of the model) for the
 condensed QP and for the constrained solutions; the float64 closed form for
 the C peers' first moves. OSQP's generated C is built with gcc as the bench
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from calib.design import design_point
-from firmware_sim.impc import ImplicitMpc
+from firmware_sim.peers.impc import ImplicitMpc
 
 from conftest import IN_CI, record_figure, require_tool
 
@@ -99,7 +99,7 @@ def test_aj_replay_follows_the_logged_run(default_config, peers, sequence, drive
     # (float vs float64: well within a N m), so the sequence is a closed loop
     # for aj_step too, not just for the QP peers.
     from calib.sweep import map_dataset, sweep
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     n = len(sequence.inputs)
     c_torque = peers.first_moves(driver, "aj", n)

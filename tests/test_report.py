@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from calib.config import default_config_text, load_config
 from calib.config_units import CONFIG_UNITS, config_differences, flat_config
 from calib_cli.main import main
-from firmware_sim.sim_checks import LASH_CHECKS
+from firmware_sim.evaluation.sim_checks import LASH_CHECKS
 from codegen.report_html import format_value, limit_holds, relative_change, unit_html, verdict
 from conftest import DISCREPANT_IMPORT_CHECKS, run_cli
 
@@ -407,7 +407,7 @@ def test_every_controller_in_the_comparison_and_the_figures(default_report, tmp_
     from PIL import Image
 
     from calib_cli.simulate_cmd import CHOICES
-    from firmware_sim.outputs import CONTROLLER_COLORS
+    from firmware_sim.outputs.run_files import CONTROLLER_COLORS
 
     path, _ = default_report
     html = path.read_text(encoding="utf-8")

@@ -1,4 +1,4 @@
-"""The sensor model between plant and ECU (firmware_sim/sensors.py, calib/sensor_config.py).
+"""The sensor model between plant and ECU (firmware_sim/vehicle/sensors.py, calib/sensor_config.py).
 
 Each property is checked against the plant's own signals or a hand
 computation: ideal sensors pass the plant's values on bit for bit; a
@@ -16,11 +16,11 @@ import pytest
 
 from calib.errors import ConfigError
 from calib.sensor_config import PRESETS, Sensors, sensors_option, sensors_preset
-from firmware_sim.plant import HybridPlant, PlantParams
-from firmware_sim.scenario import load_scenario
-from firmware_sim.sensors import SensorModel, make_sensors
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.spec_loop import SpecLoop
+from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+from firmware_sim.vehicle.scenario import load_scenario
+from firmware_sim.vehicle.sensors import SensorModel, make_sensors
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.spec_loop import SpecLoop
 
 
 @pytest.fixture(scope="module")

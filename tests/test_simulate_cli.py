@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware_sim.metrics import METRIC_NAMES
+from firmware_sim.closed_loop.metrics import METRIC_NAMES
 
 from conftest import run_cli
 

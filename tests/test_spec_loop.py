@@ -5,7 +5,7 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
+from firmware_sim.ecu.spec_loop import (FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, FLAG_REQUEST_CLIPPED,
                                   FLAG_SATURATED, MapTables, SpecLoop, prelookup)
 
 

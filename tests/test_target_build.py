@@ -12,7 +12,7 @@ import pytest
 
 from calib_cli.main import main
 from conftest import record_figure, require_tool
-from firmware_sim.cross_build import cross_build
+from firmware_sim.ecu.cross_build import cross_build
 
 # Until empc_lash the budgets were 2048 B and 160 B (measured 2020 B, 160 B);
 # its first mode estimator and traversal law added 880 B of code and 16 B of

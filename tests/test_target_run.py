@@ -1,7 +1,7 @@
 """The cross-built loop running on an emulated Cortex-M4F, against the x86-64 build.
 
 The target ELF (arm-none-eabi-gcc -Os, hard-float) runs in the Unicorn
-emulator (firmware_sim/arm_emulator.py); the x86-64 float build of the SAME
+emulator (firmware_sim/ecu/arm_emulator.py); the x86-64 float build of the SAME
 sources (gcc -O2, through ctypes) is the oracle. Both are IEEE-754 binary32
 with round-to-nearest and no contraction, so every output must have the
 same bit pattern: compared as uint32, not within a tolerance.
@@ -15,16 +15,16 @@ from hypothesis import strategies as st
 from calib.design import design_point
 from codegen.render import render_map
 from conftest import record_figure, require_tool
-from firmware_sim.build import c_sources
-from firmware_sim.c_binding import CLoop
-from firmware_sim.cross_build import cross_build
-from firmware_sim.metrics import event_metrics
-from firmware_sim.scenario import load_scenario
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.spec_loop import FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, SpecLoop
+from firmware_sim.ecu.build import c_sources
+from firmware_sim.ecu.c_binding import CLoop
+from firmware_sim.ecu.cross_build import cross_build
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.scenario import load_scenario
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.spec_loop import FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_MASS_CLIPPED, SpecLoop
 
 pytest.importorskip("unicorn", reason="pip install '.[test]' installs the emulator")
-from firmware_sim.arm_emulator import ArmLoop, ArmTarget  # noqa: E402
+from firmware_sim.ecu.arm_emulator import ArmLoop, ArmTarget  # noqa: E402
 
 INIT = (10.0, 1800.0, 8.658)
 

@@ -4,10 +4,10 @@ import pytest
 
 from calib.design import design_point
 from calib.sweep import map_dataset, sweep
-from firmware_sim.simulate import scenario_plant, simulate
-from firmware_sim.spec_loop import SpecLoop
-from firmware_sim.metrics import event_metrics
-from firmware_sim.scenario import load_scenario
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.spec_loop import SpecLoop
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")

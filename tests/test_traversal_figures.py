@@ -5,8 +5,8 @@ import pytest
 from calib.config import load_config
 from calib.sweep import map_dataset, sweep
 from calib_cli.simulate_cmd import run_controllers
-from firmware_sim.outputs import event_figures, traversal_figures
-from firmware_sim.scenario import load_scenario
+from firmware_sim.outputs.run_files import event_figures, traversal_figures
+from firmware_sim.vehicle.scenario import load_scenario
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

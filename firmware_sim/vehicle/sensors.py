@@ -1,6 +1,6 @@
 """The sensor model between the plant and the ECU loop: what the ECU reads.
 
-Each controller sample the closed loop (:mod:`firmware_sim.simulate`) asks
+Each controller sample the closed loop (:mod:`firmware_sim.closed_loop.simulate`) asks
 :meth:`SensorModel.measure` for the signals instead of handing the loop the
 plant's state; after the plant has stepped, :meth:`SensorModel.advance`
 records the sub-interval states the sensors saw. The settings are

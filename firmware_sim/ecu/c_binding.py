@@ -1,4 +1,4 @@
-"""ctypes binding of the C ECU loop, with the ECU-loop interface of :mod:`firmware_sim.ecu_loop`.
+"""ctypes binding of the C ECU loop, with the ECU-loop interface of :mod:`firmware_sim.ecu.ecu_loop`.
 
 Every function gets ``argtypes`` and ``restype``; the struct layouts are
 checked against the sizes and offsets the C code exports (``aj_abi_info``)
@@ -18,9 +18,9 @@ from calib.map_dataset import SCALAR_KEYS
 from calib.errors import ToolError
 from calib.map_record import POINT_LEN
 from codegen.epk import loop_abi_version
-from firmware_sim.build import build_shared, coverage_dir
-from firmware_sim.ecu_loop import EcuOutput, EcuState
-from firmware_sim.spec_loop import CONTROLLERS
+from firmware_sim.ecu.build import build_shared, coverage_dir
+from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
+from firmware_sim.ecu.spec_loop import CONTROLLERS
 
 __all__ = ["CLibrary", "CLoop", "CTRL", "INIT_ALLOW_UNVERIFIED", "INIT_ERRORS"]
 
@@ -123,7 +123,7 @@ class CLibrary:
 
 
 class CLoop:
-    """The C loop for a batch of vehicles (implements :class:`~firmware_sim.ecu_loop.EcuLoop`).
+    """The C loop for a batch of vehicles (implements :class:`~firmware_sim.ecu.ecu_loop.EcuLoop`).
 
     The state is the array of the n C contexts (``aj_ctx_t``); ``step``
     copies it and steps the copy, so the argument stays as it was.
@@ -159,7 +159,7 @@ class CLoop:
 
     @staticmethod
     def snapshot(contexts) -> EcuState:
-        """The C contexts as an :class:`~firmware_sim.ecu_loop.EcuState` (float64 copies)."""
+        """The C contexts as an :class:`~firmware_sim.ecu.ecu_loop.EcuState` (float64 copies)."""
         c = contexts
         return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
                         xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),

@@ -18,11 +18,11 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from firmware_sim.simulate import SIGNALS
+from firmware_sim.closed_loop.simulate import SIGNALS
 
 __all__ = ["SIGNAL_COMMENTS", "MASTER", "channel_name", "traces_mf4"]
 
-#: Channel comments, one per logged signal (keys of :data:`firmware_sim.simulate.SIGNALS`).
+#: Channel comments, one per logged signal (keys of :data:`firmware_sim.closed_loop.simulate.SIGNALS`).
 SIGNAL_COMMENTS = {
     "request": "driver torque request d, zero-order hold (applied from t on)",
     "d_ff": "feedforward torque d_ff: the rate-limited request (Eq. 21), zero-order hold",
@@ -65,7 +65,7 @@ def traces_mf4(results: dict, scenario: str, map_name: str, map_hash: str, tool_
     Parameters
     ----------
     results : dict
-        Controller name -> :class:`firmware_sim.simulate.SimResult`, in the
+        Controller name -> :class:`firmware_sim.closed_loop.simulate.SimResult`, in the
         order the channel groups are written.
     scenario, map_name, map_hash, tool_version : str
         Written in the file comment (and the file history).

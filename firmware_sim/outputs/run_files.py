@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 
-from firmware_sim.plant import GAP
-from firmware_sim.simulate import SIGNALS
+from firmware_sim.vehicle.plant import GAP
+from firmware_sim.closed_loop.simulate import SIGNALS
 
 __all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "traversal_figure", "batch_figure",
            "event_figures", "traversal_figures", "comparison_table"]
@@ -98,7 +98,7 @@ def response_figure(plt, results: dict, title: str, t0: float, t1: float):
     plt : module
         ``matplotlib.pyplot``.
     results : dict
-        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+        Controller -> :class:`~firmware_sim.closed_loop.simulate.SimResult`.
     """
     from matplotlib.lines import Line2D
 
@@ -147,7 +147,7 @@ def traversal_figure(plt, results: dict, title: str, t0: float, t1: float):
     plt : module
         ``matplotlib.pyplot``.
     results : dict
-        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+        Controller -> :class:`~firmware_sim.closed_loop.simulate.SimResult`.
     title : str
     t0, t1 : float
         Time window, s.
@@ -235,7 +235,7 @@ def event_figures(results: dict, scenario, fmt: str = "png", pre: float = 0.25, 
     Parameters
     ----------
     results : dict
-        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+        Controller -> :class:`~firmware_sim.closed_loop.simulate.SimResult`.
     scenario : Scenario
     fmt : {"png", "svg", "pdf"}
     pre, post : float
@@ -264,7 +264,7 @@ def traversal_figures(results: dict, scenario, fmt: str = "png", pre: float = 0.
     Parameters
     ----------
     results : dict
-        Controller -> :class:`~firmware_sim.simulate.SimResult`.
+        Controller -> :class:`~firmware_sim.closed_loop.simulate.SimResult`.
     scenario : Scenario
     fmt : {"png", "svg", "pdf"}
     pre, post : float
@@ -301,7 +301,7 @@ def comparison_table(metrics: dict) -> str:
     ctls = list(metrics)
     events = list(next(iter(metrics.values())))
     names = list(next(iter(next(iter(metrics.values())).values())))
-    from firmware_sim.metrics import METRIC_UNITS
+    from firmware_sim.closed_loop.metrics import METRIC_UNITS
 
     labels = {m: f"{m} [{METRIC_UNITS.get(m, '-')}]" for m in names}
     width = max([18] + [len(x) for x in labels.values()])

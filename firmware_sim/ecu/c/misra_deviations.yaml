@@ -1,7 +1,7 @@
 # MISRA C:2012 deviations of the ECU loop and the generated map (issue 9).
 #
 # Checked by tests/test_c_static.py: cppcheck (PyPI cppcheck-py) with its
-# MISRA addon over every C source and header of firmware_sim/c/ (the loop,
+# MISRA addon over every C source and header of firmware_sim/ecu/c/ (the loop,
 # its map type, the simulation-only aj_sim_batch.c) and the generated default
 # map (maps/thesis_van.c, thesis_van.h, aj_record.h), float and double build.
 # Every message must be covered by an entry, and every entry must cover
@@ -15,7 +15,7 @@
 # (messages covered, both precisions together), reason (why the code stays).
 deviations:
   - rule: "8.7"
-    file: firmware_sim/c/aj_loop.c
+    file: firmware_sim/ecu/c/aj_loop.c
     symbol: aj_init
     count: 1
     reason: >-
@@ -23,21 +23,21 @@ deviations:
       start-up code (aj_example.c shows it) and the ctypes binding, which are
       outside the analysed translation units; internal linkage would remove it.
   - rule: "8.7"
-    file: firmware_sim/c/aj_loop.c
+    file: firmware_sim/ecu/c/aj_loop.c
     symbol: aj_abi_info
     count: 1
     reason: >-
       Public function for bindings (aj_loop.h): the ctypes binding and the
       emulator check the struct layouts with it; no C caller exists.
   - rule: "8.7"
-    file: firmware_sim/c/aj_sim_batch.c
+    file: firmware_sim/ecu/c/aj_sim_batch.c
     symbol: aj_sim_step_batch
     count: 1
     reason: >-
       Simulation-only entry point of the ctypes binding (not in the firmware
       bundle): its only caller is Python, outside every translation unit.
   - rule: "2.5"
-    file: firmware_sim/c/aj_loop.h
+    file: firmware_sim/ecu/c/aj_loop.h
     symbol: AJ_CTRL_FF
     count: 1
     reason: >-

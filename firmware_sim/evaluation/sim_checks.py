@@ -24,11 +24,11 @@ from calib.config import Config
 from calib.design import design_point
 from calib.map_dataset import MapDataset
 from calib.acceptance import upper_limit_check
-from firmware_sim.metrics import event_metrics
-from firmware_sim.plant import HybridPlant, PlantParams
-from firmware_sim.scenario import Scenario, ScenarioEvent
-from firmware_sim.simulate import SimResult, simulate, simulate_metrics
-from firmware_sim.spec_loop import SpecLoop
+from firmware_sim.closed_loop.metrics import event_metrics
+from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+from firmware_sim.vehicle.scenario import Scenario, ScenarioEvent
+from firmware_sim.closed_loop.simulate import SimResult, simulate, simulate_metrics
+from firmware_sim.ecu.spec_loop import SpecLoop
 
 __all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS",
            "LASH_CHECKS", "GapWatch", "lash_points", "lash_vehicles", "wide_factors"]
@@ -132,7 +132,7 @@ def reversal_scenarios(scenario: Scenario) -> list:
     list of Scenario
         Named ``<scenario>_<event>``, the event keeping its name.
     """
-    from firmware_sim.metrics import WINDOW_MAX
+    from firmware_sim.closed_loop.metrics import WINDOW_MAX
 
     out = []
     prev = scenario.initial_request
@@ -148,7 +148,7 @@ def reversal_scenarios(scenario: Scenario) -> list:
 
 
 class GapWatch:
-    """An :class:`~firmware_sim.ecu_loop.EcuLoop` that records, per vehicle,
+    """An :class:`~firmware_sim.ecu.ecu_loop.EcuLoop` that records, per vehicle,
     the longest run of consecutive samples ``empc_lash`` spent in gap mode
     (``longest``, samples), around another loop whose state has ``lash_mode``."""
 

@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 from calib.map_record import FIELD
-from firmware_sim.spec_loop import CONTROLLERS, MapTables, SpecLoop
+from firmware_sim.ecu.spec_loop import CONTROLLERS, MapTables, SpecLoop
 
 __all__ = ["ImplicitMpc", "ImplicitMpcLoop"]
 

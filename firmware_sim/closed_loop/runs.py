@@ -23,21 +23,21 @@ def ecu_loop(config, dataset, controller, library=None, allow_unverified=False):
     the Python spec loop; ``impc`` is always the Python implicit MPC.
     ``allow_unverified`` lets ``aj_init`` accept a map that failed verification."""
     if controller == "impc":
-        from firmware_sim.impc import ImplicitMpcLoop
+        from firmware_sim.peers.impc import ImplicitMpcLoop
 
         c = config.controller
         return ImplicitMpcLoop(dataset.tables(controller), controller, c.Np, c.Nc, c.Q, c.R)
     if library is not None:
-        from firmware_sim.c_binding import CLibrary, CLoop
+        from firmware_sim.ecu.c_binding import CLibrary, CLoop
 
         if isinstance(library, CLibrary):
             return CLoop(library, controller, allow_unverified=allow_unverified)
-        from firmware_sim.arm_emulator import ArmLoop
+        from firmware_sim.ecu.arm_emulator import ArmLoop
 
-        from firmware_sim.c_binding import INIT_ALLOW_UNVERIFIED
+        from firmware_sim.ecu.c_binding import INIT_ALLOW_UNVERIFIED
 
         return ArmLoop(library, controller, init_options=INIT_ALLOW_UNVERIFIED if allow_unverified else 0)
-    from firmware_sim.spec_loop import SpecLoop
+    from firmware_sim.ecu.spec_loop import SpecLoop
 
     return SpecLoop(dataset.tables(controller), controller)
 
@@ -70,8 +70,8 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
         ``{controller: {event: {metric: value}}}``.
     """
     from calib.design import design_point
-    from firmware_sim.metrics import event_metrics
-    from firmware_sim.simulate import scenario_plant, simulate
+    from firmware_sim.closed_loop.metrics import event_metrics
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate
 
     config = dataset.config
     sensors = config.sensors if sensors is None else sensors

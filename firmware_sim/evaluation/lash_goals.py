@@ -163,7 +163,7 @@ def goal_table(rows: list) -> str:
 
 def window_lengths(scenario) -> dict:
     """``{event: metric window length, s}`` (to the next event, at most ``WINDOW_MAX``)."""
-    from firmware_sim.metrics import WINDOW_MAX
+    from firmware_sim.closed_loop.metrics import WINDOW_MAX
 
     times = [e.time for e in scenario.events] + [scenario.duration]
     return {e.name: min(t - e.time, WINDOW_MAX) for e, t in zip(scenario.events, times[1:])}
@@ -189,8 +189,8 @@ def measure_goals(dataset, scenarios=GOAL_SCENARIOS, settings=SENSOR_SETTINGS, l
         ``{(sensors, scenario): {controller: {event: {metric: value}}}}``.
     """
     from calib.sensor_config import sensors_preset
-    from firmware_sim.runs import run_controllers
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.closed_loop.runs import run_controllers
+    from firmware_sim.vehicle.scenario import load_scenario
 
     rows, metrics = [], {}
     seed = dataset.config.sensors.seed

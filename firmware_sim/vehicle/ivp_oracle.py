@@ -2,7 +2,7 @@
 
 Written from the thesis equations alone (Eqs. 6-20, road load as in
 :class:`calib.config.RoadLoad`), sharing no code with
-:mod:`firmware_sim.plant` beyond its data types (parameters, state, event
+:mod:`firmware_sim.vehicle.plant` beyond its data types (parameters, state, event
 record): the right-hand side, the switching functions, the quasi-steady
 initial state, the road load and the derived signals are all restated here.
 Integrated by an adaptive Runge-Kutta method (DOP853) at tight tolerances,
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from firmware_sim.plant import GAP, NEG_CONTACT, POS_CONTACT, Event, PlantParams, PlantState
+from firmware_sim.vehicle.plant import GAP, NEG_CONTACT, POS_CONTACT, Event, PlantParams, PlantState
 
 __all__ = ["IvpPlant", "road_load_torque"]
 
@@ -42,7 +42,7 @@ def road_load_torque(p: PlantParams, v: int, omega_w: float) -> float:
 
 
 class IvpPlant:
-    """Drop-in for :class:`~firmware_sim.plant.HybridPlant` in :func:`~firmware_sim.simulate.simulate`.
+    """Drop-in for :class:`~firmware_sim.vehicle.plant.HybridPlant` in :func:`~firmware_sim.closed_loop.simulate.simulate`.
 
     Parameters
     ----------

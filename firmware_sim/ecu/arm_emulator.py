@@ -1,6 +1,6 @@
 """The cross-built loop on an emulated Cortex-M4F (processor in the loop, no hardware).
 
-The ELF from :func:`firmware_sim.cross_build.cross_build` is loaded into a
+The ELF from :func:`firmware_sim.ecu.cross_build.cross_build` is loaded into a
 Unicorn CPU emulator (QEMU's ARM core, CPU model Cortex-M4, Thumb-2, M
 profile) and its functions are called directly, as the firmware's task would
 call them: arguments in r0-r3 and s0-s15 (hard-float AAPCS), a return address
@@ -9,7 +9,7 @@ CP11 in CPACR, as a firmware's start-up code must before the first FPU
 instruction (Unicorn itself runs FPU instructions without it: it does not
 model the NOCP usage fault, so that step is not checked here).
 
-:class:`ArmLoop` has the interface of :class:`firmware_sim.c_binding.CLoop`,
+:class:`ArmLoop` has the interface of :class:`firmware_sim.ecu.c_binding.CLoop`,
 so the closed loop, the replays and ``calib simulate --engine arm`` run the
 target build against the same plant. Counting instructions hooks every
 executed instruction (a Python call each): slow, so only when asked.
@@ -25,10 +25,10 @@ import numpy as np
 
 from calib.controllers import map_kind
 from calib.errors import ToolError
-from firmware_sim.c_binding import CTRL, _structs, expected_abi
-from firmware_sim.cross_build import TargetBuild
-from firmware_sim.ecu_loop import EcuOutput, EcuState
-from firmware_sim.spec_loop import CONTROLLERS
+from firmware_sim.ecu.c_binding import CTRL, _structs, expected_abi
+from firmware_sim.ecu.cross_build import TargetBuild
+from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
+from firmware_sim.ecu.spec_loop import CONTROLLERS
 
 __all__ = ["ArmTarget", "ArmLoop", "StepCount", "CYCLE_MODEL"]
 
@@ -210,7 +210,7 @@ class ArmTarget:
 
 class ArmLoop:
     """The emulated target build for a batch of vehicles (implements
-    :class:`~firmware_sim.ecu_loop.EcuLoop`, like :class:`~firmware_sim.c_binding.CLoop`).
+    :class:`~firmware_sim.ecu.ecu_loop.EcuLoop`, like :class:`~firmware_sim.ecu.c_binding.CLoop`).
 
     The state is an array of n target contexts (``aj_ctx_t`` as laid out on
     the target); ``step`` copies each into target RAM, runs ``aj_step`` there
@@ -264,7 +264,7 @@ class ArmLoop:
 
     @staticmethod
     def snapshot(contexts) -> EcuState:
-        """The contexts as an :class:`~firmware_sim.ecu_loop.EcuState` (float64 copies)."""
+        """The contexts as an :class:`~firmware_sim.ecu.ecu_loop.EcuState` (float64 copies)."""
         c = contexts
         return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
                         xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),

@@ -1,4 +1,4 @@
-"""The built-in scenarios, one YAML file each (read by :func:`firmware_sim.scenario.load_scenario`).
+"""The built-in scenarios, one YAML file each (read by :func:`firmware_sim.vehicle.scenario.load_scenario`).
 
 Their names are here, apart from the loader, so the command line can list
 them without importing the loader's validation (pydantic, numpy).

@@ -62,13 +62,13 @@ def c_sources() -> dict[str, bytes]:
     They build with the files of a generated map (``aj_record.h``, the
     record layout, is one of them).
     """
-    pkg = resources.files("firmware_sim.c")
+    pkg = resources.files("firmware_sim.ecu.c")
     return {name: pkg.joinpath(name).read_bytes() for name in ("aj_loop.h", "aj_loop.c", "aj_map.h")}
 
 
 def c_source_path(name: str) -> Path:
     """Path of one of the loop's shipped C sources (``aj_loop.c``, ``aj_loop.h``)."""
-    return Path(str(resources.files("firmware_sim.c").joinpath(name)))
+    return Path(str(resources.files("firmware_sim.ecu.c").joinpath(name)))
 
 
 def coverage_dir() -> Path | None:
@@ -127,7 +127,7 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
     """
     cov = coverage_dir()
     folder = stage_sources(map_files, cov if cov is not None else workdir)
-    pkg = resources.files("firmware_sim.c")
+    pkg = resources.files("firmware_sim.ecu.c")
     for name in SIM_SOURCES:
         (folder / name).write_bytes(pkg.joinpath(name).read_bytes())
     lib = folder / f"libaj_{map_name}_{precision}_{os.getpid()}_{next(_counter)}.so"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware_sim.plant import PlantParams
+from firmware_sim.vehicle.plant import PlantParams
 
 __all__ = ["MASS_RANGE", "SHAFT_SPREAD", "spread_batch"]
 

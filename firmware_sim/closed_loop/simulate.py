@@ -1,4 +1,4 @@
-"""Closed loop in time: an ECU loop (any :class:`~firmware_sim.ecu_loop.EcuLoop`) + the hybrid plant.
+"""Closed loop in time: an ECU loop (any :class:`~firmware_sim.ecu.ecu_loop.EcuLoop`) + the hybrid plant.
 
 Each controller sample ``t_k = k ts`` the ECU reads the motor and wheel
 speeds and the request, computes the motor torque, which the plant holds
@@ -15,11 +15,11 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from firmware_sim.metrics import StreamingMetrics
-from firmware_sim.ecu_loop import EcuLoop, EcuState
-from firmware_sim.plant import Event, HybridPlant, PlantParams
-from firmware_sim.scenario import Scenario
-from firmware_sim.sensors import make_sensors
+from firmware_sim.closed_loop.metrics import StreamingMetrics
+from firmware_sim.ecu.ecu_loop import EcuLoop, EcuState
+from firmware_sim.vehicle.plant import Event, HybridPlant, PlantParams
+from firmware_sim.vehicle.scenario import Scenario
+from firmware_sim.vehicle.sensors import make_sensors
 
 __all__ = ["SimResult", "simulate", "simulate_metrics", "scenario_plant", "SIGNALS"]
 
@@ -116,12 +116,12 @@ def simulate(
     ----------
     scenario : Scenario
     loop : EcuLoop
-        A constructed loop (:class:`~firmware_sim.spec_loop.SpecLoop`,
-        :class:`~firmware_sim.c_binding.CLoop`,
-        :class:`~firmware_sim.impc.ImplicitMpcLoop`); its ``controller`` names
+        A constructed loop (:class:`~firmware_sim.ecu.spec_loop.SpecLoop`,
+        :class:`~firmware_sim.ecu.c_binding.CLoop`,
+        :class:`~firmware_sim.peers.impc.ImplicitMpcLoop`); its ``controller`` names
         the result.
     plant : HybridPlant
-        A constructed plant batch (or :class:`~firmware_sim.ivp_oracle.IvpPlant`,
+        A constructed plant batch (or :class:`~firmware_sim.vehicle.ivp_oracle.IvpPlant`,
         the solve_ivp oracle); its ``ts`` is the controller sample time.
         :func:`scenario_plant` gives the scenario's default vehicle.
     progress : callable, optional
@@ -130,7 +130,7 @@ def simulate(
         Scheduling inputs given to the ECU (kg, -); default the plant's own
         mass and ratio. Robustness runs pass the mass the map assumes.
     sensors : calib.sensor_config.Sensors, optional
-        What the ECU reads (:mod:`firmware_sim.sensors`); default ideal:
+        What the ECU reads (:mod:`firmware_sim.vehicle.sensors`); default ideal:
         the plant's speeds and the given mass and ratio, unchanged.
     sensor_keys : array_like of int, optional
         Noise stream of each vehicle (default ``0 .. n-1``).
@@ -160,7 +160,7 @@ def simulate_metrics(
 
     The same simulation as :func:`simulate` (same arguments, same stepping),
     but the full-resolution log is handed to
-    :class:`~firmware_sim.metrics.StreamingMetrics` every ``chunk_samples``
+    :class:`~firmware_sim.closed_loop.metrics.StreamingMetrics` every ``chunk_samples``
     controller samples and dropped: memory is a few event windows per
     vehicle instead of the whole run. The metrics are identical to
     ``[event_metrics(simulate(...), scenario, design_shuffle_hz, vehicle=v)
@@ -172,7 +172,7 @@ def simulate_metrics(
         As :func:`simulate`.
     design_shuffle_hz : float
         Shuffle frequency of the design model, Hz (sets the accel_p2p span,
-        see :func:`~firmware_sim.metrics.event_metrics`).
+        see :func:`~firmware_sim.closed_loop.metrics.event_metrics`).
     chunk_samples : int
         Controller samples per chunk of the log (memory vs per-chunk overhead).
 
@@ -180,7 +180,7 @@ def simulate_metrics(
     -------
     list of dict
         One entry per vehicle of the plant: ``{event_name: {metric: value}}``
-        with the keys of :data:`~firmware_sim.metrics.METRIC_NAMES`.
+        with the keys of :data:`~firmware_sim.closed_loop.metrics.METRIC_NAMES`.
 
     Examples
     --------

@@ -1,9 +1,9 @@
 """The ECU-loop interface every loop implementation offers.
 
-Three implementations run the same loop: :class:`~firmware_sim.spec_loop.SpecLoop`
-(the float64 Python spec), :class:`~firmware_sim.c_binding.CLoop` (the C99
-loop through ctypes) and :class:`~firmware_sim.impc.ImplicitMpcLoop` (the spec
-with the law replaced by the online QP). :func:`firmware_sim.simulate.simulate`
+Three implementations run the same loop: :class:`~firmware_sim.ecu.spec_loop.SpecLoop`
+(the float64 Python spec), :class:`~firmware_sim.ecu.c_binding.CLoop` (the C99
+loop through ctypes) and :class:`~firmware_sim.peers.impc.ImplicitMpcLoop` (the spec
+with the law replaced by the online QP). :func:`firmware_sim.closed_loop.simulate.simulate`
 takes any of them, constructed.
 
 The state is explicit and opaque to the caller: ``init`` returns it and
@@ -70,7 +70,7 @@ class EcuOutput:
     d_ff : rate-limited request, N m.
     u : feedback torque after anti-windup, N m.
     xh : observer estimate used this sample, (n, 2).
-    flags : bit set of ``FLAG_*`` (:mod:`firmware_sim.spec_loop`).
+    flags : bit set of ``FLAG_*`` (:mod:`firmware_sim.ecu.spec_loop`).
     """
 
     torque: np.ndarray

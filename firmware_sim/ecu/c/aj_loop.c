@@ -19,7 +19,7 @@
  *   aj_fault_handling every fault reaction, in one place: safe output and
  *                     observer/filter reset for a faulty input or a
  *                     non-finite state.
- * The Python spec firmware_sim/spec_loop.py does the same, operation for
+ * The Python spec firmware_sim/ecu/spec_loop.py does the same, operation for
  * operation, so the double build agrees with it bit for bit.
  */
 #include "aj_loop.h"
@@ -38,7 +38,7 @@
 
 /* The blocks must be inlined into aj_step (the instruction budget is 300 a
  * step on x86-64); GCC and Clang are told so, other compilers get inline.
- * AJ_NO_FORCE_INLINE (the gcov coverage build, firmware_sim/build.py) leaves
+ * AJ_NO_FORCE_INLINE (the gcov coverage build, firmware_sim/ecu/build.py) leaves
  * the choice to the compiler: at -O0, GCC gives forcibly inlined code
  * branches of its own that are in no source decision. */
 #if defined(__GNUC__) && !defined(AJ_NO_FORCE_INLINE)

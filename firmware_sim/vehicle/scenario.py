@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from calib.config import format_validation_error, load_yaml_text
 from calib.errors import ConfigError
-from firmware_sim.scenarios import BUILTIN_SCENARIOS
+from firmware_sim.vehicle.scenarios import BUILTIN_SCENARIOS
 
 __all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS", "outside_grid", "beyond_motor_limits"]
 
@@ -161,7 +161,7 @@ def load_scenario(spec: str) -> Scenario:
     """
     if spec in BUILTIN_SCENARIOS:
         source = f"built-in scenario {spec}"
-        text = resources.files("firmware_sim.scenarios").joinpath(f"{spec}.yaml").read_text(encoding="utf-8")
+        text = resources.files("firmware_sim.vehicle.scenarios").joinpath(f"{spec}.yaml").read_text(encoding="utf-8")
     else:
         source = spec
         try:

@@ -40,7 +40,7 @@ import numpy as np
 
 from calib.map_dataset import MapTables
 from calib.map_record import FIELD, pack_records
-from firmware_sim.ecu_loop import EcuOutput, EcuState
+from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
 
 __all__ = [
     "MapTables", "EcuState", "EcuOutput", "SpecLoop", "CONTROLLERS",
@@ -148,7 +148,7 @@ class SpecLoop:
         ``MapDataset.tables(controller)``.
     controller : {"none", "ff", "lqr", "empc", "empc_lash"}
 
-    Implements :class:`~firmware_sim.ecu_loop.EcuLoop`.
+    Implements :class:`~firmware_sim.ecu.ecu_loop.EcuLoop`.
     """
 
     #: Controllers this class runs, and those of them with feedback.

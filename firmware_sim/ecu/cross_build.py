@@ -5,7 +5,7 @@ users flash (hard-float, single-precision FPU, ``-Os``), with the strict
 warnings as errors. The result gives what the firmware budget is checked
 against: section sizes, the stack of every function (``-fstack-usage``),
 the double-precision soft-float helpers referenced, and an ELF of the loop
-and the map that the emulator (:mod:`firmware_sim.arm_emulator`) runs.
+and the map that the emulator (:mod:`firmware_sim.ecu.arm_emulator`) runs.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.errors import ToolError
-from firmware_sim.build import REQUIRED_CFLAGS, WARNING_CFLAGS
+from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS
 
 __all__ = ["CORTEX_M4F", "TARGET_CFLAGS", "TargetBuild", "arm_gcc", "cross_build"]
 

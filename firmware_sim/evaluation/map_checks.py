@@ -2,7 +2,7 @@
 
 Stability at the grid points and cell midpoints and the robustness box
 (:mod:`calib.verify`), plus the closed-loop batch simulation
-(:mod:`firmware_sim.sim_checks`), in one list of
+(:mod:`firmware_sim.evaluation.sim_checks`), in one list of
 :class:`~calib.acceptance.Check`. ``calib verify``, ``calib verify
 EDITED.dcm`` and ``calib report`` all call :func:`verification`.
 """
@@ -16,7 +16,7 @@ import numpy as np
 
 from calib.map_dataset import MapDataset
 from calib.verify import robust_radii, robustness_box, stability_checks
-from firmware_sim.sim_checks import simulation_checks
+from firmware_sim.evaluation.sim_checks import simulation_checks
 
 __all__ = ["VerifyRun", "verification", "release_gate", "DcmVerification", "verify_dcm", "GATE_SCENARIO"]
 
@@ -120,7 +120,7 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None):
 
     from calib.acceptance import failed
     from calib.sweep import map_dataset
-    from firmware_sim.scenario import load_scenario
+    from firmware_sim.vehicle.scenario import load_scenario
 
     dataset = map_dataset(result, allow_unstable=allow_unstable)
     run = verification(dataset, "calib sweep", load_scenario(GATE_SCENARIO), None, progress)

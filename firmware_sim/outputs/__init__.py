@@ -1,0 +1,1 @@
+"""What a simulation writes: time-series CSV, metrics JSON, figures and MDF4."""

@@ -1,0 +1,1 @@
+"""What the loop is compared with: the implicit MPC solved online."""
