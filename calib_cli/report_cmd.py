@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from calib.errors import CalibError, ConfigError, VerificationFailed
+from calib.errors import CalibError, VerificationFailed
 from firmware_sim.closed_loop.runs import CONTROLLERS
 
 __all__ = ["register", "run", "REPORT_CONTROLLERS"]
@@ -105,24 +105,20 @@ def run(args) -> int:
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
     from calib_cli.inputs import SIDECAR, source_kind
-    from calib_cli.verify_common import check_vehicles
+    from calib_cli.verify_common import check_vehicles, load_checked_scenario
     from codegen.sidecar import load_sidecar
     from codegen.epk import epk_string, loop_abi_version
     from codegen.files import check_output_dir, write_files_atomic
     from codegen.report_html import ReportInputs, render_report
     from firmware_sim.evaluation.map_checks import verification
     from firmware_sim.closed_loop.metrics import METRIC_UNITS
-    from firmware_sim.vehicle.scenario import load_scenario, outside_grid
 
     source_kind(args.map, "report", (SIDECAR,))
     outdir = check_output_dir(args.output)
     dataset = load_sidecar(args.map)
     config = dataset.config
     abi = loop_abi_version()
-    scenario = load_scenario(args.scenario)
-    extrapolated = outside_grid(scenario, config)
-    if extrapolated and not args.allow_extrapolation:
-        raise ConfigError([f"--scenario {line} (--allow-extrapolation accepts it)" for line in extrapolated])
+    scenario = load_checked_scenario(args, config)
     source = Path(args.map).name
     check_vehicles(args.vehicles)
     verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))

@@ -165,7 +165,7 @@ KNOWN_MISSES = {("ideal", s, e) for s, e in [
     ("thesis", "tip_out"), ("lash_light_high", "tip_out"), ("lash_heavy_high", "tip_out"),
     ("lash_slow_ramp", "tip_out"), ("lash_creep", "creep_out"), ("lash_regen_drive", "regen_to_drive"),
     ("lash_regen_drive", "drive_to_regen")]}
-#: How late a known miss may be beyond its goal at most, s (the worst today: 0.12 s, realistic regen to drive).
+#: How late a known miss may be beyond its goal at most, s (the worst today: 0.1225 s, realistic lash_light_high tip-out).
 MISS_MAX = 0.15
 
 

@@ -105,7 +105,7 @@ def _sub_arrows() -> dict[str, dict[str, list[str]]]:
     out = {sub: {} for sub in SUB_ALLOWED}
     for mod, deps in module_graph().items():
         parts = mod.split(".")
-        if parts[0] != "firmware_sim" or len(parts) < 3:
+        if parts[0] != "firmware_sim" or len(parts) < 2:  # a sub-package's __init__ counts as the sub-package
             continue
         for dep in deps:
             d = dep.split(".")
@@ -144,33 +144,39 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def _module_deps(name: str, is_package: bool, source: str, known) -> set[str]:
+    """The modules of ``known`` that the module ``name`` (a package's
+    ``__init__`` when ``is_package``) imports in ``source``; relative imports
+    resolved as Python does."""
+    found = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                # The anchor is the package itself for an __init__, else the module's package.
+                parts = name.split(".") if is_package else name.split(".")[:-1]
+                base = parts[: len(parts) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module
+            found.add(mod)
+            found.update(f"{mod}.{alias.name}" for alias in node.names)
+    deps = set()
+    for dep in found:
+        while dep and dep not in known:
+            dep = dep.rpartition(".")[0]
+        if dep and dep != name:
+            deps.add(dep)
+    return deps
+
+
 def module_graph() -> dict[str, set[str]]:
     """Module of ours -> the modules of ours it imports (also inside functions;
     ``from pkg import name`` counts as the module ``pkg.name`` where there is one)."""
     paths = {_module_name(p): p for pkg in PACKAGES for p in sorted((REPO / pkg).rglob("*.py"))}
-    graph = {}
-    for name, path in paths.items():
-        found = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
-            if isinstance(node, ast.Import):
-                found.update(alias.name for alias in node.names)
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = name.split(".")[: -node.level] if path.name != "__init__.py" else \
-                        name.split(".")[: len(name.split(".")) - node.level + 1]
-                    mod = ".".join(base + ([node.module] if node.module else []))
-                else:
-                    mod = node.module
-                found.add(mod)
-                found.update(f"{mod}.{alias.name}" for alias in node.names)
-        deps = set()
-        for dep in found:
-            while dep and dep not in paths:
-                dep = dep.rpartition(".")[0]
-            if dep and dep != name:
-                deps.add(dep)
-        graph[name] = deps
-    return graph
+    return {name: _module_deps(name, path.name == "__init__.py", path.read_text(encoding="utf-8"), paths)
+            for name, path in paths.items()}
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -208,9 +214,17 @@ def test_no_module_import_cycle():
     assert _cycles(module_graph()) == []
 
 
+def test_relative_imports_resolve_as_python_does():
+    known = {"a", "a.b", "a.b.c", "a.b.x", "a.y", "a.y.z"}
+    assert _module_deps("a.b.c", False, "from . import x", known) == {"a.b", "a.b.x"}
+    assert _module_deps("a.b", True, "from . import x", known) == {"a.b.x"}
+    assert _module_deps("a.b.c", False, "from ..y import z", known) == {"a.y", "a.y.z"}
+    assert _module_deps("a.b.c", False, "def f():\n    import a.y.z", known) == {"a.y.z"}
+
+
 def test_the_cycle_check_finds_a_cycle():
     """The check sees a circle of two modules (as calib_cli's verify_cmd and
-    dcm_verify once were) and one through a package's __init__."""
+    dcm_verify once were, and calib.config and calib.sensor_config)."""
     assert _cycles({"a.x": {"a.y"}, "a.y": {"a.x"}, "b": set()}) == [["a.x", "a.y"]]
     graph = module_graph()
     assert "calib_cli.verify_common" in graph["calib_cli.dcm_verify"]

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["GOAL_SCENARIOS", "IMPACT_RATIO", "IMPACT_RATIO_REAL", "DEMAND_SLACK", "RIPPLE_SLACK", "RIPPLE_WINDOW",
-           "DELIVERED_SLACK", "RIPPLE_SEEDS", "SENSOR_SETTINGS", "Goal", "goal_rows", "goal_table", "measure_goals", "window_lengths"]
+           "DELIVERED_SLACK", "RIPPLE_SEEDS", "TIME_TOLERANCE", "SENSOR_SETTINGS", "Goal", "goal_rows", "goal_table", "measure_goals", "window_lengths"]
 
 GOAL_SCENARIOS = ("thesis", "lash_light_low", "lash_light_high", "lash_heavy_low", "lash_heavy_high", "lash_slow_ramp",
                   "lash_creep", "lash_reversals", "lash_regen_drive")
