@@ -22,8 +22,6 @@ from typing import Annotated, Any, Optional, Union
 
 import numpy as np
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Discriminator,
     Field,
     Tag,
@@ -36,6 +34,7 @@ from pydantic_core import PydanticCustomError
 from calib.data import default_config_text
 from calib.errors import ConfigError
 from calib.sensor_config import Sensors
+from calib.strict_model import NonNegative, Positive, StrictModel
 from calib.validation_errors import MAX_VALUE_CHARS, format_validation_error
 from calib.yaml_text import load_yaml_text
 
@@ -110,18 +109,7 @@ def _cross_field(field: str, rule: str, value: Any) -> PydanticCustomError:
     return PydanticCustomError("cross_field", "{rule}", {"rule": rule, "field": field, "value": value})
 
 
-Positive = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
-
-
-class _Strict(BaseModel):
-    # strict: "1.5" or true is not a number; ints are still accepted for floats.
-    model_config = ConfigDict(
-        extra="forbid", strict=True, allow_inf_nan=False, frozen=True
-    )
-
-
-class Vehicle(_Strict):
+class Vehicle(StrictModel):
     """Two-inertia drivetrain parameters (thesis Table 2 and Eqs. 6-30).
 
     Attributes
@@ -154,7 +142,7 @@ class Vehicle(_Strict):
     mass_nominal: Positive
 
 
-class RoadLoad(_Strict):
+class RoadLoad(StrictModel):
     """Road-load coefficients for the hybrid plant (firmware_sim.vehicle.plant).
 
     Attributes
@@ -178,7 +166,7 @@ class RoadLoad(_Strict):
     gravity: Positive = 9.81
 
 
-class Motor(_Strict):
+class Motor(StrictModel):
     """Motor torque limits, N m (``torque_min < 0 < torque_max`` not required,
     but ``torque_min < torque_max`` is)."""
 
@@ -193,7 +181,7 @@ class Motor(_Strict):
         return self
 
 
-class Controller(_Strict):
+class Controller(StrictModel):
     """eMPC / LQR design settings (thesis Eqs. 31-44).
 
     Attributes
@@ -257,7 +245,7 @@ Pole = Annotated[
 ]
 
 
-class Observer(_Strict):
+class Observer(StrictModel):
     """Luenberger observer in predictor form (Eq. 45).
 
     Attributes
@@ -307,7 +295,7 @@ class Observer(_Strict):
         )
 
 
-class Feedforward(_Strict):
+class Feedforward(StrictModel):
     """Rate-limiting feedforward (Eq. 21): ``|rate| = K_ff sqrt(max(|d|, d_min))``.
 
     Attributes
@@ -322,7 +310,7 @@ class Feedforward(_Strict):
     d_min: Positive
 
 
-class AxisSpec(_Strict):
+class AxisSpec(StrictModel):
     """An evenly spaced axis ``numpy.linspace(start, stop, count)``."""
 
     start: Positive
@@ -351,7 +339,7 @@ def _axis_values(axis: Axis) -> np.ndarray:
     return np.asarray(axis, dtype=float)
 
 
-class Grid(_Strict):
+class Grid(StrictModel):
     """Scheduling grid: vehicle mass (kg) x gear ratio (-).
 
     Each axis is a list of breakpoints or ``{start, stop, count}``; strictly
@@ -392,7 +380,7 @@ Fraction = Annotated[float, Field(ge=0, lt=1)]
 Margin = Annotated[float, Field(ge=MIN_STABILITY_MARGIN, lt=1)]
 
 
-class Verification(_Strict):
+class Verification(StrictModel):
     """Acceptance limits for designs and maps (``calib sweep``, ``calib verify``).
 
     Attributes
@@ -453,7 +441,7 @@ PLAUSIBLE_MARGIN = 0.5
 Band = list[Positive]
 
 
-class Ecu(_Strict):
+class Ecu(StrictModel):
     """Input plausibility of the ECU loop (``AJ_FLAG_FAULT`` outside a band).
 
     Attributes
@@ -477,7 +465,7 @@ class Ecu(_Strict):
         return band
 
 
-class Lash(_Strict):
+class Lash(StrictModel):
     """Backlash traversal of ``empc_lash`` (docs/empc_lash.md).
 
     Attributes
@@ -557,7 +545,7 @@ class Lash(_Strict):
         return self
 
 
-class A2l(_Strict):
+class A2l(StrictModel):
     """Firmware symbols the A2L's MEASUREMENTs read (``a2ltool --update`` resolves them in the ELF).
 
     Each is a variable of the firmware, or a member path into one
@@ -599,7 +587,7 @@ class A2l(_Strict):
         return self
 
 
-class Config(_Strict):
+class Config(StrictModel):
     """A whole configuration; see ``calib/data/default.yaml``."""
 
     name: str

@@ -34,20 +34,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from calib.strict_model import StrictModel
 
 __all__ = ["Sensors", "MotorSpeedSensor", "WheelSpeedSensor", "MassSensor", "PRESETS", "sensors_preset",
            "sensors_option", "describe_sensors"]
 
-NonNegative = Annotated[float, Field(ge=0)]
-Positive = Annotated[float, Field(gt=0)]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class MotorSpeedSensor(_Strict):
+class MotorSpeedSensor(StrictModel):
     """Motor speed as the inverter reports it (resolver).
 
     Attributes
@@ -66,7 +60,7 @@ class MotorSpeedSensor(_Strict):
     ripple_2x: Annotated[float, Field(ge=0, le=1000)] = 0.0
 
 
-class WheelSpeedSensor(_Strict):
+class WheelSpeedSensor(StrictModel):
     """Wheel speed as the brake system reports it over CAN.
 
     Attributes
@@ -102,7 +96,7 @@ class WheelSpeedSensor(_Strict):
     delay: Annotated[float, Field(ge=0, le=1)] = 0.0
 
 
-class MassSensor(_Strict):
+class MassSensor(StrictModel):
     """The vehicle-mass estimate the ECU schedules on.
 
     Attributes
@@ -129,7 +123,7 @@ PRESETS = {
 }
 
 
-class Sensors(_Strict):
+class Sensors(StrictModel):
     """The ``sensors`` section: a preset and, per signal, the fields that differ from it.
 
     Attributes

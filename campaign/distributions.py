@@ -36,11 +36,12 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 from scipy.special import ndtr, ndtri
 
 from calib.config import format_validation_error, load_yaml_text
 from calib.errors import ConfigError
+from calib.strict_model import StrictModel
 
 __all__ = ["PARAMETERS", "UNITS", "Distribution", "CampaignDistributions", "load_distributions",
            "default_distributions", "draw_variants", "physical_error"]
@@ -63,11 +64,7 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class Uniform(_Strict):
+class Uniform(StrictModel):
     """Uniform on ``[low, high)``, in the parameter's unit."""
 
     dist: Literal["uniform"]
@@ -87,7 +84,7 @@ class Uniform(_Strict):
         return self.low, self.high
 
 
-class Normal(_Strict):
+class Normal(StrictModel):
     """Normal with ``mean`` and standard deviation ``std`` (unbounded: a draw
     outside the physical domain is a failed variant, recorded as such)."""
 
@@ -102,7 +99,7 @@ class Normal(_Strict):
         return -math.inf, math.inf
 
 
-class Truncated(_Strict):
+class Truncated(StrictModel):
     """Normal ``(mean, std)`` conditioned on ``[low, high]``."""
 
     dist: Literal["truncated"]
@@ -141,7 +138,7 @@ class Truncated(_Strict):
         return self.low, self.high
 
 
-class Fixed(_Strict):
+class Fixed(StrictModel):
     """Every variant has ``value``."""
 
     dist: Literal["fixed"]
@@ -157,7 +154,7 @@ class Fixed(_Strict):
 Distribution = Annotated[Union[Uniform, Normal, Truncated, Fixed], Field(discriminator="dist")]
 
 
-class Parameters(_Strict):
+class Parameters(StrictModel):
     mass: Optional[Distribution] = None
     k: Optional[Distribution] = None
     c: Optional[Distribution] = None
@@ -181,7 +178,7 @@ class Parameters(_Strict):
         return self
 
 
-class DistributionFile(_Strict):
+class DistributionFile(StrictModel):
     """Top level of a distribution YAML.
 
     Attributes
@@ -205,7 +202,7 @@ class DistributionFile(_Strict):
 
 
 
-class CampaignDistributions(_Strict):
+class CampaignDistributions(StrictModel):
     """Resolved distributions: every parameter set, plus seed and ECU inputs."""
 
     seed: int

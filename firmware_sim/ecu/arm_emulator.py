@@ -25,9 +25,9 @@ import numpy as np
 
 from calib.controllers import map_kind
 from calib.errors import ToolError
-from firmware_sim.ecu.c_binding import CTRL, _structs, expected_abi
+from firmware_sim.ecu.c_binding import CTRL, _structs, context_state, expected_abi
 from firmware_sim.ecu.cross_build import TargetBuild
-from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
+from firmware_sim.ecu.ecu_loop import EcuOutput
 from firmware_sim.ecu.spec_loop import CONTROLLERS
 
 __all__ = ["ArmTarget", "ArmLoop", "StepCount", "CYCLE_MODEL"]
@@ -262,13 +262,7 @@ class ArmLoop:
             contexts[v] = self.Ctx.from_buffer_copy(self.target.read(self._ctx, size))
         return contexts
 
-    @staticmethod
-    def snapshot(contexts) -> EcuState:
-        """The contexts as an :class:`~firmware_sim.ecu.ecu_loop.EcuState` (float64 copies)."""
-        c = contexts
-        return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
-                        xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
-                        gear=np.array([x.gear for x in c]))
+    snapshot = staticmethod(context_state)
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
         """One sample for every vehicle on the target: ``(EcuOutput, next contexts)``."""

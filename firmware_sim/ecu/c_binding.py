@@ -56,6 +56,18 @@ def _structs(real):
     return Inputs, Outputs, Map, Ctx
 
 
+#: The fields of :class:`EcuState` that ``aj_ctx_t`` holds as scalars (``xh`` is the pair).
+_STATE_SCALARS = ("d_ff", "u_prev", "mass", "gear", "lash_mode", "lash_from", "lash_q", "lash_n", "lash_res",
+                  "lash_ahat", "lash_mhat", "y_prev", "torque_prev")
+
+
+def context_state(contexts) -> EcuState:
+    """A ctypes array of ``aj_ctx_t`` (on the host or read back from the
+    target) as an :class:`~firmware_sim.ecu.ecu_loop.EcuState` (float64 copies)."""
+    cols = {f: np.array([getattr(x, f) for x in contexts]) for f in _STATE_SCALARS}
+    return EcuState(xh=np.array([[x.xh[0], x.xh[1]] for x in contexts]), **cols)
+
+
 def expected_abi(structs, real) -> list[int]:
     """What ``aj_abi_info(k)`` must return for ctypes ``structs`` (Inputs,
     Outputs, Map, Ctx) of real type ``real``: version, sizes and offsets
@@ -157,18 +169,7 @@ class CLoop:
                 raise ToolError(f"aj_init refused the map (returned {rc}): {INIT_ERRORS.get(rc, 'unknown error')}")
         return contexts
 
-    @staticmethod
-    def snapshot(contexts) -> EcuState:
-        """The C contexts as an :class:`~firmware_sim.ecu.ecu_loop.EcuState` (float64 copies)."""
-        c = contexts
-        return EcuState(d_ff=np.array([x.d_ff for x in c]), u_prev=np.array([x.u_prev for x in c]),
-                        xh=np.array([[x.xh[0], x.xh[1]] for x in c]), mass=np.array([x.mass for x in c]),
-                        gear=np.array([x.gear for x in c]), lash_mode=np.array([x.lash_mode for x in c]),
-                        lash_q=np.array([x.lash_q for x in c]), y_prev=np.array([x.y_prev for x in c]),
-                        torque_prev=np.array([x.torque_prev for x in c]),
-                        lash_from=np.array([x.lash_from for x in c]), lash_n=np.array([x.lash_n for x in c]),
-                        lash_res=np.array([x.lash_res for x in c]), lash_ahat=np.array([x.lash_ahat for x in c]),
-                        lash_mhat=np.array([x.lash_mhat for x in c]))
+    snapshot = staticmethod(context_state)
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
         """One sample for every vehicle: ``(EcuOutput, next contexts)``.

@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from calib.config import format_validation_error, load_yaml_text
 from calib.errors import ConfigError
+from calib.strict_model import StrictModel
 from firmware_sim.vehicle.scenarios import BUILTIN_SCENARIOS
 
 __all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS", "outside_grid", "beyond_motor_limits"]
@@ -25,11 +26,7 @@ __all__ = ["Scenario", "ScenarioEvent", "load_scenario", "BUILTIN_SCENARIOS", "o
 _EVENT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class ScenarioEvent(_Strict):
+class ScenarioEvent(StrictModel):
     """A change of torque request.
 
     Attributes
@@ -57,7 +54,7 @@ class ScenarioEvent(_Strict):
         return v
 
 
-class Scenario(_Strict):
+class Scenario(StrictModel):
     """A whole scenario.
 
     Attributes
