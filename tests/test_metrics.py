@@ -4,6 +4,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from firmware_sim.closed_loop.simulate import SimResult
 from firmware_sim.closed_loop.metrics import event_metrics
@@ -162,3 +163,41 @@ def test_metrics_do_not_import_scipy_signal():
             "np.zeros(2)); print('scipy.signal' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def _upward_crossings_loop(tw, dev, hyst):
+    """The sample-by-sample hysteresis loop the vectorised crossing search replaced."""
+    state, ups = 0, []
+    for j, x in enumerate(dev):
+        s = 1 if x > hyst else (-1 if x < -hyst else 0)
+        if s != 0 and s != state:
+            if state == -1 and s == 1:
+                q = j
+                while q > 0 and dev[q - 1] >= 0:
+                    q -= 1
+                if q > 0:
+                    ups.append(tw[q - 1] + (tw[q] - tw[q - 1]) * (-dev[q - 1]) / (dev[q] - dev[q - 1]))
+            state = s
+    return ups
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-50.0, 50.0, allow_nan=False), min_size=1, max_size=300), st.floats(0.0, 20.0))
+def test_upward_crossings_equal_the_sample_loop(values, hyst):
+    """Every crossing the loop finds, at the same time to the bit, and no other."""
+    from firmware_sim.closed_loop.metrics import _upward_crossings
+
+    dev = np.array(values)
+    tw = np.arange(dev.size) * 2.5e-3
+    got = _upward_crossings(tw, dev, hyst)
+    want = _upward_crossings_loop(tw, dev, hyst)
+    assert got.tolist() == want
+
+
+def test_upward_crossings_of_a_sine():
+    """A 4.3 Hz sine crosses upwards once a period, at k / 4.3 s."""
+    from firmware_sim.closed_loop.metrics import _upward_crossings
+
+    tw = np.arange(0.0, 2.0, 1e-3) + 0.05
+    got = _upward_crossings(tw, np.sin(2 * np.pi * 4.3 * tw), 0.1)
+    assert np.allclose(got, np.arange(1, 9) / 4.3, atol=1e-6)

@@ -125,3 +125,98 @@ def test_road_load_on_a_grade(default_data, grade, v):
     expected = veh.wheel_radius * force
     assert float(p.road_load(np.array([omega_w]))[0]) == pytest.approx(expected, rel=1e-14, abs=1e-12)
     assert road_load_torque(p, 0, omega_w) == pytest.approx(expected, rel=1e-14, abs=1e-12)
+
+
+def _scalar_substep(plant, v, z, mode, t0, events):
+    """The one-vehicle switch search the vectorised one replaced (kept as its
+    oracle): bracket the first switch on 16 points, narrow it 64x a pass."""
+    from firmware_sim.vehicle.plant import MAX_SWITCHES_PER_SUBSTEP, NEG_CONTACT, POS_CONTACT, Event
+
+    p, K = plant.params, plant.TAYLOR_ORDER
+
+    def series(cls, z):
+        M = plant.M[v, cls]
+        out = np.empty((K + 1, 6))
+        out[0] = z
+        for k in range(1, K + 1):
+            out[k] = M @ out[k - 1] / k
+        return out
+
+    def powers(tau):
+        return np.power.outer(np.asarray(tau, dtype=float), np.arange(K + 1))
+
+    remaining, elapsed, switches = plant.h, 0.0, 0
+    while remaining > 0.0:
+        coef = series(1 if mode == GAP else 0, z)
+        Wm, w0m = plant.W[v, mode + 1], plant.w0[v, mode + 1]
+        gcoef = coef @ Wm.T
+        taus = remaining * np.arange(1, 17) / 16.0
+        outside = np.nonzero(((powers(taus) @ gcoef + w0m) > 0).any(axis=1))[0]
+        if outside.size == 0 or switches >= MAX_SWITCHES_PER_SUBSTEP:
+            if outside.size and mode == GAP:
+                mode = POS_CONTACT if z[3] > 0 else NEG_CONTACT
+                z = z.copy()
+                z[3] = mode * p.alpha[v]
+                continue
+            return powers(remaining) @ coef, mode
+        j = int(outside[0])
+        lo, hi = (0.0 if j == 0 else taus[j - 1]), taus[j]
+        for _ in range(10):
+            grid = np.linspace(lo, hi, 65)
+            first = int(np.argmax((powers(grid) @ gcoef + w0m).max(axis=1) > 0))
+            if first == 0:
+                hi = lo
+                break
+            lo, hi = grid[first - 1], grid[first]
+            if hi - lo <= 1e-15 * plant.ts:
+                break
+        zs = powers(hi) @ coef
+        gfun = int(np.argmax(powers(hi) @ gcoef + w0m))
+        old = mode
+        if mode == GAP:
+            mode = POS_CONTACT if gfun == 0 else NEG_CONTACT
+            zs[3] = mode * p.alpha[v]
+        else:
+            mode = GAP
+        events.append(Event(v, t0 + elapsed + hi, old, mode, float(zs[1] / p.i[v] - zs[2])))
+        switches += 1
+        z, elapsed = zs, elapsed + hi
+        remaining = plant.h - elapsed
+        if remaining <= 1e-15 * plant.ts:
+            break
+    return z, mode
+
+
+def test_vectorised_switch_search_equals_the_one_vehicle_search(default_config):
+    """Every sub-interval with a switch in a batch of 24 vehicles (backlash
+    0.5 x - 2 x, stiffness +/-20 %, torque reversing every 0.15 s, some
+    chattering near zero shaft torque): the batched search gives each
+    vehicle the state, mode and switching times of the one-vehicle search
+    (to 1e-12 relative: series and powers are summed in another order)."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(7)
+    n = 24
+    p = PlantParams.from_config(default_config, mass=rng.uniform(1650, 3150, n), k=10556.0 * rng.uniform(0.8, 1.2, n))
+    p = replace(p, alpha=p.alpha * rng.uniform(0.5, 2.0, n))
+    plant = HybridPlant(p, 0.01)
+    s = plant.settled_state(np.full(n, 40.0), 10.0)
+    every = np.arange(n)
+    compared = 0
+    for k in range(120):
+        torque = np.where((k // 15) % 2 == 0, -40.0, 60.0) * rng.uniform(0.2, 1.0, n)
+        z = np.column_stack([s.theta_d, s.omega_m, s.omega_w, s.theta_b, torque, p.road_load(s.omega_w)])
+        mode = s.mode.astype(np.int64)
+        for j in range(plant.substeps):
+            t0 = s.t + j * plant.h
+            batch_events, one_events = [], []
+            z_b, m_b = plant._substeps_with_switches(every, z, mode, t0, batch_events)
+            ref = [_scalar_substep(plant, v, z[v], int(mode[v]), t0, one_events) for v in range(n)]
+            np.testing.assert_allclose(z_b, np.array([r[0] for r in ref]), rtol=1e-12, atol=1e-12)
+            assert m_b.tolist() == [r[1] for r in ref]
+            assert [(e.vehicle, e.old, e.new) for e in batch_events] == [(e.vehicle, e.old, e.new) for e in one_events]
+            np.testing.assert_allclose([e.t for e in batch_events], [e.t for e in one_events], rtol=0, atol=1e-12)
+            compared += len(one_events)
+            z, mode = z_b, m_b
+        s = plant.step(s, torque)
+    assert compared > 50  # switches seen (the property is about them)

@@ -230,7 +230,8 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
     jerk = np.gradient(acc_f, dt)
     events = [e for e in result.events if e.vehicle == vehicle]
     params = result.plant.params
-    load = params.road_load(result.signals["omega_w"])[:, vehicle]
+    # This vehicle's road load only: a batch's whole log would cost n^2 over the batch.
+    load = params.vehicle(vehicle).road_load(result.signals["omega_w"][:, vehicle:vehicle + 1])[:, 0]
     coef = demand_coefficients(params, vehicle)
     out = {}
     for ev, prev_request, t0, t1, w in event_windows(scenario, t):
@@ -238,6 +239,25 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
                                       sig["motor_torque"][w], sig["accel"][w], jerk[w], events,
                                       design_shuffle_hz, load[w], coef)
     return out
+
+
+def _upward_crossings(tw, dev, hyst):
+    """Times (s) where ``dev`` crosses zero upwards, with hysteresis ``hyst``.
+
+    A crossing counts where ``dev`` rises above ``+hyst`` after it was last
+    outside the band below ``-hyst``; its time is the zero crossing just
+    before, linear between the two samples around it.
+    """
+    s = np.where(dev > hyst, 1, np.where(dev < -hyst, -1, 0))
+    nz = np.nonzero(s)[0]
+    sv = s[nz]
+    # Entering +1 straight from -1 (the band in between does not count).
+    j = nz[1:][(sv[1:] == 1) & (sv[:-1] == -1)]
+    # The last negative sample before each: the crossing lies after it.
+    neg = np.nonzero(dev < 0)[0]
+    i = neg[np.searchsorted(neg, j) - 1]
+    q = i + 1
+    return tw[q - 1] + (tw[q] - tw[q - 1]) * (-dev[q - 1]) / (dev[q] - dev[q - 1])
 
 
 def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events, design_shuffle_hz, load,
@@ -315,20 +335,9 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
     # does not bias it.
     dev = Ts - final
     hyst = max(0.02 * abs(step), 1.0)
-    state, ups = 0, []
-    for j, x in enumerate(dev):
-        s = 1 if x > hyst else (-1 if x < -hyst else 0)
-        if s != 0 and s != state:
-            if state == -1 and s == 1:
-                # Locate the zero crossing before j, linearly between samples.
-                q = j
-                while q > 0 and dev[q - 1] >= 0:
-                    q -= 1
-                if q > 0:
-                    ups.append(tw[q - 1] + (tw[q] - tw[q - 1]) * (-dev[q - 1]) / (dev[q] - dev[q - 1]))
-            state = s
+    ups = _upward_crossings(tw, dev, hyst)
     # The median period is robust to a crossing lost in the decaying tail.
-    hz = 1.0 / float(np.median(np.diff(ups))) if len(ups) >= 2 else float("nan")
+    hz = 1.0 / float(np.median(np.diff(ups))) if ups.size >= 2 else float("nan")
     return {
         "peak_shaft_torque": peak,
         "overshoot_pct": _none_if_nan(overshoot),

@@ -117,11 +117,18 @@ def prelookup(axis: np.ndarray, x: np.ndarray):
     clipped : ndarray of bool
         ``x`` was outside ``[axis[0], axis[-1]]``.
     """
+    j, f, clipped, _ = _lookup(axis, x)
+    return j, f, clipped
+
+
+def _lookup(axis, x):
+    """:func:`prelookup` and the clipped ``x`` it looked up."""
     clipped = (x < axis[0]) | (x > axis[-1])
     xc = _clip_to_axis(axis, x)
-    j = np.clip(np.searchsorted(axis, xc, side="right") - 1, 0, axis.size - 2)
-    f = (xc - axis[j]) / (axis[j + 1] - axis[j])
-    return j, f, clipped
+    j = np.minimum(np.maximum(np.searchsorted(axis, xc, side="right") - 1, 0), axis.size - 2)
+    lo = axis.take(j)
+    f = (xc - lo) / (axis.take(j + 1) - lo)
+    return j, f, clipped, xc
 
 
 def _bilinear(table, jm, fm, jg, fg):
@@ -130,7 +137,13 @@ def _bilinear(table, jm, fm, jg, fg):
     fm_, fg_ = w(fm), w(fg)
     w00, w10 = (1.0 - fm_) * (1.0 - fg_), fm_ * (1.0 - fg_)
     w01, w11 = (1.0 - fm_) * fg_, fm_ * fg_
-    return (w00 * table[jm, jg] + w10 * table[jm + 1, jg]) + (w01 * table[jm, jg + 1] + w11 * table[jm + 1, jg + 1])
+    # The four corners by one flat index each (a take is cheaper than a 2-D gather).
+    ng = table.shape[1]
+    flat = table.reshape((-1,) + table.shape[2:])
+    i00 = jm * ng + jg
+    t00, t10 = flat.take(i00, axis=0), flat.take(i00 + ng, axis=0)
+    t01, t11 = flat.take(i00 + 1, axis=0), flat.take(i00 + ng + 1, axis=0)
+    return (w00 * t00 + w10 * t10) + (w01 * t01 + w11 * t11)
 
 
 # First index of each field in the record (the C loop's AJ_P_*), from the one field table.
@@ -225,9 +238,8 @@ class SpecLoop:
     def _interpolate(self, mass, gear, flags):
         """Record ``P`` (n, RECORD_USED) at the clipped point, and the clipped mass and gear."""
         t = self.tables
-        jm, fm, cm = prelookup(t.mass_axis, mass)
-        jg, fg, cg = prelookup(t.gear_axis, gear)
-        m_used, g_used = _clip_to_axis(t.mass_axis, mass), _clip_to_axis(t.gear_axis, gear)
+        jm, fm, cm, m_used = _lookup(t.mass_axis, mass)
+        jg, fg, cg, g_used = _lookup(t.gear_axis, gear)
         flags |= np.where(cm, FLAG_MASS_CLIPPED, 0) | np.where(cg, FLAG_GEAR_CLIPPED, 0)
         return _bilinear(self._packed, jm, fm, jg, fg), m_used, g_used
 

@@ -43,8 +43,9 @@ parameters, step together.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -57,6 +58,13 @@ NEG_CONTACT, GAP, POS_CONTACT = -1, 0, 1
 #: Most mode switches handled within one sub-interval before a contact is
 #: held (chattering at zero shaft torque).
 MAX_SWITCHES_PER_SUBSTEP = 8
+
+#: Fractions of the bracket evaluated per narrowing pass of a switch search.
+_GRID65 = np.arange(65) / 64.0
+
+#: A switching time is located within this fraction of the sample time
+#: (1e-15 s at 10 ms): the state is taken at the bracket's outer end.
+_SWITCH_TOL = 1e-13
 
 
 @dataclass(frozen=True)
@@ -96,6 +104,14 @@ class PlantParams:
         """Number of vehicles."""
         return int(self.J_m.shape[0])
 
+    def vehicle(self, v: int) -> "PlantParams":
+        """The parameters of vehicle ``v`` alone (arrays of shape (1,), views)."""
+        return self.vehicles(slice(v, v + 1))
+
+    def vehicles(self, which: slice) -> "PlantParams":
+        """The parameters of the vehicles ``which`` (a slice; views)."""
+        return type(self)(**{f.name: getattr(self, f.name)[which] for f in fields(self)})
+
     @classmethod
     def from_config(cls, config, mass=None, gear_ratio=None, k=None, c=None, J_m=None) -> "PlantParams":
         """Parameters from a config, with per-vehicle overrides that broadcast.
@@ -129,9 +145,16 @@ class PlantParams:
         smoothed sign so rolling resistance is continuous through standstill.
         """
         v = omega_w * self.r_w
+        rolling_max, climbing, drag = self._road_terms
+        return self.r_w * (rolling_max * np.tanh(v / 0.1) + climbing + drag * v * np.abs(v))
+
+    @functools.cached_property
+    def _road_terms(self):
+        """The speed-independent factors of :meth:`road_load`, computed once
+        (in the order of operations the formula has, so the load is bit-identical)."""
         weight = self.mass * self.gravity
-        rolling = weight * self.rolling * np.cos(self.grade) * np.tanh(v / 0.1)
-        return self.r_w * (rolling + weight * np.sin(self.grade) + 0.5 * self.air_density * self.drag_area * v * np.abs(v))
+        return weight * self.rolling * np.cos(self.grade), weight * np.sin(self.grade), \
+            0.5 * self.air_density * self.drag_area
 
 
 @dataclass
@@ -342,8 +365,8 @@ class HybridPlant:
             out = np.where(mode == POS_CONTACT, Ts < 0,
                            np.where(mode == NEG_CONTACT, Ts > 0, np.abs(theta_b) > p.alpha))
             if out.any():
-                for v in np.nonzero(out)[0]:
-                    z_new[v], mode[v] = self._substep_with_switches(int(v), z[v], int(mode[v]), t, events)
+                v = np.nonzero(out)[0]
+                z_new[v], mode[v] = self._substeps_with_switches(v, z[v], mode[v], t, events)
             z = z_new
             t += self.h
             if log_z is not None:
@@ -369,72 +392,133 @@ class HybridPlant:
         }
 
     def _series(self, v, cls, z):
-        """Taylor coefficients ``M^k z / k!`` (K+1, 6) of the exact solution."""
+        """Taylor coefficients ``M^k z / k!`` (a, K+1, 6) of the exact solution
+        of vehicles ``v`` (a,) in mode classes ``cls`` (a,) from states ``z`` (a, 6)."""
         M = self.M[v, cls]
-        out = np.empty((self.TAYLOR_ORDER + 1, 6))
-        out[0] = z
+        out = np.empty((v.size, self.TAYLOR_ORDER + 1, 6))
+        out[:, 0] = z
         for k in range(1, self.TAYLOR_ORDER + 1):
-            out[k] = M @ out[k - 1] / k
+            out[:, k] = np.einsum("aij,aj->ai", M, out[:, k - 1]) / k
         return out
 
     @staticmethod
     def _powers(tau, order):
-        return np.power.outer(np.asarray(tau, dtype=float), np.arange(order + 1))
+        """``tau^k`` for ``k = 0 .. order`` along a new last axis, by repeated
+        multiplication (a few ulps from ``pow``, at a fraction of its cost)."""
+        tau = np.asarray(tau, dtype=float)
+        out = np.empty(tau.shape + (order + 1,))
+        out[..., 0] = 1.0
+        out[..., 1:] = tau[..., None]
+        np.cumprod(out[..., 1:], axis=-1, out=out[..., 1:])
+        return out
 
-    def _substep_with_switches(self, v, z, mode, t0, events):
-        """One sub-interval of vehicle ``v`` with located mode switches."""
+    def _substeps_with_switches(self, v, z, mode, t0, events):
+        """One sub-interval of vehicles ``v`` (a,) from ``z`` (a, 6) in ``mode``
+        (a,), with located mode switches; returns the end states and modes.
+
+        Vectorised over the vehicles: each pass handles, for every vehicle
+        still in the sub-interval, its next switch (or the rest of the
+        interval). Each vehicle's arithmetic is its own (no value depends on
+        another vehicle of the batch); its events are appended in time
+        order, vehicle by vehicle.
+        """
         p = self.params
-        remaining = self.h
-        elapsed = 0.0
-        switches = 0
         K = self.TAYLOR_ORDER
-        while remaining > 0.0:
-            cls = 1 if mode == GAP else 0
-            coef = self._series(v, cls, z)  # z(tau) = sum coef[k] tau^k
-            Wm, w0m = self.W[v, mode + 1], self.w0[v, mode + 1]
-            gcoef = coef @ Wm.T  # (K+1, 2), offset added on evaluation
-            taus = remaining * np.arange(1, 17) / 16.0
-            gs = self._powers(taus, K) @ gcoef + w0m
-            outside = np.nonzero((gs > 0).any(axis=1))[0]
-            if outside.size == 0 or switches >= MAX_SWITCHES_PER_SUBSTEP:
-                if outside.size and mode == GAP:
-                    # Chattering at the stop: hold the contact it keeps returning to.
-                    mode = POS_CONTACT if z[3] > 0 else NEG_CONTACT
-                    z = z.copy()
-                    z[3] = mode * p.alpha[v]
-                    self.chatter_holds[v] += 1
-                    continue
-                if outside.size:
-                    self.chatter_holds[v] += 1
-                return self._powers(remaining, K) @ coef, mode
-            j = int(outside[0])
-            lo, hi = (0.0 if j == 0 else taus[j - 1]), taus[j]
+        z, mode = np.array(z, dtype=float), np.array(mode, dtype=np.int64)
+        a = v.size
+        z_end, mode_end = np.empty((a, 6)), np.empty(a, dtype=np.int64)
+        remaining, elapsed = np.full(a, self.h), np.zeros(a)
+        switches = np.zeros(a, dtype=np.int64)
+        found = []  # (vehicle row, pass, Event)
+        act = np.arange(a)
+        n_pass = 0
+        while act.size:
+            n_pass += 1
+            va, ma, za, ra = v[act], mode[act], z[act], remaining[act]
+            coef = self._series(va, (ma == GAP).astype(np.int64), za)  # z(tau) = sum coef[k] tau^k
+            Wm, w0m = self.W[va, ma + 1], self.w0[va, ma + 1]
+            gcoef = coef @ Wm.transpose(0, 2, 1)  # (a, K+1, 2), offset added on evaluation
+            taus = ra[:, None] * np.arange(1, 17) / 16.0
+            out16 = ((self._powers(taus, K) @ gcoef + w0m[:, None, :]) > 0).any(axis=2)
+            has = out16.any(axis=1)
+            stop = ~has | (switches[act] >= MAX_SWITCHES_PER_SUBSTEP)
+            # Chattering at the stop: hold the contact it keeps returning to, and go on in it.
+            hold = stop & has & (ma == GAP)
+            if hold.any():
+                rows = act[hold]
+                mode[rows] = np.where(z[rows, 3] > 0, POS_CONTACT, NEG_CONTACT)
+                z[rows, 3] = mode[rows] * p.alpha[v[rows]]
+                np.add.at(self.chatter_holds, v[rows], 1)
+            fin = stop & ~hold
+            if fin.any():
+                rows = act[fin]
+                np.add.at(self.chatter_holds, v[rows[has[fin]]], 1)
+                z_end[rows] = np.einsum("ak,aki->ai", self._powers(ra[fin], K), coef[fin])
+                mode_end[rows] = mode[rows]
+            sw = ~stop
+            if not sw.any():
+                act = act[hold]
+                continue
+            rows, coef, gcoef, w0m, taus = act[sw], coef[sw], gcoef[sw], w0m[sw], taus[sw]
+            j = np.argmax(out16[sw], axis=1)
+            idx = np.arange(rows.size)
+            lo = np.where(j == 0, 0.0, taus[idx, np.maximum(j - 1, 0)])
+            hi = taus[idx, j]
             # Narrow the bracket 64x per pass on the exact solution.
+            narrowing = np.ones(rows.size, dtype=bool)
             for _ in range(10):
-                grid = np.linspace(lo, hi, 65)
-                gg = (self._powers(grid, K) @ gcoef + w0m).max(axis=1)
-                first = int(np.argmax(gg > 0))
-                if first == 0:  # outside already at lo: switch right there
-                    hi = lo
+                r = np.nonzero(narrowing)[0]
+                if r.size == 0:
                     break
-                lo, hi = grid[first - 1], grid[first]
-                if hi - lo <= 1e-15 * self.ts:
-                    break
+                # np.linspace(lo, hi, 65) per row, its last point exactly hi.
+                grid = lo[r][:, None] + (hi[r] - lo[r])[:, None] * _GRID65
+                grid[:, -1] = hi[r]
+                gg = (self._powers(grid, K) @ gcoef[r] + w0m[r][:, None, :]).max(axis=2)
+                first = np.argmax(gg > 0, axis=1)
+                at_lo = first == 0  # outside already at lo: switch right there
+                hi[r[at_lo]] = lo[r[at_lo]]
+                mid = ~at_lo
+                rr, f = r[mid], first[mid]
+                lo[rr], hi[rr] = grid[mid, f - 1], grid[mid, f]
+                narrowing[r[at_lo]] = False
+                narrowing[rr[hi[rr] - lo[rr] <= _SWITCH_TOL * self.ts]] = False
+                # After the first pass the bracket is a 1/1024 of a sub-interval, where the
+                # switching function is a straight line to rounding: one secant step,
+                # confirmed by the sign on both sides, ends the search (else narrow on).
+                rr = rr[narrowing[rr]]
+                if rr.size:
+                    gl, gh = gg[mid, f - 1][narrowing[r[mid]]], gg[mid, f][narrowing[r[mid]]]
+                    width = hi[rr] - lo[rr]
+                    guess = lo[rr] + width * (gl / (gl - gh))
+                    half = 0.5 * _SWITCH_TOL * self.ts
+                    a = np.maximum(lo[rr], guess - half)
+                    b = np.minimum(hi[rr], guess + half)
+                    ends = np.stack([a, b], axis=1)
+                    ge = (self._powers(ends, K) @ gcoef[rr] + w0m[rr][:, None, :]).max(axis=2)
+                    ok = (ge[:, 0] <= 0) & (ge[:, 1] > 0)
+                    lo[rr[ok]], hi[rr[ok]] = a[ok], b[ok]
+                    narrowing[rr[ok]] = False
             tau = hi
-            zs = self._powers(tau, K) @ coef
-            gfun = int(np.argmax(self._powers(tau, K) @ gcoef + w0m))
-            old = mode
-            if mode == GAP:
-                mode = POS_CONTACT if gfun == 0 else NEG_CONTACT
-                zs[3] = mode * p.alpha[v]  # theta_b exactly on the stop
-            else:
-                mode = GAP
+            pw = self._powers(tau, K)
+            zs = np.einsum("ak,aki->ai", pw, coef)
+            gfun = np.argmax(np.einsum("ak,akf->af", pw, gcoef) + w0m, axis=1)
+            old = mode[rows]
+            vr = v[rows]
+            new = np.where(old == GAP, np.where(gfun == 0, POS_CONTACT, NEG_CONTACT), GAP)
+            entering = old == GAP
+            zs[entering, 3] = new[entering] * p.alpha[vr[entering]]  # theta_b exactly on the stop
             if events is not None:
-                events.append(Event(v, t0 + elapsed + tau, old, mode, float(zs[1] / p.i[v] - zs[2])))
-            switches += 1
-            z = zs
-            elapsed += tau
-            remaining = self.h - elapsed
-            if remaining <= 1e-15 * self.ts:
-                break
-        return z, mode
+                for q in range(rows.size):
+                    found.append((int(rows[q]), n_pass, Event(int(vr[q]), t0 + elapsed[rows[q]] + tau[q], int(old[q]),
+                                                              int(new[q]), float(zs[q, 1] / p.i[vr[q]] - zs[q, 2]))))
+            switches[rows] += 1
+            z[rows], mode[rows] = zs, new
+            elapsed[rows] += tau
+            remaining[rows] = self.h - elapsed[rows]
+            done = remaining[rows] <= 1e-15 * self.ts
+            z_end[rows[done]], mode_end[rows[done]] = zs[done], new[done]
+            act = np.concatenate([act[hold], rows[~done]])
+            act.sort()
+        if events is not None:
+            events.extend(e for _, _, e in sorted(found, key=lambda f: (f[0], f[1])))
+        return z_end, mode_end
