@@ -121,7 +121,7 @@ def run(args) -> int:
     scenario = load_checked_scenario(args, config)
     source = Path(args.map).name
     check_vehicles(args.vehicles)
-    verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"))
+    verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"), keep_batch=True)
     checks, verify = verified.checks, verified.report
     metrics, response_figures, traversal_figures = _responses(dataset, scenario)
     inputs = ReportInputs(

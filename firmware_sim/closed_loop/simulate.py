@@ -10,7 +10,7 @@ metrics, so its memory does not grow with the scenario's length.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -168,7 +168,12 @@ def simulate_metrics(
 
     Parameters
     ----------
-    scenario, loop, plant, progress, ecu_mass, ecu_gear, sensors, sensor_keys
+    scenario : Scenario, or sequence of (Scenario, int)
+        As :func:`simulate`; or consecutive segments of the batch, each with
+        its own scenario (all of one duration), for instance several
+        events' runs stacked in one batch (their results are those of a run
+        per segment; the list returned is in batch order).
+    loop, plant, progress, ecu_mass, ecu_gear, sensors, sensor_keys
         As :func:`simulate`.
     design_shuffle_hz : float
         Shuffle frequency of the design model, Hz (sets the accel_p2p span,
@@ -194,33 +199,58 @@ def simulate_metrics(
     """
     if chunk_samples < 1:
         raise ValueError(f"chunk_samples: must be at least 1 (got {chunk_samples})")
-    return _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, lambda n_samples, state: _MetricsLog(
-        plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples), sensors, sensor_keys)
+    segments = _segments(scenario, plant.params.n)
+    return _run(segments, loop, plant, progress, ecu_mass, ecu_gear, lambda n_samples, state: _MetricsLog(
+        plant, n_samples, state, segments, design_shuffle_hz, chunk_samples), sensors, sensor_keys)
+
+
+def _segments(scenario, n):
+    """``[(Scenario, slice)]`` of a batch of ``n``: one scenario for all, or its segments."""
+    if isinstance(scenario, Scenario):
+        return [(scenario, slice(0, n))]
+    out, start = [], 0
+    for sc, count in scenario:
+        if int(count) < 1:
+            raise ValueError(f"scenario: segment {sc.name} needs at least one vehicle (got {count})")
+        out.append((sc, slice(start, start + int(count))))
+        start += int(count)
+    if start != n:
+        raise ValueError(f"scenario: the segments hold {start} vehicles, the plant {n}")
+    if len({sc.duration for sc, _ in out}) > 1:
+        raise ValueError("scenario: stacked segments need one duration (got "
+                         + ", ".join(f"{sc.name} {sc.duration:g} s" for sc, _ in out) + ")")
+    return out
 
 
 def _run(scenario, loop, plant, progress, ecu_mass, ecu_gear, make_log, sensors=None, sensor_keys=None):
     """The closed loop shared by :func:`simulate` and :func:`simulate_metrics`;
-    ``make_log(n_samples, state)`` says where the plant log goes."""
+    ``make_log(n_samples, state)`` says where the plant log goes; ``scenario``
+    is a Scenario or a list of :func:`_segments`."""
     params = plant.params
     n = params.n
     ts = plant.ts
-    n_samples = int(round(scenario.duration / ts))
+    segments = _segments(scenario, n) if isinstance(scenario, Scenario) else scenario
+    n_samples = int(round(segments[0][0].duration / ts))
     t_samples = np.arange(n_samples) * ts
-    requests = scenario.request(t_samples)
+    requests = [(sl, sc.request(t_samples)) for sc, sl in segments]
+    initial_request, initial_speed = np.empty(n), np.empty(n)
+    for sc, sl in segments:
+        initial_request[sl], initial_speed[sl] = sc.initial_request, sc.initial_speed
     # By default the ECU is told the mass and ratio the plant has (clipped to the map).
     ecu_mass = params.mass if ecu_mass is None else np.broadcast_to(np.asarray(ecu_mass, dtype=float), (n,))
     ecu_gear = params.i if ecu_gear is None else np.broadcast_to(np.asarray(ecu_gear, dtype=float), (n,))
 
-    state = plant.settled_state(scenario.initial_request, scenario.initial_speed / params.r_w)
+    state = plant.settled_state(initial_request, initial_speed / params.r_w)
     model = make_sensors(sensors, params, ts, plant.substeps, sensor_keys)
     # aj_init gets the mass the ECU reads (the estimate), as a real ECU's start-up does.
     init_mass = ecu_mass if model is None else model.mass_estimate(ecu_mass)
-    ecu = loop.init(n, scenario.initial_request, init_mass, ecu_gear)
+    ecu = loop.init(n, initial_request, init_mass, ecu_gear)
     log = make_log(n_samples, state)
     events: list[Event] = []
     request_vec = np.empty(n)
     for k in range(n_samples):
-        request_vec.fill(requests[k])
+        for sl, r in requests:
+            request_vec[sl] = r[k]
         if model is None:
             seen = (state.omega_m, state.omega_w, ecu_mass, ecu_gear)
         else:
@@ -285,7 +315,7 @@ class _MetricsLog:
     """Keeps one chunk of rows (plus the row before it), feeds it to
     :class:`StreamingMetrics`, and reuses the buffer."""
 
-    def __init__(self, plant, n_samples, state, scenario, design_shuffle_hz, chunk_samples):
+    def __init__(self, plant, n_samples, state, segments, design_shuffle_hz, chunk_samples):
         n = plant.params.n
         self.sub, self.n_samples = plant.substeps, n_samples
         self.chunk = min(int(chunk_samples), n_samples)
@@ -299,7 +329,10 @@ class _MetricsLog:
         self.z[0, :, :4] = np.stack([state.theta_d, state.omega_m, state.omega_w, state.theta_b], axis=-1)
         self.mode[0] = state.mode
         t = np.arange(n_samples * self.sub + 1) * plant.h
-        self.metrics = StreamingMetrics(plant, t, scenario, design_shuffle_hz)
+        if len(segments) == 1:
+            self.metrics = StreamingMetrics(plant, t, segments[0][0], design_shuffle_hz)
+        else:
+            self.metrics = _SegmentMetrics(plant, t, segments, design_shuffle_hz)
 
     def rows(self, k):
         j = (k % self.chunk) * self.sub
@@ -321,3 +354,34 @@ class _MetricsLog:
 
     def finish(self, events):
         return self.metrics.result()
+
+
+class _PlantSlice:
+    """What :class:`StreamingMetrics` reads of a plant (``params``, ``signals``),
+    for the vehicles ``which`` of it."""
+
+    def __init__(self, plant, which):
+        self.params = plant.params.vehicles(which)
+
+    def signals(self, z, mode):
+        return HybridPlant.signals(self, z, mode)  # reads self.params only
+
+
+class _SegmentMetrics:
+    """:class:`StreamingMetrics` per segment of a stacked batch, each fed its
+    vehicles' columns and events (numbered within the segment)."""
+
+    def __init__(self, plant, t, segments, design_shuffle_hz):
+        self.parts = [(sl, StreamingMetrics(_PlantSlice(plant, sl), t, sc, design_shuffle_hz), [])
+                      for sc, sl in segments]
+        self.seen = 0  # events of the run sorted into the segments so far
+
+    def feed(self, z, mode, motor, events):
+        new = events[self.seen:]
+        self.seen = len(events)
+        for sl, metrics, own in self.parts:
+            own.extend(replace(e, vehicle=e.vehicle - sl.start) for e in new if sl.start <= e.vehicle < sl.stop)
+            metrics.feed(z[:, sl], mode[:, sl], motor[:, sl], own)
+
+    def result(self) -> list:
+        return [m for _, metrics, _ in self.parts for m in metrics.result()]

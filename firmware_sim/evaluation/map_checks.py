@@ -32,8 +32,9 @@ class VerifyRun(NamedTuple):
     checks : list of Check
     report : dict
         What ``verify.json`` holds.
-    batch : SimResult
-        The batch simulation (one column per sampled vehicle).
+    batch : SimResult or None
+        The batch simulation (one column per sampled vehicle), when asked
+        for (``keep_batch``).
     robust : RobustRadii
         :class:`calib.verify.RobustRadii` of :func:`calib.verify.robust_radii`: the box and
         the radius of every combination at every grid point.
@@ -45,7 +46,8 @@ class VerifyRun(NamedTuple):
     robust: tuple
 
 
-def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, progress=None) -> VerifyRun:
+def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, progress=None,
+                 keep_batch: bool = False) -> VerifyRun:
     """Every check of ``calib verify`` on a map, and the ``verify.json`` content.
 
     Parameters
@@ -59,6 +61,9 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
         Vehicles in the batch simulation (default ``verification.sample_vehicles``).
     progress : callable, optional
         Progress callback of the batch simulation.
+    keep_batch : bool
+        Keep the batch simulation's whole run in ``batch`` (for figures;
+        otherwise None, and the run keeps only its metrics).
 
     Returns
     -------
@@ -73,7 +78,7 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
     n = n_vehicles if n_vehicles is not None else config.verification.sample_vehicles
     if n < 1:
         raise ValueError(f"n_vehicles must be at least 1 (got {n})")
-    sim = simulation_checks(config, dataset, scenario, n, progress)
+    sim = simulation_checks(config, dataset, scenario, n, progress, keep_result=keep_batch)
     robust = robust_radii(config, dataset)
     checks = stability_checks(config, dataset) + robustness_box(config, dataset, robust) + sim.checks
     ver = config.verification

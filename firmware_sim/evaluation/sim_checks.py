@@ -15,7 +15,7 @@ and its settling time within ``max_settling_time`` (nothing unstable).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -29,6 +29,8 @@ from firmware_sim.vehicle.plant import HybridPlant, PlantParams
 from firmware_sim.vehicle.scenario import Scenario, ScenarioEvent
 from firmware_sim.closed_loop.simulate import SimResult, simulate, simulate_metrics
 from firmware_sim.ecu.spec_loop import SpecLoop
+from firmware_sim.ecu.stacked_loop import StackedLoop
+from firmware_sim.evaluation import side_process
 
 __all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS",
            "LASH_CHECKS", "GapWatch", "lash_points", "lash_vehicles", "wide_factors"]
@@ -53,17 +55,19 @@ class SimulationChecks:
         ``scenario``, ``controller``, ``n_vehicles``, ``seed``,
         ``assumed_mass``, ``gear_ratio`` and ``worst`` (per event and metric:
         value and vehicle), the ``simulation`` object of verify.json.
-    result : SimResult
-        The batch run itself (one column per sampled vehicle), for figures.
+    result : SimResult or None
+        The batch run itself (one column per sampled vehicle), for figures;
+        None unless asked for (``keep_result``).
     """
 
     checks: list
     summary: dict
-    result: SimResult
+    result: Optional[SimResult]
 
 
 def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_vehicles: int,
-                      progress: Optional[Callable[[int, int], None]] = None) -> SimulationChecks:
+                      progress: Optional[Callable[[int, int], None]] = None,
+                      keep_result: bool = False, parallel: Optional[bool] = None) -> SimulationChecks:
     """Simulate ``scenario`` over ``n_vehicles`` drawn from the robustness box and check the limits.
 
     Parameters
@@ -77,6 +81,12 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
         At least 1.
     progress : callable, optional
         ``progress(k, n_samples)``.
+    keep_result : bool
+        Keep the whole batch run (``result``, for figures). Without it the
+        run keeps only the metrics (:func:`simulate_metrics`, the same values).
+    parallel : bool, optional
+        Run :func:`lash_checks` in a forked child process beside the batch
+        (default: where :func:`side_process.can_fork`; the same results either way).
     """
     ver, veh = config.verification, config.vehicle
     m0 = scenario.mass if scenario.mass is not None else veh.mass_nominal
@@ -86,11 +96,18 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
         ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction))
     params = PlantParams.from_config(config, mass=m0 * (1 + dm), gear_ratio=i0, k=veh.k * (1 + dk), c=veh.c * (1 + dc))
     # What the ECU reads: the config's sensors section (ideal unless it says otherwise).
-    res = simulate(scenario, SpecLoop(dataset.tables("empc"), "empc"), HybridPlant(params, config.controller.ts),
-                   progress=progress, ecu_mass=m0, ecu_gear=i0, sensors=config.sensors)
     hz = float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
                             np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
-    per_vehicle = [event_metrics(res, scenario, hz, vehicle=v) for v in range(n_vehicles)]
+    # The robust check of empc_lash is independent of this batch: beside it, on a second core if there is one.
+    lash_result = side_process.start(lash_checks, config, dataset, scenario, n_vehicles, hz, parallel=parallel)
+    loop, plant = SpecLoop(dataset.tables("empc"), "empc"), HybridPlant(params, config.controller.ts)
+    if keep_result:
+        res = simulate(scenario, loop, plant, progress=progress, ecu_mass=m0, ecu_gear=i0, sensors=config.sensors)
+        per_vehicle = [event_metrics(res, scenario, hz, vehicle=v) for v in range(n_vehicles)]
+    else:
+        res = None
+        per_vehicle = simulate_metrics(scenario, loop, plant, hz, progress=progress, ecu_mass=m0, ecu_gear=i0,
+                                       sensors=config.sensors)
     worst = {}
     for ev in per_vehicle[0]:
         worst[ev] = {}
@@ -109,7 +126,7 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
                         key=lambda it: np.inf if it[1]["value"] is None else abs(it[1]["value"]))
         value = np.inf if entry["value"] is None else abs(entry["value"])
         checks.append(upper_limit_check(name, value, limit, fmt.format(limit), {"event": ev, **entry["vehicle"]}))
-    lash, lash_summary = lash_checks(config, dataset, scenario, n_vehicles, hz)
+    lash, lash_summary = lash_result()
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
                "sensors": config.sensors.preset,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst, "lash": lash_summary}
@@ -268,7 +285,6 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_rando
         sensors and vehicle.
     """
     from calib.lash import impact_inertia
-    from calib.model import load_inertia
     from calib.sensor_config import sensors_preset
 
     ver = config.verification
@@ -295,35 +311,53 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_rando
 
     ts = config.controller.ts
     bound = dataset.scalars.lash_timeout * ts
-    plant = HybridPlant(params, ts)  # one plant for every run: its matrices depend on the vehicles only
-    for sensors in settings:
-        spec = sensors_preset(sensors, config.sensors.seed)
-        for part in parts:
-            runs, gaps = {}, None
-            for ctl in ("empc", "empc_lash"):
-                loop = SpecLoop(dataset.tables(ctl), ctl)
-                if ctl == "empc_lash":
-                    loop = GapWatch(loop)
-                runs[ctl] = simulate_metrics(part, loop, plant, hz, ecu_mass=veh["ecu_mass"],
-                                             ecu_gear=veh["gear"], sensors=spec)
-                if ctl == "empc_lash":
-                    gaps = loop.longest
+    # The reversals of one duration run in one batch: every (controller,
+    # reversal, sensors) triple on its own copy of the vehicles, ordered so
+    # that each controller's vehicles are one block (StackedLoop, one loop
+    # per controller), with scenario and sensor segments. The results are
+    # those of a run per triple, at a fraction of the per-sample overhead.
+    specs = {sensors: sensors_preset(sensors, config.sensors.seed) for sensors in settings}
+    ctls = ("empc", "empc_lash")
+    groups = {}
+    for part in parts:
+        groups.setdefault(part.duration, []).append(part)
+    for group in groups.values():
+        copies = len(ctls) * len(group) * len(settings)
+        tiled = type(params)(**{f.name: np.tile(getattr(params, f.name), copies) for f in fields(params)})
+        block = n * len(group) * len(settings)  # one controller's vehicles
+        watch = GapWatch(SpecLoop(dataset.tables("empc_lash"), "empc_lash"))
+        loop = StackedLoop([(SpecLoop(dataset.tables("empc"), "empc"), block), (watch, block)])
+        stacked = simulate_metrics([(part, n * len(settings)) for _ in ctls for part in group], loop,
+                                   HybridPlant(tiled, ts), hz, ecu_mass=np.tile(veh["ecu_mass"], copies),
+                                   ecu_gear=np.tile(veh["gear"], copies),
+                                   sensors=[(specs[s], n) for _ in ctls for _ in group for s in settings])
+
+        def rows(c, g, j):
+            """The vehicles of controller c, reversal g, sensor setting j, in the stacked batch."""
+            first = ((c * len(group) + g) * len(settings) + j) * n
+            return slice(first, first + n)
+
+        for g, part in enumerate(group):
             ev = part.events[0].name
-            for v in range(n):
-                where = {"event": ev, "sensors": sensors, "kind": str(veh["kind"][v]), "mass": float(params.mass[v]),
-                         "gear_ratio": float(params.i[v]), "k": float(params.k[v]), "c": float(params.c[v]),
-                         "alpha": float(params.alpha[v]), "alpha_factor": float(veh["alpha_factor"][v])}
-                a, b = runs["empc"][v][ev], runs["empc_lash"][v][ev]
-                lash_imp = b["impact_speed_max"] or 0.0
-                if a["impact_speed_max"]:
-                    consider("sim_lash_impact_ratio" if box[v] else "sim_lash_wide_ratio",
-                             lash_imp / a["impact_speed_max"], where)
-                if box[v]:
-                    consider("sim_lash_impact_torque", lash_imp * float(stiff[v]), where)
-                if box[v]:
-                    consider("sim_lash_settling_time", np.inf if b["settling_time"] is None else b["settling_time"],
-                             where)
-                consider("sim_lash_gap_time", float(gaps[v]) * ts, where)
+            for j, sensors in enumerate(settings):
+                a_runs, b_runs = stacked[rows(0, g, j)], stacked[rows(1, g, j)]
+                gaps = watch.longest[rows(0, g, j)]  # the watch numbers the lash block from 0
+                for v in range(n):
+                    where = {"event": ev, "sensors": sensors, "kind": str(veh["kind"][v]),
+                             "mass": float(params.mass[v]), "gear_ratio": float(params.i[v]), "k": float(params.k[v]),
+                             "c": float(params.c[v]), "alpha": float(params.alpha[v]),
+                             "alpha_factor": float(veh["alpha_factor"][v])}
+                    a, b = a_runs[v][ev], b_runs[v][ev]
+                    lash_imp = b["impact_speed_max"] or 0.0
+                    if a["impact_speed_max"]:
+                        consider("sim_lash_impact_ratio" if box[v] else "sim_lash_wide_ratio",
+                                 lash_imp / a["impact_speed_max"], where)
+                    if box[v]:
+                        consider("sim_lash_impact_torque", lash_imp * float(stiff[v]), where)
+                    if box[v]:
+                        consider("sim_lash_settling_time",
+                                 np.inf if b["settling_time"] is None else b["settling_time"], where)
+                    consider("sim_lash_gap_time", float(gaps[v]) * ts, where)
     limits = {"sim_lash_impact_ratio": (ver.max_lash_impact_ratio, f"<= {ver.max_lash_impact_ratio:g}"),
               "sim_lash_wide_ratio": (ver.max_lash_wide_ratio, f"<= {ver.max_lash_wide_ratio:g}"),
               "sim_lash_impact_torque": (ver.max_lash_impact_torque, f"<= {ver.max_lash_impact_torque:g} N m"),

@@ -43,7 +43,7 @@ import numpy as np
 
 from calib.sensor_config import Sensors
 
-__all__ = ["SensorModel", "make_sensors"]
+__all__ = ["SensorModel", "StackedSensors", "make_sensors"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -57,7 +57,10 @@ def make_sensors(spec, params, ts, substeps, keys=None):
 
     Parameters
     ----------
-    spec : Sensors or None
+    spec : Sensors or None, or sequence of (Sensors or None, int)
+        One setting for the batch, or consecutive segments of the batch with
+        a setting each (a :class:`StackedSensors`; each segment's vehicles
+        get the keys ``0 .. n_i - 1``, the signals of a run of their own).
     params : PlantParams
     ts : float
         Controller sample time, s.
@@ -66,9 +69,78 @@ def make_sensors(spec, params, ts, substeps, keys=None):
     keys : array_like of int, optional
         Stream key of each vehicle (default ``0 .. n-1``).
     """
+    if isinstance(spec, (list, tuple)):
+        if keys is not None:
+            raise ValueError("keys: segments of sensor settings number their vehicles themselves")
+        return StackedSensors(spec, params, ts, substeps)
     if spec is None or spec.ideal:
         return None
     return SensorModel(spec, params, ts, substeps, keys)
+
+
+class StackedSensors:
+    """Sensor settings over consecutive segments of one batch (the
+    :class:`SensorModel` interface; ideal segments pass the plant's values on).
+
+    The segments of one setting share one :class:`SensorModel` (one call per
+    sample, however many segments), each segment's vehicles keyed ``0 ..
+    n_i - 1``, so every vehicle reads what it would in a run of its segment alone.
+
+    Parameters
+    ----------
+    segments : sequence of (Sensors or None, int)
+    params : PlantParams
+        Of the whole batch.
+    ts : float
+        s.
+    substeps : int
+    """
+
+    def __init__(self, segments, params, ts: float, substeps: int):
+        from dataclasses import fields
+
+        self.n = params.n
+        rows, keys, start = {}, {}, 0
+        for spec, count in segments:
+            if spec is not None and not spec.ideal:
+                rows.setdefault(spec, []).append(np.arange(start, start + int(count)))
+                keys.setdefault(spec, []).append(np.arange(int(count)))
+            start += int(count)
+        if start != self.n:
+            raise ValueError(f"segments: {start} vehicles for a batch of {self.n}")
+        self.parts = []
+        for spec, idx in rows.items():
+            idx = np.concatenate(idx)
+            sub = type(params)(**{f.name: getattr(params, f.name)[idx] for f in fields(params)})
+            self.parts.append((idx, SensorModel(spec, sub, ts, substeps, np.concatenate(keys[spec]))))
+
+    @staticmethod
+    def _state(state, idx):
+        return type(state)(state.t, state.theta_d[idx], state.omega_m[idx], state.omega_w[idx], state.theta_b[idx],
+                           state.mode[idx])
+
+    def measure(self, state, ecu_mass, ecu_gear):
+        """As :meth:`SensorModel.measure`: the plant's values, those of modelled vehicles replaced."""
+        out = [np.array(state.omega_m, dtype=float), np.array(state.omega_w, dtype=float),
+               np.array(np.broadcast_to(np.asarray(ecu_mass, dtype=float), (self.n,))),
+               np.array(np.broadcast_to(np.asarray(ecu_gear, dtype=float), (self.n,)))]
+        for idx, model in self.parts:
+            got = model.measure(self._state(state, idx), out[2][idx], out[3][idx])
+            for o, g in zip(out, got):
+                o[idx] = g
+        return tuple(out)
+
+    def mass_estimate(self, ecu_mass):
+        """As :meth:`SensorModel.mass_estimate`, segment by segment."""
+        mass = np.array(np.broadcast_to(np.asarray(ecu_mass, dtype=float), (self.n,)))
+        for idx, model in self.parts:
+            mass[idx] = model.mass_estimate(mass[idx])
+        return mass
+
+    def advance(self, state, log_z):
+        """As :meth:`SensorModel.advance`."""
+        for idx, model in self.parts:
+            model.advance(self._state(state, idx), log_z[:, idx])
 
 
 class SensorModel:
