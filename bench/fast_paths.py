@@ -1,6 +1,6 @@
 """The fast paths of issue 28 against the code they replaced, measured in one run.
 
-    python -m bench.fast_paths [--quick] [--json FILE]
+    python -m bench.fast_paths [--quick] [--json FILE] [--against SRC] [--only-gate]
 
 Rows (each side the same repetitions, interleaved, median and minimum):
 
@@ -27,7 +27,13 @@ Rows (each side the same repetitions, interleaved, median and minimum):
   processes;
 * ``blas_wall``, ``blas_cpu``: ``calib verify maps/thesis_van.json`` in a
   fresh process, one BLAS thread (what ``calib`` now asks for) against one
-  per core, wall and CPU time.
+  per core, wall and CPU time;
+* ``gate_sweep``, ``gate_verify`` (and ``_cpu``): ``calib sweep -o DIR`` of
+  the default config and ``calib verify maps/thesis_van.json``, each with
+  its whole release gate, in fresh processes, this checkout against the
+  sources given by ``--against SRC`` (the code before, e.g. ``git archive
+  COMMIT | tar -x -C SRC``), wall and CPU time (the CPU time counts the
+  gate's child process).
 
 The in-process rows run with one BLAS thread on both sides, so that they
 measure the code change alone. The old code is not in the package: the
@@ -351,17 +357,66 @@ def bench_blas(quick, B):
                   B.Measure(label_many, [c for _, c in many], "s CPU"))]
 
 
+def _cli_tree(args, src, cwd):
+    """Wall and CPU seconds (user + sys, with child processes) of one ``calib``
+    run in a fresh process, from this checkout or (``src``) another's sources."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.path.abspath(src)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "calib_cli.main", *args], cwd=cwd, env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def bench_gate(quick, B, against):
+    """``calib sweep`` of the default config with its whole release gate, and
+    ``calib verify`` of the repository map, against another checkout's sources."""
+    cores = os.cpu_count() or 1
+    rows = []
+    for name, args in (("gate_sweep", ["sweep", "-o", "out"]),
+                       ("gate_verify", ["verify", str(REPO / "maps" / "thesis_van.json"), "-o", "v"])):
+        what = f"calib {' '.join(a if a != str(REPO / 'maps' / 'thesis_van.json') else 'maps/thesis_van.json' for a in args[:2])}" \
+               f" ({'default config, ' if name == 'gate_sweep' else ''}whole release gate) in a fresh process, {cores} cores"
+        if quick or against is None:
+            why = "quick run" if quick else "needs --against SRC (a checkout of the sources to compare with)"
+            rows.append(B.row(name, what + ", wall time", B.Measure("this checkout", unavailable=why),
+                              B.Measure("the other checkout", unavailable=why)))
+            continue
+        ours, theirs = [], []
+        with tempfile.TemporaryDirectory() as tmp:
+            _cli_tree(args, None, tmp)  # warm the file cache (and any byte-compiling) once each
+            _cli_tree(args, against, tmp)
+            for _ in range(5):
+                ours.append(_cli_tree(args, None, tmp))
+                theirs.append(_cli_tree(args, against, tmp))
+        rows.append(B.row(name, what + ", wall time", B.Measure("this checkout", [w for w, _ in ours]),
+                          B.Measure(f"--against {os.path.basename(os.path.abspath(against))}", [w for w, _ in theirs])))
+        rows.append(B.row(name + "_cpu", what + ", CPU time (user + sys, with the gate's child process)",
+                          B.Measure("this checkout", [c for _, c in ours], "s CPU"),
+                          B.Measure(f"--against {os.path.basename(os.path.abspath(against))}", [c for _, c in theirs],
+                                    "s CPU")))
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.fast_paths", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    p.add_argument("--against", metavar="SRC", help="also time the release gate of another checkout's sources "
+                                                    "(PYTHONPATH=SRC; e.g. git archive COMMIT | tar -x -C SRC)")
+    p.add_argument("--only-gate", action="store_true", help="only the release-gate rows")
     p.add_argument("--child", nargs=2, metavar=("WHICH", "N"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
         _zoh_child(args.child[0], int(args.child[1]))
         return 0
     B = _bench_run()
-    rows = bench_python(args.quick, B) + bench_blas_zoh(args.quick, B) + bench_blas(args.quick, B)
+    rows = [] if args.only_gate else bench_python(args.quick, B) + bench_blas_zoh(args.quick, B) + bench_blas(args.quick, B)
+    rows += bench_gate(args.quick, B, args.against)
     load = os.getloadavg()[0]
     print(f"fast paths ({'quick' if args.quick else 'full'}; load average {load:.2f} at the end)")
     for r in rows:
