@@ -33,7 +33,7 @@ Rows (each side the same repetitions, interleaved, median and minimum):
   its whole release gate, in fresh processes, this checkout against the
   sources given by ``--against SRC`` (the code before, e.g. ``git archive
   COMMIT | tar -x -C SRC``), wall and CPU time (the CPU time counts the
-  gate's child process).
+  gate's child process). Only with ``--against``.
 
 The in-process rows run with one BLAS thread on both sides, so that they
 measure the code change alone. The old code is not in the package: the
@@ -381,16 +381,12 @@ def bench_gate(quick, B, against):
                        ("gate_verify", ["verify", str(REPO / "maps" / "thesis_van.json"), "-o", "v"])):
         what = f"calib {' '.join(a if a != str(REPO / 'maps' / 'thesis_van.json') else 'maps/thesis_van.json' for a in args[:2])}" \
                f" ({'default config, ' if name == 'gate_sweep' else ''}whole release gate) in a fresh process, {cores} cores"
-        if quick or against is None:
-            why = "quick run" if quick else "needs --against SRC (a checkout of the sources to compare with)"
-            rows.append(B.row(name, what + ", wall time", B.Measure("this checkout", unavailable=why),
-                              B.Measure("the other checkout", unavailable=why)))
-            continue
         ours, theirs = [], []
         with tempfile.TemporaryDirectory() as tmp:
-            _cli_tree(args, None, tmp)  # warm the file cache (and any byte-compiling) once each
-            _cli_tree(args, against, tmp)
-            for _ in range(5):
+            if not quick:
+                _cli_tree(args, None, tmp)  # warm the file cache (and any byte-compiling) once each
+                _cli_tree(args, against, tmp)
+            for _ in range(1 if quick else 5):
                 ours.append(_cli_tree(args, None, tmp))
                 theirs.append(_cli_tree(args, against, tmp))
         rows.append(B.row(name, what + ", wall time", B.Measure("this checkout", [w for w, _ in ours]),
@@ -416,7 +412,10 @@ def main(argv=None) -> int:
         return 0
     B = _bench_run()
     rows = [] if args.only_gate else bench_python(args.quick, B) + bench_blas_zoh(args.quick, B) + bench_blas(args.quick, B)
-    rows += bench_gate(args.quick, B, args.against)
+    if args.against:
+        rows += bench_gate(args.quick, B, args.against)
+    elif args.only_gate:
+        p.error("--only-gate: the release-gate rows need --against SRC (the sources to compare with)")
     load = os.getloadavg()[0]
     print(f"fast paths ({'quick' if args.quick else 'full'}; load average {load:.2f} at the end)")
     for r in rows:
