@@ -423,6 +423,10 @@ def test_learning_converges_to_the_true_gap(default_config, dataset, factor):
 @example(engine="double", factor=0.5, plant_request=80.0, ecu_request=80.0, r1=-20.0, burst=None)
 @example(engine="python", factor=1.0, plant_request=5.0, ecu_request=-0.5, r1=20.0, burst=None)
 @example(engine="python", factor=3.0, plant_request=-30.0, ecu_request=40.0, r1=150.0, burst=(60, 10, 1, math.inf))
+# found by this property: a motor speed of 0 (plausible, so no fault) right after start-up turns the
+# observer, the side is taken wrongly, and the law pushed 150 N m against the true stop until the time-out
+@example(engine="python", factor=2.0084, plant_request=4.883, ecu_request=-58.47, r1=13.035, burst=(3, 5, 0, 0.0))
+@example(engine="double", factor=2.4981, plant_request=30.376, ecu_request=-41.012, r1=167.054, burst=(5, 6, 0, -5.0))
 @given(engine=st.sampled_from(["python", "double"]), factor=st.floats(0.3, 3.0),
        plant_request=st.floats(-60.0, 120.0), ecu_request=st.floats(-60.0, 120.0),
        r1=st.one_of(st.floats(-100.0, -5.0), st.floats(5.0, 200.0)),

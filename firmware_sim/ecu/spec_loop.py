@@ -85,6 +85,15 @@ LASH_BRAKE_SHARE = 0.8
 #: (docs/empc_lash.md, "Hand-over").
 LASH_RESTART_SHARE = 0.5
 
+#: Share of ``lash_torque`` that, held back from the motor's speed (the
+#: contact test's residual above it), is a contact anywhere in the gap
+#: (``AJ_LASH_STALL_SHARE``): outside the approach band the law pushes with
+#: ``lash_torque`` and a free motor follows it, so half of it not followed is
+#: a stop where the estimate put none (a side taken wrongly from corrupted
+#: speeds, a gap far smaller than the map's). Nothing is learnt from it and
+#: the margin doubles.
+LASH_STALL_SHARE = 0.5
+
 #: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
 MAX_MOTOR_SPEED = 3000.0
 MAX_WHEEL_SPEED = 500.0
@@ -321,7 +330,8 @@ class SpecLoop:
         frm = np.where(from_ > 0, 1.0, -1.0)
         travelled = ahat - frm * q
         plausible = np.where(sigma * frm < 0, travelled >= 2.0 * sc.lash_alpha_min - m_floor, travelled <= mhat)
-        found = ~beyond & (res > det) & plausible
+        # Anywhere, a stall: half the traversal torque held back (LASH_STALL_SHARE).
+        found = ~beyond & (res > det) & (plausible | (res > LASH_STALL_SHARE * sc.lash_torque))
         timeout = ~beyond & ~found & (n >= sc.lash_timeout)
         hit = np.where(beyond_pos, 1, np.where(beyond_neg, -1, np.where(sigma > 0, 1, -1)))
         close = in_gap & (beyond | found)
@@ -333,13 +343,13 @@ class SpecLoop:
         lag = ((1.0 - sc.lash_filter) / sc.lash_filter) * sc.ts
         twist = F00 * np.where(res > 0, res, 0.0) + lag * np.where(sigma * y > 0, sigma * y, 0.0)
         err = -0.5 * ((ahat + frm * q) + twist)
-        learn = in_gap & found & (sigma * frm < 0)
+        learn = in_gap & found & plausible & (sigma * frm < 0)
         m_max = 2.0 * (sc.lash_alpha_max - sc.lash_alpha_min)
         a_new = _clip_band(ahat + sc.lash_learn * err, sc.lash_alpha_min, sc.lash_alpha_max)
         m_new = _clip_band((1.0 - sc.lash_learn) * mhat + sc.lash_learn * (4.0 * np.abs(err)), m_floor, m_max)
         m_fail = np.where(2.0 * mhat > m_max, m_max, 2.0 * mhat)
         ahat_out = np.where(learn, a_new, ahat)
-        mhat_out = np.where(learn, m_new, np.where((close & beyond) | lost, m_fail, mhat))
+        mhat_out = np.where(learn, m_new, np.where((close & beyond) | lost | (close & found & ~plausible), m_fail, mhat))
         new_mode = np.where(close, hit, np.where(lost, LASH_UNKNOWN, new_mode))
         n = np.where(lost, 0.0, n)
         # Hand-over: the twist beyond the stop from the shaft-torque estimate, the measured rate.

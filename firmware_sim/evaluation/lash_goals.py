@@ -188,25 +188,46 @@ def measure_goals(dataset, scenarios=GOAL_SCENARIOS, settings=SENSOR_SETTINGS, l
     metrics : dict
         ``{(sensors, scenario): {controller: {event: {metric: value}}}}``.
     """
+    from calib.design import design_point
     from calib.sensor_config import sensors_preset
-    from firmware_sim.closed_loop.runs import run_controllers
+    from firmware_sim.closed_loop.runs import ecu_loop
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate_metrics
+    from firmware_sim.ecu.stacked_loop import StackedLoop
+    from firmware_sim.vehicle.plant import HybridPlant
     from firmware_sim.vehicle.scenario import load_scenario
 
+    config = dataset.config
+    seed = config.sensors.seed
+    hz = float(design_point(config).shuffle_hz)
+    ctls = ("empc", "empc_lash")
     rows, metrics = [], {}
-    seed = dataset.config.sensors.seed
-    for sensors in settings:
-        spec = sensors_preset(sensors, seed)
-        for name in scenarios:
-            scenario = load_scenario(name)
-            _, m = run_controllers(dataset, scenario, ("empc", "empc_lash"), library, sensors=spec)
+    for name in scenarios:
+        scenario = load_scenario(name)
+        windows = window_lengths(scenario)
+        # Every run of this scenario in one batch, one vehicle each (what
+        # `calib simulate --scenario S --controller all` runs, vehicle by
+        # vehicle: the stacked batch gives each the result of its own run):
+        # per controller, each sensor setting with its seed, and where the
+        # ripple goal applies the realistic setting's further seeds.
+        runs = []
+        for sensors in settings:
+            extra = RIPPLE_SEEDS if sensors != "ideal" and max(windows.values()) >= RIPPLE_WINDOW else 1
+            runs += [(sensors, seed + j) for j in range(extra)]
+        one = scenario_plant(config, scenario)
+        tiled = type(one.params)(**{f: np.tile(getattr(one.params, f), len(ctls) * len(runs))
+                                    for f in one.params.__dataclass_fields__})
+        loop = StackedLoop([(ecu_loop(config, dataset, ctl, library), len(runs)) for ctl in ctls])
+        per_vehicle = simulate_metrics(scenario, loop, HybridPlant(tiled, config.controller.ts, one.substeps), hz,
+                                       sensors=[(sensors_preset(s, k), 1) for _ in ctls for s, k in runs])
+        got = {(ctl, run): per_vehicle[c * len(runs) + r] for c, ctl in enumerate(ctls) for r, run in enumerate(runs)}
+        for sensors in settings:
+            m = {ctl: got[(ctl, (sensors, seed))] for ctl in ctls}
             metrics[(sensors, name)] = m
-            windows = window_lengths(scenario)
+            seeds = [run for run in runs if run[0] == sensors]
             ripple = None
-            if sensors != "ideal" and max(windows.values()) >= RIPPLE_WINDOW:
-                runs = [m] + [run_controllers(dataset, scenario, ("empc", "empc_lash"), library,
-                                              sensors=sensors_preset(sensors, seed + j))[1]
-                              for j in range(1, RIPPLE_SEEDS)]
-                ripple = {c: {e: float(np.mean([r[c][e]["torque_ripple"] for r in runs])) for e in m[c]}
-                          for c in ("empc", "empc_lash")}
+            if len(seeds) > 1:
+                ripple = {c: {e: float(np.mean([got[(c, run)][e]["torque_ripple"] for run in seeds])) for e in m[c]}
+                          for c in ctls}
             rows += goal_rows(name, m, sensors, windows, ripple)
+    rows.sort(key=lambda r: settings.index(r.sensors))  # setting by setting, as the table lists them
     return rows, metrics

@@ -58,6 +58,14 @@
  * demand late, all of it gives more jerk and shaft-torque peak than eMPC at
  * a high gear; half keeps both below eMPC's (docs/empc_lash.md). */
 #define AJ_LASH_RESTART_SHARE AJ_R(0.5f, 0.5)
+/* Share of lash_torque that, not followed by the motor's speed (lash_res
+ * above it), is a contact anywhere in the gap: outside the approach band the
+ * law pushes with lash_torque and a free motor follows it (the residual stays
+ * near zero), so half of it held back is a stop where the position estimate
+ * put none (a side taken wrongly from corrupted speeds, a gap far smaller
+ * than the map's). The stop is then taken as found, nothing is learnt, and
+ * the margin doubles. */
+#define AJ_LASH_STALL_SHARE AJ_R(0.5f, 0.5)
 /* Smallest learnt approach margin, as a share of lash_margin: the position
  * estimate is never trusted closer. It is also the unit of the estimate's
  * error allowances: the contact test starts that much before the smallest
@@ -364,8 +372,10 @@ static void aj_lash_learn(aj_ctx_t *ctx, aj_real_t err)
  *    the measured speed did not follow. The gap closes (a) at a contact:
  *    lash_res above min(lash_detect, |d| / 2) where a stop can be (towards
  *    the far stop from the smallest plausible gap on, less a floor margin;
- *    back towards the start stop within lash_mhat of it); a contact on the
- *    far stop also teaches the gap size; (b) beyond the farthest plausible
+ *    back towards the start stop within lash_mhat of it), or anywhere with
+ *    lash_res above AJ_LASH_STALL_SHARE lash_torque (a stall: the margin
+ *    doubles); a plausible contact on the far stop also teaches the gap
+ *    size; (b) beyond the farthest plausible
  *    stop, 2 lash_alpha_max - lash_ahat + lash_mhat from the centre; (c)
  *    after lash_timeout samples (the side is then unknown). At (a) and (b)
  *    the eMPC takes over in contact, at (c) with the side unknown.
@@ -419,6 +429,9 @@ static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_re
         aj_real_t from = (ctx->lash_from > 0) ? AJ_ONE : -AJ_ONE;
         aj_real_t travelled = ahat - (from * q);
         uint32_t far = ((sigma * from) < AJ_ZERO) ? 1u : 0u;
+        /* where a stop can be: towards the far stop from the smallest plausible gap on, back within the margin */
+        uint32_t plausible = ((far != 0u) ? (travelled >= ((AJ_TWO * m->lash_alpha_min) - m_floor))
+                                          : (travelled <= mhat)) ? 1u : 0u;
         if (det > m->lash_detect) {
             det = m->lash_detect;
         }
@@ -428,15 +441,18 @@ static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_re
         } else if (q <= -reach) {
             aj_lash_distrust(ctx);
             aj_lash_contact(ctx, AJ_LASH_NEGATIVE, AJ_ZERO, y);
-        } else if ((res > det) && ((far != 0u) ? (travelled >= ((AJ_TWO * m->lash_alpha_min) - m_floor))
-                                                : (travelled <= mhat))) {
+        } else if ((res > det) && ((plausible != 0u) || (res > (AJ_LASH_STALL_SHARE * m->lash_torque)))) {
             /* The twist beyond the stop: the shaft-torque estimate times F0_0,
              * plus what the drivetrain moved during the filter's lag. */
             aj_real_t lag = ((AJ_ONE - m->lash_filter) / m->lash_filter) * m->ts;
             aj_real_t v = sigma * y;
             aj_real_t twist = (f00 * ((res > AJ_ZERO) ? res : AJ_ZERO)) + (lag * ((v > AJ_ZERO) ? v : AJ_ZERO));
-            if (far != 0u) {
+            if (plausible == 0u) {
+                aj_lash_distrust(ctx); /* a stall: the stop was not where the estimate had it */
+            } else if (far != 0u) {
                 aj_lash_learn(ctx, -AJ_HALF * ((ahat + (from * q)) + twist));
+            } else {
+                /* back on the start stop: nothing to learn */
             }
             aj_lash_contact(ctx, (sigma > AJ_ZERO) ? AJ_LASH_POSITIVE : AJ_LASH_NEGATIVE, sigma * twist, y);
         } else if (n >= m->lash_timeout) {
