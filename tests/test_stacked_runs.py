@@ -119,3 +119,16 @@ def test_the_side_process_hands_back_errors():
         side_process.start(_dies, parallel=True)()
     assert side_process.start(sum, [1, 2], parallel=True)() == 3
     assert side_process.start(sum, [1, 2], parallel=False)() == 3
+
+
+def _can_fork_here(_):
+    return side_process.can_fork()
+
+
+@NEEDS_FORK
+def test_a_daemonic_process_runs_the_gate_inline():
+    """A worker of a process pool is daemonic and may not fork: the gate runs inline there."""
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        assert pool.map(_can_fork_here, [0]) == [False]

@@ -22,8 +22,11 @@ __all__ = ["can_fork", "start"]
 
 
 def can_fork() -> bool:
-    """A child process can run beside this one: ``fork`` exists and there is a second core."""
-    return (os.cpu_count() or 1) > 1 and "fork" in multiprocessing.get_all_start_methods()
+    """A child process can run beside this one: ``fork`` exists, there is a
+    second core, and this process may have children (a daemonic one, such as
+    a worker of a process pool, may not)."""
+    return ((os.cpu_count() or 1) > 1 and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon)
 
 
 def start(fn: Callable, *args, parallel: bool | None = None) -> Callable[[], object]:
