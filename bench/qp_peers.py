@@ -312,22 +312,75 @@ def choose_eps(exe: Path, references: dict, accuracy: float, check: int = 0) -> 
     return eps, errors
 
 
-def tune_osqp(exe: Path, references: dict, accuracy: float, seconds) -> tuple[int, float, dict]:
-    """The OSQP settings a user would pick: for each check_termination of
-    :data:`CHECK_LADDER` the loosest accurate tolerance (:func:`choose_eps`),
-    then the pair whose modes take least time together.
+#: check_termination when valgrind is absent (no instruction counts to choose
+#: by): OSQP's own default, a fixed setting that no measurement of ours chose.
+FALLBACK_CHECK = 25
 
-    ``seconds(check, eps)`` is that time (the caller's measurement).
+
+def osqp_errors(exe: Path, references: dict, eps: float, check: int) -> dict:
+    """Largest first-move error (N m) of every mode of ``references``
+    ({mode: first moves}) with OSQP at ``eps`` and ``check``."""
+    return {m: float(np.abs(first_moves(exe, m, ref.size, eps, check) - ref).max()) for m, ref in references.items()}
+
+
+def tune_osqp(exe: Path, references: dict, accuracy: float, instructions=None, checks=CHECK_LADDER,
+              loosest_only: bool = False) -> dict:
+    """OSQP's settings by a deterministic criterion: of every pair of
+    ``checks`` x :data:`EPS_LADDER` whose first moves are all within
+    ``accuracy`` (N m) of ``references``, the one with the fewest instructions
+    summed over the modes.
+
+    Parameters
+    ----------
+    exe : Path
+        The ``c_step`` driver.
+    references : dict
+        ``{mode: exact first moves (N m)}``, one per sample of the sequence.
+    accuracy : float
+        Largest first-move error allowed, N m (the float law's own).
+    instructions : callable, optional
+        ``instructions(check, eps) -> {mode: instructions per step}``
+        (callgrind, exact); None without valgrind: then check_termination is
+        :data:`FALLBACK_CHECK` with its loosest accurate tolerance.
+    checks : sequence of int
+        check_termination values tried.
+    loosest_only : bool
+        Count only each check's loosest accurate tolerance (a smoke run).
 
     Returns
     -------
-    (check, eps, errors)
+    dict
+        ``check``, ``eps``, ``errors`` ({mode: N m}), ``instructions``
+        ({mode: per step} or None), ``accurate`` (bool), ``criterion`` (str)
+        and ``candidates``: every pair tried with its largest error and, where
+        counted, its instructions (the evidence of the choice).
     """
-    best = None
-    for check in CHECK_LADDER:
-        eps, errors = choose_eps(exe, references, accuracy, check)
-        accurate = max(errors.values()) <= accuracy
-        key = (not accurate, seconds(check, eps))
-        if best is None or key < best[0]:
-            best = (key, check, eps, errors)
-    return best[1], best[2], best[3]
+    candidates = []
+    for check in (FALLBACK_CHECK,) if instructions is None else checks:
+        counted = False
+        for eps in EPS_LADDER:
+            errors = osqp_errors(exe, references, eps, check)
+            cand = {"check": check, "eps": eps, "max_error": max(errors.values()), "errors": errors,
+                    "accurate": max(errors.values()) <= accuracy, "instructions": None}
+            if cand["accurate"] and instructions is not None and not (loosest_only and counted):
+                cand["instructions"] = instructions(check, eps)
+                counted = True
+            candidates.append(cand)
+    counted = [c for c in candidates if c["instructions"] is not None]
+    if counted:
+        # Fewest instructions; ties (none expected: counts are exact) to the looser tolerance, then the lower check.
+        best = min(counted, key=lambda c: (sum(c["instructions"].values()), -c["eps"], c["check"]))
+        criterion = "fewest callgrind instructions over the OSQP modes among the accurate pairs"
+    else:
+        accurate = [c for c in candidates if c["accurate"]]
+        # No count (no valgrind), or no accurate pair: the loosest accurate, else the most accurate.
+        best = (accurate[0] if accurate else min(candidates, key=lambda c: (c["max_error"], c["check"])))
+        criterion = (f"valgrind absent: check_termination {FALLBACK_CHECK} (OSQP's default), " if instructions is None
+                     else "") + ("the loosest accurate tolerance" if accurate else
+                                 "no pair reaches the accuracy: the most accurate")
+    table = [{k: c[k] for k in ("check", "eps", "max_error", "accurate")}
+             | {"instructions": None if c["instructions"] is None else sum(c["instructions"].values())}
+             for c in candidates]
+    return {"check": best["check"], "eps": best["eps"], "errors": best["errors"],
+            "instructions": best["instructions"], "accurate": best["accurate"], "criterion": criterion,
+            "candidates": table}
