@@ -351,7 +351,7 @@ def startup(res: Results) -> str:
         cells = [label, f"{sig(o['median'], 2)} s ({sig(o['min'], 2)})", ratio(o["over_python_median"])]
         if "theirs" in case:
             t = case["theirs"]
-            cells.append(f"{sig(t['median'], 3)} s, {ratio(t['median'] / o['median'])} slower"
+            cells.append(f"{sig(t['median'], 2)} s, {ratio(t['median'] / o['median'])} slower"
                          if case["case"] != "python -c pass" else f"{sig(t['median'], 2)} s")
         rows.append(cells)
     head = ["case", "median (min)", "/ `python -c pass`"]
@@ -577,6 +577,20 @@ def campaign_scale(res: Results) -> str:
                     f"peak RSS per worker, N = {mem_n[0]} / {mem_n[1]}", "measured, load average start / end"],
                    rows)
     growth = [100 * (_scale(res, e)[1]["memory_flat_in_n"]["max_ratio_large_over_small"] - 1) for e in labels]
+    loaded = []
+    for engine in labels:
+        rec, f = _scale(res, engine)
+        m = rec["machine"]
+        # The load at the start is the other jobs' (the run's own workers add to the load at the end).
+        if f["speedup_2_over_1"] < 1.6 and m["load_start"][0] > m["cores"] - 1:
+            loaded.append((engine, m))
+    if loaded:
+        # A missed goal next to its cause as measured: the other jobs' load on the same cores.
+        loads = ", ".join(f"{m['load_start'][0]:.1f} (`{e}`)" for e, m in loaded)
+        table += (f"\nThe speed-up goal is missed in this run, which started at a load average of {loads} on "
+                  f"{loaded[0][1]['cores']} cores (the machine's other jobs and the runs just before it): with "
+                  "more runnable processes than cores the second worker had no core of its own. Rerun the row on "
+                  "an idle machine to test the goal.\n")
     per_worker = (_scale(res, "c")[1]["one_worker"]["variant_runs_per_s"]
                   / _scale(res, "python")[1]["one_worker"]["variant_runs_per_s"])
     return (f"{intro}\n\n{table}\nMemory is flat in N: the worker's peak RSS is set by the chunk (the metrics-only "
