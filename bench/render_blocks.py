@@ -456,6 +456,8 @@ def c_api_armstep(res: Results) -> str:
     r = _arm(res)
     d = r["details"]
     model = d["cycle_model"]
+    worst = f"{d['cycles_max'] / d['mhz']:.1f}"
+    peak = f" ({worst} us at the maximum)" if worst != f"{d['us']:.1f}" else ""
     return (
         f"* instructions per `aj_step` counted on the target: {instr(r['ours'])} mean, {d['instructions_max']} max "
         f"on the {d['samples']} samples of the closed-loop sequence of `bench/c_step.c` (`python -m bench.run "
@@ -464,8 +466,8 @@ def c_api_armstep(res: Results) -> str:
         f"+{model['divide_sqrt']} for each `vdiv.f32`/`vsqrt.f32`, +{model['load_store']} per load or store "
         f"(pipelining of back-to-back accesses ignored), +{model['per_register']} per register of a "
         f"push/pop/multiple transfer, +{model['taken_branch']} per taken branch (pipeline refill), zero-wait-state "
-        f"memory. At {d['mhz']:g} MHz that is {d['us']:.1f} us ({d['cycles_max'] / d['mhz']:.1f} us at the "
-        f"maximum), {sig(d['sample_pct'], 2)} % of the {d['ts_s'] * 1e3:g} ms sample. `tests/test_target_run.py` "
+        f"memory. At {d['mhz']:g} MHz that is {d['us']:.1f} us{peak}, {sig(d['sample_pct'], 2)} % of the "
+        f"{d['ts_s'] * 1e3:g} ms sample. `tests/test_target_run.py` "
         "counts the thesis inputs with mass and gear sweeping every sample and records its figures in CI's "
         "output.\n")
 
@@ -654,12 +656,41 @@ BLOCKS = {
 }
 
 
+#: Prose lines of a block are wrapped to this width (the pages' own); table rows never are.
+WIDTH = 78
+
+
+def wrap(markdown: str) -> str:
+    """``markdown`` with every prose line wrapped at :data:`WIDTH` (a bullet's
+    continuation indented under its text); table rows and blank lines kept."""
+    import textwrap
+
+    out = []
+    for line in markdown.split("\n"):
+        if not line or line.startswith("|"):
+            out.append(line)
+            continue
+        bullet = re.match(r"[-*] ", line)
+        lines = textwrap.wrap(line, WIDTH, subsequent_indent="  " if bullet else "", break_long_words=False,
+                              break_on_hyphens=False)
+        # A continuation that Markdown would read as a list item, heading, quote or table row stays on
+        # the line before (a little past the width).
+        kept = [lines[0]]
+        for more in lines[1:]:
+            if re.match(r"\s*(?:[-*+] |\d+[.)] |#|>|\|)", more):
+                kept[-1] += " " + more.strip()
+            else:
+                kept.append(more)
+        out.append("\n".join(kept))
+    return "\n".join(out)
+
+
 def render_blocks(res: Results) -> dict[str, str]:
     """Every block's Markdown."""
     out = {}
     for name, fn in BLOCKS.items():
         try:
-            out[name] = fn(res)
+            out[name] = wrap(fn(res))
         except (KeyError, TypeError, IndexError) as exc:
             raise RenderError(f"block bench:{name}: the results files lack a figure it needs ({exc!r}); "
                               "regenerate them (docs/benchmarks.md)") from None
