@@ -7,8 +7,11 @@ as JSON) and writes ``bench/results/NAME.json`` (or ``-o FILE``): the
 figures, the command and the machine (see :func:`finish`). In ``COMMAND``, ``{json}`` stands for a
 temporary file the script writes its figures to, ``{tmp}`` for a temporary
 folder (with ``--figures FILE``, the figures are read from ``{tmp}/FILE``;
-``--keep`` keeps only those top-level keys of them); a leading ``python`` is
-this interpreter; it runs in the repository's root. The record's
+``--keep`` keeps only those top-level keys of them), ``{src:REV}`` for this
+repository's sources at commit ``REV`` (``git archive`` into ``{tmp}/HASH``,
+the first 12 digits of the commit; the record's ``sources`` maps ``REV`` to
+the full hash), e.g. for a script's ``--against SRC``; a leading ``python``
+is this interpreter; it runs in the repository's root. The record's
 ``machine.seconds`` is the command's wall time. For example::
 
     python -m bench.record fast_paths -- python -m bench.fast_paths --json {json}
@@ -120,6 +123,27 @@ def write_json(path, record: dict) -> None:
     Path(path).write_text(json.dumps(record, indent=1, sort_keys=False) + "\n")
 
 
+#: ``{src:REV}`` in a command: this repository's tree at REV.
+SOURCES = re.compile(r"\{src:([^}]+)\}")
+
+
+def extract_sources(rev: str, folder: Path) -> tuple[str, Path]:
+    """This repository's tree at ``rev`` extracted into ``folder/HASH12``; ``(full hash, that path)``."""
+    import io
+    import tarfile
+
+    found = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=REPO, capture_output=True,
+                           text=True)
+    if found.returncode != 0:
+        raise ValueError(f"{{src:{rev}}}: not a commit of this repository")
+    commit = found.stdout.strip()
+    tar = subprocess.run(["git", "archive", "--format=tar", commit], cwd=REPO, capture_output=True, check=True).stdout
+    dest = Path(folder) / commit[:12]
+    with tarfile.open(fileobj=io.BytesIO(tar)) as archive:
+        archive.extractall(dest)
+    return commit, dest
+
+
 def _shown(command) -> str:
     """The command as a shell line, its ``{json}`` / ``{tmp}`` placeholders unquoted."""
     return " ".join(a if re.fullmatch(r"[\w@%+=:,./{}^-]+", a) else shlex.quote(a) for a in command)
@@ -148,7 +172,15 @@ def main(argv=None) -> int:
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         figures = Path(tmp) / (args.figures or "figures.json")
-        run = [a.replace("{json}", str(Path(tmp) / "figures.json")).replace("{tmp}", tmp) for a in command]
+        sources = {}
+        try:
+            for rev in dict.fromkeys(m.group(1) for a in command for m in SOURCES.finditer(a)):
+                sources[rev] = extract_sources(rev, Path(tmp))
+        except ValueError as exc:
+            print(f"python -m bench.record: {exc}", file=sys.stderr)
+            return 2
+        run = [SOURCES.sub(lambda m: str(sources[m.group(1)][1]), a) for a in command]
+        run = [a.replace("{json}", str(Path(tmp) / "figures.json")).replace("{tmp}", tmp) for a in run]
         if run[0] == "python":
             run[0] = sys.executable
         started = start(_shown(command))
@@ -165,6 +197,8 @@ def main(argv=None) -> int:
                 return 1
             data = {k: data[k] for k in args.keep}
         rec = finish(started, figures=data)
+        if sources:
+            rec["sources"] = {rev: commit for rev, (commit, _) in sources.items()}
     out = Path(args.output) if args.output else RESULTS / f"{args.name}.json"
     write_json(out, rec)
     print(f"wrote {out}")

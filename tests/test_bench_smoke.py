@@ -2,11 +2,14 @@
 
 import importlib.util
 import json
+import shlex
 import shutil
 import sys
 from pathlib import Path
 
 import pytest
+
+from conftest import require_tool
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "run.py"
 
@@ -115,3 +118,25 @@ def test_fast_paths_quick_runs(tmp_path, capsys):
                                          "blas_wall", "blas_cpu"]
     assert all(r["ours"] > 0 and r["reference"] > 0 and r["ours_runs"] == r["reference_runs"] for r in rows)
     assert "ratio" in capsys.readouterr().out
+
+
+def test_record_wraps_a_command_with_its_machine(tmp_path):
+    """python -m bench.record: the command's figures ({json}), another commit's sources ({src:REV}) and the machine."""
+    spec = importlib.util.spec_from_file_location("bench_record_t", BENCH.parent / "record.py")
+    rec = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rec)
+    require_tool("git", "{src:REV} extracts a commit of this repository")
+    out = tmp_path / "r.json"
+    script = ("import json, os, sys; json.dump({'has_calib': os.path.isdir(os.path.join(sys.argv[2], 'calib'))}, "
+              "open(sys.argv[1], 'w'))")
+    assert rec.main(["probe", "-o", str(out), "--", "python", "-c", script, "{json}", "{src:HEAD}"]) == 0
+    record = json.loads(out.read_text())
+    assert record["figures"] == {"has_calib": True}
+    assert record["command"] == f"python -c {shlex.quote(script)} {{json}} {{src:HEAD}}"
+    assert set(rec.MACHINE_FIELDS) <= set(record["machine"]) and list(record["sources"]) == ["HEAD"]
+    assert record["sources"]["HEAD"] == record["machine"]["commit"]
+    # A command that writes no figures is no results file.
+    assert rec.main(["probe", "-o", str(tmp_path / "none.json"), "--", "python", "-c", "pass"]) == 2
+    assert rec.main(["probe", "-o", str(tmp_path / "bad.json"), "--", "python", "-c", "import sys; sys.exit(3)",
+                     "{json}"]) == 1
+    assert not (tmp_path / "bad.json").exists()
