@@ -24,7 +24,7 @@ class RenderError(Exception):
 #: Results file -> how it is written (named when it is missing; docs/benchmarks.md has the sequence).
 MAKERS = {
     "run": "python -m bench.run",
-    "fast_paths": "python -m bench.record fast_paths -- python -m bench.fast_paths --json {json}",
+    "fast_paths": "python -m bench.record fast_paths -- python -m bench.fast_paths --json {json} --against {src:REV}",
     "startup": "python -m bench.record startup -- python bench/startup.py --against-commit REV --json {json}",
     "campaign_scale_python": "python -m bench.record campaign_scale_python -- python bench/campaign_scale.py "
                              "--engine python --json {json}",
