@@ -325,9 +325,10 @@ static void aj_lash_contact(aj_ctx_t *ctx, int32_t side, aj_real_t twist, aj_rea
 }
 
 /*
- * A gap closed without a measured contact (beyond the farthest plausible
- * stop, or after lash_timeout samples): the learnt margin doubles (within
- * its band), as the estimate has just been wrong.
+ * A gap closed without a contact where the estimate expected one (beyond
+ * the farthest plausible stop, a stall elsewhere, or after lash_timeout
+ * samples): the learnt margin doubles (within its band), as the estimate
+ * has just been wrong.
  */
 static void aj_lash_distrust(aj_ctx_t *ctx)
 {

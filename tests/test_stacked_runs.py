@@ -111,12 +111,18 @@ def _dies():
     os._exit(3)
 
 
+def _unpicklable():
+    return lambda: None  # a lambda does not pickle
+
+
 @NEEDS_FORK
 def test_the_side_process_hands_back_errors():
     with pytest.raises(ValueError, match="no lash tables"):
         side_process.start(_fails, parallel=True)()
     with pytest.raises(RuntimeError, match="ended without a result \\(exit code 3\\)"):
         side_process.start(_dies, parallel=True)()
+    with pytest.raises(RuntimeError, match="result could not be sent back"):
+        side_process.start(_unpicklable, parallel=True)()
     assert side_process.start(sum, [1, 2], parallel=True)() == 3
     assert side_process.start(sum, [1, 2], parallel=False)() == 3
 
@@ -132,3 +138,30 @@ def test_a_daemonic_process_runs_the_gate_inline():
 
     with multiprocessing.get_context("fork").Pool(1) as pool:
         assert pool.map(_can_fork_here, [0]) == [False]
+
+
+def test_one_vehicle_segments_are_one_vehicle_runs(setup):
+    """A segment of one vehicle, as the goals of empc_lash stack them: the
+    metrics of a one-vehicle run of its own (one plant formula for any batch size)."""
+    cfg, ds, hz = setup
+    sc = load_scenario("lash_creep")
+    one = PlantParams.from_config(cfg, mass=sc.mass, gear_ratio=sc.gear_ratio)
+    tiled = type(one)(**{f: np.tile(getattr(one, f), 4) for f in one.__dataclass_fields__})
+    real = sensors_preset("realistic", 1)
+    loop = StackedLoop([(SpecLoop(ds.tables("empc"), "empc"), 2), (SpecLoop(ds.tables("empc_lash"), "empc_lash"), 2)])
+    stacked = simulate_metrics(sc, loop, HybridPlant(tiled, cfg.controller.ts), hz,
+                               sensors=[(None, 1), (real, 1), (None, 1), (real, 1)])
+    for j, (ctl, spec) in enumerate([("empc", None), ("empc", real), ("empc_lash", None), ("empc_lash", real)]):
+        alone = simulate_metrics(sc, SpecLoop(ds.tables(ctl), ctl), HybridPlant(one, cfg.controller.ts), hz,
+                                 sensors=spec)
+        assert stacked[j:j + 1] == alone, (ctl, spec)
+
+
+def test_simulate_takes_one_scenario(setup):
+    cfg, ds, _ = setup
+    sc = load_scenario("tip_out")
+    plant = HybridPlant(_params(cfg, np.full(2, 1800.0), np.full(2, 10556.0)), cfg.controller.ts)
+    with pytest.raises(TypeError, match="simulate_metrics"):
+        from firmware_sim.closed_loop.simulate import simulate
+
+        simulate([(sc, 2)], SpecLoop(ds.tables("empc"), "empc"), plant)

@@ -139,6 +139,8 @@ def simulate(
     -------
     SimResult
     """
+    if not isinstance(scenario, Scenario):
+        raise TypeError("scenario: simulate runs one Scenario (stacked segments: simulate_metrics)")
     return _run(scenario, loop, plant, progress, ecu_mass, ecu_gear,
                 lambda n_samples, state: _FullLog(loop.controller, plant, n_samples, state), sensors, sensor_keys)
 

@@ -324,9 +324,9 @@ class SpecLoop:
         det = np.where(det > sc.lash_detect, sc.lash_detect, det)
         beyond_pos, beyond_neg = q >= reach, q <= -reach
         beyond = beyond_pos | beyond_neg
-        # A contact counts only where a stop can be: towards the far stop not
+        # A contact counts where a stop can be: towards the far stop not
         # before the smallest plausible gap, back towards the start stop not
-        # before its margin (elsewhere the residual is noise).
+        # before its margin (elsewhere a small residual is noise; a stall, below, is not).
         frm = np.where(from_ > 0, 1.0, -1.0)
         travelled = ahat - frm * q
         plausible = np.where(sigma * frm < 0, travelled >= 2.0 * sc.lash_alpha_min - m_floor, travelled <= mhat)

@@ -4,8 +4,12 @@ A robustness check compares controllers (and sensor settings) on the same
 vehicles. Run one after the other, each run pays the per-sample overhead of
 the plant, the sensors and the metrics again; stacked, the vehicles of every
 loop step in one plant batch. Each loop sees only its own slice of the
-batch, so every vehicle's result is the one it has in a run of its own loop
-(the loops and the plant keep no state across vehicles).
+batch, and neither the loops nor the plant's step mix vehicles, so every
+vehicle's result is the one it has in a run of its own loop, given the same
+plant sub-steps (a batch's sub-step count is the finest any of its vehicles
+needs: stack copies of the same vehicles, as the checks do). It runs under
+:func:`~firmware_sim.closed_loop.simulate.simulate_metrics` (it keeps no
+``snapshot`` of the scheduling inputs for a whole log).
 """
 
 from __future__ import annotations

@@ -25,8 +25,8 @@ def can_fork() -> bool:
     """A child process can run beside this one: ``fork`` exists, there is a
     second core, and this process may have children (a daemonic one, such as
     a worker of a process pool, may not)."""
-    return ((os.cpu_count() or 1) > 1 and "fork" in multiprocessing.get_all_start_methods()
-            and not multiprocessing.current_process().daemon)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores > 1 and "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
 
 
 def start(fn: Callable, *args, parallel: bool | None = None) -> Callable[[], object]:
@@ -51,7 +51,12 @@ def start(fn: Callable, *args, parallel: bool | None = None) -> Callable[[], obj
             outcome = (True, fn(*args))
         except BaseException as exc:  # noqa: BLE001 - handed to the parent, which raises it
             outcome = (False, exc)
-        send.send(outcome)
+        try:
+            send.send(outcome)
+        except Exception as exc:  # noqa: BLE001 - a value or error that does not pickle: say what it was
+            send.send((False, RuntimeError(f"{getattr(fn, '__name__', 'computation')}: its "
+                                           f"{'result' if outcome[0] else 'error ' + repr(outcome[1])} could not be "
+                                           f"sent back ({exc})")))
         send.close()
 
     proc = ctx.Process(target=child, daemon=True)

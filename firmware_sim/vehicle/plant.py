@@ -293,7 +293,6 @@ class HybridPlant:
         self._fact = np.array([1.0 / math.factorial(k) for k in range(self.TAYLOR_ORDER + 1)])
         self.chatter_holds = np.zeros(params.n, dtype=np.int64)
         self._ts_rows = _shaft_torque_row(params)
-        self._ts_row = self._ts_rows[0].copy()
 
     def _taylor_error(self, h):
         T = np.broadcast_to(np.eye(6), self.M.shape).copy()
@@ -360,7 +359,8 @@ class HybridPlant:
             else:
                 z_new = np.einsum("nij,nj->ni", Phi_c, z)
             # Leaving the mode's domain: g = W z + w0 > 0 (see _switch_functions).
-            Ts = z_new @ self._ts_row if n == 1 else np.einsum("nj,nj->n", self._ts_rows, z_new)
+            # One formula for any batch size: a vehicle's bits do not depend on the batch it runs in.
+            Ts = np.einsum("nj,nj->n", self._ts_rows, z_new)
             theta_b = z_new[:, 3]
             out = np.where(mode == POS_CONTACT, Ts < 0,
                            np.where(mode == NEG_CONTACT, Ts > 0, np.abs(theta_b) > p.alpha))
