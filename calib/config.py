@@ -36,7 +36,7 @@ from calib.errors import ConfigError
 from calib.sensor_config import Sensors
 from calib.strict_model import NonNegative, Positive, StrictModel
 from calib.validation_errors import MAX_VALUE_CHARS, format_validation_error
-from calib.yaml_text import load_yaml_text
+from calib.yaml_text import load_yaml_text, read_text_file
 
 __all__ = [
     "Config",
@@ -784,14 +784,7 @@ def load_config(path: Optional[Union[str, Path]] = None) -> Config:
         text, source = default_config_text(), "built-in default"
     else:
         source = str(path)
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ConfigError(f"{source}: no such file") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{source}: is a directory, expected a YAML file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{source}: cannot read: {exc}") from None
+        text = read_text_file(path, source)
     data = load_yaml_text(text, source)
     # An empty overlay (no text, only comments) differs from the default in no key.
     return parse_config({} if data is None else data, source)

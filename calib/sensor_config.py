@@ -182,7 +182,6 @@ def sensors_option(value, default: Sensors) -> Sensors:
     ConfigError
         One line per problem, naming the file and field.
     """
-    from pathlib import Path
 
     from pydantic import ValidationError
 
@@ -193,14 +192,9 @@ def sensors_option(value, default: Sensors) -> Sensors:
     if value in PRESETS:
         return sensors_preset(value, default.seed)
     from calib.validation_errors import format_validation_error
-    from calib.yaml_text import load_yaml_text
+    from calib.yaml_text import load_yaml_text, read_text_file
 
-    try:
-        text = Path(value).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"--sensors {value}: no such file (or a preset: {', '.join(PRESETS)})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"--sensors {value}: cannot read: {exc}") from None
+    text = read_text_file(value, f"--sensors {value}", f"no such file (or a preset: {', '.join(PRESETS)})")
     data = load_yaml_text(text, value)
     if not (isinstance(data, dict) and set(data) == {"sensors"}):
         raise ConfigError(f"--sensors {value}: must hold one mapping, sensors: {{preset: ..., motor_speed: ..., "

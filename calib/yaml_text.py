@@ -8,13 +8,14 @@ naming the key's path and both lines.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import yaml
 
 from calib.errors import ConfigError
 
-__all__ = ["load_yaml_text"]
+__all__ = ["load_yaml_text", "read_text_file"]
 
 
 def _duplicates(node, path, out):
@@ -79,3 +80,29 @@ def load_yaml_text(text: str, source: str) -> Any:
         raise ConfigError(f"{source}: nested too deeply to be a config") from None
     finally:
         loader.dispose()
+
+
+def read_text_file(path, name: str, missing: str = "no such file") -> str:
+    """The text of a UTF-8 file the user named (a config, scenario, sensors or distribution file).
+
+    Parameters
+    ----------
+    path : path-like
+    name : str
+        How messages name it (the path, or the option and the path).
+    missing : str
+        What a missing file is called (the message after ``name:``).
+
+    Raises
+    ------
+    ConfigError
+        One line: missing, a directory, or unreadable (not UTF-8, no permission).
+    """
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{name}: {missing}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{name}: is a directory, expected a YAML file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{name}: cannot read: {exc}") from None

@@ -32,7 +32,6 @@ count, execution order, or the distributions of the other parameters.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
@@ -40,6 +39,7 @@ from pydantic import Field, ValidationError, model_validator
 from scipy.special import ndtr, ndtri
 
 from calib.config import format_validation_error, load_yaml_text
+from calib.yaml_text import read_text_file
 from calib.errors import ConfigError
 from calib.strict_model import StrictModel
 
@@ -263,12 +263,7 @@ def load_distributions(path, config, scenario) -> CampaignDistributions:
     data = {}
     source = str(path)
     if path is not None:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: no such distribution file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: cannot read: {exc}") from None
+        text = read_text_file(path, str(path), "no such distribution file")
         data = load_yaml_text(text, source)
         if data is None:
             data = {}

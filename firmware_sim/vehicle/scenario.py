@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import re
 from importlib import resources
-from pathlib import Path
 from typing import Annotated, Optional
 
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from calib.config import format_validation_error, load_yaml_text
+from calib.yaml_text import read_text_file
 from calib.errors import ConfigError
 from calib.strict_model import StrictModel
 from firmware_sim.vehicle.scenarios import BUILTIN_SCENARIOS
@@ -161,12 +161,7 @@ def load_scenario(spec: str) -> Scenario:
         text = resources.files("firmware_sim.vehicle.scenarios").joinpath(f"{spec}.yaml").read_text(encoding="utf-8")
     else:
         source = spec
-        try:
-            text = Path(spec).read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ConfigError(f"{spec}: no such scenario file (built-in: {', '.join(BUILTIN_SCENARIOS)})") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{spec}: cannot read: {exc}") from None
+        text = read_text_file(spec, spec, f"no such scenario file (built-in: {', '.join(BUILTIN_SCENARIOS)})")
     data = load_yaml_text(text, source)
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: the top level must be a mapping of keys")
