@@ -327,13 +327,19 @@ def bench_blas_zoh(quick, B):
     ]
 
 
-def _cli(args, threads, cwd):
-    """Wall and CPU seconds (user + sys) of one ``calib`` run in a fresh process."""
-    env = dict(os.environ, **{v: str(threads) for v in BLAS_THREAD_VARIABLES})
+def _cli(args, cwd, threads=None, src=None):
+    """Wall and CPU seconds (user + sys, with child processes) of one ``calib``
+    run in a fresh process: with ``threads`` BLAS threads (default: what
+    ``calib`` asks for), from this checkout or (``src``) another's sources."""
+    env = dict(os.environ)
+    if threads is not None:
+        env.update({v: str(threads) for v in BLAS_THREAD_VARIABLES})
+    if src is not None:
+        env["PYTHONPATH"] = os.path.abspath(src)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "calib_cli.main", *args], cwd=cwd, env=env, check=True,
-                   stdout=subprocess.DEVNULL)
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -347,29 +353,14 @@ def bench_blas(quick, B):
                 ["verify", str(REPO / "maps" / "thesis_van.json"), "-o", str(Path(tmp) / "v")])
         one, many = [], []
         for _ in range(reps):
-            one.append(_cli(args, 1, tmp))
-            many.append(_cli(args, cores, tmp))
+            one.append(_cli(args, tmp, threads=1))
+            many.append(_cli(args, tmp, threads=cores))
     what = f"calib {args[0]}{' MAP' if len(args) > 1 else ''} in a fresh process, {cores} cores"
     label_one, label_many = "one BLAS thread (calib now)", f"{cores} BLAS threads (OpenBLAS default, before)"
     return [B.row("blas_wall", what + ", wall time", B.Measure(label_one, [w for w, _ in one]),
                   B.Measure(label_many, [w for w, _ in many])),
             B.row("blas_cpu", what + ", CPU time (user + sys)", B.Measure(label_one, [c for _, c in one], "s CPU"),
                   B.Measure(label_many, [c for _, c in many], "s CPU"))]
-
-
-def _cli_tree(args, src, cwd):
-    """Wall and CPU seconds (user + sys, with child processes) of one ``calib``
-    run in a fresh process, from this checkout or (``src``) another's sources."""
-    env = dict(os.environ)
-    if src is not None:
-        env["PYTHONPATH"] = os.path.abspath(src)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "calib_cli.main", *args], cwd=cwd, env=env, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def bench_gate(quick, B, against):
@@ -384,11 +375,11 @@ def bench_gate(quick, B, against):
         ours, theirs = [], []
         with tempfile.TemporaryDirectory() as tmp:
             if not quick:
-                _cli_tree(args, None, tmp)  # warm the file cache (and any byte-compiling) once each
-                _cli_tree(args, against, tmp)
+                _cli(args, tmp)  # warm the file cache (and any byte-compiling) once each
+                _cli(args, tmp, src=against)
             for _ in range(1 if quick else 5):
-                ours.append(_cli_tree(args, None, tmp))
-                theirs.append(_cli_tree(args, against, tmp))
+                ours.append(_cli(args, tmp))
+                theirs.append(_cli(args, tmp, src=against))
         rows.append(B.row(name, what + ", wall time", B.Measure("this checkout", [w for w, _ in ours]),
                           B.Measure(f"--against {os.path.basename(os.path.abspath(against))}", [w for w, _ in theirs])))
         rows.append(B.row(name + "_cpu", what + ", CPU time (user + sys, with the gate's child process)",

@@ -146,7 +146,7 @@ def test_one_vehicle_segments_are_one_vehicle_runs(setup):
     cfg, ds, hz = setup
     sc = load_scenario("lash_creep")
     one = PlantParams.from_config(cfg, mass=sc.mass, gear_ratio=sc.gear_ratio)
-    tiled = type(one)(**{f: np.tile(getattr(one, f), 4) for f in one.__dataclass_fields__})
+    tiled = one.tiled(4)
     real = sensors_preset("realistic", 1)
     loop = StackedLoop([(SpecLoop(ds.tables("empc"), "empc"), 2), (SpecLoop(ds.tables("empc_lash"), "empc_lash"), 2)])
     stacked = simulate_metrics(sc, loop, HybridPlant(tiled, cfg.controller.ts), hz,

@@ -214,8 +214,7 @@ def measure_goals(dataset, scenarios=GOAL_SCENARIOS, settings=SENSOR_SETTINGS, l
             extra = RIPPLE_SEEDS if sensors != "ideal" and max(windows.values()) >= RIPPLE_WINDOW else 1
             runs += [(sensors, seed + j) for j in range(extra)]
         one = scenario_plant(config, scenario)
-        tiled = type(one.params)(**{f: np.tile(getattr(one.params, f), len(ctls) * len(runs))
-                                    for f in one.params.__dataclass_fields__})
+        tiled = one.params.tiled(len(ctls) * len(runs))
         loop = StackedLoop([(ecu_loop(config, dataset, ctl, library), len(runs)) for ctl in ctls])
         per_vehicle = simulate_metrics(scenario, loop, HybridPlant(tiled, config.controller.ts, one.substeps), hz,
                                        sensors=[(sensors_preset(s, k), 1) for _ in ctls for s, k in runs])

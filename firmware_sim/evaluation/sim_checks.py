@@ -15,7 +15,7 @@ and its settling time within ``max_settling_time`` (nothing unstable).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -323,7 +323,7 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_rando
         groups.setdefault(part.duration, []).append(part)
     for group in groups.values():
         copies = len(ctls) * len(group) * len(settings)
-        tiled = type(params)(**{f.name: np.tile(getattr(params, f.name), copies) for f in fields(params)})
+        tiled = params.tiled(copies)
         block = n * len(group) * len(settings)  # one controller's vehicles
         watch = GapWatch(SpecLoop(dataset.tables("empc_lash"), "empc_lash"))
         loop = StackedLoop([(SpecLoop(dataset.tables("empc"), "empc"), block), (watch, block)])

@@ -108,9 +108,13 @@ class PlantParams:
         """The parameters of vehicle ``v`` alone (arrays of shape (1,), views)."""
         return self.vehicles(slice(v, v + 1))
 
-    def vehicles(self, which: slice) -> "PlantParams":
-        """The parameters of the vehicles ``which`` (a slice; views)."""
+    def vehicles(self, which) -> "PlantParams":
+        """The parameters of the vehicles ``which`` (a slice: views; or an index array: copies)."""
         return type(self)(**{f.name: getattr(self, f.name)[which] for f in fields(self)})
+
+    def tiled(self, copies: int) -> "PlantParams":
+        """``copies`` copies of the batch one after the other (for a stacked run)."""
+        return type(self)(**{f.name: np.tile(getattr(self, f.name), copies) for f in fields(self)})
 
     @classmethod
     def from_config(cls, config, mass=None, gear_ratio=None, k=None, c=None, J_m=None) -> "PlantParams":

@@ -97,8 +97,6 @@ class StackedSensors:
     """
 
     def __init__(self, segments, params, ts: float, substeps: int):
-        from dataclasses import fields
-
         self.n = params.n
         rows, keys, start = {}, {}, 0
         for spec, count in segments:
@@ -111,8 +109,7 @@ class StackedSensors:
         self.parts = []
         for spec, idx in rows.items():
             idx = np.concatenate(idx)
-            sub = type(params)(**{f.name: getattr(params, f.name)[idx] for f in fields(params)})
-            self.parts.append((idx, SensorModel(spec, sub, ts, substeps, np.concatenate(keys[spec]))))
+            self.parts.append((idx, SensorModel(spec, params.vehicles(idx), ts, substeps, np.concatenate(keys[spec]))))
 
     @staticmethod
     def _state(state, idx):
