@@ -31,6 +31,8 @@ MAKERS = {
     "campaign_scale_c": "python -m bench.record campaign_scale_c -- python bench/campaign_scale.py --engine c "
                         "--json {json}",
     "campaign_1e5": "python -m bench.record campaign_1e5 ... (docs/benchmarks.md)",
+    "identify_accuracy": "python -m bench.record identify_accuracy -- python bench/identify_accuracy.py --json {json}",
+    "identify_speed": "python -m bench.record identify_speed -- python bench/identify_speed.py --json {json}",
 }
 
 
@@ -513,6 +515,38 @@ def cli_plant_speed(res: Results) -> str:
         "holds no trajectories (see [campaign.md](campaign.md#metrics-only-batch-simulation)).\n")
 
 
+def identify_accuracy(res: Results) -> str:
+    """The accuracy table of bench/identify_accuracy.py (docs/identify.md)."""
+    rec = res.file("identify_accuracy")
+    f = rec["figures"]
+    rows = []
+    for setting, s in f["settings"].items():
+        for p, r in s["parameters"].items():
+            tol = f"{r['tolerance_pct']:g} %" + (" or 0.005 rad" if p == "alpha" else "")
+            rows.append([setting, f"`{p}`", f"{r['median_pct']:.2f} %", f"{r['p90_pct']:.2f} %", f"{r['p95_pct']:.2f} %",
+                         f"{r['max_pct']:.2f} %", f"{r['within_pct']:.0f} % ({tol})", f"{r['coverage_pct']:.0f} %"])
+    times = "; ".join(f"{k}: median {s['fit_time_median_s']:.2f} s, worst {s['fit_time_max_s']:.2f} s"
+                      for k, s in f["settings"].items())
+    return (f"`{rec['command']}` ({f['vehicles']} vehicles, seed {f['seed']}; {when(rec)}). |error| of each "
+            "estimate against the truth:\n\n"
+            + _table(["sensors", "parameter", "median", "90 %", "95 %", "worst", "within tolerance",
+                      "95 % interval covers the truth"], rows)
+            + f"\nFit time per trace ({times}).\n")
+
+
+def identify_speed(res: Results) -> str:
+    """The speed sentence of bench/identify_speed.py (docs/identify.md)."""
+    rec = res.file("identify_speed")
+    f = rec["figures"]
+    s = f["seconds"]
+    return (f"`{rec['command']}` (median (min) of {f['repeat']} interleaved runs; {when(rec)}): a {f['duration_s']:g} s "
+            f"trace at 100 Hz ({f['rows']} rows) takes {sig(s['cli']['median'])} s ({sig(s['cli']['min'])}) with "
+            f"`calib identify` as a user runs it (start-up, figures and files included; goal 30 s), of which the fit "
+            f"is {sig(s['fit']['median'])} s ({sig(s['fit']['min'])}): {ratio(f['fit_over_plant'])} one simulation "
+            f"of the same trace by the plant it fits ({sig(s['plant']['median'])} s), the whole command "
+            f"{ratio(f['cli_over_plant'])}. The fit ran {f['simulations']} batched simulations.\n")
+
+
 def empc_lash_cost(res: Results) -> str:
     """Instructions and target figures of empc_lash (docs/empc_lash.md, two bullets)."""
     goal, lash, arm = res.row("callgrind"), res.row("callgrind_lash"), _arm(res)
@@ -648,6 +682,8 @@ BLOCKS = {
     "cli-sweep-speed": cli_sweep_speed,
     "cli-plant-speed": cli_plant_speed,
     "empc-lash-cost": empc_lash_cost,
+    "identify-accuracy": identify_accuracy,
+    "identify-speed": identify_speed,
     "safety-cost": safety_cost,
     "campaign-memory": campaign_memory,
     "campaign-scale": campaign_scale,

@@ -172,7 +172,7 @@ ONE_WORKER_MODULES = {
     "test_thesis_claims.py": "the thesis scenario's closed-loop runs",
 }
 #: Sent first (longest first): modules with a test of 15 s or more on this machine.
-FIRST = ("test_c_coverage.py", "test_report.py", "test_c_sanitizers.py", "test_target_run.py",
+FIRST = ("test_c_coverage.py", "test_identify.py", "test_report.py", "test_c_sanitizers.py", "test_target_run.py",
          "test_bench_smoke.py", "test_metrics_stream.py", "test_verify.py", "test_thesis_claims.py")
 
 

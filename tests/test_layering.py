@@ -14,6 +14,7 @@ Inside ``firmware_sim`` the sub-packages are layered the same way:
 
     evaluation   -> closed_loop, ecu, vehicle   (checks and goals judge runs)
     outputs      -> closed_loop, vehicle        (what a run writes)
+    identification -> vehicle                   (the plant fitted to measured traces)
     closed_loop  -> ecu, peers, vehicle         (a loop driving the vehicle; metrics)
     peers        -> ecu                         (the implicit MPC, an ECU loop too)
     ecu, vehicle -> none of the others
@@ -53,6 +54,7 @@ SUB_ALLOWED = {
     "closed_loop": {"ecu", "peers", "vehicle"},
     "evaluation": {"closed_loop", "ecu", "vehicle"},
     "outputs": {"closed_loop", "vehicle"},
+    "identification": {"vehicle"},
 }
 
 

@@ -9,4 +9,4 @@ __all__ = ["BUILTIN_SCENARIOS"]
 #: Names of the built-in scenarios (``<name>.yaml`` in this package).
 BUILTIN_SCENARIOS = ("thesis", "tip_in_80", "tip_out", "tip_in_200", "tip_in_limit", "lash_light_low",
                      "lash_light_high", "lash_heavy_low", "lash_heavy_high", "lash_slow_ramp", "lash_creep",
-                     "lash_reversals", "lash_regen_drive")
+                     "lash_reversals", "lash_regen_drive", "identify")

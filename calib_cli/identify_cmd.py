@@ -1,0 +1,83 @@
+"""``calib identify``: drivetrain parameters from measured traces, written as a config overlay."""
+
+from __future__ import annotations
+
+from calib.errors import CalibError, CheckFailed
+from codegen.figure_io import PLOT_FORMATS
+
+__all__ = ["register", "run"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "identify",
+        help="estimate k, c, backlash, inertia and road load from tip-in / tip-out traces",
+        description="Fit the hybrid drivetrain model to logged tip-ins, tip-outs and reversals (controller off): "
+        "reads MDF4 or the CSV calib simulate writes, finds the usable events, estimates shaft stiffness and "
+        "damping, backlash, wheel-side inertia and rolling resistance with 95 % intervals, and writes "
+        "OUTDIR/vehicle.yaml (an overlay calib sweep takes as it is), OUTDIR/identify.json and a figure per "
+        "event. Exit 1, nothing written, when the fit is poor; exit 2 on bad input.",
+    )
+    p.add_argument("traces", nargs="+", metavar="TRACE", help="MDF4 (.mf4, .mdf) or CSV files, one or more")
+    p.add_argument("--config", metavar="BASE.yaml",
+                   help="base config: the parameters the traces cannot tell, the start values and the plausible "
+                   "bands (default: built-in thesis van)")
+    p.add_argument("--channels", metavar="NAME=CHANNEL,...",
+                   help="channel of each signal (motor_speed, wheel_speed, motor_torque, gear_ratio, mass); "
+                   "default: ecu_omega_m / motor_speed / omega_m, ecu_omega_w / wheel_speed / omega_w, "
+                   "motor_torque / torque, ecu_gear / gear_ratio; no mass channel")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--plot-format", default="png", choices=PLOT_FORMATS, help="file format of the figures")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from calib import __version__
+    from calib.config import load_config
+    from calib.identify.events import find_windows, fit_period
+    from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
+    from firmware_sim.identification.files import figure_files, identify_json, overlay_data, overlay_yaml, verdict_problems
+    from calib.identify.traces import parse_channels, read_traces
+    from calib.config import parse_config
+    from calib.yaml_text import load_yaml_text, read_text_file
+    from codegen.files import check_output_dir, write_files_atomic
+
+    outdir = check_output_dir(args.output)
+    config = load_config(args.config)
+    base_label = str(args.config) if args.config is not None else "built-in default"
+    base_overlay = {} if args.config is None else (load_yaml_text(read_text_file(args.config, args.config),
+                                                                  args.config) or {})
+    traces = read_traces(args.traces, parse_channels(args.channels))
+    h = max(fit_period(tr.t) for tr in traces)
+    windows, skipped = [], []
+    for j, tr in enumerate(traces):
+        w, s = find_windows(tr, j, config.vehicle.gear_ratio, h)
+        windows += w
+        skipped += [f"{tr.path}: {line}" for line in s]
+    if not windows:
+        raise CalibError([f"no usable event in {', '.join(map(str, args.traces))}: a step of the motor torque of at "
+                          "least 15 N m after 0.3 s of steady torque, with 1 s of trace after it"] + skipped)
+    print(f"identify: {len(windows)} event(s): " + ", ".join(f"{w.name} ({w.source})" for w in windows))
+    for line in skipped:
+        print(f"identify: skipped {line}")
+    result = fit_windows(windows, config)
+    limits = (INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)
+    problems = verdict_problems(result, limits)
+    if problems:
+        raise CheckFailed(["the fit is too poor to write a config (nothing written):"] + problems)
+    data = overlay_data(base_overlay, result)
+    parse_config(data, f"{outdir / 'vehicle.yaml'}")  # what sweep will read must be a valid config
+    files = {"vehicle.yaml": overlay_yaml(data, base_label, result),
+             "identify.json": identify_json(result, traces, skipped, base_label, __version__, limits)}
+    if not args.no_plots:
+        files.update(figure_files(result, args.plot_format))
+    write_files_atomic(outdir, files)
+    for name, est in result.estimates.items():
+        if est.identified:
+            print(f"  {name:22s} {est.value:12.6g}   95 %: [{est.low:.6g}, {est.high:.6g}]   base {est.base:.6g}")
+        else:
+            print(f"  {name:22s} {est.value:12.6g}   kept from the base config: {est.reason}")
+    print(f"written {outdir / 'vehicle.yaml'}, {outdir / 'identify.json'}"
+          + ("" if args.no_plots else f" and {len(files) - 2} figure(s)"))
+    return 0
