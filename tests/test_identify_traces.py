@@ -167,6 +167,10 @@ def test_several_groups_are_ambiguous_until_mapped(sim):
     tr = read_trace(two, mapping)
     assert tr.channels == mapping
     assert np.array_equal(tr.motor_speed, _sig(res, "ecu_omega_m"))
+    # One mapped channel picks the group the others' defaults come from.
+    one = read_trace(two, parse_channels("motor_torque=ff.motor_torque"))
+    assert one.channels == mapping
+    assert np.array_equal(one.wheel_speed, tr.wheel_speed) and np.array_equal(one.gear_ratio, tr.gear_ratio)
 
 
 def test_read_traces_keeps_the_order(sim):

@@ -244,6 +244,9 @@ def _resolve(path: str, names: list, mapping: dict, kind: str):
     """
     chosen, problems = {}, []
     found = _listing(names)
+    # A channel the user mapped in a group (``ff.ecu_omega_m``) says which
+    # group the other signals' defaults come from (``ff.ecu_omega_w``, ...).
+    groups = {want.rsplit(".", 1)[0] + "." for want in mapping.values() if "." in want}
     for sig in SIGNALS:
         if sig in mapping:
             want = mapping[sig]
@@ -261,11 +264,14 @@ def _resolve(path: str, names: list, mapping: dict, kind: str):
             continue
         for cand in DEFAULT_CHANNELS[sig]:
             hits = _matches(names, cand)
+            if len(hits) > 1 and groups:
+                hits = [k for k in hits if any(names[k].startswith(g) for g in groups)] or hits
             if len(hits) == 1:
                 chosen[sig] = hits[0]
             elif hits:
                 problems.append(f"{path}: {sig}: {len(hits)} {kind}s match {cand!r}: "
-                                f"{_listing(names[k] for k in hits)}; choose one with --channels {sig}=CHANNEL")
+                                f"{_listing(names[k] for k in hits)}; choose one with --channels {sig}=CHANNEL "
+                                "(the other signals then come from its group)")
             if hits:
                 break
         else:
