@@ -80,9 +80,31 @@ def prefill(folder: Path, run_key: str, stale: dict) -> tuple[dict, str]:
 
 
 @pytest.fixture()
-def short_scenario(tmp_path):
+def short_scenario(tmp_path, identify_trace):
+    """The SHORT scenario's file (and, for identify, where TRACE points: ``_argv``)."""
     path = tmp_path / "short.yaml"
     path.write_text(SHORT)
+    _TRACE[0] = identify_trace
+    return path
+
+
+_TRACE = [None]
+
+
+@pytest.fixture(scope="module")
+def identify_trace(tmp_path_factory):
+    """A trace of the identify scenario (controller off), as calib simulate's CSV holds it."""
+    import numpy as np
+
+    from calib.config import load_config
+    from firmware_sim.evaluation.identify_traces import box_vehicles, synthetic_traces
+
+    cfg = load_config(None)
+    tr = synthetic_traces(cfg, box_vehicles(cfg, 1, seed=1))[0]
+    path = tmp_path_factory.mktemp("trace") / "drive.csv"
+    np.savetxt(path, np.column_stack([tr.t, tr.motor_torque, tr.motor_speed, tr.wheel_speed, tr.gear_ratio]),
+               delimiter=",", fmt="%.10g", comments="",
+               header="t [s],motor_torque [N m],motor_speed [rad/s],wheel_speed [rad/s],gear_ratio [-]")
     return path
 
 
@@ -100,11 +122,15 @@ CASES = {
                    {"thesis_van.json", "thesis_van.dcm", "CMakeLists.txt"},
                    {"thesis_van_gamma.png": b"an earlier sweep --plot"}),
     "report": (["report", str(MAP), "--vehicles", "1", "-o", "OUT"], "report", {"report.html"}, {}),
+    "identify": (["identify", "TRACE", "-o", "OUT"], "identify",
+                 {"vehicle.yaml", "identify.json", "fit_01_reversal_out_2.00s.png"},
+                 {"fit_03_tip_in_9.00s.png": b"an earlier run with a third event"}),
 }
 
 
 def _argv(argv, out, scenario):
-    return [str(out) if a == "OUT" else str(scenario) if a == "SHORT" else a for a in argv]
+    subst = {"OUT": str(out), "SHORT": str(scenario), "TRACE": str(_TRACE[0])}
+    return [subst.get(a, a) for a in argv]
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -181,7 +207,7 @@ def test_campaign_refuses_a_foreign_summary_before_simulating(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("case,name", [("sweep", "CMakeLists.txt"), ("simulate", "ff.csv"), ("verify", "verify.json"),
-                                       ("import-dcm", "aj_example.c")])
+                                       ("import-dcm", "aj_example.c"), ("identify", "vehicle.yaml")])
 def test_a_foreign_file_of_an_output_name_stops_the_run(case, name, capsys, tmp_path, short_scenario):
     """The user's own CMakeLists.txt in a firmware folder is not replaced by the bundle's."""
     argv, key, _, _ = CASES[case]
