@@ -22,11 +22,11 @@ def register(sub) -> None:
     p = sub.add_parser(
         "import-dcm",
         help="re-verify a DCM file edited in a calibration tool and write a new map bundle",
-        description="Apply EDITED.dcm to the map MAP.json, run every calib verify check (grid, midpoints, "
+        description="Apply EDITED.dcm (or EDITED.cdfx) to the map MAP.json, run every calib verify check (grid, midpoints, "
         "robustness box, batch simulation) and, only if all pass, write the new map (C, DCM, sidecar) to "
         "OUTDIR (the same firmware bundle calib sweep writes). Exit 0 written, 1 a check failed (nothing written), 2 bad input.",
     )
-    p.add_argument("source", metavar="EDITED.dcm", help="the edited DCM file")
+    p.add_argument("source", metavar="EDITED.dcm|EDITED.cdfx", help="the edited DCM or CDFX (ASAM CDF 2.0) file")
     p.add_argument("--map", required=True, metavar="MAP.json", help="sidecar of the map the file was exported from")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="where the new bundle goes")
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE", help="scenario of the batch simulation")

@@ -39,13 +39,14 @@ MAP_INPUTS = (CONFIG, SIDECAR)
 _TAKES = {
     CONFIG: "CONFIG (a vehicle config YAML)",
     SIDECAR: "MAP.json (a map sidecar written by calib sweep or calib import-dcm)",
-    DCM: "EDITED.dcm (with --map MAP.json)",
+    DCM: "EDITED.dcm or EDITED.cdfx (with --map MAP.json)",
 }
 
 
 #: Files recognised by their name: what they are (and where they belong).
 _BY_SUFFIX = {
     ".dcm": DCM,
+    ".cdfx": DCM,
     ".a2l": "an A2L description of the calibration memory (for a calibration tool; the map's sidecar "
             "<name>.json is written beside it)",
     ".csv": "a CSV table (calib simulate writes its time series as CSV)",
@@ -59,7 +60,7 @@ _BY_SUFFIX = {
     ".svg": "an image",
     ".pdf": "a PDF document",
 }
-_DCM_WHAT = ("a DCM calibration data file (calib import-dcm EDITED.dcm --map MAP.json makes it a map, "
+_DCM_WHAT = ("a DCM or CDFX calibration data file (calib import-dcm EDITED.dcm --map MAP.json makes it a map, "
              "calib verify EDITED.dcm --map MAP.json checks it)")
 
 
@@ -103,7 +104,7 @@ def _classify(path: Path) -> tuple[str, Optional[str]]:
         return "other", "not a text file"
     head = text.lstrip("\ufeff \t\r\n")
     first = next((ln.strip() for ln in head.splitlines() if ln.strip() and not ln.lstrip().startswith("*")), "")
-    if first.startswith("KONSERVIERUNG_FORMAT"):
+    if first.startswith("KONSERVIERUNG_FORMAT") or "<MSRSW" in text[:4096]:
         return DCM, None
     if "ASAP2_VERSION" in text[:4096]:
         return "other", _BY_SUFFIX[".a2l"]

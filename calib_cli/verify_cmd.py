@@ -20,10 +20,11 @@ def register(sub) -> None:
         "scenario over vehicles drawn from that box. Prints a table (--json: the report as JSON) and "
         "writes nothing, or writes OUTDIR/verify.json with -o; exit 0 when every limit holds, 1 when one fails.",
     )
-    p.add_argument("source", nargs="?", metavar="CONFIG|MAP.json|EDITED.dcm",
-                   help="vehicle config YAML, map sidecar JSON, or a DCM file edited in a calibration tool "
+    p.add_argument("source", nargs="?", metavar="CONFIG|MAP.json|EDITED.dcm|EDITED.cdfx",
+                   help="vehicle config YAML, map sidecar JSON, or a DCM or CDFX file edited in a calibration tool "
                    "(with --map; default: built-in thesis van)")
-    p.add_argument("--map", metavar="MAP.json", help="with EDITED.dcm: the sidecar of the map the file was exported from")
+    p.add_argument("--map", metavar="MAP.json",
+                   help="with EDITED.dcm or EDITED.cdfx: the sidecar of the map the file was exported from")
     p.add_argument("-o", "--output", metavar="OUTDIR", help="write OUTDIR/verify.json (default: write nothing)")
     p.add_argument("--json", action="store_true", help="print the report as JSON instead of the table")
     p.add_argument("--scenario", default="thesis", metavar="thesis|FILE", help="scenario of the batch simulation")

@@ -107,6 +107,9 @@ class DcmBlock:
     values: list = field(default_factory=list)
     units: dict = field(default_factory=dict)
     refs: dict = field(default_factory=dict)
+    #: ``SOURCE:LINE: KIND NAME`` of error messages when the block came from
+    #: another format (a CDFX instance: its category and element line).
+    where: str = ""
 
 
 def f32_text(value) -> str:

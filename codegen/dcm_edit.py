@@ -16,7 +16,12 @@ import numpy as np
 
 from codegen.dcm import AXES, SCALARS, TABLES, DcmError, parse_dcm, table_values
 
-__all__ = ["CellChange", "apply_dcm", "read_dcm_edits"]
+__all__ = ["CellChange", "apply_dcm", "read_dcm_edits", "EDIT_SUFFIXES"]
+
+#: Suffixes of the edited files a map takes back: DCM, and CDFX (ASAM CDF 2.0).
+EDIT_SUFFIXES = (".dcm", ".cdfx")
+#: The CDFX instance category of each DCM block kind (how a CDFX file's errors name them).
+_CDFX_KIND = {"FESTWERT": "VALUE", "STUETZSTELLENVERTEILUNG": "COM_AXIS", "GRUPPENKENNFELD": "MAP"}
 
 #: Scalars of the map and where the config holds them; ``ts`` is not editable
 #: (every table is discretised at it).
@@ -60,7 +65,12 @@ def _same_axis(values, axis):
     return len(values) == len(axis) and bool(np.all(_f32(values) == _f32(axis)))
 
 
-def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, list[CellChange]]:
+def _where(source, block):
+    """``SOURCE:LINE: KIND NAME`` of a block (a CDFX instance says its own)."""
+    return block.where or f"{source}:{block.line}: {block.kind} {block.name}"
+
+
+def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False) -> tuple[dict, list[CellChange]]:
     """The map with the file's values, and the list of changed cells.
 
     Parameters
@@ -71,6 +81,9 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, lis
         From :func:`codegen.dcm.parse_dcm`.
     source : str
         File name used in error messages.
+    cdfx : bool
+        The blocks come from a CDFX file (:func:`codegen.cdfx.parse_cdfx`):
+        errors name the instance categories (VALUE, COM_AXIS, MAP).
 
     Returns
     -------
@@ -98,25 +111,26 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, lis
         expected[f"{name}_{suffix}"] = ("STUETZSTELLENVERTEILUNG", unit)
     for suffix, key, index, unit, _ in TABLES:
         expected[f"{name}_{suffix}"] = ("GRUPPENKENNFELD", unit)
+    shown = (lambda kind: _CDFX_KIND[kind]) if cdfx else (lambda kind: kind)  # noqa: E731
     for bname, block in blocks.items():
-        where = f"{source}:{block.line}: {block.kind} {bname}"
+        where = _where(source, block)
         if bname not in expected:
             raise DcmError(f"{where}: the map {name} has no such object")
         kind, unit = expected[bname]
         if block.kind != kind:
-            raise DcmError(f"{where}: is a {kind} in the map {name}")
+            raise DcmError(f"{where}: is a {shown(kind)} in the map {name}")
         got = block.units.get("EINHEIT_X" if kind == "STUETZSTELLENVERTEILUNG" else "EINHEIT_W")
         if got is not None and got != unit:
             raise DcmError(f"{where}: unit {got!r}, the map's is {unit!r}")
     for bname, (kind, _) in expected.items():
         if bname not in blocks:
-            raise DcmError(f"{source}: {kind} {bname}: missing (the file must hold every object of the map)")
+            raise DcmError(f"{source}: {shown(kind)} {bname}: missing (the file must hold every object of the map)")
 
     for suffix, key, unit, _ in AXES:
         block = blocks[f"{name}_{suffix}"]
         axis = mass if key == "mass" else gear
         if not _same_axis(block.x, axis):
-            raise DcmError(f"{source}:{block.line}: {block.kind} {block.name}: breakpoints differ from the map's "
+            raise DcmError(f"{_where(source, block)}: breakpoints differ from the map's "
                            f"({len(axis)} values; axes cannot be edited, re-run calib sweep)")
     edited = copy.deepcopy(plain)
     changes: list[CellChange] = []
@@ -127,7 +141,7 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, lis
         if np.float32(new) == np.float32(old):
             continue
         if suffix == "ts":
-            raise DcmError(f"{source}:{block.line}: FESTWERT {block.name}: the sample time cannot be edited "
+            raise DcmError(f"{_where(source, block)}: the sample time cannot be edited "
                            "(every table is discretised at it; re-run calib sweep)")
         edited["scalars"][suffix] = new
         section, key = _SCALAR_CONFIG[suffix]
@@ -135,7 +149,7 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, lis
         changes.append(CellChange(block.name, None, None, (), float(np.float32(old)), float(np.float32(new))))
     for suffix, key, index, unit, _ in TABLES:
         block = blocks[f"{name}_{suffix}"]
-        where = f"{source}:{block.line}: GRUPPENKENNFELD {block.name}"
+        where = _where(source, block)
         if (block.nx, block.ny) != (mass.size, gear.size):
             raise DcmError(f"{where}: size {block.nx} x {block.ny}, the map's is {mass.size} x {gear.size}")
         if block.refs.get("SSTX", f"{name}_mass_axis") != f"{name}_mass_axis" or \
@@ -161,13 +175,19 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM") -> tuple[dict, lis
 
 
 def read_dcm_edits(path, plain: dict) -> tuple[dict, list[CellChange]]:
-    """:func:`apply_dcm` of the file at ``path`` (read errors are one line too)."""
+    """:func:`apply_dcm` of the DCM or CDFX file at ``path`` (by suffix; read errors are one line too)."""
     source = str(path)
+    what = "CDFX" if source.lower().endswith(".cdfx") else "DCM"
     try:
         with open(path, encoding="utf-8", errors="strict") as fh:
             text = fh.read()
     except FileNotFoundError:
         raise DcmError(f"{source}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise DcmError(f"{source}: cannot read the DCM file: {exc}") from None
+        raise DcmError(f"{source}: cannot read the {what} file: {exc}") from None
+    # A CDFX file by its suffix, or by being XML (a tool may save it as .xml).
+    if what == "CDFX" or text.lstrip("\ufeff \t\r\n").startswith("<"):
+        from codegen.cdfx import parse_cdfx
+
+        return apply_dcm(plain, parse_cdfx(text, source), source, cdfx=True)
     return apply_dcm(plain, parse_dcm(text, source), source)

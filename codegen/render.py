@@ -15,6 +15,7 @@ import jinja2
 
 from calib.map_dataset import MapDataset
 from codegen.a2l import a2l_text, loop_header
+from codegen.cdfx import cdfx_text
 from codegen.dcm import dcm_text
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
@@ -72,7 +73,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
     Returns
     -------
     dict
-        ``{"aj_record.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.a2l": ..., "<name>.dcm": ..., "<name>.json": ...}``.
+        ``{"aj_record.h": ..., "<name>.h": ..., "<name>.c": ..., "<name>.a2l": ..., "<name>.dcm": ..., "<name>.cdfx": ..., "<name>.json": ...}``.
 
     Raises
     ------
@@ -105,5 +106,6 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
         files[pattern.format(name=name)] = env.get_template(template).render(**context).encode("utf-8")
     files[f"{name}.a2l"] = a2l_text(plain, digest, context["epk"], loop_header()).encode("utf-8")
     files[f"{name}.dcm"] = dcm_text(plain, digest).encode("utf-8")
+    files[f"{name}.cdfx"] = cdfx_text(plain, digest).encode("utf-8")
     files[f"{name}.json"] = sidecar_text(plain).encode("utf-8")
     return files

@@ -19,7 +19,7 @@ from codegen.epk import loop_abi_version
 from conftest import require_tool
 from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
-BUNDLE = {"aj_loop.c", "aj_loop.h", "aj_map.h", "aj_record.h", "thesis_van.h", "thesis_van.c", "thesis_van.a2l", "thesis_van.dcm",
+BUNDLE = {"aj_loop.c", "aj_loop.h", "aj_map.h", "aj_record.h", "thesis_van.h", "thesis_van.c", "thesis_van.a2l", "thesis_van.dcm", "thesis_van.cdfx",
           "thesis_van.json",
           "aj_bundle.mk", "CMakeLists.txt", "aj_example.c"}
 STRICT = [*REQUIRED_CFLAGS, *WARNING_CFLAGS]
