@@ -176,6 +176,19 @@ FIRST = ("test_c_coverage.py", "test_identify.py", "test_report.py", "test_c_san
          "test_bench_smoke.py", "test_metrics_stream.py", "test_verify.py", "test_thesis_claims.py")
 
 
+def _coverage_profile():
+    """``aj_coverage``: what tests/test_c_coverage.py's subprocess runs with. Derandomized
+    (one fixed sequence of examples per test), so the coverage figure is the same with or
+    without ``CI=true`` (hypothesis derandomizes by default on CI; a seed alone does not
+    make a developer's run see the examples CI sees)."""
+    from hypothesis import settings
+
+    settings.register_profile("aj_coverage", derandomize=True, database=None, deadline=None)
+
+
+_coverage_profile()
+
+
 def pytest_configure(config):
     import shutil
     import tempfile

@@ -8,7 +8,8 @@ then builds every library of that run for coverage into DIR
 out of line) from the shipped ``aj_loop.c`` itself, so the counters of every
 build (both precisions, every map) are counts of one file. After the
 subprocess has exited, gcovr adds them up. The subprocess runs hypothesis
-with a fixed seed, so the figure is the same on every run of the same code;
+derandomized (the ``aj_coverage`` profile of conftest.py), so the figure is the same on every run of the
+same code, with or without ``CI=true``;
 every branch counted is reached by a deterministic test as well.
 """
 
@@ -60,7 +61,7 @@ def test_branch_coverage_of_the_loop(tmp_path):
     # `pip install .`), so the counters would belong to another aj_loop.c
     # than the one looked up below.
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider",
-                          "--hypothesis-seed=0", "--rootdir", str(REPO), *(str(REPO / m) for m in MODULES)],
+                          "--hypothesis-profile=aj_coverage", "--rootdir", str(REPO), *(str(REPO / m) for m in MODULES)],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1800)
     assert run.returncode == 0, "the C-loop tests failed in the coverage build:\n" + run.stdout[-4000:]
     gcda = sorted(p.name for p in counters.rglob("*.gcda"))
