@@ -5,7 +5,12 @@ from __future__ import annotations
 from calib.errors import CalibError, CheckFailed
 from codegen.figure_io import PLOT_FORMATS
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "MAX_SAMPLE_PERIOD", "GEAR_TOLERANCE"]
+
+#: s, coarsest sample period accepted (50 Hz: about ten samples per shuffle period at 5 Hz).
+MAX_SAMPLE_PERIOD = 0.02
+#: -, relative spread within which the traces' gear ratio counts as one (it is then written to the overlay).
+GEAR_TOLERANCE = 0.005
 
 
 def register(sub) -> None:
@@ -14,9 +19,9 @@ def register(sub) -> None:
         help="estimate k, c, backlash, inertia and road load from tip-in / tip-out traces",
         description="Fit the hybrid drivetrain model to logged tip-ins, tip-outs and reversals (controller off): "
         "reads MDF4 or the CSV calib simulate writes, finds the usable events, estimates shaft stiffness and "
-        "damping, backlash, wheel-side inertia and rolling resistance with 95 % intervals, and writes "
-        "OUTDIR/vehicle.yaml (an overlay calib sweep takes as it is), OUTDIR/identify.json and a figure per "
-        "event. Exit 1, nothing written, when the fit is poor; exit 2 on bad input.",
+        "damping, backlash, wheel-side and motor-side inertia and rolling resistance with 95 % intervals, and "
+        "writes OUTDIR/vehicle.yaml (an overlay calib sweep takes as it is), OUTDIR/identify.json and a figure "
+        "per event. Exit 1, nothing written, when the fit is poor; exit 2 on bad input.",
     )
     p.add_argument("traces", nargs="+", metavar="TRACE", help="MDF4 (.mf4, .mdf) or CSV files, one or more")
     p.add_argument("--config", metavar="BASE.yaml",
@@ -32,52 +37,104 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
+def _check_rates(traces) -> None:
+    import numpy as np
+
+    problems = []
+    for tr in traces:
+        dt = float(np.median(np.diff(tr.t)))
+        if dt > MAX_SAMPLE_PERIOD * 1.01:
+            problems.append(f"{tr.path}: sampled every {dt:.4g} s ({1 / dt:.3g} Hz); calib identify needs "
+                            f"{1 / MAX_SAMPLE_PERIOD:g} Hz or faster (the shuffle needs about ten samples per "
+                            "period); a time column in ms needs its unit: 't [ms]'")
+    if problems:
+        raise CalibError(problems)
+
+
+def _prefixes(traces) -> list[str]:
+    """Event-name prefix of each trace: none for one file, else its name (its position too when names repeat)."""
+    from pathlib import Path
+
+    if len(traces) == 1:
+        return [""]
+    names = [Path(str(tr.path)).name for tr in traces]
+    return [f"{n}:" if names.count(n) == 1 else f"{j + 1}-{n}:" for j, n in enumerate(names)]
+
+
+def _trace_gear(windows, config):
+    """The gear ratio the traces' channels show, if one (within :data:`GEAR_TOLERANCE`) and not the base's."""
+    import numpy as np
+
+    if not windows or any(w.gear_from_channel is False for w in windows):
+        return None
+    gears = np.array([w.gear for w in windows])
+    gear = float(np.median(gears))
+    if np.ptp(gears) > GEAR_TOLERANCE * gear or abs(gear / config.vehicle.gear_ratio - 1) <= 1e-3:
+        return None
+    return gear
+
+
 def run(args) -> int:
     from calib import __version__
-    from calib.config import load_config
+    from calib.config import load_config, parse_config
     from calib.identify.events import find_windows, fit_period
-    from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
-    from firmware_sim.identification.files import figure_files, identify_json, overlay_data, overlay_yaml, verdict_problems
     from calib.identify.traces import parse_channels, read_traces
-    from calib.config import parse_config
     from calib.yaml_text import load_yaml_text, read_text_file
+    from calib_cli.inputs import CONFIG, source_kind
     from codegen.files import check_output_dir, write_files_atomic
+    from firmware_sim.identification.files import (figure_files, identify_json, overlay_data, overlay_yaml,
+                                                   verdict_problems)
+    from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
 
     outdir = check_output_dir(args.output)
+    if args.config is not None:
+        source_kind(args.config, "identify --config", (CONFIG,))
     config = load_config(args.config)
     base_label = str(args.config) if args.config is not None else "built-in default"
     base_overlay = {} if args.config is None else (load_yaml_text(read_text_file(args.config, args.config),
                                                                   args.config) or {})
     traces = read_traces(args.traces, parse_channels(args.channels))
+    _check_rates(traces)
     h = max(fit_period(tr.t) for tr in traces)
     windows, skipped = [], []
-    for j, tr in enumerate(traces):
-        w, s = find_windows(tr, j, config.vehicle.gear_ratio, h)
+    for j, (tr, prefix) in enumerate(zip(traces, _prefixes(traces))):
+        w, s = find_windows(tr, j, config.vehicle.gear_ratio, h, prefix)
         windows += w
         skipped += [f"{tr.path}: {line}" for line in s]
     if not windows:
         raise CalibError([f"no usable event in {', '.join(map(str, args.traces))}: a step of the motor torque of at "
                           "least 15 N m after 0.3 s of steady torque, with 1 s of trace after it"] + skipped)
-    print(f"identify: {len(windows)} event(s): " + ", ".join(f"{w.name} ({w.source})" for w in windows))
+    for tr in traces:
+        print(f"identify: {tr.path}: " + ", ".join(f"{k} = {v}" for k, v in tr.channels.items()))
+    print(f"identify: {len(windows)} event(s): " + ", ".join(w.name for w in windows))
     for line in skipped:
         print(f"identify: skipped {line}")
     result = fit_windows(windows, config)
-    limits = (INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)
-    problems = verdict_problems(result, limits)
-    if problems:
-        raise CheckFailed(["the fit is too poor to write a config (nothing written):"] + problems)
-    data = overlay_data(base_overlay, result)
-    parse_config(data, f"{outdir / 'vehicle.yaml'}")  # what sweep will read must be a valid config
-    files = {"vehicle.yaml": overlay_yaml(data, base_label, result),
-             "identify.json": identify_json(result, traces, skipped, base_label, __version__, limits)}
-    if not args.no_plots:
-        files.update(figure_files(result, args.plot_format))
-    write_files_atomic(outdir, files)
     for name, est in result.estimates.items():
         if est.identified:
             print(f"  {name:22s} {est.value:12.6g}   95 %: [{est.low:.6g}, {est.high:.6g}]   base {est.base:.6g}")
         else:
             print(f"  {name:22s} {est.value:12.6g}   kept from the base config: {est.reason}")
+    limits = (INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)
+    problems = verdict_problems(result, limits)
+    if problems:
+        raise CheckFailed(["the fit is too poor to write a config (nothing written):"] + problems)
+    gear = _trace_gear(windows, config)
+    notes = [] if gear is None else [f"vehicle.gear_ratio: {gear:.6g} from the traces' gear channel "
+                                     f"(base {config.vehicle.gear_ratio:g})"]
+    for note in notes:
+        print(f"identify: {note}")
+    data = overlay_data(base_overlay, result, gear)
+    try:
+        parse_config(data, "the identified config")  # what sweep will read must be a valid config
+    except CalibError as exc:
+        raise CheckFailed(["the estimates make no valid config with the base config's other settings "
+                           "(nothing written):"] + list(exc.problems)) from None
+    files = {"vehicle.yaml": overlay_yaml(data, base_label, result, notes),
+             "identify.json": identify_json(result, traces, skipped, base_label, __version__, limits)}
+    if not args.no_plots:
+        files.update(figure_files(result, args.plot_format))
+    write_files_atomic(outdir, files)
     print(f"written {outdir / 'vehicle.yaml'}, {outdir / 'identify.json'}"
           + ("" if args.no_plots else f" and {len(files) - 2} figure(s)"))
     return 0

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from conftest import run_cli
 
-from calib.config import load_config
+from calib.config import load_config, parse_config
 from calib.errors import CalibError
 from calib.identify.events import find_windows, fit_period
 from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
@@ -236,7 +236,7 @@ def test_bad_input_exit_2(van_c_run, capsys, tmp_path):
 
 
 @settings(max_examples=12, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(torque_scale=st.sampled_from([1.0, -1.0, 0.5, 3.0, 1e-3]),
+@given(torque_scale=st.sampled_from([1.0, -1.0, 0.5, 3.0, 1e-3, 1000.0]),
        speed_noise=st.sampled_from([0.0, 0.5, 5.0, 50.0]),
        cut=st.floats(min_value=0.2, max_value=1.0),
        gear=st.sampled_from([None, 4.0, 8.658, 20.0]))
@@ -252,11 +252,16 @@ def test_any_trace_gives_a_verdict(torque_scale, speed_noise, cut, gear):
                 motor_speed=tr.motor_speed[:n] + speed_noise * rng.standard_normal(n),
                 wheel_speed=tr.wheel_speed[:n] + speed_noise / 8 * rng.standard_normal(n),
                 gear_ratio=None if gear is None else np.full(n, gear))
+    import warnings
+
     try:
-        windows, _ = find_windows(t, 0, cfg.vehicle.gear_ratio)
-        if not windows:
-            return
-        res = fit_windows(windows, cfg)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # nothing may leak to the user's terminal as a warning
+            windows, _ = find_windows(t, 0, cfg.vehicle.gear_ratio)
+            if not windows:
+                assert torque_scale == 1e-3 or cut < 0.7, "the full trace has two steps of 80 and 160 N m"
+                return
+            res = fit_windows(windows, cfg)
     except CalibError as exc:
         assert all("\n" not in p for p in exc.problems)
         return
@@ -266,8 +271,12 @@ def test_any_trace_gives_a_verdict(torque_scale, speed_noise, cut, gear):
             lo, hi, kind = BANDS[name]
             lo, hi = (lo, hi) if kind == "abs" else (lo * e.base, hi * e.base)
             assert lo - 1e-9 * abs(lo) <= e.value <= hi + 1e-9 * abs(hi), name
-            assert np.isfinite(e.low) and np.isfinite(e.high), name
-    assert all("\n" not in line for line in verdict_problems(res, LIMITS))
+            assert not (e.low > e.value or e.high < e.value), name  # the interval holds the estimate
+    problems = verdict_problems(res, LIMITS)
+    assert all("\n" not in line for line in problems)
+    # An interval that is not finite is never accepted.
+    if any(e.identified and not (np.isfinite(e.low) and np.isfinite(e.high)) for e in res.estimates.values()):
+        assert problems
 
 
 _TRACE = []
@@ -278,3 +287,138 @@ def _trace_cache():
         cfg = load_config(None)
         _TRACE.append(synthetic_traces(cfg, box_vehicles(cfg, 1, seed=2), sensors=sensors_preset("realistic"))[0])
     return _TRACE[0]
+
+
+# ----- found by review: long logs, several files, noisy torque, dropouts, rates, delays, gear, low SNR --------
+LONG = """name: long
+duration: 60.0
+initial_speed: 5.0
+initial_request: 40.0
+events:
+""" + "".join(f"  - {{name: e{k}, time: {2.0 + 4.0 * k:.1f}, request: {-40.0 if k % 2 == 0 else 120.0}}}\n"
+              for k in range(14))
+
+
+def test_a_long_log_keeps_its_grid_on_the_samples(tmp_path):
+    """60 s and 14 steps of calib simulate's 400 Hz log: every step found at its own time (the fit's grid is
+    the log's own samples, it does not drift), and the estimates are exact with ideal sensors."""
+    cfg = load_config(None)
+    (tmp_path / "long.yaml").write_text(LONG)
+    one = box_vehicles(cfg, 1, seed=4)
+    res = _identify(synthetic_traces(cfg, one, scenario=str(tmp_path / "long.yaml")), cfg)
+    assert [w.name for w in res.windows] == [f"{'reversal_out' if k % 2 == 0 else 'reversal_in'}@{2 + 4 * k:.2f}s"
+                                             for k in range(14)]
+    for p, t in {"k": one.k, "c": one.c, "alpha": one.alpha, "J_w0": one.J_w, "J_m": one.J_m}.items():
+        assert res.estimates[p].value == pytest.approx(t[0], rel=1e-5), p
+
+
+def _csv(path: Path, tr, **columns):
+    cols = {"t [s]": tr.t, "motor_torque [N m]": tr.motor_torque, "motor_speed [rad/s]": tr.motor_speed,
+            "wheel_speed [rad/s]": tr.wheel_speed, "gear_ratio [-]": tr.gear_ratio, **columns}
+    cols = {k: v for k, v in cols.items() if v is not None}
+    np.savetxt(path, np.column_stack(list(cols.values())), delimiter=",", fmt="%.10g", comments="",
+               header=",".join(cols))
+    return path
+
+
+@pytest.fixture(scope="module")
+def two_vehicle_traces(tmp_path_factory):
+    cfg = load_config(None)
+    folder = tmp_path_factory.mktemp("two")
+    traces = synthetic_traces(cfg, box_vehicles(cfg, 2, seed=8), sensors=sensors_preset("realistic"))
+    return folder, traces
+
+
+def test_two_files_with_the_same_event_times(capsys, two_vehicle_traces):
+    """Events of two files at the same times keep names of their own: four residual entries, four figures."""
+    folder, traces = two_vehicle_traces
+    a = _csv(folder / "a.csv", traces[0])
+    b = _csv(folder / "b.csv", traces[0])
+    code, out, err = run_cli(capsys, "identify", a, b, "-o", folder / "out")
+    assert code == 0, err
+    doc = json.loads((folder / "out" / "identify.json").read_text())
+    names = ["a.csv:reversal_out@2.00s", "a.csv:reversal_in@6.00s", "b.csv:reversal_out@2.00s",
+             "b.csv:reversal_in@6.00s"]
+    assert [e["name"] for e in doc["events_used"]] == names and sorted(doc["residuals"]) == sorted(names)
+    assert len([p for p in (folder / "out").iterdir() if p.suffix == ".png"]) == 4
+
+
+def test_noisy_torque_steps_are_found_at_their_time(two_vehicle_traces):
+    """An inverter's torque estimate with 1 N m RMS noise: the steps are found at 2.00 s and 6.00 s."""
+    cfg = load_config(None)
+    _, traces = two_vehicle_traces
+    tr = traces[1]
+    noisy = replace(tr, motor_torque=tr.motor_torque + np.random.default_rng(3).normal(0.0, 1.0, tr.t.size))
+    windows, skipped = find_windows(noisy, 0, cfg.vehicle.gear_ratio)
+    assert [w.name for w in windows] == ["reversal_out@2.00s", "reversal_in@6.00s"] and not skipped
+
+
+def test_dropouts_slow_logs_and_a_wrong_config_are_bad_input(capsys, two_vehicle_traces, tmp_path):
+    """A 60 ms gap in the time, a log at 20 Hz (or in ms without a unit) and a --config that is no config:
+    exit 2, one line naming the file and what to do, nothing written."""
+    folder, traces = two_vehicle_traces
+    tr = traces[0]
+    keep = np.ones(tr.t.size, bool)
+    keep[2000:2024] = False  # 60 ms at 400 Hz
+    gap = _csv(tmp_path / "gap.csv", replace(tr, t=tr.t[keep], motor_torque=tr.motor_torque[keep],
+                                             motor_speed=tr.motor_speed[keep], wheel_speed=tr.wheel_speed[keep],
+                                             gear_ratio=tr.gear_ratio[keep]))
+    slow = _csv(tmp_path / "slow.csv", replace(tr, t=tr.t[::20], motor_torque=tr.motor_torque[::20],
+                                               motor_speed=tr.motor_speed[::20], wheel_speed=tr.wheel_speed[::20],
+                                               gear_ratio=tr.gear_ratio[::20]))
+    cases = [((gap,), "a gap of 0.0625 s"), ((slow,), "sampled every 0.05 s (20 Hz)"),
+             ((_csv(tmp_path / "a.csv", tr), "--config", REPO_MAP), "--config takes CONFIG")]
+    for argv, expect in cases:
+        code, _, err = run_cli(capsys, "identify", *argv, "-o", tmp_path / "out")
+        assert code == 2 and expect in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+REPO_MAP = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
+
+
+def test_a_lagging_speed_signal_is_refused(capsys, two_vehicle_traces, tmp_path):
+    """The wheel speed 60 ms late (beyond any sensor's delay): the fitted delay sits at its band's edge, exit 1."""
+    _, traces = two_vehicle_traces
+    tr = traces[0]
+    late = np.interp(tr.t - 0.06, tr.t, tr.wheel_speed)
+    code, _, err = run_cli(capsys, "identify", _csv(tmp_path / "late.csv", tr, **{"wheel_speed [rad/s]": late}),
+                           "-o", tmp_path / "out")
+    assert code == 1 and "delay_wheel_speed: 50.0 ms, at the edge of its band" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_traces_gear_ratio_goes_into_the_overlay(capsys, tmp_path):
+    """A vehicle at gear 9.73 identified from the default base (8.658): the overlay says 9.73 and where from."""
+    cfg = load_config(None)
+    truth = box_vehicles(cfg, 1, seed=2)
+    geared = parse_config({"vehicle": {"gear_ratio": 9.73}})
+    tr = synthetic_traces(geared, truth)[0]
+    code, out, err = run_cli(capsys, "identify", _csv(tmp_path / "g.csv", tr), "--no-plots", "-o", tmp_path / "o")
+    assert code == 0, err
+    text = (tmp_path / "o" / "vehicle.yaml").read_text()
+    assert yaml.safe_load(text)["vehicle"]["gear_ratio"] == 9.73 and "from the traces' gear channel" in text
+
+
+TIPINS = """name: tipins
+duration: 11.0
+initial_speed: 5.0
+initial_request: 10.0
+events:
+  - {name: a, time: 2.0, request: 60.0}
+  - {name: b, time: 5.0, request: 120.0}
+  - {name: c, time: 8.0, request: 180.0}
+"""
+
+
+def test_small_steps_with_noisy_sensors_are_not_called_a_mismatch(tmp_path):
+    """Tip-ins of 50-60 N m with realistic sensors (a small shuffle beside the noise): the fit share, taken
+    below 10 Hz, accepts the exact model, and the estimates are within tolerance."""
+    cfg = load_config(None)
+    (tmp_path / "tipins.yaml").write_text(TIPINS)
+    one = box_vehicles(cfg, 1, seed=6)
+    res = _identify(synthetic_traces(cfg, one, scenario=str(tmp_path / "tipins.yaml"),
+                                     sensors=sensors_preset("realistic")), cfg)
+    assert verdict_problems(res, LIMITS) == [] and min(res.fit_share.values()) > 0.9
+    for p, t in {"k": one.k, "c": one.c, "J_w0": one.J_w, "J_m": one.J_m}.items():
+        assert _within(p, res.estimates[p].value, t[0]), p

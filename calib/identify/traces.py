@@ -77,6 +77,8 @@ DEFAULT_CHANNELS = {
 #: Names of the time column of a CSV file (case-insensitive).
 TIME_NAMES = ("t", "time", "timestamps")
 #: Shortest usable trace: s, and samples.
+#: A step of the time this many times its median is a gap (a logger's dropout).
+GAP_FACTOR = 2.5
 MIN_DURATION = 2.0
 MIN_SAMPLES = 50
 CSV_SUFFIXES = (".csv",)
@@ -382,6 +384,11 @@ def _csv_channels(path: str, mapping: dict):
     lines = _csv_text(path).splitlines()
     if not lines or not lines[0].strip():
         raise ConfigError(f"{path}: empty, expected a header row 't [s],...' and one row per sample")
+    if "," not in lines[0]:
+        for sep, label in ((";", "semicolons"), ("\t", "tabs")):
+            if sep in lines[0]:
+                raise ConfigError(f"{path}: the header is separated by {label}, not commas: calib identify reads "
+                                  "comma-separated CSV (decimal point '.'); export it with commas")
     header = [_header_cell(c) for c in lines[0].split(",")]
     names = [n for n, _ in header]
     problems = []
@@ -524,6 +531,18 @@ def _time_problems(path: str, name: str, t: np.ndarray) -> list:
         more = f" (and {steps.size - 1} more places)" if steps.size > 1 else ""
         return [f"{path}: time (channel {name!r}): not strictly increasing at sample {k} "
                 f"(t = {t[k]:.9g} s after {t[k - 1]:.9g} s){more}"]
+    if t.size > 2:
+        with np.errstate(over="ignore", invalid="ignore"):
+            dt = t[1:] - t[:-1]
+        typical = float(np.median(dt))
+        # A dropout: the fit would bridge it with the torque held and a straight line
+        # through the speeds, a motion the drivetrain never made.
+        gaps = np.flatnonzero(dt > GAP_FACTOR * typical) if np.isfinite(typical) and typical > 0 else []
+        if len(gaps):
+            k = int(gaps[0])
+            more = f" (and {len(gaps) - 1} more)" if len(gaps) > 1 else ""
+            return [f"{path}: time (channel {name!r}): a gap of {dt[k]:.6g} s after t = {t[k]:.9g} s (the trace is "
+                    f"sampled every {typical:.6g} s){more}; cut the trace at the gap (a dropout of the logger)"]
     return []
 
 

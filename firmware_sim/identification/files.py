@@ -48,6 +48,10 @@ def verdict_problems(result, limits) -> list[str]:
                        f"(at least {100 * min_share:g} %): the model does not match this event (check the "
                        "channels, their units and the gear ratio)")
     for name, est in result.estimates.items():
+        if name.startswith("delay_") and est.identified and est.value >= 0.999 * bands[name][1]:
+            out.append(f"{name}: {1000 * est.value:.1f} ms, at the edge of its band (0 - {1000 * bands[name][1]:g} ms): "
+                       "the speed signal lags the torque more than sensors do (check the time bases of the channels)")
+            continue
         if not est.identified or name not in interval_limits:
             continue
         limit = interval_limits[name]
@@ -67,12 +71,13 @@ def verdict_problems(result, limits) -> list[str]:
     return out
 
 
-def overlay_data(base_overlay: dict | None, result) -> dict:
-    """The base config's own overlay with the identified values put in (what ``vehicle.yaml`` holds)."""
+def overlay_data(base_overlay: dict | None, result, gear_ratio: float | None = None) -> dict:
+    """The base config's own overlay with the identified values put in (what ``vehicle.yaml`` holds);
+    ``gear_ratio``: the traces' gear ratio, written as ``vehicle.gear_ratio`` when given."""
     from calib.config import overlay
     from firmware_sim.identification.fit import IDENTIFIED
 
-    new: dict = {}
+    new: dict = {} if gear_ratio is None else {"vehicle": {"gear_ratio": _sig(gear_ratio)}}
     for name, key in IDENTIFIED.items():
         est = result.estimates[name]
         if est.identified:
@@ -81,7 +86,7 @@ def overlay_data(base_overlay: dict | None, result) -> dict:
     return overlay(base_overlay or {}, new)
 
 
-def overlay_yaml(data: dict, base_label: str, result) -> bytes:
+def overlay_yaml(data: dict, base_label: str, result, notes=()) -> bytes:
     """``vehicle.yaml``: a header saying where each value came from, then the overlay."""
     import yaml
 
@@ -97,6 +102,7 @@ def overlay_yaml(data: dict, base_label: str, result) -> bytes:
                          f"base {est.base:.6g})")
         else:
             lines.append(f"#   {key}: kept from the base config ({est.reason})")
+    lines += [f"#   {note}" for note in notes]
     text = "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
     return text.encode()
 
@@ -127,7 +133,7 @@ def identify_json(result, traces, skipped, base_label: str, tool_version: str, l
                                "wheel_speed_rms": result.residual_rms[w.name]["wheel_speed"],
                                "fit_share": result.fit_share[w.name]} for w in result.windows},
         "noise": dict(result.noise),
-        "autocorrelation": result.autocorrelation,
+        "autocorrelation": result.autocorrelation,  # lag one, as measured (the widening takes max(0, .))
         "limits": {"interval_half_width": dict(interval_limits), "min_fit_share": min_share,
                    "plausible_bands": {k: {"low": v[0], "high": v[1], "kind": v[2]} for k, v in bands.items()}},
         "sample_period": result.windows[0].h,

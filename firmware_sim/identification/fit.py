@@ -9,9 +9,10 @@ its own; the measured motor and wheel speeds are compared with the model's,
 each read a delay of its own later (sensor processing, CAN), each weighted by
 its noise. Parameters (``theta``, all windows together)::
 
-    log k, log c, log alpha, log J_w0, C_rr, delay_m, delay_w   + omega_w0 per window
+    log k, log c, log alpha, log J_w0, log J_m, C_rr, delay_m, delay_w   + omega_w0 per window
 
-``J_w0`` is the wheel-side inertia at the base config's ``mass_nominal``
+``J_m`` is the motor-side inertia (the shuffle frequency and the ratio of the
+motor's and the wheel's oscillation tell it); ``J_w0`` is the wheel-side inertia at the base config's ``mass_nominal``
 (at a window's mass ``m``: ``J_w0 + (m - m0) r_w^2``); ``C_rr`` is the
 rolling-resistance coefficient (it takes any constant road-load force the
 traces show, a grade's included). The parameters the windows cannot tell
@@ -32,7 +33,8 @@ Method (:func:`fit_windows`):
    repeated from its result;
 4. 95 % intervals from the Jacobian, ``cov = s^2 (J^T J)^-1``, widened by
    ``(1 + rho) / (1 - rho)`` for the residuals' lag-one autocorrelation
-   ``rho`` (coloured noise: ripple, quantisation, held samples).
+   ``rho`` (coloured noise: ripple, quantisation, held samples; a negative
+   ``rho`` is taken as 0).
 """
 
 from __future__ import annotations
@@ -74,6 +76,9 @@ INTERVAL_LIMITS = {"k": 0.10, "c": 0.50, "alpha": 0.25, "J_w0": 0.10, "J_m": 0.1
 #: Smallest share of the relative speed's variance (``omega_m / i - omega_w``
 #: about its mean) the fit must explain in every window.
 MIN_FIT_SHARE = 0.8
+#: s, length of the centred moving mean both relative speeds pass before the fit share is
+#: taken (first zero at 20 Hz: the 4-6 Hz shuffle stays, white noise and ripple go).
+SHARE_SMOOTHING = 0.05
 _LOG = {"k", "c", "alpha", "J_w0", "J_m"}
 _Z95 = 1.959963984540054
 
@@ -397,8 +402,9 @@ def fit_windows(windows, config, *, max_nfev: int = 60) -> FitResult:
         # Re-weight each channel by its residuals' RMS, then fit again from here.
         r = _split(model, fun(x), sigma)
         sigma = {ch: max(float(np.sqrt(np.mean(np.concatenate(parts) ** 2))), 1e-9) for ch, parts in r.items()}
+        cache.clear()  # the residuals cached were weighted with the old sigma
+    J = jac(x)  # also caches the residuals at x with the final weights
     r_w = fun(x)
-    J = jac(x)
     return _result(model, x, r_w, J, sigma, config)
 
 
@@ -425,7 +431,7 @@ def _autocorrelation(model, r):
             if den > 0:
                 rhos.append(float(np.dot(s[1:], s[:-1])) / den)
         k += 2 * n
-    return float(np.clip(np.mean(rhos), 0.0, 0.95)) if rhos else 0.0
+    return float(np.mean(rhos)) if rhos else 0.0
 
 
 def _result(model, x, r, J, sigma, config) -> FitResult:
@@ -433,8 +439,11 @@ def _result(model, x, r, J, sigma, config) -> FitResult:
     dof = max(n_obs - n_par, 1)
     s2 = float(np.dot(r, r)) / dof
     rho = _autocorrelation(model, r)
+    # Positively correlated residuals carry less information than their count says; a
+    # negative correlation is not taken as more (the widening is at least 1).
+    rho_used = float(np.clip(rho, 0.0, 0.95))
     try:
-        cov = np.linalg.pinv(J.T @ J) * s2 * (1 + rho) / (1 - rho)
+        cov = np.linalg.pinv(J.T @ J) * s2 * (1 + rho_used) / (1 - rho_used)
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         sd = np.full(n_par, np.inf)
@@ -446,7 +455,8 @@ def _result(model, x, r, J, sigma, config) -> FitResult:
             j = model.free.index(p)
             u, s = x[j], sd[j]
             if p in _LOG:
-                lo_, hi_ = float(np.exp(u - _Z95 * s)), float(np.exp(u + _Z95 * s))
+                with np.errstate(over="ignore"):  # an unbounded interval is reported as such (inf)
+                    lo_, hi_ = float(np.exp(u - _Z95 * s)), float(np.exp(u + _Z95 * s))
             else:
                 lo_, hi_ = float(u - _Z95 * s), float(u + _Z95 * s)
             if p in NUISANCE:  # a delay is not negative: its interval within the band
@@ -463,11 +473,22 @@ def _result(model, x, r, J, sigma, config) -> FitResult:
         predicted[w.name] = {"motor_speed": pm, "wheel_speed": pw, "shaft_torque": ts[0, j, :n]}
         rms[w.name] = {"motor_speed": float(np.sqrt(np.mean((w.motor_speed - pm) ** 2))),
                        "wheel_speed": float(np.sqrt(np.mean((w.wheel_speed - pw) ** 2)))}
-        rel_meas = w.motor_speed / w.gear - w.wheel_speed
-        rel_fit = pm / w.gear - pw
+        # Compared below 10 Hz (a centred 50 ms mean): the shuffle, not the sensors' white noise
+        # and ripple, which no model explains (a small step would read as a mismatch).
+        rel_meas = _smoothed(w.motor_speed / w.gear - w.wheel_speed, w.h)
+        rel_fit = _smoothed(pm / w.gear - pw, w.h)
         spread = float(np.sum((rel_meas - rel_meas.mean()) ** 2))
         share[w.name] = 1.0 - float(np.sum((rel_meas - rel_fit) ** 2)) / spread if spread > 0 else 0.0
     return FitResult(estimates, list(model.windows), rms, share, predicted, dict(sigma), rho, model.evaluations)
+
+
+def _smoothed(y, h):
+    """``y`` through a centred moving mean of about 50 ms (odd length; the ends use what there is)."""
+    n = max(1, int(round(SHARE_SMOOTHING / h)) | 1)
+    if n == 1 or y.size < n:
+        return y
+    kernel = np.ones(n)
+    return np.convolve(y, kernel, mode="same") / np.convolve(np.ones_like(y), kernel, mode="same")
 
 
 def simulate_windows(windows, config, values: dict, w0=None):
