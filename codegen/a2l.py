@@ -42,6 +42,8 @@ from importlib import resources
 import numpy as np
 
 from calib.map_record import POINT_LEN, RECORD_FIELDS
+from calib.map_bands import SCALAR_BANDS
+from codegen.dcm import LASH_DERIVED, LASH_SCALARS
 
 __all__ = ["POINT_FIELDS", "POINT_STRIDE", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk",
            "parse_flags", "loop_header"]
@@ -100,7 +102,12 @@ _SCALARS = (
     ("torque_max", "N m", "motor torque limit, upper"),
     ("K_ff", "N m^0.5/s", "feedforward rate gain (Eq. 21)"),
     ("d_min", "N m", "floor of |d| in the feedforward rate"),
+    # The backlash scalars of empc_lash; the derived ones read-only (they follow the others).
+    *((suffix, unit, text + (" (not editable: edit what it derives from)" if suffix in LASH_DERIVED else ""))
+      for suffix, unit, text in LASH_SCALARS),
 )
+#: Scalars the A2L marks READ_ONLY.
+_READ_ONLY = ("ts", *LASH_DERIVED)
 
 
 def measurement_names(symbols: dict) -> list[str]:
@@ -208,10 +215,12 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
         for suffix, unit, text in _SCALARS:
             value = plain["scalars"][suffix]
             lo, hi = {"ts": (value, value), "torque_min": (-_BIG, tmax), "torque_max": (tmin, _BIG),
-                      "K_ff": (0.0, _BIG), "d_min": (0.0, _BIG)}[suffix]
+                      "K_ff": (0.0, _BIG), "d_min": (0.0, _BIG)}.get(suffix) or SCALAR_BANDS[suffix]
+            if suffix in LASH_DERIVED:
+                lo, hi = value, value
             L += [f"    /begin CHARACTERISTIC {prefix}_{suffix} {_q(f'{text} ({kind} map)')} VALUE 0x0 "
                   f"AJ_RL_VALUE_F32 0 {_cm(unit)} {_num(lo)} {_num(hi)}"]
-            if suffix == "ts":
+            if suffix in _READ_ONLY:
                 L.append("      READ_ONLY")
             L += [f"      SYMBOL_LINK {_q(f'{name}_{kind}_map.{suffix}')} 0", "    /end CHARACTERISTIC"]
     for comp, _, unit, text, lo, hi in POINT_FIELDS:

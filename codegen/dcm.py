@@ -26,7 +26,7 @@ import numpy as np
 
 from calib.errors import ConfigError
 
-__all__ = ["TABLES", "SCALARS", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "f32_texts",
+__all__ = ["TABLES", "SCALARS", "LASH_SCALARS", "LASH_DERIVED", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "f32_texts",
            "table_values"]
 
 #: Calibratable tables: (suffix, sidecar key, index into the per-point array, unit, description).
@@ -52,6 +52,28 @@ TABLES = (
     ("lash_rate", "lash_rate", (), "rad/(s N m)", "empc_lash: approach speed per N m of request"),
 )
 
+#: The backlash scalars of ``empc_lash`` (``aj_map_t`` members ``lash_*``): (suffix, unit, description).
+#: Those in :data:`LASH_DERIVED` follow from the others and the config (read-only in the A2L; an
+#: edit of them is refused, an edit of what they follow from recomputes them).
+LASH_SCALARS = (
+    ("lash_alpha", "rad", "empc_lash: half backlash gap the map assumes (vehicle.alpha)"),
+    ("lash_torque", "N m", "empc_lash: most motor torque used in the gap (lash.traversal_torque)"),
+    ("lash_detect", "N m", "empc_lash: contact when the filtered shaft-torque estimate exceeds this (lash.contact_torque)"),
+    ("lash_early", "-", "empc_lash: approach speed factor in the early zone (lash.early_ratio)"),
+    ("lash_filter", "-", "empc_lash: gain of the contact detector's filter per sample (lash.detection_filter)"),
+    ("lash_learn", "-", "empc_lash: weight of a measured gap on the learnt size (lash.learning_gain)"),
+    ("lash_side", "N m", "empc_lash: motor torque whose twist makes the contact side known (lash.side_torque)"),
+    ("lash_floor", "N m", "empc_lash: smallest request the approach speed is computed for (lash.impact_request_min)"),
+    ("lash_margin", "rad", "empc_lash: approach band half width before a gap is learnt, 2 size_tolerance alpha (derived)"),
+    ("lash_alpha_min", "rad", "empc_lash: smallest plausible half gap, lash.plausible[0] alpha (derived)"),
+    ("lash_alpha_max", "rad", "empc_lash: largest plausible half gap, lash.plausible[1] alpha (derived)"),
+    ("lash_zone", "-", "empc_lash: early zone depth per unit of margin (derived)"),
+    ("lash_confirm", "samples", "empc_lash: the side test must hold this long, lash.side_time / ts (derived)"),
+    ("lash_timeout", "samples", "empc_lash: longest gap phase, the bound of docs/empc_lash.md (derived)"),
+)
+#: Backlash scalars computed from the others and the config (:func:`calib.lash.lash_scalars`).
+LASH_DERIVED = ("lash_margin", "lash_alpha_min", "lash_alpha_max", "lash_zone", "lash_confirm", "lash_timeout")
+
 #: Scalars: (suffix, unit, description).
 SCALARS = (
     ("ts", "s", "sample time the tables were designed for"),
@@ -59,6 +81,7 @@ SCALARS = (
     ("torque_max", "N m", "motor torque limit, upper"),
     ("K_ff", "N m^0.5/s", "feedforward rate gain (Eq. 21)"),
     ("d_min", "N m", "floor of |d| in the feedforward rate"),
+    *LASH_SCALARS,
 )
 
 #: Axes: (suffix, sidecar axes key, unit, description).

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.dcm import AXES, SCALARS, TABLES, DcmError, parse_dcm, table_values
+from codegen.dcm import AXES, LASH_DERIVED, SCALARS, TABLES, DcmError, parse_dcm, table_values
 
 __all__ = ["CellChange", "apply_dcm", "read_dcm_edits", "EDIT_SUFFIXES"]
 
@@ -26,7 +26,16 @@ _CDFX_KIND = {"FESTWERT": "VALUE", "STUETZSTELLENVERTEILUNG": "COM_AXIS", "GRUPP
 #: Scalars of the map and where the config holds them; ``ts`` is not editable
 #: (every table is discretised at it).
 _SCALAR_CONFIG = {"torque_min": ("motor", "torque_min"), "torque_max": ("motor", "torque_max"),
-                  "K_ff": ("feedforward", "K_ff"), "d_min": ("feedforward", "d_min")}
+                  "K_ff": ("feedforward", "K_ff"), "d_min": ("feedforward", "d_min"),
+                  "lash_alpha": ("vehicle", "alpha"), "lash_torque": ("lash", "traversal_torque"),
+                  "lash_detect": ("lash", "contact_torque"), "lash_early": ("lash", "early_ratio"),
+                  "lash_filter": ("lash", "detection_filter"), "lash_learn": ("lash", "learning_gain"),
+                  "lash_side": ("lash", "side_torque"), "lash_floor": ("lash", "impact_request_min")}
+#: What each derived backlash scalar follows from (named when an edit of it is refused).
+_DERIVED_FROM = {"lash_margin": "lash_alpha and lash.size_tolerance", "lash_alpha_min": "lash_alpha and lash.plausible",
+                 "lash_alpha_max": "lash_alpha and lash.plausible", "lash_zone": "lash.plausible and lash.size_tolerance",
+                 "lash_confirm": "lash.side_time and ts",
+                 "lash_timeout": "lash_alpha, lash_floor, lash_torque and the lash_rate table"}
 
 
 @dataclass(frozen=True)
@@ -134,6 +143,7 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
                            f"({len(axis)} values; axes cannot be edited, re-run calib sweep)")
     edited = copy.deepcopy(plain)
     changes: list[CellChange] = []
+    derived_edits = {}
     for suffix, unit, _ in SCALARS:
         block = blocks[f"{name}_{suffix}"]
         old = float(plain["scalars"][suffix])
@@ -143,10 +153,14 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
         if suffix == "ts":
             raise DcmError(f"{_where(source, block)}: the sample time cannot be edited "
                            "(every table is discretised at it; re-run calib sweep)")
+        if suffix in LASH_DERIVED:
+            derived_edits[suffix] = (block, new)  # allowed only where it is what the edits imply (below)
+            continue
         edited["scalars"][suffix] = new
         section, key = _SCALAR_CONFIG[suffix]
         edited["config"][section][key] = new
         changes.append(CellChange(block.name, None, None, (), float(np.float32(old)), float(np.float32(new))))
+
     for suffix, key, index, unit, _ in TABLES:
         block = blocks[f"{name}_{suffix}"]
         where = _where(source, block)
@@ -171,7 +185,45 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
         for a, b in zip(*np.nonzero(diff)):
             changes.append(CellChange(block.name, float(mass[a]), float(gear[b]), (int(a), int(b)),
                                       float(np.float32(old[a, b])), float(np.float32(new[a, b]))))
+    # The derived backlash scalars follow the lash scalars and the lash_rate table: recomputed
+    # when one of those (or a derived value itself) was edited.
+    moved = {f"{name}_{s}" for s in _SCALAR_CONFIG if s.startswith("lash_")} | {f"{name}_lash_rate"}
+    if derived_edits or any(c.table in moved for c in changes):
+        changes += _derived_scalars(plain, edited, blocks, derived_edits, source)
     return edited, changes
+
+
+def _derived_scalars(plain, edited, blocks, derived_edits, source) -> list[CellChange]:
+    """The derived backlash scalars of the edited config, and the refusal of a derived value the edits do not imply.
+
+    An untouched derived value follows what it derives from (an edited
+    ``lash_alpha`` moves ``lash_margin``, the plausible band and the gap-phase
+    bound with it); a derived value changed in the file must equal that.
+    """
+    from calib.config import parse_config
+    from calib.errors import CalibError
+    from calib.lash import lash_scalars
+
+    name = plain["name"]
+    try:
+        config = parse_config(edited["config"], f"{source}: edited scalars")
+    except CalibError as exc:
+        raise DcmError(exc.problems[0]) from None
+    lash_rate = np.asarray(edited["lash_rate"], dtype=float)
+    derived = lash_scalars(config, lash_rate)
+    out = []
+    for suffix in LASH_DERIVED:
+        old, new = float(plain["scalars"][suffix]), float(derived[suffix])
+        if suffix in derived_edits:
+            block, wanted = derived_edits[suffix]
+            if np.float32(wanted) != np.float32(new):
+                raise DcmError(f"{_where(source, block)}: derived from {_DERIVED_FROM[suffix]} "
+                               f"({float(np.float32(new)):.9g} with the edited values): not editable; edit what it "
+                               "derives from")
+        if np.float32(new) != np.float32(old):
+            edited["scalars"][suffix] = new
+            out.append(CellChange(f"{name}_{suffix}", None, None, (), float(np.float32(old)), float(np.float32(new))))
+    return out
 
 
 def read_dcm_edits(path, plain: dict) -> tuple[dict, list[CellChange]]:
