@@ -2,18 +2,20 @@
  * bench/blend_layout.c - instructions of the corner blend of aj_step for the two map layouts
  * (why the A2L describes the points as INSTANCEs, docs/calibration-tools.md):
  *   blend_aos: today's aj_point_t records (16 floats per grid point), one 16-wide blend as in aj_loop.c;
- *   blend_soa: one contiguous [mass][gear] table per field (what a CHARACTERISTIC MAP needs), 13 gathers.
+ *   blend_soa: one contiguous [mass][gear] table per field (what a CHARACTERISTIC MAP needs), one 4-corner
+ *   gather per field (16, every field of aj_point_t), the index and the weights computed once.
  * Run:
  *   gcc -O2 -std=c99 -ffp-contract=off -o /tmp/blend bench/blend_layout.c
  *   valgrind --tool=callgrind --callgrind-out-file=/tmp/aos.cg /tmp/blend
  *   valgrind --tool=callgrind --callgrind-out-file=/tmp/soa.cg /tmp/blend soa
  *   callgrind_annotate /tmp/aos.cg | grep blend_aos; callgrind_annotate /tmp/soa.cg | grep blend_soa
- * (1000 calls each; divide by 1000.)
+ * (1000 calls each; divide by 1000.) bench/blend_layout_target.py builds the same functions for the
+ * Cortex-M4F (-DBLEND_NO_MAIN) and counts them on the emulated target.
  */
 #include <stdint.h>
 #include <stddef.h>
 #define LEN 16u
-#define NF 13u
+#define NF 16u
 #define NM 11u
 #define NG 6u
 float aos[NM * NG * LEN];
@@ -41,6 +43,7 @@ __attribute__((noinline)) void blend_soa(uint32_t jm, uint32_t jg, float fm, flo
         dst[e] = (w00 * t[0] + w10 * t[NG]) + (w01 * t[1] + w11 * t[NG + 1u]);
     }
 }
+#ifndef BLEND_NO_MAIN
 int main(int argc, char **argv)
 {
     float d[LEN];
@@ -52,3 +55,4 @@ int main(int argc, char **argv)
     }
     return 0;
 }
+#endif

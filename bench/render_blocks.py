@@ -33,6 +33,8 @@ MAKERS = {
     "campaign_1e5": "python -m bench.record campaign_1e5 ... (docs/benchmarks.md)",
     "identify_accuracy": "python -m bench.record identify_accuracy -- python bench/identify_accuracy.py --json {json}",
     "identify_speed": "python -m bench.record identify_speed -- python bench/identify_speed.py --json {json}",
+    "blend_layout_target": "python -m bench.record blend_layout_target -- python bench/blend_layout_target.py "
+                           "--json {json}",
 }
 
 
@@ -482,11 +484,32 @@ def blend_layout(res: Results) -> str:
     if b["unavailable"]:
         raise RenderError(f"bench/results/run.json: the blend row was not measured ({b['unavailable']})")
     return (
-        "Making each table contiguous (one array per table) would replace the 16-wide blend by 13 separate "
-        f"4-corner gathers: the blend alone goes from {instr(b['ours'])} to {instr(b['reference'])} instructions "
+        "Making each table contiguous (one array per table) would replace the 16-wide blend by one 4-corner "
+        f"gather per table: the blend alone goes from {instr(b['ours'])} to {instr(b['reference'])} instructions "
         "per call (`python -m bench.run --only cstep` runs `bench/blend_layout.c`, the two blends side by side, "
         f"under callgrind, gcc -O2 x86-64; {when(res.section('cstep'))}), in an `aj_step` that already uses "
         f"{instr(goal['ours'])} of its {goal['goal']:g}.\n")
+
+
+def blend_layout_target(res: Results) -> str:
+    """The two map layouts on the Cortex-M4F, and aj_step with each (docs/calibration-tools.md)."""
+    rec = res.file("blend_layout_target")
+    f = rec["figures"]
+    tb, xb, st, cs = f["target_blend"], f["x86_blend"], f["target_step"], f["contiguous_step"]
+    rows = [["corner blend, Cortex-M4F -Os (emulated), instructions per call",
+             f"{instr(tb['blend_aos']['instructions_mean'])}", f"{instr(tb['blend_soa']['instructions_mean'])}"],
+            ["the same, estimated cycles", f"{instr(tb['blend_aos']['cycles_mean'])}",
+             f"{instr(tb['blend_soa']['cycles_mean'])}"],
+            ["corner blend, x86-64 -O2 (callgrind), instructions per call", f"{instr(xb['blend_aos'])}",
+             f"{instr(xb['blend_soa'])}"]]
+    for ctl, label in (("empc", "FF + eMPC"), ("empc_lash", "`empc_lash`")):
+        rows.append([f"`aj_step` {label} on the Cortex-M4F, mean / max instructions",
+                     f"{instr(st[ctl]['instructions_mean'])} / {st[ctl]['instructions_max']}",
+                     f"{instr(cs[ctl]['instructions_mean'])} / {cs[ctl]['instructions_max']} "
+                     f"({cs[ctl]['increase_pct']:+.1f} %)"])
+    return (f"`{rec['command']}` ({when(rec)}; the contiguous `aj_step` is the packed one measured, less the "
+            "packed blend, plus the contiguous one: the blend is the only code of `aj_step` that reads the "
+            "layout):\n\n" + _table(["", "packed `aj_point_t` records", "one contiguous table per quantity"], rows))
 
 
 def cli_sweep_speed(res: Results) -> str:
@@ -683,6 +706,7 @@ BLOCKS = {
     "cli-plant-speed": cli_plant_speed,
     "empc-lash-cost": empc_lash_cost,
     "identify-accuracy": identify_accuracy,
+    "blend-layout-target": blend_layout_target,
     "identify-speed": identify_speed,
     "safety-cost": safety_cost,
     "campaign-memory": campaign_memory,

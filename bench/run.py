@@ -274,7 +274,7 @@ BLEND_CALLS = 1000
 def _blend_rows(folder):
     """Instructions per call of the corner blend for the two map layouts (bench/blend_layout.c)."""
     what = ("corner blend of aj_step per call, gcc -O2 x86-64 (bench/blend_layout.c, callgrind): "
-            "aj_point_t records (one 16-wide blend) against one contiguous table per field (13 gathers)")
+            "aj_point_t records (one 16-wide blend) against one contiguous table per field (16 gathers)")
     ours, ref = "records of 16 floats (the C layout)", "one table per field (a CHARACTERISTIC MAP's layout)"
     exe = Path(folder) / "blend"
     subprocess.run(["gcc", "-O2", "-std=c99", "-ffp-contract=off", "-o", str(exe), str(HERE / "blend_layout.c")],
