@@ -507,9 +507,18 @@ def blend_layout_target(res: Results) -> str:
                      f"{instr(st[ctl]['instructions_mean'])} / {st[ctl]['instructions_max']}",
                      f"{instr(cs[ctl]['instructions_mean'])} / {cs[ctl]['instructions_max']} "
                      f"({cs[ctl]['increase_pct']:+.1f} %)"])
+    goal = res.row("callgrind")
+    extra = tb["blend_soa"]["instructions_mean"] - tb["blend_aos"]["instructions_mean"]
+    cycles = tb["blend_soa"]["cycles_mean"] - tb["blend_aos"]["cycles_mean"]
+    host = goal["ours"] + xb["blend_soa"] - xb["blend_aos"]
     return (f"`{rec['command']}` ({when(rec)}; the contiguous `aj_step` is the packed one measured, less the "
             "packed blend, plus the contiguous one: the blend is the only code of `aj_step` that reads the "
-            "layout):\n\n" + _table(["", "packed `aj_point_t` records", "one contiguous table per quantity"], rows))
+            "layout):\n\n" + _table(["", "packed `aj_point_t` records", "one contiguous table per quantity"], rows)
+            + f"\nOn the target, contiguous tables cost {instr(extra)} instructions per step "
+            f"({cs['empc']['increase_pct']:.1f} % of FF + eMPC's `aj_step`, about {cycles / 168.0:.2f} us at 168 MHz). "
+            f"On x86-64 the vectorised packed blend is what keeps FF + eMPC at {instr(goal['ours'])} of its "
+            f"{goal['goal']:g} instructions (`python -m bench.run --only cstep`); with contiguous tables it would be "
+            f"about {instr(host)}.\n")
 
 
 def cli_sweep_speed(res: Results) -> str:
