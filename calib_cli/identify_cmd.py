@@ -81,12 +81,16 @@ def run(args) -> int:
     from calib.identify.traces import parse_channels, read_traces
     from calib.yaml_text import load_yaml_text, read_text_file
     from calib_cli.inputs import CONFIG, source_kind
-    from codegen.files import check_output_dir, write_files_atomic
+    from codegen.files import OutputDirError, check_output_dir, foreign_files, write_files_atomic
     from firmware_sim.identification.files import (figure_files, identify_json, overlay_data, overlay_yaml,
                                                    verdict_problems)
     from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
 
     outdir = check_output_dir(args.output)
+    # A user's vehicle.yaml or identify.json in OUTDIR stops the run before the fit, not after it.
+    foreign = foreign_files(outdir, {"vehicle.yaml": None, "identify.json": None})
+    if foreign:
+        raise OutputDirError(foreign)
     if args.config is not None:
         source_kind(args.config, "identify --config", (CONFIG,))
     config = load_config(args.config)

@@ -565,3 +565,23 @@ def test_random_edits_give_a_clean_trace_or_one_line_errors(fuzz_base, data):
     assert (np.diff(tr.t) > 0).all() and tr.t.size >= MIN_SAMPLES
     assert tr.gear_ratio is None or (tr.gear_ratio > 0).all()
     assert tr.mass is None or (tr.mass > 0).all()
+
+
+def test_the_same_names_in_two_groups_are_told_apart_by_group(tmp_path):
+    """Two groups with the same unprefixed channel names: ambiguous by name (the line says NAME@GROUP), and
+    one mapping with @GROUP picks that group for it and the other signals' defaults."""
+    cols = _basic()
+    t = cols["t [s]"]
+    group = lambda off: [("ecu_omega_m", cols["ecu_omega_m [rad/s]"] + off, t, "rad/s"),  # noqa: E731
+                         ("ecu_omega_w", cols["ecu_omega_w [rad/s]"] + off, t, "rad/s"),
+                         ("motor_torque", cols["motor_torque [N m]"] + off, t, "N m")]
+    path = _write_mf4(tmp_path / "dup.mf4", [group(0.0), group(1.0)])
+    lines = _problems(path)
+    assert any("choose one with --channels motor_speed=ecu_omega_m@GROUP" in line or "@GROUP" in line
+               for line in lines), lines
+    tr = read_trace(path, parse_channels("motor_torque=motor_torque@1"))
+    assert np.allclose(tr.motor_speed, cols["ecu_omega_m [rad/s]"] + 1.0)
+    assert np.allclose(tr.wheel_speed, cols["ecu_omega_w [rad/s]"] + 1.0)
+    assert np.allclose(tr.motor_torque, cols["motor_torque [N m]"] + 1.0)
+    lines = _problems(path, parse_channels("motor_torque=motor_torque@7"))
+    assert any("motor_torque: no channel named 'motor_torque' in group 7" in line for line in lines), lines

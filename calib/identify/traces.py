@@ -239,28 +239,41 @@ def _matches(names: list, candidate: str) -> list:
     return [k for k, n in enumerate(names) if n == candidate or n.endswith(suffix)]
 
 
-def _resolve(path: str, names: list, mapping: dict, kind: str):
+def _group_choice(want: str, group_of):
+    """``(name, group)`` of a mapped ``NAME@GROUP`` (an MDF4 channel group index), else ``(want, None)``."""
+    if group_of is not None and "@" in want:
+        name, _, g = want.rpartition("@")
+        if g.isdigit() and name:
+            return name, int(g)
+    return want, None
+
+
+def _resolve(path: str, names: list, mapping: dict, kind: str, group_of=None):
     """Which channel (index into ``names``) each logical signal uses.
 
+    ``group_of[k]``: the MDF4 group of channel ``k`` (None for a CSV); a mapped
+    ``NAME@GROUP`` then picks the channel of that name in that group.
     Returns ``(chosen, problems)``; ``chosen`` holds only the signals found.
     """
     chosen, problems = {}, []
     found = _listing(names)
-    # A channel the user mapped in a group (``ff.ecu_omega_m``) says which
-    # group the other signals' defaults come from (``ff.ecu_omega_w``, ...).
+    # A channel the user mapped in a group (``ff.ecu_omega_m``, or ``ecu_omega_m@2``)
+    # says which group the other signals' defaults come from.
     groups = {want.rsplit(".", 1)[0] + "." for want in mapping.values() if "." in want}
+    group_ids = {g for want in mapping.values() for g in [_group_choice(want, group_of)[1]] if g is not None}
     for sig in SIGNALS:
         if sig in mapping:
-            want = mapping[sig]
-            hits = [k for k, n in enumerate(names) if n == want]
+            want, g = _group_choice(mapping[sig], group_of)
+            hits = [k for k, n in enumerate(names) if n == want and (g is None or group_of[k] == g)]
             if not hits:
-                problems.append(f"{path}: {sig}: no channel named {want!r} (--channels {sig}={want}; "
+                where = "" if g is None else f" in group {g}"
+                problems.append(f"{path}: {sig}: no channel named {want!r}{where} (--channels {sig}={mapping[sig]}; "
                                 f"the name must match exactly); channels found: {found}")
             elif len(hits) > 1:
-                # Only MDF4 files can hold one name twice (in two groups); a
-                # name cannot tell them apart.
-                problems.append(f"{path}: {sig}: {len(hits)} {kind}s are named {want!r}; "
-                                "cannot tell them apart by name")
+                # Only MDF4 files can hold one name twice (in two groups): the group tells them apart.
+                problems.append(f"{path}: {sig}: {len(hits)} {kind}s are named {want!r} (groups "
+                                f"{', '.join(str(group_of[k]) for k in hits)}); choose one with "
+                                f"--channels {sig}={want}@GROUP")
             else:
                 chosen[sig] = hits[0]
             continue
@@ -268,12 +281,16 @@ def _resolve(path: str, names: list, mapping: dict, kind: str):
             hits = _matches(names, cand)
             if len(hits) > 1 and groups:
                 hits = [k for k in hits if any(names[k].startswith(g) for g in groups)] or hits
+            if len(hits) > 1 and group_ids:
+                hits = [k for k in hits if group_of[k] in group_ids] or hits
             if len(hits) == 1:
                 chosen[sig] = hits[0]
             elif hits:
                 problems.append(f"{path}: {sig}: {len(hits)} {kind}s match {cand!r}: "
                                 f"{_listing(names[k] for k in hits)}; choose one with --channels {sig}=CHANNEL "
-                                "(the other signals then come from its group)")
+                                "(the other signals then come from its group"
+                                + ("; a name repeated in several groups: CHANNEL@GROUP)" if group_of is not None
+                                   else ")"))
             if hits:
                 break
         else:
@@ -480,7 +497,7 @@ def _mdf_channels(path: str, mapping: dict):
         raise ConfigError(f"{path}: not an MDF4 file asammdf can read: {first}") from None
     try:
         names, places = _mdf_list(mdf)
-        chosen, problems = _resolve(path, names, mapping, "channel")
+        chosen, problems = _resolve(path, names, mapping, "channel", [g for g, _ in places])
         out = {}
         for sig, k in chosen.items():
             g, i = places[k]
