@@ -26,7 +26,7 @@ def check_inputs(dcm_path, map_path, command: str) -> None:
 
     source_kind(dcm_path, command, (DCM,))
     if map_path is None:
-        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM file")
+        raise CalibError("--map: a map sidecar MAP.json written by calib sweep is required with a DCM or CDFX file")
     source_kind(map_path, f"{command} EDITED.dcm --map", (SIDECAR,))
 
 
@@ -85,7 +85,9 @@ def run(args) -> int:
     check_inputs(args.source, args.map, "verify")
     scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = verify_dcm(args.source, args.map, scenario, args.vehicles)
-    text = json.dumps(result.report(args.source), indent=2, allow_nan=False, default=lambda o: None) + "\n"
+    from calib_cli.verify_cmd import finite_report
+
+    text = json.dumps(finite_report(result.report(args.source)), indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
         write_verify_json(outdir, text)
     if args.json:

@@ -23,7 +23,7 @@ def register(sub) -> None:
         "import-dcm",
         help="re-verify a DCM file edited in a calibration tool and write a new map bundle",
         description="Apply EDITED.dcm (or EDITED.cdfx) to the map MAP.json, run every calib verify check (grid, midpoints, "
-        "robustness box, batch simulation) and, only if all pass, write the new map (C, DCM, sidecar) to "
+        "robustness box, batch simulation) and, only if all pass, write the new map (C, A2L, DCM, CDFX, sidecar) to "
         "OUTDIR (the same firmware bundle calib sweep writes). Exit 0 written, 1 a check failed (nothing written), 2 bad input.",
     )
     p.add_argument("source", metavar="EDITED.dcm|EDITED.cdfx", help="the edited DCM or CDFX (ASAM CDF 2.0) file")

@@ -218,8 +218,13 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
                       "K_ff": (0.0, _BIG), "d_min": (0.0, _BIG)}.get(suffix) or SCALAR_BANDS[suffix]
             if suffix in LASH_DERIVED:
                 lo, hi = value, value
+            lo_text, hi_text = _num(lo), _num(hi)
+            if lo == hi:
+                # Read-only: the limits are the float32 the C map holds, written in full (repr of its
+                # double), so a tool reading in either precision finds the value within them.
+                lo_text = hi_text = repr(float(np.float32(value)))
             L += [f"    /begin CHARACTERISTIC {prefix}_{suffix} {_q(f'{text} ({kind} map)')} VALUE 0x0 "
-                  f"AJ_RL_VALUE_F32 0 {_cm(unit)} {_num(lo)} {_num(hi)}"]
+                  f"AJ_RL_VALUE_F32 0 {_cm(unit)} {lo_text} {hi_text}"]
             if suffix in _READ_ONLY:
                 L.append("      READ_ONLY")
             L += [f"      SYMBOL_LINK {_q(f'{name}_{kind}_map.{suffix}')} 0", "    /end CHARACTERISTIC"]

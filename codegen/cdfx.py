@@ -8,9 +8,10 @@ exchange format of ASAM CDF 2.0 that INCA, CANape and vCDM read and write:
 * ``<name>_mass_axis`` (kg) and ``<name>_gear_axis`` (-) as ``COM_AXIS``
   instances;
 * one ``MAP`` instance per table of :data:`codegen.dcm.TABLES`:
-  ``SW-ARRAYSIZE`` (mass, gear), the values as one ``VG`` per mass
-  breakpoint (its ``LABEL`` the breakpoint) holding one ``V`` per gear
-  breakpoint, and two ``SW-AXIS-CONT`` of category ``COM_AXIS`` that
+  ``SW-ARRAYSIZE`` (mass, gear), the values as one ``VG`` per gear-ratio
+  breakpoint (its ``LABEL`` the breakpoint) holding one ``V`` per mass
+  breakpoint (as ASAM's example files lay out a MAP: a VG per Y value), and
+  two ``SW-AXIS-CONT`` of category ``COM_AXIS`` that
   reference the axis instances (X = mass, then Y = gear ratio);
 * one ``VALUE`` instance per scalar of :data:`codegen.dcm.SCALARS`;
 * every instance with its unit (``UNIT-DISPLAY-NAME``) and a
@@ -29,9 +30,10 @@ schema of the subset written here.
 from __future__ import annotations
 
 import math
+import re
 from xml.sax.saxutils import escape
 
-from codegen.dcm import AXES, SCALARS, TABLES, DcmBlock, DcmError, f32_text, f32_texts, table_values
+from codegen.dcm import _NUMBER, AXES, SCALARS, TABLES, DcmBlock, DcmError, f32_text, f32_texts, table_values
 
 __all__ = ["CS_STATE", "cdfx_text", "parse_cdfx"]
 
@@ -49,7 +51,7 @@ def _t(tag, text):
 
 def _history(digest, indent):
     return [f"{indent}<SW-CS-HISTORY>", f"{indent}  <CS-ENTRY>", f"{indent}    {_t('STATE', CS_STATE)}",
-            f"{indent}    {_t('REMARK', f'calib sweep, map content hash {digest}')}", f"{indent}  </CS-ENTRY>",
+            f"{indent}    <REMARK><P>{escape(f'calib, map content hash {digest}')}</P></REMARK>", f"{indent}  </CS-ENTRY>",
             f"{indent}</SW-CS-HISTORY>"]
 
 
@@ -102,7 +104,9 @@ def cdfx_text(plain: dict, digest: str) -> str:
     for suffix, key, index, unit, text in TABLES:
         table = table_values(plain, key, index)
         body = [f"<SW-ARRAYSIZE>{_t('V', len(mass))}{_t('V', len(gear))}</SW-ARRAYSIZE>", "<SW-VALUES-PHYS>"]
-        body += [f"  <VG>{_t('LABEL', f32_text(m))}{vs(table[i, :])}</VG>" for i, m in enumerate(mass)]
+        # As ASAM's own example files hold a MAP: one VG per Y breakpoint (gear ratio, the
+        # second SW-AXIS-CONT), LABEL its value, one V per X breakpoint (mass) in it.
+        body += [f"  <VG>{_t('LABEL', f32_text(g))}{vs(table[:, j])}</VG>" for j, g in enumerate(gear)]
         body.append("</SW-VALUES-PHYS>")
         out += instance(f"{name}_{suffix}", text, "MAP", unit, body,
                         axes=((f"{name}_mass_axis", "kg"), (f"{name}_gear_axis", "-")))
@@ -118,14 +122,17 @@ class _Element:
     __slots__ = ("tag", "line", "text", "children")
 
     def __init__(self, tag, line):
-        self.tag, self.line, self.text, self.children = tag, line, "", []
+        # text: a list of chunks while parsing (joined once at the end tag: += on a
+        # string would take quadratic time on a long text), then a str.
+        self.tag, self.line, self.text, self.children = tag, line, [], []
 
     def __iter__(self):
         return iter(self.children)
 
 
 def _parse_xml(text, source):
-    """The element tree of ``text`` (expat: no external entity or DTD is fetched)."""
+    """The element tree of ``text`` (str, or bytes decoded as their XML declaration says; expat: no
+    external entity or DTD is fetched, and a DOCTYPE that declares entities is refused)."""
     from xml.parsers import expat
 
     parser = expat.ParserCreate()
@@ -137,18 +144,34 @@ def _parse_xml(text, source):
         stack.append(el)
 
     def end(tag):
-        stack.pop()
+        el = stack.pop()
+        el.text = "".join(el.text)
 
     def chars(data):
         if stack:
-            stack[-1].text += data
+            stack[-1].text.append(data)
+
+    class _Entity(Exception):
+        pass
+
+    def entity(name, *_):
+        # A calibration file declares no entities: refusing them outright keeps an
+        # exponential expansion ("billion laughs") or an external file out of the parser.
+        raise _Entity(name)
 
     parser.StartElementHandler, parser.EndElementHandler, parser.CharacterDataHandler = start, end, chars
+    parser.EntityDeclHandler = entity
+    parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
     try:
         parser.Parse(text, True)
+    except _Entity as exc:
+        raise DcmError(f"{source}:{parser.CurrentLineNumber}: DOCTYPE declares the entity {exc.args[0]!r}: a CDFX "
+                       "file declares none (not read)") from None
     except expat.ExpatError as exc:
         raise DcmError(f"{source}:{exc.lineno}: not well-formed XML: {expat.ErrorString(exc.code)} "
                        f"(column {exc.offset + 1})") from None
+    if not root:
+        raise DcmError(f"{source}: no root element")
     return root[0]
 
 
@@ -174,10 +197,10 @@ def _text(el, tag, path, source, required=True):
 
 def _number(el, path, source):
     word = (el.text or "").strip()
-    try:
-        v = float(word)
-    except ValueError:
-        raise DcmError(f"{source}:{el.line}: {path}: {word!r} is not a number") from None
+    # The DCM's number syntax (ASCII digits): float() would also take "5_5" or other scripts' digits.
+    if not _NUMBER.match(word):
+        raise DcmError(f"{source}:{el.line}: {path}: {word!r} is not a number")
+    v = float(word)
     if not math.isfinite(v) or abs(v) >= _F32_OVERFLOW:
         raise DcmError(f"{source}:{el.line}: {path}: {word} is beyond the float32 range")
     return v
@@ -197,7 +220,7 @@ def _vs(el, path, source):
 
 def _count(el, path, source):
     word = (el.text or "").strip()
-    if not word.isdigit() or int(word) < 1:
+    if not re.fullmatch(r"[0-9]+", word) or int(word) < 1:
         raise DcmError(f"{source}:{el.line}: {path}: {word!r} is not a positive integer")
     return int(word)
 
@@ -222,9 +245,11 @@ def _instance(inst, path, source) -> DcmBlock:
         block.units["EINHEIT_X" if kind == "STUETZSTELLENVERTEILUNG" else "EINHEIT_W"] = unit
     phys = _only(cont, "SW-VALUES-PHYS", cpath, source)
     ppath = f"{cpath}/SW-VALUES-PHYS"
-    size_el = _only(cont, "SW-ARRAYSIZE", cpath, source, required=kind != "FESTWERT")
-    sizes = [] if size_el is None else [_count(v, f"{cpath}/SW-ARRAYSIZE/V[{k + 1}]", source)
-                                        for k, v in enumerate(c for c in size_el if c.tag == "V")]
+    # SW-ARRAYSIZE is optional (some tools' exports leave it out): without it the sizes are
+    # what the values hold.
+    size_el = _only(cont, "SW-ARRAYSIZE", cpath, source, required=False)
+    sizes = None if size_el is None else [_count(v, f"{cpath}/SW-ARRAYSIZE/V[{k + 1}]", source)
+                                          for k, v in enumerate(c for c in size_el if c.tag == "V")]
     if kind == "FESTWERT":
         vals = _vs(phys, ppath, source)
         if len(vals) != 1:
@@ -232,29 +257,33 @@ def _instance(inst, path, source) -> DcmBlock:
         block.values = [vals]
     elif kind == "STUETZSTELLENVERTEILUNG":
         block.x = _vs(phys, ppath, source)
-        if sizes != [len(block.x)]:
+        if sizes is not None and sizes != [len(block.x)]:
             raise DcmError(f"{source}:{phys.line}: {ppath}: {len(block.x)} V values, SW-ARRAYSIZE says {sizes}")
         block.nx = len(block.x)
     else:
+        groups = [c for c in phys if c.tag == "VG"]
+        if sizes is None:
+            sizes = [sum(1 for c in groups[0] if c.tag == "V") if groups else 0, len(groups)]
         if len(sizes) != 2:
             raise DcmError(f"{source}:{size_el.line}: {cpath}/SW-ARRAYSIZE: {len(sizes)} sizes (a MAP has 2)")
         block.nx, block.ny = sizes
-        groups = [c for c in phys if c.tag == "VG"]
         if len(groups) != len(list(phys)):
             other = next(c for c in phys if c.tag != "VG")
             raise DcmError(f"{source}:{other.line}: {ppath}/{other.tag}: unexpected element (one VG per mass "
                            "breakpoint expected)")
-        if len(groups) != block.nx:
-            raise DcmError(f"{source}:{phys.line}: {ppath}: {len(groups)} VG, SW-ARRAYSIZE says {block.nx}")
+        # One VG per Y (gear) breakpoint holding one V per X (mass) breakpoint: the rows of
+        # the DCM block (ST/Y) as they are.
+        if len(groups) != block.ny:
+            raise DcmError(f"{source}:{phys.line}: {ppath}: {len(groups)} VG, SW-ARRAYSIZE says {block.ny} "
+                           "(one VG per gear-ratio breakpoint, the second axis)")
         rows = []
         for k, vg in enumerate(groups):
             row = _vs(vg, f"{ppath}/VG[{k + 1}]", source)
-            if len(row) != block.ny:
+            if len(row) != block.nx:
                 raise DcmError(f"{source}:{vg.line}: {ppath}/VG[{k + 1}]: {len(row)} V values, SW-ARRAYSIZE says "
-                               f"{block.ny}")
+                               f"{block.nx} (one per mass breakpoint)")
             rows.append(row)
-        # The DCM block's rows are gear breakpoints (ST/Y): transpose the mass-major VGs.
-        block.values = [list(col) for col in zip(*rows)]
+        block.values = rows
         axes = _only(inst, "SW-AXIS-CONTS", path, source)
         conts = [c for c in axes if c.tag == "SW-AXIS-CONT"]
         apath = f"{path}/SW-AXIS-CONTS"

@@ -224,7 +224,8 @@ _KINDS = ("FESTWERT", "STUETZSTELLENVERTEILUNG", "GRUPPENKENNFELD")
 #: Block keywords of KONSERVIERUNG_FORMAT 2.0 that a map never holds: named in the error.
 _OTHER_KINDS = ("FESTWERTEBLOCK", "KENNLINIE", "KENNFELD", "FESTKENNLINIE", "FESTKENNFELD", "GRUPPENKENNLINIE",
                 "TEXTSTRING", "FUNKTIONEN", "VARIANTENKODIERUNG", "MODULKOPF")
-_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+#: A number as the files hold it: ASCII digits only (``\d`` would take other scripts' digits).
+_NUMBER = re.compile(r"\A[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?\Z")
 
 
 def _numbers(words, source, lineno, block):
@@ -247,7 +248,7 @@ def _header(words, kind, source, lineno):
     name = words[1]
     dims = []
     for w in words[2:]:
-        if not w.isdigit() or int(w) < 1:
+        if not re.fullmatch(r"[0-9]+", w) or int(w) < 1:  # ASCII: isdigit() takes superscripts
             raise DcmError(f"{source}:{lineno}: {kind} {name}: count {w!r} is not a positive integer")
         dims.append(int(w))
     return DcmBlock(kind, name, lineno, *dims)

@@ -35,7 +35,7 @@ _SCALAR_CONFIG = {"torque_min": ("motor", "torque_min"), "torque_max": ("motor",
 _DERIVED_FROM = {"lash_margin": "lash_alpha and lash.size_tolerance", "lash_alpha_min": "lash_alpha and lash.plausible",
                  "lash_alpha_max": "lash_alpha and lash.plausible", "lash_zone": "lash.plausible and lash.size_tolerance",
                  "lash_confirm": "lash.side_time and ts",
-                 "lash_timeout": "lash_alpha, lash_floor, lash_torque and the lash_rate table"}
+                 "lash_timeout": "lash_alpha, lash_floor and the lash_rate table"}
 
 
 @dataclass(frozen=True)
@@ -231,15 +231,20 @@ def read_dcm_edits(path, plain: dict) -> tuple[dict, list[CellChange]]:
     source = str(path)
     what = "CDFX" if source.lower().endswith(".cdfx") else "DCM"
     try:
-        with open(path, encoding="utf-8", errors="strict") as fh:
-            text = fh.read()
+        with open(path, "rb") as fh:
+            raw = fh.read()
     except FileNotFoundError:
         raise DcmError(f"{source}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise DcmError(f"{source}: cannot read the {what} file: {exc}") from None
-    # A CDFX file by its suffix, or by being XML (a tool may save it as .xml).
-    if what == "CDFX" or text.lstrip("\ufeff \t\r\n").startswith("<"):
+    # A CDFX file by its suffix, or by being XML (a tool may save it as .xml); the XML parser
+    # decodes it as its declaration says (tools write ISO-8859-1 as well as UTF-8).
+    if what == "CDFX" or raw.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"<") or raw.startswith((b"\xff\xfe", b"\xfe\xff")):
         from codegen.cdfx import parse_cdfx
 
-        return apply_dcm(plain, parse_cdfx(text, source), source, cdfx=True)
+        return apply_dcm(plain, parse_cdfx(raw, source), source, cdfx=True)
+    try:
+        text = raw.decode("utf-8", errors="strict")
+    except UnicodeDecodeError as exc:
+        raise DcmError(f"{source}: cannot read the DCM file: {exc}") from None
     return apply_dcm(plain, parse_dcm(text, source), source)

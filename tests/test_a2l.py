@@ -124,7 +124,9 @@ def test_pya2ldb_reads_every_table_with_its_shape(side):
     chars = {c.name: c for c in db.query(model.Characteristic).all()}
     for s in ("ts", "torque_min", "torque_max", "K_ff", "d_min"):
         assert chars[f"{NAME}_{s}"].type == "VALUE" and chars[f"{NAME}_lqr_{s}"].type == "VALUE"
-        assert chars[f"{NAME}_{s}"].lowerLimit <= side["scalars"][s] <= chars[f"{NAME}_{s}"].upperLimit
+        # The limits hold the value the C map holds (float32), which a tool reads from memory.
+        held = float(np.float32(side["scalars"][s]))
+        assert chars[f"{NAME}_{s}"].lowerLimit <= held <= chars[f"{NAME}_{s}"].upperLimit, s
     meas = {m.name: m for m in db.query(model.Measurement).all()}
     flags = parse_flags((MAPS / "aj_loop.h").read_text())
     assert {f"aj_example_out.flags.{f}" for f, _, _ in flags} <= set(meas)

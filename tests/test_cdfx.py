@@ -51,6 +51,24 @@ def test_the_file_matches_the_subset_schema():
     assert not schema.validate(bad)
 
 
+def test_a_map_is_laid_out_as_asam_example_files_lay_it_out(side):
+    """One VG per Y (gear-ratio, second axis) breakpoint, LABEL that breakpoint, holding one V per X (mass)
+    breakpoint, with SW-ARRAYSIZE (X, Y): the layout of the MAPs in ASAM's and ETAS's public CDF example
+    files (an X axis of 7 points: 6 VG of 7 V for a 7 x 6 map). The map is not square (11 x 6), so a
+    transposed file cannot pass."""
+    from lxml import etree
+
+    root = etree.parse(str(CDFX)).getroot()
+    k0 = next(i for i in root.iter("SW-INSTANCE") if i.findtext("SHORT-NAME") == "thesis_van_K0")
+    groups = k0.findall("SW-VALUE-CONT/SW-VALUES-PHYS/VG")
+    mass, gear = side["axes"]["mass"], side["axes"]["gear_ratio"]
+    assert len(groups) == len(gear) and len(mass) != len(gear)
+    table = np.asarray(side["K"], dtype=float)[..., 0].astype(np.float32)
+    for j, vg in enumerate(groups):
+        assert np.float32(float(vg.findtext("LABEL"))) == np.float32(gear[j])
+        assert [np.float32(float(v.text)) for v in vg.findall("V")] == list(table[:, j])
+
+
 def test_values_equal_the_dcm_and_the_sidecar_in_float32(side):
     cdfx = parse_cdfx(CDFX.read_text(), "c")
     dcm = parse_dcm(DCM.read_text(), "d")
@@ -146,10 +164,13 @@ _PATH = "MSRSW/SW-SYSTEMS/SW-SYSTEM[1]/SW-INSTANCE-SPEC/SW-INSTANCE-TREE[1]/SW-I
 
 @pytest.mark.parametrize("edit, expect", [
     (lambda t: t.replace("</MSRSW>", ""), "not well-formed XML"),
-    (lambda t: t.replace("<V>11</V><V>6</V>", "<V>11</V><V>5</V>", 1), "/VG[1]: 6 V values, SW-ARRAYSIZE says 5"),
-    (lambda t: t.replace("<VG>", "<VG><V>1.0</V>", 1), "/VG[1]: 7 V values, SW-ARRAYSIZE says 6"),
+    (lambda t: t.replace("<V>11</V><V>6</V>", "<V>11</V><V>5</V>", 1), "SW-VALUES-PHYS: 6 VG, SW-ARRAYSIZE says 5"),
+    (lambda t: t.replace("<VG>", "<VG><V>1.0</V>", 1), "/VG[1]: 12 V values, SW-ARRAYSIZE says 11"),
+    (lambda t: t.replace("<V>11</V><V>6</V>", "<V>11</V><V>²</V>", 1), "'²' is not a positive integer"),
+    (lambda t: t.replace("<V>60</V>", "<V>6_0</V>", 1), "'6_0' is not a number"),
     (lambda t: t.replace("thesis_van_K0<", "thesis_van_K9<", 1), "MAP thesis_van_K9: the map thesis_van has no such"),
     (lambda t: t.replace("<V>60</V>", "<V>sixty</V>", 1), "(thesis_van_K_ff)/SW-VALUE-CONT/SW-VALUES-PHYS/V[1]: 'sixty'"),
+    (lambda t: t.replace("<V>60</V>", "<V>\u0666\u0660</V>", 1), "is not a number"),
     (lambda t: t.replace("<V>60</V>", "<V>1e39</V>", 1), "beyond the float32 range"),
     (lambda t: t.replace("<CATEGORY>MAP</CATEGORY>", "<CATEGORY>CURVE</CATEGORY>", 1), "category 'CURVE'"),
     (lambda t: t.replace("<CATEGORY>CDF20</CATEGORY>", "<CATEGORY>CDF10</CATEGORY>", 1), "only CDF20 is read"),
@@ -157,6 +178,13 @@ _PATH = "MSRSW/SW-SYSTEMS/SW-SYSTEM[1]/SW-INSTANCE-SPEC/SW-INSTANCE-TREE[1]/SW-I
                          "<SW-INSTANCE-REF>thesis_van_gears</SW-INSTANCE-REF>", 1), "'thesis_van_gears' is not a COM_AXIS"),
     (lambda t: t.replace("<UNIT-DISPLAY-NAME>N m/rad</UNIT-DISPLAY-NAME>", "<UNIT-DISPLAY-NAME>Nm/deg</UNIT-DISPLAY-NAME>",
                          1), "unit 'Nm/deg'"),
+    # Entities: an exponential expansion would hang the parser, an external one read a file.
+    (lambda t: t.replace('"cdf_v2.0.0.sl.dtd">', '"cdf_v2.0.0.sl.dtd" [<!ENTITY a "aaaaaaaaaa"><!ENTITY b '
+                         '"&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;"><!ENTITY c "&b;&b;&b;&b;&b;&b;&b;&b;&b;&b;">]>', 1)
+     .replace("<SHORT-NAME>thesis_van</SHORT-NAME>", "<SHORT-NAME>&c;</SHORT-NAME>", 1), "declares the entity 'a'"),
+    (lambda t: t.replace('"cdf_v2.0.0.sl.dtd">', '"cdf_v2.0.0.sl.dtd" [<!ENTITY x SYSTEM "file:///etc/passwd">]>', 1)
+     .replace("<SHORT-NAME>thesis_van</SHORT-NAME>", "<SHORT-NAME>&x;</SHORT-NAME>", 1), "declares the entity 'x'"),
+    (lambda t: "", "not well-formed XML"),
 ])
 def test_bad_cdfx_one_line_exit_2_nothing_written(capsys, tmp_path, edit, expect):
     bad = tmp_path / "bad.cdfx"
