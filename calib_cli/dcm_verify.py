@@ -85,7 +85,7 @@ def run(args) -> int:
     check_inputs(args.source, args.map, "verify")
     scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = verify_dcm(args.source, args.map, scenario, args.vehicles)
-    from calib_cli.verify_cmd import finite_report
+    from calib_cli.verify_common import finite_report
 
     text = json.dumps(finite_report(result.report(args.source)), indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:

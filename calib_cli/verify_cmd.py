@@ -7,7 +7,7 @@ import sys
 
 from calib.errors import CalibError, VerificationFailed
 
-__all__ = ["register", "run", "finite_report"]
+__all__ = ["register", "run"]
 
 
 def register(sub) -> None:
@@ -37,18 +37,6 @@ def register(sub) -> None:
     p.set_defaults(run=run)
 
 
-def finite_report(obj):
-    """``obj`` with every non-finite float as None (a check value can be inf: an impact ratio over a
-    closing FF + eMPC never makes; JSON has no inf)."""
-    if isinstance(obj, float):
-        return obj if obj == obj and abs(obj) != float("inf") else None
-    if isinstance(obj, dict):
-        return {k: finite_report(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_report(v) for v in obj]
-    return obj
-
-
 def run(args) -> int:
     from calib_cli.inputs import DCM, MAP_INPUTS, load_map, source_kind
     from calib_cli.progress import ProgressBar
@@ -68,6 +56,8 @@ def run(args) -> int:
     label = str(args.source) if args.source is not None else "built-in default"
     scenario = load_checked_scenario(args, dataset.config)
     checks, report, _, _ = verification(dataset, label, scenario, args.vehicles, ProgressBar("verify simulation"))
+    from calib_cli.verify_common import finite_report
+
     text = json.dumps(finite_report(report), indent=2, allow_nan=False, default=lambda o: None) + "\n"
     if outdir is not None:
         write_verify_json(outdir, text)

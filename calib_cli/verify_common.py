@@ -7,7 +7,7 @@ from pathlib import Path
 
 from calib.errors import CalibError, ConfigError
 
-__all__ = ["check_table", "check_vehicles", "load_checked_scenario", "write_verify_json"]
+__all__ = ["check_table", "check_vehicles", "load_checked_scenario", "write_verify_json", "finite_report"]
 
 
 def check_table(checks) -> str:
@@ -45,3 +45,15 @@ def write_verify_json(outdir: Path, text: str) -> None:
         write_files_atomic(outdir, {"verify.json": text.encode()})
     except OSError as exc:
         raise CalibError(f"-o {outdir}: cannot write verify.json ({exc.strerror or exc})") from None
+
+
+def finite_report(obj):
+    """``obj`` with every non-finite float as None (a check value can be inf: an impact ratio over a
+    closing FF + eMPC never makes; JSON has no inf)."""
+    if isinstance(obj, float):
+        return obj if obj == obj and abs(obj) != float("inf") else None
+    if isinstance(obj, dict):
+        return {k: finite_report(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_report(v) for v in obj]
+    return obj

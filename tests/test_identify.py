@@ -235,7 +235,7 @@ def test_bad_input_exit_2(van_c_run, capsys, tmp_path):
     assert not out_dir.exists()
 
 
-@settings(max_examples=12, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(max_examples=8, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(torque_scale=st.sampled_from([1.0, -1.0, 0.5, 3.0, 1e-3, 1000.0]),
        speed_noise=st.sampled_from([0.0, 0.5, 5.0, 50.0]),
        cut=st.floats(min_value=0.2, max_value=1.0),

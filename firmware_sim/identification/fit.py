@@ -194,8 +194,9 @@ class _Model:
         return np.array(lo), np.array(hi)
 
     # -- simulation --------------------------------------------------------------------------
-    def simulate(self, values, w0):
-        """Model speeds ``(P, W, L + 1)`` (motor, wheel, shaft torque) for parameter rows ``values`` / ``w0``."""
+    def simulate(self, values, w0, shaft: bool = False):
+        """Model speeds ``(P, W, L + 1)`` (motor, wheel, and with ``shaft`` the shaft torque, else None) for
+        parameter rows ``values`` / ``w0``."""
         from firmware_sim.vehicle.plant import HybridPlant, PlantParams
 
         self.evaluations += 1
@@ -216,12 +217,17 @@ class _Model:
         state = plant.settled_state(torque[:, 0], w0.reshape(-1))
         n = P * W
         om, ow, ts = np.empty((self.L + 1, n)), np.empty((self.L + 1, n)), np.empty((self.L + 1, n))
-        om[0], ow[0], ts[0] = state.omega_m, state.omega_w, _shaft(state, params)
+        om[0], ow[0] = state.omega_m, state.omega_w
+        if shaft:
+            ts[0] = _shaft(state, params)
         for j in range(self.L):
             state = plant.step(state, torque[:, j])
-            om[j + 1], ow[j + 1], ts[j + 1] = state.omega_m, state.omega_w, _shaft(state, params)
+            om[j + 1], ow[j + 1] = state.omega_m, state.omega_w
+            if shaft:  # the figures' only: not in the fit's many runs
+                ts[j + 1] = _shaft(state, params)
         shape = (self.L + 1, P, W)
         om, ow, ts = (np.moveaxis(a.reshape(shape), 0, -1) for a in (om, ow, ts))
+        ts = ts if shaft else None
         # Each sensor reads its speed a delay later: the model's value at t - delay (linear interpolation).
         om = _delayed(om, values["delay_motor_speed"] / self.h)
         ow = _delayed(ow, values["delay_wheel_speed"] / self.h)
@@ -397,7 +403,7 @@ def fit_windows(windows, config, *, max_nfev: int = 60) -> FitResult:
     x = np.clip(x0, lo + 1e-12, hi - 1e-12)
     for _ in range(2):
         sol = least_squares(fun, x, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=max_nfev,
-                            xtol=1e-10, ftol=1e-12, gtol=1e-12)
+                            xtol=1e-8, ftol=1e-10, gtol=1e-10)
         x = sol.x
         # Re-weight each channel by its residuals' RMS, then fit again from here.
         r = _split(model, fun(x), sigma)
@@ -465,7 +471,7 @@ def _result(model, x, r, J, sigma, config) -> FitResult:
         else:
             estimates[p] = Estimate(base, None, None, base, False,
                                     "no event crosses the backlash gap (a reversal: torque changing sign)")
-    om, ow, ts = model.simulate(values, w0)
+    om, ow, ts = model.simulate(values, w0, shaft=True)
     predicted, rms, share = {}, {}, {}
     for j, w in enumerate(model.windows):
         n = w.samples + 1
@@ -497,5 +503,5 @@ def simulate_windows(windows, config, values: dict, w0=None):
     model = _Model(windows, config, [])
     vals = {p: np.array([float(values.get(p, model.base[p]))]) for p in _ORDER}
     w0 = model.w0_meas if w0 is None else np.asarray(w0, float)
-    om, ow, ts = model.simulate(vals, w0[None, :])
+    om, ow, ts = model.simulate(vals, w0[None, :], shaft=True)
     return om[0], ow[0], ts[0]
