@@ -22,14 +22,12 @@ PARAMS = ("k", "c", "alpha", "J_w0", "J_m")
 
 
 def _identify(traces, base):
-    from calib.identify.events import find_windows, fit_period
-    from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
+    from calib.identify.events import traces_windows
     from firmware_sim.identification.files import verdict_problems
+    from firmware_sim.identification.fit import fit_windows
 
-    h = max(fit_period(t.t) for t in traces)
-    windows = [w for j, tr in enumerate(traces) for w in find_windows(tr, j, base.vehicle.gear_ratio, h)[0]]
-    res = fit_windows(windows, base)
-    return res, verdict_problems(res, (INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS))
+    res = fit_windows(traces_windows(traces, base.vehicle.gear_ratio)[0], base)
+    return res, verdict_problems(res)
 
 
 def _every(tr, step):

@@ -77,14 +77,14 @@ def _trace_gear(windows, config):
 def run(args) -> int:
     from calib import __version__
     from calib.config import load_config, parse_config
-    from calib.identify.events import find_windows, fit_period
+    from calib.identify.events import traces_windows
     from calib.identify.traces import parse_channels, read_traces
     from calib.yaml_text import load_yaml_text, read_text_file
     from calib_cli.inputs import CONFIG, source_kind
     from codegen.files import OutputDirError, check_output_dir, foreign_files, write_files_atomic
     from firmware_sim.identification.files import (figure_files, identify_json, overlay_data, overlay_yaml,
                                                    verdict_problems)
-    from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
+    from firmware_sim.identification.fit import fit_windows
 
     outdir = check_output_dir(args.output)
     # A user's vehicle.yaml or identify.json in OUTDIR stops the run before the fit, not after it.
@@ -99,12 +99,7 @@ def run(args) -> int:
                                                                   args.config) or {})
     traces = read_traces(args.traces, parse_channels(args.channels))
     _check_rates(traces)
-    h = max(fit_period(tr.t) for tr in traces)
-    windows, skipped = [], []
-    for j, (tr, prefix) in enumerate(zip(traces, _prefixes(traces))):
-        w, s = find_windows(tr, j, config.vehicle.gear_ratio, h, prefix)
-        windows += w
-        skipped += [f"{tr.path}: {line}" for line in s]
+    windows, skipped = traces_windows(traces, config.vehicle.gear_ratio, _prefixes(traces))
     if not windows:
         raise CalibError([f"no usable event in {', '.join(map(str, args.traces))}: a step of the motor torque of at "
                           "least 15 N m after 0.3 s of steady torque, with 1 s of trace after it"] + skipped)
@@ -119,8 +114,7 @@ def run(args) -> int:
             print(f"  {name:22s} {est.value:12.6g}   95 %: [{est.low:.6g}, {est.high:.6g}]   base {est.base:.6g}")
         else:
             print(f"  {name:22s} {est.value:12.6g}   kept from the base config: {est.reason}")
-    limits = (INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)
-    problems = verdict_problems(result, limits)
+    problems = verdict_problems(result)
     if problems:
         raise CheckFailed(["the fit is too poor to write a config (nothing written):"] + problems)
     gear = _trace_gear(windows, config)
@@ -135,7 +129,7 @@ def run(args) -> int:
         raise CheckFailed(["the estimates make no valid config with the base config's other settings "
                            "(nothing written):"] + list(exc.problems)) from None
     files = {"vehicle.yaml": overlay_yaml(data, base_label, result, notes),
-             "identify.json": identify_json(result, traces, skipped, base_label, __version__, limits)}
+             "identify.json": identify_json(result, traces, skipped, base_label, __version__)}
     if not args.no_plots:
         files.update(figure_files(result, args.plot_format))
     write_files_atomic(outdir, files)

@@ -175,10 +175,6 @@ def _parse_xml(text, source):
     return root[0]
 
 
-def _path(stack):
-    return "/".join(stack)
-
-
 def _only(el, tag, path, source, required=True):
     found = [c for c in el if c.tag == tag]
     if len(found) > 1:
@@ -300,7 +296,7 @@ def _instance(inst, path, source) -> DcmBlock:
     return block
 
 
-def _resolve_axes(blocks, source):
+def _resolve_axes(blocks):
     """Each MAP's breakpoints from the COM_AXIS instances it references (as a DCM block holds them)."""
     for block in blocks.values():
         if block.kind != "GRUPPENKENNFELD":
@@ -345,5 +341,5 @@ def parse_cdfx(text: str, source: str = "CDFX") -> dict[str, DcmBlock]:
                 if block.name in blocks:
                     raise DcmError(f"{block.where}: defined twice (first on line {blocks[block.name].line})")
                 blocks[block.name] = block
-    _resolve_axes(blocks, source)
+    _resolve_axes(blocks)
     return blocks

@@ -189,11 +189,11 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
     # when one of those (or a derived value itself) was edited.
     moved = {f"{name}_{s}" for s in _SCALAR_CONFIG if s.startswith("lash_")} | {f"{name}_lash_rate"}
     if derived_edits or any(c.table in moved for c in changes):
-        changes += _derived_scalars(plain, edited, blocks, derived_edits, source)
+        changes += _derived_scalars(plain, edited, derived_edits, source)
     return edited, changes
 
 
-def _derived_scalars(plain, edited, blocks, derived_edits, source) -> list[CellChange]:
+def _derived_scalars(plain, edited, derived_edits, source) -> list[CellChange]:
     """The derived backlash scalars of the edited config, and the refusal of a derived value the edits do not imply.
 
     An untouched derived value follows what it derives from (an edited

@@ -223,5 +223,13 @@ def test_any_corrupted_value_is_refused_or_read_exactly(side, data):
     except DcmError as exc:
         assert "\n" not in str(exc) and str(exc).startswith("e.cdfx:")
         return
+    # Accepted: an ASCII number within float32, and the value the file now holds at that place.
+    from codegen.dcm import _NUMBER
+
+    assert _NUMBER.match(word.strip()), word
     v = float(word)
-    assert np.isfinite(v) and abs(v) < 3.5e38
+    assert np.isfinite(v) and abs(v) < 2.0 ** 128
+    if text.rfind("<SW-ARRAYSIZE>", 0, at) > text.rfind("</SW-ARRAYSIZE>", 0, at):
+        return  # a count: accepted only as the count it was
+    held = {float(np.float32(x)) for b in blocks.values() for x in [*b.x, *b.y, *(u for row in b.values for u in row)]}
+    assert float(np.float32(v)) in held, word

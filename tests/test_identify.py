@@ -20,15 +20,14 @@ from conftest import run_cli
 
 from calib.config import load_config, parse_config
 from calib.errors import CalibError
-from calib.identify.events import find_windows, fit_period
-from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE, fit_windows
+from calib.identify.events import find_windows, traces_windows
+from firmware_sim.identification.fit import BANDS, fit_windows
 from firmware_sim.identification.files import verdict_problems
 from calib.sensor_config import sensors_preset
 from firmware_sim.evaluation.identify_traces import box_vehicles, synthetic_traces
 
 #: The issue's tolerances (alpha: 10 % or 0.005 rad, whichever is looser); J_m: this tool's own.
 TOLERANCE = {"k": 0.03, "c": 0.15, "alpha": 0.10, "J_w0": 0.05, "J_m": 0.05}
-LIMITS = (INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)
 
 #: A vehicle the project never saw (its true config), and the engineer's first guess of it:
 #: the built-in default's drivetrain numbers with the vehicle's own gear ratio and grid.
@@ -46,10 +45,7 @@ def _within(p, est, truth):
 
 
 def _identify(traces, config):
-    windows = []
-    for j, tr in enumerate(traces):
-        windows += find_windows(tr, j, config.vehicle.gear_ratio, max(fit_period(t.t) for t in traces))[0]
-    return fit_windows(windows, config)
+    return fit_windows(traces_windows(traces, config.vehicle.gear_ratio)[0], config)
 
 
 @pytest.mark.parametrize("setting", ["ideal", "realistic"])
@@ -64,7 +60,7 @@ def test_accuracy_over_the_box(setting):
     covered = {p: [] for p in TOLERANCE}
     for v, tr in enumerate(traces):
         res = _identify([tr], cfg)
-        assert verdict_problems(res, LIMITS) == [], f"vehicle {v}"
+        assert verdict_problems(res) == [], f"vehicle {v}"
         for p in TOLERANCE:
             e, t = res.estimates[p], truths[p][v]
             hits[p].append(_within(p, e.value, t))
@@ -272,7 +268,7 @@ def test_any_trace_gives_a_verdict(torque_scale, speed_noise, cut, gear):
             lo, hi = (lo, hi) if kind == "abs" else (lo * e.base, hi * e.base)
             assert lo - 1e-9 * abs(lo) <= e.value <= hi + 1e-9 * abs(hi), name
             assert not (e.low > e.value or e.high < e.value), name  # the interval holds the estimate
-    problems = verdict_problems(res, LIMITS)
+    problems = verdict_problems(res)
     assert all("\n" not in line for line in problems)
     # An interval that is not finite is never accepted.
     if any(e.identified and not (np.isfinite(e.low) and np.isfinite(e.high)) for e in res.estimates.values()):
@@ -419,6 +415,6 @@ def test_small_steps_with_noisy_sensors_are_not_called_a_mismatch(tmp_path):
     one = box_vehicles(cfg, 1, seed=6)
     res = _identify(synthetic_traces(cfg, one, scenario=str(tmp_path / "tipins.yaml"),
                                      sensors=sensors_preset("realistic")), cfg)
-    assert verdict_problems(res, LIMITS) == [] and min(res.fit_share.values()) > 0.9
+    assert verdict_problems(res) == [] and min(res.fit_share.values()) > 0.9
     for p, t in {"k": one.k, "c": one.c, "J_w0": one.J_w, "J_m": one.J_m}.items():
         assert _within(p, res.estimates[p].value, t[0]), p

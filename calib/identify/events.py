@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FIT_PERIOD", "PRE", "POST", "MIN_POST", "MIN_STEP", "Window", "fit_period", "on_grid", "find_windows"]
+__all__ = ["FIT_PERIOD", "PRE", "POST", "MIN_POST", "MIN_STEP", "Window", "fit_period", "on_grid", "find_windows",
+           "traces_windows"]
 
 #: s, sample period the fit runs at (or the trace's own, if coarser): the ECU
 #: task rate, ten samples per period of a 10 Hz shuffle.
@@ -218,3 +219,30 @@ def _kind(level0: float, level1: float) -> str:
     if np.sign(level0) != np.sign(level1) and level0 != 0.0 and level1 != 0.0:
         return "reversal_in" if up else "reversal_out"
     return "tip_in" if up else "tip_out"
+
+
+def traces_windows(traces, default_gear: float, prefixes=None) -> tuple[list, list]:
+    """The usable events of every trace, on one fit period (the coarsest trace's), and the steps skipped.
+
+    Parameters
+    ----------
+    traces : sequence of calib.identify.traces.Trace
+    default_gear : float
+        -, gear ratio of traces without a gear channel.
+    prefixes : sequence of str, optional
+        Event-name prefix of each trace (:func:`find_windows`); default none.
+
+    Returns
+    -------
+    windows : list of Window
+    skipped : list of str
+        ``FILE: <reason>`` per step found but not used.
+    """
+    h = max(fit_period(tr.t) for tr in traces)
+    prefixes = [""] * len(traces) if prefixes is None else prefixes
+    windows, skipped = [], []
+    for j, (tr, prefix) in enumerate(zip(traces, prefixes)):
+        w, s = find_windows(tr, j, default_gear, h, prefix)
+        windows += w
+        skipped += [f"{tr.path}: {line}" for line in s]
+    return windows, skipped

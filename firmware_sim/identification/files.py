@@ -31,16 +31,22 @@ def _sig(x: float) -> float:
     return float(f"{x:.6g}")
 
 
-def verdict_problems(result, limits) -> list[str]:
-    """One line per reason the fit is too poor to write (empty: accepted).
+def _limits():
+    """``(INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)`` of :mod:`firmware_sim.identification.fit`."""
+    from firmware_sim.identification.fit import BANDS, INTERVAL_LIMITS, MIN_FIT_SHARE
+
+    return INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS
+
+
+def verdict_problems(result) -> list[str]:
+    """One line per reason the fit is too poor to write (empty: accepted), by the limits of
+    :mod:`firmware_sim.identification.fit` (``INTERVAL_LIMITS``, ``MIN_FIT_SHARE``, ``BANDS``).
 
     Parameters
     ----------
     result : firmware_sim.identification.fit.FitResult
-    limits : tuple
-        ``(INTERVAL_LIMITS, MIN_FIT_SHARE, BANDS)`` of :mod:`firmware_sim.identification.fit`.
     """
-    interval_limits, min_share, bands = limits
+    interval_limits, min_share, bands = _limits()
     out = []
     for name, share in result.fit_share.items():
         if not share >= min_share:
@@ -107,11 +113,11 @@ def overlay_yaml(data: dict, base_label: str, result, notes=()) -> bytes:
     return text.encode()
 
 
-def identify_json(result, traces, skipped, base_label: str, tool_version: str, limits) -> bytes:
+def identify_json(result, traces, skipped, base_label: str, tool_version: str) -> bytes:
     """``identify.json``: estimates with intervals and the base values, events used and skipped, residuals."""
     from firmware_sim.identification.fit import IDENTIFIED
 
-    interval_limits, min_share, bands = limits
+    interval_limits, min_share, bands = _limits()
     est = {}
     for name, e in result.estimates.items():
         est[name] = {"value": e.value, "low": e.low, "high": e.high, "unit": UNITS[name], "base": e.base,

@@ -39,12 +39,11 @@ Method (:func:`fit_windows`):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["IDENTIFIED", "BANDS", "INTERVAL_LIMITS", "MIN_FIT_SHARE", "Estimate", "FitResult", "fit_windows",
-           "simulate_windows"]
+__all__ = ["IDENTIFIED", "BANDS", "INTERVAL_LIMITS", "MIN_FIT_SHARE", "Estimate", "FitResult", "fit_windows"]
 
 #: Physical parameters ``calib identify`` estimates, with their config keys.
 IDENTIFIED = {
@@ -140,7 +139,6 @@ class FitResult:
     noise: dict
     autocorrelation: float
     evaluations: int = 0
-    problems: list = field(default_factory=list)
 
 
 class _Model:
@@ -166,9 +164,6 @@ class _Model:
         self.evaluations = 0
 
     # -- parameter vectors ------------------------------------------------------------------
-    def n_free(self) -> int:
-        return len(self.free) + self.W
-
     def to_vector(self, values: dict, w0) -> np.ndarray:
         u = [np.log(values[p]) if p in _LOG else values[p] for p in self.free]
         return np.concatenate([u, np.asarray(w0, float) - self.w0_meas])
@@ -215,19 +210,19 @@ class _Model:
         plant = HybridPlant(params, self.h, substeps=1)
         torque = np.tile(self.torque, (P, 1))
         state = plant.settled_state(torque[:, 0], w0.reshape(-1))
-        n = P * W
-        om, ow, ts = np.empty((self.L + 1, n)), np.empty((self.L + 1, n)), np.empty((self.L + 1, n))
-        om[0], ow[0] = state.omega_m, state.omega_w
-        if shaft:
-            ts[0] = _shaft(state, params)
-        for j in range(self.L):
-            state = plant.step(state, torque[:, j])
-            om[j + 1], ow[j + 1] = state.omega_m, state.omega_w
-            if shaft:  # the figures' only: not in the fit's many runs
-                ts[j + 1] = _shaft(state, params)
+        # The states in the plant's log layout [theta_d, omega_m, omega_w, theta_b, ...], so the
+        # shaft torque of the figures is the plant's own (HybridPlant.signals).
+        z = np.zeros((self.L + 1, P * W, 6))
+        mode = np.empty((self.L + 1, P * W), dtype=np.int8)
+        for j in range(self.L + 1):
+            if j:
+                state = plant.step(state, torque[:, j - 1])
+            z[j, :, 0], z[j, :, 1], z[j, :, 2], z[j, :, 3] = state.theta_d, state.omega_m, state.omega_w, state.theta_b
+            mode[j] = state.mode
+        ts = plant.signals(z, mode)["shaft_torque"] if shaft else None
         shape = (self.L + 1, P, W)
-        om, ow, ts = (np.moveaxis(a.reshape(shape), 0, -1) for a in (om, ow, ts))
-        ts = ts if shaft else None
+        om, ow = (np.moveaxis(a.reshape(shape), 0, -1) for a in (z[..., 1], z[..., 2]))
+        ts = None if ts is None else np.moveaxis(ts.reshape(shape), 0, -1)
         # Each sensor reads its speed a delay later: the model's value at t - delay (linear interpolation).
         om = _delayed(om, values["delay_motor_speed"] / self.h)
         ow = _delayed(ow, values["delay_wheel_speed"] / self.h)
@@ -246,13 +241,6 @@ class _Model:
                 parts.append((self.meas_w[j] - ow[p, j, :n]) / sigma["wheel_speed"])
             rows.append(np.concatenate(parts))
         return np.array(rows)
-
-
-def _shaft(state, params):
-    """Shaft torque, N m, of a settled or stepping state (the model's, for the figures)."""
-    # In contact T_s = k (theta_d - theta_b) + c dtheta_d (Eqs. 15-16), in the gap 0.
-    rate = state.omega_m / params.i - state.omega_w
-    return np.where(state.mode == 0, 0.0, params.k * (state.theta_d - state.theta_b) + params.c * rate)
 
 
 def _delayed(y, lag):
@@ -411,7 +399,7 @@ def fit_windows(windows, config, *, max_nfev: int = 60) -> FitResult:
         cache.clear()  # the residuals cached were weighted with the old sigma
     J = jac(x)  # also caches the residuals at x with the final weights
     r_w = fun(x)
-    return _result(model, x, r_w, J, sigma, config)
+    return _result(model, x, r_w, J, sigma)
 
 
 def _split(model, r, sigma):
@@ -440,7 +428,7 @@ def _autocorrelation(model, r):
     return float(np.mean(rhos)) if rhos else 0.0
 
 
-def _result(model, x, r, J, sigma, config) -> FitResult:
+def _result(model, x, r, J, sigma) -> FitResult:
     n_obs, n_par = J.shape
     dof = max(n_obs - n_par, 1)
     s2 = float(np.dot(r, r)) / dof
@@ -495,13 +483,3 @@ def _smoothed(y, h):
         return y
     kernel = np.ones(n)
     return np.convolve(y, kernel, mode="same") / np.convolve(np.ones_like(y), kernel, mode="same")
-
-
-def simulate_windows(windows, config, values: dict, w0=None):
-    """The model's ``(motor_speed, wheel_speed, shaft_torque)`` arrays ``(W, L + 1)`` for parameters ``values``
-    (missing names: the base config's), each window from a settled start at ``w0`` (default: its measured speed)."""
-    model = _Model(windows, config, [])
-    vals = {p: np.array([float(values.get(p, model.base[p]))]) for p in _ORDER}
-    w0 = model.w0_meas if w0 is None else np.asarray(w0, float)
-    om, ow, ts = model.simulate(vals, w0[None, :], shaft=True)
-    return om[0], ow[0], ts[0]
