@@ -10,11 +10,12 @@ exporting and re-importing an untouched file changes nothing.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.dcm import AXES, LASH_DERIVED, SCALARS, TABLES, DcmError, parse_dcm, table_values
+from codegen.dcm import _F32_OVERFLOW, AXES, LASH_DERIVED, SCALARS, TABLES, DcmError, parse_dcm, table_values
 
 __all__ = ["CellChange", "apply_dcm", "read_dcm_edits", "EDIT_SUFFIXES"]
 
@@ -210,10 +211,18 @@ def _derived_scalars(plain, edited, derived_edits, source) -> list[CellChange]:
     except CalibError as exc:
         raise DcmError(exc.problems[0]) from None
     lash_rate = np.asarray(edited["lash_rate"], dtype=float)
+    if not float(np.min(lash_rate)) > 0.0:
+        # The gap-phase bound divides by the slowest approach: a cell at or below 0 has none.
+        a, b = np.unravel_index(int(np.argmin(lash_rate)), lash_rate.shape)
+        raise DcmError(f"{source}: {name}_lash_rate: cell [{a}][{b}] is {float(np.float32(lash_rate[a, b])):.9g}; the "
+                       "approach speed per sqrt(N m) must be above 0 (the gap-phase bound lash_timeout follows it)")
     derived = lash_scalars(config, lash_rate)
     out = []
     for suffix in LASH_DERIVED:
         old, new = float(plain["scalars"][suffix]), float(derived[suffix])
+        if not (math.isfinite(new) and abs(new) < _F32_OVERFLOW):
+            raise DcmError(f"{source}: {name}_{suffix}: the edited values make it {new:.6g}, beyond a float32 "
+                           f"(it derives from {_DERIVED_FROM[suffix]})")
         if suffix in derived_edits:
             block, wanted = derived_edits[suffix]
             if np.float32(wanted) != np.float32(new):

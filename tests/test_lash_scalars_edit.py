@@ -89,3 +89,19 @@ def test_an_edited_detection_threshold_goes_to_its_config_key(capsys, tmp_path):
     new = json.loads((tmp_path / "new" / "thesis_van.json").read_text())
     assert new["config"]["lash"]["contact_torque"] == 12.0 and new["scalars"]["lash_detect"] == 12.0
     assert [c["table"] for c in new["verification"]["dcm_import"]["changes"]] == ["thesis_van_lash_detect"]
+
+
+@pytest.mark.parametrize("value, expect", [(0.0, "thesis_van_lash_rate: cell [0][0] is 0"),
+                                           (1e-45, "thesis_van_lash_timeout: the edited values make it")])
+def test_a_lash_rate_cell_that_unbounds_the_gap_phase_is_refused(capsys, tmp_path, value, expect):
+    """A lash_rate cell edited to 0 (or to a denormal) leaves the gap-phase bound without a slowest approach:
+    exit 2 naming the table and cell or the derived scalar, not an internal error (found by the CDFX
+    corruption property)."""
+    text = CDFX.read_text()
+    i = text.index("<SHORT-NAME>thesis_van_lash_rate</SHORT-NAME>")
+    j = text.index("<V>", text.index("<VG>", i)) + len("<V>")
+    path = tmp_path / "rate.cdfx"
+    path.write_text(text[:j] + repr(value) + text[text.index("</V>", j):])
+    code, out, err = run_cli(capsys, "import-dcm", path, "--map", MAP, "-o", tmp_path / "o")
+    assert code == 2 and err.count("\n") == 1 and expect in err, err
+    assert not (tmp_path / "o").exists()
