@@ -82,42 +82,28 @@ def old_expm_stack(M):
     return expm(M)
 
 
-OLD_MAP_C_RECORDS = '''{% for plane in records.planes %}
-    { /* mass {{ plane.mass | f64 }} kg */
-{% for point in plane.points %}
-        { { /* gear {{ point.gear | f64 }} */
-{% for values in point.lines %}
-            {{ values | map("real") | join(", ") }}{{ " } }," if loop.last else "," }}
-{% endfor %}
-{% endfor %}
-    },
+OLD_MAP_C_TABLE_ROWS = '''{% for row in table.rows %}
+    { /* mass {{ row.mass | f64 }} kg */
+      {%+ for chunk in row.numbers | batch(4) %}{{ chunk | map("real") | join(", ") }}{{ ",\n      " if not loop.last }}{% endfor %} },
 {% endfor %}
 '''
 
 
-def old_record_sets(dataset):
-    """``codegen.records.record_sets`` as it was: the values as floats, formatted by the template."""
-    from calib.controllers import MAP_KINDS, record_source
-    from calib.map_record import POINT_LEN, RECORD_FIELDS, RECORD_USED, pack_records
+def old_table_sets(dataset):
+    """``codegen.records.table_sets`` the old way: the values as floats, formatted one filter call at a
+    time by the template."""
     from codegen import records
 
-    sets = []
-    for kind in MAP_KINDS:
-        sources = {f.table: record_source(kind, f.table) for f in RECORD_FIELDS}
-        labels = [c.c_label(sources[f.table] if isinstance(sources[f.table], str) else f.table)
-                  for f in RECORD_FIELDS for c in f.components] + ["0"] * (POINT_LEN - RECORD_USED)
-        comment = [f"{kind} points [mass][gear], each", "{ " + ", ".join(labels) + " }:", records._units_line()]
-        gamma = sources["gamma"]
-        if not isinstance(gamma, str):
-            comment.append(f"gamma = {gamma:g}: filter pole 1 + gamma = {1.0 + gamma:g}, the LQR law.")
-        recs = pack_records(dataset.tables(kind))
-        bounds = [(f.offset, f.offset + f.length) for f in RECORD_FIELDS] + [(RECORD_USED, POINT_LEN)]
-        planes = [{"mass": float(m),
-                   "points": [{"gear": float(g), "lines": [[float(x) for x in recs[a, b, lo:hi]] for lo, hi in bounds]}
-                              for b, g in enumerate(dataset.gear_axis)]}
-                  for a, m in enumerate(dataset.mass_axis)]
-        sets.append({"kind": kind, "comment": comment, "planes": planes})
-    return sets
+    new = records.table_sets(dataset)
+    owner = {}
+    for kind, names in records.KIND_TABLES.items():
+        for suffix in names:
+            owner.setdefault(suffix, kind)
+    for table, spec in zip(new["tables"], records.TABLE_SPECS):
+        values = spec.values(dataset, owner[spec.suffix])
+        table["rows"] = [{"mass": row["mass"], "numbers": [float(x) for x in values[a]]}
+                         for a, row in enumerate(table["rows"])]
+    return new
 
 
 @contextlib.contextmanager
@@ -176,23 +162,23 @@ def old_rendering():
     import codegen.dcm as dcm
     import codegen.render as render
 
-    new_env, new_sets, new_plain, new_rows = render.environment, render.record_sets, render.to_plain, dcm._rows
+    new_env, new_sets, new_plain, new_rows = render.environment, render.table_sets, render.to_plain, dcm._rows
 
     def environment():
         env = new_env()
         text = env.loader.get_source(env, "map.c.j2")[0]
-        start = text.index("{% for plane in records.planes %}")
-        end = text.index("};", start)
-        old = text[:start] + OLD_MAP_C_RECORDS + text[end:]
+        start = text.index("{% for row in table.rows %}")
+        end = text.index("{% endfor %}", start) + len("{% endfor %}\n")
+        old = text[:start] + OLD_MAP_C_TABLE_ROWS + text[end:]
         env.loader = jinja2.ChoiceLoader([jinja2.DictLoader({"map.c.j2": old}), env.loader])
         return env
 
-    render.environment, render.record_sets, render.to_plain, dcm._rows = (environment, old_record_sets, old_to_plain,
-                                                                          old_dcm_rows)
+    render.environment, render.table_sets, render.to_plain, dcm._rows = (environment, old_table_sets, old_to_plain,
+                                                                         old_dcm_rows)
     try:
         yield
     finally:
-        render.environment, render.record_sets, render.to_plain, dcm._rows = new_env, new_sets, new_plain, new_rows
+        render.environment, render.table_sets, render.to_plain, dcm._rows = new_env, new_sets, new_plain, new_rows
 
 
 # ----- rows ---------------------------------------------------------------------------------------
@@ -270,7 +256,9 @@ def bench_python(quick, B):
             render_map(dataset)
 
     t_new, t_old = _pair(lambda: render_map(dataset), old_render, max(1, reps - 2))
-    count = 2 * n * n * 16
+    from codegen.records import TABLE_SPECS
+
+    count = len(TABLE_SPECS) * n * n
     rows.append(B.row("render", f"render_map of the {n}x{n} map ({count} C literals in map.c; every file "
                                 "byte-identical to the old rendering)",
                       B.Measure("C literals, to_plain and DCM values in bulk", t_new),

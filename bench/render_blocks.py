@@ -429,8 +429,9 @@ def c_api_cost(res: Results) -> str:
         f"closed-loop run, see [benchmarks.md](benchmarks.md); goals {goal['goal']:g} and {lash['goal']:g}). "
         f"`aj_loop.o`: {sz['loop_text_b']} B `.text`, {sz['loop_rodata_b']} B `.rodata` (the band tables of "
         "`aj_init` and the mode estimator, learning and hand-over of `empc_lash`). Default map `thesis_van.o`: "
-        f"{sz['map_rodata_b']} B `.rodata` (the points of both maps, axes, EPK string, the map scalars). RAM: "
-        f"`aj_ctx_t` {sz['ctx_b']} B. `aj_step` takes {pair(aj['ours'], aj['ours_min'], aj['unit'])} (median / min "
+        f"{sz['map_rodata_b']} B `.rodata` (the calibration tables of both maps, axes, EPK string, the map "
+        f"scalars) and {sz['map_bss_b']} B `.bss` (the RAM records `aj_init` packs the tables into, both maps). "
+        f"RAM: `aj_ctx_t` {sz['ctx_b']} B. `aj_step` takes {pair(aj['ours'], aj['ours_min'], aj['unit'])} (median / min "
         f"of {aj['ours_runs']} runs) per step in a tight loop ({when(sec)}). Against online QP solvers compiled "
         "to C, see [benchmarks.md](benchmarks.md).\n")
 
@@ -452,7 +453,8 @@ def c_api_target_size(res: Results) -> str:
         f"{when(res.section('armstep'))}): `aj_loop.o` {d['loop_text_b']} B `.text` and {d['loop_rodata_b']} B "
         f"`.rodata` (budget {_budget('TEXT_BUDGET')} B `.text`), {d['loop_data_b']} B `.data`/`.bss` (all state is "
         f"the caller's `aj_ctx_t`); `aj_step` stack {d['stack_b']} B, {d['stack_kind']} (`-fstack-usage`; budget "
-        f"{_budget('STACK_BUDGET')} B); default map `thesis_van.o` {d['map_rodata_b']} B `.rodata`.\n")
+        f"{_budget('STACK_BUDGET')} B); default map `thesis_van.o` {d['map_rodata_b']} B `.rodata` (the tables) and "
+        f"{d['map_bss_b']} B `.bss` (the RAM records of both maps).\n")
 
 
 def c_api_armstep(res: Results) -> str:
@@ -484,8 +486,8 @@ def blend_layout(res: Results) -> str:
     if b["unavailable"]:
         raise RenderError(f"bench/results/run.json: the blend row was not measured ({b['unavailable']})")
     return (
-        "Making each table contiguous (one array per table) would replace the 16-wide blend by one 4-corner "
-        f"gather per table: the blend alone goes from {instr(b['ours'])} to {instr(b['reference'])} instructions "
+        "Reading the contiguous tables (one array per table) in `aj_step` would replace the 16-wide blend of the "
+        f"packed records by one 4-corner gather per table: the blend alone goes from {instr(b['ours'])} to {instr(b['reference'])} instructions "
         "per call (`python -m bench.run --only cstep` runs `bench/blend_layout.c`, the two blends side by side, "
         f"under callgrind, gcc -O2 x86-64; {when(res.section('cstep'))}), in an `aj_step` that already uses "
         f"{instr(goal['ours'])} of its {goal['goal']:g}.\n")
@@ -517,7 +519,7 @@ def blend_layout_target(res: Results) -> str:
             + f"\nOn the target, contiguous tables cost {instr(extra)} instructions per step "
             f"({cs['empc']['increase_pct']:.1f} % of FF + eMPC's `aj_step`, about {cycles / 168.0:.2f} us at 168 MHz). "
             f"On x86-64 the vectorised packed blend is what keeps FF + eMPC at {instr(goal['ours'])} of its "
-            f"{goal['goal']:g} instructions (`python -m bench.run --only cstep`); with contiguous tables it would be "
+            f"{goal['goal']:g} instructions (`python -m bench.run --only cstep`); reading contiguous tables it would be "
             f"about {instr(host)}.\n")
 
 

@@ -447,12 +447,12 @@ def bench_cstep(quick: bool) -> list[dict]:
         rows.append(row("size", (
             f"aj_loop.o .text {sizes['aj_loop'].get('.text', 0)} B, .rodata {sizes['aj_loop'].get('.rodata', 0)} B; "
             f"thesis_van.o .text {sizes['thesis_van'].get('.text', 0)} B, .rodata "
-            f"{sizes['thesis_van'].get('.rodata', 0)} B; RAM: aj_ctx_t {ctx_bytes} B"),
+            f"{sizes['thesis_van'].get('.rodata', 0)} B, .bss {sizes['thesis_van'].get('.bss', 0)} B; RAM: aj_ctx_t {ctx_bytes} B"),
             Measure("map .rodata", [float(sizes["thesis_van"].get(".rodata", 0))], "B"),
             Measure("loop .text", [float(sizes["aj_loop"].get(".text", 0))], "B"),
             loop_text_b=sizes["aj_loop"].get(".text", 0), loop_rodata_b=sizes["aj_loop"].get(".rodata", 0),
             map_text_b=sizes["thesis_van"].get(".text", 0), map_rodata_b=sizes["thesis_van"].get(".rodata", 0),
-            ctx_b=ctx_bytes, gcc_flags="-O2 -ffp-contract=off"))
+            map_bss_b=sizes["thesis_van"].get(".bss", 0), ctx_b=ctx_bytes, gcc_flags="-O2 -ffp-contract=off"))
         rows += _blend_rows(tmp)
     return rows
 
@@ -511,6 +511,7 @@ def bench_armstep(quick: bool) -> list[dict]:
                 cycle_model=dict(CYCLE_MODEL), target_flags=" ".join(build.flags),
                 loop_text_b=loop_sizes[".text"], loop_rodata_b=loop_sizes[".rodata"],
                 loop_data_b=loop_sizes[".data"] + loop_sizes[".bss"], map_rodata_b=map_sizes[".rodata"],
+                map_bss_b=map_sizes.get(".bss", 0),
                 stack_b=stack, stack_kind=stack_kind)]
 
 

@@ -4,23 +4,21 @@ What a calibration tool needs to find, show and edit the calibration in ECU
 memory: the tables, axes and scalars of ``<name>.c`` (float build), the
 EPK version string, and the loop's inputs, outputs and context state.
 
-Memory layout, and why the tables are INSTANCEs and not MAPs. Each grid
-point is one ``aj_point_t`` record of 16 float32 (64 bytes; A00..gamma and 3
-pad values, the order of :data:`calib.map_record.RECORD_FIELDS`), stored ``[mass][gear]`` row
-major, so that the loop blends the four corners of a cell in one
-vectorisable pass. One table (say K0) is therefore every 16th float: a
-CHARACTERISTIC ``MAP`` cannot describe that, because ASAP2 stores a map's
-values contiguously (RECORD_LAYOUT ``FNC_VALUES`` has an index mode but no
-stride). Making each table contiguous would change the loop's hot path:
-13 separate four-corner gathers instead of one 16-wide blend, 228 instead
-of 85 instructions for the blend alone (``bench/blend_layout.c``,
-callgrind, gcc -O2 x86-64), in an ``aj_step`` that already uses 298 of its
-300. ASAP2 1.71 describes exactly this
-memory with a ``TYPEDEF_STRUCTURE aj_point_t`` whose size is the stride
-(64 bytes) and whose ``STRUCTURE_COMPONENT``s are the fields at their byte
-offsets, and one ``INSTANCE`` per points array with ``MATRIX_DIM n_mass
-n_gear``: so the A2L says precisely where every value is, and a tool shows
-``<name>_empc_points[i][j].K0``.
+Memory layout. Each table of the map (one value of the loop's record over
+the grid, :data:`codegen.records.TABLE_SPECS`) is a contiguous
+``const float <name>_<table>[n_mass][n_gear]`` in ``<name>.c``, and the A2L
+describes it as a ``CHARACTERISTIC`` of type ``MAP`` whose two
+``AXIS_DESCR``\ s are ``COM_AXIS`` references to the shared ``AXIS_PTS``
+``<name>_mass_axis`` (X) and ``<name>_gear_axis`` (Y), the same X and Y as
+the DCM and the CDFX. The gear ratio (Y) varies fastest in memory: the
+RECORD_LAYOUT is ``FNC_VALUES 1 FLOAT32_IEEE COLUMN_DIR DIRECT`` (a map's
+values stored column by column: for each X breakpoint all Y values, the
+calibration tools' view with X across the columns and one row per Y
+breakpoint, as a DCM ``GRUPPENKENNFELD`` writes one ``WERT`` row per
+``ST/Y``). The loop does not read these tables directly: ``aj_init`` packs
+them into RAM records (``aj_map_t.points``) that ``aj_step`` blends in one
+vectorisable pass (docs/calibration-tools.md has the measured cost of
+both layouts).
 
 Addresses are ``0x0`` placeholders plus a ``SYMBOL_LINK`` on every object;
 ``a2ltool --update ADDRESSES --update-mode STRICT`` fills them from the
@@ -41,22 +39,16 @@ from importlib import resources
 
 import numpy as np
 
-from calib.map_record import POINT_LEN, RECORD_FIELDS
 from calib.map_bands import SCALAR_BANDS
 from codegen.dcm import LASH_DERIVED, LASH_SCALARS
+from codegen.records import TABLE_SPECS
 
-__all__ = ["POINT_FIELDS", "POINT_STRIDE", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk",
-           "parse_flags", "loop_header"]
+__all__ = ["MAP_LAYOUT", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
+           "loop_header"]
 
-#: Fields of ``aj_point_t`` in memory order: (component, float index, unit, description, lower, upper),
-#: one per real of :data:`calib.map_record.RECORD_FIELDS`. Limits: a field's bounds, else the float32
-#: range (the verification decides what is acceptable).
 _BIG = 3.4e38
-POINT_FIELDS = tuple(
-    (c.name, f.offset + i, c.unit, c.description, *(f.bounds or (-_BIG, _BIG)))
-    for f in RECORD_FIELDS for i, c in enumerate(f.components))
-#: Bytes between two grid points (``sizeof(aj_point_t)`` of the float build: POINT_LEN float32).
-POINT_STRIDE = 4 * POINT_LEN
+#: RECORD_LAYOUT of every table MAP: float32 values only, the gear ratio (Y) fastest (C ``[mass][gear]``).
+MAP_LAYOUT = "FNC_VALUES 1 FLOAT32_IEEE COLUMN_DIR DIRECT"
 
 #: Loop signals: (struct, member, datatype, unit, description, lower, upper). ``struct`` is the key of
 #: the config's ``a2l`` section that names the firmware variable (``a2l.inputs``, ``a2l.outputs``,
@@ -164,7 +156,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
     bounds = {"tmin": tmin, "tmax": tmax, "-dt": tmin - tmax, "dt": tmax - tmin, "m0": mass[0], "m1": mass[-1],
               "g0": gear[0], "g1": gear[-1], "nm": len(mass) - 1, "ng": len(gear) - 1}
     flags = parse_flags(loop_header)
-    units = sorted({u for _, _, u, *_ in POINT_FIELDS} | {u for _, u, _ in _SCALARS} | {"kg", "-"}
+    units = sorted({t.unit for t in TABLE_SPECS} | {u for _, u, _ in _SCALARS} | {"kg", "-"}
                    | {m[3] for m in MEASUREMENTS})
     L = [
         "ASAP2_VERSION 1 71",
@@ -200,11 +192,13 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
         "    /begin RECORD_LAYOUT AJ_RL_AXIS_F32", "      AXIS_PTS_X 1 FLOAT32_IEEE INDEX_INCR DIRECT",
         "    /end RECORD_LAYOUT",
         "    /begin RECORD_LAYOUT AJ_RL_ASCII", "      FNC_VALUES 1 UBYTE ROW_DIR DIRECT", "    /end RECORD_LAYOUT",
+        "    /begin RECORD_LAYOUT AJ_RL_MAP_F32", f"      {MAP_LAYOUT}", "    /end RECORD_LAYOUT",
     ]
+    inputs = plain["config"]["a2l"]["inputs"]
     for suffix, key, axis, unit, text in (("mass_axis", "mass", mass, "kg", "vehicle mass breakpoints"),
-                                          ("gear_axis", "gear_ratio", gear, "-", "gear ratio breakpoints")):
+                                          ("gear_axis", "gear", gear, "-", "gear ratio breakpoints")):
         L += [f"    /begin AXIS_PTS {name}_{suffix} {_q(text + ' (not editable: re-run calib sweep)')} 0x0 "
-              f"NO_INPUT_QUANTITY AJ_RL_AXIS_F32 0 {_cm(unit)} {len(axis)} {_num(axis[0])} {_num(axis[-1])}",
+              f"{inputs}.{key} AJ_RL_AXIS_F32 0 {_cm(unit)} {len(axis)} {_num(axis[0])} {_num(axis[-1])}",
               "      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_{suffix}')} 0", "    /end AXIS_PTS"]
     L += [f"    /begin CHARACTERISTIC {name}_epk {_q('EPK version string: map, content hash, tool, ABI version')} "
           f"VAL_BLK 0x0 AJ_RL_ASCII 0 NO_COMPU_METHOD 0 255",
@@ -228,21 +222,21 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
             if suffix in _READ_ONLY:
                 L.append("      READ_ONLY")
             L += [f"      SYMBOL_LINK {_q(f'{name}_{kind}_map.{suffix}')} 0", "    /end CHARACTERISTIC"]
-    for comp, _, unit, text, lo, hi in POINT_FIELDS:
-        L += [f"    /begin TYPEDEF_CHARACTERISTIC AJ_T_{comp} {_q(text)} VALUE AJ_RL_VALUE_F32 0 {_cm(unit)} "
-              f"{_num(lo)} {_num(hi)}", "    /end TYPEDEF_CHARACTERISTIC"]
-    L.append(f"    /begin TYPEDEF_STRUCTURE aj_point_t {_q(f'one grid point (aj_map.h), {POINT_LEN} float32, the stride')} "
-             f"{POINT_STRIDE}")
-    for comp, index, *_ in POINT_FIELDS:
-        L += [f"      /begin STRUCTURE_COMPONENT {comp} AJ_T_{comp} {4 * index}", "      /end STRUCTURE_COMPONENT"]
-    L.append("    /end TYPEDEF_STRUCTURE")
-    for kind, gain in (("empc", "eMPC K and gamma"), ("lqr", "LQR K, gamma = -1")):
-        text = (f"{kind} points [mass][gear] ({len(mass)} x {len(gear)}; {gain}; "
-                f"mass axis {name}_mass_axis, gear axis {name}_gear_axis)")
-        L += [f"    /begin INSTANCE {name}_{kind}_points {_q(text)} aj_point_t 0x0",
-              f"      MATRIX_DIM {len(mass)} {len(gear)}", f"      SYMBOL_LINK {_q(f'{name}_{kind}_points')} 0",
-              "    /end INSTANCE"]
     symbols = plain["config"]["a2l"]
+    axes = ((f"{name}_mass_axis", f"{symbols['inputs']}.mass", "kg", mass),
+            (f"{name}_gear_axis", f"{symbols['inputs']}.gear", "-", gear))
+    for t in TABLE_SPECS:
+        lo, hi = t.field.bounds or (-_BIG, _BIG)
+        if t.constant:  # the constant the LQR law needs: its value as the limits, not editable
+            lo = hi = t.source
+        L += [f"    /begin CHARACTERISTIC {name}_{t.suffix} {_q(f'{t.description} [mass][gear]')} MAP 0x0 "
+              f"AJ_RL_MAP_F32 0 {_cm(t.unit)} {_num(lo)} {_num(hi)}"]
+        for ref, quantity, unit, axis in axes:
+            L += [f"      /begin AXIS_DESCR COM_AXIS {quantity} {_cm(unit)} {len(axis)} {_num(axis[0])} "
+                  f"{_num(axis[-1])}", f"        AXIS_PTS_REF {ref}", "      /end AXIS_DESCR"]
+        if t.constant:
+            L.append("      READ_ONLY")
+        L += [f"      SYMBOL_LINK {_q(f'{name}_{t.suffix}')} 0", "    /end CHARACTERISTIC"]
     for meas, (_, _, dtype, unit, text, lo, hi) in zip(measurement_names(symbols), MEASUREMENTS):
         lo, hi = (bounds.get(v, v) if isinstance(v, str) else v for v in (lo, hi))
         L += [f"    /begin MEASUREMENT {meas} {_q(text)} {dtype} {_cm(unit)} 0 0 {_num(lo)} {_num(hi)}",
@@ -254,7 +248,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
               f"      BIT_MASK 0x{mask:X}", "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q(out_flags)} 0",
               "    /end MEASUREMENT"]
     groups = [f"{name}_epk", f"{name}_mass_axis", f"{name}_gear_axis"] + \
-        [f"{p}_{s}" for p in (name, f"{name}_lqr") for s, _, _ in _SCALARS]
+        [f"{p}_{s}" for p in (name, f"{name}_lqr") for s, _, _ in _SCALARS] + [f"{name}_{t.suffix}" for t in TABLE_SPECS]
     L += [f"    /begin GROUP {name} {_q(f'calibration of the map {name}')}", "      ROOT",
           "      /begin REF_CHARACTERISTIC", *[f"        {g}" for g in groups], "      /end REF_CHARACTERISTIC",
           "    /end GROUP"]

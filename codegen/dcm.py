@@ -49,7 +49,7 @@ TABLES = (
     ("K_lqr1", "K_lqr", (1,), "N m s/rad", "LQR feedback gain on the twist rate"),
     ("lash_gain", "lash_gain", (), "N m s/rad", "empc_lash: motor torque per rad/s of relative speed in one sample"),
     ("lash_speed", "lash_speed", (), "rad/s", "empc_lash: approach speed, impact_torque / sqrt(k J_eq)"),
-    ("lash_rate", "lash_rate", (), "rad/(s N m)", "empc_lash: approach speed per N m of request"),
+    ("lash_rate", "lash_rate", (), "rad/(s sqrt(N m))", "empc_lash: approach speed per square root of the request"),
 )
 
 #: The backlash scalars of ``empc_lash`` (``aj_map_t`` members ``lash_*``): (suffix, unit, description).

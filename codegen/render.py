@@ -19,7 +19,7 @@ from codegen.cdfx import cdfx_text
 from codegen.dcm import dcm_text
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
-from codegen.records import record_layout, record_sets
+from codegen.records import record_layout, table_sets
 from codegen.serialize import content_hash, sidecar_text, to_plain
 
 __all__ = ["TEMPLATES", "render_map", "environment"]
@@ -97,7 +97,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
         "scalars": plain["scalars"],
         "verification": plain["verification"],
         "record": record_layout(),
-        "record_sets": record_sets(dataset),
+        "tables": table_sets(dataset),
         "config": plain["config"],
     }
     env = environment()

@@ -19,6 +19,9 @@
 #define AJ_RECORD_H
 
 #define AJ_POINT_LEN 16u
+/* Calibration tables of a map (aj_map_t.tables): one per used value of v[];
+ * the rest of v[] is zero padding. */
+#define AJ_N_TABLES 16u
 #define AJ_P_A 0u
 #define AJ_P_B 4u
 #define AJ_P_F0 6u

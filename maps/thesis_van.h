@@ -4,9 +4,10 @@
  * Content hash (SHA-256 of thesis_van.json without "hash"): f98fd488a45df989bc581612fb1bed1e17145405cb57eccc3657a7b5a2e4ba28
  *
  * Axes: mass 11 breakpoints, kg; gear ratio 6 breakpoints, -.
- * Tables are indexed [mass][gear]; each point is one aj_point_t record
- * (A, B, F0, K, L, gamma; see aj_map.h for order, units and the control
- * law). Observer gains are PREDICTOR form.
+ * Calibration tables are contiguous, indexed [mass][gear], one per value of
+ * the loop's record (A, B, F0, K, L, gamma, backlash; see aj_map.h and
+ * aj_record.h for order, units and the control law); aj_init packs them into
+ * the records aj_step reads. Observer gains are PREDICTOR form.
  */
 #ifndef THESIS_VAN_H
 #define THESIS_VAN_H
@@ -21,8 +22,8 @@
 /* Loop ABI version the map is laid out for (aj_init refuses a mismatch) and
  * the EPK version string: map name, content hash, tool version, ABI version.
  * The same string is in memory as thesis_van_epk; compare the two at start-up. */
-#define THESIS_VAN_ABI_VERSION 5u
-#define THESIS_VAN_EPK "thesis_van;sha256=f98fd488a45df989bc581612fb1bed1e17145405cb57eccc3657a7b5a2e4ba28;calib=0.1.0;abi=5"
+#define THESIS_VAN_ABI_VERSION 6u
+#define THESIS_VAN_EPK "thesis_van;sha256=f98fd488a45df989bc581612fb1bed1e17145405cb57eccc3657a7b5a2e4ba28;calib=0.1.0;abi=6"
 
 /* Sample time (s), motor torque limits (N m), feedforward rate gain
  * (N m^0.5/s) and request floor (N m) the map was designed for. */
@@ -64,10 +65,26 @@
 extern const unsigned char thesis_van_epk[sizeof(THESIS_VAN_EPK)];
 extern const aj_real_t thesis_van_mass_axis[THESIS_VAN_N_MASS];  /* kg */
 extern const aj_real_t thesis_van_gear_axis[THESIS_VAN_N_GEAR];  /* - */
-/* Per grid point [mass][gear]: A, B, F0, K, L, gamma (see aj_point_t in aj_map.h). */
-extern const aj_point_t thesis_van_empc_points[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
-/* The same with the LQR gain and gamma = -1. */
-extern const aj_point_t thesis_van_lqr_points[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+/* Calibration tables [mass][gear] (units in thesis_van.c). */
+extern const aj_real_t thesis_van_A00[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_A01[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_A10[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_A11[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_B0[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_B1[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_F0_0[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_F0_1[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_K0[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_K1[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_L0[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_L1[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_gamma[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_lash_gain[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_lash_speed[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_lash_rate[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_K_lqr0[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_K_lqr1[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
+extern const aj_real_t thesis_van_lqr_gamma[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR];
 
 /* FF + eMPC, and FF + LQR through the same loop (gamma = -1). */
 extern const aj_map_t thesis_van_empc_map;

@@ -15,7 +15,8 @@ import pytest
 
 from calib_cli.main import main
 from calib.config import load_config
-from codegen.a2l import POINT_FIELDS, POINT_STRIDE, measurement_names, parse_flags
+from codegen.a2l import measurement_names, parse_flags
+from codegen.dcm import TABLES
 from conftest import record_figure, require_tool, run_cli
 from firmware_sim.ecu.cross_build import CORTEX_M4F
 
@@ -92,31 +93,45 @@ def test_a2ltool_check_strict_passes():
     assert proc.returncode == 0 and "No problems found" in proc.stdout, proc.stdout + proc.stderr
 
 
-def test_pya2ldb_reads_every_table_with_its_shape(side):
+def _expected_tables(side) -> dict:
+    """Every table MAP's [mass][gear] values, from the sidecar (the oracle), by A2L name."""
+    A, B, F0, L = (np.asarray(side[k]) for k in ("A", "B", "F0", "L"))
+    K, K_lqr, gamma = np.asarray(side["K"]), np.asarray(side["K_lqr"]), np.asarray(side["gamma"])
+    tables = {"A00": A[..., 0, 0], "A01": A[..., 0, 1], "A10": A[..., 1, 0], "A11": A[..., 1, 1],
+              "B0": B[..., 0], "B1": B[..., 1], "F0_0": F0[..., 0], "F0_1": F0[..., 1], "K0": K[..., 0],
+              "K1": K[..., 1], "L0": L[..., 0], "L1": L[..., 1], "gamma": gamma, "K_lqr0": K_lqr[..., 0],
+              "K_lqr1": K_lqr[..., 1], "lqr_gamma": -np.ones_like(gamma),
+              **{key: np.asarray(side[key]) for key in ("lash_gain", "lash_speed", "lash_rate")}}
+    return {f"{NAME}_{k}": v for k, v in tables.items()}
+
+
+def test_pya2ldb_reads_every_table_as_a_map_over_the_shared_axes(side):
+    """Every table is a CHARACTERISTIC MAP with two COM_AXIS descriptions (X mass, Y gear ratio) that
+    reference the AXIS_PTS, float32 values with the gear ratio fastest, the unit of its DCM table, and
+    the name of its DCM table and C array; no structure types are left."""
     db, model = _load(MAPS / f"{NAME}.a2l")
     n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
-    inst = {i.name: i for i in db.query(model.Instance).all()}
-    assert set(inst) == {f"{NAME}_empc_points", f"{NAME}_lqr_points"}
-    for i in inst.values():
-        assert list(i.matrix_dim.numbers) == [n_mass, n_gear] and i.typedefName == "aj_point_t"
-        assert i.symbol_link.symbolName == i.name
-    ts = db.query(model.TypedefStructure).one()
-    # oracle: the record offsets the C code compiles with (aj_record.h, AJ_P_*) and its record length
-    header = (MAPS / "aj_record.h").read_text()
-    offs = {k: int(v) for k, v in re.findall(r"#define AJ_P_(\w+) (\d+)u", header)}
-    length = int(re.search(r"#define AJ_POINT_LEN (\d+)u", header).group(1))
-    assert ts.size == POINT_STRIDE == 4 * length
-    comps = {c.name: c.addressOffset for c in ts.structure_component}
-    expected = {"A00": 4 * offs["A"], "A01": 4 * offs["A"] + 4, "A10": 4 * offs["A"] + 8, "A11": 4 * offs["A"] + 12,
-                "B0": 4 * offs["B"], "B1": 4 * offs["B"] + 4, "F0_0": 4 * offs["F0"], "F0_1": 4 * offs["F0"] + 4,
-                "K0": 4 * offs["K"], "K1": 4 * offs["K"] + 4, "L0": 4 * offs["L"], "L1": 4 * offs["L"] + 4,
-                "gamma": 4 * offs["GAMMA"], "lash_gain": 4 * offs["LASH_GAIN"], "lash_speed": 4 * offs["LASH_SPEED"],
-                "lash_rate": 4 * offs["LASH_RATE"]}
-    assert comps == expected
+    maps = {c.name: c for c in db.query(model.Characteristic).all() if c.type == "MAP"}
+    assert set(maps) == set(_expected_tables(side))
+    # the DCM's tables by name (an independent list: codegen.dcm.TABLES), with their units
+    dcm_units = {f"{NAME}_{suffix}": unit for suffix, _, _, unit, _ in TABLES}
+    assert set(dcm_units) == set(maps) - {f"{NAME}_lqr_gamma"}
     units = {cm.name: cm.unit for cm in db.query(model.CompuMethod).all()}
-    for tc in db.query(model.TypedefCharacteristic).all():
-        field = next(f for f in POINT_FIELDS if f"AJ_T_{f[0]}" == tc.name)
-        assert units[tc.conversion] == field[2] and tc.deposit == "AJ_RL_VALUE_F32"
+    layout = db.query(model.RecordLayout).filter(model.RecordLayout.name == "AJ_RL_MAP_F32").one()
+    assert (layout.fnc_values.datatype, layout.fnc_values.indexMode, layout.fnc_values.addresstype) == (
+        "FLOAT32_IEEE", "COLUMN_DIR", "DIRECT")
+    for name, c in maps.items():
+        assert c.deposit == "AJ_RL_MAP_F32" and c.symbol_link.symbolName == name, name
+        assert units[c.conversion] == dcm_units.get(name, "-"), name
+        x, y = c.axis_descr
+        assert (x.attribute, x.axis_pts_ref.axisPoints, x.maxAxisPoints, x.inputQuantity) == (
+            "COM_AXIS", f"{NAME}_mass_axis", n_mass, "aj_example_in.mass"), name
+        assert (y.attribute, y.axis_pts_ref.axisPoints, y.maxAxisPoints, y.inputQuantity) == (
+            "COM_AXIS", f"{NAME}_gear_axis", n_gear, "aj_example_in.gear"), name
+        assert bool(c.read_only) == (name == f"{NAME}_lqr_gamma"), name
+        assert c.lowerLimit <= float(np.min(_expected_tables(side)[name])) and \
+            float(np.max(_expected_tables(side)[name])) <= c.upperLimit, name
+    assert not db.query(model.Instance).all() and not db.query(model.TypedefStructure).all()
     axes = {a.name: a for a in db.query(model.AxisPts).all()}
     assert axes[f"{NAME}_mass_axis"].maxAxisPoints == n_mass and axes[f"{NAME}_gear_axis"].maxAxisPoints == n_gear
     epk = re.search(r'#define THESIS_VAN_EPK "([^"]+)"', (MAPS / f"{NAME}.h").read_text()).group(1)
@@ -180,28 +195,18 @@ def test_elf_round_trip_equals_the_sidecar(firmware, side):
     layouts = {r.name: r for r in db.query(model.RecordLayout).all()}
     n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
     checked = 0
-    # tables: INSTANCE address + (i * n_gear + j) * size + component offset, decoded with the component's layout
-    ts = db.query(model.TypedefStructure).one()
-    typedefs = {t.name: t for t in db.query(model.TypedefCharacteristic).all()}
-    gain = {"empc": np.asarray(side["K"]), "lqr": np.asarray(side["K_lqr"])}
-    gamma = {"empc": np.asarray(side["gamma"]), "lqr": -np.ones_like(np.asarray(side["gamma"]))}
-    for inst in db.query(model.Instance).all():
-        kind = inst.name.split("_")[-2]
-        assert inst.address == symbols[inst.name] != 0
-        expected = {"A00": np.asarray(side["A"])[..., 0, 0], "A01": np.asarray(side["A"])[..., 0, 1],
-                    "A10": np.asarray(side["A"])[..., 1, 0], "A11": np.asarray(side["A"])[..., 1, 1],
-                    "B0": np.asarray(side["B"])[..., 0], "B1": np.asarray(side["B"])[..., 1],
-                    "F0_0": np.asarray(side["F0"])[..., 0], "F0_1": np.asarray(side["F0"])[..., 1],
-                    "K0": gain[kind][..., 0], "K1": gain[kind][..., 1],
-                    "L0": np.asarray(side["L"])[..., 0], "L1": np.asarray(side["L"])[..., 1], "gamma": gamma[kind],
-                    **{key: np.asarray(side[key]) for key in ("lash_gain", "lash_speed", "lash_rate")}}
-        for comp in ts.structure_component:
-            dtype = layouts[typedefs[comp.typedefName].deposit].fnc_values.datatype
-            got = np.array([[struct.unpack(_FMT[dtype], read(inst.address + (i * n_gear + j) * ts.size
-                                                             + comp.addressOffset, 4))[0]
-                             for j in range(n_gear)] for i in range(n_mass)], dtype=np.float32)
-            assert got.tobytes() == expected[comp.name].astype(np.float32).tobytes(), (inst.name, comp.name)
-            checked += got.size
+    # tables: each MAP's n_mass x n_gear float32 at its address, the gear ratio (Y) fastest
+    # (COLUMN_DIR), decoded with its record layout's data type
+    expected = _expected_tables(side)
+    for ch in db.query(model.Characteristic).all():
+        if ch.type != "MAP":
+            continue
+        assert ch.address == symbols[ch.name] != 0 and sizes[ch.name] == 4 * n_mass * n_gear, ch.name
+        dtype = layouts[ch.deposit].fnc_values.datatype
+        assert (dtype, layouts[ch.deposit].fnc_values.indexMode) == ("FLOAT32_IEEE", "COLUMN_DIR")
+        got = np.frombuffer(read(ch.address, 4 * n_mass * n_gear), dtype="<f4").reshape(n_mass, n_gear)
+        assert got.tobytes() == expected[ch.name].astype(np.float32).tobytes(), ch.name
+        checked += got.size
     for ap in db.query(model.AxisPts).all():
         key = "mass" if ap.name.endswith("mass_axis") else "gear_ratio"
         assert ap.address == symbols[ap.name]

@@ -66,7 +66,7 @@ def test_abi_info_beyond_the_table_is_zero(libs):
     """aj_abi_info(k) for k >= aj_abi_count() returns 0 (no read past the table)."""
     for lib in libs.values():
         n = lib.lib.aj_abi_count()
-        assert n == 45 and lib.lib.aj_abi_info(0) == 5 and lib.lib.aj_abi_info(n - 1) != 0
+        assert n == 47 and lib.lib.aj_abi_info(0) == 6 and lib.lib.aj_abi_info(n - 1) != 0
         assert [lib.lib.aj_abi_info(k) for k in (n, n + 1, 1000, 0x7FFFFFFF, 0xFFFFFFFF)] == [0] * 5
 
 

@@ -27,7 +27,7 @@ static void field(const char *tag, const aj_map_t *m, unsigned offset, unsigned 
     unsigned p, j;
     printf("%s", tag);
     for (p = 0; p < m->n_mass * m->n_gear; ++p)
-        for (j = 0; j < width; ++j) printf(" %.17g", (double)m->points[p].v[offset + j]);
+        for (j = 0; j < width; ++j) printf(" %.17g", (double)m->tables[offset + j][p]);
     printf("\n");
 }
 int main(void) {
@@ -42,9 +42,14 @@ int main(void) {
     field("A_lqr", q, AJ_P_A, 4u); field("L_lqr", q, AJ_P_L, 2u); field("F0_lqr", q, AJ_P_F0, 2u);
     field("lash_gain", m, AJ_P_GAMMA + 1u, 1u); field("lash_speed", m, AJ_P_GAMMA + 2u, 1u);
     field("lash_rate", m, AJ_P_GAMMA + 3u, 1u); field("lash_lqr", q, AJ_P_GAMMA + 1u, 3u);
-    /* The [mass][gear] array and the map's pointer are the same records. */
-    for (p = 0; p < m->n_mass * m->n_gear; ++p)
-        if (&thesis_van_empc_points[p / THESIS_VAN_N_GEAR][p % THESIS_VAN_N_GEAR] != &m->points[p]) return 3;
+    /* The named [mass][gear] tables are the maps' tables; the two maps share
+     * all but the feedback gains (one array each, not a copy). */
+    if ((&thesis_van_A00[0][0] != m->tables[AJ_P_A]) || (&thesis_van_K0[0][0] != m->tables[AJ_P_K]) ||
+        (&thesis_van_K_lqr1[0][0] != q->tables[AJ_P_K + 1u]) || (&thesis_van_lqr_gamma[0][0] != q->tables[AJ_P_GAMMA]) ||
+        (&thesis_van_lash_rate[0][0] != m->tables[AJ_P_LASH_RATE])) return 3;
+    for (p = 0; p < AJ_N_TABLES; ++p)
+        if ((p != AJ_P_K) && (p != AJ_P_K + 1u) && (p != AJ_P_GAMMA) && (m->tables[p] != q->tables[p])) return 4;
+    if ((m->points == NULL) || (q->points == NULL) || (m->points == q->points)) return 5;
     printf("hash %s\n", m->hash);
     printf("scalars %.17g %.17g %.17g %.17g %.17g %u\n", (double)m->ts, (double)m->torque_min,
            (double)m->torque_max, (double)m->K_ff, (double)m->d_min, (unsigned)m->verified);

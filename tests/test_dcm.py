@@ -12,8 +12,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import run_cli
-from calib.map_record import POINT_LEN
-from codegen.a2l import POINT_FIELDS
 from codegen.dcm import AXES, SCALARS, TABLES, DcmError, dcm_text, f32_text, parse_dcm, table_values
 from codegen.dcm_edit import apply_dcm
 
@@ -88,17 +86,17 @@ def test_dcm_round_trip_is_exact_for_any_float32_tables(n_mass, n_gear, values):
 
 
 def test_repository_dcm_equals_the_c_tables(side):
-    # Oracle: the float32 literals of the generated C file (the values the ECU holds).
+    # Oracle: the float32 literals of the generated C file (the values the ECU holds): every DCM
+    # table is the C array of the same name, [mass][gear].
     c_text = (REPO / "maps" / "thesis_van.c").read_text()
-    points = c_text.split("thesis_van_empc_points")[1].split("};\n")[0]
-    floats = [float(x) for x in re.findall(r"AJ_R\(([^f]+)f,", points)]
-    rec = np.array(floats, dtype=np.float32).reshape(len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"]),
-                                                     POINT_LEN)
+    shape = (len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"]))
     blocks = parse_dcm(DCM.read_text())
-    offsets = {comp: index for comp, index, *_ in POINT_FIELDS}  # the record layout (calib.map_record)
-    for suffix, off in offsets.items():
+    for suffix, *_ in TABLES:
+        body = c_text.split(f"const aj_real_t thesis_van_{suffix}[THESIS_VAN_N_MASS][THESIS_VAN_N_GEAR] = {{")[1]
+        floats = [float(x) for x in re.findall(r"AJ_R\(([^f]+)f,", body.split("};\n")[0])]
+        c_table = np.array(floats, dtype=np.float32).reshape(shape)
         got = np.asarray(blocks[f"thesis_van_{suffix}"].values, dtype=float).T.astype(np.float32)
-        assert got.tobytes() == np.ascontiguousarray(rec[..., off]).tobytes(), suffix
+        assert got.tobytes() == c_table.tobytes(), suffix
 
 
 def test_independent_reader_dcmreader(side, tmp_path, caplog):

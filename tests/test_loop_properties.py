@@ -29,6 +29,7 @@ from hypothesis import HealthCheck, assume, example, given, settings, strategies
 from calib.map_bands import GAP_TIME_MAX, SCALAR_BANDS
 from calib.map_record import POINT_LEN, RECORD_FIELDS
 from firmware_sim.ecu.c_binding import CLoop
+from map_copy import record_values, set_record_value, writable_map
 from firmware_sim.vehicle.plant import HybridPlant, PlantParams
 from firmware_sim.ecu.spec_loop import FLAG_FAULT, FLAG_STATE_RESET, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
 
@@ -174,35 +175,27 @@ _BAND_EDGES = sorted({v for lo_hi in SCALAR_BANDS.values() for lim in lo_hi for 
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(map_field=st.sampled_from([*SCALAR_BANDS, "mass_axis", "gear_axis", "points"]),
+@given(map_field=st.sampled_from([*SCALAR_BANDS, "mass_axis", "gear_axis", "tables"]),
        value=st.sampled_from(EDGES + _BAND_EDGES + [250.0, -250.0, 8.658, 1800.0, 6.5, 12.0, 1e-3, 0.06, 1e37]),
        index=st.integers(0, 10), ctrl=st.integers(0, 4), options=st.integers(0, 3),
        request=st.sampled_from(EDGES), mass=st.sampled_from(EDGES + [1800.0]), gear=st.sampled_from(EDGES + [8.0]))
 def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, ctrl, options, request, mass, gear):
     """aj_init against the usability rule written out here (every scalar in
-    its band, the relations, the axes, every record value in its band);
-    accepted, the state is finite."""
+    its band, the relations, the axes, every table value in its band);
+    accepted, the state is finite and the tables are packed into the map's
+    RAM records."""
     lib = libs["double"]
-    real = lib.real
-    m = lib.Map.from_buffer_copy(lib.maps["empc"])
+    m, arrays = writable_map(lib)
     n_m, n_g = m.n_mass, m.n_gear
-    keep = {}
-    mass_axis = (real * n_m)(*m.mass_axis[:n_m])
-    gear_axis = (real * n_g)(*m.gear_axis[:n_g])
-    n_v = n_m * n_g * POINT_LEN
-    points = (real * n_v)()
-    ctypes.memmove(points, m.points, ctypes.sizeof(points))
-    keep.update(a=mass_axis, b=gear_axis, c=points)
+    mass_axis, gear_axis = arrays["mass_axis"], arrays["gear_axis"]
     if map_field in ("mass_axis", "gear_axis"):
         arr = mass_axis if map_field == "mass_axis" else gear_axis
         arr[index % len(arr)] = value
-    elif map_field == "points":
-        points[(index * 37) % n_v] = value
+    elif map_field == "tables":
+        set_record_value(arrays, (index * 37) % (n_m * n_g * POINT_LEN), value)
     else:
         setattr(m, map_field, value)
-    m.mass_axis = ctypes.cast(mass_axis, type(m.mass_axis))
-    m.gear_axis = ctypes.cast(gear_axis, type(m.gear_axis))
-    m.points = ctypes.cast(points, type(m.points))
+    values = record_values(arrays)
 
     def axis_ok(a, lo, hi):
         return all(lo <= v <= hi for v in a) and all(y > x for x, y in zip(a, a[1:]))
@@ -214,11 +207,15 @@ def test_aj_init_accepts_exactly_the_usable_maps(libs, map_field, value, index, 
               and m.lash_timeout * m.ts <= GAP_TIME_MAX
               and axis_ok(list(mass_axis), m.mass_min, m.mass_max) and axis_ok(list(gear_axis), m.gear_min, m.gear_max)
               and all(_POINT_BANDS[k % POINT_LEN][0] <= v <= _POINT_BANDS[k % POINT_LEN][1]
-                      for k, v in enumerate(points)))
+                      for k, v in enumerate(values)))
     expected = 0 if usable and ctrl <= 3 and options <= 1 else -1
     ctx = lib.Ctx()
     rc = lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(m), ctrl, request, mass, gear, options)
     assert rc == expected
+    # Accepted, the RAM records are the tables packed bit for bit (padding 0);
+    # refused, they are untouched (the copy starts as zeros).
+    packed = np.array(values if rc == 0 else [0.0] * len(values), dtype=np.float64).tobytes()
+    assert bytes(arrays["points"]) == packed
     if rc == 0:
         state = [ctx.d_ff, ctx.u_prev, ctx.xh[0], ctx.xh[1], ctx.mass, ctx.gear]
         assert all(math.isfinite(v) for v in state) and m.torque_min <= ctx.d_ff <= m.torque_max

@@ -22,6 +22,7 @@ from firmware_sim.closed_loop.simulate import scenario_plant, simulate
 from firmware_sim.ecu.spec_loop import FLAG_FAULT, FLAG_GEAR_CLIPPED, FLAG_STATE_RESET, SpecLoop
 
 from conftest import config_with
+from map_copy import set_record_value, writable_map
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 
@@ -199,22 +200,18 @@ def test_non_finite_state_is_reset_and_flagged(dataset, libs, field, value):
 # --- aj_init's map checks, aj_reset's arguments, faults without feedback -------
 
 def _map_copy(lib, kind="empc"):
-    """A writable copy of a built map (its own axes and records): ``(map, arrays)``."""
-    real, src = lib.real, lib.maps[kind]
-    m = lib.Map.from_buffer_copy(src)
-    n_v = m.n_mass * m.n_gear * POINT_LEN
-    arrays = {"mass_axis": (real * m.n_mass)(*src.mass_axis[:m.n_mass]),
-              "gear_axis": (real * m.n_gear)(*src.gear_axis[:m.n_gear]), "points": (real * n_v)()}
-    ctypes.memmove(arrays["points"], src.points, ctypes.sizeof(arrays["points"]))
-    for key, arr in arrays.items():
-        setattr(m, key, ctypes.cast(arr, type(getattr(m, key))))
-    return m, arrays
+    """A writable copy of a built map (its own axes, tables and records): ``(map, arrays)``."""
+    return writable_map(lib, kind)
 
 
 def _break_map(m, arrays, field, value):
     if isinstance(field, dict):  # several fields at once
         for f, v in field.items():
             _break_map(m, arrays, f, v)
+    elif field == "records":  # a table value, addressed as in the packed records
+        set_record_value(arrays, *value)
+    elif field == "tables":  # a NULL table pointer
+        m.tables[value] = None
     elif field in arrays:
         if value is None:  # the pointer itself
             setattr(m, field, None)
@@ -243,29 +240,31 @@ def _outside(precision):
 
 #: Every check of aj_init's usability rule (aj_loop.h), each map broken in
 #: exactly that field: (field, value); an axis or the records take
-#: (index, value), None for a NULL pointer; a dict breaks several fields.
+#: (index, value), None for a NULL pointer ("records" are the tables'
+#: values addressed as in the packed records; ("tables", e) a NULL table
+#: e); a dict breaks several fields.
 #: The second block is the issue's list of settings that were accepted and
 #: disabled or distorted the controller.
 BROKEN_MAPS = [
-    ("abi_version", 0), ("abi_version", 4), ("abi_version", 6), ("abi_version", 0xFFFFFFFF),
-    ("points", None), ("mass_axis", None), ("gear_axis", None),
+    ("abi_version", 0), ("abi_version", 5), ("abi_version", 7), ("abi_version", 0xFFFFFFFF),
+    ("points", None), ("mass_axis", None), ("gear_axis", None), ("tables", 0), ("tables", 8), ("tables", 15),
     ("n_mass", 0), ("n_mass", 1), ("n_gear", 1), ("n_mass", 10001), ("n_gear", 0xFFFFFFFF),
     ("mass_axis", (0, np.nan)), ("mass_axis", (3, np.inf)), ("gear_axis", (-1, -np.inf)),
     ("mass_axis", (1, 1650.0)), ("gear_axis", (2, 6.5)), ("gear_axis", (-1, 1.0)),  # equal / decreasing
-    ("points", (0, np.nan)), ("points", (-1, np.inf)), ("points", (12 * POINT_LEN + 9, -np.inf)),
+    ("records", (0, np.nan)), ("records", (-1, np.inf)), ("records", (12 * POINT_LEN + 9, -np.inf)),
     *[(f, v) for f in SCALAR_BANDS for v in (np.nan, np.inf, -np.inf)],
     # the issue's cases
     ("K_ff", 0.0), ("K_ff", -0.0),  # the command froze at its init value
-    ("points", (_record("lash_speed"), -1.0)), ("points", (_record("lash_rate"), -0.5)),
+    ("records", (_record("lash_speed"), -1.0)), ("records", (_record("lash_rate"), -0.5)),
     ("lash_torque", 1e-40),  # denormal in both precisions
     ("lash_detect", 1e30), ("lash_alpha", 1e3), ("ts", 1e-30),
     ("gear_min", 1e-310), ("gear_min", 5e-324), ("gear_min", 1e-30),  # omega_m / gear became Inf
-    ("points", (_record("F0"), 1e37)),  # xh and the context went non-finite
+    ("records", (_record("F0"), 1e37)),  # xh and the context went non-finite
     # more of the same kind
     ("lash_torque", 0.0), ("lash_torque", -0.0),
-    ("points", (_record("lash_gain"), 0.0)), ("points", (_record("lash_gain", 0), -1.0)),
-    ("points", (_record("gamma"), 0.5)), ("points", (_record("gamma"), -2.5)),
-    ("points", (_record("K") + 1, 1e30)),
+    ("records", (_record("lash_gain"), 0.0)), ("records", (_record("lash_gain", 0), -1.0)),
+    ("records", (_record("gamma"), 0.5)), ("records", (_record("gamma"), -2.5)),
+    ("records", (_record("K") + 1, 1e30)),
     ("ts", 0.0), ("ts", -0.0), ("ts", -0.01), ("K_ff", -1e-3),
     ("d_min", 0.0), ("d_min", -1.0), ("gear_min", 0.0), ("gear_min", -0.0), ("gear_min", -4.0),
     # relations between scalars
@@ -328,8 +327,8 @@ JUST_INSIDE = [
     {"lash_learn": 0.0}, {"lash_learn": 1.0}, {"lash_side": 0.0}, {"lash_side": 1e4},
     {"lash_floor": 1e-3}, {"lash_floor": 1e4}, {"lash_confirm": 1.0}, {"lash_confirm": 1e4},
     {"lash_timeout": 1.0}, {"lash_timeout": 999.0}, {"lash_timeout": 1e4, "ts": 1e-3},
-    {"mass_axis": (1, 1650.0001)}, {"points": (_record("F0"), 1.0)}, {"points": (_record("lash_speed"), 1e-3)},
-    {"points": (_record("gamma"), -2.0)}, {"points": (_record("gamma"), 0.0)},
+    {"mass_axis": (1, 1650.0001)}, {"records": (_record("F0"), 1.0)}, {"records": (_record("lash_speed"), 1e-3)},
+    {"records": (_record("gamma"), -2.0)}, {"records": (_record("gamma"), 0.0)},
 ]
 
 

@@ -27,7 +27,8 @@ SIDECAR = REPO / "maps" / "thesis_van.json"
 #: A failure here means the field table changed: bump AJ_ABI_VERSION
 #: (firmware_sim/ecu/c/aj_loop.h) and add the new version's fingerprint.
 # ABI 5 (issue 22) keeps the record and changes aj_map_t (lash scalars) and aj_ctx_t (lash state).
-LAYOUT_BY_ABI = {3: "be7cbb18d003f961", 4: "3436bdce2ddcc54e", 5: "3436bdce2ddcc54e"}
+# ABI 6 (issue 25) keeps the record and changes aj_map_t (contiguous tables, the records in RAM).
+LAYOUT_BY_ABI = {3: "be7cbb18d003f961", 4: "3436bdce2ddcc54e", 5: "3436bdce2ddcc54e", 6: "3436bdce2ddcc54e"}
 
 
 def _fingerprint() -> str:
@@ -73,5 +74,6 @@ def test_records_hold_the_sidecar_tables(kind):
 def test_generated_header_states_the_table():
     header = render_map(load_sidecar(SIDECAR))["aj_record.h"].decode()
     defines = dict(re.findall(r"^#define (AJ_\w+) (\d+)u$", header, re.M))
-    assert defines == {"AJ_POINT_LEN": str(POINT_LEN), **{f"AJ_P_{f.name.upper()}": str(f.offset) for f in RECORD_FIELDS}}
+    assert defines == {"AJ_POINT_LEN": str(POINT_LEN), "AJ_N_TABLES": str(RECORD_USED),
+                       **{f"AJ_P_{f.name.upper()}": str(f.offset) for f in RECORD_FIELDS}}
     assert (REPO / "maps" / "aj_record.h").read_text() == header

@@ -56,6 +56,8 @@ def _target_structs(real):
         for name, typ in host._fields_:
             if typ is ctypes.c_char_p or (isinstance(typ, type) and issubclass(typ, ctypes._Pointer)):
                 typ = ctypes.c_uint32
+            elif issubclass(typ, ctypes.Array) and issubclass(typ._type_, ctypes._Pointer):
+                typ = ctypes.c_uint32 * typ._length_  # an array of pointers (aj_map_t.tables)
             fields.append((name, typ))
         out.append(type(host.__name__ + "Arm", (ctypes.LittleEndianStructure,), {"_fields_": fields}))
     return tuple(out)

@@ -16,7 +16,7 @@ import numpy as np
 from calib.controllers import MAP_KINDS, map_kind
 from calib.map_dataset import SCALAR_KEYS
 from calib.errors import ToolError
-from calib.map_record import POINT_LEN
+from calib.map_record import POINT_LEN, RECORD_USED
 from codegen.epk import loop_abi_version
 from firmware_sim.ecu.build import build_shared, coverage_dir
 from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
@@ -43,7 +43,8 @@ def _structs(real):
         _fields_ = [("abi_version", ctypes.c_uint32), ("epk", ctypes.c_char_p),
                     ("name", ctypes.c_char_p), ("hash", ctypes.c_char_p), ("n_mass", ctypes.c_uint32),
                     ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
-                        "mass_axis", "gear_axis", "points")] + [
+                        "mass_axis", "gear_axis")] + [("tables", ctypes.POINTER(real) * RECORD_USED),
+                                                      ("points", ctypes.POINTER(real))] + [
                     (f, real) for f in SCALAR_KEYS] + [("verified", ctypes.c_uint32)]
 
     class Ctx(ctypes.Structure):
@@ -71,7 +72,7 @@ def context_state(contexts) -> EcuState:
 def expected_abi(structs, real) -> list[int]:
     """What ``aj_abi_info(k)`` must return for ctypes ``structs`` (Inputs,
     Outputs, Map, Ctx) of real type ``real``: version, sizes and offsets
-    (``sizeof(aj_point_t)`` from the record field table, :mod:`calib.map_record`)."""
+    (``AJ_N_TABLES`` and ``sizeof(aj_point_t)`` from the record field table, :mod:`calib.map_record`)."""
     I, O, M, C = structs
     return [loop_abi_version(), ctypes.sizeof(real),
             ctypes.sizeof(I), *(getattr(I, f).offset for f in ("omega_m", "omega_w", "request", "mass", "gear")),
@@ -80,7 +81,8 @@ def expected_abi(structs, real) -> list[int]:
                                                                "mass_idx", "gear_idx", "lash_mode", "lash_from",
                                                                "lash_q", "lash_n", "lash_res", "lash_ahat",
                                                                "lash_mhat", "y_prev", "torque_prev")),
-            ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "points")), POINT_LEN * ctypes.sizeof(real),
+            ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "tables", "points")), RECORD_USED,
+            POINT_LEN * ctypes.sizeof(real),
             *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "lash_detect", "lash_timeout",
                                              "verified"))]
 

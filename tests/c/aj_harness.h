@@ -53,11 +53,12 @@ extern const aj_map_t AJ_HARNESS_LQR;
  * verification or ABI version, 14-27 the lash scalars, 28 a NULL map. */
 #define AJ_H_N_FIELDS 29u
 
-/* A corrupted copy of a map, with its own axes and table. */
+/* A corrupted copy of a map, with its own axes, tables and RAM records. */
 typedef struct aj_h_slot {
     aj_map_t map;
     aj_real_t mass_axis[AJ_H_MAX_AXIS];
     aj_real_t gear_axis[AJ_H_MAX_AXIS];
+    aj_real_t tables[AJ_N_TABLES][AJ_H_MAX_POINTS];
     aj_point_t points[AJ_H_MAX_POINTS];
 } aj_h_slot_t;
 
@@ -101,7 +102,8 @@ static inline uint32_t aj_h_check_settled(const aj_harness_t *h)
         /* the contact side unknown after init and reset: the request says nothing about it;
          * the learnt gap the map's */
         (c->lash_mode != AJ_LASH_UNKNOWN) || (c->lash_from != 0) ||
-        !aj_inv_same(c->lash_ahat, m->lash_alpha) || !aj_inv_same(c->lash_mhat, m->lash_margin)) {
+        !aj_inv_same(c->lash_ahat, m->lash_alpha) || !aj_inv_same(c->lash_mhat, m->lash_margin) ||
+        (aj_inv_packed(m) == 0)) {
         v |= AJ_INV_CTX;
     }
     return v;
@@ -164,7 +166,10 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
     s->map = *base;
     memcpy(s->mass_axis, base->mass_axis, base->n_mass * sizeof s->mass_axis[0]);
     memcpy(s->gear_axis, base->gear_axis, base->n_gear * sizeof s->gear_axis[0]);
-    memcpy(s->points, base->points, n_points * sizeof s->points[0]);
+    for (v = 0u; v < AJ_N_TABLES; ++v) {
+        memcpy(s->tables[v], base->tables[v], n_points * sizeof s->tables[v][0]);
+        s->map.tables[v] = s->tables[v];
+    }
     s->map.mass_axis = s->mass_axis;
     s->map.gear_axis = s->gear_axis;
     s->map.points = s->points;
@@ -181,7 +186,7 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
     case 9u: s->mass_axis[index % base->n_mass] = value; break;
     case 10u: s->gear_axis[index % base->n_gear] = value; break;
     case 11u: /* a table value; finite ones at most AJ_H_MAX_TABLE in magnitude (see above) */
-        s->points[(index * 37u) % n_points].v[index % AJ_POINT_LEN] =
+        s->tables[index % AJ_N_TABLES][(index * 37u) % n_points] =
             (value > AJ_H_MAX_TABLE) ? AJ_H_MAX_TABLE : ((value < -AJ_H_MAX_TABLE) ? -AJ_H_MAX_TABLE : value);
         break;
     case 12u: /* a smaller grid (the table is read as [n_mass][n_gear] of the new sizes) */
@@ -191,11 +196,15 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
             s->map.n_gear = (index >> 1) % (base->n_gear + 1u);
         }
         break;
-    case 13u: /* the verification result or the ABI version */
-        if ((index & 1u) != 0u) {
-            s->map.verified = index >> 1;
+    case 13u: /* the verification result, the ABI version, a missing table or RAM copy */
+        if ((index % 3u) == 1u) {
+            s->map.verified = index / 3u;
+        } else if ((index % 3u) == 0u) {
+            s->map.abi_version = AJ_ABI_VERSION + (index / 3u);
+        } else if (((index / 3u) % (AJ_N_TABLES + 1u)) < AJ_N_TABLES) {
+            s->map.tables[(index / 3u) % (AJ_N_TABLES + 1u)] = NULL;
         } else {
-            s->map.abi_version = AJ_ABI_VERSION + (index >> 1);
+            s->map.points = NULL;
         }
         break;
     case 14u: s->map.lash_alpha = value; break;

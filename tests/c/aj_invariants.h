@@ -222,7 +222,7 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
     static const aj_real_t hi[AJ_POINT_LEN] = AJ_P_HI_INIT;
     uint32_t k;
     uint32_t count;
-    if ((m == NULL) || (m->abi_version != AJ_ABI_VERSION) || (m->points == NULL)) {
+    if ((m == NULL) || (m->abi_version != AJ_ABI_VERSION)) {
         return 0;
     }
 #define AJ_INV_B(x, name) aj_inv_in((double)(x), (double)(aj_real_t)AJ_B_##name##_MIN, (double)(aj_real_t)AJ_B_##name##_MAX)
@@ -250,11 +250,35 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
         !aj_inv_axis_usable(m->gear_axis, m->n_gear, (double)m->gear_min, (double)m->gear_max)) {
         return 0;
     }
+    if (m->points == NULL) {
+        return 0;
+    }
     count = m->n_mass * m->n_gear;
+    for (k = 0u; k < AJ_N_TABLES; ++k) {
+        uint32_t j;
+        if (m->tables[k] == NULL) {
+            return 0;
+        }
+        for (j = 0u; j < count; ++j) {
+            if (!aj_inv_in((double)m->tables[k][j], (double)lo[k], (double)hi[k])) {
+                return 0;
+            }
+        }
+    }
+    return 1;
+}
+
+/* After an accepted aj_init: the map's RAM records hold the tables bit for
+ * bit (value e of point k is tables[e][k]) and zero padding. */
+static inline int aj_inv_packed(const aj_map_t *m)
+{
+    uint32_t count = m->n_mass * m->n_gear;
+    uint32_t k;
+    uint32_t e;
     for (k = 0u; k < count; ++k) {
-        uint32_t e;
         for (e = 0u; e < AJ_POINT_LEN; ++e) {
-            if (!aj_inv_in((double)m->points[k].v[e], (double)lo[e], (double)hi[e])) {
+            aj_real_t want = (e < AJ_N_TABLES) ? m->tables[e][k] : (aj_real_t)0;
+            if (memcmp(&m->points[k].v[e], &want, sizeof want) != 0) {
                 return 0;
             }
         }

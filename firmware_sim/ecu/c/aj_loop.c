@@ -739,34 +739,60 @@ static uint32_t aj_scalars_usable(const aj_map_t *m)
     return ok;
 }
 
+/* Every calibration table present and every value of it within its band
+ * (so finite: a NaN fails), in v[] order (aj_record.h, generated from the
+ * record field table); the records' RAM copy present. */
+static uint32_t aj_tables_usable(const aj_map_t *m)
+{
+    static const aj_real_t aj_point_lo[AJ_POINT_LEN] = AJ_P_LO_INIT;
+    static const aj_real_t aj_point_hi[AJ_POINT_LEN] = AJ_P_HI_INIT;
+    uint32_t count = m->n_mass * m->n_gear;
+    uint32_t in = (m->points != NULL) ? 1u : 0u;
+    uint32_t e;
+    uint32_t k;
+    for (e = 0u; (in != 0u) && (e < AJ_N_TABLES); ++e) {
+        const aj_real_t *t = m->tables[e];
+        if (t == NULL) {
+            in = 0u;
+        } else {
+            for (k = 0u; k < count; ++k) {
+                in &= aj_in_band(t[k], aj_point_lo[e], aj_point_hi[e]);
+            }
+        }
+    }
+    return in;
+}
+
 static int aj_map_usable(const aj_map_t *m)
 {
     /* The version first: another version's map may have another layout, so no
      * other field of it is read; then the scalars (the axes are checked
-     * against the map's own mass and gear bands). */
-    int ok = ((m != NULL) && (m->abi_version == AJ_ABI_VERSION) && (m->points != NULL) &&
-              (aj_scalars_usable(m) != 0u) &&
+     * against the map's own mass and gear bands), then the tables (their
+     * size follows from the axes). */
+    int ok = ((m != NULL) && (m->abi_version == AJ_ABI_VERSION) && (aj_scalars_usable(m) != 0u) &&
               (aj_axis_usable(m->mass_axis, m->n_mass, m->mass_min, m->mass_max) != 0) &&
               (aj_axis_usable(m->gear_axis, m->n_gear, m->gear_min, m->gear_max) != 0))
                  ? 1
                  : 0;
     if (ok != 0) {
-        /* Every record value within its band (so finite: a NaN fails), in v[]
-         * order (aj_record.h, generated from the record field table). */
-        static const aj_real_t aj_point_lo[AJ_POINT_LEN] = AJ_P_LO_INIT;
-        static const aj_real_t aj_point_hi[AJ_POINT_LEN] = AJ_P_HI_INIT;
-        uint32_t k;
-        uint32_t e;
-        uint32_t count = m->n_mass * m->n_gear;
-        uint32_t in = 1u;
-        for (k = 0u; k < count; ++k) {
-            for (e = 0u; e < AJ_POINT_LEN; ++e) {
-                in &= aj_in_band(m->points[k].v[e], aj_point_lo[e], aj_point_hi[e]);
-            }
-        }
-        ok = (in != 0u) ? 1 : 0;
+        ok = (aj_tables_usable(m) != 0u) ? 1 : 0;
     }
     return ok;
+}
+
+/* The records aj_step interpolates, packed from the tables: value e of point
+ * k is tables[e][k], the padding zero. Only for a usable map (the tables and
+ * the RAM copy are there). A copy, so every value is the table's exactly. */
+static void aj_pack(const aj_map_t *m)
+{
+    uint32_t count = m->n_mass * m->n_gear;
+    uint32_t k;
+    uint32_t e;
+    for (k = 0u; k < count; ++k) {
+        for (e = 0u; e < AJ_POINT_LEN; ++e) {
+            m->points[k].v[e] = (e < AJ_N_TABLES) ? m->tables[e][k] : AJ_ZERO;
+        }
+    }
 }
 
 /*
@@ -817,6 +843,7 @@ int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request
     } else if ((map->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
         rc = AJ_INIT_EUNVERIFIED;
     } else {
+        aj_pack(map);
         ctx->map = map;
         ctx->ctrl = ctrl;
         ctx->mass_idx = 0u;
@@ -924,7 +951,9 @@ static const uint32_t aj_abi[] = {
     (uint32_t)sizeof(aj_map_t),
     (uint32_t)offsetof(aj_map_t, n_mass),
     (uint32_t)offsetof(aj_map_t, mass_axis),
+    (uint32_t)offsetof(aj_map_t, tables),
     (uint32_t)offsetof(aj_map_t, points),
+    (uint32_t)AJ_N_TABLES,
     (uint32_t)sizeof(aj_point_t),
     (uint32_t)offsetof(aj_map_t, ts),
     (uint32_t)offsetof(aj_map_t, d_min),

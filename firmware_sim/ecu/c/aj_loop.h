@@ -23,7 +23,7 @@
 /* Version of the interface between loop, maps and bindings (the layout of
  * aj_map_t and the public structs); every generated map carries the number
  * it was generated for, and aj_init refuses a map with another. */
-#define AJ_ABI_VERSION 5u
+#define AJ_ABI_VERSION 6u
 
 /* Controller structure (what runs on top of the torque limits). */
 #define AJ_CTRL_NONE 0u     /* request passed through (clipped to the motor limits) */
@@ -153,13 +153,19 @@ typedef struct aj_ctx {
  * another version's map may have another layout), its axes are strictly
  * increasing (2 to 10000 breakpoints) and each lies within its band
  * [mass_min, mass_max], [gear_min, gear_max], every scalar lies within its
- * band AJ_B_* above, every record value within its band (AJ_P_LO_INIT,
- * AJ_P_HI_INIT of aj_record.h), torque_min < torque_max, mass_min <
+ * band AJ_B_* above, every table present (map->tables[e] and the RAM
+ * records map->points not NULL) and every table value within its band
+ * (AJ_P_LO_INIT, AJ_P_HI_INIT of aj_record.h), torque_min < torque_max, mass_min <
  * mass_max, gear_min < gear_max, lash_alpha_min <= lash_alpha <=
  * lash_alpha_max and lash_timeout ts <= AJ_B_LASH_GAP_MAX_S. Every test is
  * false for NaN.
  * options: 0, or AJ_INIT_ALLOW_UNVERIFIED to run a map that failed verification.
- * Returns AJ_INIT_OK, AJ_INIT_EINVAL or AJ_INIT_EUNVERIFIED (ctx untouched).
+ * A usable map's tables are then packed into its RAM records map->points,
+ * which aj_step reads: after an edit of the tables (a calibration tool on a
+ * RAM page), aj_init again makes it take effect; every context that shares
+ * the map must be between samples then (the records are the map's).
+ * Returns AJ_INIT_OK, AJ_INIT_EINVAL or AJ_INIT_EUNVERIFIED (ctx and the
+ * map's records untouched).
  */
 int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request, aj_real_t mass, aj_real_t gear,
             uint32_t options);

@@ -27,6 +27,8 @@ typedef float aj_real_t;
  * four corners of a cell are four contiguous blocks (one vectorisable blend).
  * The fields of v[], their offsets AJ_P_* and the record length
  * AJ_POINT_LEN are in aj_record.h, generated from the record field table.
+ * The records are the loop's RAM copy of the calibration tables (aj_map_t):
+ * aj_init packs them, value e of a record from tables[e].
  * States x = [theta_d (rad), dtheta_d (rad/s)], theta_d = theta_m / i - theta_w.
  * Observer (predictor form): xh(k+1) = A xh(k) + B (u(k) + d(k)) + L (y(k) - xh_2(k)),
  * y = omega_m / i - omega_w. Control law: u(k) = K (F0 d_ff(k) - xh(k)) + (1 + gamma) u(k-1).
@@ -48,7 +50,15 @@ typedef struct aj_map {
     uint32_t n_gear;             /* breakpoints on the gear-ratio axis, >= 2 */
     const aj_real_t *mass_axis;  /* [n_mass] kg, strictly increasing */
     const aj_real_t *gear_axis;  /* [n_gear] -, strictly increasing */
-    const aj_point_t *points;    /* [n_mass][n_gear] row-major */
+    /* Calibration tables, the calibration data (what the A2L describes as
+     * MAPs over the two axes): tables[e] is value e of every grid point's
+     * record (aj_record.h order), [n_mass][n_gear] row-major, contiguous.
+     * Maps of one calibration share the tables they have in common. */
+    const aj_real_t *tables[AJ_N_TABLES];
+    /* [n_mass][n_gear] row-major records in RAM, what aj_step interpolates:
+     * aj_init packs the tables into them once the map passed its checks (the
+     * hot path blends four contiguous records; see docs/calibration-tools.md). */
+    aj_point_t *points;
     aj_real_t ts;                /* s, sample time the tables were designed for */
     aj_real_t torque_min;        /* N m, motor torque limits */
     aj_real_t torque_max;        /* N m */

@@ -46,9 +46,11 @@ deviations:
       feedforward runs in every mode but AJ_CTRL_NONE.
   - rule: "8.7"
     file: maps/thesis_van.c
-    symbol: thesis_van_(empc|lqr)_points
-    count: 2
+    symbol: thesis_van_(K0|K1|gamma|K_lqr0|K_lqr1|lqr_gamma)
+    count: 6
     reason: >-
-      Calibration data: the A2L (codegen/a2l.py) names the record tables by
-      symbol (SYMBOL_LINK), so a calibration tool finds them in the linker map;
-      they need external linkage though only the map struct refers to them in C.
+      Calibration tables: the A2L (codegen/a2l.py) names every table by symbol
+      (SYMBOL_LINK) as a MAP, so a calibration tool finds it in the linker map;
+      they need external linkage though only one map struct refers to them in
+      C (the tables both maps share are referred to twice, which cppcheck does
+      not report).
