@@ -293,8 +293,9 @@ def _section_sizes(obj):
     sizes = {}
     for line in out.splitlines():
         parts = line.split()
-        if len(parts) >= 2 and parts[0].startswith((".text", ".rodata", ".data.rel.ro")):
-            key = ".rodata" if parts[0].startswith((".rodata", ".data.rel.ro")) else ".text"
+        if len(parts) >= 2 and parts[0].startswith((".text", ".rodata", ".data.rel.ro", ".bss")):
+            key = next(k for k, prefixes in ((".rodata", (".rodata", ".data.rel.ro")), (".bss", (".bss",)),
+                                             (".text", (".text",))) if parts[0].startswith(prefixes))
             sizes[key] = sizes.get(key, 0) + int(parts[1])
     return sizes
 
