@@ -52,6 +52,7 @@ COMMANDS = (
     ("import-dcm", "import_dcm_cmd", "re-verify a DCM file edited in a calibration tool and write a new map bundle"),
     ("a2l-epk", "a2l_epk_cmd", "copy the address of <name>_epk into ADDR_EPK of an A2L updated from the ELF"),
     ("identify", "identify_cmd", "estimate k, c, backlash, inertia and road load from tip-in / tip-out traces"),
+    ("sil", "sil_cmd", "run the C loop with the plant as an XCP slave (UDP, loopback) for a calibration tool"),
     ("campaign", "campaign_cmd", "Monte-Carlo campaign: many vehicle variants in closed loop, on a Dask cluster"),
 )
 

@@ -43,7 +43,7 @@ from calib.map_bands import SCALAR_BANDS
 from codegen.dcm import LASH_DERIVED, LASH_SCALARS
 from codegen.records import TABLE_SPECS
 
-__all__ = ["MAP_LAYOUT", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
+__all__ = ["MAP_LAYOUT", "SCALAR_OBJECTS", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
            "loop_header"]
 
 _BIG = 3.4e38
@@ -100,6 +100,9 @@ _SCALARS = (
 )
 #: Scalars the A2L marks READ_ONLY.
 _READ_ONLY = ("ts", *LASH_DERIVED)
+#: The map scalars of the A2L (``<name>_<suffix>``, ``<name>_lqr_<suffix>``): (``aj_map_t`` member, unit,
+#: description), in A2L order.
+SCALAR_OBJECTS = _SCALARS
 
 
 def measurement_names(symbols: dict) -> list[str]:

@@ -55,6 +55,7 @@ SUB_ALLOWED = {
     "evaluation": {"closed_loop", "ecu", "vehicle"},
     "outputs": {"closed_loop", "vehicle"},
     "identification": {"vehicle"},
+    "sil": {"closed_loop", "ecu", "outputs"},
 }
 
 

@@ -585,3 +585,43 @@ def test_aj_init_refuses_an_axis_outside_its_band(libs, precision, axis, end, va
     for v, rc in ((band[0] if end == 0 else band[1], 0), (value, -1), (inside, 0)):
         arr[k] = v
         assert lib.lib.aj_init(*args) == rc, (v, rc)
+
+
+# --- aj_set_map: the calibration page switch ------------------------------------
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_aj_set_map_switches_only_to_a_usable_map_and_keeps_the_state(libs, precision):
+    """Refused (a NaN table value, an unverified map without the option, an uninitialised ctx): the
+    context and the map's records untouched. Accepted: ctx runs on the new map with its state; the
+    learnt backlash restarts from the new map's only when its backlash scalars differ."""
+    lib = libs[precision]
+    ctx = lib.Ctx()
+    assert lib.lib.aj_init(ctypes.byref(ctx), ctypes.byref(lib.maps["empc"]), 3, 50.0, 1800.0, 8.658, 0) == 0
+    for _ in range(3):
+        lib.lib.aj_step(ctypes.byref(ctx), ctypes.byref(lib.Inputs(300.0, 30.0, 60.0, 1800.0, 8.658)),
+                        ctypes.byref(lib.Outputs()))
+    ctx.lash_ahat = ctx.lash_ahat * 0.9  # as if learnt
+    broken, keep_b = _map_copy(lib)
+    set_record_value(keep_b, 5 * POINT_LEN + 3, np.nan)
+    unverified, keep_u = _map_copy(lib)
+    unverified.verified = 0
+    uninit = lib.Ctx()
+    for target, options, rc_want, context in ((broken, 0, -1, ctx), (broken, 1, -1, ctx), (unverified, 0, -2, ctx),
+                                              (lib.maps["lqr"], 0, -1, uninit)):
+        before = bytes(context)
+        records = bytes(keep_b["points"]) if target is broken else None
+        assert lib.lib.aj_set_map(ctypes.byref(context), ctypes.byref(target), options) == rc_want
+        assert bytes(context) == before
+        if records is not None:
+            assert bytes(keep_b["points"]) == records
+    assert lib.lib.aj_set_map(None, ctypes.byref(lib.maps["lqr"]), 0) == -1
+    state = (ctx.d_ff, ctx.u_prev, ctx.xh[0], ctx.xh[1], ctx.lash_mode, ctx.lash_ahat, ctx.lash_mhat, ctx.ctrl)
+    assert lib.lib.aj_set_map(ctypes.byref(ctx), ctypes.byref(unverified), 1) == 0
+    assert ctypes.addressof(ctx.map.contents) == ctypes.addressof(unverified)
+    assert (ctx.d_ff, ctx.u_prev, ctx.xh[0], ctx.xh[1], ctx.lash_mode, ctx.lash_ahat, ctx.lash_mhat,
+            ctx.ctrl) == state  # same backlash scalars: the learnt gap stays
+    other, keep_o = _map_copy(lib)
+    other.lash_alpha = other.lash_alpha * 1.1
+    assert lib.lib.aj_set_map(ctypes.byref(ctx), ctypes.byref(other), 0) == 0
+    assert ctx.lash_ahat == other.lash_alpha and ctx.lash_mhat == other.lash_margin
+    assert ctx.d_ff == state[0] and ctx.xh[1] == state[3]

@@ -18,7 +18,7 @@ from pathlib import Path
 from calib.errors import ToolError
 
 __all__ = ["CFLAGS", "COVERAGE_CFLAGS", "COVERAGE_ENV", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS",
-           "SIM_SOURCES", "c_source_path", "c_sources", "build_shared", "compile_object", "coverage_dir",
+           "SIM_SOURCES", "XCP_SOURCES", "c_source_path", "c_sources", "build_shared", "compile_object", "coverage_dir",
            "stage_sources"]
 
 #: Flags every build of the loop needs, also in the firmware (the bundle's
@@ -40,6 +40,8 @@ PRECISIONS = ("float", "double")
 #: (``aj_sim_step_batch``: one call steps a batch of vehicles). Not firmware:
 #: not in :func:`c_sources`, so never in the bundle or the target build.
 SIM_SOURCES = ("aj_sim_batch.c",)
+#: The XCP slave of the SIL build (``firmware_sim/ecu/c/xcp/``): protocol layer, UDP platform layer.
+XCP_SOURCES = ("aj_xcp.c", "aj_xcp_udp.c")
 #: Environment variable naming a directory: when set, :func:`build_shared`
 #: builds for gcov coverage there (tests/test_c_coverage.py sets it for a
 #: pytest subprocess). Unset, builds are the plain host build above.
@@ -108,7 +110,8 @@ def _defines(precision):
     return ["-DAJ_REAL_IS_DOUBLE"] if precision == "double" else []
 
 
-def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "float", workdir=None) -> Path:
+def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "float", workdir=None,
+                 xcp: bool = False) -> Path:
     """Compile ``aj_loop.c`` and ``<map_name>.c`` into a uniquely named shared library.
 
     Parameters
@@ -120,6 +123,9 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
     workdir : path, optional
         Parent of the build directory (default: the system temp directory;
         in a coverage build, see :data:`COVERAGE_ENV`, always that directory).
+    xcp : bool
+        Also the XCP slave (:data:`XCP_SOURCES`: the protocol layer and its
+        UDP platform layer), for ``calib sil``.
 
     Returns
     -------
@@ -130,6 +136,11 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
     pkg = resources.files("firmware_sim.ecu.c")
     for name in SIM_SOURCES:
         (folder / name).write_bytes(pkg.joinpath(name).read_bytes())
+    extra = []
+    if xcp:
+        for name in XCP_SOURCES + ("aj_xcp.h",):
+            (folder / name).write_bytes(pkg.joinpath("xcp", name).read_bytes())
+        extra = list(XCP_SOURCES)
     lib = folder / f"libaj_{map_name}_{precision}_{os.getpid()}_{next(_counter)}.so"
     if cov is None:
         flags, loop_c = CFLAGS, "aj_loop.c"
@@ -140,7 +151,7 @@ def build_shared(map_files: dict[str, bytes], map_name: str, precision: str = "f
         # the same loop header and, through -I, the staged map header.
         flags, loop_c = (*COVERAGE_CFLAGS, "-I", "."), str(c_source_path("aj_loop.c"))
     _run([_gcc(), *flags, *_defines(precision), "-shared", "-o", lib.name, loop_c, f"{map_name}.c", *SIM_SOURCES,
-          "-lm"], folder)
+          *extra, "-lm"], folder)
     return lib
 
 

@@ -96,11 +96,13 @@ class CLibrary:
         From :func:`codegen.render.render_map`.
     map_name : str
     precision : {"float", "double"}
+    xcp : bool
+        Build the XCP slave in too (``aj_xcp_*``, :mod:`firmware_sim.ecu.xcp_sil`).
     """
 
-    def __init__(self, map_files: dict, map_name: str, precision: str = "float", workdir=None):
+    def __init__(self, map_files: dict, map_name: str, precision: str = "float", workdir=None, xcp: bool = False):
         self.precision = precision
-        self.path = build_shared(map_files, map_name, precision, workdir)
+        self.path = build_shared(map_files, map_name, precision, workdir, xcp=xcp)
         try:
             self.lib = ctypes.CDLL(str(self.path))
         except OSError as exc:
@@ -119,6 +121,8 @@ class CLibrary:
                                 ctypes.c_uint32]
         lib.aj_init.restype = ctypes.c_int
         lib.aj_reset.argtypes = [ctypes.POINTER(self.Ctx), real, real, real]
+        lib.aj_set_map.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Map), ctypes.c_uint32]
+        lib.aj_set_map.restype = ctypes.c_int
         lib.aj_reset.restype = None
         lib.aj_step.argtypes = [ctypes.POINTER(self.Ctx), ctypes.POINTER(self.Inputs), ctypes.POINTER(self.Outputs)]
         lib.aj_step.restype = None

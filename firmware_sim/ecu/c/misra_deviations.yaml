@@ -24,6 +24,14 @@ deviations:
       outside the analysed translation units; internal linkage would remove it.
   - rule: "8.7"
     file: firmware_sim/ecu/c/aj_loop.c
+    symbol: aj_set_map
+    count: 1
+    reason: >-
+      Public entry point (aj_loop.h): the calibration page switch, called by
+      the integrator's XCP handling between samples (calib sil's glue, the
+      ctypes binding), outside the analysed translation units.
+  - rule: "8.7"
+    file: firmware_sim/ecu/c/aj_loop.c
     symbol: aj_abi_info
     count: 1
     reason: >-

@@ -1,0 +1,333 @@
+/*
+ * aj_xcp.c - XCP slave protocol layer (see aj_xcp.h).
+ *
+ * Byte order of every multi-byte field: Intel (little-endian), as CONNECT
+ * announces; address granularity one byte. Every length is checked against
+ * the packet before a field is read, every transfer against its region
+ * before a byte is copied, so a malformed packet gets an error response and
+ * never a read or write outside the regions.
+ */
+#include "aj_xcp.h"
+
+#include <stddef.h>
+#include <string.h>
+
+/* Command codes (XCP 1.x). */
+#define CMD_CONNECT 0xFFu
+#define CMD_DISCONNECT 0xFEu
+#define CMD_GET_STATUS 0xFDu
+#define CMD_SYNCH 0xFCu
+#define CMD_GET_COMM_MODE_INFO 0xFBu
+#define CMD_GET_ID 0xFAu
+#define CMD_SET_MTA 0xF6u
+#define CMD_UPLOAD 0xF5u
+#define CMD_SHORT_UPLOAD 0xF4u
+#define CMD_DOWNLOAD 0xF0u
+#define CMD_SHORT_DOWNLOAD 0xEDu
+#define CMD_SET_CAL_PAGE 0xEBu
+#define CMD_GET_CAL_PAGE 0xEAu
+
+#define GET_ID_EPK 5u
+#define RESOURCE_CAL_PAG 0x01u
+#define COMM_MODE_OPTIONAL 0x80u /* GET_COMM_MODE_INFO is available */
+#define CAL_PAGE_ECU 0x01u
+#define CAL_PAGE_XCP 0x02u
+#define CAL_PAGE_ALL 0x80u
+#define VERSION_1 0x01u
+
+static uint32_t get_u32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+}
+
+static void put_u32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)(v & 0xFFu);
+    p[1] = (uint8_t)((v >> 8) & 0xFFu);
+    p[2] = (uint8_t)((v >> 16) & 0xFFu);
+    p[3] = (uint8_t)((v >> 24) & 0xFFu);
+}
+
+static uint32_t error(uint8_t *res, uint8_t code)
+{
+    res[0] = AJ_XCP_PID_ERR;
+    res[1] = code;
+    return 2u;
+}
+
+/* The region holding [address, address + n), n >= 1, or NULL. No overflow:
+ * the offset is compared against the size less n. */
+static const aj_xcp_region_t *find(const aj_xcp_t *x, uint32_t address, uint32_t n)
+{
+    const aj_xcp_region_t *found = NULL;
+    uint32_t k;
+    for (k = 0u; (found == NULL) && (k < x->n_regions); ++k) {
+        const aj_xcp_region_t *r = &x->regions[k];
+        if ((address >= r->address) && (n <= r->size) && ((address - r->address) <= (r->size - n))) {
+            found = r;
+        }
+    }
+    return found;
+}
+
+/* n bytes from the XCP page at address into dst; 0 or an error code. */
+static uint8_t read_memory(const aj_xcp_t *x, uint32_t address, uint32_t n, uint8_t *dst)
+{
+    const aj_xcp_region_t *r = find(x, address, n);
+    uint8_t rc = 0u;
+    if (r == NULL) {
+        rc = AJ_XCP_ERR_ACCESS_DENIED;
+    } else {
+        const uint8_t *src = ((x->xcp_page == AJ_XCP_PAGE_REFERENCE) && (r->ref != NULL)) ? r->ref : r->working;
+        if (src == NULL) {
+            src = r->ref;
+        }
+        if (src == NULL) {
+            rc = AJ_XCP_ERR_ACCESS_DENIED;
+        } else {
+            (void)memcpy(dst, &src[address - r->address], n);
+        }
+    }
+    return rc;
+}
+
+/* n bytes of src to the working page at address; 0 or an error code. */
+static uint8_t write_memory(aj_xcp_t *x, uint32_t address, uint32_t n, const uint8_t *src)
+{
+    const aj_xcp_region_t *r = find(x, address, n);
+    uint8_t rc = 0u;
+    if ((r == NULL) || ((r->flags & AJ_XCP_WRITABLE) == 0u) || (r->working == NULL)) {
+        rc = AJ_XCP_ERR_ACCESS_DENIED; /* not calibration memory */
+    } else if (x->xcp_page != AJ_XCP_PAGE_WORKING) {
+        rc = AJ_XCP_ERR_WRITE_PROTECTED; /* the reference page is const */
+    } else {
+        (void)memcpy(&r->working[address - r->address], src, n);
+        x->events |= AJ_XCP_EVENT_WRITTEN;
+    }
+    return rc;
+}
+
+void aj_xcp_init(aj_xcp_t *x, const aj_xcp_region_t *regions, uint32_t n_regions, uint32_t epk_address,
+                 uint32_t epk_length)
+{
+    if (x != NULL) {
+        x->regions = regions;
+        x->n_regions = (regions != NULL) ? n_regions : 0u;
+        x->epk_address = epk_address;
+        x->epk_length = epk_length;
+        x->mta = 0u;
+        x->events = 0u;
+        x->connected = 0u;
+        x->ecu_page = AJ_XCP_PAGE_WORKING;
+        x->xcp_page = AJ_XCP_PAGE_WORKING;
+        x->rejected = 0u;
+    }
+}
+
+uint32_t aj_xcp_take_events(aj_xcp_t *x)
+{
+    uint32_t e = 0u;
+    if (x != NULL) {
+        e = x->events;
+        x->events = 0u;
+    }
+    return e;
+}
+
+static uint32_t on_connect(aj_xcp_t *x, uint8_t *res)
+{
+    x->connected = 1u;
+    x->events |= AJ_XCP_EVENT_CONNECTED;
+    res[0] = AJ_XCP_PID_RES;
+    res[1] = RESOURCE_CAL_PAG;
+    res[2] = COMM_MODE_OPTIONAL; /* Intel byte order, byte granularity, no slave block mode */
+    res[3] = (uint8_t)AJ_XCP_MAX_CTO;
+    res[4] = (uint8_t)(AJ_XCP_MAX_DTO & 0xFFu);
+    res[5] = (uint8_t)((AJ_XCP_MAX_DTO >> 8) & 0xFFu);
+    res[6] = VERSION_1;
+    res[7] = VERSION_1;
+    return 8u;
+}
+
+static uint32_t upload(aj_xcp_t *x, uint32_t address, uint32_t n, uint8_t *res)
+{
+    uint32_t out;
+    if ((n == 0u) || (n > (AJ_XCP_MAX_CTO - 1u))) {
+        out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+    } else {
+        uint8_t rc = read_memory(x, address, n, &res[1]);
+        if (rc != 0u) {
+            out = error(res, rc);
+        } else {
+            res[0] = AJ_XCP_PID_RES;
+            x->mta = address + n;
+            out = 1u + n;
+        }
+    }
+    return out;
+}
+
+static uint32_t download(aj_xcp_t *x, uint32_t address, uint32_t n, const uint8_t *data, uint32_t max_n,
+                         uint8_t *res)
+{
+    uint32_t out;
+    if ((n == 0u) || (n > max_n)) {
+        out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+    } else {
+        uint8_t rc = write_memory(x, address, n, data);
+        if (rc != 0u) {
+            out = error(res, rc);
+        } else {
+            res[0] = AJ_XCP_PID_RES;
+            x->mta = address + n;
+            out = 1u;
+        }
+    }
+    return out;
+}
+
+static uint32_t set_cal_page(aj_xcp_t *x, uint8_t mode, uint8_t segment, uint8_t page, uint8_t *res)
+{
+    uint32_t out = 1u;
+    if ((mode & (CAL_PAGE_ECU | CAL_PAGE_XCP)) == 0u || (mode & (uint8_t)~(CAL_PAGE_ECU | CAL_PAGE_XCP | CAL_PAGE_ALL)) != 0u) {
+        out = error(res, AJ_XCP_ERR_MODE_NOT_VALID);
+    } else if ((segment != 0u) && ((mode & CAL_PAGE_ALL) == 0u)) {
+        out = error(res, AJ_XCP_ERR_SEGMENT_NOT_VALID);
+    } else if (page > AJ_XCP_PAGE_REFERENCE) {
+        out = error(res, AJ_XCP_ERR_PAGE_NOT_VALID);
+    } else {
+        if ((mode & CAL_PAGE_ECU) != 0u) {
+            if (x->ecu_page != page) {
+                x->events |= AJ_XCP_EVENT_ECU_PAGE;
+            }
+            x->ecu_page = page;
+        }
+        if ((mode & CAL_PAGE_XCP) != 0u) {
+            x->xcp_page = page;
+        }
+        res[0] = AJ_XCP_PID_RES;
+    }
+    return out;
+}
+
+uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *res)
+{
+    uint32_t out = 0u;
+    if ((x == NULL) || (cmd == NULL) || (res == NULL) || (len == 0u) || (len > AJ_XCP_MAX_CTO)) {
+        out = 0u; /* nothing to answer, or not a packet of this slave */
+    } else if (cmd[0] == CMD_CONNECT) {
+        out = (len >= 2u) ? on_connect(x, res) : error(res, AJ_XCP_ERR_CMD_SYNTAX);
+    } else if (x->connected == 0u) {
+        out = 0u; /* the standard: a slave not connected answers nothing but CONNECT */
+    } else {
+        switch (cmd[0]) {
+        case CMD_DISCONNECT:
+            x->connected = 0u;
+            x->events |= AJ_XCP_EVENT_DISCONNECTED;
+            res[0] = AJ_XCP_PID_RES;
+            out = 1u;
+            break;
+        case CMD_GET_STATUS:
+            res[0] = AJ_XCP_PID_RES;
+            res[1] = 0u; /* session status: no request pending, no DAQ running */
+            res[2] = 0u; /* protection status: nothing locked */
+            res[3] = 0u;
+            res[4] = 0u; /* session configuration id */
+            res[5] = 0u;
+            out = 6u;
+            break;
+        case CMD_SYNCH:
+            out = error(res, AJ_XCP_ERR_CMD_SYNCH);
+            break;
+        case CMD_GET_COMM_MODE_INFO:
+            res[0] = AJ_XCP_PID_RES;
+            res[1] = 0u;
+            res[2] = 0u; /* no master block mode, no interleaved mode */
+            res[3] = 0u;
+            res[4] = 0u; /* MAX_BS */
+            res[5] = 0u; /* MIN_ST */
+            res[6] = 0u; /* QUEUE_SIZE */
+            res[7] = 0x10u; /* driver version 1.0 */
+            out = 8u;
+            break;
+        case CMD_GET_ID:
+            if (len < 2u) {
+                out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+            } else {
+                uint32_t length = 0u; /* an identification this slave does not have: length 0 */
+                if (cmd[1] == GET_ID_EPK) {
+                    x->mta = x->epk_address; /* mode 0: the master uploads it from the MTA */
+                    length = x->epk_length;
+                }
+                res[0] = AJ_XCP_PID_RES;
+                res[1] = 0u;
+                res[2] = 0u;
+                res[3] = 0u;
+                put_u32(&res[4], length);
+                out = 8u;
+            }
+            break;
+        case CMD_SET_MTA:
+            if (len < 8u) {
+                out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+            } else if (cmd[3] != 0u) {
+                out = error(res, AJ_XCP_ERR_OUT_OF_RANGE); /* only address extension 0 */
+            } else {
+                x->mta = get_u32(&cmd[4]);
+                res[0] = AJ_XCP_PID_RES;
+                out = 1u;
+            }
+            break;
+        case CMD_UPLOAD:
+            out = (len < 2u) ? error(res, AJ_XCP_ERR_CMD_SYNTAX) : upload(x, x->mta, cmd[1], res);
+            break;
+        case CMD_SHORT_UPLOAD:
+            if (len < 8u) {
+                out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+            } else if (cmd[3] != 0u) {
+                out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+            } else {
+                out = upload(x, get_u32(&cmd[4]), cmd[1], res);
+            }
+            break;
+        case CMD_DOWNLOAD:
+            if ((len < 2u) || (len < (2u + (uint32_t)cmd[1]))) {
+                out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+            } else {
+                out = download(x, x->mta, cmd[1], &cmd[2], AJ_XCP_MAX_CTO - 2u, res);
+            }
+            break;
+        case CMD_SHORT_DOWNLOAD:
+            if ((len < 8u) || (len < (8u + (uint32_t)cmd[1]))) {
+                out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+            } else if (cmd[3] != 0u) {
+                out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+            } else {
+                out = download(x, get_u32(&cmd[4]), cmd[1], &cmd[8], AJ_XCP_MAX_CTO - 8u, res);
+            }
+            break;
+        case CMD_SET_CAL_PAGE:
+            out = (len < 4u) ? error(res, AJ_XCP_ERR_CMD_SYNTAX) : set_cal_page(x, cmd[1], cmd[2], cmd[3], res);
+            break;
+        case CMD_GET_CAL_PAGE:
+            if (len < 3u) {
+                out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+            } else if ((cmd[1] != CAL_PAGE_ECU) && (cmd[1] != CAL_PAGE_XCP)) {
+                out = error(res, AJ_XCP_ERR_MODE_NOT_VALID);
+            } else if (cmd[2] != 0u) {
+                out = error(res, AJ_XCP_ERR_SEGMENT_NOT_VALID);
+            } else {
+                res[0] = AJ_XCP_PID_RES;
+                res[1] = 0u;
+                res[2] = 0u;
+                res[3] = (cmd[1] == CAL_PAGE_ECU) ? x->ecu_page : x->xcp_page;
+                out = 4u;
+            }
+            break;
+        default:
+            out = error(res, AJ_XCP_ERR_CMD_UNKNOWN);
+            break;
+        }
+    }
+    return out;
+}

@@ -1,0 +1,73 @@
+"""One ``calib sil`` run: build, write the A2L, serve, simulate, write the results."""
+
+from __future__ import annotations
+
+import json
+
+from codegen.epk import epk_string, loop_abi_version
+from codegen.files import write_files_atomic
+from codegen.render import render_map
+from codegen.serialize import content_hash, to_plain
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+from firmware_sim.ecu.c_binding import CLibrary, CLoop
+from firmware_sim.outputs.run_files import timeseries_csv
+from firmware_sim.sil.server import XcpLoop, XcpServer
+from firmware_sim.sil.xcp_memory import sil_a2l
+
+__all__ = ["run_sil"]
+
+
+def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str = "empc", precision: str = "float",
+            realtime: bool = False, wait: float = 10.0, linger: float = 2.0, announce=None) -> dict:
+    """Serve the C loop over XCP while it runs ``scenario`` with the plant.
+
+    Parameters
+    ----------
+    dataset : MapDataset
+    scenario : Scenario
+    outdir : path
+        Gets ``<name>_sil.a2l`` before the server answers, ``sil.json`` (the page requests with the sample
+        each was applied at, and the loop's outputs of every sample, exact) and ``<controller>.csv`` after
+        the run.
+    host, port : str, int
+        Loopback address and UDP port (0: a free one).
+    controller : {"ff", "lqr", "empc", "empc_lash"}
+    precision : {"float", "double"}
+    realtime : bool
+        Pace the samples at the sample time.
+    wait : float
+        s to wait for a master before the run (then it runs without one).
+    linger : float
+        s to keep answering a connected master after the run, or until it disconnects.
+    announce : callable, optional
+        ``announce(port, a2l_path)`` once the A2L is written and the port bound.
+
+    Returns
+    -------
+    dict
+        The content of ``sil.json``.
+    """
+    plain = to_plain(dataset.as_dict())
+    digest = content_hash(plain)
+    epk = epk_string(plain["name"], digest, plain["tool_version"], loop_abi_version())
+    library = CLibrary(render_map(dataset), dataset.name, precision, xcp=True)
+    server = XcpServer(library, epk, host, port)
+    try:
+        a2l_name = f"{dataset.name}_sil.a2l"
+        a2l = sil_a2l(plain, digest, epk, server.layout, server.structs, host, server.port, precision)
+        write_files_atomic(outdir, {a2l_name: a2l.encode("utf-8")}, run="sil-a2l")
+        if announce is not None:
+            announce(server.port, outdir / a2l_name)
+        connected = server.wait_for_master(wait)
+        loop = XcpLoop(CLoop(library, controller), server, realtime=realtime)
+        result = simulate(scenario, loop, scenario_plant(dataset.config, scenario))
+        server.linger(linger)
+    finally:
+        server.close()
+    summary = {"map": dataset.name, "hash": digest, "epk": epk, "controller": controller, "precision": precision,
+               "scenario": scenario.name, "duration_s": scenario.duration, "samples": loop.k, "xcp": f"{host}:{server.port}",
+               "connected": connected, "activations": [a.as_dict() for a in loop.activations],
+               "trace": loop.trace}
+    write_files_atomic(outdir, {"sil.json": (json.dumps(summary, indent=1) + "\n").encode("utf-8"),
+                                f"{controller}.csv": timeseries_csv(result)}, run="sil")
+    return summary

@@ -1,0 +1,229 @@
+"""The XCP address space of the SIL build and the A2L that describes it.
+
+The slave (``aj_xcp.c``) sees four regions of the 32-bit XCP address space
+(address extension 0):
+
+========================  =============  =================================================
+address                   region         bytes
+========================  =============  =================================================
+:data:`EPK_ADDRESS`       EPK            the EPK string and its NUL (read-only)
+:data:`CAL_ADDRESS`       calibration    segment 0, two pages: the eMPC map's scalars, the
+                                         LQR map's scalars, then every table
+                                         (:data:`codegen.records.TABLE_SPECS`); page 0 RAM
+                                         (writable), page 1 the generated map (const)
+:data:`AXES_ADDRESS`      axes           mass then gear-ratio breakpoints (read-only)
+:data:`MEAS_ADDRESS`      measurements   the loop's inputs, outputs and context, and the
+                                         calibration status, refreshed every sample
+                                         (read-only)
+========================  =============  =================================================
+
+The A2L of the running build is the map's A2L (:func:`codegen.a2l.a2l_text`)
+with these addresses instead of ELF symbols, ``ADDR_EPK``, and an
+``IF_DATA XCP`` with the protocol layer and ``XCP_ON_UDP_IP``, so that a
+master needs nothing else.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.controllers import MAP_KINDS
+from codegen.a2l import a2l_text, loop_header, measurement_names, MEASUREMENTS, SCALAR_OBJECTS
+from codegen.dcm import LASH_DERIVED
+from codegen.records import KIND_TABLES, TABLE_SPECS
+
+__all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "CAL_STATUS", "CalLayout", "sil_a2l"]
+
+EPK_ADDRESS = 0x0001_0000
+CAL_ADDRESS = 0x0010_0000
+AXES_ADDRESS = 0x0020_0000
+MEAS_ADDRESS = 0x0030_0000
+#: Values of the ``<name>_sil_cal_status`` measurement.
+CAL_STATUS = {"working": 0, "reference": 1, "rejected": 2}
+
+
+def _prefix(name: str, kind: str) -> str:
+    return name if kind == "empc" else f"{name}_{kind}"
+
+
+@dataclass(frozen=True)
+class CalLayout:
+    """Where every calibration object lies in the calibration segment.
+
+    Attributes
+    ----------
+    name : str
+        Map name.
+    n_cells : int
+        Grid points (``n_mass * n_gear``).
+    real_size : int
+        Bytes of one real of the build (4 float, 8 double).
+    offsets : dict
+        A2L name -> byte offset in the segment.
+    size : int
+        Bytes of the segment.
+    """
+
+    name: str
+    n_cells: int
+    real_size: int
+    offsets: dict
+    size: int
+
+    @classmethod
+    def of(cls, name: str, n_cells: int, real_size: int) -> "CalLayout":
+        offsets, pos = {}, 0
+        for kind in MAP_KINDS:
+            for suffix, *_ in SCALAR_OBJECTS:
+                offsets[f"{_prefix(name, kind)}_{suffix}"] = pos
+                pos += real_size
+        for spec in TABLE_SPECS:
+            offsets[f"{name}_{spec.suffix}"] = pos
+            pos += real_size * n_cells
+        return cls(name, n_cells, real_size, offsets, pos)
+
+    @property
+    def dtype(self):
+        return np.float32 if self.real_size == 4 else np.float64
+
+    def read_only(self) -> list[tuple[int, int]]:
+        """(offset, bytes) of the objects the A2L marks READ_ONLY: a working page that changed them is
+        not activated (``ts``, the derived backlash scalars, the LQR map's gamma table)."""
+        out = []
+        for kind in MAP_KINDS:
+            for suffix in ("ts", *LASH_DERIVED):
+                out.append((self.offsets[f"{_prefix(self.name, kind)}_{suffix}"], self.real_size))
+        for spec in TABLE_SPECS:
+            if spec.constant:
+                out.append((self.offsets[f"{self.name}_{spec.suffix}"], self.real_size * self.n_cells))
+        return out
+
+    def page(self, maps: dict) -> bytes:
+        """The segment's bytes for the ctypes maps ``{kind: aj_map_t}`` (the reference page)."""
+        buf = np.zeros(self.size, dtype=np.uint8)
+        for kind in MAP_KINDS:
+            m = maps[kind]
+            for suffix, *_ in SCALAR_OBJECTS:
+                off = self.offsets[f"{_prefix(self.name, kind)}_{suffix}"]
+                buf[off:off + self.real_size] = np.frombuffer(self.dtype(getattr(m, suffix)).tobytes(), np.uint8)
+        for spec in TABLE_SPECS:
+            kind = next(k for k in MAP_KINDS if spec.suffix in KIND_TABLES[k])
+            m = maps[kind]
+            e = KIND_TABLES[kind].index(spec.suffix)
+            values = np.ctypeslib.as_array(m.tables[e], shape=(self.n_cells,))
+            off = self.offsets[f"{self.name}_{spec.suffix}"]
+            buf[off:off + self.real_size * self.n_cells] = np.frombuffer(values.astype(self.dtype).tobytes(), np.uint8)
+        return buf.tobytes()
+
+    def scalars(self, page, kind: str) -> dict:
+        """The scalars of the ``kind`` map on a page (bytes-like), by ``aj_map_t`` member."""
+        out = {}
+        for suffix, *_ in SCALAR_OBJECTS:
+            off = self.offsets[f"{_prefix(self.name, kind)}_{suffix}"]
+            out[suffix] = float(np.frombuffer(bytes(page[off:off + self.real_size]), self.dtype)[0])
+        return out
+
+    def table_offset(self, kind: str, e: int) -> int:
+        """Byte offset of the table that record value ``e`` of the ``kind`` map reads."""
+        return self.offsets[f"{self.name}_{KIND_TABLES[kind][e]}"]
+
+
+def _field_offset(struct, member: str) -> int:
+    m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", member)
+    field = getattr(struct, m.group(1))
+    index = int(m.group(2) or 0)
+    base = dict(struct._fields_)[m.group(1)]
+    elem = getattr(base, "_type_", base) if issubclass(base, ctypes.Array) else base
+    return field.offset + index * ctypes.sizeof(elem)
+
+
+def measurement_layout(symbols: dict, structs) -> dict:
+    """MEASUREMENT name -> address in the measurement region for the ctypes (Inputs, Outputs, Ctx)."""
+    inputs, outputs, ctx = structs
+    base = {"inputs": 0, "outputs": ctypes.sizeof(inputs), "context": ctypes.sizeof(inputs) + ctypes.sizeof(outputs)}
+    kinds = {"inputs": inputs, "outputs": outputs, "context": ctx}
+    out = {}
+    for meas, (struct, member, *_) in zip(measurement_names(symbols), MEASUREMENTS):
+        out[meas] = MEAS_ADDRESS + base[struct] + _field_offset(kinds[struct], member)
+    return out
+
+
+def status_address(structs) -> int:
+    """Address of the calibration status (uint32) after the three structs."""
+    return MEAS_ADDRESS + sum(ctypes.sizeof(s) for s in structs)
+
+
+_OBJECT = re.compile(r"^\s*/begin (CHARACTERISTIC|AXIS_PTS|MEASUREMENT) (\S+)")
+
+
+def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host: str, port: int,
+            precision: str) -> str:
+    """The A2L of the running SIL build: every object at its XCP address, ``ADDR_EPK``, ``IF_DATA XCP``.
+
+    Raises
+    ------
+    ValueError
+        An object of the A2L without an address here (the layout and the A2L disagree).
+    """
+    name = plain["name"]
+    n_mass = len(plain["axes"]["mass"])
+    addresses = {f"{name}_epk": EPK_ADDRESS, f"{name}_mass_axis": AXES_ADDRESS,
+                 f"{name}_gear_axis": AXES_ADDRESS + layout.real_size * n_mass}
+    addresses.update({k: CAL_ADDRESS + v for k, v in layout.offsets.items()})
+    meas = measurement_layout(plain["config"]["a2l"], structs)
+    addresses.update(meas)
+    out_flags = f"{plain['config']['a2l']['outputs']}.flags"
+    text = a2l_text(plain, digest, epk, loop_header())
+    lines, current, kind = [], None, None
+    for line in text.splitlines():
+        m = _OBJECT.match(line)
+        if m:
+            kind, current = m.group(1), m.group(2)
+            key = out_flags if kind == "MEASUREMENT" and current.startswith(out_flags + ".") else current
+            if key not in addresses:
+                raise ValueError(f"{current}: no XCP address in the SIL layout")
+            if kind != "MEASUREMENT":
+                line = line.replace(" 0x0 ", f" 0x{addresses[key]:X} ", 1)
+            current = key
+        elif current is not None and line.strip() == "ECU_ADDRESS 0x0":
+            line = line.replace("0x0", f"0x{addresses[current]:X}")
+        elif line.strip().startswith("SYMBOL_LINK"):
+            continue  # the addresses are XCP addresses of this build, not ELF symbols
+        elif line.strip().startswith("ADDR_EPK"):
+            line = line.replace("0x0", f"0x{EPK_ADDRESS:X}")
+        if line.strip().startswith("/end"):
+            current = None if line.strip() in ("/end CHARACTERISTIC", "/end AXIS_PTS", "/end MEASUREMENT") else current
+        lines.append(line)
+    text = "\n".join(lines) + "\n"
+    if precision == "double":
+        text = text.replace("FLOAT32_IEEE", "FLOAT64_IEEE")
+    status = (f"    /begin MEASUREMENT {name}_sil_cal_status "
+              f"\"calib sil: 0 the working page runs, 1 the reference page, 2 the last working page was "
+              f"refused by the map rules (the loop keeps the last good page)\" ULONG AJ_CM_none 0 0 0 2\n"
+              f"      ECU_ADDRESS 0x{status_address(structs):X}\n    /end MEASUREMENT\n")
+    segment = (f"      /begin MEMORY_SEGMENT {name}_cal \"calibration segment 0: page 0 RAM (working), "
+               f"page 1 the generated map (reference)\" DATA RAM INTERN 0x{CAL_ADDRESS:X} 0x{layout.size:X} "
+               "-1 -1 -1 -1 -1\n"
+               "        /begin IF_DATA XCP\n"
+               "          /begin SEGMENT 0 2 0 0 0\n"
+               "            /begin PAGE 0 ECU_ACCESS_WITH_XCP_ONLY XCP_READ_ACCESS_WITH_ECU_ONLY "
+               "XCP_WRITE_ACCESS_WITH_ECU_ONLY /end PAGE\n"
+               "            /begin PAGE 1 ECU_ACCESS_WITH_XCP_ONLY XCP_READ_ACCESS_WITH_ECU_ONLY "
+               "XCP_WRITE_ACCESS_NOT_ALLOWED /end PAGE\n"
+               "          /end SEGMENT\n"
+               "        /end IF_DATA\n"
+               "      /end MEMORY_SEGMENT\n")
+    if_data = ("    /begin IF_DATA XCP\n"
+               "      /begin PROTOCOL_LAYER 0x0104 1000 2000 0 0 0 0 0 248 248 BYTE_ORDER_MSB_LAST "
+               "ADDRESS_GRANULARITY_BYTE\n"
+               "        OPTIONAL_CMD GET_COMM_MODE_INFO OPTIONAL_CMD SHORT_UPLOAD OPTIONAL_CMD SHORT_DOWNLOAD\n"
+               "        OPTIONAL_CMD SET_CAL_PAGE OPTIONAL_CMD GET_CAL_PAGE\n"
+               "      /end PROTOCOL_LAYER\n"
+               f"      /begin XCP_ON_UDP_IP 0x0104 {int(port)} ADDRESS \"{host}\" /end XCP_ON_UDP_IP\n"
+               "    /end IF_DATA\n")
+    text = text.replace("    /end MOD_PAR\n", segment + "    /end MOD_PAR\n", 1)
+    return text.replace("  /end MODULE\n", status + if_data + "  /end MODULE\n", 1)

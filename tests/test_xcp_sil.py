@@ -1,0 +1,258 @@
+"""``calib sil`` with pyxcp as the XCP master, on 127.0.0.1 only (issue 26).
+
+Each server is the real command (a subprocess), paced in real time so the
+master's requests land before the scenario's tip-in; the master is pyxcp,
+the real client. The oracle of every response is independent of the
+slave: the A2L parsed by pya2ldb, the sidecar's float32 values, and the
+Python spec loop re-run with the same page switches at the samples the
+server applied them (the double build is bit-identical to it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pyxcp = pytest.importorskip("pyxcp")
+
+from codegen.sidecar import load_sidecar  # noqa: E402
+from firmware_sim.closed_loop.simulate import scenario_plant, simulate  # noqa: E402
+from firmware_sim.ecu.spec_loop import SpecLoop  # noqa: E402
+from firmware_sim.vehicle.scenario import load_scenario  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SIDECAR = REPO / "maps" / "thesis_van.json"
+NAME = "thesis_van"
+DURATION = 2.0  # s of tip_in_80: the tip-in is at 1 s
+
+
+def _scenario():
+    sc = load_scenario("tip_in_80")
+    return type(sc)(**{**sc.model_dump(), "duration": DURATION})
+
+
+class Server:
+    """``calib sil`` in a subprocess; ``port`` and ``a2l`` once it serves, ``summary()`` after it ended."""
+
+    def __init__(self, outdir: Path, *extra):
+        self.outdir = outdir
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "calib_cli.main", "sil", str(SIDECAR), "--xcp", "127.0.0.1:0", "--scenario",
+             "tip_in_80", "--duration", str(DURATION), "--realtime", "--wait", "30", "--linger", "10", "-o",
+             str(outdir), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        m = re.search(r"serving XCP on UDP 127\.0\.0\.1:(\d+); A2L (\S+)", line)
+        assert m, line + self.proc.stderr.read()
+        self.port, self.a2l = int(m.group(1)), Path(m.group(2))
+
+    def summary(self) -> dict:
+        _, err = self.proc.communicate(timeout=60)
+        assert self.proc.returncode == 0, err
+        return json.loads((self.outdir / "sil.json").read_text())
+
+
+def _master(port):
+    from pyxcp import Master
+    from pyxcp.config import create_application_from_config
+
+    app = create_application_from_config({"General": {"disable_error_handling": True},
+                                          "Transport": {"Eth": {"host": "127.0.0.1", "port": port,
+                                                                "protocol": "UDP"}}},
+                                         log_level=logging.WARNING)
+    return Master("eth", config=app)
+
+
+def _objects(a2l: Path) -> dict:
+    """name -> (address, object) of every CHARACTERISTIC, AXIS_PTS and MEASUREMENT, by pya2ldb."""
+    import pya2l
+    import pya2l.model as model
+
+    db = pya2l.import_a2l(str(a2l), in_memory=True)
+    out = {c.name: (c.address, c) for c in db.query(model.Characteristic).all()}
+    out.update({a.name: (a.address, a) for a in db.query(model.AxisPts).all()})
+    out.update({m.name: (m.ecu_address.address, m) for m in db.query(model.Measurement).all()})
+    epk = db.query(model.ModPar).one()
+    out["__epk__"] = (epk.addr_epk[0].address, epk.epk.identifier)
+    return out
+
+
+def _upload(x, address: int, n: int) -> bytes:
+    out = b""
+    while len(out) < n:
+        chunk = min(240, n - len(out))
+        out += x.shortUpload(chunk, address + len(out))
+    return out
+
+
+def _error_code(exc) -> int:
+    code = exc.get_error_code()
+    return int(getattr(code, "value", code))
+
+
+def _spec_run(dataset, switches: list[tuple[int, object]]):
+    """The Python spec loop run on the scenario with the map switched to ``tables`` at each ``(sample, tables)``
+    (what ``aj_set_map`` does with these edits: the state carries over), the loop's outputs of every sample."""
+
+    class Switching:
+        controller = "empc"
+
+        def __init__(self):
+            self.loop, self.k, self.trace = SpecLoop(dataset.tables("empc")), 0, {"torque": [], "d_ff": [], "u": []}
+
+        def init(self, n, request, mass, gear):
+            return self.loop.init(n, request, mass, gear)
+
+        def step(self, state, *inputs):
+            for k, tables in switches:
+                if k == self.k:
+                    self.loop = SpecLoop(tables)
+            out, state = self.loop.step(state, *inputs)
+            for key in self.trace:
+                self.trace[key].append(float(getattr(out, key)[0]))
+            self.k += 1
+            return out, state
+
+    loop = Switching()
+    scenario = _scenario()
+    simulate(scenario, loop, scenario_plant(dataset.config, scenario))
+    return loop.trace
+
+
+def test_epk_table_upload_and_refused_writes(tmp_path):
+    """CONNECT; GET_ID(EPK) + UPLOAD gives the A2L's EPK (another map's A2L is told apart); a whole table
+    uploaded from its A2L address equals the sidecar in float32 bit for bit; writes outside the
+    calibration memory are ERR_ACCESS_DENIED, on the reference page ERR_WRITE_PROTECTED; an unknown
+    command is ERR_CMD_UNKNOWN; GET/SET_CAL_PAGE round-trip."""
+    from pyxcp.types import Command, XcpResponseError
+
+    server = Server(tmp_path / "out")
+    objects = _objects(server.a2l)
+    side = json.loads(SIDECAR.read_text())
+    with _master(server.port) as x:
+        x.connect()
+        gid = x.getId(5)
+        epk = x.upload(gid.length).decode("ascii")
+        epk_address, a2l_epk = objects["__epk__"]
+        assert epk == a2l_epk and gid.length == len(a2l_epk)
+        assert _upload(x, epk_address, gid.length).decode() == epk  # ADDR_EPK holds it too
+        # An A2L of another calibration (one value changed: another content hash) is detected.
+        other = dataclasses.replace(load_sidecar(SIDECAR), name="other_van")
+        from codegen.render import render_map
+
+        other_a2l = render_map(other)["other_van.a2l"].decode()
+        assert re.search(r'EPK "([^"]+)"', other_a2l).group(1) != epk
+        # A whole table, the gear ratio fastest, against the sidecar (float build: float32).
+        n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
+        for table, values in ((f"{NAME}_K0", np.asarray(side["K"])[..., 0]),
+                              (f"{NAME}_lash_rate", np.asarray(side["lash_rate"])),
+                              (f"{NAME}_A01", np.asarray(side["A"])[..., 0, 1])):
+            address = objects[table][0]
+            got = _upload(x, address, 4 * n_mass * n_gear)
+            assert got == values.astype("<f4").tobytes(), table
+        address = objects[f"{NAME}_mass_axis"][0]
+        assert _upload(x, address, 4 * n_mass) == np.asarray(side["axes"]["mass"], "<f4").tobytes()
+        # Writes the slave must refuse.
+        for address in (epk_address, objects[f"{NAME}_mass_axis"][0], objects["aj_example_out.torque"][0],
+                        0x0, 0xFFFFFFF0):
+            with pytest.raises(XcpResponseError) as err:
+                x.shortDownload(address, 0, b"\x00\x00\x80\x3f")
+            assert _error_code(err.value) == 0x24, hex(address)  # ERR_ACCESS_DENIED
+        x.setCalPage(0x02, 0, 1)  # XCP access to the reference page
+        assert x.getCalPage(0x02, 0) == 1 and x.getCalPage(0x01, 0) == 0
+        with pytest.raises(XcpResponseError) as err:
+            x.shortDownload(objects[f"{NAME}_K0"][0], 0, b"\x00\x00\x80\x3f")
+        assert _error_code(err.value) == 0x23  # ERR_WRITE_PROTECTED
+        x.setCalPage(0x02, 0, 0)
+        with pytest.raises(XcpResponseError) as err:
+            x.transport.request(Command.PROGRAM_START)  # not a command of a calibration slave
+        assert _error_code(err.value) == 0x20  # ERR_CMD_UNKNOWN
+        x.disconnect()
+    summary = server.summary()
+    assert summary["connected"] and summary["activations"] == []
+
+
+def _cell(side, mass=1800.0, gear=8.658):
+    """(i, j) of the grid point nearest the scenario's operating point."""
+    return (int(np.argmin(np.abs(np.asarray(side["axes"]["mass"]) - mass))),
+            int(np.argmin(np.abs(np.asarray(side["axes"]["gear_ratio"]) - gear))))
+
+
+def test_a_downloaded_cell_changes_the_response_as_the_spec_predicts(tmp_path):
+    """Double build: K0 at the operating point's cell +30 % on the working page before the tip-in, then the
+    ECU back on the reference page during the response. The loop's outputs equal the spec loop's with the
+    same edit switched in and out at the samples the server applied them, bit for bit; the edit changed
+    the response; before it, and with the reference page, the reference map runs."""
+    server = Server(tmp_path / "out", "--precision", "double")
+    objects = _objects(server.a2l)
+    ds = load_sidecar(SIDECAR)
+    side = json.loads(SIDECAR.read_text())
+    n_gear = len(side["axes"]["gear_ratio"])
+    i, j = _cell(side)
+    K = np.array(ds.K, dtype=float)
+    K[i, j, 0] *= 1.3
+    with _master(server.port) as x:
+        x.connect()
+        x.shortDownload(objects[f"{NAME}_K0"][0] + 8 * (i * n_gear + j), 0, np.float64(K[i, j, 0]).tobytes())
+        # Wait for the tip-in (the rate-limited request leaves its 10 N m, read over XCP), then put the
+        # ECU on the reference page during the response.
+        d_ff = objects["aj_example_out.d_ff"][0]
+        deadline = time.monotonic() + 20.0
+        while np.frombuffer(x.shortUpload(8, d_ff), "<f8")[0] < 20.0 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        x.setCalPage(0x01, 0, 1)
+        x.disconnect()
+    summary = server.summary()
+    acts = [(a["sample"], a["page"], a["accepted"]) for a in summary["activations"]]
+    assert [(p, ok) for _, p, ok in acts] == [("working", True), ("reference", True)], acts
+    edited = dataclasses.replace(ds, K=K)
+    spec = _spec_run(ds, [(acts[0][0], edited.tables("empc")), (acts[1][0], ds.tables("empc"))])
+    for key in ("torque", "d_ff", "u"):
+        assert summary["trace"][key] == spec[key], key  # bit for bit: the double build is the spec
+    reference = _spec_run(ds, [])
+    tip, on, back = int(round(1.0 / ds.config.controller.ts)), acts[0][0], acts[1][0]
+    assert on < tip < back  # the edit was in before the tip-in, the reference page after it
+    assert summary["trace"]["torque"][:on] == reference["torque"][:on]
+    assert summary["trace"]["torque"][tip:back] != reference["torque"][tip:back]  # the edit changed it
+
+
+def test_a_page_that_breaks_the_map_rules_is_not_activated(tmp_path):
+    """A NaN in K0, then also a changed sample time (read-only), are refused: ``<name>_sil_cal_status``,
+    read over XCP, says 2; the loop runs on the last good page, its outputs the unedited map's bit for
+    bit (double build)."""
+    server = Server(tmp_path / "out", "--precision", "double")
+    objects = _objects(server.a2l)
+    status_address = objects[f"{NAME}_sil_cal_status"][0]
+    with _master(server.port) as x:
+        x.connect()
+        assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 0
+        x.shortDownload(objects[f"{NAME}_K0"][0] + 8 * 13, 0, np.float64(np.nan).tobytes())
+        time.sleep(0.1)
+        assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 2
+        x.shortDownload(objects[f"{NAME}_ts"][0], 0, np.float64(0.02).tobytes())
+        time.sleep(0.1)
+        assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 2
+        x.disconnect()
+    summary = server.summary()
+    acts = summary["activations"]
+    assert len(acts) == 2 and not any(a["accepted"] for a in acts), acts
+    assert "map rules" in acts[0]["reason"] and "read-only" in acts[1]["reason"]
+    assert summary["trace"]["torque"] == _spec_run(load_sidecar(SIDECAR), [])["torque"]
+
+
+def test_bad_endpoints_are_refused(tmp_path, capsys):
+    from calib_cli.main import main
+
+    for endpoint, text in (("10.0.0.1:5555", "loopback"), ("127.0.0.1:70000", "HOST:PORT"), ("localhost", "HOST:PORT")):
+        assert main(["sil", str(SIDECAR), "--xcp", endpoint, "-o", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert text in err and err.count("\n") == 1 and "Traceback" not in err, err
+        assert not (tmp_path / "x").exists()
