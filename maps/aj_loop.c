@@ -102,6 +102,12 @@ static AJ_INLINE uint32_t aj_in_band(aj_real_t x, aj_real_t lo, aj_real_t hi)
     return ((x >= lo) && (x <= hi)) ? 1u : 0u;
 }
 
+/* x equals y, for finite values (a usable map's scalars): neither is below the other. */
+static AJ_INLINE uint32_t aj_same(aj_real_t x, aj_real_t y)
+{
+    return ((x < y) || (x > y)) ? 0u : 1u;
+}
+
 static AJ_INLINE aj_real_t aj_clip(aj_real_t x, aj_real_t lo, aj_real_t hi)
 {
     aj_real_t y = x;
@@ -849,6 +855,35 @@ int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request
         ctx->mass_idx = 0u;
         ctx->gear_idx = 0u;
         aj_reset(ctx, request, mass, gear);
+    }
+    return rc;
+}
+
+int aj_set_map(aj_ctx_t *ctx, const aj_map_t *map, uint32_t options)
+{
+    int rc = AJ_INIT_OK;
+    if ((ctx == NULL) || (ctx->map == NULL) || ((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
+        (aj_map_usable(map) == 0)) {
+        rc = AJ_INIT_EINVAL;
+    } else if ((map->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
+        rc = AJ_INIT_EUNVERIFIED;
+    } else {
+        const aj_map_t *old = ctx->map;
+        aj_pack(map);
+        /* The learnt gap is relative to the map's backlash: another backlash
+         * calibration starts learning again from its own values. */
+        if ((aj_same(old->lash_alpha, map->lash_alpha) & aj_same(old->lash_margin, map->lash_margin) &
+             aj_same(old->lash_alpha_min, map->lash_alpha_min) & aj_same(old->lash_alpha_max, map->lash_alpha_max)) ==
+            0u) {
+            ctx->lash_ahat = map->lash_alpha;
+            ctx->lash_mhat = map->lash_margin;
+        }
+        ctx->d_ff = aj_clip(ctx->d_ff, map->torque_min, map->torque_max);
+        ctx->mass = aj_clip(ctx->mass, map->mass_axis[0], map->mass_axis[map->n_mass - 1u]);
+        ctx->gear = aj_clip(ctx->gear, map->gear_axis[0], map->gear_axis[map->n_gear - 1u]);
+        ctx->mass_idx = 0u;
+        ctx->gear_idx = 0u;
+        ctx->map = map;
     }
     return rc;
 }

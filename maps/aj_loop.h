@@ -175,6 +175,21 @@ int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request
  * ctx is ignored. */
 void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear);
 
+/*
+ * Switch an initialised ctx to another map (or to the same map after an edit
+ * of its tables or scalars) without re-settling it: the calibration page
+ * switch of a calibration tool. The map must pass aj_init's rules (and be
+ * verified, unless options holds AJ_INIT_ALLOW_UNVERIFIED); then its tables
+ * are packed into its RAM records and ctx runs on it from the next aj_step.
+ * The state carries over, clipped to the new map: d_ff to its torque
+ * limits, the scheduling point to its axes; the learnt backlash restarts
+ * from the new map's when its backlash scalars differ. Call it between two
+ * samples. Returns AJ_INIT_OK, AJ_INIT_EINVAL (NULL or uninitialised ctx,
+ * unknown option, unusable map) or AJ_INIT_EUNVERIFIED; on an error ctx and
+ * the map's records are untouched and ctx keeps its map.
+ */
+int aj_set_map(aj_ctx_t *ctx, const aj_map_t *map, uint32_t options);
+
 /* One sample: read in, write out, update ctx. */
 void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out);
 

@@ -620,8 +620,10 @@ def test_aj_set_map_switches_only_to_a_usable_map_and_keeps_the_state(libs, prec
     assert ctypes.addressof(ctx.map.contents) == ctypes.addressof(unverified)
     assert (ctx.d_ff, ctx.u_prev, ctx.xh[0], ctx.xh[1], ctx.lash_mode, ctx.lash_ahat, ctx.lash_mhat,
             ctx.ctrl) == state  # same backlash scalars: the learnt gap stays
-    other, keep_o = _map_copy(lib)
-    other.lash_alpha = other.lash_alpha * 1.1
-    assert lib.lib.aj_set_map(ctypes.byref(ctx), ctypes.byref(other), 0) == 0
-    assert ctx.lash_ahat == other.lash_alpha and ctx.lash_mhat == other.lash_margin
-    assert ctx.d_ff == state[0] and ctx.xh[1] == state[3]
+    for factor in (1.1, 0.95):  # a larger and a smaller backlash: the learnt gap restarts from it
+        other, keep_o = _map_copy(lib)
+        other.lash_alpha = other.lash_alpha * factor
+        ctx.lash_ahat = ctx.lash_ahat * 0.9
+        assert lib.lib.aj_set_map(ctypes.byref(ctx), ctypes.byref(other), 0) == 0
+        assert ctx.lash_ahat == other.lash_alpha and ctx.lash_mhat == other.lash_margin
+        assert ctx.d_ff == state[0] and ctx.xh[1] == state[3]
