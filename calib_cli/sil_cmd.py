@@ -38,6 +38,9 @@ def register(sub) -> None:
     p.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="seconds to wait for a master to connect before the run starts (default: 10; the run "
                    "starts without one after that)")
+    p.add_argument("--start", default="connect", choices=("connect", "daq"),
+                   help="when the run starts: at the master's CONNECT (default) or when it starts a DAQ list "
+                   "(to record the whole run; at most --wait s after the CONNECT)")
     p.add_argument("--linger", type=float, default=2.0, metavar="S",
                    help="seconds to keep answering a connected master after the run (default: 2; ends at DISCONNECT)")
     p.add_argument("-o", "--output", metavar="OUTDIR", help="output directory (default: ./<name>_sil)")
@@ -87,6 +90,7 @@ def run(args) -> int:
     try:
         summary = run_sil(dataset, scenario, outdir, host=host, port=port, controller=args.controller,
                           precision=args.precision, realtime=args.realtime, wait=args.wait, linger=args.linger,
+                          start=args.start,
                           announce=announce)
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is requ
 
 MAX_CTO = 248
 GUARD = 16
-ERRORS = {0x00, 0x20, 0x21, 0x22, 0x23, 0x24, 0x26, 0x27, 0x28}
+ERRORS = {0x00, 0x11, 0x20, 0x21, 0x22, 0x23, 0x24, 0x26, 0x27, 0x28, 0x29, 0x30}
 #: Regions: (address, size, writable, two pages).
 REGIONS = ((0x1000, 40, False, False), (0x2000, 300, True, True), (0x3000, 64, False, True),
            (0x4000, 32, True, False))
@@ -39,8 +39,19 @@ def lib():
     lib.aj_xcp_command.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_uint32, ctypes.c_void_p]
     lib.aj_xcp_command.restype = ctypes.c_uint32
     lib.aj_xcp_sizeof.restype = ctypes.c_uint32
-    assert lib.aj_xcp_sizeof() == ctypes.sizeof(Slave)
+    lib.aj_xcp_event.argtypes = [ctypes.c_void_p, ctypes.c_uint16, ctypes.c_uint32, ctypes.c_void_p, ctypes.c_uint32,
+                                 ctypes.c_void_p, ctypes.c_uint32]
+    lib.aj_xcp_event.restype = ctypes.c_uint32
+    assert lib.aj_xcp_sizeof() >= ctypes.sizeof(Slave)
     return lib
+
+
+def _slave(lib):
+    """A zeroed aj_xcp_t (its whole size) and the view of its first members."""
+    buf = ctypes.create_string_buffer(lib.aj_xcp_sizeof())
+    slave = Slave.from_buffer(buf)
+    slave._buf = buf
+    return slave
 
 
 class Memory:
@@ -71,7 +82,7 @@ _ADDRESSES = st.sampled_from(sorted({v & 0xFFFFFFFF for a, s, *_ in REGIONS
                                      for v in (a - 1, a, a + 1, a + s - 4, a + s - 1, a + s, a + s + 1)}
                                     | {0, 0xFFFFFFFF, 0xFFFFFFFC}))
 _CODES = st.sampled_from([0xFF, 0xFE, 0xFD, 0xFC, 0xFB, 0xFA, 0xF6, 0xF5, 0xF4, 0xF0, 0xED, 0xEB, 0xEA,
-                          0xD2, 0xDA, 0xE1, 0x00, 0x7F])
+                          0xD6, 0xD5, 0xD4, 0xD3, 0xE2, 0xE1, 0xE0, 0xDE, 0xDD, 0xDA, 0xD9, 0xD2, 0x00, 0x7F])
 
 
 @st.composite
@@ -96,7 +107,7 @@ def test_every_packet_is_answered_within_bounds_and_regions(lib, program, connec
     region ever changes; the working page of a writable region changes only on a positive response to
     a download, and only there."""
     mem = Memory()
-    slave = Slave()
+    slave = _slave(lib)
     lib.aj_xcp_init(ctypes.byref(slave), mem.regions, len(REGIONS), 0x1000, 39)
     if connect_first:
         assert _command(lib, slave, b"\xff\x00")[0] == 8
@@ -118,11 +129,26 @@ def test_every_packet_is_answered_within_bounds_and_regions(lib, program, connec
             assert w0[:GUARD] == w1[:GUARD] and w0[GUARD + size:] == w1[GUARD + size:], f"guard of region {k}"
             if w0 != w1:
                 assert writable and positive_download, (k, packet.hex(), res.hex())
+        # An event after every packet: DTOs within MAX_DTO each and within the buffer, nothing past it.
+        packets, lengths = _event(lib, slave, cap=300)
+        assert all(0 < n <= MAX_CTO for n in lengths) and sum(lengths) <= 300
+
+
+def _event(lib, slave, cap=4096, timestamp=0x01020304):
+    buf = (ctypes.c_uint8 * (cap + GUARD))(*([0xA5] * (cap + GUARD)))
+    lengths = (ctypes.c_uint16 * 32)()
+    n = lib.aj_xcp_event(ctypes.byref(slave), 0, timestamp, buf, cap, lengths, 32)
+    assert bytes(buf[cap:]) == b"\xa5" * GUARD
+    out, pos = [], 0
+    for k in range(n):
+        out.append(bytes(buf[pos:pos + lengths[k]]))
+        pos += lengths[k]
+    return out, [lengths[k] for k in range(n)]
 
 
 def test_upload_reads_the_selected_page_and_download_writes_the_working_page(lib):
     mem = Memory()
-    slave = Slave()
+    slave = _slave(lib)
     lib.aj_xcp_init(ctypes.byref(slave), mem.regions, len(REGIONS), 0x1000, 39)
     _command(lib, slave, b"\xff\x00")
     work, ref = mem.pages[1]
@@ -148,3 +174,49 @@ def test_upload_reads_the_selected_page_and_download_writes_the_working_page(lib
     assert _command(lib, slave, b"\xfc")[1] == b"\xfe\x00"  # SYNCH
     assert _command(lib, slave, b"\xfe")[1] == b"\xff"  # DISCONNECT: silent from now on
     assert _command(lib, slave, short_upload) == (0, b"")
+
+
+def test_dynamic_daq_samples_the_entries_at_the_event(lib):
+    """FREE_DAQ, ALLOC_DAQ, ALLOC_ODT, ALLOC_ODT_ENTRY, SET_DAQ_PTR, WRITE_DAQ, SET_DAQ_LIST_MODE (timestamps),
+    START_STOP_DAQ_LIST (select), START_STOP_SYNCH (start): each event gives one DTO per ODT, the PID its
+    absolute ODT number, the first with the timestamp, the entries' bytes as memory holds them now; the
+    sequence and pool rules give their errors; STOP and DISCONNECT end it."""
+    mem = Memory()
+    slave = _slave(lib)
+    lib.aj_xcp_init(ctypes.byref(slave), mem.regions, len(REGIONS), 0x1000, 39)
+
+    def cmd(*b):
+        return _command(lib, slave, bytes(b))[1]
+
+    cmd(0xFF, 0)
+    assert cmd(0xD4, 0, 0, 0, 2) == b"\xfe\x29"  # ALLOC_ODT before ALLOC_DAQ
+    assert cmd(0xD6) == b"\xff"
+    assert cmd(0xD5, 0, 5, 0) == b"\xfe\x30"  # more lists than the pool
+    assert cmd(0xD5, 0, 1, 0) == b"\xff"
+    assert cmd(0xD4, 0, 0, 0, 2) == b"\xff"
+    assert cmd(0xD3, 0, 0, 0, 0, 2) == b"\xff" and cmd(0xD3, 0, 0, 0, 1, 1) == b"\xff"
+    assert cmd(0xD5, 0, 1, 0) == b"\xfe\x29"  # ALLOC_DAQ after ALLOC_ODT_ENTRY
+    assert cmd(0xE2, 0, 0, 0, 0, 0) == b"\xff"
+    assert cmd(0xE1, 0xFF, 4, 0, *struct.pack("<I", 0x2000 + 8)) == b"\xff"
+    assert cmd(0xE1, 0xFF, 2, 0, *struct.pack("<I", 0x9000)) == b"\xfe\x24"  # unmapped
+    assert cmd(0xE1, 0xFF, 2, 0, *struct.pack("<I", 0x3000 + 2)) == b"\xff"
+    assert cmd(0xE1, 0xFF, 2, 0, *struct.pack("<I", 0x3000 + 2)) == b"\xfe\x29"  # past the ODT's entries
+    assert cmd(0xE2, 0, 0, 0, 1, 0) == b"\xff" and cmd(0xE1, 0xFF, 3, 0, *struct.pack("<I", 0x4000)) == b"\xff"
+    assert cmd(0xE0, 0x12, 0, 0, 0, 0, 1, 0) == b"\xfe\x27"  # STIM: not supported
+    assert cmd(0xE0, 0x10, 0, 0, 1, 0, 1, 0) == b"\xfe\x22"  # event 1: there is only event 0
+    assert cmd(0xE0, 0x10, 0, 0, 0, 0, 1, 0) == b"\xff"
+    assert _event(lib, slave)[0] == []  # not started
+    assert cmd(0xDE, 2, 0, 0) == b"\xff\x00" and cmd(0xDD, 1) == b"\xff"
+    assert cmd(0xFD)[1] & 0x40  # GET_STATUS: DAQ running
+    work = mem.pages[1][0]
+    work[GUARD + 8] = 0x5A  # memory changed before the event: the DTO has the new byte
+    dtos, _ = _event(lib, slave, timestamp=0x0A0B0C0D)
+    assert dtos == [b"\x00" + struct.pack("<I", 0x0A0B0C0D) + bytes(work[GUARD + 8:GUARD + 12])
+                    + bytes(mem.pages[2][0][GUARD + 2:GUARD + 4]),
+                    b"\x01" + bytes(mem.pages[3][0][GUARD:GUARD + 3])]
+    assert cmd(0xEB, 0x01, 0, 1) == b"\xff"  # the ECU on the reference page: the DTO reads it
+    assert _event(lib, slave)[0][0][5:9] == bytes(mem.pages[1][1][GUARD + 8:GUARD + 12])
+    assert cmd(0xE1, 0xFF, 1, 0, *struct.pack("<I", 0x2000)) == b"\xfe\x29"  # pointer at the end
+    assert cmd(0xDD, 0) == b"\xff" and _event(lib, slave)[0] == []  # stop all
+    assert cmd(0xDE, 1, 0, 0) == b"\xff\x00" and len(_event(lib, slave)[0]) == 2  # start one list
+    assert cmd(0xFE) == b"\xff" and _event(lib, slave)[0] == []  # DISCONNECT clears DAQ

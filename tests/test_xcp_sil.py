@@ -135,6 +135,9 @@ def test_epk_table_upload_and_refused_writes(tmp_path):
     from pyxcp.types import Command, XcpResponseError
 
     server = Server(tmp_path / "out")
+    a2ltool = Path(sys.executable).with_name("a2ltool")
+    check = subprocess.run([str(a2ltool), str(server.a2l), "--check", "--strict"], capture_output=True, text=True)
+    assert check.returncode == 0 and "No problems found" in check.stdout, check.stdout + check.stderr
     objects = _objects(server.a2l)
     side = json.loads(SIDECAR.read_text())
     with _master(server.port) as x:
@@ -256,3 +259,70 @@ def test_bad_endpoints_are_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert text in err and err.count("\n") == 1 and "Traceback" not in err, err
         assert not (tmp_path / "x").exists()
+
+
+def test_a_daq_list_records_the_whole_run_as_the_loop_ran_it(tmp_path):
+    """pyxcp's dynamic DAQ (its own allocation, ODT packing and DTO decoding) of torque, flags and the
+    observer states at the loop's event, started before the first sample (--start daq): one record per
+    sample, equal to the loop's own outputs of that sample, timestamps k ts; written to MDF4, which
+    asammdf reads back with the same values."""
+    from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
+
+    server = Server(tmp_path / "out", "--start", "daq")
+    objects = _objects(server.a2l)
+    names = ["aj_example_out.torque", "aj_example_out.d_ff", "aj_example_out.u", "aj_example_out.xh[0]",
+             "aj_example_out.xh[1]", "aj_example_out.flags", "aj_example_ctx.xh[0]", "aj_example_ctx.xh[1]"]
+    kinds = {n: ("U32" if n.endswith("flags") else "F32") for n in names}
+    rows = []
+
+    class Collect(DaqOnlinePolicy):
+        def initialize(self):
+            pass
+
+        def finalize(self):
+            pass
+
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
+            rows.append((timestamp1, list(payload)))
+
+    from pyxcp import Master
+    from pyxcp.config import create_application_from_config, set_application
+
+    app = create_application_from_config({"Transport": {"Eth": {"host": "127.0.0.1", "port": server.port,
+                                                                "protocol": "UDP"}}}, log_level=logging.WARNING)
+    set_application(app)  # the policy asks for the application (else it parses this process' argv)
+    daq = Collect([DaqList(name="loop", event_num=0, stim=False, enable_timestamps=True,
+                           measurements=[(n, objects[n][0], 0, kinds[n]) for n in names], priority=0, prescaler=1)])
+    with Master("eth", config=app, policy=daq) as x:
+        x.connect()
+        daq.setup()
+        daq.start()
+        deadline = time.monotonic() + 30.0
+        n_samples = int(round(DURATION / 0.01))
+        while len(rows) < n_samples and time.monotonic() < deadline:
+            time.sleep(0.05)
+        daq.stop()
+        x.disconnect()
+    summary = server.summary()
+    assert summary["samples"] == n_samples and len(rows) == n_samples, (summary["samples"], len(rows))
+    trace = summary["trace"]
+    got = {n: np.array([r[1][k] for r in rows]) for k, n in enumerate(names)}
+    for key in ("torque", "d_ff", "u"):
+        np.testing.assert_array_equal(got[f"aj_example_out.{key}"].astype(np.float32),
+                                      np.asarray(trace[key], dtype=np.float32), err_msg=key)
+    np.testing.assert_array_equal(got["aj_example_out.flags"], trace["flags"])
+    assert np.ptp(got["aj_example_out.torque"]) > 50.0  # the tip-in is in it
+    # the slave's timestamps (1 us ticks, as ns): sample k at k ts
+    assert [r[0] for r in rows] == [k * 10_000_000 for k in range(n_samples)]
+    # MDF4 of the record: asammdf reads back every channel.
+    from asammdf import MDF, Signal
+
+    t = np.arange(n_samples) * 0.01
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(got[n].astype(np.float64 if kinds[n] == "F32" else np.uint32), t, name=n) for n in names],
+               comment="calib sil DAQ list 'loop' recorded by pyxcp")
+    path = tmp_path / "daq.mf4"
+    mdf.save(path, overwrite=True)
+    back = MDF(path)
+    for n in names:
+        np.testing.assert_array_equal(back.get(n).samples, got[n].astype(back.get(n).samples.dtype), err_msg=n)

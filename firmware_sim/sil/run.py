@@ -18,7 +18,8 @@ __all__ = ["run_sil"]
 
 
 def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str = "empc", precision: str = "float",
-            realtime: bool = False, wait: float = 10.0, linger: float = 2.0, announce=None) -> dict:
+            realtime: bool = False, wait: float = 10.0, linger: float = 2.0, start: str = "connect",
+            announce=None) -> dict:
     """Serve the C loop over XCP while it runs ``scenario`` with the plant.
 
     Parameters
@@ -39,6 +40,9 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
         s to wait for a master before the run (then it runs without one).
     linger : float
         s to keep answering a connected master after the run, or until it disconnects.
+    start : {"connect", "daq"}
+        The run's first sample: right after the master's CONNECT, or when it starts a DAQ list (to record
+        the whole run; within ``wait`` s of the CONNECT, else it starts then).
     announce : callable, optional
         ``announce(port, a2l_path)`` once the A2L is written and the port bound.
 
@@ -59,13 +63,15 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
         if announce is not None:
             announce(server.port, outdir / a2l_name)
         connected = server.wait_for_master(wait)
+        if connected and start == "daq":
+            server.wait_for_daq(wait)
         loop = XcpLoop(CLoop(library, controller), server, realtime=realtime)
         result = simulate(scenario, loop, scenario_plant(dataset.config, scenario))
         server.linger(linger)
     finally:
         server.close()
     summary = {"map": dataset.name, "hash": digest, "epk": epk, "controller": controller, "precision": precision,
-               "scenario": scenario.name, "duration_s": scenario.duration, "samples": loop.k, "xcp": f"{host}:{server.port}",
+               "scenario": scenario.name, "start": start, "duration_s": scenario.duration, "samples": loop.k, "xcp": f"{host}:{server.port}",
                "connected": connected, "activations": [a.as_dict() for a in loop.activations],
                "trace": loop.trace}
     write_files_atomic(outdir, {"sil.json": (json.dumps(summary, indent=1) + "\n").encode("utf-8"),

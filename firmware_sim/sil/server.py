@@ -48,7 +48,7 @@ class Region(ctypes.Structure):
 
 
 class Slave(ctypes.Structure):
-    """``aj_xcp_t`` (checked against ``aj_xcp_sizeof``)."""
+    """The first members of ``aj_xcp_t`` (the DAQ pools follow; the whole size is ``aj_xcp_sizeof``)."""
     _fields_ = [("regions", ctypes.c_void_p), ("n_regions", ctypes.c_uint32), ("epk_address", ctypes.c_uint32),
                 ("epk_length", ctypes.c_uint32), ("mta", ctypes.c_uint32), ("events", ctypes.c_uint32),
                 ("connected", ctypes.c_uint8), ("ecu_page", ctypes.c_uint8), ("xcp_page", ctypes.c_uint8),
@@ -96,8 +96,13 @@ class XcpServer:
                                     ctypes.c_uint32]
         lib.aj_xcp_take_events.argtypes = [ctypes.c_void_p]
         lib.aj_xcp_take_events.restype = ctypes.c_uint32
-        if lib.aj_xcp_sizeof() != ctypes.sizeof(Slave) or lib.aj_xcp_sizeof() == 0:
-            raise ToolError(f"aj_xcp_t is {lib.aj_xcp_sizeof()} B in C, {ctypes.sizeof(Slave)} B in Python")
+        if lib.aj_xcp_sizeof() < ctypes.sizeof(Slave):
+            raise ToolError(f"aj_xcp_t is {lib.aj_xcp_sizeof()} B in C, less than its first "
+                            f"{ctypes.sizeof(Slave)} B in Python")
+        lib.aj_xcp_udp_event.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint16, ctypes.c_uint32]
+        lib.aj_xcp_udp_event.restype = ctypes.c_uint32
+        lib.aj_xcp_daq_running.argtypes = [ctypes.c_void_p]
+        lib.aj_xcp_daq_running.restype = ctypes.c_uint32
         self.library = library
         real = library.real
         maps = library.maps
@@ -120,7 +125,8 @@ class XcpServer:
                    WRITABLE),
             Region(AXES_ADDRESS, len(self.axes), None, ctypes.addressof(self.axes), 0),
             Region(MEAS_ADDRESS, len(self.meas), ctypes.addressof(self.meas), None, 0))
-        self.slave = Slave()
+        self._slave_buf = ctypes.create_string_buffer(lib.aj_xcp_sizeof())
+        self.slave = Slave.from_buffer(self._slave_buf)  # the fields Python reads, at the start of aj_xcp_t
         lib.aj_xcp_init(ctypes.byref(self.slave), self.regions, len(self.regions), EPK_ADDRESS, len(text))
         self.udp = ctypes.create_string_buffer(lib.aj_xcp_udp_sizeof())
         rc = lib.aj_xcp_udp_open(self.udp, host.encode("ascii", "replace"), int(port))
@@ -151,12 +157,24 @@ class XcpServer:
             time.sleep(0.001)
         return self.connected
 
+    def wait_for_daq(self, timeout: float) -> bool:
+        """Serve until the master starts a DAQ list or ``timeout`` s passed."""
+        end = time.monotonic() + timeout
+        while self.connected and not self.lib.aj_xcp_daq_running(ctypes.byref(self.slave)) and time.monotonic() < end:
+            self.poll()
+            time.sleep(0.001)
+        return bool(self.lib.aj_xcp_daq_running(ctypes.byref(self.slave)))
+
     def linger(self, timeout: float) -> None:
         """Keep answering until the master disconnects or ``timeout`` s passed."""
         end = time.monotonic() + timeout
         while self.connected and time.monotonic() < end:
             self.poll()
             time.sleep(0.001)
+
+    def daq_event(self, timestamp_us: int) -> int:
+        """The loop's sample happened (event channel 0): the running DAQ lists' DTOs to the master."""
+        return int(self.lib.aj_xcp_udp_event(self.udp, ctypes.byref(self.slave), 0, int(timestamp_us) & 0xFFFFFFFF))
 
     def close(self) -> None:
         self.lib.aj_xcp_udp_close(self.udp)
@@ -279,6 +297,7 @@ class XcpLoop:
         outputs = lib.Outputs(float(out.torque[0]), float(out.d_ff[0]), float(out.u[0]),
                               (lib.real * 2)(float(out.xh[0, 0]), float(out.xh[0, 1])), int(out.flags[0]))
         self.server.publish(inputs, outputs, new[0])
+        self.server.daq_event(round(self.k * float(self.reference.ts) * 1e6))
         for key in ("torque", "d_ff", "u"):
             self.trace[key].append(float(getattr(out, key)[0]))
         self.trace["flags"].append(int(out.flags[0]))

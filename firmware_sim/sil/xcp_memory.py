@@ -217,12 +217,21 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
                "          /end SEGMENT\n"
                "        /end IF_DATA\n"
                "      /end MEMORY_SEGMENT\n")
+    # The one event channel: the loop's sample, its cycle in ms (time unit 6).
+    event_cycle = max(1, int(round(float(plain["scalars"]["ts"]) * 1e3)))
     if_data = ("    /begin IF_DATA XCP\n"
                "      /begin PROTOCOL_LAYER 0x0104 1000 2000 0 0 0 0 0 248 248 BYTE_ORDER_MSB_LAST "
                "ADDRESS_GRANULARITY_BYTE\n"
                "        OPTIONAL_CMD GET_COMM_MODE_INFO OPTIONAL_CMD SHORT_UPLOAD OPTIONAL_CMD SHORT_DOWNLOAD\n"
-               "        OPTIONAL_CMD SET_CAL_PAGE OPTIONAL_CMD GET_CAL_PAGE\n"
+               "        OPTIONAL_CMD SET_CAL_PAGE OPTIONAL_CMD GET_CAL_PAGE OPTIONAL_CMD GET_DAQ_PROCESSOR_INFO\n"
+               "        OPTIONAL_CMD GET_DAQ_RESOLUTION_INFO OPTIONAL_CMD FREE_DAQ OPTIONAL_CMD ALLOC_DAQ\n"
+               "        OPTIONAL_CMD ALLOC_ODT OPTIONAL_CMD ALLOC_ODT_ENTRY\n"
                "      /end PROTOCOL_LAYER\n"
+               "      /begin DAQ DYNAMIC 4 1 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE "
+               "IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE 243 NO_OVERLOAD_INDICATION\n"
+               "        /begin TIMESTAMP_SUPPORTED 0x1 SIZE_DWORD UNIT_1US TIMESTAMP_FIXED /end TIMESTAMP_SUPPORTED\n"
+               f"        /begin EVENT \"sample\" \"sample\" 0 DAQ 0xFF {event_cycle} 6 0 /end EVENT\n"
+               "      /end DAQ\n"
                f"      /begin XCP_ON_UDP_IP 0x0104 {int(port)} ADDRESS \"{host}\" /end XCP_ON_UDP_IP\n"
                "    /end IF_DATA\n")
     text = text.replace("    /end MOD_PAR\n", segment + "    /end MOD_PAR\n", 1)

@@ -26,6 +26,24 @@
 #define CMD_SHORT_DOWNLOAD 0xEDu
 #define CMD_SET_CAL_PAGE 0xEBu
 #define CMD_GET_CAL_PAGE 0xEAu
+#define CMD_SET_DAQ_PTR 0xE2u
+#define CMD_WRITE_DAQ 0xE1u
+#define CMD_SET_DAQ_LIST_MODE 0xE0u
+#define CMD_START_STOP_DAQ_LIST 0xDEu
+#define CMD_START_STOP_SYNCH 0xDDu
+#define CMD_GET_DAQ_PROCESSOR_INFO 0xDAu
+#define CMD_GET_DAQ_RESOLUTION_INFO 0xD9u
+#define CMD_FREE_DAQ 0xD6u
+#define CMD_ALLOC_DAQ 0xD5u
+#define CMD_ALLOC_ODT 0xD4u
+#define CMD_ALLOC_ODT_ENTRY 0xD3u
+
+#define RESOURCE_DAQ 0x04u
+#define DAQ_MODE_TIMESTAMP 0x10u
+/* GET_DAQ_PROCESSOR_INFO: dynamic configuration, prescaler, timestamps. */
+#define DAQ_PROPERTIES 0x13u
+/* GET_DAQ_RESOLUTION_INFO: DWORD timestamps, fixed (every list has them when asked), unit 1 us. */
+#define TIMESTAMP_MODE (0x04u | 0x08u | (3u << 4))
 
 #define GET_ID_EPK 5u
 #define RESOURCE_CAL_PAG 0x01u
@@ -38,6 +56,11 @@
 static uint32_t get_u32(const uint8_t *p)
 {
     return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+}
+
+static uint32_t get_u16(const uint8_t *p)
+{
+    return (uint32_t)p[0] | ((uint32_t)p[1] << 8);
 }
 
 static void put_u32(uint8_t *p, uint32_t v)
@@ -121,7 +144,299 @@ void aj_xcp_init(aj_xcp_t *x, const aj_xcp_region_t *regions, uint32_t n_regions
         x->ecu_page = AJ_XCP_PAGE_WORKING;
         x->xcp_page = AJ_XCP_PAGE_WORKING;
         x->rejected = 0u;
+        x->n_daq = 0u;
+        x->n_odt = 0u;
+        x->n_entries = 0u;
+        x->alloc = 0u;
+        x->ptr_valid = 0u;
+        x->ptr_daq = 0u;
+        x->ptr_entry = 0u;
+        x->ptr_end = 0u;
     }
+}
+
+uint32_t aj_xcp_daq_running(const aj_xcp_t *x)
+{
+    uint32_t k;
+    uint32_t running = 0u;
+    if (x != NULL) {
+        for (k = 0u; k < x->n_daq; ++k) {
+            running |= x->daq[k].running;
+        }
+    }
+    return running;
+}
+
+static void free_daq(aj_xcp_t *x)
+{
+    x->n_daq = 0u;
+    x->n_odt = 0u;
+    x->n_entries = 0u;
+    x->alloc = 0u;
+    x->ptr_valid = 0u;
+}
+
+/* The DAQ commands; res[] holds the response, the return value its length. */
+static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *res)
+{
+    uint32_t out = 1u;
+    uint32_t k;
+    res[0] = AJ_XCP_PID_RES;
+    switch (cmd[0]) {
+    case CMD_FREE_DAQ:
+        free_daq(x);
+        break;
+    case CMD_ALLOC_DAQ:
+        if (len < 4u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if (x->alloc > 1u) {
+            out = error(res, AJ_XCP_ERR_SEQUENCE); /* FREE_DAQ first */
+        } else if (get_u16(&cmd[2]) > AJ_XCP_MAX_DAQ) {
+            out = error(res, AJ_XCP_ERR_MEMORY_OVERFLOW);
+        } else {
+            x->n_daq = (uint16_t)get_u16(&cmd[2]);
+            for (k = 0u; k < x->n_daq; ++k) {
+                x->daq[k].first_odt = 0u;
+                x->daq[k].n_odt = 0u;
+                x->daq[k].event = 0u;
+                x->daq[k].prescaler = 1u;
+                x->daq[k].count = 0u;
+                x->daq[k].mode = 0u;
+                x->daq[k].selected = 0u;
+                x->daq[k].running = 0u;
+            }
+            x->alloc = 1u;
+        }
+        break;
+    case CMD_ALLOC_ODT:
+        if (len < 5u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if ((x->alloc != 1u) && (x->alloc != 2u)) {
+            out = error(res, AJ_XCP_ERR_SEQUENCE);
+        } else if (get_u16(&cmd[2]) >= x->n_daq) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else if (x->daq[get_u16(&cmd[2])].n_odt != 0u) {
+            out = error(res, AJ_XCP_ERR_SEQUENCE); /* once per list */
+        } else if (((uint32_t)x->n_odt + cmd[4]) > AJ_XCP_MAX_ODT) {
+            out = error(res, AJ_XCP_ERR_MEMORY_OVERFLOW);
+        } else {
+            aj_xcp_daq_t *d = &x->daq[get_u16(&cmd[2])];
+            d->first_odt = x->n_odt;
+            d->n_odt = cmd[4];
+            for (k = 0u; k < cmd[4]; ++k) {
+                x->odt[x->n_odt + k].first_entry = 0u;
+                x->odt[x->n_odt + k].n_entries = 0u;
+            }
+            x->n_odt = (uint16_t)(x->n_odt + cmd[4]);
+            x->alloc = 2u;
+        }
+        break;
+    case CMD_ALLOC_ODT_ENTRY:
+        if (len < 6u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if ((x->alloc != 2u) && (x->alloc != 3u)) {
+            out = error(res, AJ_XCP_ERR_SEQUENCE);
+        } else if ((get_u16(&cmd[2]) >= x->n_daq) || (cmd[4] >= x->daq[get_u16(&cmd[2])].n_odt)) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else {
+            aj_xcp_odt_t *o = &x->odt[x->daq[get_u16(&cmd[2])].first_odt + cmd[4]];
+            if (o->n_entries != 0u) {
+                out = error(res, AJ_XCP_ERR_SEQUENCE);
+            } else if (((uint32_t)x->n_entries + cmd[5]) > AJ_XCP_MAX_ENTRIES) {
+                out = error(res, AJ_XCP_ERR_MEMORY_OVERFLOW);
+            } else {
+                o->first_entry = x->n_entries;
+                o->n_entries = cmd[5];
+                for (k = 0u; k < cmd[5]; ++k) {
+                    x->entry[x->n_entries + k].address = 0u;
+                    x->entry[x->n_entries + k].size = 0u;
+                }
+                x->n_entries = (uint16_t)(x->n_entries + cmd[5]);
+                x->alloc = 3u;
+            }
+        }
+        break;
+    case CMD_SET_DAQ_PTR:
+        if (len < 6u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if ((get_u16(&cmd[2]) >= x->n_daq) || (cmd[4] >= x->daq[get_u16(&cmd[2])].n_odt) ||
+                   (cmd[5] >= x->odt[x->daq[get_u16(&cmd[2])].first_odt + cmd[4]].n_entries)) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else {
+            const aj_xcp_odt_t *o = &x->odt[x->daq[get_u16(&cmd[2])].first_odt + cmd[4]];
+            x->ptr_daq = (uint16_t)get_u16(&cmd[2]);
+            x->ptr_entry = (uint16_t)(o->first_entry + cmd[5]);
+            x->ptr_end = (uint16_t)(o->first_entry + o->n_entries);
+            x->ptr_valid = 1u;
+        }
+        break;
+    case CMD_WRITE_DAQ:
+        if (len < 8u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if ((x->ptr_valid == 0u) || (x->ptr_entry >= x->ptr_end)) {
+            out = error(res, AJ_XCP_ERR_SEQUENCE); /* no SET_DAQ_PTR, or past the ODT's entries */
+        } else if (x->daq[x->ptr_daq].running != 0u) {
+            out = error(res, 0x11u); /* ERR_DAQ_ACTIVE */
+        } else if ((cmd[1] != 0xFFu) || (cmd[2] == 0u) || (cmd[2] > (AJ_XCP_MAX_DTO - 1u - AJ_XCP_TIMESTAMP_BYTES)) ||
+                   (cmd[3] != 0u)) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE); /* bit entries, sizes, extensions this slave has not */
+        } else if (find(x, get_u32(&cmd[4]), cmd[2]) == NULL) {
+            out = error(res, AJ_XCP_ERR_ACCESS_DENIED); /* nothing to measure there */
+        } else {
+            x->entry[x->ptr_entry].address = get_u32(&cmd[4]);
+            x->entry[x->ptr_entry].size = cmd[2];
+            x->ptr_entry++;
+        }
+        break;
+    case CMD_SET_DAQ_LIST_MODE:
+        if (len < 8u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if ((get_u16(&cmd[2]) >= x->n_daq) || (get_u16(&cmd[4]) >= AJ_XCP_EVENTS) || (cmd[6] == 0u)) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else if ((cmd[1] & (uint8_t)~DAQ_MODE_TIMESTAMP) != 0u) {
+            out = error(res, AJ_XCP_ERR_MODE_NOT_VALID); /* STIM, alternating, PID_OFF: not supported */
+        } else {
+            aj_xcp_daq_t *d = &x->daq[get_u16(&cmd[2])];
+            d->mode = cmd[1];
+            d->event = (uint16_t)get_u16(&cmd[4]);
+            d->prescaler = cmd[6];
+            d->count = 0u;
+        }
+        break;
+    case CMD_START_STOP_DAQ_LIST:
+        if (len < 4u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if ((get_u16(&cmd[2]) >= x->n_daq) || (cmd[1] > 2u)) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else {
+            aj_xcp_daq_t *d = &x->daq[get_u16(&cmd[2])];
+            if (cmd[1] == 2u) {
+                d->selected = 1u;
+            } else {
+                d->running = cmd[1];
+                d->count = 0u;
+            }
+            res[1] = (uint8_t)(d->first_odt & 0xFFu); /* FIRST_PID */
+            out = 2u;
+        }
+        break;
+    case CMD_START_STOP_SYNCH:
+        if (len < 2u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if (cmd[1] > 2u) {
+            out = error(res, AJ_XCP_ERR_MODE_NOT_VALID);
+        } else {
+            for (k = 0u; k < x->n_daq; ++k) {
+                if (cmd[1] == 0u) {
+                    x->daq[k].running = 0u;
+                } else if (x->daq[k].selected != 0u) {
+                    x->daq[k].running = (cmd[1] == 1u) ? 1u : 0u;
+                    x->daq[k].count = 0u;
+                } else {
+                    /* not selected: unchanged */
+                }
+                x->daq[k].selected = 0u;
+            }
+        }
+        break;
+    case CMD_GET_DAQ_PROCESSOR_INFO:
+        res[1] = DAQ_PROPERTIES;
+        res[2] = (uint8_t)(AJ_XCP_MAX_DAQ & 0xFFu); /* MAX_DAQ */
+        res[3] = (uint8_t)((AJ_XCP_MAX_DAQ >> 8) & 0xFFu);
+        res[4] = (uint8_t)(AJ_XCP_EVENTS & 0xFFu); /* MAX_EVENT_CHANNEL */
+        res[5] = 0u;
+        res[6] = 0u; /* MIN_DAQ */
+        res[7] = 0u; /* DAQ_KEY_BYTE: absolute ODT numbers */
+        out = 8u;
+        break;
+    default: /* CMD_GET_DAQ_RESOLUTION_INFO */
+        res[1] = 1u; /* granularity of an ODT entry, DAQ */
+        res[2] = (uint8_t)(AJ_XCP_MAX_DTO - 1u - AJ_XCP_TIMESTAMP_BYTES); /* largest ODT entry, DAQ */
+        res[3] = 1u;
+        res[4] = 0u; /* no STIM */
+        res[5] = TIMESTAMP_MODE;
+        res[6] = 1u; /* TIMESTAMP_TICKS */
+        res[7] = 0u;
+        out = 8u;
+        break;
+    }
+    return out;
+}
+
+/* The entries of ODT o fit one DTO after the PID and, on a list's first ODT with timestamps, the
+ * timestamp; their bytes from the page the ECU runs on, else 0 (the entry size is unknown). */
+static uint32_t odt_packet(const aj_xcp_t *x, const aj_xcp_odt_t *o, uint8_t pid, const uint8_t *ts, uint8_t *p,
+                           uint32_t cap)
+{
+    uint32_t n = 1u + ((ts != NULL) ? AJ_XCP_TIMESTAMP_BYTES : 0u);
+    uint32_t k;
+    for (k = 0u; k < o->n_entries; ++k) {
+        n += x->entry[o->first_entry + k].size;
+    }
+    if ((n > cap) || (n > AJ_XCP_MAX_DTO)) {
+        n = 0u;
+    } else {
+        uint32_t pos = 1u;
+        p[0] = pid;
+        if (ts != NULL) {
+            (void)memcpy(&p[1], ts, AJ_XCP_TIMESTAMP_BYTES);
+            pos += AJ_XCP_TIMESTAMP_BYTES;
+        }
+        for (k = 0u; k < o->n_entries; ++k) {
+            const aj_xcp_entry_t *e = &x->entry[o->first_entry + k];
+            const aj_xcp_region_t *r = find(x, e->address, e->size);
+            const uint8_t *src = NULL;
+            if (r != NULL) {
+                src = ((x->ecu_page == AJ_XCP_PAGE_REFERENCE) && (r->ref != NULL)) ? r->ref : r->working;
+                if (src == NULL) {
+                    src = r->ref;
+                }
+            }
+            if ((src != NULL) && (e->size > 0u)) {
+                (void)memcpy(&p[pos], &src[e->address - r->address], e->size);
+            } else if (e->size > 0u) {
+                (void)memset(&p[pos], 0, e->size);
+            } else {
+                /* an entry never written: no bytes */
+            }
+            pos += e->size;
+        }
+    }
+    return n;
+}
+
+uint32_t aj_xcp_event(aj_xcp_t *x, uint16_t event, uint32_t timestamp, uint8_t *buf, uint32_t cap,
+                      uint16_t *lengths, uint32_t max_packets)
+{
+    uint32_t packets = 0u;
+    uint32_t used = 0u;
+    uint32_t k;
+    uint32_t j;
+    uint8_t ts[AJ_XCP_TIMESTAMP_BYTES];
+    if ((x == NULL) || (buf == NULL) || (lengths == NULL) || (x->connected == 0u)) {
+        return 0u;
+    }
+    put_u32(ts, timestamp);
+    for (k = 0u; k < x->n_daq; ++k) {
+        aj_xcp_daq_t *d = &x->daq[k];
+        if ((d->running != 0u) && (d->event == event)) {
+            d->count++;
+            if (d->count >= d->prescaler) {
+                d->count = 0u;
+                for (j = 0u; (j < d->n_odt) && (packets < max_packets); ++j) {
+                    const uint8_t *stamp = ((j == 0u) && ((d->mode & DAQ_MODE_TIMESTAMP) != 0u)) ? ts : NULL;
+                    uint32_t n = odt_packet(x, &x->odt[d->first_odt + j], (uint8_t)((d->first_odt + j) & 0xFFu),
+                                            stamp, &buf[used], cap - used);
+                    if (n > 0u) {
+                        lengths[packets] = (uint16_t)n;
+                        used += n;
+                        packets++;
+                    }
+                }
+            }
+        }
+    }
+    return packets;
 }
 
 uint32_t aj_xcp_take_events(aj_xcp_t *x)
@@ -139,7 +454,7 @@ static uint32_t on_connect(aj_xcp_t *x, uint8_t *res)
     x->connected = 1u;
     x->events |= AJ_XCP_EVENT_CONNECTED;
     res[0] = AJ_XCP_PID_RES;
-    res[1] = RESOURCE_CAL_PAG;
+    res[1] = (uint8_t)(RESOURCE_CAL_PAG | RESOURCE_DAQ);
     res[2] = COMM_MODE_OPTIONAL; /* Intel byte order, byte granularity, no slave block mode */
     res[3] = (uint8_t)AJ_XCP_MAX_CTO;
     res[4] = (uint8_t)(AJ_XCP_MAX_DTO & 0xFFu);
@@ -222,6 +537,7 @@ uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *
     } else {
         switch (cmd[0]) {
         case CMD_DISCONNECT:
+            free_daq(x); /* the standard: DISCONNECT stops and clears the DAQ lists */
             x->connected = 0u;
             x->events |= AJ_XCP_EVENT_DISCONNECTED;
             res[0] = AJ_XCP_PID_RES;
@@ -229,7 +545,7 @@ uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *
             break;
         case CMD_GET_STATUS:
             res[0] = AJ_XCP_PID_RES;
-            res[1] = 0u; /* session status: no request pending, no DAQ running */
+            res[1] = (aj_xcp_daq_running(x) != 0u) ? 0x40u : 0u; /* session status: DAQ_RUNNING */
             res[2] = 0u; /* protection status: nothing locked */
             res[3] = 0u;
             res[4] = 0u; /* session configuration id */
@@ -323,6 +639,19 @@ uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *
                 res[3] = (cmd[1] == CAL_PAGE_ECU) ? x->ecu_page : x->xcp_page;
                 out = 4u;
             }
+            break;
+        case CMD_FREE_DAQ:
+        case CMD_ALLOC_DAQ:
+        case CMD_ALLOC_ODT:
+        case CMD_ALLOC_ODT_ENTRY:
+        case CMD_SET_DAQ_PTR:
+        case CMD_WRITE_DAQ:
+        case CMD_SET_DAQ_LIST_MODE:
+        case CMD_START_STOP_DAQ_LIST:
+        case CMD_START_STOP_SYNCH:
+        case CMD_GET_DAQ_PROCESSOR_INFO:
+        case CMD_GET_DAQ_RESOLUTION_INFO:
+            out = daq_command(x, cmd, len, res);
             break;
         default:
             out = error(res, AJ_XCP_ERR_CMD_UNKNOWN);

@@ -16,6 +16,11 @@
  * else is ERR_ACCESS_DENIED (outside every region: ERR_OUT_OF_RANGE), and a
  * transfer is never split across regions.
  *
+ * Dynamic DAQ: lists, ODTs and entries from static pools (AJ_XCP_MAX_*),
+ * one event channel (0, the loop's sample), absolute ODT numbers as PIDs,
+ * optional DWORD timestamps (1 us); aj_xcp_event samples the entries and
+ * returns the DTO packets for the transport to send.
+ *
  * What the slave never does: change what the loop runs on. A download and a
  * page switch set event bits (aj_xcp_take_events); the application applies
  * them between two samples, after the loop's map rules (aj_set_map in
@@ -56,6 +61,8 @@
 #define AJ_XCP_ERR_MODE_NOT_VALID 0x27u
 #define AJ_XCP_ERR_SEGMENT_NOT_VALID 0x28u
 #define AJ_XCP_ERR_SEQUENCE 0x29u
+#define AJ_XCP_ERR_DAQ_CONFIG 0x2Au
+#define AJ_XCP_ERR_MEMORY_OVERFLOW 0x30u
 
 typedef struct aj_xcp_region {
     uint32_t address;      /* XCP address of the first byte (extension 0) */
@@ -64,6 +71,35 @@ typedef struct aj_xcp_region {
     const uint8_t *ref;    /* page 1 bytes (const), or NULL: the working bytes on both pages */
     uint32_t flags;        /* AJ_XCP_WRITABLE */
 } aj_xcp_region_t;
+
+/* Dynamic DAQ pools (all lists together), and the one event channel: the
+ * loop's sample (aj_xcp_event after every aj_step). */
+#define AJ_XCP_MAX_DAQ 4u
+#define AJ_XCP_MAX_ODT 32u
+#define AJ_XCP_MAX_ENTRIES 256u
+#define AJ_XCP_EVENTS 1u
+#define AJ_XCP_TIMESTAMP_BYTES 4u /* DWORD, 1 us per tick, on the first ODT of a list with timestamps */
+
+typedef struct aj_xcp_entry {
+    uint32_t address;
+    uint32_t size; /* bytes */
+} aj_xcp_entry_t;
+
+typedef struct aj_xcp_odt {
+    uint16_t first_entry;
+    uint16_t n_entries;
+} aj_xcp_odt_t;
+
+typedef struct aj_xcp_daq {
+    uint16_t first_odt; /* absolute ODT number of its first ODT: the PID of its first DTO */
+    uint16_t n_odt;
+    uint16_t event;
+    uint16_t prescaler;
+    uint16_t count;     /* events since the last sample, for the prescaler */
+    uint8_t mode;       /* 0x10: timestamp */
+    uint8_t selected;   /* by START_STOP_DAQ_LIST(select), for START_STOP_SYNCH */
+    uint8_t running;
+} aj_xcp_daq_t;
 
 typedef struct aj_xcp {
     const aj_xcp_region_t *regions; /* the address map, caller's storage */
@@ -76,6 +112,19 @@ typedef struct aj_xcp {
     uint8_t ecu_page;     /* page the ECU should run on */
     uint8_t xcp_page;     /* page uploads read and downloads address */
     uint8_t rejected;     /* set by the application: the last working page was not activated */
+    /* DAQ: lists, ODTs, entries; the allocation stage (0 freed, 1 lists, 2 ODTs, 3 entries); the DAQ
+     * pointer of WRITE_DAQ. */
+    uint16_t n_daq;
+    uint16_t n_odt;
+    uint16_t n_entries;
+    uint8_t alloc;
+    uint8_t ptr_valid;
+    uint16_t ptr_daq;
+    uint16_t ptr_entry;   /* absolute entry index */
+    uint16_t ptr_end;     /* one past the ODT's last entry */
+    aj_xcp_daq_t daq[AJ_XCP_MAX_DAQ];
+    aj_xcp_odt_t odt[AJ_XCP_MAX_ODT];
+    aj_xcp_entry_t entry[AJ_XCP_MAX_ENTRIES];
 } aj_xcp_t;
 
 /* Initialise x (disconnected, both pages the working page) for the address
@@ -90,5 +139,16 @@ uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *
 
 /* The AJ_XCP_EVENT_* bits since the last call, cleared. */
 uint32_t aj_xcp_take_events(aj_xcp_t *x);
+
+/* Event channel `event` occurred at `timestamp` (us): the DTO packets of
+ * every running DAQ list on it (the prescaler's turn), sampled now, written
+ * one after the other to buf[0..cap-1], the length of each to lengths[]
+ * (at most max_packets). Returns the number of packets; what does not fit
+ * is not sent (no partial packet). */
+uint32_t aj_xcp_event(aj_xcp_t *x, uint16_t event, uint32_t timestamp, uint8_t *buf, uint32_t cap,
+                      uint16_t *lengths, uint32_t max_packets);
+
+/* A DAQ list is running. */
+uint32_t aj_xcp_daq_running(const aj_xcp_t *x);
 
 #endif /* AJ_XCP_H */

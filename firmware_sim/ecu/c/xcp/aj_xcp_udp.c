@@ -38,6 +38,7 @@ uint32_t aj_xcp_sizeof(void);
 int aj_xcp_udp_open(aj_xcp_udp_t *u, const char *ip, uint16_t port);
 uint16_t aj_xcp_udp_port(const aj_xcp_udp_t *u);
 uint32_t aj_xcp_udp_poll(aj_xcp_udp_t *u, aj_xcp_t *x, uint32_t max_datagrams);
+uint32_t aj_xcp_udp_event(aj_xcp_udp_t *u, aj_xcp_t *x, uint16_t event, uint32_t timestamp);
 void aj_xcp_udp_close(aj_xcp_udp_t *u);
 
 uint32_t aj_xcp_udp_sizeof(void)
@@ -140,6 +141,45 @@ uint32_t aj_xcp_udp_poll(aj_xcp_udp_t *u, aj_xcp_t *x, uint32_t max_datagrams)
         }
     }
     return handled;
+}
+
+/* Event channel `event` at `timestamp` (us): the DTO packets of the running
+ * DAQ lists to the master that last sent a command, framed, as many per
+ * datagram as fit. Returns the packets sent. */
+uint32_t aj_xcp_udp_event(aj_xcp_udp_t *u, aj_xcp_t *x, uint16_t event, uint32_t timestamp)
+{
+    uint8_t dto[DATAGRAM_MAX * 4u];
+    uint16_t lengths[AJ_XCP_MAX_ODT];
+    uint8_t out[DATAGRAM_MAX];
+    uint32_t n;
+    uint32_t k;
+    uint32_t pos = 0u;
+    uint32_t n_out = 0u;
+    uint32_t sent = 0u;
+    if ((u == NULL) || (x == NULL) || (u->fd < 0) || (u->have_master == 0u)) {
+        return 0u;
+    }
+    n = aj_xcp_event(x, event, timestamp, dto, (uint32_t)sizeof dto, lengths, AJ_XCP_MAX_ODT);
+    for (k = 0u; k < n; ++k) {
+        uint32_t len = lengths[k];
+        if ((n_out + HEADER + len) > sizeof out) {
+            (void)sendto(u->fd, out, n_out, 0, (const struct sockaddr *)&u->master, sizeof u->master);
+            n_out = 0u;
+        }
+        out[n_out] = (uint8_t)(len & 0xFFu);
+        out[n_out + 1u] = (uint8_t)((len >> 8) & 0xFFu);
+        out[n_out + 2u] = (uint8_t)(u->ctr & 0xFFu);
+        out[n_out + 3u] = (uint8_t)((u->ctr >> 8) & 0xFFu);
+        memcpy(&out[n_out + HEADER], &dto[pos], len);
+        n_out += HEADER + len;
+        pos += len;
+        u->ctr++;
+        sent++;
+    }
+    if (n_out > 0u) {
+        (void)sendto(u->fd, out, n_out, 0, (const struct sockaddr *)&u->master, sizeof u->master);
+    }
+    return sent;
 }
 
 void aj_xcp_udp_close(aj_xcp_udp_t *u)
