@@ -35,6 +35,9 @@ def register(sub) -> None:
     p.add_argument("--controller", default="empc", choices=CONTROLLERS, help="controller (default: empc)")
     p.add_argument("--precision", default="float", choices=("float", "double"),
                    help="real type of the C loop (default: float, what an ECU runs; the A2L says FLOAT64 for double)")
+    p.add_argument("--sensors", metavar="ideal|realistic|FILE",
+                   help="what the loop reads: the ideal or realistic preset, or a YAML file holding a sensors "
+                   "section (default: the map's config's sensors section)")
     p.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="seconds to wait for a master to connect before the run starts (default: 10; the run "
                    "starts without one after that)")
@@ -81,6 +84,9 @@ def run(args) -> int:
                               f"(the first is at {scenario.events[0].time:g} s)")
         scenario = type(scenario)(**{**scenario.model_dump(), "duration": args.duration,
                                      "events": [e.model_dump() for e in events]})
+    from calib.sensor_config import sensors_option
+
+    sensors = sensors_option(args.sensors, dataset.config.sensors)
     outdir = Path(args.output) if args.output else Path(f"{dataset.name}_sil")
     from firmware_sim.sil.run import run_sil
 
@@ -90,7 +96,7 @@ def run(args) -> int:
     try:
         summary = run_sil(dataset, scenario, outdir, host=host, port=port, controller=args.controller,
                           precision=args.precision, realtime=args.realtime, wait=args.wait, linger=args.linger,
-                          start=args.start,
+                          start=args.start, sensors=sensors,
                           announce=announce)
     except OSError as exc:
         raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None

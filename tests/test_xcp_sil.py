@@ -128,10 +128,13 @@ def _spec_run(dataset, switches: list[tuple[int, object]]):
 
 
 def test_epk_table_upload_and_refused_writes(tmp_path):
-    """CONNECT; GET_ID(EPK) + UPLOAD gives the A2L's EPK (another map's A2L is told apart); a whole table
-    uploaded from its A2L address equals the sidecar in float32 bit for bit; writes outside the
-    calibration memory are ERR_ACCESS_DENIED, on the reference page ERR_WRITE_PROTECTED; an unknown
-    command is ERR_CMD_UNKNOWN; GET/SET_CAL_PAGE round-trip."""
+    """The A2L of the running build passes a2ltool --check --strict. CONNECT; GET_ID(EPK) + UPLOAD gives the
+    A2L's EPK (another map's A2L is told apart); a whole table uploaded from its A2L address equals the
+    sidecar in float32 bit for bit; writes outside the calibration memory (the axes too: not
+    calibratable here, so no non-monotonic axis can be downloaded) are ERR_ACCESS_DENIED, on the
+    reference page ERR_WRITE_PROTECTED; an unknown command, an upload longer than allowed, a packet
+    shorter than its header, a DOWNLOAD before SET_MTA, a DAQ list on a missing event give their error
+    packets and the slave keeps serving; GET/SET_CAL_PAGE round-trip."""
     from pyxcp.types import Command, XcpResponseError
 
     server = Server(tmp_path / "out")
@@ -175,9 +178,24 @@ def test_epk_table_upload_and_refused_writes(tmp_path):
             x.shortDownload(objects[f"{NAME}_K0"][0], 0, b"\x00\x00\x80\x3f")
         assert _error_code(err.value) == 0x23  # ERR_WRITE_PROTECTED
         x.setCalPage(0x02, 0, 0)
+        bad = [((Command.PROGRAM_START,), 0x20),  # not a command of a calibration slave: ERR_CMD_UNKNOWN
+               ((Command.SHORT_UPLOAD, 248, 0, 0, *objects[f"{NAME}_K0"][0].to_bytes(4, "little")), 0x22),  # too long
+               ((Command.SHORT_UPLOAD, 4, 0, 0), 0x21),  # shorter than its header: ERR_CMD_SYNTAX
+               ((Command.SET_DAQ_LIST_MODE, 0x10, 0, 0, 7, 0, 1, 0), 0x22)]  # no such list / event
+        for request, code in bad:
+            with pytest.raises(XcpResponseError) as err:
+                x.transport.request(*request)
+            assert _error_code(err.value) == code, request
+        x.setMta(0)  # a DOWNLOAD before a SET_MTA to calibration memory (the MTA at 0)
         with pytest.raises(XcpResponseError) as err:
-            x.transport.request(Command.PROGRAM_START)  # not a command of a calibration slave
-        assert _error_code(err.value) == 0x20  # ERR_CMD_UNKNOWN
+            x.download(b"\x00\x00\x80\x3f")
+        assert _error_code(err.value) == 0x24
+        x.freeDaq()
+        x.allocDaq(1)
+        with pytest.raises(XcpResponseError) as err:  # a DAQ list on an event the slave does not have
+            x.setDaqListMode(daq_list_number=0, mode=0x10, event_channel_number=3, prescaler=1, priority=0)
+        assert _error_code(err.value) == 0x22
+        assert x.getId(5).length == len(a2l_epk)  # and the slave keeps serving
         x.disconnect()
     summary = server.summary()
     assert summary["connected"] and summary["activations"] == []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from calib.sensor_config import describe_sensors
 from codegen.epk import epk_string, loop_abi_version
 from codegen.files import write_files_atomic
 from codegen.render import render_map
@@ -19,7 +20,7 @@ __all__ = ["run_sil"]
 
 def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str = "empc", precision: str = "float",
             realtime: bool = False, wait: float = 10.0, linger: float = 2.0, start: str = "connect",
-            announce=None) -> dict:
+            sensors=None, announce=None) -> dict:
     """Serve the C loop over XCP while it runs ``scenario`` with the plant.
 
     Parameters
@@ -43,6 +44,8 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     start : {"connect", "daq"}
         The run's first sample: right after the master's CONNECT, or when it starts a DAQ list (to record
         the whole run; within ``wait`` s of the CONNECT, else it starts then).
+    sensors : calib.sensor_config.Sensors, optional
+        What the loop reads (:mod:`firmware_sim.vehicle.sensors`); default ideal.
     announce : callable, optional
         ``announce(port, a2l_path)`` once the A2L is written and the port bound.
 
@@ -66,12 +69,13 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
         if connected and start == "daq":
             server.wait_for_daq(wait)
         loop = XcpLoop(CLoop(library, controller), server, realtime=realtime)
-        result = simulate(scenario, loop, scenario_plant(dataset.config, scenario))
+        result = simulate(scenario, loop, scenario_plant(dataset.config, scenario), sensors=sensors)
         server.linger(linger)
     finally:
         server.close()
     summary = {"map": dataset.name, "hash": digest, "epk": epk, "controller": controller, "precision": precision,
-               "scenario": scenario.name, "start": start, "duration_s": scenario.duration, "samples": loop.k, "xcp": f"{host}:{server.port}",
+               "scenario": scenario.name, "start": start,
+               "sensors": "ideal" if sensors is None else describe_sensors(sensors), "duration_s": scenario.duration, "samples": loop.k, "xcp": f"{host}:{server.port}",
                "connected": connected, "activations": [a.as_dict() for a in loop.activations],
                "trace": loop.trace}
     write_files_atomic(outdir, {"sil.json": (json.dumps(summary, indent=1) + "\n").encode("utf-8"),
