@@ -35,6 +35,7 @@ MAKERS = {
     "identify_speed": "python -m bench.record identify_speed -- python bench/identify_speed.py --json {json}",
     "blend_layout_target": "python -m bench.record blend_layout_target -- python bench/blend_layout_target.py "
                            "--json {json}",
+    "xcp_figures": "python -m bench.record xcp_figures -- python bench/xcp_figures.py --json {json}",
 }
 
 
@@ -701,6 +702,25 @@ def campaign_1e7(res: Results) -> str:
         "many Parquet files written by the client.\n")
 
 
+def xcp_figures(res: Results) -> str:
+    """Round trip, DAQ throughput and target size of the XCP slave (docs/xcp.md)."""
+    rec = res.file("xcp_figures")
+    f = rec["figures"]
+    rows = [[label, f"{sig(f[k]['median_us'])} us", f"{sig(f[k]['min_us'])} us", f"{sig(f[k]['p99_us'])} us"]
+            for k, label in (("rtt_pyxcp", "pyxcp `shortUpload(4)`"),
+                             ("rtt_bare", "the same packet from a bare UDP socket"))]
+    d, t = f["daq"], f["target"]
+    return (f"`{MAKERS['xcp_figures']}` ({when(rec)}; {f['rtt_pyxcp']['n']} requests each, the server polling "
+            f"every {f['server_poll_while_waiting_s'] * 1e3:g} ms while it waits for the DAQ start):\n\n"
+            + _table(["SHORT_UPLOAD round trip on loopback", "median", "min", "99th percentile"], rows)
+            + f"\nDAQ: one list of {d['entries']} measurements ({d['payload_bytes']} B per sample) at the loop's "
+            f"event while the thesis scenario runs unpaced: {sig(d['samples_per_s'])} samples/s, "
+            f"{sig(d['bytes_per_s'] / 1e3)} kB/s of payload received by pyxcp, {d['samples_received']} of "
+            f"{d['samples_run']} samples ({d['lost']} lost). On the Cortex-M4F (`{t['flags']}`): `aj_xcp.o` "
+            f"{t['text_b']} B `.text`, {t['rodata_b']} B `.rodata`, {t['data_b']} B `.data`/`.bss`; the caller's "
+            f"`aj_xcp_t` {t['ctx_b']} B of RAM with every DAQ pool.\n")
+
+
 #: Block name -> function. The pages place them with <!-- bench:NAME:begin/end -->.
 BLOCKS = {
     "run-conditions": run_conditions,
@@ -724,6 +744,7 @@ BLOCKS = {
     "campaign-scale": campaign_scale,
     "campaign-1e5": campaign_1e5,
     "campaign-1e7": campaign_1e7,
+    "xcp-figures": xcp_figures,
 }
 
 

@@ -40,6 +40,8 @@ EVENT_WRITTEN, EVENT_ECU_PAGE, EVENT_CONNECTED, EVENT_DISCONNECTED = 0x01, 0x02,
 PAGE_WORKING, PAGE_REFERENCE = 0, 1
 #: Datagrams answered per poll at most: every loop in the server is bounded.
 MAX_DATAGRAMS = 64
+#: Poll period while the server waits for a master, for the DAQ start or lingers, s.
+POLL_S = 0.0002
 
 
 class Region(ctypes.Structure):
@@ -150,11 +152,11 @@ class XcpServer:
         return events
 
     def wait_for_master(self, timeout: float) -> bool:
-        """Serve until a master connects or ``timeout`` s passed (polls every millisecond)."""
+        """Serve until a master connects or ``timeout`` s passed (polls every :data:`POLL_S`)."""
         end = time.monotonic() + timeout
         while not self.connected and time.monotonic() < end:
             self.poll()
-            time.sleep(0.001)
+            time.sleep(POLL_S)
         return self.connected
 
     def wait_for_daq(self, timeout: float) -> bool:
@@ -162,7 +164,7 @@ class XcpServer:
         end = time.monotonic() + timeout
         while self.connected and not self.lib.aj_xcp_daq_running(ctypes.byref(self.slave)) and time.monotonic() < end:
             self.poll()
-            time.sleep(0.001)
+            time.sleep(POLL_S)
         return bool(self.lib.aj_xcp_daq_running(ctypes.byref(self.slave)))
 
     def linger(self, timeout: float) -> None:
@@ -170,7 +172,7 @@ class XcpServer:
         end = time.monotonic() + timeout
         while self.connected and time.monotonic() < end:
             self.poll()
-            time.sleep(0.001)
+            time.sleep(POLL_S)
 
     def daq_event(self, timestamp_us: int) -> int:
         """The loop's sample happened (event channel 0): the running DAQ lists' DTOs to the master."""
