@@ -36,12 +36,15 @@ def _analysed_files():
     """``{file name: repository path}`` of what is analysed, as one folder the
     way the firmware bundle has it: every C source and header of
     firmware_sim/ecu/c/ (the loop, its map type, and the simulation-only batch
-    entry point of the ctypes binding) and the generated default map (its
+    entry point of the ctypes binding), the XCP slave's protocol layer
+    (firmware_sim/ecu/c/xcp/aj_xcp.c, .h) and the generated default map (its
     source, header and record layout) from maps/."""
     loop = sorted(p for p in (REPO / "firmware_sim" / "ecu" / "c").iterdir() if p.suffix in (".c", ".h"))
+    # The XCP slave's protocol layer (reusable in an ECU); its POSIX UDP platform layer is host-only.
+    xcp = [REPO / "firmware_sim" / "ecu" / "c" / "xcp" / name for name in ("aj_xcp.c", "aj_xcp.h")]
     generated = [REPO / "maps" / name for name in ("thesis_van.c", "thesis_van.h", "aj_record.h")]
-    files = {p.name: p.relative_to(REPO).as_posix() for p in loop + generated}
-    assert len(files) == len(loop) + len(generated), "two analysed files of one name"
+    files = {p.name: p.relative_to(REPO).as_posix() for p in loop + xcp + generated}
+    assert len(files) == len(loop) + len(xcp) + len(generated), "two analysed files of one name"
     return files
 
 

@@ -2,8 +2,9 @@
 #
 # Checked by tests/test_c_static.py: cppcheck (PyPI cppcheck-py) with its
 # MISRA addon over every C source and header of firmware_sim/ecu/c/ (the loop,
-# its map type, the simulation-only aj_sim_batch.c) and the generated default
-# map (maps/thesis_van.c, thesis_van.h, aj_record.h), float and double build.
+# its map type, the simulation-only aj_sim_batch.c), the XCP slave's protocol
+# layer (xcp/aj_xcp.c, aj_xcp.h) and the generated default map
+# (maps/thesis_van.c, thesis_van.h, aj_record.h), float and double build.
 # Every message must be covered by an entry, and every entry must cover
 # exactly `count` messages: an undocumented message fails the test, and so
 # does an entry that no longer matches (a stale deviation).
@@ -44,6 +45,34 @@ deviations:
     reason: >-
       Simulation-only entry point of the ctypes binding (not in the firmware
       bundle): its only caller is Python, outside every translation unit.
+  - rule: "8.7"
+    file: firmware_sim/ecu/c/xcp/aj_xcp.c
+    symbol: aj_xcp_init
+    count: 1
+    reason: >-
+      Public function of the XCP protocol layer (aj_xcp.h): sets up the slave; called by the platform layer or the ECU's start-up code, outside the
+      analysed translation units (the UDP layer is host-only and not analysed).
+  - rule: "8.7"
+    file: firmware_sim/ecu/c/xcp/aj_xcp.c
+    symbol: aj_xcp_command
+    count: 1
+    reason: >-
+      Public function of the XCP protocol layer (aj_xcp.h): the protocol layer's entry point; called by the transport (aj_xcp_udp.c, an ECU's Ethernet or CAN driver), outside the
+      analysed translation units (the UDP layer is host-only and not analysed).
+  - rule: "8.7"
+    file: firmware_sim/ecu/c/xcp/aj_xcp.c
+    symbol: aj_xcp_take_events
+    count: 1
+    reason: >-
+      Public function of the XCP protocol layer (aj_xcp.h): called by the application between two samples to apply downloads and page switches, outside the
+      analysed translation units (the UDP layer is host-only and not analysed).
+  - rule: "8.7"
+    file: firmware_sim/ecu/c/xcp/aj_xcp.c
+    symbol: aj_xcp_event
+    count: 1
+    reason: >-
+      Public function of the XCP protocol layer (aj_xcp.h): called by the transport after every loop sample to send the DAQ lists, outside the
+      analysed translation units (the UDP layer is host-only and not analysed).
   - rule: "2.5"
     file: firmware_sim/ecu/c/aj_loop.h
     symbol: AJ_CTRL_FF

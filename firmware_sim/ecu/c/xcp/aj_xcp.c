@@ -157,9 +157,9 @@ void aj_xcp_init(aj_xcp_t *x, const aj_xcp_region_t *regions, uint32_t n_regions
 
 uint32_t aj_xcp_daq_running(const aj_xcp_t *x)
 {
-    uint32_t k;
     uint32_t running = 0u;
     if (x != NULL) {
+        uint32_t k;
         for (k = 0u; k < x->n_daq; ++k) {
             running |= x->daq[k].running;
         }
@@ -276,7 +276,7 @@ static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8
         } else if ((x->ptr_valid == 0u) || (x->ptr_entry >= x->ptr_end)) {
             out = error(res, AJ_XCP_ERR_SEQUENCE); /* no SET_DAQ_PTR, or past the ODT's entries */
         } else if (x->daq[x->ptr_daq].running != 0u) {
-            out = error(res, 0x11u); /* ERR_DAQ_ACTIVE */
+            out = error(res, AJ_XCP_ERR_DAQ_ACTIVE);
         } else if ((cmd[1] != 0xFFu) || (cmd[2] == 0u) || (cmd[2] > (AJ_XCP_MAX_DTO - 1u - AJ_XCP_TIMESTAMP_BYTES)) ||
                    (cmd[3] != 0u)) {
             out = error(res, AJ_XCP_ERR_OUT_OF_RANGE); /* bit entries, sizes, extensions this slave has not */
@@ -342,7 +342,7 @@ static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8
     case CMD_GET_DAQ_PROCESSOR_INFO:
         res[1] = DAQ_PROPERTIES;
         res[2] = (uint8_t)(AJ_XCP_MAX_DAQ & 0xFFu); /* MAX_DAQ */
-        res[3] = (uint8_t)((AJ_XCP_MAX_DAQ >> 8) & 0xFFu);
+        res[3] = (uint8_t)(((uint32_t)AJ_XCP_MAX_DAQ >> 8u) & 0xFFu);
         res[4] = (uint8_t)(AJ_XCP_EVENTS & 0xFFu); /* MAX_EVENT_CHANNEL */
         res[5] = 0u;
         res[6] = 0u; /* MIN_DAQ */
@@ -368,8 +368,11 @@ static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8
 static uint32_t odt_packet(const aj_xcp_t *x, const aj_xcp_odt_t *o, uint8_t pid, const uint8_t *ts, uint8_t *p,
                            uint32_t cap)
 {
-    uint32_t n = 1u + ((ts != NULL) ? AJ_XCP_TIMESTAMP_BYTES : 0u);
+    uint32_t n = 1u;
     uint32_t k;
+    if (ts != NULL) {
+        n += AJ_XCP_TIMESTAMP_BYTES;
+    }
     for (k = 0u; k < o->n_entries; ++k) {
         n += x->entry[o->first_entry + k].size;
     }
@@ -409,28 +412,27 @@ uint32_t aj_xcp_event(aj_xcp_t *x, uint16_t event, uint32_t timestamp, uint8_t *
                       uint16_t *lengths, uint32_t max_packets)
 {
     uint32_t packets = 0u;
-    uint32_t used = 0u;
-    uint32_t k;
-    uint32_t j;
-    uint8_t ts[AJ_XCP_TIMESTAMP_BYTES];
-    if ((x == NULL) || (buf == NULL) || (lengths == NULL) || (x->connected == 0u)) {
-        return 0u;
-    }
-    put_u32(ts, timestamp);
-    for (k = 0u; k < x->n_daq; ++k) {
-        aj_xcp_daq_t *d = &x->daq[k];
-        if ((d->running != 0u) && (d->event == event)) {
-            d->count++;
-            if (d->count >= d->prescaler) {
-                d->count = 0u;
-                for (j = 0u; (j < d->n_odt) && (packets < max_packets); ++j) {
-                    const uint8_t *stamp = ((j == 0u) && ((d->mode & DAQ_MODE_TIMESTAMP) != 0u)) ? ts : NULL;
-                    uint32_t n = odt_packet(x, &x->odt[d->first_odt + j], (uint8_t)((d->first_odt + j) & 0xFFu),
-                                            stamp, &buf[used], cap - used);
-                    if (n > 0u) {
-                        lengths[packets] = (uint16_t)n;
-                        used += n;
-                        packets++;
+    if ((x != NULL) && (buf != NULL) && (lengths != NULL) && (x->connected != 0u)) {
+        uint32_t used = 0u;
+        uint32_t k;
+        uint8_t ts[AJ_XCP_TIMESTAMP_BYTES];
+        put_u32(ts, timestamp);
+        for (k = 0u; k < x->n_daq; ++k) {
+            aj_xcp_daq_t *d = &x->daq[k];
+            if ((d->running != 0u) && (d->event == event)) {
+                d->count++;
+                if (d->count >= d->prescaler) {
+                    uint32_t j;
+                    d->count = 0u;
+                    for (j = 0u; (j < d->n_odt) && (packets < max_packets); ++j) {
+                        const uint8_t *stamp = ((j == 0u) && ((d->mode & DAQ_MODE_TIMESTAMP) != 0u)) ? ts : NULL;
+                        uint32_t n = odt_packet(x, &x->odt[d->first_odt + j], (uint8_t)((d->first_odt + j) & 0xFFu),
+                                                stamp, &buf[used], cap - used);
+                        if (n > 0u) {
+                            lengths[packets] = (uint16_t)n;
+                            used += n;
+                            packets++;
+                        }
                     }
                 }
             }
@@ -458,7 +460,7 @@ static uint32_t on_connect(aj_xcp_t *x, uint8_t *res)
     res[2] = COMM_MODE_OPTIONAL; /* Intel byte order, byte granularity, no slave block mode */
     res[3] = (uint8_t)AJ_XCP_MAX_CTO;
     res[4] = (uint8_t)(AJ_XCP_MAX_DTO & 0xFFu);
-    res[5] = (uint8_t)((AJ_XCP_MAX_DTO >> 8) & 0xFFu);
+    res[5] = (uint8_t)(((uint32_t)AJ_XCP_MAX_DTO >> 8u) & 0xFFu);
     res[6] = VERSION_1;
     res[7] = VERSION_1;
     return 8u;
@@ -504,7 +506,8 @@ static uint32_t download(aj_xcp_t *x, uint32_t address, uint32_t n, const uint8_
 static uint32_t set_cal_page(aj_xcp_t *x, uint8_t mode, uint8_t segment, uint8_t page, uint8_t *res)
 {
     uint32_t out = 1u;
-    if ((mode & (CAL_PAGE_ECU | CAL_PAGE_XCP)) == 0u || (mode & (uint8_t)~(CAL_PAGE_ECU | CAL_PAGE_XCP | CAL_PAGE_ALL)) != 0u) {
+    if (((mode & (CAL_PAGE_ECU | CAL_PAGE_XCP)) == 0u) ||
+        ((mode & (uint8_t)~(CAL_PAGE_ECU | CAL_PAGE_XCP | CAL_PAGE_ALL)) != 0u)) {
         out = error(res, AJ_XCP_ERR_MODE_NOT_VALID);
     } else if ((segment != 0u) && ((mode & CAL_PAGE_ALL) == 0u)) {
         out = error(res, AJ_XCP_ERR_SEGMENT_NOT_VALID);

@@ -52,6 +52,7 @@
 #define AJ_XCP_PID_RES 0xFFu
 #define AJ_XCP_PID_ERR 0xFEu
 #define AJ_XCP_ERR_CMD_SYNCH 0x00u
+#define AJ_XCP_ERR_DAQ_ACTIVE 0x11u
 #define AJ_XCP_ERR_CMD_UNKNOWN 0x20u
 #define AJ_XCP_ERR_CMD_SYNTAX 0x21u
 #define AJ_XCP_ERR_OUT_OF_RANGE 0x22u
@@ -61,7 +62,6 @@
 #define AJ_XCP_ERR_MODE_NOT_VALID 0x27u
 #define AJ_XCP_ERR_SEGMENT_NOT_VALID 0x28u
 #define AJ_XCP_ERR_SEQUENCE 0x29u
-#define AJ_XCP_ERR_DAQ_CONFIG 0x2Au
 #define AJ_XCP_ERR_MEMORY_OVERFLOW 0x30u
 
 typedef struct aj_xcp_region {
