@@ -255,12 +255,21 @@ def test_a_page_that_breaks_the_map_rules_is_not_activated(tmp_path):
     with _master(server.port) as x:
         x.connect()
         assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 0
+        def status_after_the_next_samples():
+            # the server applies a download between two samples: wait until it has (bounded)
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                status = int(np.frombuffer(x.shortUpload(4, status_address), "<u4")[0])
+                if status != 0:
+                    return status
+                time.sleep(0.005)
+            return 0
+
         x.shortDownload(objects[f"{NAME}_K0"][0] + 8 * 13, 0, np.float64(np.nan).tobytes())
-        time.sleep(0.1)
-        assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 2
+        assert status_after_the_next_samples() == 2
         x.shortDownload(objects[f"{NAME}_ts"][0], 0, np.float64(0.02).tobytes())
         time.sleep(0.1)
-        assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 2
+        assert status_after_the_next_samples() == 2
         x.disconnect()
     summary = server.summary()
     acts = summary["activations"]
