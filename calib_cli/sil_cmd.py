@@ -52,7 +52,7 @@ def register(sub) -> None:
 
 def _endpoint(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
+    if not sep or not (port.isascii() and port.isdigit()) or not 0 <= int(port) <= 65535:
         raise ConfigError(f"--xcp {text}: expected HOST:PORT with a port 0-65535, e.g. 127.0.0.1:5555")
     return host, int(port)
 

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is requ
 
 MAX_CTO = 248
 GUARD = 16
-ERRORS = {0x00, 0x11, 0x20, 0x21, 0x22, 0x23, 0x24, 0x26, 0x27, 0x28, 0x29, 0x30}
+ERRORS = {0x00, 0x11, 0x20, 0x21, 0x22, 0x23, 0x24, 0x26, 0x27, 0x28, 0x29, 0x2A, 0x30}
 #: Regions: (address, size, writable, two pages).
 REGIONS = ((0x1000, 40, False, False), (0x2000, 300, True, True), (0x3000, 64, False, True),
            (0x4000, 32, True, False))
@@ -82,7 +82,8 @@ _ADDRESSES = st.sampled_from(sorted({v & 0xFFFFFFFF for a, s, *_ in REGIONS
                                      for v in (a - 1, a, a + 1, a + s - 4, a + s - 1, a + s, a + s + 1)}
                                     | {0, 0xFFFFFFFF, 0xFFFFFFFC}))
 _CODES = st.sampled_from([0xFF, 0xFE, 0xFD, 0xFC, 0xFB, 0xFA, 0xF6, 0xF5, 0xF4, 0xF0, 0xED, 0xEB, 0xEA,
-                          0xD6, 0xD5, 0xD4, 0xD3, 0xE2, 0xE1, 0xE0, 0xDE, 0xDD, 0xDA, 0xD9, 0xD2, 0x00, 0x7F])
+                          0xD6, 0xD5, 0xD4, 0xD3, 0xE2, 0xE1, 0xE0, 0xDE, 0xDD, 0xDA, 0xD9, 0xE3, 0xDF, 0xD2, 0x00,
+                          0x7F])
 
 
 @st.composite
@@ -220,3 +221,31 @@ def test_dynamic_daq_samples_the_entries_at_the_event(lib):
     assert cmd(0xDD, 0) == b"\xff" and _event(lib, slave)[0] == []  # stop all
     assert cmd(0xDE, 1, 0, 0) == b"\xff\x00" and len(_event(lib, slave)[0]) == 2  # start one list
     assert cmd(0xFE) == b"\xff" and _event(lib, slave)[0] == []  # DISCONNECT clears DAQ
+
+
+def test_an_odt_that_would_not_fit_one_dto_is_refused(lib):
+    """WRITE_DAQ past MAX_DTO for its ODT (the PID, room for a timestamp on a list's first ODT, the entries):
+    ERR_DAQ_CONFIG; 32 ODTs at their largest all arrive in one event."""
+    mem = Memory()
+    slave = _slave(lib)
+    lib.aj_xcp_init(ctypes.byref(slave), mem.regions, len(REGIONS), 0x1000, 39)
+
+    def cmd(*b):
+        return _command(lib, slave, bytes(b))[1]
+
+    cmd(0xFF, 0)
+    assert cmd(0xD6) == b"\xff" and cmd(0xD5, 0, 1, 0) == b"\xff" and cmd(0xD4, 0, 0, 0, 32) == b"\xff"
+    for j in range(32):
+        assert cmd(0xD3, 0, 0, 0, j, 2) == b"\xff"
+    assert cmd(0xE2, 0, 0, 0, 0, 0) == b"\xff"
+    assert cmd(0xE1, 0xFF, 243, 0, *struct.pack("<I", 0x2000)) == b"\xff"  # 1 + 4 + 243 = 248
+    assert cmd(0xE1, 0xFF, 1, 0, *struct.pack("<I", 0x2000)) == b"\xfe\x2a"  # one byte more: ERR_DAQ_CONFIG
+    for j in range(1, 32):
+        assert cmd(0xE2, 0, 0, 0, j, 0) == b"\xff"
+        assert cmd(0xE1, 0xFF, 243, 0, *struct.pack("<I", 0x2000)) == b"\xff"
+        assert cmd(0xE1, 0xFF, 4, 0, *struct.pack("<I", 0x2000)) == b"\xff"  # 1 + 243 + 4 = 248
+    assert cmd(0xE0, 0x10, 0, 0, 0, 0, 1, 0) == b"\xff" and cmd(0xDE, 1, 0, 0) == b"\xff\x00"
+    assert cmd(0xDF, 0, 0, 0)[:2] == b"\xff\x90"  # GET_DAQ_LIST_MODE: timestamp, running
+    dtos, lengths = _event(lib, slave, cap=32 * 248)
+    assert len(dtos) == 32 and lengths == [248] * 32 and [d[0] for d in dtos] == list(range(32))
+    assert cmd(0xE3, 0, 0, 0) == b"\xff" and _event(lib, slave, cap=32 * 248)[0] == []  # CLEAR_DAQ_LIST

@@ -353,3 +353,26 @@ def test_a_daq_list_records_the_whole_run_as_the_loop_ran_it(tmp_path):
     back = MDF(path)
     for n in names:
         np.testing.assert_array_equal(back.get(n).samples, got[n].astype(back.get(n).samples.dtype), err_msg=n)
+
+
+def test_an_edit_made_before_the_run_runs_from_its_first_sample(tmp_path):
+    """With --start daq the run waits for the master; a K0 cell downloaded then, before any sample, is
+    applied before the first one (activation at sample 0) and the loop's outputs are the spec's with the
+    edit from the start, bit for bit (double build); the status reads 0 (the working page runs)."""
+    server = Server(tmp_path / "out", "--precision", "double", "--start", "daq", "--wait", "5")
+    objects = _objects(server.a2l)
+    ds = load_sidecar(SIDECAR)
+    side = json.loads(SIDECAR.read_text())
+    i, j = _cell(side)
+    K = np.array(ds.K, dtype=float)
+    K[i, j, 0] *= 1.3
+    with _master(server.port) as x:
+        x.connect()
+        x.shortDownload(objects[f"{NAME}_K0"][0] + 8 * (i * len(side["axes"]["gear_ratio"]) + j), 0,
+                        np.float64(K[i, j, 0]).tobytes())
+        x.disconnect()  # the master leaves without starting DAQ: the run starts now
+    summary = server.summary()
+    assert [(a["sample"], a["page"], a["accepted"]) for a in summary["activations"]] == [(0, "working", True)]
+    spec = _spec_run(ds, [(0, dataclasses.replace(ds, K=K).tables("empc"))])
+    assert summary["trace"]["torque"] == spec["torque"]
+    assert summary["trace"]["torque"] != _spec_run(ds, [])["torque"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from calib.sensor_config import describe_sensors
+from calib.errors import ConfigError, ToolError
 from codegen.epk import epk_string, loop_abi_version
 from codegen.files import write_files_atomic
 from codegen.render import render_map
@@ -58,6 +59,12 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     digest = content_hash(plain)
     epk = epk_string(plain["name"], digest, plain["tool_version"], loop_abi_version())
     library = CLibrary(render_map(dataset), dataset.name, precision, xcp=True)
+    # The loop must take the map before anything is served (a sidecar that says "passed" may still fail
+    # aj_init's bands): a bad map is refused here, not after a master connected.
+    try:
+        CLoop(library, controller).init(1, scenario.initial_request, dataset.mass_axis[0], dataset.gear_axis[0])
+    except ToolError as exc:
+        raise ConfigError(f"{dataset.name}: {exc}; nothing served") from None
     server = XcpServer(library, epk, host, port)
     try:
         a2l_name = f"{dataset.name}_sil.a2l"

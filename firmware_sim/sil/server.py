@@ -140,15 +140,25 @@ class XcpServer:
         self.host, self.port = host, int(lib.aj_xcp_udp_port(self.udp))
         self.connected = False
         self.disconnected_at = None
+        #: AJ_XCP_EVENT_* bits not yet applied to the loop (downloads and page switches made while the
+        #: server waited before the run count at its first sample).
+        self.pending = 0
 
     def poll(self) -> int:
-        """Answer every pending command (bounded); the AJ_XCP_EVENT_* bits since the last poll."""
+        """Answer every pending command (bounded); the AJ_XCP_EVENT_* bits since the last poll (also kept
+        in :attr:`pending` until :meth:`take_pending`)."""
         self.lib.aj_xcp_udp_poll(self.udp, ctypes.byref(self.slave), MAX_DATAGRAMS)
         events = int(self.lib.aj_xcp_take_events(ctypes.byref(self.slave)))
+        self.pending |= events
         if events & EVENT_CONNECTED:
             self.connected, self.disconnected_at = True, None
         if events & EVENT_DISCONNECTED and not self.slave.connected:
             self.connected, self.disconnected_at = False, time.monotonic()
+        return events
+
+    def take_pending(self) -> int:
+        """The event bits not yet applied, cleared."""
+        events, self.pending = self.pending, 0
         return events
 
     def wait_for_master(self, timeout: float) -> bool:
@@ -256,7 +266,8 @@ class XcpLoop:
         return m, ""
 
     def _apply(self, contexts) -> None:
-        events = self.server.poll()
+        self.server.poll()
+        events = self.server.take_pending()
         if not events & (EVENT_WRITTEN | EVENT_ECU_PAGE):
             return
         lib = self.inner.library.lib

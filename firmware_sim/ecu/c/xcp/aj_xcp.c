@@ -37,13 +37,20 @@
 #define CMD_ALLOC_DAQ 0xD5u
 #define CMD_ALLOC_ODT 0xD4u
 #define CMD_ALLOC_ODT_ENTRY 0xD3u
+#define CMD_CLEAR_DAQ_LIST 0xE3u
+#define CMD_GET_DAQ_LIST_MODE 0xDFu
 
 #define RESOURCE_DAQ 0x04u
 #define DAQ_MODE_TIMESTAMP 0x10u
 /* GET_DAQ_PROCESSOR_INFO: dynamic configuration, prescaler, timestamps. */
 #define DAQ_PROPERTIES 0x13u
-/* GET_DAQ_RESOLUTION_INFO: DWORD timestamps, fixed (every list has them when asked), unit 1 us. */
-#define TIMESTAMP_MODE (0x04u | 0x08u | (3u << 4))
+/* GET_DAQ_RESOLUTION_INFO: DWORD timestamps, unit 1 us, not fixed: a list has them when
+ * SET_DAQ_LIST_MODE asks (mode bit 0x10). */
+#define TIMESTAMP_MODE (0x04u | (3u << 4))
+/* Bytes before the entries of a DTO: the PID, and on a list's first ODT room for the timestamp
+ * (1 + AJ_XCP_TIMESTAMP_BYTES). */
+#define HEAD_ODT ((uint16_t)1u)
+#define HEAD_FIRST_ODT ((uint16_t)5u)
 
 #define GET_ID_EPK 5u
 #define RESOURCE_CAL_PAG 0x01u
@@ -152,6 +159,8 @@ void aj_xcp_init(aj_xcp_t *x, const aj_xcp_region_t *regions, uint32_t n_regions
         x->ptr_daq = 0u;
         x->ptr_entry = 0u;
         x->ptr_end = 0u;
+        x->ptr_first = 0u;
+        x->ptr_head = 0u;
     }
 }
 
@@ -174,6 +183,18 @@ static void free_daq(aj_xcp_t *x)
     x->n_entries = 0u;
     x->alloc = 0u;
     x->ptr_valid = 0u;
+}
+
+/* Bytes of the DTO of the ODT the DAQ pointer is in, with the entries written so far: the PID, the
+ * timestamp's room on a list's first ODT, the entries before the pointer. */
+static uint32_t odt_bytes(const aj_xcp_t *x)
+{
+    uint32_t n = x->ptr_head;
+    uint32_t k;
+    for (k = x->ptr_first; k < x->ptr_entry; ++k) {
+        n += x->entry[k].size;
+    }
+    return n;
 }
 
 /* The DAQ commands; res[] holds the response, the return value its length. */
@@ -265,8 +286,10 @@ static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8
         } else {
             const aj_xcp_odt_t *o = &x->odt[x->daq[get_u16(&cmd[2])].first_odt + cmd[4]];
             x->ptr_daq = (uint16_t)get_u16(&cmd[2]);
+            x->ptr_first = o->first_entry;
             x->ptr_entry = (uint16_t)(o->first_entry + cmd[5]);
             x->ptr_end = (uint16_t)(o->first_entry + o->n_entries);
+            x->ptr_head = (cmd[4] == 0u) ? HEAD_FIRST_ODT : HEAD_ODT;
             x->ptr_valid = 1u;
         }
         break;
@@ -282,6 +305,8 @@ static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8
             out = error(res, AJ_XCP_ERR_OUT_OF_RANGE); /* bit entries, sizes, extensions this slave has not */
         } else if (find(x, get_u32(&cmd[4]), cmd[2]) == NULL) {
             out = error(res, AJ_XCP_ERR_ACCESS_DENIED); /* nothing to measure there */
+        } else if ((odt_bytes(x) + cmd[2]) > AJ_XCP_MAX_DTO) {
+            out = error(res, AJ_XCP_ERR_DAQ_CONFIG); /* the ODT would not fit one DTO */
         } else {
             x->entry[x->ptr_entry].address = get_u32(&cmd[4]);
             x->entry[x->ptr_entry].size = cmd[2];
@@ -337,6 +362,42 @@ static uint32_t daq_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8
                 }
                 x->daq[k].selected = 0u;
             }
+        }
+        break;
+    case CMD_CLEAR_DAQ_LIST:
+        if (len < 4u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if (get_u16(&cmd[2]) >= x->n_daq) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else {
+            aj_xcp_daq_t *d = &x->daq[get_u16(&cmd[2])];
+            uint32_t j;
+            d->running = 0u;
+            d->selected = 0u;
+            for (j = 0u; j < d->n_odt; ++j) {
+                const aj_xcp_odt_t *o = &x->odt[d->first_odt + j];
+                for (k = 0u; k < o->n_entries; ++k) {
+                    x->entry[o->first_entry + k].address = 0u;
+                    x->entry[o->first_entry + k].size = 0u;
+                }
+            }
+        }
+        break;
+    case CMD_GET_DAQ_LIST_MODE:
+        if (len < 4u) {
+            out = error(res, AJ_XCP_ERR_CMD_SYNTAX);
+        } else if (get_u16(&cmd[2]) >= x->n_daq) {
+            out = error(res, AJ_XCP_ERR_OUT_OF_RANGE);
+        } else {
+            const aj_xcp_daq_t *d = &x->daq[get_u16(&cmd[2])];
+            res[1] = (uint8_t)(d->mode | ((d->selected != 0u) ? 0x01u : 0u) | ((d->running != 0u) ? 0x80u : 0u));
+            res[2] = 0u;
+            res[3] = 0u;
+            res[4] = (uint8_t)(d->event & 0xFFu);
+            res[5] = (uint8_t)(((uint32_t)d->event >> 8u) & 0xFFu);
+            res[6] = (uint8_t)(d->prescaler & 0xFFu);
+            res[7] = 0u; /* priority */
+            out = 8u;
         }
         break;
     case CMD_GET_DAQ_PROCESSOR_INFO:
@@ -531,8 +592,10 @@ static uint32_t set_cal_page(aj_xcp_t *x, uint8_t mode, uint8_t segment, uint8_t
 uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *res)
 {
     uint32_t out = 0u;
-    if ((x == NULL) || (cmd == NULL) || (res == NULL) || (len == 0u) || (len > AJ_XCP_MAX_CTO)) {
-        out = 0u; /* nothing to answer, or not a packet of this slave */
+    if ((x == NULL) || (cmd == NULL) || (res == NULL) || (len == 0u)) {
+        out = 0u; /* nothing to answer */
+    } else if (len > AJ_XCP_MAX_CTO) {
+        out = (x->connected != 0u) ? error(res, AJ_XCP_ERR_CMD_SYNTAX) : 0u; /* longer than any command */
     } else if (cmd[0] == CMD_CONNECT) {
         out = (len >= 2u) ? on_connect(x, res) : error(res, AJ_XCP_ERR_CMD_SYNTAX);
     } else if (x->connected == 0u) {
@@ -654,6 +717,8 @@ uint32_t aj_xcp_command(aj_xcp_t *x, const uint8_t *cmd, uint32_t len, uint8_t *
         case CMD_START_STOP_SYNCH:
         case CMD_GET_DAQ_PROCESSOR_INFO:
         case CMD_GET_DAQ_RESOLUTION_INFO:
+        case CMD_CLEAR_DAQ_LIST:
+        case CMD_GET_DAQ_LIST_MODE:
             out = daq_command(x, cmd, len, res);
             break;
         default:

@@ -12,13 +12,16 @@
  * (address extension 0) with its bytes on up to two pages: page 0 the RAM
  * working page, page 1 the reference page (const). A region without a
  * reference page is the same memory on both pages. Only regions flagged
- * AJ_XCP_WRITABLE accept a download, and only on the working page; anything
- * else is ERR_ACCESS_DENIED (outside every region: ERR_OUT_OF_RANGE), and a
- * transfer is never split across regions.
+ * AJ_XCP_WRITABLE accept a download, and only on the working page (the
+ * reference page: ERR_WRITE_PROTECTED); anything else, and any access
+ * outside every region, is ERR_ACCESS_DENIED, and a transfer is never split
+ * across regions.
  *
  * Dynamic DAQ: lists, ODTs and entries from static pools (AJ_XCP_MAX_*),
  * one event channel (0, the loop's sample), absolute ODT numbers as PIDs,
- * optional DWORD timestamps (1 us); aj_xcp_event samples the entries and
+ * DWORD timestamps (1 us) on a list whose mode asks for them; an ODT is
+ * refused (ERR_DAQ_CONFIG) when its entries would not fit one DTO;
+ * aj_xcp_event samples the entries and
  * returns the DTO packets for the transport to send.
  *
  * What the slave never does: change what the loop runs on. A download and a
@@ -62,6 +65,7 @@
 #define AJ_XCP_ERR_MODE_NOT_VALID 0x27u
 #define AJ_XCP_ERR_SEGMENT_NOT_VALID 0x28u
 #define AJ_XCP_ERR_SEQUENCE 0x29u
+#define AJ_XCP_ERR_DAQ_CONFIG 0x2Au
 #define AJ_XCP_ERR_MEMORY_OVERFLOW 0x30u
 
 typedef struct aj_xcp_region {
@@ -122,6 +126,8 @@ typedef struct aj_xcp {
     uint16_t ptr_daq;
     uint16_t ptr_entry;   /* absolute entry index */
     uint16_t ptr_end;     /* one past the ODT's last entry */
+    uint16_t ptr_first;   /* the ODT's first entry */
+    uint16_t ptr_head;    /* bytes before the entries in its DTO: the PID, a timestamp on a list's first ODT */
     aj_xcp_daq_t daq[AJ_XCP_MAX_DAQ];
     aj_xcp_odt_t odt[AJ_XCP_MAX_ODT];
     aj_xcp_entry_t entry[AJ_XCP_MAX_ENTRIES];

@@ -116,8 +116,6 @@ uint32_t aj_xcp_udp_poll(aj_xcp_udp_t *u, aj_xcp_t *x, uint32_t max_datagrams)
             break; /* nothing pending (EAGAIN) or an error: try again next sample */
         }
         handled++;
-        u->master = from;
-        u->have_master = 1u;
         while ((pos + HEADER) <= (uint32_t)got) {
             uint32_t len = (uint32_t)in[pos] | ((uint32_t)in[pos + 1u] << 8);
             uint32_t r;
@@ -137,6 +135,10 @@ uint32_t aj_xcp_udp_poll(aj_xcp_udp_t *u, aj_xcp_t *x, uint32_t max_datagrams)
             pos += HEADER + len;
         }
         if (n_out > 0u) {
+            /* The DTOs go to the sender of the last answered command (a stray or
+             * unconnected datagram gets no answer and does not take them over). */
+            u->master = from;
+            u->have_master = 1u;
             (void)sendto(u->fd, out, n_out, 0, (const struct sockaddr *)&from, from_len);
         }
     }
@@ -148,7 +150,7 @@ uint32_t aj_xcp_udp_poll(aj_xcp_udp_t *u, aj_xcp_t *x, uint32_t max_datagrams)
  * datagram as fit. Returns the packets sent. */
 uint32_t aj_xcp_udp_event(aj_xcp_udp_t *u, aj_xcp_t *x, uint16_t event, uint32_t timestamp)
 {
-    uint8_t dto[DATAGRAM_MAX * 4u];
+    uint8_t dto[AJ_XCP_MAX_ODT * AJ_XCP_MAX_DTO]; /* every ODT of every list at its largest */
     uint16_t lengths[AJ_XCP_MAX_ODT];
     uint8_t out[DATAGRAM_MAX];
     uint32_t n;
