@@ -95,12 +95,8 @@ def old_table_sets(dataset):
     from codegen import records
 
     new = records.table_sets(dataset)
-    owner = {}
-    for kind, names in records.KIND_TABLES.items():
-        for suffix in names:
-            owner.setdefault(suffix, kind)
     for table, spec in zip(new["tables"], records.TABLE_SPECS):
-        values = spec.values(dataset, owner[spec.suffix])
+        values = spec.values(dataset, records.TABLE_OWNER[spec.suffix])
         table["rows"] = [{"mass": row["mass"], "numbers": [float(x) for x in values[a]]}
                          for a, row in enumerate(table["rows"])]
     return new

@@ -23,7 +23,7 @@ from calib.map_record import POINT_LEN, RECORD_FIELDS, RECORD_USED, RecordField
 from codegen.dcm import TABLES
 from codegen.literals import c_real, c_real_array
 
-__all__ = ["record_layout", "TableSpec", "TABLE_SPECS", "KIND_TABLES", "table_sets"]
+__all__ = ["record_layout", "TableSpec", "TABLE_SPECS", "KIND_TABLES", "TABLE_OWNER", "table_sets"]
 
 
 def _dims(field) -> str:
@@ -51,7 +51,8 @@ def record_layout() -> dict:
     comment = [f"{_dims(f):<{width}}{f.description}; {', '.join(c.unit for c in f.components)}"
                for f in RECORD_FIELDS]
     comment.append(f"{f'{POINT_LEN - RECORD_USED} zeros':<{width}}padding to {POINT_LEN} values")
-    return {"point_len": POINT_LEN, "n_tables": RECORD_USED, "offsets": [(f"AJ_P_{f.name.upper()}", f.offset) for f in RECORD_FIELDS],
+    return {"point_len": POINT_LEN, "n_tables": RECORD_USED,
+            "offsets": [(f"AJ_P_{f.name.upper()}", f.offset) for f in RECORD_FIELDS],
             "comment": comment, "lo": lo, "hi": hi}
 
 
@@ -123,6 +124,9 @@ def _table_layout() -> tuple:
 #: the suffixes of its record values in record order (the ``tables`` of its ``aj_map_t``). The model,
 #: observer and backlash tables are shared by both record sets.
 TABLE_SPECS, KIND_TABLES = _table_layout()
+#: The record set each table's values are taken from: the first that reads it (a shared table holds the
+#: same values in both).
+TABLE_OWNER = {t.suffix: next(k for k in MAP_KINDS if t.suffix in KIND_TABLES[k]) for t in TABLE_SPECS}
 
 
 def table_sets(dataset: MapDataset) -> dict:
@@ -148,14 +152,10 @@ def table_sets(dataset: MapDataset) -> dict:
     (:func:`codegen.literals.c_real_array`), not one filter call per value in
     the template: a 100 x 100 grid has 320k of them.
     """
-    owner = {}
-    for kind in MAP_KINDS:
-        for suffix in KIND_TABLES[kind]:
-            owner.setdefault(suffix, kind)
     n_gear = len(dataset.gear_axis)
     tables = []
     for spec in TABLE_SPECS:
-        literals = c_real_array(spec.values(dataset, owner[spec.suffix]))
+        literals = c_real_array(spec.values(dataset, TABLE_OWNER[spec.suffix]))
         users = [k for k in MAP_KINDS if spec.suffix in KIND_TABLES[k]]
         comment = f"{spec.description}; {spec.unit} ({' and '.join(users)} map{'s' if len(users) > 1 else ''})"
         rows = [{"mass": float(m), "line": ",\n      ".join(

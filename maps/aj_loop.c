@@ -839,16 +839,26 @@ void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
     }
 }
 
-int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request, aj_real_t mass, aj_real_t gear,
-            uint32_t options)
+/* The map rule of aj_init and aj_set_map with their options: AJ_INIT_OK, AJ_INIT_EINVAL (an unknown
+ * option, an unusable map) or AJ_INIT_EUNVERIFIED (verified != 1 without AJ_INIT_ALLOW_UNVERIFIED). */
+static int aj_map_accepted(const aj_map_t *map, uint32_t options)
 {
     int rc = AJ_INIT_OK;
-    if ((ctx == NULL) || (ctrl > AJ_CTRL_LASH) || ((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
-        (aj_map_usable(map) == 0)) {
+    if (((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) || (aj_map_usable(map) == 0)) {
         rc = AJ_INIT_EINVAL;
     } else if ((map->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
         rc = AJ_INIT_EUNVERIFIED;
     } else {
+        /* usable, and verified or allowed not to be */
+    }
+    return rc;
+}
+
+int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request, aj_real_t mass, aj_real_t gear,
+            uint32_t options)
+{
+    int rc = ((ctx == NULL) || (ctrl > AJ_CTRL_LASH)) ? AJ_INIT_EINVAL : aj_map_accepted(map, options);
+    if (rc == AJ_INIT_OK) {
         aj_pack(map);
         ctx->map = map;
         ctx->ctrl = ctrl;
@@ -861,13 +871,8 @@ int aj_init(aj_ctx_t *ctx, const aj_map_t *map, uint32_t ctrl, aj_real_t request
 
 int aj_set_map(aj_ctx_t *ctx, const aj_map_t *map, uint32_t options)
 {
-    int rc = AJ_INIT_OK;
-    if ((ctx == NULL) || (ctx->map == NULL) || ((options & ~AJ_INIT_ALLOW_UNVERIFIED) != 0u) ||
-        (aj_map_usable(map) == 0)) {
-        rc = AJ_INIT_EINVAL;
-    } else if ((map->verified != 1u) && ((options & AJ_INIT_ALLOW_UNVERIFIED) == 0u)) {
-        rc = AJ_INIT_EUNVERIFIED;
-    } else {
+    int rc = ((ctx == NULL) || (ctx->map == NULL)) ? AJ_INIT_EINVAL : aj_map_accepted(map, options);
+    if (rc == AJ_INIT_OK) {
         const aj_map_t *old = ctx->map;
         aj_pack(map);
         /* The learnt gap is relative to the map's backlash: another backlash

@@ -8,6 +8,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 import struct
+from functools import partial
 from pathlib import Path
 
 import pytest
@@ -70,6 +71,11 @@ class Memory:
 
     def snapshot(self):
         return [(bytes(w), bytes(r) if r is not None else None) for w, r in self.pages]
+
+
+def _cmd(lib, slave, *b) -> bytes:
+    """The response to the packet of bytes ``b``."""
+    return _command(lib, slave, bytes(b))[1]
 
 
 def _command(lib, slave, packet: bytes):
@@ -185,10 +191,7 @@ def test_dynamic_daq_samples_the_entries_at_the_event(lib):
     mem = Memory()
     slave = _slave(lib)
     lib.aj_xcp_init(ctypes.byref(slave), mem.regions, len(REGIONS), 0x1000, 39)
-
-    def cmd(*b):
-        return _command(lib, slave, bytes(b))[1]
-
+    cmd = partial(_cmd, lib, slave)
     cmd(0xFF, 0)
     assert cmd(0xD4, 0, 0, 0, 2) == b"\xfe\x29"  # ALLOC_ODT before ALLOC_DAQ
     assert cmd(0xD6) == b"\xff"
@@ -229,10 +232,7 @@ def test_an_odt_that_would_not_fit_one_dto_is_refused(lib):
     mem = Memory()
     slave = _slave(lib)
     lib.aj_xcp_init(ctypes.byref(slave), mem.regions, len(REGIONS), 0x1000, 39)
-
-    def cmd(*b):
-        return _command(lib, slave, bytes(b))[1]
-
+    cmd = partial(_cmd, lib, slave)
     cmd(0xFF, 0)
     assert cmd(0xD6) == b"\xff" and cmd(0xD5, 0, 1, 0) == b"\xff" and cmd(0xD4, 0, 0, 0, 32) == b"\xff"
     for j in range(32):

@@ -97,7 +97,7 @@ class CLibrary:
     map_name : str
     precision : {"float", "double"}
     xcp : bool
-        Build the XCP slave in too (``aj_xcp_*``, :mod:`firmware_sim.ecu.xcp_sil`).
+        Build the XCP slave in too (``aj_xcp_*``, :mod:`firmware_sim.sil.server`).
     """
 
     def __init__(self, map_files: dict, map_name: str, precision: str = "float", workdir=None, xcp: bool = False):

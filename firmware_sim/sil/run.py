@@ -82,7 +82,8 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
         server.close()
     summary = {"map": dataset.name, "hash": digest, "epk": epk, "controller": controller, "precision": precision,
                "scenario": scenario.name, "start": start,
-               "sensors": "ideal" if sensors is None else describe_sensors(sensors), "duration_s": scenario.duration, "samples": loop.k, "xcp": f"{host}:{server.port}",
+               "sensors": "ideal" if sensors is None else describe_sensors(sensors), "duration_s": scenario.duration,
+               "samples": loop.k, "xcp": f"{host}:{server.port}",
                "connected": connected, "activations": [a.as_dict() for a in loop.activations],
                "trace": loop.trace}
     write_files_atomic(outdir, {"sil.json": (json.dumps(summary, indent=1) + "\n").encode("utf-8"),

@@ -53,8 +53,7 @@ class Slave(ctypes.Structure):
     """The first members of ``aj_xcp_t`` (the DAQ pools follow; the whole size is ``aj_xcp_sizeof``)."""
     _fields_ = [("regions", ctypes.c_void_p), ("n_regions", ctypes.c_uint32), ("epk_address", ctypes.c_uint32),
                 ("epk_length", ctypes.c_uint32), ("mta", ctypes.c_uint32), ("events", ctypes.c_uint32),
-                ("connected", ctypes.c_uint8), ("ecu_page", ctypes.c_uint8), ("xcp_page", ctypes.c_uint8),
-                ("rejected", ctypes.c_uint8)]
+                ("connected", ctypes.c_uint8), ("ecu_page", ctypes.c_uint8), ("xcp_page", ctypes.c_uint8)]
 
 
 @dataclass
@@ -139,7 +138,6 @@ class XcpServer:
             raise ToolError(f"--xcp {host}:{port}: cannot bind the UDP port (in use, or not permitted)")
         self.host, self.port = host, int(lib.aj_xcp_udp_port(self.udp))
         self.connected = False
-        self.disconnected_at = None
         #: AJ_XCP_EVENT_* bits not yet applied to the loop (downloads and page switches made while the
         #: server waited before the run count at its first sample).
         self.pending = 0
@@ -151,9 +149,9 @@ class XcpServer:
         events = int(self.lib.aj_xcp_take_events(ctypes.byref(self.slave)))
         self.pending |= events
         if events & EVENT_CONNECTED:
-            self.connected, self.disconnected_at = True, None
+            self.connected = True
         if events & EVENT_DISCONNECTED and not self.slave.connected:
-            self.connected, self.disconnected_at = False, time.monotonic()
+            self.connected = False
         return events
 
     def take_pending(self) -> int:
@@ -198,7 +196,6 @@ class XcpServer:
     def set_status(self, status: str) -> None:
         off = len(self.meas) - 4
         self.meas[off:off + 4] = list(np.uint32(CAL_STATUS[status]).tobytes())
-        self.slave.rejected = 1 if status == "rejected" else 0
 
     def publish(self, inputs, outputs, ctx) -> None:
         """The loop's structs of this sample into the measurement region."""

@@ -34,7 +34,7 @@ import numpy as np
 from calib.controllers import MAP_KINDS
 from codegen.a2l import a2l_text, loop_header, measurement_names, MEASUREMENTS, SCALAR_OBJECTS
 from codegen.dcm import LASH_DERIVED
-from codegen.records import KIND_TABLES, TABLE_SPECS
+from codegen.records import KIND_TABLES, TABLE_OWNER, TABLE_SPECS
 
 __all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "CAL_STATUS", "CalLayout", "sil_a2l"]
 
@@ -111,7 +111,7 @@ class CalLayout:
                 off = self.offsets[f"{_prefix(self.name, kind)}_{suffix}"]
                 buf[off:off + self.real_size] = np.frombuffer(self.dtype(getattr(m, suffix)).tobytes(), np.uint8)
         for spec in TABLE_SPECS:
-            kind = next(k for k in MAP_KINDS if spec.suffix in KIND_TABLES[k])
+            kind = TABLE_OWNER[spec.suffix]
             m = maps[kind]
             e = KIND_TABLES[kind].index(spec.suffix)
             values = np.ctypeslib.as_array(m.tables[e], shape=(self.n_cells,))

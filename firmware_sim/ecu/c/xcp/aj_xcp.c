@@ -150,7 +150,6 @@ void aj_xcp_init(aj_xcp_t *x, const aj_xcp_region_t *regions, uint32_t n_regions
         x->connected = 0u;
         x->ecu_page = AJ_XCP_PAGE_WORKING;
         x->xcp_page = AJ_XCP_PAGE_WORKING;
-        x->rejected = 0u;
         x->n_daq = 0u;
         x->n_odt = 0u;
         x->n_entries = 0u;

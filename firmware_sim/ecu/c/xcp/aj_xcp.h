@@ -115,7 +115,6 @@ typedef struct aj_xcp {
     uint8_t connected;
     uint8_t ecu_page;     /* page the ECU should run on */
     uint8_t xcp_page;     /* page uploads read and downloads address */
-    uint8_t rejected;     /* set by the application: the last working page was not activated */
     /* DAQ: lists, ODTs, entries; the allocation stage (0 freed, 1 lists, 2 ODTs, 3 entries); the DAQ
      * pointer of WRITE_DAQ. */
     uint16_t n_daq;
