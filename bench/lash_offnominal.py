@@ -25,7 +25,7 @@ def main(argv=None) -> int:
     from calib.config import load_config
     from calib.design import design_point
     from calib.sensor_config import sensors_preset
-    from calib.sweep import map_dataset, sweep
+    from firmware_sim.evaluation.map_checks import designed_map
     from firmware_sim.closed_loop.simulate import simulate_metrics
     from firmware_sim.ecu.spec_loop import SpecLoop
     from firmware_sim.evaluation.sim_checks import reversal_scenarios
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     config = load_config(argv[0] if argv else None)
-    dataset = map_dataset(sweep(config))
+    dataset = designed_map(config)[1]  # the tables calib sweep writes (its approach factor)
     hz = float(design_point(config).shuffle_hz)
     v = config.vehicle
     cases = [("nominal", {}), ("k x0.5", {"k": 0.5}), ("k x1.5", {"k": 1.5}), ("c x0.5", {"c": 0.5}), ("c x1.5", {"c": 1.5}),

@@ -45,7 +45,8 @@ CHECK_HINTS = {
     "sim_settling_time": "retune controller.Q / controller.R (more damping) or lower feedforward.K_ff",
     "sim_gap_openings": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
     "sim_overshoot_pct": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
-    "sim_lash_impact_ratio": "lower lash.impact_torque (the approach speed) or raise lash.size_tolerance",
+    "sim_lash_impact_ratio": ("lower lash.impact_torque (the approach speed; lash.approach_scale: auto already tried "
+                              "down to x 0.5 of it) or raise lash.size_tolerance"),
     "sim_lash_wide_ratio": "lower lash.early_ratio, or narrow lash.plausible to the real backlash spread",
     "sim_lash_impact_torque": "lower lash.impact_torque / lash.impact_torque_max",
     "sim_lash_settling_time": "raise lash.impact_torque (a faster approach) or retune controller.Q / controller.R",

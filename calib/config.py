@@ -513,6 +513,17 @@ class Lash(StrictModel):
         ``side_time``; until then the eMPC runs alone.
     side_time : float
         s, see ``side_torque``.
+    approach_scale : "auto" or float
+        -, factor on the approach speeds that ``impact_torque`` and
+        ``impact_torque_max`` give (the ``lash_rate`` and ``lash_speed``
+        tables), in (0, 1]. ``auto``: the release gate of ``calib sweep``
+        takes the first factor of :data:`calib.lash.APPROACH_LADDER` whose
+        robust checks (``sim_lash_impact_ratio``, ``sim_lash_wide_ratio``)
+        pass with ``approach_margin`` to spare, so every vehicle gets the
+        fastest approach its own box allows; the map records the factor.
+    approach_margin : float
+        -, what ``auto`` keeps below ``verification.max_lash_impact_ratio``
+        and ``verification.max_lash_wide_ratio``, in [0, 1).
     """
 
     impact_torque: Positive = 105.0
@@ -528,6 +539,18 @@ class Lash(StrictModel):
     learning_gain: Annotated[float, Field(ge=0, le=1)] = 0.5
     side_torque: NonNegative = 5.0
     side_time: Positive = 0.1
+    approach_scale: Any = "auto"
+    approach_margin: Annotated[float, Field(ge=0, lt=1)] = 0.05
+
+    @field_validator("approach_scale", mode="before")
+    @classmethod
+    def _scale(cls, value):
+        # One rule, one message: "auto" or a real factor in (0, 1] (a bool is not a number here).
+        if value == "auto" and isinstance(value, str):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and 0 < value <= 1:
+            return float(value)
+        raise ValueError("must be 'auto' or a number in (0, 1]")
 
     @field_validator("plausible")
     @classmethod

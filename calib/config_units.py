@@ -71,6 +71,8 @@ CONFIG_UNITS = {
     "lash.learning_gain": "-",
     "lash.side_torque": "N m",
     "lash.side_time": "s",
+    "lash.approach_scale": "- (auto or x the speeds)",
+    "lash.approach_margin": "-",
     "sensors.preset": "-",
     "sensors.seed": "-",
     "sensors.motor_speed": "rad/s",

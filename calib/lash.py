@@ -31,6 +31,13 @@ What depends on the grid point is stored per point (``calib.map_record``):
 ``lash_speed`` (rad/s)
     ``impact_torque_max / sqrt(k J_eq)``: the largest approach speed, for
     large requests; below ``impact_request_min`` the request counts as that.
+
+Both speeds are multiplied by ``lash.approach_scale``, the vehicle's own
+factor: with ``auto`` the release gate
+(:mod:`firmware_sim.evaluation.approach_design`) takes the first factor of
+:data:`APPROACH_LADDER` whose robust checks pass with margin, because the
+impact torque that suits one vehicle's box is too fast for a vehicle with a
+smaller backlash (FF + eMPC's own impact, the yardstick, is slower there).
 """
 
 from __future__ import annotations
@@ -40,7 +47,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LashTables", "lash_tables", "impact_inertia", "lash_scalars", "gap_time_bound"]
+__all__ = ["LashTables", "lash_tables", "impact_inertia", "lash_scalars", "gap_time_bound", "APPROACH_LADDER",
+           "approach_factor", "with_approach_scale"]
+
+#: The approach-speed factors ``lash.approach_scale: auto`` tries, fastest
+#: first (steps of 0.1: finer than the checks' seed-to-seed spread of the
+#: ratios with realistic sensors, about 0.05, would be noise).
+APPROACH_LADDER = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5)
+
+
+def approach_factor(config) -> float:
+    """``lash.approach_scale`` as a number: ``auto`` (not resolved yet) is the ladder's first step."""
+    scale = config.lash.approach_scale
+    return APPROACH_LADDER[0] if scale == "auto" else float(scale)
 
 
 @dataclass(frozen=True)
@@ -84,9 +103,10 @@ def lash_tables(config, J_w, gear_ratio) -> LashTables:
     v, lash = config.vehicle, config.lash
     J_w, gear = np.broadcast_arrays(np.asarray(J_w, dtype=float), np.asarray(gear_ratio, dtype=float))
     stiffness = np.sqrt(v.k * impact_inertia(v.J_m, J_w, gear))
+    scale = approach_factor(config)
     return LashTables(lash_gain=gear * v.J_m / config.controller.ts,
-                      lash_speed=lash.impact_torque_max / stiffness,
-                      lash_rate=lash.impact_torque / (stiffness * math.sqrt(lash.impact_request)))
+                      lash_speed=scale * (lash.impact_torque_max / stiffness),
+                      lash_rate=scale * (lash.impact_torque / (stiffness * math.sqrt(lash.impact_request))))
 
 
 def gap_time_bound(config, lash_rate) -> float:
@@ -110,6 +130,11 @@ def gap_time_bound(config, lash_rate) -> float:
     """
     alpha_max = config.lash.plausible[1] * config.vehicle.alpha
     return 4.0 * alpha_max / (float(np.min(lash_rate)) * math.sqrt(config.lash.impact_request_min))
+
+
+def _samples(x: float) -> float:
+    """``ceil(x)`` as a float, infinite when ``x`` is (``math.ceil`` raises there)."""
+    return float(math.ceil(x)) if math.isfinite(x) else math.inf
 
 
 def lash_scalars(config, lash_rate) -> dict:
@@ -150,5 +175,19 @@ def lash_scalars(config, lash_rate) -> dict:
         "lash_side": lash.side_torque,
         "lash_floor": lash.impact_request_min,
         "lash_confirm": float(max(1, round(lash.side_time / ts))),
-        "lash_timeout": float(math.ceil(gap_time_bound(config, lash_rate) / ts)),
+        # An approach too slow to bound (a denormal lash.approach_scale) gives
+        # an infinite bound: the map bands then refuse it by name.
+        "lash_timeout": _samples(gap_time_bound(config, lash_rate) / ts),
     }
+
+
+def with_approach_scale(config, scale: float):
+    """``config`` with ``lash.approach_scale`` set to the number ``scale`` (in (0, 1]).
+
+    The release gate resolves ``auto`` with it, so the map's config records
+    the factor its tables were designed with.
+    """
+    scale = float(scale)
+    if not 0.0 < scale <= 1.0:
+        raise ValueError(f"approach scale must be in (0, 1] (got {scale!r})")
+    return config.model_copy(update={"lash": config.lash.model_copy(update={"approach_scale": scale})})

@@ -197,6 +197,7 @@ def load_map(path, command: str, allow_large: bool = False):
 
         return load_sidecar(path)
     from calib.config import load_config
-    from calib.sweep import map_dataset, sweep
+    from firmware_sim.evaluation.map_checks import designed_map
 
-    return map_dataset(sweep(load_config(path), allow_large=allow_large), allow_unstable=True)
+    # The tables calib sweep writes (lash.approach_scale resolved as its gate does).
+    return designed_map(load_config(path), allow_large=allow_large, allow_unstable=True)[1]

@@ -88,7 +88,7 @@ def _arm_target(dataset, name, precision):
 
 def run(args) -> int:
     from calib.config import load_config
-    from calib.sweep import map_dataset, sweep
+    from firmware_sim.evaluation.map_checks import designed_map
     from calib_cli.inputs import SIDECAR, source_kind
     from codegen.files import write_files_atomic
     from codegen.sidecar import load_sidecar
@@ -121,10 +121,10 @@ def run(args) -> int:
             raise VerificationFailed(f"{args.config}: the map was written although it failed verification "
                                      "(verification.passed is false); nothing simulated (--allow-unstable runs anyway)")
     else:
-        result = sweep(config, allow_large=args.allow_large)
+        # The tables calib sweep writes (lash.approach_scale resolved as its gate does).
+        result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable)
         if not result.ok and not args.allow_unstable:
             raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
-        dataset = map_dataset(result, allow_unstable=args.allow_unstable)
     library = None
     if args.engine == "c":
         from codegen.render import render_map

@@ -47,9 +47,10 @@ def _range(arr) -> str:
     return f"{np.min(arr): .6g} .. {np.max(arr): .6g}"
 
 
-def summary_table(result, written, gate_checks=None) -> str:
+def summary_table(result, written, gate_checks=None, approach=None) -> str:
     """Plain-text summary of a sweep: grid, gain ranges, worst radius, the
-    release gate's checks with their margins, files."""
+    approach factor of ``empc_lash`` (``approach``: the gate's
+    ``lash_approach`` record), the release gate's checks with their margins, files."""
     from calib.acceptance import stability_limit
 
     d = result.design
@@ -71,6 +72,8 @@ def summary_table(result, written, gate_checks=None) -> str:
                          f"gear {worst.gear_ratio:g})"),
         ("limit", f"< {stability_limit(result.config.verification.stability_margin):g} (1 - stability_margin)"),
     ]
+    if approach is not None:
+        rows.append(("lash approach", approach_text(approach)))
     checks = result.checks if gate_checks is None else gate_checks
     bad = [c for c in checks if not c.passed]
     rows.append(("verification", (f"passed: all {len(checks)} checks of calib verify" if not bad else
@@ -82,6 +85,15 @@ def summary_table(result, written, gate_checks=None) -> str:
     if gate_checks is not None:
         text += "\n\n" + gate_table(gate_checks)
     return text
+
+
+def approach_text(approach: dict) -> str:
+    """One line on the approach factor the gate chose (``lash.approach_scale: auto``)."""
+    chosen = next(t for t in approach["tried"] if t["scale"] == approach["scale"])
+    spare = ", ".join(f"{name} margin {chosen[name]['margin']:.3g}" for name in sorted(chosen) if name.startswith("sim_"))
+    tried = len(approach["tried"])
+    return (f"x {approach['scale']:g} of the configured speeds (lash.approach_scale: auto, {tried} "
+            f"factor{'s' if tried > 1 else ''} tried; {spare}; wanted >= {approach['margin']:g})")
 
 
 def gate_table(checks) -> str:
@@ -221,7 +233,7 @@ def run(args) -> int:
         detail = f"{worst}" + (f" [and {more} more failed check{'s' if more > 1 else ''}]" if more else "")
         hints = [f"{c.name}: {check_hint(c.name)}" for c in failed_checks if check_hint(c.name)]
         if not args.allow_unstable:
-            print(summary_table(result, [], gate.checks), file=sys.stderr)
+            print(summary_table(result, [], gate.checks, dataset.verification.get("lash_approach")), file=sys.stderr)
             raise VerificationFailed([f"map verification failed: {detail}; nothing written "
                                       "(--allow-unstable writes it, marked unverified)"]
                                      + [f"to change: {h}" for h in hints])
@@ -256,5 +268,5 @@ def run(args) -> int:
             what = "the map" if folder == outdir else "the figures"
             raise CalibError(f"{folder}: cannot write {what} ({exc.strerror or exc}); "
                              f"{'nothing' if not written else 'the map was not'} written") from None
-    print(summary_table(result, written, gate.checks))
+    print(summary_table(result, written, gate.checks, dataset.verification.get("lash_approach")))
     return 0

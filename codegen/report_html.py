@@ -153,13 +153,20 @@ def _where(where: dict) -> str:
     return ", ".join(parts)
 
 
-def _config_rows(resolved: dict, reference: dict) -> list[dict]:
+def _config_rows(resolved: dict, reference: dict, approach: dict | None = None) -> list[dict]:
+    """The config table; ``approach`` (the sidecar's ``verification.lash_approach``)
+    marks ``lash.approach_scale`` as ``auto``, resolved by the gate to its number."""
     differs = config_differences(resolved, reference)
     ref = flat_config(reference)
     rows = []
     for key, value in flat_config(resolved).items():
         section, _, name = key.rpartition(".")
-        rows.append({"key": key, "section": section, "name": name, "value": format_value(value),
+        shown = format_value(value)
+        if key == "lash.approach_scale" and approach is not None:
+            # Chosen by the gate from auto: what the config said is auto, the number is its result.
+            shown = f"auto (x {format_value(value)})"
+            differs = (differs - {key}) | ({key} if ref.get(key) != "auto" else set())
+        rows.append({"key": key, "section": section, "name": name, "value": shown,
                      "unit": CONFIG_UNITS.get(key, ""), "differs": key in differs,
                      "default": format_value(ref[key]) if key in ref else "(not in the default)"})
     return rows
@@ -391,7 +398,7 @@ def render_report(inputs: ReportInputs) -> bytes:
     """
     d = inputs.dataset
     controllers, metric_rows = _metric_rows(inputs.metrics, inputs.metric_units)
-    config_rows = _config_rows(d.config.resolved(), inputs.reference_config)
+    config_rows = _config_rows(d.config.resolved(), inputs.reference_config, d.verification.get("lash_approach"))
     context = {
         "name": d.name,
         "hash": d.hash,

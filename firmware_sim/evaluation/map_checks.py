@@ -16,9 +16,11 @@ import numpy as np
 
 from calib.map_dataset import MapDataset
 from calib.verify import robust_radii, robustness_box, stability_checks
+from firmware_sim.evaluation.approach_design import resolve_approach
 from firmware_sim.evaluation.sim_checks import simulation_checks
 
-__all__ = ["VerifyRun", "verification", "release_gate", "DcmVerification", "verify_dcm", "GATE_SCENARIO"]
+__all__ = ["VerifyRun", "verification", "release_gate", "DcmVerification", "verify_dcm", "GATE_SCENARIO",
+           "designed_map"]
 
 #: The scenario of the release gate's batch simulation (``calib verify``'s default).
 GATE_SCENARIO = "thesis"
@@ -127,8 +129,19 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None):
     from calib.sweep import map_dataset
     from firmware_sim.vehicle.scenario import load_scenario
 
+    scenario = load_scenario(GATE_SCENARIO)
     dataset = map_dataset(result, allow_unstable=allow_unstable)
-    run = verification(dataset, "calib sweep", load_scenario(GATE_SCENARIO), None, progress)
+    run = verification(dataset, "calib sweep", scenario, None, progress)
+    approach = None
+    if result.config.lash.approach_scale == "auto" and result.ok:
+        # The vehicle's own approach speed (approach_design): the gate's run
+        # is the first try; a slower factor, if needed, is verified again.
+        result, approach = resolve_approach(result, run.checks, lambda r: _lash_ratio_checks(r, scenario))
+        dataset = map_dataset(result, allow_unstable=allow_unstable)
+        if approach.pop("rerun"):
+            run = verification(dataset, "calib sweep", scenario, None, progress)
+        else:
+            run = run._replace(report={**run.report, "hash": dataset.hash})
     passed = all(c.passed for c in run.checks)
     ver = dict(dataset.verification)
     ver["passed"] = passed
@@ -138,7 +151,52 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None):
                    "checks": [{"name": c.name, "passed": bool(c.passed),
                                "value": float(c.value) if np.isfinite(c.value) else None, "limit": c.limit}
                               for c in run.checks]}
+    if approach is not None:
+        ver["lash_approach"] = approach
     return replace(dataset, verification=ver), run
+
+
+def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = False):
+    """The map ``calib sweep`` would write for ``config``, without the rest of its gate.
+
+    The sweep, with ``lash.approach_scale: auto`` resolved exactly as
+    :func:`release_gate` resolves it (the same tries, the same choice), so
+    ``calib verify CONFIG``, ``calib simulate CONFIG`` and the other
+    commands that take a config run the tables the sweep writes.
+
+    Returns
+    -------
+    result : calib.sweep.SweepResult
+    dataset : MapDataset
+        Its ``verification`` the sweep's stability record (plus
+        ``lash_approach`` where ``auto`` was resolved).
+    """
+    from dataclasses import replace
+
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.vehicle.scenario import load_scenario
+
+    result = sweep(config, allow_large=allow_large)
+    # An unstable design fails the gate whatever its approach: nothing to choose.
+    if config.lash.approach_scale != "auto" or not result.ok:
+        return result, map_dataset(result, allow_unstable=allow_unstable)
+    scenario = load_scenario(GATE_SCENARIO)
+    result, approach = resolve_approach(result, _lash_ratio_checks(result, scenario),
+                                        lambda r: _lash_ratio_checks(r, scenario))
+    approach.pop("rerun")
+    dataset = map_dataset(result, allow_unstable=allow_unstable)
+    return result, replace(dataset, verification={**dataset.verification, "lash_approach": approach})
+
+
+def _lash_ratio_checks(result, scenario):
+    """The robust lash checks of a swept map alone (a further try of :func:`resolve_approach`)."""
+    from calib.sweep import map_dataset
+    from firmware_sim.evaluation.sim_checks import gate_shuffle_hz, lash_checks
+
+    config = result.config
+    checks, _ = lash_checks(config, map_dataset(result), scenario, config.verification.sample_vehicles,
+                            gate_shuffle_hz(config, scenario))
+    return checks
 
 
 @dataclass

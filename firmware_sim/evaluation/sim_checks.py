@@ -32,7 +32,7 @@ from firmware_sim.ecu.spec_loop import SpecLoop
 from firmware_sim.ecu.stacked_loop import StackedLoop
 from firmware_sim.evaluation import side_process
 
-__all__ = ["SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS",
+__all__ = ["gate_shuffle_hz", "SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS",
            "LASH_CHECKS", "GapWatch", "lash_points", "lash_vehicles", "wide_factors"]
 
 #: (check name, metric, verification limit key, limit format): what the batch run checks.
@@ -89,15 +89,13 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
         (default: where :func:`side_process.can_fork`; the same results either way).
     """
     ver, veh = config.verification, config.vehicle
-    m0 = scenario.mass if scenario.mass is not None else veh.mass_nominal
-    i0 = scenario.gear_ratio if scenario.gear_ratio is not None else veh.gear_ratio
+    m0, i0 = _scenario_point(config, scenario)
     rng = np.random.default_rng(ver.seed)
     dm, dk, dc = (rng.uniform(-f, f, n_vehicles) for f in (
         ver.robust_mass_fraction, ver.robust_stiffness_fraction, ver.robust_damping_fraction))
     params = PlantParams.from_config(config, mass=m0 * (1 + dm), gear_ratio=i0, k=veh.k * (1 + dk), c=veh.c * (1 + dc))
     # What the ECU reads: the config's sensors section (ideal unless it says otherwise).
-    hz = float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
-                            np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
+    hz = gate_shuffle_hz(config, scenario)
     # The robust check of empc_lash is independent of this batch: beside it, on a second core if there is one.
     lash_result = side_process.start(lash_checks, config, dataset, scenario, n_vehicles, hz, parallel=parallel)
     loop, plant = SpecLoop(dataset.tables("empc"), "empc"), HybridPlant(params, config.controller.ts)
@@ -131,6 +129,21 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
                "sensors": config.sensors.preset,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst, "lash": lash_summary}
     return SimulationChecks(checks + lash, summary, res)
+
+
+def _scenario_point(config: Config, scenario: Scenario):
+    """The scenario's mass and gear ratio (kg, -), else the config's nominal ones."""
+    veh = config.vehicle
+    return (scenario.mass if scenario.mass is not None else veh.mass_nominal,
+            scenario.gear_ratio if scenario.gear_ratio is not None else veh.gear_ratio)
+
+
+def gate_shuffle_hz(config: Config, scenario: Scenario) -> float:
+    """The design's shuffle frequency (Hz) at the scenario's point, clipped to the grid:
+    the metrics' window of :func:`simulation_checks` and :func:`lash_checks`."""
+    m0, i0 = _scenario_point(config, scenario)
+    return float(design_point(config, np.clip(m0, *config.grid.mass_values()[[0, -1]]),
+                              np.clip(i0, *config.grid.gear_values()[[0, -1]])).shuffle_hz)
 
 
 #: Settled time before each reversal in :func:`reversal_scenarios`, s.
