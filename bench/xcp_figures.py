@@ -80,6 +80,7 @@ def measure() -> dict:
     from pyxcp import Master
     from pyxcp.config import create_application_from_config, set_application
     from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
+    from firmware_sim.sil.server import POLL_S
 
     with tempfile.TemporaryDirectory() as tmp:
         proc, port, a2l = _server(Path(tmp) / "out")
@@ -135,35 +136,31 @@ def measure() -> dict:
             "daq": {"samples_run": summary["samples"], "samples_received": len(rows),
                     "lost": summary["samples"] - len(rows), "entries": len(meas), "payload_bytes": payload,
                     "samples_per_s": (len(rows) - 1) / span_s, "bytes_per_s": (len(rows) - 1) * payload / span_s},
-            "target": size, "server_poll_while_waiting_s": 0.0002}
+            "target": size, "server_poll_while_waiting_s": POLL_S}
 
 
 def _target_size() -> dict:
-    flags = ["-std=c99", "-Os", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16",
-             "-ffunction-sections", "-fdata-sections"]
+    """The slave's Cortex-M4F object with the loop's target flags (``cross_build.TARGET_CFLAGS``) and
+    the RAM of one ``aj_xcp_t`` (its ``sizeof``, read from a probe object)."""
+    from firmware_sim.ecu.cross_build import TARGET_CFLAGS, arm_gcc, section_sizes
+
+    cc = arm_gcc()
     with tempfile.TemporaryDirectory() as tmp:
         obj = Path(tmp) / "aj_xcp.o"
-        subprocess.run(["arm-none-eabi-gcc", *flags, f"-I{XCP}", "-c", str(XCP / "aj_xcp.c"), "-o", str(obj)],
+        subprocess.run([cc, *TARGET_CFLAGS, f"-I{XCP}", "-c", str(XCP / "aj_xcp.c"), "-o", str(obj)],
                        check=True, capture_output=True)
-        out = subprocess.run(["arm-none-eabi-size", "-A", str(obj)], check=True, capture_output=True,
-                             text=True).stdout
-        sections = {}
-        for line in out.splitlines():
-            parts = line.split()
-            if len(parts) >= 2 and parts[0].startswith((".text", ".rodata", ".data", ".bss")):
-                key = parts[0].split(".")[1]
-                sections[key] = sections.get(key, 0) + int(parts[1])
+        sections = section_sizes(obj)
         probe = Path(tmp) / "size.c"
         probe.write_text('#include "aj_xcp.h"\nconst unsigned aj_xcp_t_size = sizeof(aj_xcp_t);\n')
         pobj = Path(tmp) / "size.o"
-        subprocess.run(["arm-none-eabi-gcc", *flags, f"-I{XCP}", "-c", str(probe), "-o", str(pobj)], check=True,
-                       capture_output=True)
+        subprocess.run([cc, *TARGET_CFLAGS, "-fdata-sections", f"-I{XCP}", "-c", str(probe), "-o", str(pobj)],
+                       check=True, capture_output=True)
         dump = subprocess.run(["arm-none-eabi-objdump", "-s", "-j", ".rodata.aj_xcp_t_size", str(pobj)],
                               check=True, capture_output=True, text=True).stdout
         word = re.search(r"^\s*0000\s+([0-9a-f]{8})", dump, re.M).group(1)
         ram = int.from_bytes(bytes.fromhex(word), "little")
-    return {"text_b": sections.get("text", 0), "rodata_b": sections.get("rodata", 0),
-            "data_b": sections.get("data", 0) + sections.get("bss", 0), "ctx_b": ram, "flags": " ".join(flags)}
+    return {"text_b": sections[".text"], "rodata_b": sections[".rodata"],
+            "data_b": sections[".data"] + sections[".bss"], "ctx_b": ram, "flags": " ".join(TARGET_CFLAGS)}
 
 
 def main(argv=None) -> int:

@@ -187,7 +187,6 @@ def with_approach_scale(config, scale: float):
     The release gate resolves ``auto`` with it, so the map's config records
     the factor its tables were designed with.
     """
-    scale = float(scale)
-    if not 0.0 < scale <= 1.0:
-        raise ValueError(f"approach scale must be in (0, 1] (got {scale!r})")
-    return config.model_copy(update={"lash": config.lash.model_copy(update={"approach_scale": scale})})
+    # Validated by the config's own rule for the key (model_copy alone would not check it).
+    lash = type(config.lash).model_validate({**config.lash.model_dump(), "approach_scale": scale})
+    return config.model_copy(update={"lash": lash})

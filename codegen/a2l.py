@@ -43,7 +43,7 @@ from calib.map_bands import SCALAR_BANDS
 from codegen.dcm import LASH_DERIVED, LASH_SCALARS
 from codegen.records import TABLE_SPECS
 
-__all__ = ["MAP_LAYOUT", "SCALAR_OBJECTS", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
+__all__ = ["MAP_LAYOUT", "READ_ONLY_SCALARS", "SCALAR_OBJECTS", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
            "loop_header"]
 
 _BIG = 3.4e38
@@ -99,7 +99,8 @@ _SCALARS = (
       for suffix, unit, text in LASH_SCALARS),
 )
 #: Scalars the A2L marks READ_ONLY.
-_READ_ONLY = ("ts", *LASH_DERIVED)
+#: The map scalars the A2L marks READ_ONLY (the sample time and what the backlash scalars derive).
+READ_ONLY_SCALARS = ("ts", *LASH_DERIVED)
 #: The map scalars of the A2L (``<name>_<suffix>``, ``<name>_lqr_<suffix>``): (``aj_map_t`` member, unit,
 #: description), in A2L order.
 SCALAR_OBJECTS = _SCALARS
@@ -222,7 +223,7 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
                 lo_text = hi_text = repr(float(np.float32(value)))
             L += [f"    /begin CHARACTERISTIC {prefix}_{suffix} {_q(f'{text} ({kind} map)')} VALUE 0x0 "
                   f"AJ_RL_VALUE_F32 0 {_cm(unit)} {lo_text} {hi_text}"]
-            if suffix in _READ_ONLY:
+            if suffix in READ_ONLY_SCALARS:
                 L.append("      READ_ONLY")
             L += [f"      SYMBOL_LINK {_q(f'{name}_{kind}_map.{suffix}')} 0", "    /end CHARACTERISTIC"]
     symbols = plain["config"]["a2l"]

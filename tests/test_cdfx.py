@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from conftest import run_cli
 from codegen.cdfx import cdfx_text, parse_cdfx
@@ -88,7 +88,10 @@ def test_values_equal_the_dcm_and_the_sidecar_in_float32(side):
     assert apply_dcm(side, cdfx, "c", cdfx=True)[1] == []  # an untouched file changes nothing
 
 
-@settings(max_examples=25, deadline=None)
+# Distinct axis values drawn from hypothesis' favoured floats (0, -0, 1, the extremes) collide often,
+# so many draws are rejected by unique=True: a cost of generation, not a weaker test (every example
+# that runs has distinct axes). The health check on it failed the suite now and then.
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(n_mass=st.integers(2, 5), n_gear=st.integers(2, 4), data=st.data())
 def test_round_trip_is_exact_for_any_float32_tables(side, n_mass, n_gear, data):
     """Any finite float32 in any table (subnormals, -0, the extremes) reads back bit for bit."""

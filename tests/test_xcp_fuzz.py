@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from conftest import IN_CI, record_figure, require_tool
+from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS
 
 ROOT = Path(__file__).resolve().parent.parent
 XCP = ROOT / "firmware_sim" / "ecu" / "c" / "xcp"
@@ -55,7 +56,8 @@ def seed_corpus() -> dict:
 def fuzzer(tmp_path_factory):
     require_tool("clang", "the XCP libFuzzer harness (clang -fsanitize=fuzzer, libclang-rt-14-dev)")
     out = tmp_path_factory.mktemp("xcp_fuzz") / "aj_xcp_fuzz"
-    cmd = ["clang", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O1", "-g", "-fno-omit-frame-pointer",
+    # The library build's required and warning flags (as tests/test_c_sanitizers.py compiles the loop).
+    cmd = ["clang", *REQUIRED_CFLAGS, *WARNING_CFLAGS, "-O1", "-g", "-fno-omit-frame-pointer",
            f"-fsanitize={SANITIZERS}", "-fno-sanitize-recover=all", f"-I{XCP}", str(HARNESS), str(XCP / "aj_xcp.c"),
            "-o", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 
 MAX_CTO = 248
+MAX_DTO = 248
 GUARD = 16
 ERRORS = {0x00, 0x11, 0x20, 0x21, 0x22, 0x23, 0x24, 0x26, 0x27, 0x28, 0x29, 0x2A, 0x30}
 #: Regions: (address, size, writable, two pages).
@@ -35,14 +36,7 @@ DOWNLOADS = (0xF0, 0xED)
 @pytest.fixture(scope="module")
 def lib():
     library = CLibrary(render_map(load_sidecar(REPO / "maps" / "thesis_van.json")), "thesis_van", "float", xcp=True)
-    lib = library.lib
-    lib.aj_xcp_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint32, ctypes.c_uint32]
-    lib.aj_xcp_command.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_uint32, ctypes.c_void_p]
-    lib.aj_xcp_command.restype = ctypes.c_uint32
-    lib.aj_xcp_sizeof.restype = ctypes.c_uint32
-    lib.aj_xcp_event.argtypes = [ctypes.c_void_p, ctypes.c_uint16, ctypes.c_uint32, ctypes.c_void_p, ctypes.c_uint32,
-                                 ctypes.c_void_p, ctypes.c_uint32]
-    lib.aj_xcp_event.restype = ctypes.c_uint32
+    lib = library.lib  # the aj_xcp_* prototypes: CLibrary(xcp=True)
     assert lib.aj_xcp_sizeof() >= ctypes.sizeof(Slave)
     return lib
 
@@ -138,7 +132,7 @@ def test_every_packet_is_answered_within_bounds_and_regions(lib, program, connec
                 assert writable and positive_download, (k, packet.hex(), res.hex())
         # An event after every packet: DTOs within MAX_DTO each and within the buffer, nothing past it.
         packets, lengths = _event(lib, slave, cap=300)
-        assert all(0 < n <= MAX_CTO for n in lengths) and sum(lengths) <= 300
+        assert all(0 < n <= MAX_DTO for n in lengths) and sum(lengths) <= 300
 
 
 def _event(lib, slave, cap=4096, timestamp=0x01020304):

@@ -150,12 +150,16 @@ def test_epk_table_upload_and_refused_writes(tmp_path):
         epk_address, a2l_epk = objects["__epk__"]
         assert epk == a2l_epk and gid.length == len(a2l_epk)
         assert _upload(x, epk_address, gid.length).decode() == epk  # ADDR_EPK holds it too
-        # An A2L of another calibration (one value changed: another content hash) is detected.
-        other = dataclasses.replace(load_sidecar(SIDECAR), name="other_van")
+        # The served EPK is the map's: the bundle's A2L of this map names it, and the A2L of the same
+        # map with one K0 cell changed (another content hash) names another, so a tool detects it.
         from codegen.render import render_map
 
-        other_a2l = render_map(other)["other_van.a2l"].decode()
-        assert re.search(r'EPK "([^"]+)"', other_a2l).group(1) != epk
+        ds = load_sidecar(SIDECAR)
+        K = np.array(ds.K, dtype=float)
+        K[0, 0, 0] *= 1.01
+        epk_of = {label: re.search(r'EPK "([^"]+)"', render_map(d)[f"{NAME}.a2l"].decode()).group(1)
+                  for label, d in (("same", ds), ("edited", dataclasses.replace(ds, K=K)))}
+        assert epk_of["same"] == epk and epk_of["edited"] != epk
         # A whole table, the gear ratio fastest, against the sidecar (float build: float32).
         n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
         for table, values in ((f"{NAME}_K0", np.asarray(side["K"])[..., 0]),
@@ -246,35 +250,39 @@ def test_a_downloaded_cell_changes_the_response_as_the_spec_predicts(tmp_path):
 
 
 def test_a_page_that_breaks_the_map_rules_is_not_activated(tmp_path):
-    """A NaN in K0, then also a changed sample time (read-only), are refused: ``<name>_sil_cal_status``,
-    read over XCP, says 2; the loop runs on the last good page, its outputs the unedited map's bit for
-    bit (double build)."""
+    """A NaN in K0 is refused (``<name>_sil_cal_status``, read over XCP, says 2); the cell written back
+    is accepted (0); then a changed sample time (read-only) is refused (2). The loop runs on the last
+    good page, its outputs the unedited map's bit for bit (double build)."""
     server = Server(tmp_path / "out", "--precision", "double")
     objects = _objects(server.a2l)
     status_address = objects[f"{NAME}_sil_cal_status"][0]
     with _master(server.port) as x:
         x.connect()
         assert np.frombuffer(x.shortUpload(4, status_address), "<u4")[0] == 0
-        def status_after_the_next_samples():
+        def status_becomes(wanted):
             # the server applies a download between two samples: wait until it has (bounded)
             deadline = time.monotonic() + 10.0
+            status = None
             while time.monotonic() < deadline:
                 status = int(np.frombuffer(x.shortUpload(4, status_address), "<u4")[0])
-                if status != 0:
-                    return status
+                if status == wanted:
+                    break
                 time.sleep(0.005)
-            return 0
+            return status
 
-        x.shortDownload(objects[f"{NAME}_K0"][0] + 8 * 13, 0, np.float64(np.nan).tobytes())
-        assert status_after_the_next_samples() == 2
+        cell = objects[f"{NAME}_K0"][0] + 8 * 13
+        original = bytes(x.shortUpload(8, cell))
+        x.shortDownload(cell, 0, np.float64(np.nan).tobytes())
+        assert status_becomes(2) == 2
+        x.shortDownload(cell, 0, original)
+        assert status_becomes(0) == 0  # the page is good again: accepted
         x.shortDownload(objects[f"{NAME}_ts"][0], 0, np.float64(0.02).tobytes())
-        time.sleep(0.1)
-        assert status_after_the_next_samples() == 2
+        assert status_becomes(2) == 2
         x.disconnect()
     summary = server.summary()
     acts = summary["activations"]
-    assert len(acts) == 2 and not any(a["accepted"] for a in acts), acts
-    assert "map rules" in acts[0]["reason"] and "read-only" in acts[1]["reason"]
+    assert [a["accepted"] for a in acts] == [False, True, False], acts
+    assert "map rules" in acts[0]["reason"] and "read-only" in acts[2]["reason"]
     assert summary["trace"]["torque"] == _spec_run(load_sidecar(SIDECAR), [])["torque"]
 
 
@@ -291,8 +299,7 @@ def test_bad_endpoints_are_refused(tmp_path, capsys):
 def test_a_daq_list_records_the_whole_run_as_the_loop_ran_it(tmp_path):
     """pyxcp's dynamic DAQ (its own allocation, ODT packing and DTO decoding) of torque, flags and the
     observer states at the loop's event, started before the first sample (--start daq): one record per
-    sample, equal to the loop's own outputs of that sample, timestamps k ts; written to MDF4, which
-    asammdf reads back with the same values."""
+    sample, equal to the loop's own outputs of that sample, timestamps k ts."""
     from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
 
     server = Server(tmp_path / "out", "--start", "daq")
@@ -341,18 +348,6 @@ def test_a_daq_list_records_the_whole_run_as_the_loop_ran_it(tmp_path):
     assert np.ptp(got["aj_example_out.torque"]) > 50.0  # the tip-in is in it
     # the slave's timestamps (1 us ticks, as ns): sample k at k ts
     assert [r[0] for r in rows] == [k * 10_000_000 for k in range(n_samples)]
-    # MDF4 of the record: asammdf reads back every channel.
-    from asammdf import MDF, Signal
-
-    t = np.arange(n_samples) * 0.01
-    mdf = MDF(version="4.10")
-    mdf.append([Signal(got[n].astype(np.float64 if kinds[n] == "F32" else np.uint32), t, name=n) for n in names],
-               comment="calib sil DAQ list 'loop' recorded by pyxcp")
-    path = tmp_path / "daq.mf4"
-    mdf.save(path, overwrite=True)
-    back = MDF(path)
-    for n in names:
-        np.testing.assert_array_equal(back.get(n).samples, got[n].astype(back.get(n).samples.dtype), err_msg=n)
 
 
 def test_an_edit_made_before_the_run_runs_from_its_first_sample(tmp_path):

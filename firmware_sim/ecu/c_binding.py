@@ -129,6 +129,8 @@ class CLibrary:
         lib.aj_sim_step_batch.argtypes = [ctypes.POINTER(self.Ctx), ctypes.c_uint32, ctypes.POINTER(ctypes.c_double),
                                           ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_uint32)]
         lib.aj_sim_step_batch.restype = None
+        if xcp:
+            _declare_xcp(lib)
         self._check_abi()
         self.maps = {kind: self.Map.in_dll(lib, f"{map_name}_{kind}_map") for kind in MAP_KINDS}
 
@@ -197,3 +199,23 @@ class CLoop:
         flags = flags32.astype(np.int64)
         output = EcuOutput(torque=out[:, 0], d_ff=out[:, 1], u=out[:, 2], xh=out[:, 3:5], flags=flags)
         return output, contexts
+
+
+def _declare_xcp(lib) -> None:
+    """The prototypes of the XCP slave (``aj_xcp.h``) and its UDP layer (``aj_xcp_udp.c``); the
+    ``aj_xcp_t`` and ``aj_xcp_udp_t`` pass as ``void *`` (callers size them with the ``*_sizeof``)."""
+    vp, u8p, u16, u32 = ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint16, ctypes.c_uint32
+    for name, args, res in (
+            ("aj_xcp_sizeof", [], u32), ("aj_xcp_udp_sizeof", [], u32),
+            ("aj_xcp_init", [vp, vp, u32, u32, u32], None),
+            ("aj_xcp_command", [vp, ctypes.c_char_p, u32, u8p], u32),
+            ("aj_xcp_take_events", [vp], u32),
+            ("aj_xcp_event", [vp, u16, u32, u8p, u32, vp, u32], u32),
+            ("aj_xcp_daq_running", [vp], u32),
+            ("aj_xcp_udp_open", [vp, ctypes.c_char_p, u16], ctypes.c_int),
+            ("aj_xcp_udp_port", [vp], u16),
+            ("aj_xcp_udp_poll", [vp, vp, u32], u32),
+            ("aj_xcp_udp_event", [vp, vp, u16, u32], u32),
+            ("aj_xcp_udp_close", [vp], None)):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = args, res

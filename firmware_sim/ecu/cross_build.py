@@ -20,12 +20,26 @@ from pathlib import Path
 from calib.errors import ToolError
 from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS
 
-__all__ = ["CORTEX_M4F", "TARGET_CFLAGS", "TargetBuild", "arm_gcc", "cross_build"]
+__all__ = ["CORTEX_M4F", "TARGET_CFLAGS", "TargetBuild", "arm_gcc", "cross_build", "section_sizes"]
 
 #: Cortex-M4 with the FPv4-SP FPU, floats passed in FPU registers.
 CORTEX_M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
 #: The firmware build: target, size optimisation, required flags, warnings as errors.
 TARGET_CFLAGS = (*CORTEX_M4F, "-Os", *REQUIRED_CFLAGS, *WARNING_CFLAGS)
+
+
+def section_sizes(path) -> dict[str, int]:
+    """Bytes per allocated section kind of an object file: ``.text``, ``.rodata``, ``.data``, ``.bss``
+    (``-ffunction-sections`` parts such as ``.text.aj_step`` counted with their kind)."""
+    from elftools.elf.elffile import ELFFile
+
+    sizes = {".text": 0, ".rodata": 0, ".data": 0, ".bss": 0}
+    with open(path, "rb") as fh:
+        for sec in ELFFile(fh).iter_sections():
+            for kind in sizes:
+                if sec.name == kind or sec.name.startswith(kind + "."):
+                    sizes[kind] += sec["sh_size"]
+    return sizes
 
 
 def arm_gcc() -> str:
@@ -69,15 +83,7 @@ class TargetBuild:
 
     def section_sizes(self, source: str) -> dict[str, int]:
         """Bytes per allocated section kind of one object: ``.text``, ``.rodata``, ``.data``, ``.bss``."""
-        from elftools.elf.elffile import ELFFile
-
-        sizes = {".text": 0, ".rodata": 0, ".data": 0, ".bss": 0}
-        with open(self.objects[source], "rb") as fh:
-            for sec in ELFFile(fh).iter_sections():
-                for kind in sizes:
-                    if sec.name == kind or sec.name.startswith(kind + "."):
-                        sizes[kind] += sec["sh_size"]
-        return sizes
+        return section_sizes(self.objects[source])
 
     def symbols(self, path=None) -> dict[str, str]:
         """Symbol name -> ``"defined"`` or ``"undefined"`` of an object or (default) the ELF."""

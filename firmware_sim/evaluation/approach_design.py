@@ -20,6 +20,8 @@ costs nothing: the gate's own run is the first try.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from calib.lash import APPROACH_LADDER, with_approach_scale
@@ -42,46 +44,55 @@ def _verdict(scale, ratios, margin):
             **{name: {"value": v, "limit": lim, "margin": lim - v} for name, (v, lim) in sorted(ratios.items())}}
 
 
-def resolve_approach(result, first_checks, try_checks):
+def resolve_approach(result, scenario, first_checks=None):
     """Resolve ``lash.approach_scale: auto`` of a swept map.
 
     Parameters
     ----------
     result : calib.sweep.SweepResult
         Swept with ``auto`` (the ladder's first factor, 1).
-    first_checks : list of Check
-        The gate's checks of that map (its first try).
-    try_checks : callable
-        ``try_checks(result) -> list of Check``: the robust lash checks of
-        another sweep (the ladder's further tries).
+    scenario : Scenario
+        The gate's scenario (its reversals are what the ratio checks run).
+    first_checks : list of Check, optional
+        The gate's checks of ``result`` when already run (its first try);
+        else the ratio checks are run on it.
 
     Returns
     -------
     result : SweepResult
-        Swept with the chosen factor in ``lash.approach_scale``.
+        Swept with the chosen factor in ``lash.approach_scale``; its tables
+        are those of ``result`` exactly when the factor is the ladder's first.
     record : dict
-        ``scale`` (the factor chosen), ``margin`` (``lash.approach_margin``),
-        ``tried`` (per factor: ``scale``, ``passed``, ``with_margin`` and each
-        ratio check's ``value``, ``limit`` and ``margin``) and ``rerun``
-        (whether the chosen map differs from the first try, so the gate must
-        run again).
+        ``scale`` (the factor chosen), ``margin`` (``lash.approach_margin``)
+        and ``tried`` (per factor: ``scale``, ``passed``, ``with_margin`` and
+        each ratio check's ``value``, ``limit`` and ``margin``).
     """
     from calib.sweep import sweep
 
     config = result.config
     margin = float(config.lash.approach_margin)
-    tried = [_verdict(APPROACH_LADDER[0], ratio_margins(first_checks), margin)]
+    first = _ratio_checks(result, scenario) if first_checks is None else first_checks
+    tried = [_verdict(APPROACH_LADDER[0], ratio_margins(first), margin)]
     results = {APPROACH_LADDER[0]: result}
     if not tried[0]["with_margin"]:
         for scale in APPROACH_LADDER[1:]:
             results[scale] = sweep(with_approach_scale(config, scale))
-            tried.append(_verdict(scale, ratio_margins(try_checks(results[scale])), margin))
+            tried.append(_verdict(scale, ratio_margins(_ratio_checks(results[scale], scenario)), margin))
             if tried[-1]["with_margin"]:
                 break
     chosen = next((t for t in tried if t["with_margin"]), None) or next((t for t in tried if t["passed"]), tried[0])
     scale = chosen["scale"]
-    base = results[scale]
     # The chosen factor goes into the map's config (its tables were designed with it).
-    resolved = type(base)(with_approach_scale(base.config, scale), base.mass_axis, base.gear_axis, base.design,
-                          base.mid_radius_empc, base.mid_radius_lqr, list(base.checks))
-    return resolved, {"scale": scale, "margin": margin, "tried": tried, "rerun": scale != APPROACH_LADDER[0]}
+    resolved = replace(results[scale], config=with_approach_scale(results[scale].config, scale))
+    return resolved, {"scale": scale, "margin": margin, "tried": tried}
+
+
+def _ratio_checks(result, scenario):
+    """The robust lash checks of a swept map alone, as the gate runs them."""
+    from calib.sweep import map_dataset
+    from firmware_sim.evaluation.sim_checks import gate_shuffle_hz, lash_checks
+
+    config = result.config
+    checks, _ = lash_checks(config, map_dataset(result), scenario, config.verification.sample_vehicles,
+                            gate_shuffle_hz(config, scenario))
+    return checks

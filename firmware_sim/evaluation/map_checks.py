@@ -16,6 +16,7 @@ import numpy as np
 
 from calib.map_dataset import MapDataset
 from calib.verify import robust_radii, robustness_box, stability_checks
+from calib.lash import APPROACH_LADDER
 from firmware_sim.evaluation.approach_design import resolve_approach
 from firmware_sim.evaluation.sim_checks import simulation_checks
 
@@ -136,11 +137,11 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None):
     if result.config.lash.approach_scale == "auto" and result.ok:
         # The vehicle's own approach speed (approach_design): the gate's run
         # is the first try; a slower factor, if needed, is verified again.
-        result, approach = resolve_approach(result, run.checks, lambda r: _lash_ratio_checks(r, scenario))
+        result, approach = resolve_approach(result, scenario, run.checks)
         dataset = map_dataset(result, allow_unstable=allow_unstable)
-        if approach.pop("rerun"):
+        if approach["scale"] != APPROACH_LADDER[0]:
             run = verification(dataset, "calib sweep", scenario, None, progress)
-        else:
+        else:  # the same tables: only the config (and so the hash) now records the factor
             run = run._replace(report={**run.report, "hash": dataset.hash})
     passed = all(c.passed for c in run.checks)
     ver = dict(dataset.verification)
@@ -180,23 +181,9 @@ def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = Fa
     # An unstable design fails the gate whatever its approach: nothing to choose.
     if config.lash.approach_scale != "auto" or not result.ok:
         return result, map_dataset(result, allow_unstable=allow_unstable)
-    scenario = load_scenario(GATE_SCENARIO)
-    result, approach = resolve_approach(result, _lash_ratio_checks(result, scenario),
-                                        lambda r: _lash_ratio_checks(r, scenario))
-    approach.pop("rerun")
+    result, approach = resolve_approach(result, load_scenario(GATE_SCENARIO))
     dataset = map_dataset(result, allow_unstable=allow_unstable)
     return result, replace(dataset, verification={**dataset.verification, "lash_approach": approach})
-
-
-def _lash_ratio_checks(result, scenario):
-    """The robust lash checks of a swept map alone (a further try of :func:`resolve_approach`)."""
-    from calib.sweep import map_dataset
-    from firmware_sim.evaluation.sim_checks import gate_shuffle_hz, lash_checks
-
-    config = result.config
-    checks, _ = lash_checks(config, map_dataset(result), scenario, config.verification.sample_vehicles,
-                            gate_shuffle_hz(config, scenario))
-    return checks
 
 
 @dataclass

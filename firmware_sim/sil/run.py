@@ -6,7 +6,6 @@ import json
 
 from calib.sensor_config import describe_sensors
 from calib.errors import ConfigError, ToolError
-from codegen.epk import epk_string, loop_abi_version
 from codegen.files import write_files_atomic
 from codegen.render import render_map
 from codegen.serialize import content_hash, to_plain
@@ -57,8 +56,9 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     """
     plain = to_plain(dataset.as_dict())
     digest = content_hash(plain)
-    epk = epk_string(plain["name"], digest, plain["tool_version"], loop_abi_version())
     library = CLibrary(render_map(dataset), dataset.name, precision, xcp=True)
+    # The EPK the built map holds: what the slave serves and the A2L names are the binary's.
+    epk = library.maps["empc"].epk.decode("ascii")
     # The loop must take the map before anything is served (a sidecar that says "passed" may still fail
     # aj_init's bands): a bad map is refused here, not after a master connected.
     try:
@@ -85,7 +85,17 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
                "sensors": "ideal" if sensors is None else describe_sensors(sensors), "duration_s": scenario.duration,
                "samples": loop.k, "xcp": f"{host}:{server.port}",
                "connected": connected, "activations": [a.as_dict() for a in loop.activations],
-               "trace": loop.trace}
+               "trace": _trace(result)}
     write_files_atomic(outdir, {"sil.json": (json.dumps(summary, indent=1) + "\n").encode("utf-8"),
                                 f"{controller}.csv": timeseries_csv(result)}, run="sil")
     return summary
+
+
+def _trace(result) -> dict:
+    """The loop's outputs of every sample from the run's log (held over each sample's sub-steps;
+    the float64 of the build's reals, exact)."""
+    sub, log = result.plant.substeps, result.signals
+    per_sample = {key: log[signal][:-1:sub, 0] for key, signal in (("torque", "motor_torque"), ("d_ff", "d_ff"),
+                                                                    ("u", "u"))}
+    return {**{key: [float(v) for v in values] for key, values in per_sample.items()},
+            "flags": [int(f) for f in result.flags[:, 0]]}

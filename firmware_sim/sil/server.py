@@ -22,22 +22,22 @@ from __future__ import annotations
 
 import ctypes
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from calib.controllers import map_kind
+from calib.map_record import POINT_LEN
 from calib.errors import ConfigError, ToolError
 from firmware_sim.ecu.c_binding import CLoop, INIT_ALLOW_UNVERIFIED
-from firmware_sim.sil.xcp_memory import (AXES_ADDRESS, CAL_ADDRESS, CAL_STATUS, EPK_ADDRESS, MEAS_ADDRESS, CalLayout,
-                                         status_address)
+from firmware_sim.sil.xcp_memory import (AXES_ADDRESS, CAL_ADDRESS, CAL_STATUS, EPK_ADDRESS, MEAS_ADDRESS, XCP,
+                                         CalLayout, status_address)
 
 __all__ = ["XcpServer", "XcpLoop", "Activation"]
 
-#: aj_xcp.h constants.
-WRITABLE = 0x01
-EVENT_WRITTEN, EVENT_ECU_PAGE, EVENT_CONNECTED, EVENT_DISCONNECTED = 0x01, 0x02, 0x04, 0x08
-PAGE_WORKING, PAGE_REFERENCE = 0, 1
+#: aj_xcp.h constants (read from the header).
+WRITABLE, EVENT_WRITTEN, EVENT_ECU_PAGE, PAGE_REFERENCE = (XCP[k] for k in ("WRITABLE", "EVENT_WRITTEN", "EVENT_ECU_PAGE",
+                                                                            "PAGE_REFERENCE"))
 #: Datagrams answered per poll at most: every loop in the server is bounded.
 MAX_DATAGRAMS = 64
 #: Poll period while the server waits for a master, for the DAQ start or lingers, s.
@@ -66,7 +66,7 @@ class Activation:
     reason: str = ""
 
     def as_dict(self) -> dict:
-        return {"sample": self.sample, "page": self.page, "accepted": self.accepted, "reason": self.reason}
+        return asdict(self)
 
 
 class XcpServer:
@@ -84,27 +84,10 @@ class XcpServer:
     """
 
     def __init__(self, library, epk: str, host: str, port: int):
-        lib = self.lib = library.lib
-        lib.aj_xcp_sizeof.restype = lib.aj_xcp_udp_sizeof.restype = ctypes.c_uint32
-        lib.aj_xcp_udp_open.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_uint16]
-        lib.aj_xcp_udp_open.restype = ctypes.c_int
-        lib.aj_xcp_udp_port.argtypes = [ctypes.c_void_p]
-        lib.aj_xcp_udp_port.restype = ctypes.c_uint16
-        lib.aj_xcp_udp_poll.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint32]
-        lib.aj_xcp_udp_poll.restype = ctypes.c_uint32
-        lib.aj_xcp_udp_close.argtypes = [ctypes.c_void_p]
-        lib.aj_xcp_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint32,
-                                    ctypes.c_uint32]
-        lib.aj_xcp_take_events.argtypes = [ctypes.c_void_p]
-        lib.aj_xcp_take_events.restype = ctypes.c_uint32
+        lib = self.lib = library.lib  # its aj_xcp_* prototypes are declared by CLibrary(xcp=True)
         if lib.aj_xcp_sizeof() < ctypes.sizeof(Slave):
             raise ToolError(f"aj_xcp_t is {lib.aj_xcp_sizeof()} B in C, less than its first "
                             f"{ctypes.sizeof(Slave)} B in Python")
-        lib.aj_xcp_udp_event.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint16, ctypes.c_uint32]
-        lib.aj_xcp_udp_event.restype = ctypes.c_uint32
-        lib.aj_xcp_daq_running.argtypes = [ctypes.c_void_p]
-        lib.aj_xcp_daq_running.restype = ctypes.c_uint32
-        self.library = library
         real = library.real
         maps = library.maps
         n_cells = maps["empc"].n_mass * maps["empc"].n_gear
@@ -136,28 +119,22 @@ class XcpServer:
                               "serves on the loopback interface only")
         if rc != 0:
             raise ToolError(f"--xcp {host}:{port}: cannot bind the UDP port (in use, or not permitted)")
-        self.host, self.port = host, int(lib.aj_xcp_udp_port(self.udp))
-        self.connected = False
-        #: AJ_XCP_EVENT_* bits not yet applied to the loop (downloads and page switches made while the
-        #: server waited before the run count at its first sample).
-        self.pending = 0
+        self.port = int(lib.aj_xcp_udp_port(self.udp))
 
-    def poll(self) -> int:
-        """Answer every pending command (bounded); the AJ_XCP_EVENT_* bits since the last poll (also kept
-        in :attr:`pending` until :meth:`take_pending`)."""
+    @property
+    def connected(self) -> bool:
+        """A master is connected (the slave's own state)."""
+        return bool(self.slave.connected)
+
+    def poll(self) -> None:
+        """Answer every pending command (bounded)."""
         self.lib.aj_xcp_udp_poll(self.udp, ctypes.byref(self.slave), MAX_DATAGRAMS)
-        events = int(self.lib.aj_xcp_take_events(ctypes.byref(self.slave)))
-        self.pending |= events
-        if events & EVENT_CONNECTED:
-            self.connected = True
-        if events & EVENT_DISCONNECTED and not self.slave.connected:
-            self.connected = False
-        return events
 
-    def take_pending(self) -> int:
-        """The event bits not yet applied, cleared."""
-        events, self.pending = self.pending, 0
-        return events
+    def take_events(self) -> int:
+        """The AJ_XCP_EVENT_* bits since they were last taken, cleared. The slave keeps them, so
+        downloads and page switches made while the server waited before the run count at its first
+        sample."""
+        return int(self.lib.aj_xcp_take_events(ctypes.byref(self.slave)))
 
     def wait_for_master(self, timeout: float) -> bool:
         """Serve until a master connects or ``timeout`` s passed (polls every :data:`POLL_S`)."""
@@ -220,23 +197,19 @@ class XcpLoop:
 
     def __init__(self, loop: CLoop, server: XcpServer, realtime: bool = False):
         self.inner, self.server, self.realtime = loop, server, realtime
-        self.controller = loop.controller
         self.kind = map_kind(loop.controller)
         lib = loop.library
         self.reference = lib.maps[self.kind]
         n = self.reference.n_mass * self.reference.n_gear
         # Two map structs for the working page, each with its RAM records: the loop runs on one, a new
         # page is built in the other (double buffering).
-        self.maps = [lib.Map.from_buffer_copy(self.reference) for _ in range(2)]
-        self.records = [(lib.real * (n * 16))() for _ in range(2)]
+        self.maps = [lib.Map() for _ in range(2)]  # filled from the reference by _candidate
+        self.records = [(lib.real * (n * POINT_LEN))() for _ in range(2)]
         self.next = 0
         self.status = "working"  # the working page starts as a copy of the reference
         self.activations: list[Activation] = []
         self.k = 0
         self.t0 = None
-        self.options = loop.options
-        #: The loop's outputs of every sample (float64 of the build's reals, exact).
-        self.trace = {"torque": [], "d_ff": [], "u": [], "flags": []}
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
@@ -264,7 +237,7 @@ class XcpLoop:
 
     def _apply(self, contexts) -> None:
         self.server.poll()
-        events = self.server.take_pending()
+        events = self.server.take_events()
         if not events & (EVENT_WRITTEN | EVENT_ECU_PAGE):
             return
         lib = self.inner.library.lib
@@ -308,8 +281,5 @@ class XcpLoop:
                               (lib.real * 2)(float(out.xh[0, 0]), float(out.xh[0, 1])), int(out.flags[0]))
         self.server.publish(inputs, outputs, new[0])
         self.server.daq_event(round(self.k * float(self.reference.ts) * 1e6))
-        for key in ("torque", "d_ff", "u"):
-            self.trace[key].append(float(getattr(out, key)[0]))
-        self.trace["flags"].append(int(out.flags[0]))
         self.k += 1
         return out, new

@@ -27,14 +27,26 @@ from __future__ import annotations
 
 import ctypes
 import re
+from importlib import resources
 from dataclasses import dataclass
 
 import numpy as np
 
 from calib.controllers import MAP_KINDS
-from codegen.a2l import a2l_text, loop_header, measurement_names, MEASUREMENTS, SCALAR_OBJECTS
-from codegen.dcm import LASH_DERIVED
+from codegen.a2l import (a2l_text, loop_header, measurement_names, MEASUREMENTS, READ_ONLY_SCALARS, SCALAR_OBJECTS,
+                         set_addr_epk)
 from codegen.records import KIND_TABLES, TABLE_OWNER, TABLE_SPECS
+
+
+def xcp_constants() -> dict[str, int]:
+    """Every ``#define AJ_XCP_<NAME> <number>u`` of the shipped ``aj_xcp.h``, as ``{NAME: value}``:
+    the server and the A2L's ``IF_DATA XCP`` read the slave's limits and bits from its header."""
+    text = resources.files("firmware_sim.ecu.c").joinpath("xcp", "aj_xcp.h").read_text(encoding="utf-8")
+    return {name: int(value, 0) for name, value in
+            re.findall(r"^#define AJ_XCP_(\w+)\s+(0x[0-9A-Fa-f]+|\d+)u\b", text, re.MULTILINE)}
+
+
+XCP = xcp_constants()
 
 __all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "CAL_STATUS", "CalLayout", "sil_a2l"]
 
@@ -95,7 +107,7 @@ class CalLayout:
         not activated (``ts``, the derived backlash scalars, the LQR map's gamma table)."""
         out = []
         for kind in MAP_KINDS:
-            for suffix in ("ts", *LASH_DERIVED):
+            for suffix in READ_ONLY_SCALARS:
                 out.append((self.offsets[f"{_prefix(self.name, kind)}_{suffix}"], self.real_size))
         for spec in TABLE_SPECS:
             if spec.constant:
@@ -193,12 +205,10 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
             line = line.replace("0x0", f"0x{addresses[current]:X}")
         elif line.strip().startswith("SYMBOL_LINK"):
             continue  # the addresses are XCP addresses of this build, not ELF symbols
-        elif line.strip().startswith("ADDR_EPK"):
-            line = line.replace("0x0", f"0x{EPK_ADDRESS:X}")
         if line.strip().startswith("/end"):
             current = None if line.strip() in ("/end CHARACTERISTIC", "/end AXIS_PTS", "/end MEASUREMENT") else current
         lines.append(line)
-    text = "\n".join(lines) + "\n"
+    text = set_addr_epk("\n".join(lines) + "\n", name)  # ADDR_EPK: the EPK's XCP address, set above
     if precision == "double":
         text = text.replace("FLOAT32_IEEE", "FLOAT64_IEEE")
     status = (f"    /begin MEASUREMENT {name}_sil_cal_status "
@@ -220,15 +230,18 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
     # The one event channel: the loop's sample, its cycle in ms (time unit 6).
     event_cycle = max(1, int(round(float(plain["scalars"]["ts"]) * 1e3)))
     if_data = ("    /begin IF_DATA XCP\n"
-               "      /begin PROTOCOL_LAYER 0x0104 1000 2000 0 0 0 0 0 248 248 BYTE_ORDER_MSB_LAST "
+               f"      /begin PROTOCOL_LAYER 0x0104 1000 2000 0 0 0 0 0 {XCP['MAX_CTO']} {XCP['MAX_DTO']} "
+               "BYTE_ORDER_MSB_LAST "
                "ADDRESS_GRANULARITY_BYTE\n"
                "        OPTIONAL_CMD GET_COMM_MODE_INFO OPTIONAL_CMD SHORT_UPLOAD OPTIONAL_CMD SHORT_DOWNLOAD\n"
                "        OPTIONAL_CMD SET_CAL_PAGE OPTIONAL_CMD GET_CAL_PAGE OPTIONAL_CMD GET_DAQ_PROCESSOR_INFO\n"
                "        OPTIONAL_CMD GET_DAQ_RESOLUTION_INFO OPTIONAL_CMD FREE_DAQ OPTIONAL_CMD ALLOC_DAQ\n"
                "        OPTIONAL_CMD ALLOC_ODT OPTIONAL_CMD ALLOC_ODT_ENTRY\n"
                "      /end PROTOCOL_LAYER\n"
-               "      /begin DAQ DYNAMIC 4 1 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE "
-               "IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE 243 NO_OVERLOAD_INDICATION\n"
+               f"      /begin DAQ DYNAMIC {XCP['MAX_DAQ']} {XCP['EVENTS']} 0 OPTIMISATION_TYPE_DEFAULT "
+               "ADDRESS_EXTENSION_FREE IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE "
+               # the largest entry: one DTO less its PID and a first ODT's timestamp
+               f"{XCP['MAX_DTO'] - 1 - XCP['TIMESTAMP_BYTES']} NO_OVERLOAD_INDICATION\n"
                "        /begin TIMESTAMP_SUPPORTED 0x1 SIZE_DWORD UNIT_1US /end TIMESTAMP_SUPPORTED\n"
                f"        /begin EVENT \"sample\" \"sample\" 0 DAQ 0xFF {event_cycle} 6 0 /end EVENT\n"
                "      /end DAQ\n"

@@ -100,6 +100,17 @@ static const aj_xcp_region_t *find(const aj_xcp_t *x, uint32_t address, uint32_t
     return found;
 }
 
+/* The bytes of region r on page: its reference copy on the reference page, else its working copy;
+ * the one it has when it has one only (NULL if neither). */
+static const uint8_t *page_bytes(const aj_xcp_region_t *r, uint8_t page)
+{
+    const uint8_t *src = ((page == AJ_XCP_PAGE_REFERENCE) && (r->ref != NULL)) ? r->ref : r->working;
+    if (src == NULL) {
+        src = r->ref;
+    }
+    return src;
+}
+
 /* n bytes from the XCP page at address into dst; 0 or an error code. */
 static uint8_t read_memory(const aj_xcp_t *x, uint32_t address, uint32_t n, uint8_t *dst)
 {
@@ -108,10 +119,7 @@ static uint8_t read_memory(const aj_xcp_t *x, uint32_t address, uint32_t n, uint
     if (r == NULL) {
         rc = AJ_XCP_ERR_ACCESS_DENIED;
     } else {
-        const uint8_t *src = ((x->xcp_page == AJ_XCP_PAGE_REFERENCE) && (r->ref != NULL)) ? r->ref : r->working;
-        if (src == NULL) {
-            src = r->ref;
-        }
+        const uint8_t *src = page_bytes(r, x->xcp_page);
         if (src == NULL) {
             rc = AJ_XCP_ERR_ACCESS_DENIED;
         } else {
@@ -448,13 +456,7 @@ static uint32_t odt_packet(const aj_xcp_t *x, const aj_xcp_odt_t *o, uint8_t pid
         for (k = 0u; k < o->n_entries; ++k) {
             const aj_xcp_entry_t *e = &x->entry[o->first_entry + k];
             const aj_xcp_region_t *r = find(x, e->address, e->size);
-            const uint8_t *src = NULL;
-            if (r != NULL) {
-                src = ((x->ecu_page == AJ_XCP_PAGE_REFERENCE) && (r->ref != NULL)) ? r->ref : r->working;
-                if (src == NULL) {
-                    src = r->ref;
-                }
-            }
+            const uint8_t *src = (r != NULL) ? page_bytes(r, x->ecu_page) : NULL;
             if ((src != NULL) && (e->size > 0u)) {
                 (void)memcpy(&p[pos], &src[e->address - r->address], e->size);
             } else if (e->size > 0u) {
