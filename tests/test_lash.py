@@ -5,6 +5,7 @@ with a plant in the loop (pinned examples and a hypothesis property)."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import re
 import shutil
@@ -29,7 +30,8 @@ from firmware_sim.evaluation.sim_checks import LASH_CHECKS, lash_checks, wide_fa
 from firmware_sim.closed_loop.simulate import scenario_plant, simulate
 from firmware_sim.ecu.spec_loop import (LASH_BAND_SLACK, LASH_BRAKE_SHARE, LASH_MARGIN_FLOOR, LASH_UNKNOWN, SpecLoop)
 
-GOAL_PAGE = Path(__file__).resolve().parents[1] / "docs" / "empc_lash.md"
+ROOT = Path(__file__).resolve().parents[1]
+GOAL_PAGE = ROOT / "docs" / "empc_lash.md"
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 
 
@@ -214,6 +216,25 @@ def test_documented_goal_table_is_the_measured_one(goals):
 #: the float command differs by up to 2.4e-3 N m there (1e-3 N m outside the
 #: gap: test_c_loop.py).
 FLOAT_TOL_LASH = 3e-3
+
+
+@needs_gcc
+def test_float_tolerance_in_the_gap_is_the_inputs_own_resolution(default_config):
+    """Why FLOAT_TOL_LASH is not 1e-3 N m in the gap (bench/lash_float.py):
+    the double spec handed the same inputs rounded to float32 (what a float32
+    ECU receives) already moves by more than 1e-3 N m there, and the float
+    build's own rounding is of that size; outside the gap both stay within
+    1e-3 N m."""
+    spec = importlib.util.spec_from_file_location("bench_lash_float_t", ROOT / "bench" / "lash_float.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rows = {r[0]: r[1:] for r in bench.measure(default_config, ["thesis", "lash_heavy_high"])}
+    for name, (in_gap, in_out, ar_gap, ar_out, total) in rows.items():
+        record_figure(f"empc_lash float32 in the gap, {name} (python bench/lash_float.py): input rounding / "
+                      "float arithmetic", f"{in_gap:.2e} / {ar_gap:.2e} N m")
+        assert in_out <= 1e-3 and ar_out <= 1e-3, name
+        assert ar_gap <= FLOAT_TOL_LASH, name
+    assert max(r[0] for r in rows.values()) > 1e-3
 
 
 @needs_gcc
