@@ -150,6 +150,27 @@ def gate_shuffle_hz(config: Config, scenario: Scenario) -> float:
 REVERSAL_LEAD = 0.5
 
 
+def event_parts(scenario: Scenario, reversals_only: bool = False) -> list:
+    """Every event of ``scenario`` (or only those that reverse the sign of
+    the request) as a short scenario of its own: settled at the request
+    before it, ``REVERSAL_LEAD`` s before the event, over the event's metric
+    window (at most ``WINDOW_MAX``). Named ``<scenario>_<event>``, the event
+    keeping its name."""
+    from firmware_sim.closed_loop.metrics import WINDOW_MAX
+
+    out = []
+    prev = scenario.initial_request
+    times = [e.time for e in scenario.events] + [scenario.duration]
+    for ev, t_next in zip(scenario.events, times[1:]):
+        if not reversals_only or (prev >= 0.0) != (ev.request >= 0.0):
+            out.append(Scenario(name=f"{scenario.name}_{ev.name}", duration=REVERSAL_LEAD + min(t_next - ev.time, WINDOW_MAX),
+                                initial_speed=scenario.initial_speed, initial_request=prev, mass=scenario.mass,
+                                gear_ratio=scenario.gear_ratio,
+                                events=[ScenarioEvent(name=ev.name, time=REVERSAL_LEAD, request=ev.request, ramp=ev.ramp)]))
+        prev = ev.request
+    return out
+
+
 def reversal_scenarios(scenario: Scenario) -> list:
     """One short scenario per event that reverses the sign of the request
     (the events with a gap traversal), each starting settled at the request
@@ -160,21 +181,9 @@ def reversal_scenarios(scenario: Scenario) -> list:
     Returns
     -------
     list of Scenario
-        Named ``<scenario>_<event>``, the event keeping its name.
+        Named ``<scenario>_<event>``, the event keeping its name (:func:`event_parts`).
     """
-    from firmware_sim.closed_loop.metrics import WINDOW_MAX
-
-    out = []
-    prev = scenario.initial_request
-    times = [e.time for e in scenario.events] + [scenario.duration]
-    for ev, t_next in zip(scenario.events, times[1:]):
-        if (prev >= 0.0) != (ev.request >= 0.0):
-            out.append(Scenario(name=f"{scenario.name}_{ev.name}", duration=REVERSAL_LEAD + min(t_next - ev.time, WINDOW_MAX),
-                                initial_speed=scenario.initial_speed, initial_request=prev, mass=scenario.mass,
-                                gear_ratio=scenario.gear_ratio,
-                                events=[ScenarioEvent(name=ev.name, time=REVERSAL_LEAD, request=ev.request, ramp=ev.ramp)]))
-        prev = ev.request
-    return out
+    return event_parts(scenario, reversals_only=True)
 
 
 class GapWatch:

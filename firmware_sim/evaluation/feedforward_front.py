@@ -1,0 +1,188 @@
+"""The optimal feedforward against the rate limiter's whole trade-off curve (issue 27, items 1 and 4).
+
+For one event (a scenario event started settled ``LEAD`` s before it, as
+the robust checks run them) and one controller (``ff``: the feedforward
+alone, ``empc``: FF + eMPC):
+
+* the rate limiter's front: the event simulated with ``K_ff`` scaled by
+  each of :data:`K_FF_FACTORS` (every other table of the map unchanged);
+* the optimal point: :func:`calib.feedforward_ocp.solve_step` held to the
+  shaft time to demand the config's own ``K_ff`` reaches, started from the
+  plant state and the request at the event, and the profile it returns
+  played by :class:`ProfileLoop` in place of the rate limiter on the
+  exact hybrid plant (the smoothed model is only the solver's).
+
+Every figure is from the exact plant through ``event_metrics`` (jerk RMS,
+shaft time to demand, peak shaft torque, gap openings, hardest impact)
+plus :func:`jerk_peak`, the largest |jerk| of the same filtered signal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Optional
+
+import numpy as np
+
+from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
+from calib.map_record import FIELD
+from firmware_sim.closed_loop.metrics import event_metrics, event_windows, jerk_filter, lowpass, lowpass_settled_state
+from firmware_sim.closed_loop.simulate import simulate
+from firmware_sim.ecu.spec_loop import SpecLoop
+from firmware_sim.vehicle.plant import HybridPlant, PlantParams
+from firmware_sim.evaluation.sim_checks import REVERSAL_LEAD as LEAD, event_parts  # noqa: F401 (re-exported)
+from firmware_sim.vehicle.scenario import Scenario
+
+#: ``K_ff`` factors of the rate limiter's front (1 is the config's own).
+K_FF_FACTORS = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0)
+#: Horizon of each optimal profile after the step, s.
+HORIZON = 1.5
+#: Metrics each point carries.
+POINT_METRICS = ("jerk_rms", "jerk_peak", "shaft_time_to_demand", "peak_shaft_torque", "gap_openings",
+                 "impact_speed_max")
+
+
+@dataclass
+class FrontPoint:
+    """One point of the trade-off: ``label`` ("rate_limiter" or "optimal"), the
+    ``K_ff`` factor (rate limiter only) and the :data:`POINT_METRICS`."""
+
+    label: str
+    factor: Optional[float]
+    metrics: dict
+    profile: Optional[Profile] = field(default=None, repr=False)
+
+
+class ProfileLoop(SpecLoop):
+    """The spec loop with the rate limiter replaced, from sample ``start`` on,
+    by a stored feedforward profile (N m per sample; the request after it)."""
+
+    def __init__(self, tables, controller, start: int, profile):
+        super().__init__(tables, controller)
+        self._k, self._start, self._profile = 0, int(start), np.asarray(profile, dtype=float)
+
+    def init(self, n, request, mass, gear):
+        self._k = 0
+        return super().init(n, request, mass, gear)
+
+    def _feedforward(self, state, d):
+        j = self._k - self._start
+        self._k += 1
+        if j < 0:
+            return super()._feedforward(state, d)
+        return np.full_like(d, self._profile[j]) if j < self._profile.size else d
+
+
+def jerk_peak(result, scenario, vehicle: int = 0) -> dict:
+    """Largest |jerk| per event window, m/s^3: the signal ``jerk_rms`` is the RMS of."""
+    dt = result.t[1] - result.t[0]
+    acc = result.signals["accel"][:, vehicle]
+    sos = jerk_filter(dt)
+    acc_f, _ = lowpass(sos, acc, lowpass_settled_state(sos, acc[0]))
+    jerk = np.gradient(acc_f, dt)
+    return {ev.name: float(np.abs(jerk[w]).max()) for ev, _, _, _, w in event_windows(scenario, result.t)}
+
+
+def _point(result, part, hz, vehicle=0) -> dict:
+    name = part.events[0].name
+    m = dict(event_metrics(result, part, hz, vehicle)[name])
+    m["jerk_peak"] = jerk_peak(result, part, vehicle)[name]
+    return {key: m[key] for key in POINT_METRICS}
+
+
+def scaled_rate_limiter(tables, factor: float):
+    """``tables`` with ``K_ff`` times ``factor``."""
+    return replace(tables, scalars=replace(tables.scalars, K_ff=tables.scalars.K_ff * factor))
+
+
+def part_point(part: Scenario, config):
+    """``(mass, gear)`` of a part: its own, else the config's nominal vehicle."""
+    return (part.mass if part.mass is not None else config.vehicle.mass_nominal,
+            part.gear_ratio if part.gear_ratio is not None else config.vehicle.gear_ratio)
+
+
+def ecu_law(tables, mass: float, gear: float) -> EcuLaw:
+    """The eMPC's linear part (observer, gain, filter) at ``(mass, gear)``, as the loop interpolates it."""
+    P = SpecLoop(tables, "empc")._interpolate(np.array([mass]), np.array([gear]), np.zeros(1, dtype=np.int64))[0][0]
+
+    def f(name):
+        spec = FIELD[name]
+        return np.asarray(P[spec.offset:spec.offset + int(np.prod(spec.shape or (1,)))], dtype=float)
+
+    return EcuLaw(A=f("A").reshape(2, 2), B=f("B"), L=f("L"), F0=f("F0"), K=f("K"), gamma=float(f("gamma")[0]))
+
+
+def plant_for(config, mass, gear, k_scale=1.0, c_scale=1.0, alpha_scale=1.0, mass_scale=1.0) -> PlantParams:
+    p = PlantParams.from_config(config, mass=mass * mass_scale, gear_ratio=gear, k=config.vehicle.k * k_scale,
+                                c=config.vehicle.c * c_scale)
+    return replace(p, alpha=p.alpha * alpha_scale)
+
+
+def rate_limiter_front(config, dataset, part: Scenario, controller: str, hz: float, factors=K_FF_FACTORS):
+    """The rate limiter's points, one per ``K_ff`` factor (nominal plant)."""
+    mass, gear = part_point(part, config)
+    plant = HybridPlant(plant_for(config, mass, gear), config.controller.ts)
+    out = []
+    for f in factors:
+        loop = SpecLoop(scaled_rate_limiter(dataset.tables("empc"), f), controller)
+        out.append(FrontPoint("rate_limiter", float(f), _point(simulate(part, loop, plant), part, hz)))
+    return out
+
+
+def optimal_point(config, dataset, part: Scenario, controller: str, hz: float, t_d: float,
+                  plants: Optional[list] = None, horizon: float = HORIZON) -> FrontPoint:
+    """The optimal profile held to shaft time to demand ``t_d`` (s), played on the exact nominal plant
+    (the model is held to one sub-step less).
+
+    ``plants``: optional extra :class:`Drivetrain` the profile must also serve
+    (a robust profile over them); the nominal one is always the first.
+    ``horizon``: s after the step (the profile rests at the request after it).
+    """
+    ts = config.controller.ts
+    mass, gear = part_point(part, config)
+    tables = dataset.tables("empc")
+    plant = HybridPlant(plant_for(config, mass, gear), ts)
+    # The state at the event: the rate limiter's run is the settled lead (identical before the event).
+    ref = simulate(part, SpecLoop(tables, controller), plant)
+    k0 = int(round(part.events[0].time / ts))
+    sub = plant.substeps
+    x0 = np.array([ref.signals[key][k0 * sub, 0] for key in ("theta_d", "omega_m", "omega_w")])
+    guess = ref.signals["d_ff"][k0 * sub::sub, 0]
+    d0, d1 = part.initial_request, part.events[0].request
+    nominal = Drivetrain.from_config(config, mass, gear)
+    group = [nominal] + list(plants or [])
+    law = None if controller == "ff" else ecu_law(tables, mass, gear)
+    # One sub-step of margin: the model's smoothed stops let the shaft torque in a little earlier.
+    t_model = max(t_d - ts / SUBSTEPS, ts / SUBSTEPS)
+    prof = solve_step(group, ts, d0, d1, t_model, horizon, float(x0[2]), (config.motor.torque_min, config.motor.torque_max),
+                      ecu=law, guess=guess, x0=[x0] + [None] * (len(group) - 1))
+    run = simulate(part, ProfileLoop(tables, controller, k0, prof.d_ff), plant)
+    return FrontPoint("optimal", None, _point(run, part, hz), prof)
+
+
+def box_corners(config, mass: float, gear: float):
+    """The 16 corners of the verification box at ``(mass, gear)``: ``(label, PlantParams)``."""
+    ver, tol = config.verification, config.lash.size_tolerance
+    out = []
+    for sm in (-1, 1):
+        for sk in (-1, 1):
+            for sc in (-1, 1):
+                for sa in (-1, 1):
+                    scales = dict(mass_scale=1 + sm * ver.robust_mass_fraction, k_scale=1 + sk * ver.robust_stiffness_fraction,
+                                  c_scale=1 + sc * ver.robust_damping_fraction, alpha_scale=1 + sa * tol)
+                    out.append((scales, plant_for(config, mass, gear, **scales)))
+    return out
+
+
+def on_box(config, dataset, part: Scenario, controller: str, hz: float, profile: Optional[np.ndarray]):
+    """The metrics on the 16 box corners: the rate limiter (``profile`` None) or a stored profile."""
+    ts = config.controller.ts
+    mass, gear = part_point(part, config)
+    corners = box_corners(config, mass, gear)
+    params = PlantParams(**{f: np.concatenate([getattr(p, f) for _, p in corners]) for f in PlantParams.__dataclass_fields__})
+    plant = HybridPlant(params, ts)
+    tables = dataset.tables("empc")
+    k0 = int(round(part.events[0].time / ts))
+    loop = SpecLoop(tables, controller) if profile is None else ProfileLoop(tables, controller, k0, profile)
+    run = simulate(part, loop, plant, ecu_mass=np.full(len(corners), mass), ecu_gear=np.full(len(corners), gear))
+    return [(scales, _point(run, part, hz, v)) for v, (scales, _) in enumerate(corners)]
