@@ -301,7 +301,8 @@ def solve_step(plants, ts: float, d0: float, d1: float, t_d: float, horizon: flo
         jerk energies, each held to the band (a profile robust over them).
     ts : controller sample time, s.
     d0, d1 : request before and after the step, N m.
-    t_d : required shaft time to demand, s (rounded up to a sub-step).
+    t_d : required shaft time to demand, s (rounded up to a sub-step); one for
+        all plants or one per plant.
     horizon : s, at least ``t_d + TAIL ts``.
     omega_w : wheel speed at the step, rad/s.
     torque_limits : (T_min, T_max), N m.
@@ -319,10 +320,12 @@ def solve_step(plants, ts: float, d0: float, d1: float, t_d: float, horizon: flo
 
     plants = [plants] if isinstance(plants, Drivetrain) else list(plants)
     N = int(round(horizon / ts))
-    if N < TAIL + 2 or t_d + TAIL * ts > horizon + 1e-12:
-        raise ValueError(f"horizon {horizon:g} s is shorter than t_d + {TAIL} samples")
+    if N < TAIL + 2:
+        raise ValueError(f"horizon {horizon:g} s is shorter than {TAIL + 2} samples")
     h = ts / SUBSTEPS
-    j_d = int(np.ceil(t_d / h - 1e-9))
+    times = np.broadcast_to(np.asarray(t_d, dtype=float), (len(plants),))
+    if times.max() + TAIL * ts > horizon + 1e-12:
+        raise ValueError(f"horizon {horizon:g} s is shorter than t_d + {TAIL} samples")
     given = [None] * len(plants) if x0 is None else list(x0)
     if len(given) != len(plants):
         raise ValueError(f"x0 has {len(given)} states for {len(plants)} plants")
@@ -334,7 +337,8 @@ def solve_step(plants, ts: float, d0: float, d1: float, t_d: float, horizon: flo
     V = ca.SX.sym("V", N)
     con = _Constraints()
     w, w0, energy, first_torque = [V], [gv], 0, None
-    for p, x_start in zip(plants, starts):
+    for p, x_start, t_p in zip(plants, starts, times):
+        j_d = int(np.ceil(t_p / h - 1e-9))
         var, val, jerk, torque = _shoot(ca, p, ecu, V, x_start, ts, d0, d1, j_d, torque_limits, con, gv)
         w.append(var)
         w0.append(val)
@@ -356,7 +360,8 @@ def solve_step(plants, ts: float, d0: float, d1: float, t_d: float, horizon: flo
     status = str(solver.stats()["return_status"])
     value = ca.Function("value", [wv], [V, first_torque, first_energy])
     v_opt, t_opt, e_opt = (np.array(a).ravel() for a in value(res["x"]))
-    return Profile(d_ff=v_opt, torque=t_opt, jerk_rms=float(np.sqrt(e_opt[0] / (n_jerk * h))), t_d=t_d, status=status)
+    return Profile(d_ff=v_opt, torque=t_opt, jerk_rms=float(np.sqrt(e_opt[0] / (n_jerk * h))), t_d=float(times[0]),
+                   status=status)
 
 
 def simulate_model(p: Drivetrain, ts: float, x0, torques) -> dict:

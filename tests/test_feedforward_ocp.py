@@ -209,3 +209,25 @@ def test_bad_arguments_are_named(default_config):
         solve_step(p, 0.01, 80.0, 150.0, 0.5, 0.55, 15.0, (-250.0, 250.0))
     with pytest.raises(ValueError, match="x0"):
         solve_step([p, p], 0.01, 80.0, 150.0, 0.1, 0.5, 15.0, (-250.0, 250.0), x0=[None])
+
+
+def test_plants_sharing_a_profile(default_config):
+    """Two identical plants held to the same time share the single plant's
+    optimum (the cost is the sum of two equal jerk energies); a second plant
+    held to a later time never makes the shared profile slower than the first
+    plant's own requirement."""
+    ts = default_config.controller.ts
+    p = replace(Drivetrain.from_config(default_config, MASS, GEAR), roll=0.0, climb=0.0, drag=0.0)
+    limits = (default_config.motor.torque_min, default_config.motor.torque_max)
+    one = solve_step(p, ts, 80.0, 150.0, 0.15, 0.4, 15.0, limits)
+    two = solve_step([p, p], ts, 80.0, 150.0, 0.15, 0.4, 15.0, limits)
+    assert one.status == two.status == "Solve_Succeeded"
+    assert np.abs(one.d_ff - two.d_ff).max() <= 1e-4 * 70.0
+    stiff = replace(p, k=1.2 * p.k)
+    both = solve_step([p, stiff], ts, 80.0, 150.0, [0.15, 0.2], 0.4, 15.0, limits)
+    assert both.status == "Solve_Succeeded" and both.t_d == 0.15
+    model = simulate_model(p, ts, settled(p, 80.0, 15.0), both.d_ff)
+    h = ts / SUBSTEPS
+    band = max(0.05 * p.demand_coefficients()[0] * 70.0, 10.0) * BAND_SHARE
+    late = model["shaft_torque"][int(np.ceil(0.15 / h)) - 1:] - p.demand_coefficients()[0] * 150.0
+    assert np.abs(late).max() <= band * (1 + 1e-6)

@@ -130,13 +130,16 @@ def rate_limiter_front(config, dataset, part: Scenario, controller: str, hz: flo
 
 
 def optimal_point(config, dataset, part: Scenario, controller: str, hz: float, t_d: float,
-                  plants: Optional[list] = None, horizon: float = HORIZON) -> FrontPoint:
+                  plants: Optional[list] = None, horizon: float = HORIZON, plant_times: Optional[list] = None,
+                  guess=None, max_iter: int = 800) -> FrontPoint:
     """The optimal profile held to shaft time to demand ``t_d`` (s), played on the exact nominal plant
     (the model is held to one sub-step less).
 
     ``plants``: optional extra :class:`Drivetrain` the profile must also serve
     (a robust profile over them); the nominal one is always the first.
     ``horizon``: s after the step (the profile rests at the request after it).
+    ``plant_times``: the shaft time to demand each extra plant is held to (s;
+    default ``t_d``). ``guess``: the initial profile (default the rate limiter's).
     """
     ts = config.controller.ts
     mass, gear = part_point(part, config)
@@ -147,15 +150,16 @@ def optimal_point(config, dataset, part: Scenario, controller: str, hz: float, t
     k0 = int(round(part.events[0].time / ts))
     sub = plant.substeps
     x0 = np.array([ref.signals[key][k0 * sub, 0] for key in ("theta_d", "omega_m", "omega_w")])
-    guess = ref.signals["d_ff"][k0 * sub::sub, 0]
+    guess = ref.signals["d_ff"][k0 * sub::sub, 0] if guess is None else np.asarray(guess, dtype=float)
     d0, d1 = part.initial_request, part.events[0].request
     nominal = Drivetrain.from_config(config, mass, gear)
     group = [nominal] + list(plants or [])
     law = None if controller == "ff" else ecu_law(tables, mass, gear)
     # One sub-step of margin: the model's smoothed stops let the shaft torque in a little earlier.
-    t_model = max(t_d - ts / SUBSTEPS, ts / SUBSTEPS)
+    times = [t_d] + list(plant_times if plant_times is not None else [t_d] * (len(group) - 1))
+    t_model = [max(t - ts / SUBSTEPS, ts / SUBSTEPS) for t in times]
     prof = solve_step(group, ts, d0, d1, t_model, horizon, float(x0[2]), (config.motor.torque_min, config.motor.torque_max),
-                      ecu=law, guess=guess, x0=[x0] + [None] * (len(group) - 1))
+                      ecu=law, guess=guess, x0=[x0] + [None] * (len(group) - 1), max_iter=max_iter)
     run = simulate(part, ProfileLoop(tables, controller, k0, prof.d_ff), plant)
     return FrontPoint("optimal", None, _point(run, part, hz), prof)
 
