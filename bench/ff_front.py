@@ -67,10 +67,31 @@ def _ratio(a, b):
     return abs(a) / abs(b) if b else float("nan")
 
 
+def _time(x):
+    """A shaft time to demand, s: ``inf`` for a run that never reaches the demand."""
+    return float("inf") if x is None else float(x)
+
+
+def below_front(front, point) -> bool:
+    """True when ``point`` has less jerk RMS than every front point that is no
+    slower, and less than the front interpolated (piecewise linear in the time
+    to demand, over the points sorted by it) at its own time."""
+    t, j = _time(point.metrics["shaft_time_to_demand"]), point.metrics["jerk_rms"]
+    pts = sorted((_time(p.metrics["shaft_time_to_demand"]), p.metrics["jerk_rms"]) for p in front)
+    if any(pt <= t + 1e-9 and pj <= j for pt, pj in pts):
+        return False
+    finite = [(pt, pj) for pt, pj in pts if math.isfinite(pt)]
+    for (t0, j0), (t1, j1) in zip(finite, finite[1:]):
+        if t0 <= t <= t1 and t1 > t0:
+            return j < j0 + (j1 - j0) * (t - t0) / (t1 - t0)
+    return True
+
+
 def table(rows) -> str:
     head = ("| scenario | event | ctrl | shaft ttd RL / opt [s] | jerk RMS RL / opt (ratio) | peak jerk RL / opt (ratio) "
-            "| peak shaft torque RL / opt [N m] | openings RL / opt | lowest jerk RMS of any torque (ratio) | goal |")
-    lines = [head, "| " + " | ".join(["---"] * 10) + " |"]
+            "| peak shaft torque RL / opt [N m] | openings RL / opt | feedforward-alone optimum (ratio) "
+            "| below the whole front | goal |")
+    lines = [head, "| " + " | ".join(["---"] * 11) + " |"]
     for r in rows:
         a, b = r["rate_limiter"].metrics, r["optimal"].metrics
         jr, jp = _ratio(b["jerk_rms"], a["jerk_rms"]), _ratio(b["jerk_peak"], a["jerk_peak"])
@@ -78,12 +99,13 @@ def table(rows) -> str:
         bound = "-" if low is None else f"{low.metrics['jerk_rms']:.3f} ({_ratio(low.metrics['jerk_rms'], a['jerk_rms']):.2f})"
         ok = (jr <= GOAL_RATIO and jp <= GOAL_RATIO and b["gap_openings"] <= a["gap_openings"]
               and abs(b["peak_shaft_torque"]) <= abs(a["peak_shaft_torque"]) + 0.5
-              and b["shaft_time_to_demand"] <= a["shaft_time_to_demand"] + 1e-9)
+              and _time(b["shaft_time_to_demand"]) <= a["shaft_time_to_demand"] + 1e-9)
+        below = "yes" if below_front(r["front"], r["optimal"]) else "NO"
         lines.append(f"| {r['scenario']} | {r['event']} | {r['controller']} | {a['shaft_time_to_demand']:.4f} / "
-                     f"{b['shaft_time_to_demand']:.4f} | {a['jerk_rms']:.3f} / {b['jerk_rms']:.3f} ({jr:.2f}) | "
+                     f"{_time(b['shaft_time_to_demand']):.4f} | {a['jerk_rms']:.3f} / {b['jerk_rms']:.3f} ({jr:.2f}) | "
                      f"{a['jerk_peak']:.2f} / {b['jerk_peak']:.2f} ({jp:.2f}) | {a['peak_shaft_torque']:.0f} / "
                      f"{b['peak_shaft_torque']:.0f} | {a['gap_openings']} / {b['gap_openings']} | {bound} | "
-                     f"{'yes' if ok else 'NO'} |")
+                     f"{below} | {'yes' if ok else 'NO'} |")
     return "\n".join(lines)
 
 
@@ -100,6 +122,7 @@ def box_table(rows) -> str:
         late = sum(1 for a, b in reached if b["shaft_time_to_demand"] is None)
         dt = max((b["shaft_time_to_demand"] - a["shaft_time_to_demand"] for a, b in reached
                   if b["shaft_time_to_demand"] is not None), default=float("nan"))
+        # (RL corners that never reach the demand are left out: there is no time to compare.)
         lines.append(f"| {r['scenario']} | {r['event']} | {r['controller']} | {jr:.2f} | {pk:.2f} | {more} of "
                      f"{len(r['box'])} | {dt:+.3f}" + (f" ({late} never)" if late else "") + " |")
     return "\n".join(lines)

@@ -211,6 +211,8 @@ def main(argv=None) -> int:
             plant = HybridPlant(plant_for(config, *part_point(part, config)), ts)
             run = simulate(part, SpecLoop(tables, ctrl), plant)
             ref = _point(run, part, hz)
+            if ref["shaft_time_to_demand"] is None:
+                raise SystemExit(f"the rate limiter never reaches the demand of {d0} -> {d1} N m: choose another step")
             rl = run.signals["d_ff"][k0 * plant.substeps::plant.substeps, 0][:150]
             opt = optimal_point(config, dataset, part, ctrl, hz, ref["shaft_time_to_demand"])
             solved[(d0, d1)] = (part, plant, ref, rl, opt)
@@ -220,6 +222,8 @@ def main(argv=None) -> int:
 
         def cell(part, plant, ref, loop):
             m = _point(simulate(part, loop, plant), part, hz)
+            if m["shaft_time_to_demand"] is None:
+                return m, f"{m['jerk_rms'] / ref['jerk_rms']:.2f} (never at the demand)"
             return m, f"{m['jerk_rms'] / ref['jerk_rms']:.2f} ({m['shaft_time_to_demand'] - ref['shaft_time_to_demand']:+.3f} s)"
 
         def best_of(part, plant, ref, make):
@@ -227,7 +231,7 @@ def main(argv=None) -> int:
             for s in S_GRID:
                 for tau in TAU_GRID:
                     m = _point(simulate(part, make(s, tau), plant), part, hz)
-                    if m["shaft_time_to_demand"] <= ref["shaft_time_to_demand"] + 1e-9:
+                    if m["shaft_time_to_demand"] is not None and m["shaft_time_to_demand"] <= ref["shaft_time_to_demand"] + 1e-9:
                         ok.append(m["jerk_rms"] / ref["jerk_rms"])
             return f"{min(ok):.2f}" if ok else "none as fast"
 

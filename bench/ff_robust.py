@@ -42,6 +42,8 @@ def main(argv=None) -> int:
     for scales, m in rl_box:
         if scales["mass_scale"] < 1 and scales["c_scale"] < 1:
             d = Drivetrain.from_config(config, mass * scales["mass_scale"], gear)
+            if m["shaft_time_to_demand"] is None:
+                raise SystemExit(f"the rate limiter never reaches the demand on the corner {scales}: no time to hold it to")
             plants.append(replace(d, alpha=d.alpha * scales["alpha_scale"], k=d.k * scales["k_scale"],
                                   c=d.c * scales["c_scale"]))
             times.append(m["shaft_time_to_demand"])
@@ -63,10 +65,11 @@ def main(argv=None) -> int:
         jr = max(b["jerk_rms"] / a["jerk_rms"] for a, b in pairs)
         more = sum(1 for a, b in pairs if b["gap_openings"] > a["gap_openings"])
         dt = max((b["shaft_time_to_demand"] if b["shaft_time_to_demand"] is not None else float("inf"))
-                 - a["shaft_time_to_demand"] for a, b in pairs)
+                 - a["shaft_time_to_demand"] for a, b in pairs if a["shaft_time_to_demand"] is not None)
         m = opt.metrics
+        t_opt = float("inf") if m["shaft_time_to_demand"] is None else m["shaft_time_to_demand"]
         print(f"| {name} | {seconds:.0f} | {opt.profile.status} | {m['jerk_rms'] / ref['jerk_rms']:.2f} | "
-              f"{m['jerk_peak'] / ref['jerk_peak']:.2f} | {m['shaft_time_to_demand']:.4f} / "
+              f"{m['jerk_peak'] / ref['jerk_peak']:.2f} | {t_opt:.4f} / "
               f"{ref['shaft_time_to_demand']:.4f} | {jr:.2f} | {more} of {len(pairs)} | {dt:+.3f} |")
     return 0
 

@@ -20,7 +20,8 @@ outside it:
 In the gap the traversal law's switching curve turns the integrated
 relative speed into torque with a slope of about 2e4 N m/rad, so a
 rounding of ``omega_m / i`` (half an ulp of about 28 rad/s, 9.5e-7 rad/s),
-integrated over a gap phase of 10-40 samples, is already some 1e-3 N m.
+integrated over a gap phase of 10-40 samples (1e-8 to 1e-7 rad), is
+already 2e-4 to 2e-3 N m.
 
     python bench/lash_float.py [CONFIG]
 """
@@ -56,15 +57,17 @@ def _f32(x):
 
 
 def replay(loop, recorder, float32_inputs):
-    """Motor torque (samples, n) and whether the spec's estimate was in the gap, of ``loop`` on the recorded inputs."""
+    """Motor torque (samples, n) and whether the traversal law ran (the spec's mode estimate is the gap), of ``loop``
+    on the recorded inputs."""
     cast = _f32 if float32_inputs else (lambda x: x)
     state = loop.init(len(recorder.start[0]), *(cast(x) for x in recorder.start))
     torque, gap = [], []
     for inputs in recorder.steps:
-        before = getattr(state, "lash_mode", None)
         out, state = loop.step(state, *(cast(x) for x in inputs))
         torque.append(np.array(out.torque, dtype=float))
-        gap.append(np.zeros(len(torque[-1]), bool) if before is None else np.asarray(before) == 0)
+        # The traversal law ran this sample where the mode estimate after it is the gap.
+        mode = getattr(state, "lash_mode", None)
+        gap.append(np.zeros(len(torque[-1]), bool) if mode is None else np.asarray(mode) == 0)
     return np.array(torque), np.array(gap)
 
 

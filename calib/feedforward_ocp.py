@@ -25,7 +25,7 @@ Discretisation: the motor torque is held over each controller sample
 acceleration ``a = r_w (T_s - T_l) / J_w`` at every sub-step goes through
 the jerk metric's own 10 Hz Butterworth section (``jerk_sos``), and the
 jerk is its central difference, as ``firmware_sim.closed_loop.metrics``
-computes ``jerk_rms``.
+computes ``jerk_rms`` (``np.gradient``, here without its two one-sided ends).
 
 Problem, for a step of the request from ``d0`` to ``d1`` at t = 0 (from
 the plant state given, or settled on the stop of ``d0``)::
@@ -38,7 +38,8 @@ the plant state given, or settled on the stop of ``d0``)::
 with ``T_s* = a d1 + b T_l`` the demanded shaft torque and ``band`` the
 settling band of ``shaft_time_to_demand`` (5 % of the step, at least
 10 N m): a profile feasible for ``t_d`` reaches the demand on the shaft by
-``t_d`` and stays there, and leaves no twist rate (no shuffle) behind. ``w_T`` (:data:`TORQUE_WEIGHT`) is a small
+``t_d`` and stays there, with no twist rate at the end of the horizon (a
+residual oscillation within the band is not excluded). ``w_T`` (:data:`TORQUE_WEIGHT`) is a small
 regulariser of the torque's own rate (it keeps the solution unique where
 the jerk does not see the torque, in the gap).
 
@@ -346,7 +347,7 @@ def solve_step(plants, ts: float, d0: float, d1: float, t_d: float, horizon: flo
         first_torque = torque if first_torque is None else first_torque
         if first_torque is torque:
             first_energy = ca.sumsqr(jerk) * h
-            n_jerk = jerk.shape[0] + 2
+            n_jerk = jerk.shape[0]
     cost = energy + TORQUE_WEIGHT * len(plants) * ca.sumsqr(first_torque[1:] - first_torque[:-1]) / ts
     wv = ca.vertcat(*w)
     lbw, ubw = np.full(wv.shape[0], -np.inf), np.full(wv.shape[0], np.inf)

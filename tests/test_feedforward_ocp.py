@@ -213,21 +213,26 @@ def test_bad_arguments_are_named(default_config):
 
 def test_plants_sharing_a_profile(default_config):
     """Two identical plants held to the same time share the single plant's
-    optimum (the cost is the sum of two equal jerk energies); a second plant
-    held to a later time never makes the shared profile slower than the first
-    plant's own requirement."""
+    optimum (the cost is the sum of two equal jerk energies). Each plant is
+    held to its own time: with a soft second shaft (k x 0.5) allowed 0.3 s,
+    that plant leaves the band between 0.15 s and 0.3 s (it would not if it
+    were held to the first plant's 0.15 s) and is in it from 0.3 s on."""
     ts = default_config.controller.ts
     p = replace(Drivetrain.from_config(default_config, MASS, GEAR), roll=0.0, climb=0.0, drag=0.0)
     limits = (default_config.motor.torque_min, default_config.motor.torque_max)
-    one = solve_step(p, ts, 80.0, 150.0, 0.15, 0.4, 15.0, limits)
-    two = solve_step([p, p], ts, 80.0, 150.0, 0.15, 0.4, 15.0, limits)
+    one = solve_step(p, ts, 80.0, 150.0, 0.15, 0.5, 15.0, limits)
+    two = solve_step([p, p], ts, 80.0, 150.0, 0.15, 0.5, 15.0, limits)
     assert one.status == two.status == "Solve_Succeeded"
     assert np.abs(one.d_ff - two.d_ff).max() <= 1e-4 * 70.0
-    stiff = replace(p, k=1.2 * p.k)
-    both = solve_step([p, stiff], ts, 80.0, 150.0, [0.15, 0.2], 0.4, 15.0, limits)
+    soft = replace(p, k=0.5 * p.k)
+    both = solve_step([p, soft], ts, 80.0, 150.0, [0.15, 0.3], 0.5, 15.0, limits)
     assert both.status == "Solve_Succeeded" and both.t_d == 0.15
-    model = simulate_model(p, ts, settled(p, 80.0, 15.0), both.d_ff)
     h = ts / SUBSTEPS
-    band = max(0.05 * p.demand_coefficients()[0] * 70.0, 10.0) * BAND_SHARE
-    late = model["shaft_torque"][int(np.ceil(0.15 / h)) - 1:] - p.demand_coefficients()[0] * 150.0
-    assert np.abs(late).max() <= band * (1 + 1e-6)
+    a = p.demand_coefficients()[0]
+    band = max(0.05 * a * 70.0, 10.0) * BAND_SHARE
+    for plant, t_own in ((p, 0.15), (soft, 0.3)):
+        shaft = simulate_model(plant, ts, settled(plant, 80.0, 15.0), both.d_ff)["shaft_torque"] - a * 150.0
+        j = int(np.ceil(t_own / h - 1e-9)) - 1  # sub-step j ends at (j + 1) h
+        assert np.abs(shaft[j:]).max() <= band * (1 + 1e-6)
+        if plant is soft:
+            assert np.abs(shaft[int(np.ceil(0.15 / h)) - 1:j]).max() > band

@@ -233,7 +233,7 @@ def test_float_tolerance_in_the_gap_is_the_inputs_own_resolution(default_config)
         record_figure(f"empc_lash float32 in the gap, {name} (python bench/lash_float.py): input rounding / "
                       "float arithmetic", f"{in_gap:.2e} / {ar_gap:.2e} N m")
         assert in_out <= 1e-3 and ar_out <= 1e-3, name
-        assert ar_gap <= FLOAT_TOL_LASH, name
+        assert 1e-4 <= ar_gap <= FLOAT_TOL_LASH, name  # the build's own rounding: real, and within the tolerance
     assert max(r[0] for r in rows.values()) > 1e-3
 
 

@@ -65,9 +65,14 @@ class ProfileLoop(SpecLoop):
         self._k = 0
         return super().init(n, request, mass, gear)
 
+    def step(self, state, omega_m, omega_w, request, mass, gear):
+        # Counted per sample, not per call: empc_lash's hand-over calls the feedforward again.
+        out = super().step(state, omega_m, omega_w, request, mass, gear)
+        self._k += 1
+        return out
+
     def _feedforward(self, state, d):
         j = self._k - self._start
-        self._k += 1
         if j < 0:
             return super()._feedforward(state, d)
         return np.full_like(d, self._profile[j]) if j < self._profile.size else d
@@ -157,6 +162,8 @@ def optimal_point(config, dataset, part: Scenario, controller: str, hz: float, t
     law = None if controller == "ff" else ecu_law(tables, mass, gear)
     # One sub-step of margin: the model's smoothed stops let the shaft torque in a little earlier.
     times = [t_d] + list(plant_times if plant_times is not None else [t_d] * (len(group) - 1))
+    if any(t is None or not np.isfinite(t) for t in times):
+        raise ValueError("every plant needs a finite shaft time to demand (a run that never reaches the demand has none)")
     t_model = [max(t - ts / SUBSTEPS, ts / SUBSTEPS) for t in times]
     prof = solve_step(group, ts, d0, d1, t_model, horizon, float(x0[2]), (config.motor.torque_min, config.motor.torque_max),
                       ecu=law, guess=guess, x0=[x0] + [None] * (len(group) - 1), max_iter=max_iter)
