@@ -337,17 +337,16 @@ def solve_step(plants, ts: float, d0: float, d1: float, t_d: float, horizon: flo
         gv[:g.size] = g
     V = ca.SX.sym("V", N)
     con = _Constraints()
-    w, w0, energy, first_torque = [V], [gv], 0, None
+    w, w0, energies = [V], [gv], []
     for p, x_start, t_p in zip(plants, starts, times):
         j_d = int(np.ceil(t_p / h - 1e-9))
         var, val, jerk, torque = _shoot(ca, p, ecu, V, x_start, ts, d0, d1, j_d, torque_limits, con, gv)
         w.append(var)
         w0.append(val)
-        energy = energy + ca.sumsqr(jerk) * h
-        first_torque = torque if first_torque is None else first_torque
-        if first_torque is torque:
-            first_energy = ca.sumsqr(jerk) * h
-            n_jerk = jerk.shape[0]
+        energies.append(ca.sumsqr(jerk) * h)
+        if len(energies) == 1:  # the first plant's torque and jerk are the ones reported
+            first_torque, n_jerk = torque, jerk.shape[0]
+    energy, first_energy = sum(energies[1:], energies[0]), energies[0]
     cost = energy + TORQUE_WEIGHT * len(plants) * ca.sumsqr(first_torque[1:] - first_torque[:-1]) / ts
     wv = ca.vertcat(*w)
     lbw, ubw = np.full(wv.shape[0], -np.inf), np.full(wv.shape[0], np.inf)

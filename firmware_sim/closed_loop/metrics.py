@@ -209,6 +209,17 @@ def lowpass(sos, x, z):
     return y, np.stack([z0, z1])
 
 
+def vehicle_jerk(result, vehicle: int = 0) -> np.ndarray:
+    """The jerk ``jerk_rms`` is the RMS of, m/s^3, on the logged grid: the
+    acceleration through :func:`jerk_filter` (started settled on its first
+    value, so no start-up jerk), differentiated by ``np.gradient``."""
+    dt = result.t[1] - result.t[0]
+    acc = result.signals["accel"][:, vehicle]
+    sos = jerk_filter(dt)
+    acc_f, _ = lowpass(sos, acc, lowpass_settled_state(sos, acc[0]))
+    return np.gradient(acc_f, dt)
+
+
 def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) -> dict:
     """Metrics of every event of a run, ``{event_name: {metric: value}}``.
 
@@ -223,11 +234,7 @@ def event_metrics(result, scenario, design_shuffle_hz: float, vehicle: int = 0) 
     """
     t = result.t
     sig = {k: v[:, vehicle] for k, v in result.signals.items()}
-    dt = t[1] - t[0]
-    # Start the filter settled on the initial acceleration (no start-up jerk).
-    sos = jerk_filter(dt)
-    acc_f, _ = lowpass(sos, sig["accel"], lowpass_settled_state(sos, sig["accel"][0]))
-    jerk = np.gradient(acc_f, dt)
+    jerk = vehicle_jerk(result, vehicle)
     events = [e for e in result.events if e.vehicle == vehicle]
     params = result.plant.params
     # This vehicle's road load only: a batch's whole log would cost n^2 over the batch.

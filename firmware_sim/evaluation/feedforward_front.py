@@ -26,11 +26,11 @@ import numpy as np
 
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
-from firmware_sim.closed_loop.metrics import event_metrics, event_windows, jerk_filter, lowpass, lowpass_settled_state
+from firmware_sim.closed_loop.metrics import event_metrics, event_windows, vehicle_jerk
 from firmware_sim.closed_loop.simulate import simulate
 from firmware_sim.ecu.spec_loop import SpecLoop
 from firmware_sim.vehicle.plant import HybridPlant, PlantParams
-from firmware_sim.evaluation.sim_checks import REVERSAL_LEAD as LEAD, event_parts  # noqa: F401 (re-exported)
+from firmware_sim.evaluation.sim_checks import REVERSAL_LEAD as LEAD, box_corner_factors, event_parts  # noqa: F401
 from firmware_sim.vehicle.scenario import Scenario
 
 #: ``K_ff`` factors of the rate limiter's front (1 is the config's own).
@@ -80,11 +80,7 @@ class ProfileLoop(SpecLoop):
 
 def jerk_peak(result, scenario, vehicle: int = 0) -> dict:
     """Largest |jerk| per event window, m/s^3: the signal ``jerk_rms`` is the RMS of."""
-    dt = result.t[1] - result.t[0]
-    acc = result.signals["accel"][:, vehicle]
-    sos = jerk_filter(dt)
-    acc_f, _ = lowpass(sos, acc, lowpass_settled_state(sos, acc[0]))
-    jerk = np.gradient(acc_f, dt)
+    jerk = vehicle_jerk(result, vehicle)
     return {ev.name: float(np.abs(jerk[w]).max()) for ev, _, _, _, w in event_windows(scenario, result.t)}
 
 
@@ -173,15 +169,10 @@ def optimal_point(config, dataset, part: Scenario, controller: str, hz: float, t
 
 def box_corners(config, mass: float, gear: float):
     """The 16 corners of the verification box at ``(mass, gear)``: ``(label, PlantParams)``."""
-    ver, tol = config.verification, config.lash.size_tolerance
     out = []
-    for sm in (-1, 1):
-        for sk in (-1, 1):
-            for sc in (-1, 1):
-                for sa in (-1, 1):
-                    scales = dict(mass_scale=1 + sm * ver.robust_mass_fraction, k_scale=1 + sk * ver.robust_stiffness_fraction,
-                                  c_scale=1 + sc * ver.robust_damping_fraction, alpha_scale=1 + sa * tol)
-                    out.append((scales, plant_for(config, mass, gear, **scales)))
+    for fm, fk, fc, fa in box_corner_factors(config):
+        scales = dict(mass_scale=fm, k_scale=fk, c_scale=fc, alpha_scale=fa)
+        out.append((scales, plant_for(config, mass, gear, **scales)))
     return out
 
 

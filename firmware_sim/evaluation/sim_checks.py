@@ -227,6 +227,17 @@ def wide_factors(config):
     return (lo, lo + 0.4 * (1.0 - lo), 1.0 + 0.5 * (hi - 1.0), hi)
 
 
+def box_corner_factors(config):
+    """The 16 corners of the verification box as factors ``(mass, k, c, backlash)``
+    on the nominal vehicle: ``1 -/+`` the robust mass, stiffness and damping
+    fractions and ``lash.size_tolerance``, in that nesting order."""
+    ver, tol = config.verification, config.lash.size_tolerance
+    signs = (-1.0, 1.0)
+    return [(1 + sm * ver.robust_mass_fraction, 1 + sk * ver.robust_stiffness_fraction,
+             1 + sc * ver.robust_damping_fraction, 1 + sa * tol)
+            for sm in signs for sk in signs for sc in signs for sa in signs]
+
+
 def lash_vehicles(config, n_random: int):
     """The vehicles of the robust check of ``empc_lash``.
 
@@ -244,14 +255,9 @@ def lash_vehicles(config, n_random: int):
     ver, veh, tol = config.verification, config.vehicle, config.lash.size_tolerance
     rows = []
     points = lash_points(config)
-    signs = (-1.0, 1.0)
     for mass, gear in points:
-        for sm in signs:
-            for sk in signs:
-                for sc in signs:
-                    for sa in signs:
-                        rows.append((mass * (1 + sm * ver.robust_mass_fraction), veh.k * (1 + sk * ver.robust_stiffness_fraction),
-                                     veh.c * (1 + sc * ver.robust_damping_fraction), 1 + sa * tol, mass, gear, "corner"))
+        for fm, fk, fc, fa in box_corner_factors(config):
+            rows.append((mass * fm, veh.k * fk, veh.c * fc, fa, mass, gear, "corner"))
         for f in wide_factors(config):
             rows.append((mass, veh.k, veh.c, f, mass, gear, "wide"))
     rng = np.random.default_rng(ver.seed)
