@@ -85,6 +85,27 @@ def test_shaft_metrics_every_closing_and_the_ripple():
     assert flat["time_to_demand"] == 0.0 and flat["shaft_time_to_demand"] is None
 
 
+def test_jerk_rms_and_peak_are_scipys_filter_of_the_acceleration():
+    """jerk_rms and jerk_peak against scipy: butter(2, 10 Hz) as an SOS,
+    sosfilt started settled on the first acceleration, np.gradient, then the
+    RMS and the largest |value| over the event window [1, 3] s; a chirp of
+    acceleration whose hardest jolt is short (the peak sees it, the RMS
+    hardly does)."""
+    from scipy.signal import butter, sosfilt, sosfilt_zi
+
+    dt = 0.0025
+    t = np.arange(0, 3.0001, dt)
+    accel = 0.4 + 0.3 * np.sin(2 * np.pi * (2.0 + 2.0 * t) * t) + np.where(np.abs(t - 1.6) < 0.02, 1.5, 0.0)
+    sc = Scenario(name="s", duration=3.0, initial_request=20.0, events=[{"name": "e", "time": 1.0, "request": 100.0}])
+    m = event_metrics(_result(t, np.full(t.size, 200.0), accel=accel), sc, design_shuffle_hz=5.0)["e"]
+    sos = butter(2, 10.0, fs=1.0 / dt, output="sos")
+    filtered, _ = sosfilt(sos, accel, zi=sosfilt_zi(sos) * accel[0])
+    jerk = np.gradient(filtered, dt)[t >= 1.0 - 1e-12]
+    assert m["jerk_rms"] == pytest.approx(np.sqrt(np.mean(jerk ** 2)), rel=1e-9)
+    assert m["jerk_peak"] == pytest.approx(np.abs(jerk).max(), rel=1e-9)
+    assert m["jerk_peak"] > 3.0 * m["jerk_rms"]
+
+
 def test_no_oscillation_gives_null_frequency():
     t = np.arange(0, 4.0001, 0.0025)
     Ts = np.where(t >= 1.0, 100.0 + 100.0 * (1 - np.exp(-10 * (t - 1.0))), 100.0)

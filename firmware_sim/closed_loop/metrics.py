@@ -56,6 +56,9 @@ event (or the end), at most :data:`WINDOW_MAX` seconds. Definitions:
     RMS over the window of the time derivative of the vehicle acceleration
     after a causal 2nd-order Butterworth low-pass at :data:`JERK_FILTER_HZ`
     (the band of shuffle and clunk that occupants feel).
+``jerk_peak`` (m/s^3)
+    The largest ``|jerk|`` of that same filtered signal over the window:
+    the single hardest jolt, which an RMS over 3 s can hide.
 ``shuffle_hz`` (Hz)
     Oscillation frequency of the shaft torque about its final value, from
     the median spacing of its upward crossings (hysteresis 2 % of the
@@ -83,13 +86,13 @@ JERK_FILTER_HZ = 10.0     # Hz
 
 METRIC_NAMES = ("peak_shaft_torque", "overshoot_pct", "settling_time", "gap_openings", "traversal_time",
                 "impact_speed", "time_to_demand", "accel_p2p", "jerk_rms", "shuffle_hz", "shaft_time_to_demand",
-                "impact_count", "impact_speed_max", "shaft_delivered_pct", "torque_ripple")
+                "impact_count", "impact_speed_max", "shaft_delivered_pct", "torque_ripple", "jerk_peak")
 
 #: Unit of each metric (ASCII, ``^`` for exponents), as in the definitions above.
 METRIC_UNITS = {"peak_shaft_torque": "N m", "overshoot_pct": "%", "settling_time": "s", "gap_openings": "-",
                 "traversal_time": "s", "impact_speed": "rad/s", "time_to_demand": "s", "accel_p2p": "m/s^2",
                 "jerk_rms": "m/s^3", "shuffle_hz": "Hz", "shaft_time_to_demand": "s", "impact_count": "-",
-                "impact_speed_max": "rad/s", "shaft_delivered_pct": "%", "torque_ripple": "N m"}
+                "impact_speed_max": "rad/s", "shaft_delivered_pct": "%", "torque_ripple": "N m", "jerk_peak": "m/s^3"}
 
 
 def _none_if_nan(x):
@@ -337,6 +340,7 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
     acc = accel[p]
     p2p = float(acc.max() - acc.min())
     jerk_rms = float(np.sqrt(np.mean(jerk ** 2)))
+    jerk_peak = float(np.max(np.abs(jerk)))
     # Oscillation frequency from upward crossings of Ts - final (with
     # hysteresis): whole periods only, so an offset of the centre line
     # does not bias it.
@@ -361,6 +365,7 @@ def window_metrics(ev, prev_request, t0, t1, tw, Ts, motor, accel, jerk, events,
         "impact_speed_max": _none_if_nan(impact_max),
         "shaft_delivered_pct": _none_if_nan(delivered),
         "torque_ripple": ripple,
+        "jerk_peak": jerk_peak,
     }
 
 

@@ -14,7 +14,7 @@ alone, ``empc``: FF + eMPC):
 
 Every figure is from the exact plant through ``event_metrics`` (jerk RMS,
 shaft time to demand, peak shaft torque, gap openings, hardest impact)
-plus :func:`jerk_peak`, the largest |jerk| of the same filtered signal.
+and ``jerk_peak``, the largest |jerk| of the same filtered signal.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
-from firmware_sim.closed_loop.metrics import event_metrics, event_windows, vehicle_jerk
+from firmware_sim.closed_loop.metrics import event_metrics
 from firmware_sim.closed_loop.simulate import simulate
 from firmware_sim.ecu.spec_loop import SpecLoop
 from firmware_sim.vehicle.plant import HybridPlant, PlantParams
@@ -78,16 +78,9 @@ class ProfileLoop(SpecLoop):
         return np.full_like(d, self._profile[j]) if j < self._profile.size else d
 
 
-def jerk_peak(result, scenario, vehicle: int = 0) -> dict:
-    """Largest |jerk| per event window, m/s^3: the signal ``jerk_rms`` is the RMS of."""
-    jerk = vehicle_jerk(result, vehicle)
-    return {ev.name: float(np.abs(jerk[w]).max()) for ev, _, _, _, w in event_windows(scenario, result.t)}
-
-
 def _point(result, part, hz, vehicle=0) -> dict:
     name = part.events[0].name
-    m = dict(event_metrics(result, part, hz, vehicle)[name])
-    m["jerk_peak"] = jerk_peak(result, part, vehicle)[name]
+    m = event_metrics(result, part, hz, vehicle)[name]
     return {key: m[key] for key in POINT_METRICS}
 
 
