@@ -1,34 +1,44 @@
 """A compact feedforward law fitted to the optimal control problem in contact (issue 27, item 2).
 
-The law: the rate limiter of Eq. 21 followed by a causal FIR filter of
-``n`` taps on its output (taps summing to 1, so every steady state is the
-rate limiter's)::
+The law, per request class: a rate limiter of its own slope ``s K_ff
+sqrt(|d|)`` followed by a causal FIR filter of ``n`` taps on its output
+(taps summing to 1, so every steady state is the rate limiter's)::
 
-    d_ff(k) = sum_j w_j rl(k - j),      sum_j w_j = 1
+    d_ff(k) = sum_j w_j rl_s(k - j),      sum_j w_j = 1
 
-with one tap set per grid point (mass x gear) and controller. A filter
-of the rate limiter keeps its scaling with the request (the ramp's slope
-``K_ff sqrt(|d|)``) and acts on any request signal, not only on steps.
+with one slope factor ``s`` and tap set ``w`` per grid point (mass x
+gear), controller and class. The class of a step is the rate limiter's
+ramp duration ``|d1 - d0| / (K_ff sqrt(max(|d1|, d_min)))`` in shuffle
+periods (:data:`CLASS_BOUNDS`): the best filter of a short ramp is not the
+best of a long one. A filter of a rate limiter keeps its scaling with the
+request and acts on any request signal, not only on steps.
 
 The fit is the optimal control problem of :mod:`calib.feedforward_ocp`
-restricted to the law: the taps minimise the summed jerk energy of a set
-of training steps, each normalised by the rate limiter's own, subject to
-the shaft torque being within ``BAND_SHARE`` of the settling band at the
-rate limiter's own shaft time to demand on every step (so the law is no
-slower than the rate limiter it replaces)::
+restricted to the law. For each slope factor of :data:`SLOPE_FACTORS`
+the taps minimise the summed jerk energy of the class's training steps,
+each normalised by the rate limiter's own (at ``K_ff``), subject to the
+shaft torque being within ``BAND_SHARE`` of the settling band at that rate
+limiter's shaft time to demand (the metric's definition: the first entry)
+and the motor torque within its limits, on every step (:func:`fit_taps`)::
 
-    minimise   sum_s  ||J_s w||^2 / ||j_s(rl)||^2
-    subject to |S_s w - T_s*| <= BAND_SHARE band_s   at t_d,s (every s),   sum w = 1
+    minimise   sum_s ( ||J_s w||^2 + w_R ||diff(d_ff,s)||^2 ) / E_s
+    subject to |S_s w - T_s*| <= BAND_SHARE band_s   at t_d,s,   T_min <= T_m,s <= T_max,
+               sum w = 1,   lo <= w_0 + ... + w_j <= hi   (j < n - 1)
 
-``J_s w`` and ``S_s w`` are linear in the taps because, in contact, the
-loop is linear: :class:`ContactModel` is the drivetrain on a stop
-(the road load linearised at the start speed), the jerk metric's filter
-and, with the eMPC, the ECU's observer, gain and filter, discretised
-exactly (ZOH per sample, :data:`~calib.feedforward_ocp.SUBSTEPS`
-sub-steps). It is a quadratic programme of ``n`` variables (DAQP
-through CasADi), milliseconds per grid point. :func:`step_optimum` is the
-same problem with the whole profile free (the per-step optimum the law is
-compared with on held-out steps).
+and the factor with the least cost is kept (:func:`fit_law`). The last
+constraint bounds the filter's step response by :data:`STEP_RESPONSE`:
+without it the best taps are a derivative-like filter (sum |w| up to 86
+at the built-in van's nominal point), which multiplies a request step the
+rate limiter passes unlimited (smaller than one sample's slope) up to 16
+times. ``J_s w``
+and ``S_s w`` are linear in the taps because, in contact, the loop is
+linear: :class:`ContactModel` is the drivetrain on a stop (the road load
+linearised at the start speed), the jerk metric's filter and, with the
+eMPC, the ECU's observer, gain and filter, discretised exactly (ZOH per
+sample, :data:`~calib.feedforward_ocp.SUBSTEPS` sub-steps). Each fit is a
+quadratic programme of ``n`` variables (DAQP through CasADi).
+:func:`step_optimum` is the same problem with the whole profile free (the
+per-step optimum the law is compared with on held-out steps).
 
 Steps that cross the gap are not in the training set: through the gap the
 loop is not linear and no fixed filter of the request can time a
@@ -46,10 +56,6 @@ from calib.feedforward_ocp import BAND_SHARE, SUBSTEPS, TAIL, Drivetrain, EcuLaw
 
 #: Taps of the law (10 ms apart at the default sample time).
 TAPS = 12
-#: Training steps (d0, d1) as shares of the motor's largest torque, in contact from a settled start.
-TRAIN_STEPS = ((0.04, 0.16), (0.04, 0.48), (0.16, 0.64), (0.48, 0.12), (0.64, 0.24), (0.8, 0.08))
-#: Held-out steps (sizes and start torques not in the training set).
-HELD_OUT_STEPS = ((0.08, 0.32), (0.12, 0.8), (0.6, 0.2), (0.32, 0.04))
 #: Window of each step, s (the metric's event window).
 WINDOW = 3.0
 #: Start speed of the steps, m/s.
@@ -62,6 +68,8 @@ BAND_REL, BAND_MIN = 0.05, 10.0
 #: the rate limiter's jerk energy: keeps the taps from trading large opposite
 #: swings for a little jerk (such taps amplify any model error).
 RATE_WEIGHT = 1e-3
+#: Bounds of the filter's step response (the taps' partial sums), as multiples of the step.
+STEP_RESPONSE = (-0.25, 1.5)
 
 
 def _load_slope(p: Drivetrain, omega_w: float) -> float:
@@ -106,7 +114,31 @@ class ContactModel:
         return E[:3, :3], E[:3, 3], acc_row, dem_row, a_dem
 
     def simulate(self, V: np.ndarray):
-        """Responses to feedforward deviations ``V`` (samples, columns), N m.
+        """Responses to feedforward deviations ``V`` (samples, columns), N m: as
+        :meth:`simulate_direct`, by convolution with the model's pulse response
+        (the model is linear and time-invariant; cached per length).
+        """
+        V = np.atleast_2d(np.asarray(V, dtype=float).T).T
+        n = V.shape[0]
+        cache = self.__dict__.setdefault("_pulses", {})
+        if n not in cache:
+            pulse = np.zeros((n, 1))
+            pulse[0] = 1.0
+            cache[n] = self.simulate_direct(pulse)
+        acc1, err1, torque1 = cache[n]
+
+        def conv(h, per):
+            # Sub-step s of sample k: sum_j h[(k - j) per + s] V[j].
+            hs = h[:, 0].reshape(n, per)
+            out = np.empty((n, per, V.shape[1]))
+            for s in range(per):
+                out[:, s, :] = _causal_convolve(hs[:, s], V)
+            return out.reshape(n * per, V.shape[1])
+
+        return conv(acc1, SUBSTEPS), conv(err1, SUBSTEPS), conv(torque1, 1)
+
+    def simulate_direct(self, V: np.ndarray):
+        """Responses to feedforward deviations ``V`` (samples, columns), N m, step by step.
 
         Returns ``(acc_f, shaft, torque)``: the filtered acceleration (m/s^2)
         and the shaft torque minus the road load's share of the demand
@@ -143,6 +175,13 @@ class ContactModel:
                 acc[k * SUBSTEPS + s] = y
                 err[k * SUBSTEPS + s] = dem_row @ x
         return acc, err, torque
+
+
+def _causal_convolve(h: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``y[k] = sum_{j <= k} h[k - j] V[j]`` for every column of ``V`` (the first ``len(h)`` rows)."""
+    from scipy.signal import fftconvolve
+
+    return fftconvolve(h[:, None], V, axes=0)[:V.shape[0]]
 
 
 def jerk_of(acc: np.ndarray, h: float) -> np.ndarray:
@@ -207,12 +246,13 @@ def _qp(H, g, A, lba, uba):
     return np.array(r["x"]).ravel(), bool(S.stats()["success"])
 
 
-def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS):
+def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_response=None):
     """The law's taps for ``cases`` (list of :class:`StepCase`): the QP of the module docstring,
     with the motor torque within ``torque_limits`` (N m) on every step.
 
     Returns ``(taps, success)``.
     """
+    step_response = STEP_RESPONSE if step_response is None else step_response
     h = model.ts / SUBSTEPS
     a_dem = model._plant()[4]
     H, g, rows, lo, hi = np.zeros((ntaps, ntaps)), np.zeros(ntaps), [], [], []
@@ -232,6 +272,12 @@ def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS):
     rows.append(np.ones((1, ntaps)))
     lo.append([1.0])
     hi.append([1.0])
+    # The filter's step response (partial sums of the taps) within STEP_RESPONSE: a request
+    # step the rate limiter passes unlimited (smaller than one sample's slope) is never
+    # multiplied by more than that (a derivative-like filter would amplify it many times).
+    rows.append(np.tril(np.ones((ntaps, ntaps)))[:-1])
+    lo.append(np.full(ntaps - 1, step_response[0]))
+    hi.append(np.full(ntaps - 1, step_response[1]))
     return _qp(H, g, np.vstack(rows), np.concatenate(lo), np.concatenate(hi))
 
 
@@ -271,3 +317,103 @@ def model_jerk(model: ContactModel, case: StepCase, d_ff: np.ndarray) -> float:
     acc, _, _ = model.simulate((np.asarray(d_ff, dtype=float) - case.d0)[:, None])
     j = jerk_of(acc[:, 0], model.ts / SUBSTEPS)
     return float(np.sum(j * j) * model.ts / SUBSTEPS / case.jerk_rl)
+
+
+# ---- the law per request class -------------------------------------------------
+
+#: Torque shares (of the motor's largest torque) whose ordered pairs are the steps of a fit.
+STEP_SHARES = (0.04, 0.1, 0.2, 0.32, 0.48, 0.64, 0.8, 0.96)
+#: Class bounds: the rate limiter's ramp duration in shuffle periods (short, medium, long).
+CLASS_BOUNDS = (0.5, 1.0)
+#: Slope factors of the law's own rate limiter (times K_ff) tried per class.
+SLOPE_FACTORS = (0.7, 1.0, 1.4, 2.0, 2.8)
+
+
+def shuffle_period(p: Drivetrain) -> float:
+    """The undamped shuffle period in contact, s: ``2 pi / sqrt(k (1 / J_w + 1 / (i^2 J_m)))``."""
+    return float(2.0 * np.pi / np.sqrt(p.k * (1.0 / p.J_w + 1.0 / (p.i * p.i * p.J_m))))
+
+
+def ramp_periods(d0: float, d1: float, K_ff: float, d_min: float, period: float) -> float:
+    """The rate limiter's ramp d0 -> d1 (N m) in shuffle periods: ``|d1 - d0| / (K_ff sqrt(max(|d1|, d_min))) / period``."""
+    return abs(d1 - d0) / (K_ff * np.sqrt(max(abs(d1), d_min))) / period
+
+
+def step_class(d0: float, d1: float, K_ff: float, d_min: float, period: float, bounds=CLASS_BOUNDS) -> int:
+    """The class of a step: 0 (shortest ramps) to ``len(bounds)``."""
+    return int(np.searchsorted(bounds, ramp_periods(d0, d1, K_ff, d_min, period), side="right"))
+
+
+def class_steps(torque_max: float, K_ff: float, d_min: float, period: float, bounds=CLASS_BOUNDS):
+    """Every ordered pair of :data:`STEP_SHARES` (N m), by class, split alternately (in order of the ramp's
+    duration) into training and held-out steps: ``[(train, held_out), ...]`` one per class."""
+    steps = [(a * torque_max, b * torque_max) for a in STEP_SHARES for b in STEP_SHARES if a != b]
+    out = []
+    for k in range(len(bounds) + 1):
+        mine = sorted((s for s in steps if step_class(*s, K_ff, d_min, period, bounds) == k),
+                      key=lambda s: (ramp_periods(*s, K_ff, d_min, period), s))
+        out.append((mine[0::2], mine[1::2]))
+    return out
+
+
+@dataclass
+class ClassLaw:
+    """The law of one request class: its rate limiter's slope factor and FIR taps, and its figures on the
+    model (jerk RMS as a multiple of the rate limiter's at ``K_ff``: ``train`` and ``held_out`` lists,
+    ``optimum`` the per-step optimum of each held-out step)."""
+
+    slope: float
+    taps: np.ndarray
+    train: list
+    held_out: list
+    optimum: list
+
+
+def _slope_cases(model, steps, K_ff, d_min, slope):
+    """Step cases whose profile is the law's rate limiter (``slope K_ff``) but whose time to demand,
+    band and reference jerk are the rate limiter's at ``K_ff``."""
+    out = []
+    for d0, d1 in steps:
+        ref = step_case(model, d0, d1, K_ff, d_min)
+        ref.rl = rate_limited(d0, d1, K_ff * slope, d_min, model.ts, ref.rl.size)
+        out.append(ref)
+    return out
+
+
+def law_profile(law: ClassLaw, d0: float, d1: float, K_ff: float, d_min: float, ts: float, n: int) -> np.ndarray:
+    """The law's d_ff (N m per sample) for a request step d0 -> d1 at sample 0."""
+    return d0 + fir(law.taps, rate_limited(d0, d1, K_ff * law.slope, d_min, ts, n) - d0, 0.0)
+
+
+def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps: int = TAPS,
+            bounds=CLASS_BOUNDS, slopes=SLOPE_FACTORS, optimum: bool = True, step_response=None):
+    """The law of every class at one grid point: for each slope factor the taps of :func:`fit_taps` on
+    the class's training steps, the factor with the least training cost kept.
+
+    Returns a list of :class:`ClassLaw`, one per class (``optimum``: also solve the held-out steps'
+    per-step optima). Raises ValueError when no slope factor gives a feasible fit.
+    """
+    period = shuffle_period(model.p)
+    laws = []
+    for k, (train, held) in enumerate(class_steps(torque_limits[1], K_ff, d_min, period, bounds)):
+        best = None
+        for slope in slopes:
+            cases = _slope_cases(model, train, K_ff, d_min, slope)
+            taps, ok = fit_taps(model, cases, torque_limits, ntaps, step_response)
+            if not ok:
+                continue
+            cost = [model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)) for c in cases]
+            if best is None or sum(cost) < sum(best[2]):
+                best = (slope, taps, cost)
+        if best is None:
+            raise ValueError(f"feedforward fit: no slope factor of {slopes} gives a feasible law for class {k}")
+        slope, taps, cost = best
+        law = ClassLaw(slope, taps, [float(np.sqrt(c)) for c in cost], [], [])
+        for c in _slope_cases(model, held, K_ff, d_min, slope):
+            law.held_out.append(float(np.sqrt(model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)))))
+            if optimum:
+                ref = step_case(model, c.d0, c.d1, K_ff, d_min)
+                opt, ok = step_optimum(model, ref, torque_limits)
+                law.optimum.append(float(np.sqrt(model_jerk(model, ref, opt))) if ok else float("nan"))
+        laws.append(law)
+    return laws

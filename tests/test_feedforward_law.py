@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from calib.design import design_point
-from calib.feedforward_law import (BAND_SHARE, HELD_OUT_STEPS, START_SPEED, TAPS, TRAIN_STEPS, ContactModel, fir,
-                                   fit_taps, model_jerk, rate_limited, step_case, step_optimum)
+from calib.feedforward_law import (BAND_SHARE, CLASS_BOUNDS, STEP_RESPONSE, STEP_SHARES, START_SPEED, TAPS,
+                                   ContactModel, class_steps, fir, fit_law, law_profile, model_jerk, ramp_periods,
+                                   rate_limited, shuffle_period, step_case, step_optimum)
 from calib.feedforward_ocp import Drivetrain
 from firmware_sim.closed_loop.simulate import simulate
 from firmware_sim.ecu.spec_loop import SpecLoop
@@ -74,56 +75,115 @@ def test_the_contact_model_predicts_the_exact_plant(setup, ctrl):
     assert np.sqrt(model_jerk(model, case, law)) == pytest.approx(exact["jerk_rms"] / ref["jerk_rms"], rel=0.02)
 
 
+@pytest.fixture(scope="module")
+def laws(setup):
+    config, tables, models, limits = setup
+    sc = tables.scalars
+    return {ctrl: fit_law(models[ctrl], sc.K_ff, sc.d_min, limits, optimum=False) for ctrl in ("ff", "empc")}
+
+
 @pytest.mark.parametrize("ctrl", ["ff", "empc"])
-def test_the_fitted_law_is_no_worse_than_the_rate_limiter_and_no_slower(setup, ctrl):
-    """The rate limiter itself (taps 1, 0, ...) is a feasible law, so the
-    fit's summed normalised jerk energy is at most the number of steps; the
-    taps sum to 1; every training step is in the band at its rate limiter's
-    shaft time to demand on the model; the motor limits hold. On the exact
-    plant, the training steps' jerk RMS is below the rate limiter's and no
-    step reaches the shaft demand more than one sub-step later."""
+def test_the_fitted_law_is_no_worse_than_the_rate_limiter_and_no_slower(setup, laws, ctrl):
+    """In every class the rate limiter itself (slope 1, taps 1, 0, ...) is a
+    feasible law, so the kept law's summed normalised jerk energy on the
+    training steps is at most their number; the taps sum to 1; every
+    training step is in the band at its rate limiter's shaft time to demand
+    on the model, within the motor limits; the filter's step response (the
+    taps' partial sums) is within STEP_RESPONSE, so a request step the rate
+    limiter passes unlimited is multiplied by at most its upper bound (fed
+    through the filter here: a 5 N m step). On the exact plant the first
+    training step of each class has less jerk than the rate limiter and
+    reaches the shaft demand no more than one sub-step later."""
     config, tables, models, limits = setup
-    model, sc, tmax = models[ctrl], tables.scalars, config.motor.torque_max
-    cases = [step_case(model, a * tmax, b * tmax, sc.K_ff, sc.d_min) for a, b in TRAIN_STEPS]
-    taps, ok = fit_taps(model, cases, limits)
-    assert ok
-    assert taps.sum() == pytest.approx(1.0, abs=1e-9)
-    assert np.abs(taps[1:]).max() > 0.01  # not the rate limiter again
-    energies = []
-    for c in cases:
-        law = c.d0 + fir(taps, c.rl - c.d0, 0.0)
-        energies.append(model_jerk(model, c, law))
-        acc, err, torque = model.simulate((law - c.d0)[:, None])
-        a_dem = model._plant()[4]
-        assert abs(err[c.entry, 0] - a_dem * (c.d1 - c.d0)) <= BAND_SHARE * c.band + 1e-6
-        assert np.all(c.d0 + torque[:, 0] <= limits[1] + 1e-6) and np.all(c.d0 + torque[:, 0] >= limits[0] - 1e-6)
-    assert sum(energies) <= len(cases) + 1e-9
-    for c in cases[:2]:
-        ref, _ = _exact(config, tables, ctrl, c.d0, c.d1)
-        law, _ = _exact(config, tables, ctrl, c.d0, c.d1, c.d0 + fir(taps, c.rl - c.d0, 0.0))
-        assert law["jerk_rms"] < ref["jerk_rms"]
-        assert law["shaft_time_to_demand"] <= ref["shaft_time_to_demand"] + config.controller.ts / 4 + 1e-12
-
-
-def test_the_per_step_optimum_is_a_floor_for_the_law(setup):
-    """A held-out step (feedforward alone): the law's profile reaches d1
-    within the optimum's horizon, so it is feasible for the per-step
-    problem, whose optimum therefore has no more jerk; both are in the
-    band at the rate limiter's time on the exact plant."""
-    config, tables, models, limits = setup
-    model, sc, tmax = models["ff"], tables.scalars, config.motor.torque_max
-    taps, ok = fit_taps(model, [step_case(model, a * tmax, b * tmax, sc.K_ff, sc.d_min) for a, b in TRAIN_STEPS],
-                        limits)
-    a, b = HELD_OUT_STEPS[0]
-    c = step_case(model, a * tmax, b * tmax, sc.K_ff, sc.d_min)
-    law = c.d0 + fir(taps, c.rl - c.d0, 0.0)
-    opt, ok2 = step_optimum(model, c, limits)
-    assert ok and ok2
-    assert model_jerk(model, c, opt) <= model_jerk(model, c, law) + 1e-9
-    ref, _ = _exact(config, tables, "ff", c.d0, c.d1)
-    for prof in (law, opt):
-        m, _ = _exact(config, tables, "ff", c.d0, c.d1, prof)
+    model, sc = models[ctrl], tables.scalars
+    splits = class_steps(limits[1], sc.K_ff, sc.d_min, shuffle_period(model.p))
+    assert len(laws[ctrl]) == len(CLASS_BOUNDS) + 1
+    for law, (train, held) in zip(laws[ctrl], splits):
+        assert law.taps.sum() == pytest.approx(1.0, abs=1e-9)
+        partial = np.cumsum(law.taps)
+        assert partial.min() >= STEP_RESPONSE[0] - 1e-9 and partial.max() <= STEP_RESPONSE[1] + 1e-9
+        small = fir(law.taps, np.full(30, 5.0), 0.0)
+        assert small.max() <= 5.0 * STEP_RESPONSE[1] + 1e-9 and small.min() >= 5.0 * STEP_RESPONSE[0] - 1e-9
+        assert sum(r * r for r in law.train) <= len(train) + 1e-9
+        assert np.abs(law.taps[1:]).max() > 0.01 or law.slope != 1.0  # not the rate limiter again
+        for d0, d1 in train:
+            c = step_case(model, d0, d1, sc.K_ff, sc.d_min)
+            prof = law_profile(law, d0, d1, sc.K_ff, sc.d_min, model.ts, c.rl.size)
+            acc, err, torque = model.simulate((prof - d0)[:, None])
+            a_dem = model._plant()[4]
+            assert abs(err[c.entry, 0] - a_dem * (d1 - d0)) <= BAND_SHARE * c.band + 1e-6
+            assert np.all(d0 + torque[:, 0] <= limits[1] + 1e-6) and np.all(d0 + torque[:, 0] >= limits[0] - 1e-6)
+        d0, d1 = train[0]
+        ref, _ = _exact(config, tables, ctrl, d0, d1)
+        prof = law_profile(law, d0, d1, sc.K_ff, sc.d_min, model.ts, int(round(3.0 / model.ts)))
+        m, _ = _exact(config, tables, ctrl, d0, d1, prof)
+        assert m["jerk_rms"] < ref["jerk_rms"]
         assert m["shaft_time_to_demand"] <= ref["shaft_time_to_demand"] + config.controller.ts / 4 + 1e-12
+
+
+def test_the_law_generalises_and_the_per_step_optimum_is_its_floor(setup, laws):
+    """Feedforward alone, every class: each held-out step has less jerk with
+    the law than with the rate limiter on the model; on a held-out step
+    where the law's profile is feasible for the per-step problem (in the
+    band at t_d, at d1 within the horizon), the optimum has no more jerk,
+    and both are no later than the rate limiter on the exact plant."""
+    config, tables, models, limits = setup
+    model, sc = models["ff"], tables.scalars
+    splits = class_steps(limits[1], sc.K_ff, sc.d_min, shuffle_period(model.p))
+    a_dem = model._plant()[4]
+    for law, (train, held) in zip(laws["ff"], splits):
+        feasible = None
+        for d0, d1 in held:
+            c = step_case(model, d0, d1, sc.K_ff, sc.d_min)
+            prof = law_profile(law, d0, d1, sc.K_ff, sc.d_min, model.ts, c.rl.size)
+            assert model_jerk(model, c, prof) < 1.0, (d0, d1)
+            _, err, _ = model.simulate((prof - d0)[:, None])
+            at_d1 = np.abs(prof[int(round(1.5 / model.ts)) - 10:] - d1).max() < 1e-9
+            if feasible is None and at_d1 and abs(err[c.entry, 0] - a_dem * (d1 - d0)) <= BAND_SHARE * c.band:
+                feasible = (c, prof)
+        assert feasible is not None
+        c, prof = feasible
+        opt, ok = step_optimum(model, c, limits)
+        assert ok and model_jerk(model, c, opt) <= model_jerk(model, c, prof) + 1e-9
+        ref, _ = _exact(config, tables, "ff", c.d0, c.d1)
+        for p in (prof, opt):
+            m, _ = _exact(config, tables, "ff", c.d0, c.d1, p)
+            assert m["shaft_time_to_demand"] <= ref["shaft_time_to_demand"] + config.controller.ts / 4 + 1e-12
+
+
+@pytest.mark.parametrize("ctrl", ["ff", "empc"])
+def test_the_convolution_is_the_step_by_step_model(setup, ctrl):
+    """``simulate`` (the pulse response convolved) against ``simulate_direct``
+    (the model stepped sample by sample) on random profiles: within 1e-12
+    of the largest value."""
+    _, _, models, _ = setup
+    V = np.random.default_rng(3).normal(size=(300, 4)) * 50.0
+    for a, b in zip(models[ctrl].simulate_direct(V), models[ctrl].simulate(V)):
+        assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
+
+
+def test_the_classes_split_every_step(setup, default_config):
+    """Every ordered pair of STEP_SHARES is in exactly one class, by its ramp
+    in shuffle periods against CLASS_BOUNDS, half of each class to training
+    (alternately); the shuffle period is the design's (its eigenvalues) at
+    the nominal point and at a grid corner."""
+    config, tables, models, limits = setup
+    sc = tables.scalars
+    for mass, gear in ((MASS, GEAR), (float(tables.mass_axis[-1]), float(tables.gear_axis[0]))):
+        p = Drivetrain.from_config(config, mass, gear)
+        hz = design_point(config, mass=mass, gear_ratio=gear).shuffle_hz
+        assert 1.0 / shuffle_period(p) == pytest.approx(float(hz), rel=1e-9)
+    period = shuffle_period(models["ff"].p)
+    splits = class_steps(limits[1], sc.K_ff, sc.d_min, period)
+    seen = []
+    for k, (train, held) in enumerate(splits):
+        assert 0 <= len(train) - len(held) <= 1 and train
+        lo, hi = ([0.0] + list(CLASS_BOUNDS))[k], (list(CLASS_BOUNDS) + [np.inf])[k]
+        for d0, d1 in train + held:
+            assert lo <= ramp_periods(d0, d1, sc.K_ff, sc.d_min, period) < hi
+        seen += train + held
+    n = len(STEP_SHARES)
+    assert len(seen) == len(set(seen)) == n * (n - 1)
 
 
 def test_rate_limited_and_fir_are_the_definitions():

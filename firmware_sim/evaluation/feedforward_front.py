@@ -24,6 +24,7 @@ from typing import Optional
 
 import numpy as np
 
+from calib.feedforward_law import START_SPEED, ContactModel, fit_law, shuffle_period, step_class
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
 from firmware_sim.closed_loop.metrics import event_metrics
@@ -181,3 +182,62 @@ def on_box(config, dataset, part: Scenario, controller: str, hz: float, profile:
     loop = SpecLoop(tables, controller) if profile is None else ProfileLoop(tables, controller, k0, profile)
     run = simulate(part, loop, plant, ecu_mass=np.full(len(corners), mass), ecu_gear=np.full(len(corners), gear))
     return [(scales, _point(run, part, hz, v)) for v, (scales, _) in enumerate(corners)]
+
+
+class LawLoop(SpecLoop):
+    """The spec loop with the rate limiter replaced by the compact law of
+    :mod:`calib.feedforward_law` on any request signal (evaluation code: the
+    ECU loop does not run it yet).
+
+    ``laws``: the :class:`~calib.feedforward_law.ClassLaw` of each class at
+    the vehicle's grid point; ``period``: its shuffle period (s). Per sample,
+    with ``d`` the limited request: whenever ``d`` changes, the class is that
+    of the step from the law's own rate-limiter output ``r`` to ``d`` (the
+    ramp still to run); ``r`` moves towards ``d`` at the class's slope
+    factor times the rate limiter's slope; the output is the class's FIR of
+    the last taps' ``r``, within the motor limits. For ``ff`` and ``empc``
+    (``empc_lash``'s hand-over calls the feedforward twice per sample).
+    """
+
+    def __init__(self, tables, controller, laws, period: float):
+        if controller not in ("ff", "empc"):
+            raise ValueError(f"LawLoop: controller {controller!r}: only ff and empc")
+        super().__init__(tables, controller)
+        self._laws, self._period = laws, float(period)
+        self._taps = np.stack([law.taps for law in laws])
+        self._slopes = np.array([law.slope for law in laws])
+
+    def init(self, n, request, mass, gear):
+        state = super().init(n, request, mass, gear)
+        d = np.array(state.d_ff, dtype=float)
+        self._r, self._d_prev = d.copy(), d.copy()
+        self._cls = np.zeros(d.shape, dtype=np.int64)
+        self._hist = np.repeat(d[:, None], self._taps.shape[1], axis=1)
+        return state
+
+    def _feedforward(self, state, d):
+        sc = self.tables.scalars
+        changed = d != self._d_prev
+        for v in np.nonzero(changed)[0]:
+            self._cls[v] = step_class(float(self._r[v]), float(d[v]), sc.K_ff, sc.d_min, self._period)
+        self._d_prev = d.copy()
+        step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
+        self._r = np.clip(d, self._r - step, self._r + step)
+        self._hist = np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1)
+        out = np.sum(self._taps[self._cls] * self._hist, axis=1)
+        return np.clip(out, sc.torque_min, sc.torque_max)
+
+
+def law_point(config, dataset, part: Scenario, controller: str, hz: float, step_response=None) -> FrontPoint:
+    """The compact law fitted at the part's grid point (:func:`calib.feedforward_law.fit_law`), run by
+    :class:`LawLoop` on the exact nominal plant."""
+    ts = config.controller.ts
+    mass, gear = part_point(part, config)
+    tables = dataset.tables("empc")
+    p = Drivetrain.from_config(config, mass, gear)
+    model = ContactModel(p, ts, START_SPEED / p.r_w, None if controller == "ff" else ecu_law(tables, mass, gear))
+    laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
+                   optimum=False, step_response=step_response)
+    plant = HybridPlant(plant_for(config, mass, gear), ts)
+    run = simulate(part, LawLoop(tables, controller, laws, shuffle_period(p)), plant)
+    return FrontPoint("law", None, _point(run, part, hz))
