@@ -89,12 +89,12 @@ def test_readme_is_a_front_door():
     quick = _section(text, "Quick start")
     assert _blocks(quick, "sh") == [
         "python3 -m venv .venv && .venv/bin/pip install . && .venv/bin/calib sweep\n",
-        "python3 -m venv .venv && .venv/bin/pip install '.[test]' && .venv/bin/pytest -q\n"]
+        "python3 -m venv .venv && .venv/bin/pip install --no-compile '.[test]' && .venv/bin/pytest -q\n"]
     contents = _section(text, "Contents")
     for page in DOCS:
         assert f"(docs/{page.name})" in contents, page.name
     # .ci/run runs the README's test command verbatim
-    assert ".venv/bin/pip install -q '.[test]' && .venv/bin/pytest -q" in (ROOT / ".ci" / "run").read_text()
+    assert ".venv/bin/pip install -q --no-compile '.[test]' && .venv/bin/pytest -q" in (ROOT / ".ci" / "run").read_text()
 
 
 @pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
