@@ -8,7 +8,7 @@ Memory layout. Each table of the map (one value of the loop's record over
 the grid, :data:`codegen.records.TABLE_SPECS`) is a contiguous
 ``const float <name>_<table>[n_mass][n_gear]`` in ``<name>.c``, and the A2L
 describes it as a ``CHARACTERISTIC`` of type ``MAP`` whose two
-``AXIS_DESCR``\ s are ``COM_AXIS`` references to the shared ``AXIS_PTS``
+``AXIS_DESCR`` entries are ``COM_AXIS`` references to the shared ``AXIS_PTS``
 ``<name>_mass_axis`` (X) and ``<name>_gear_axis`` (Y), the same X and Y as
 the DCM and the CDFX. The gear ratio (Y) varies fastest in memory: the
 RECORD_LAYOUT is ``FNC_VALUES 1 FLOAT32_IEEE COLUMN_DIR DIRECT`` (a map's
