@@ -47,12 +47,12 @@ traversal; ``empc_lash`` has its own traversal law for those.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
-from calib.feedforward_ocp import BAND_SHARE, SUBSTEPS, TAIL, Drivetrain, EcuLaw, jerk_sos
+from calib.feedforward_ocp import BAND_MIN, BAND_REL, BAND_SHARE, SUBSTEPS, TAIL, Drivetrain, EcuLaw, jerk_sos
 
 #: Taps of the law (10 ms apart at the default sample time).
 TAPS = 12
@@ -60,8 +60,6 @@ TAPS = 12
 WINDOW = 3.0
 #: Start speed of the steps, m/s.
 START_SPEED = 5.0
-#: Settling band of the shaft time to demand: share of the step, least N m (the metric's).
-BAND_REL, BAND_MIN = 0.05, 10.0
 
 
 #: Weight of the law's torque rate against its jerk, (m/s^3)^2 s per (N m)^2 per sample, relative to
@@ -93,6 +91,8 @@ class ContactModel:
     ts: float
     omega_w: float
     ecu: Optional[EcuLaw] = None
+    #: Pulse responses by length (``simulate``'s cache; not part of the model's identity).
+    _pulses: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def _plant(self):
         from scipy.linalg import expm
@@ -109,9 +109,9 @@ class ContactModel:
         M[:3, :3], M[:3, 3] = Ac * h, Bc * h
         E = expm(M)
         acc_row = p.r_w * (ts_row - np.array([0.0, 0.0, ell])) / p.J_w
-        a_dem, b_dem = p.demand_coefficients()
+        b_dem = p.demand_coefficients()[1]
         dem_row = ts_row - b_dem * np.array([0.0, 0.0, ell])
-        return E[:3, :3], E[:3, 3], acc_row, dem_row, a_dem
+        return E[:3, :3], E[:3, 3], acc_row, dem_row
 
     def simulate(self, V: np.ndarray):
         """Responses to feedforward deviations ``V`` (samples, columns), N m: as
@@ -120,7 +120,7 @@ class ContactModel:
         """
         V = np.atleast_2d(np.asarray(V, dtype=float).T).T
         n = V.shape[0]
-        cache = self.__dict__.setdefault("_pulses", {})
+        cache = self._pulses
         if n not in cache:
             pulse = np.zeros((n, 1))
             pulse[0] = 1.0
@@ -146,7 +146,7 @@ class ContactModel:
         ``(samples SUBSTEPS, columns)`` at the end of every sub-step, and the
         motor torque per sample ``(samples, columns)`` (N m).
         """
-        Ad, Bd, acc_row, dem_row, _ = self._plant()
+        Ad, Bd, acc_row, dem_row = self._plant()
         b0, b1, b2, _, a1, a2 = jerk_sos(self.ts / SUBSTEPS)
         V = np.atleast_2d(np.asarray(V, dtype=float).T).T
         n, m = V.shape
@@ -224,7 +224,7 @@ def step_case(model: ContactModel, d0: float, d1: float, K_ff: float, d_min: flo
     n = int(round(WINDOW / ts))
     rl = rate_limited(d0, d1, K_ff, d_min, ts, n)
     acc, err, _ = model.simulate((rl - d0)[:, None])
-    a_dem = model._plant()[4]
+    a_dem = model.p.demand_coefficients()[0]
     e = err[:, 0] - a_dem * (d1 - d0)
     band = max(BAND_REL * abs(a_dem * (d1 - d0)), BAND_MIN)
     inside = np.nonzero(np.abs(e) <= band)[0]
@@ -254,7 +254,7 @@ def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_
     """
     step_response = STEP_RESPONSE if step_response is None else step_response
     h = model.ts / SUBSTEPS
-    a_dem = model._plant()[4]
+    a_dem = model.p.demand_coefficients()[0]
     H, g, rows, lo, hi = np.zeros((ntaps, ntaps)), np.zeros(ntaps), [], [], []
     for c in cases:
         cols = np.stack([fir(np.eye(ntaps)[j], c.rl - c.d0, 0.0) for j in range(ntaps)], 1)
@@ -290,7 +290,7 @@ def step_optimum(model: ContactModel, case: StepCase, torque_limits, horizon: fl
     h = model.ts / SUBSTEPS
     n = case.rl.size
     nf = int(round(horizon / model.ts)) - TAIL
-    a_dem = model._plant()[4]
+    a_dem = model.p.demand_coefficients()[0]
     cols = np.zeros((n, nf + 1))
     cols[np.arange(nf), np.arange(nf)] = 1.0
     cols[nf:, nf] = case.d1 - case.d0
@@ -412,8 +412,8 @@ def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps
         for c in _slope_cases(model, held, K_ff, d_min, slope):
             law.held_out.append(float(np.sqrt(model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)))))
             if optimum:
-                ref = step_case(model, c.d0, c.d1, K_ff, d_min)
-                opt, ok = step_optimum(model, ref, torque_limits)
-                law.optimum.append(float(np.sqrt(model_jerk(model, ref, opt))) if ok else float("nan"))
+                # c's time, band and reference jerk are the rate limiter's at K_ff (only its rl is the law's).
+                opt, ok = step_optimum(model, c, torque_limits)
+                law.optimum.append(float(np.sqrt(model_jerk(model, c, opt))) if ok else float("nan"))
         laws.append(law)
     return laws

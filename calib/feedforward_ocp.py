@@ -67,6 +67,10 @@ TORQUE_WEIGHT = 1e-6
 TAIL = 10
 #: Share of the settling band the model is held to (the exact plant's stops are not smoothed).
 BAND_SHARE = 0.8
+#: The settling band of ``shaft_time_to_demand``: share of the shaft-torque step, least N m
+#: (``SETTLE_BAND_REL``, ``SETTLE_BAND_MIN`` of ``firmware_sim.closed_loop.metrics``; ``calib``
+#: imports nothing of ours).
+BAND_REL, BAND_MIN = 0.05, 10.0
 
 
 @dataclass(frozen=True)
@@ -218,7 +222,7 @@ def _shoot(ca, p, ecu, V, x0, ts, d0, d1, j_d, torque_limits, con, guess):
     f, shaft, load = _model(ca, p)
     a_dem, b_dem = p.demand_coefficients()
     b0, b1, b2, _, a1, a2 = jerk_sos(h)
-    band = max(0.05 * abs(a_dem * (d1 - d0)), 10.0) * BAND_SHARE
+    band = max(BAND_REL * abs(a_dem * (d1 - d0)), BAND_MIN) * BAND_SHARE
     X, Z = ca.SX.sym("X", 3, N + 1), ca.SX.sym("Z", 2, N + 1)
     XH = ca.SX.sym("XH", 2, N + 1) if ecu is not None else None
     U = ca.SX.sym("U", N + 1) if ecu is not None else None

@@ -110,7 +110,7 @@ def test_the_fitted_law_is_no_worse_than_the_rate_limiter_and_no_slower(setup, l
             c = step_case(model, d0, d1, sc.K_ff, sc.d_min)
             prof = law_profile(law, d0, d1, sc.K_ff, sc.d_min, model.ts, c.rl.size)
             acc, err, torque = model.simulate((prof - d0)[:, None])
-            a_dem = model._plant()[4]
+            a_dem = model.p.demand_coefficients()[0]
             assert abs(err[c.entry, 0] - a_dem * (d1 - d0)) <= BAND_SHARE * c.band + 1e-6
             assert np.all(d0 + torque[:, 0] <= limits[1] + 1e-6) and np.all(d0 + torque[:, 0] >= limits[0] - 1e-6)
         d0, d1 = train[0]
@@ -130,7 +130,7 @@ def test_the_law_generalises_and_the_per_step_optimum_is_its_floor(setup, laws):
     config, tables, models, limits = setup
     model, sc = models["ff"], tables.scalars
     splits = class_steps(limits[1], sc.K_ff, sc.d_min, shuffle_period(model.p))
-    a_dem = model._plant()[4]
+    a_dem = model.p.demand_coefficients()[0]
     for law, (train, held) in zip(laws["ff"], splits):
         feasible = None
         for d0, d1 in held:

@@ -203,7 +203,7 @@ class LawLoop(SpecLoop):
         if controller not in ("ff", "empc"):
             raise ValueError(f"LawLoop: controller {controller!r}: only ff and empc")
         super().__init__(tables, controller)
-        self._laws, self._period = laws, float(period)
+        self._period = float(period)
         self._taps = np.stack([law.taps for law in laws])
         self._slopes = np.array([law.slope for law in laws])
 
