@@ -10,7 +10,8 @@ from codegen.figure_io import PLOT_FORMATS
 
 __all__ = ["register", "run", "run_controllers", "CHOICES"]
 
-from firmware_sim.closed_loop.runs import C_CONTROLLERS, CONTROLLERS as CHOICES  # noqa: E402  (light: no numpy at import)
+from firmware_sim.closed_loop.runs import (  # noqa: E402  (light: no numpy at import)
+    C_CONTROLLERS, CONTROLLERS as CHOICES, FEEDFORWARDS, OPTIMAL_SUFFIX)
 
 
 def register(sub) -> None:
@@ -47,6 +48,10 @@ def register(sub) -> None:
     p.add_argument("--sensors", metavar="ideal|realistic|FILE",
                    help="what the ECU reads: the ideal or realistic preset, or a YAML file holding a sensors "
                    "section (default: the config's sensors section, ideal unless it says otherwise)")
+    p.add_argument("--feedforward", default="rate_limiter", choices=FEEDFORWARDS,
+                   help="feedforward of ff, lqr, empc and empc_lash: the rate limiter (default), the optimal "
+                   "feedforward's compact law fitted at the scenario's nearest grid point (runs named "
+                   f"<controller>{OPTIMAL_SUFFIX}; Python engine only), or both side by side")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--mdf4", action="store_true",
                    help="also write OUTDIR/traces.mf4 (MDF4: one channel group per controller, every CSV signal)")
@@ -62,6 +67,39 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
 
     return run(dataset, scenario, controllers, library, allow_unverified, sensors,
                progress=lambda ctl: ProgressBar(f"simulate {ctl:>4}"))
+
+
+def _runs(args, config, dataset, scenario, controllers, library, sensors):
+    """The runs of ``--feedforward``: ``(results, metrics, note)``; the optimal law's runs are named
+    ``<controller>_optimal``, after the rate limiter's (``both``) or after the controllers without a
+    feedforward (``optimal``: ``none`` and ``impc`` run as they are)."""
+    from firmware_sim.closed_loop.runs import run_loops
+    from firmware_sim.ecu.law_loop import LAW_CONTROLLERS
+
+    plain = [c for c in controllers if args.feedforward != "optimal" or c not in LAW_CONTROLLERS]
+    results, metrics = run_controllers(dataset, scenario, plain, library, allow_unverified=args.allow_unstable,
+                                       sensors=sensors)
+    if args.feedforward == "rate_limiter":
+        return results, metrics, None
+    from calib_cli.progress import ProgressBar
+    from firmware_sim.evaluation.feedforward_front import fitted_law_loop, nearest_grid_point
+
+    mass = scenario.mass if scenario.mass is not None else config.vehicle.mass_nominal
+    gear = scenario.gear_ratio if scenario.gear_ratio is not None else config.vehicle.gear_ratio
+    makers = {f"{c}{OPTIMAL_SUFFIX}": (lambda c=c: fitted_law_loop(config, dataset, c, mass, gear))
+              for c in controllers if c in LAW_CONTROLLERS}
+    try:
+        more, more_metrics = run_loops(dataset, scenario, makers, sensors,
+                                       progress=lambda name: ProgressBar(f"simulate {name:>4}"))
+    except ValueError as exc:  # no feasible law at that point
+        raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
+    results.update(more)
+    metrics.update(more_metrics)
+    mg, gg = nearest_grid_point(dataset, mass, gear)
+    note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
+            f"compact law (runs *{OPTIMAL_SUFFIX}), fitted at the grid point {mg:g} kg, gear {gg:g} "
+            "(docs/optimal_feedforward.md; Python engine: the C loop does not run it yet)")
+    return results, metrics, note
 
 
 def _arm_target(dataset, name, precision):
@@ -102,6 +140,12 @@ def run(args) -> int:
     if args.engine == "arm" and args.precision == "double":
         raise ConfigError("--precision double: --engine arm runs the float build (the Cortex-M4F FPU is single "
                           "precision)")
+    if args.engine != "python" and args.feedforward != "rate_limiter":
+        raise ConfigError(f"--feedforward {args.feedforward}: the optimal feedforward runs in the Python spec loop "
+                          f"only (the C loop has the rate limiter); use --engine python")
+    if args.feedforward != "rate_limiter" and args.controller in ("none", "impc"):
+        raise ConfigError(f"--feedforward {args.feedforward}: controller {args.controller} has no feedforward the "
+                          "optimal law replaces (ff, lqr, empc, empc_lash have)")
     if args.engine != "python" and args.controller == "impc":
         raise ConfigError(f"--controller impc: the implicit MPC runs in Python only; it has no --engine {args.engine}")
     from_map = source_kind(args.config, "simulate") == SIDECAR
@@ -138,8 +182,7 @@ def run(args) -> int:
     from calib.sensor_config import describe_sensors, sensors_option
 
     sensors = sensors_option(args.sensors, config.sensors)
-    results, metrics = run_controllers(dataset, scenario, controllers, library, allow_unverified=args.allow_unstable,
-                                       sensors=sensors)
+    results, metrics, law_note = _runs(args, config, dataset, scenario, controllers, library, sensors)
     files = {"metrics.json": metrics_json(metrics)}
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)
@@ -163,6 +206,7 @@ def run(args) -> int:
              + (f"; impc has no {args.engine} engine, not run" if args.engine != "python" and args.controller == "all"
                 else "")]
     notes += [f"sensors: {describe_sensors(sensors)}"]
+    notes += [law_note] if law_note else []
     notes += [f"EXTRAPOLATED: {line}" for line in extrapolated]
     notes += [f"clipped: {line}" for line in beyond_motor_limits(scenario, config)]
     print("\n" + "\n".join(notes))

@@ -10,12 +10,19 @@ progress bar.
 
 from __future__ import annotations
 
-__all__ = ["run_controllers", "ecu_loop", "CONTROLLERS", "C_CONTROLLERS"]
+__all__ = ["run_controllers", "run_loops", "ecu_loop", "CONTROLLERS", "C_CONTROLLERS", "FEEDFORWARDS",
+           "OPTIMAL_SUFFIX"]
 
 #: Every controller a run can have: the five of the ECU loop and the implicit-MPC peer.
 CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash", "impc")
 #: The ones the C loop runs (impc is a Python benchmark: an online QP).
 C_CONTROLLERS = ("none", "ff", "lqr", "empc", "empc_lash")
+#: ``calib simulate --feedforward`` (pinned): the rate limiter (Eq. 21), the optimal feedforward's
+#: compact law (docs/optimal_feedforward.md), or both side by side.
+FEEDFORWARDS = ("rate_limiter", "optimal", "both")
+#: A run with the optimal feedforward is named ``<controller><OPTIMAL_SUFFIX>`` (``empc_optimal``):
+#: in metrics.json, the CSV file names and the figures' legends.
+OPTIMAL_SUFFIX = "_optimal"
 
 
 def ecu_loop(config, dataset, controller, library=None, allow_unverified=False):
@@ -69,6 +76,16 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
     metrics : dict
         ``{controller: {event: {metric: value}}}``.
     """
+    config = dataset.config
+    makers = {ctl: (lambda ctl=ctl: ecu_loop(config, dataset, ctl, library, allow_unverified)) for ctl in controllers}
+    return run_loops(dataset, scenario, makers, sensors, progress)
+
+
+def run_loops(dataset, scenario, makers: dict, sensors=None, progress=None):
+    """Run ``scenario`` in closed loop with each ECU loop of ``makers`` (name -> a callable that builds
+    the loop, called when its run starts) on the map ``dataset``'s vehicle: the scenario's plant, the
+    given sensors (default: the config's). Returns ``(results, metrics)`` keyed by those names, as
+    :func:`run_controllers`."""
     from calib.design import design_point
     from firmware_sim.closed_loop.metrics import event_metrics
     from firmware_sim.closed_loop.simulate import scenario_plant, simulate
@@ -77,10 +94,9 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
     sensors = config.sensors if sensors is None else sensors
     hz = float(design_point(config).shuffle_hz)
     results, metrics = {}, {}
-    for ctl in controllers:
-        loop = ecu_loop(config, dataset, ctl, library, allow_unverified)
-        res = simulate(scenario, loop, scenario_plant(config, scenario),
-                       progress=None if progress is None else progress(ctl), sensors=sensors)
-        results[ctl] = res
-        metrics[ctl] = event_metrics(res, scenario, hz)
+    for name, make in makers.items():
+        res = simulate(scenario, make(), scenario_plant(config, scenario),
+                       progress=None if progress is None else progress(name), sensors=sensors)
+        results[name] = res
+        metrics[name] = event_metrics(res, scenario, hz)
     return results, metrics

@@ -24,11 +24,12 @@ from typing import Optional
 
 import numpy as np
 
-from calib.feedforward_law import START_SPEED, ContactModel, fit_law, shuffle_period, step_class
+from calib.feedforward_law import START_SPEED, ContactModel, fit_law, shuffle_period
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
 from firmware_sim.closed_loop.metrics import event_metrics
 from firmware_sim.closed_loop.simulate import simulate
+from firmware_sim.ecu.law_loop import LAW_CONTROLLERS, LawLoop
 from firmware_sim.ecu.spec_loop import SpecLoop
 from firmware_sim.vehicle.plant import HybridPlant, PlantParams
 from firmware_sim.evaluation.sim_checks import REVERSAL_LEAD as LEAD, box_corner_factors, event_parts  # noqa: F401
@@ -97,7 +98,7 @@ def part_point(part: Scenario, config):
 
 
 def ecu_law(tables, mass: float, gear: float) -> EcuLaw:
-    """The eMPC's linear part (observer, gain, filter) at ``(mass, gear)``, as the loop interpolates it."""
+    """The map's linear feedback (observer, gain, filter: the eMPC's or the LQR's) at ``(mass, gear)``, as the loop interpolates it."""
     P = SpecLoop(tables, "empc")._interpolate(np.array([mass]), np.array([gear]), np.zeros(1, dtype=np.int64))[0][0]
 
     def f(name):
@@ -184,48 +185,37 @@ def on_box(config, dataset, part: Scenario, controller: str, hz: float, profile:
     return [(scales, _point(run, part, hz, v)) for v, (scales, _) in enumerate(corners)]
 
 
-class LawLoop(SpecLoop):
-    """The spec loop with the rate limiter replaced by the compact law of
-    :mod:`calib.feedforward_law` on any request signal (evaluation code: the
-    ECU loop does not run it yet).
+def nearest_grid_point(dataset, mass: float, gear: float):
+    """The map's grid point nearest to ``(mass, gear)`` (kg, -), each axis on its own: where a law
+    stored per grid point would be read without blending."""
+    m = np.asarray(dataset.mass_axis, dtype=float)
+    g = np.asarray(dataset.gear_axis, dtype=float)
+    return float(m[np.argmin(np.abs(m - mass))]), float(g[np.argmin(np.abs(g - gear))])
 
-    ``laws``: the :class:`~calib.feedforward_law.ClassLaw` of each class at
-    the vehicle's grid point; ``period``: its shuffle period (s). Per sample,
-    with ``d`` the limited request: whenever ``d`` changes, the class is that
-    of the step from the law's own rate-limiter output ``r`` to ``d`` (the
-    ramp still to run); ``r`` moves towards ``d`` at the class's slope
-    factor times the rate limiter's slope; the output is the class's FIR of
-    the last taps' ``r``, within the motor limits. For ``ff`` and ``empc``
-    (``empc_lash``'s hand-over calls the feedforward twice per sample).
+
+def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) -> LawLoop:
+    """:class:`~firmware_sim.ecu.law_loop.LawLoop` of ``controller`` with the compact law fitted at the
+    grid point nearest to ``(mass, gear)`` (:func:`calib.feedforward_law.fit_law`, no per-step optima):
+    on the contact model with the map's observer, gain and filter there (the LQR's for ``lqr``, the
+    eMPC's for ``empc`` and ``empc_lash``), on the feedforward alone for ``ff``.
+
+    Raises
+    ------
+    ValueError
+        ``controller`` has no feedforward the law replaces, or no slope factor gives a feasible fit.
     """
-
-    def __init__(self, tables, controller, laws, period: float):
-        if controller not in ("ff", "empc"):
-            raise ValueError(f"LawLoop: controller {controller!r}: only ff and empc")
-        super().__init__(tables, controller)
-        self._period = float(period)
-        self._taps = np.stack([law.taps for law in laws])
-        self._slopes = np.array([law.slope for law in laws])
-
-    def init(self, n, request, mass, gear):
-        state = super().init(n, request, mass, gear)
-        d = np.array(state.d_ff, dtype=float)
-        self._r, self._d_prev = d.copy(), d.copy()
-        self._cls = np.zeros(d.shape, dtype=np.int64)
-        self._hist = np.repeat(d[:, None], self._taps.shape[1], axis=1)
-        return state
-
-    def _feedforward(self, state, d):
-        sc = self.tables.scalars
-        changed = d != self._d_prev
-        for v in np.nonzero(changed)[0]:
-            self._cls[v] = step_class(float(self._r[v]), float(d[v]), sc.K_ff, sc.d_min, self._period)
-        self._d_prev = d.copy()
-        step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
-        self._r = np.clip(d, self._r - step, self._r + step)
-        self._hist = np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1)
-        out = np.sum(self._taps[self._cls] * self._hist, axis=1)
-        return np.clip(out, sc.torque_min, sc.torque_max)
+    if controller not in LAW_CONTROLLERS:
+        raise ValueError(f"controller {controller!r}: the optimal feedforward runs under "
+                         f"{', '.join(LAW_CONTROLLERS)}")
+    kind = "lqr" if controller == "lqr" else "empc"
+    tables = dataset.tables(kind)
+    mg, gg = nearest_grid_point(dataset, mass, gear)
+    p = Drivetrain.from_config(config, mg, gg)
+    ecu = None if controller == "ff" else ecu_law(tables, mg, gg)
+    model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
+    laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
+                   optimum=False)
+    return LawLoop(dataset.tables(controller), controller, laws, shuffle_period(p))
 
 
 def law_point(config, dataset, part: Scenario, controller: str, hz: float, step_response=None) -> FrontPoint:

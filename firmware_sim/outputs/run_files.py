@@ -30,7 +30,10 @@ def timeseries_csv(result, vehicle: int = 0) -> bytes:
 
 #: Colour of each controller (the same in every panel and figure).
 CONTROLLER_COLORS = {"none": "tab:gray", "ff": "tab:blue", "lqr": "tab:green", "empc": "tab:red",
-                     "empc_lash": "tab:orange", "impc": "tab:purple"}
+                     "empc_lash": "tab:orange", "impc": "tab:purple",
+                     # calib simulate --feedforward optimal|both: the optimal feedforward's runs
+                     "ff_optimal": "tab:cyan", "lqr_optimal": "tab:olive", "empc_optimal": "tab:pink",
+                     "empc_lash_optimal": "tab:brown"}
 
 #: Controllers drawn as a wide translucent band under the others: the
 #: implicit MPC equals the eMPC wherever no constraint binds, and a thin line

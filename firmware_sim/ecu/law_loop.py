@@ -1,0 +1,123 @@
+"""The spec loop with the optimal feedforward's compact law in place of the rate limiter.
+
+The law (:mod:`calib.feedforward_law`, docs/optimal_feedforward.md) is, per
+request class, a rate limiter with its own slope factor followed by a FIR
+filter of its output. :class:`LawLoop` runs it on any request signal, under
+every controller that has a feedforward (``ff``, ``lqr``, ``empc``,
+``empc_lash``), with the spec loop's faults, resets and ``empc_lash``
+hand-overs. It is the Python reference of the law: the C loop does not run
+it yet (``calib simulate --feedforward optimal`` is a Python-engine run).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.feedforward_law import step_class
+from firmware_sim.ecu.spec_loop import SpecLoop
+
+__all__ = ["LawLoop", "LAW_CONTROLLERS"]
+
+#: Controllers whose feedforward the law replaces (``none`` has none; the implicit MPC is a peer).
+LAW_CONTROLLERS = ("ff", "lqr", "empc", "empc_lash")
+
+
+class LawLoop(SpecLoop):
+    """The spec loop with the rate limiter replaced by the compact law.
+
+    Parameters
+    ----------
+    tables : MapTables
+    controller : str
+        One of :data:`LAW_CONTROLLERS`.
+    laws : sequence of ClassLaw
+        The law of each request class (:func:`calib.feedforward_law.fit_law`).
+    period : float
+        Shuffle period the classes are counted in, s
+        (:func:`calib.feedforward_law.shuffle_period`).
+
+    Notes
+    -----
+    Per sample, with ``d`` the limited request: whenever ``d`` changes, the
+    class is that of the step from the law's own rate-limiter output ``r``
+    to ``d`` (the ramp still to run); ``r`` moves towards ``d`` at the
+    class's slope factor times the rate limiter's slope; the output is the
+    class's FIR of the last ``r`` values, within the motor limits.
+
+    A sample with a faulty input holds ``d_ff``, as the rate limiter does.
+    Wherever the loop's ``d_ff`` ends a sample elsewhere than the law put
+    it (a fault's hold or safe state, a reset, ``empc_lash``'s hand-over
+    restart) the law restarts there: ``r`` and the filter's history take that
+    value, and the next sample chooses the class again. The hand-over's
+    restart itself is the rate limiter's, as in the spec loop.
+
+    The law's state is held in this object (one run at a time), not in
+    :class:`~firmware_sim.ecu.ecu_loop.EcuState`.
+    """
+
+    def __init__(self, tables, controller: str, laws, period: float):
+        if controller not in LAW_CONTROLLERS:
+            raise ValueError(f"LawLoop: controller {controller!r} has no feedforward the law replaces "
+                             f"(one of {', '.join(LAW_CONTROLLERS)})")
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"LawLoop: period must be a positive number of seconds (got {period!r})")
+        super().__init__(tables, controller)
+        self._period = float(period)
+        self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws])
+        self._slopes = np.array([float(law.slope) for law in laws])
+        self._restarting = False
+        self._fault = np.zeros(0, dtype=bool)
+
+    def init(self, n, request, mass, gear):
+        state = super().init(n, request, mass, gear)
+        self._restart(np.ones(n, dtype=bool), np.array(state.d_ff, dtype=float), n)
+        return state
+
+    def _restart(self, where, value, n=None):
+        """The law's state at ``value`` (N m) where ``where``; the class is chosen again."""
+        if n is not None:
+            self._r = np.zeros(n)
+            self._d_prev = np.full(n, np.nan)
+            self._cls = np.zeros(n, dtype=np.int64)
+            self._hist = np.zeros((n, self._taps.shape[1]))
+        self._r = np.where(where, value, self._r)
+        self._d_prev = np.where(where, np.nan, self._d_prev)
+        self._hist = np.where(where[:, None], value[:, None], self._hist)
+
+    def step(self, state, omega_m, omega_w, request, mass, gear):
+        out, new = super().step(state, omega_m, omega_w, request, mass, gear)
+        moved = ~(new.d_ff == self._out) | ~np.isfinite(self._r)
+        if moved.any():
+            self._restart(moved, np.where(np.isfinite(new.d_ff), new.d_ff, 0.0))
+        return out, new
+
+    def _validate(self, state, omega_m, omega_w, request, mass, gear):
+        out = super()._validate(state, omega_m, omega_w, request, mass, gear)
+        self._fault = out[3]
+        return out
+
+    def _lash_restart(self, P, state, twist, d, d_ff):
+        # The spec's restart (from the rate limiter); the law then restarts from its result (step).
+        self._restarting = True
+        try:
+            return super()._lash_restart(P, state, twist, d, d_ff)
+        finally:
+            self._restarting = False
+
+    def _feedforward(self, state, d):
+        if self._restarting:
+            return super()._feedforward(state, d)
+        sc = self.tables.scalars
+        changed = ~(d == self._d_prev)
+        for v in np.nonzero(changed & np.isfinite(d) & np.isfinite(self._r))[0]:
+            self._cls[v] = step_class(float(self._r[v]), float(d[v]), sc.K_ff, sc.d_min, self._period)
+        self._d_prev = d.copy()
+        step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
+        self._r = np.clip(d, self._r - step, self._r + step)
+        self._hist = np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1)
+        out = np.clip(np.sum(self._taps[self._cls] * self._hist, axis=1), sc.torque_min, sc.torque_max)
+        # A faulty input holds d_ff, as the rate limiter does (its request is then d_ff itself);
+        # the law restarts there (step).
+        out = np.where(self._fault, state.d_ff, out)
+        self._out = out
+        return out

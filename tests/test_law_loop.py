@@ -1,0 +1,202 @@
+"""The optimal feedforward's compact law in the spec loop (firmware_sim/ecu/law_loop.py) and
+``calib simulate --feedforward`` (docs/optimal_feedforward.md, "Comparing in one run").
+
+Oracles: the law's own definition in calib.feedforward_law (``law_profile``: its rate limiter
+and FIR filter written out on a step), the plain spec loop's validation (which samples are
+faults), and the loop's invariants over the whole input space (hypothesis, with edge values).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from calib.feedforward_law import law_profile, step_class
+from firmware_sim.ecu.law_loop import LAW_CONTROLLERS, LawLoop
+from firmware_sim.ecu.spec_loop import FLAG_FAULT, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
+from firmware_sim.evaluation.feedforward_front import fitted_law_loop, nearest_grid_point
+
+from conftest import run_cli
+
+MASS, GEAR = 1800.0, 8.658
+
+
+@pytest.fixture(scope="module")
+def loops(default_dataset):
+    """The law fitted at the nominal grid point, per controller (the eMPC's fit serves empc_lash too)."""
+    ds = default_dataset
+    out = {c: fitted_law_loop(ds.config, ds, c, MASS, GEAR) for c in ("ff", "lqr", "empc")}
+    out["empc_lash"] = LawLoop(ds.tables("empc_lash"), "empc_lash", _laws(out["empc"]), out["empc"]._period)
+    return out
+
+
+def _laws(loop):
+    """The ClassLaw-like (slope, taps) of a LawLoop, to build another loop with the same law."""
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(slope=s, taps=t) for s, t in zip(loop._slopes, loop._taps)]
+
+
+@pytest.mark.parametrize("d0, d1", [(10.0, 80.0), (80.0, -20.0), (-20.0, 200.0), (0.0, 5.0), (150.0, 140.0)])
+def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
+    """On a request step the loop's d_ff is calib.feedforward_law.law_profile of the step's class
+    (the rate limiter at the class's slope, then the FIR filter) to rounding."""
+    loop = loops["ff"]
+    sc = default_dataset.scalars
+    n = 300
+    state = loop.init(1, d0, MASS, GEAR)
+    got = []
+    for _ in range(n):
+        out, state = loop.step(state, [0.0], [0.0], [d1], [MASS], [GEAR])
+        got.append(out.d_ff[0])
+    cls = step_class(d0, d1, sc.K_ff, sc.d_min, loop._period)
+    law = _laws(loop)[cls]
+    want = np.clip(law_profile(law, d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * max(abs(d0), abs(d1), 1.0))
+    assert got[-1] == pytest.approx(d1, abs=1e-9)  # the taps sum to 1: the law ends at the request
+    # and it is not the rate limiter (the taps shape the ramp)
+    rl = SpecLoop(default_dataset.tables("ff"), "ff")
+    s = rl.init(1, d0, MASS, GEAR)
+    plain = []
+    for _ in range(n):
+        o, s = rl.step(s, [0.0], [0.0], [d1], [MASS], [GEAR])
+        plain.append(o.d_ff[0])
+    assert np.abs(np.array(got) - np.array(plain)).max() > 1e-3 * abs(d1 - d0)
+
+
+EDGES = [0.0, -0.0, 5e-324, -5e-324, 1e-40, 1e-20, 1e30, -1e30, 1e308, -1e308, math.nan, math.inf, -math.inf]
+
+
+def _value(lo, hi, limits):
+    near = [v for x in limits for v in (x, math.nextafter(x, math.inf), math.nextafter(x, -math.inf))]
+    return st.one_of(st.floats(lo, hi), st.floats(lo, hi), st.sampled_from(EDGES + near),
+                     st.floats(allow_nan=True, allow_infinity=True))
+
+
+def _rows(sc):
+    return st.lists(st.tuples(_value(-3500.0, 3500.0, [MAX_MOTOR_SPEED, -MAX_MOTOR_SPEED]),
+                              _value(-600.0, 600.0, [MAX_WHEEL_SPEED, -MAX_WHEEL_SPEED]),
+                              _value(-300.0, 300.0, [sc.torque_min, sc.torque_max]),
+                              _value(1000.0, 5000.0, [sc.mass_min, sc.mass_max]),
+                              _value(4.0, 19.0, [sc.gear_min, sc.gear_max])), min_size=1, max_size=30)
+
+
+#: Samples of clean, constant inputs after the fuzzed rows: the slowest class ramp of a 500 N m
+#: step to a request of at least 50 N m (slope factor >= 0.7) plus the filter's length fits in it.
+HOLD = 220
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_invariants_and_recovery_over_the_input_space(default_dataset, loops, data):
+    """Any inputs (NaN, Inf, denormals, huge, just inside and outside every band) under every controller:
+    torque and d_ff finite and within the motor limits, the same samples flagged as faults as the plain
+    spec loop flags; then clean constant inputs: d_ff reaches the request and stays there."""
+    sc = default_dataset.scalars
+    ctl = data.draw(st.sampled_from(LAW_CONTROLLERS), "controller")
+    rows = data.draw(_rows(sc), "rows")
+    init = data.draw(st.tuples(_value(-300.0, 300.0, [sc.torque_min, sc.torque_max]),
+                               st.floats(1650.0, 3150.0), st.floats(6.5, 12.0)), "init")
+    hold = data.draw(st.one_of(st.floats(50.0, 200.0), st.floats(-200.0, -50.0)), "hold request")
+    loop, plain = loops[ctl], SpecLoop(default_dataset.tables(ctl), ctl)
+    speed = 20.0 / 0.33  # rad/s at the wheel, 20 m/s: the clean rows' speeds
+    clean = (GEAR * speed, speed, hold, MASS, GEAR)
+    states = [loop.init(1, *init), plain.init(1, *init)]
+    torque, d_ff, faults = [], [], [[], []]
+    for row in list(rows) + [clean] * HOLD:
+        for j, lp in enumerate((loop, plain)):
+            out, states[j] = lp.step(states[j], *([v] for v in row))
+            faults[j].append(bool(out.flags[0] & FLAG_FAULT))
+            if j == 0:
+                torque.append(out.torque[0])
+                d_ff.append(out.d_ff[0])
+    torque, d_ff = np.array(torque), np.array(d_ff)
+    assert np.all(np.isfinite(torque)) and np.all(np.isfinite(d_ff))
+    assert np.all((torque >= sc.torque_min) & (torque <= sc.torque_max))
+    assert np.all((d_ff >= sc.torque_min) & (d_ff <= sc.torque_max))
+    assert faults[0] == faults[1]
+    assert np.abs(d_ff[-20:] - hold).max() <= 1e-9 * abs(hold)
+
+
+def test_a_fault_holds_and_a_hand_over_restarts_the_law_where_the_loop_is(default_dataset, loops):
+    """A non-finite request holds d_ff (the rate limiter's rule) and the law goes on from there; through
+    the tip-in to 200 N m with the plant, every sample either ends where the law put d_ff or restarts the
+    law at the loop's d_ff (empc_lash's hand-over), and the hand-over does happen."""
+    from firmware_sim.closed_loop.simulate import scenario_plant, simulate
+    from firmware_sim.vehicle.scenario import load_scenario
+
+    loop = loops["empc"]
+    state = loop.init(1, 20.0, MASS, GEAR)
+    speed = 20.0 / 0.33
+    prev = None
+    for k in range(40):
+        req = math.nan if 10 <= k < 15 else 120.0
+        out, state = loop.step(state, [GEAR * speed], [speed], [req], [MASS], [GEAR])
+        if 10 <= k < 15:
+            assert out.flags[0] & FLAG_FAULT and out.d_ff[0] == prev
+        prev = out.d_ff[0]
+    assert prev > 20.0  # moving again after the burst
+
+    class Watched(LawLoop):
+        restarts = 0
+
+        def step(self, state, *inputs):
+            out, new = super().step(state, *inputs)
+            at_law = new.d_ff[0] == self._out[0]
+            restarted = self._r[0] == new.d_ff[0] and np.all(self._hist[0] == new.d_ff[0])
+            assert at_law or restarted
+            Watched.restarts += int(not at_law)
+            return out, new
+
+    lash = loops["empc_lash"]
+    config = default_dataset.config
+    scenario = load_scenario("tip_in_200")
+    simulate(scenario, Watched(lash.tables, "empc_lash", _laws(lash), lash._period), scenario_plant(config, scenario))
+    assert Watched.restarts >= 1
+
+
+def test_nearest_grid_point(default_dataset):
+    m, g = nearest_grid_point(default_dataset, 1870.0, 8.1)
+    assert m == 1800.0 and g == min(default_dataset.gear_axis, key=lambda x: abs(x - 8.1))
+    m, g = nearest_grid_point(default_dataset, 1e9, -1.0)
+    assert m == default_dataset.mass_axis[-1] and g == default_dataset.gear_axis[0]
+
+
+def test_simulate_feedforward_both(capsys, tmp_path):
+    """--feedforward both: each controller with the rate limiter (its metrics as without the flag) and with
+    the law (<controller>_optimal); in contact without the eMPC the law has less jerk (0.71 x measured)."""
+    code, out, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "--controller", "ff", "--feedforward",
+                             "both", "--no-plots", "-o", tmp_path / "both")
+    assert code == 0, err
+    m = json.loads((tmp_path / "both" / "metrics.json").read_text())
+    assert set(m) == {"ff", "ff_optimal"}
+    assert (tmp_path / "both" / "ff_optimal.csv").exists()
+    assert "feedforward: the rate limiter and the optimal feedforward's compact law" in out
+    assert "1800 kg, gear 8.658" in out
+    code, _, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "--controller", "ff", "--no-plots",
+                           "-o", tmp_path / "plain")
+    assert code == 0, err
+    assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["ff"] == m["ff"]
+    a, b = m["ff"]["tip_in_80"], m["ff_optimal"]["tip_in_80"]
+    assert b["jerk_rms"] <= 0.8 * a["jerk_rms"] and b["shaft_time_to_demand"] <= a["shaft_time_to_demand"] + 1e-9
+    # optimal alone: the law's run only
+    code, _, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "--controller", "ff", "--feedforward",
+                           "optimal", "--no-plots", "-o", tmp_path / "opt")
+    assert code == 0, err
+    assert json.loads((tmp_path / "opt" / "metrics.json").read_text()) == {"ff_optimal": m["ff_optimal"]}
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--engine", "c", "--feedforward", "optimal"], "--feedforward optimal: the optimal feedforward runs in the "
+                                                    "Python spec loop only"),
+    (["--controller", "none", "--feedforward", "both"], "--feedforward both: controller none has no feedforward"),
+    (["--controller", "impc", "--feedforward", "optimal"], "controller impc has no feedforward"),
+])
+def test_simulate_feedforward_refusals(capsys, tmp_path, args, msg):
+    code, _, err = run_cli(capsys, "simulate", *args, "-o", tmp_path / "out")
+    assert code == 2 and msg in err and "Traceback" not in err, err
+    assert not (tmp_path / "out").exists()
