@@ -17,7 +17,15 @@ van:
   zone's speed (``lash.early_ratio`` x the approach speed) and the approach
   speed itself starts only three floor margins before the expected stop;
 * ``impact_torque 125|135|145``: every approach speed 1.19, 1.29 or 1.38 x
-  faster (the config's ``lash.impact_torque`` instead of 105 N m).
+  faster (the config's ``lash.impact_torque`` instead of 105 N m);
+* ``gap learnt``: the loop starts with the learnt margin at its floor (as
+  if many traversals had already measured the map's own gap): the goal
+  table only, since the robust checks' vehicles have other gaps, which a
+  margin learnt on this one would not fit.
+
+Then, as built, sixteen creep reversals in a row (8 x 30 / -10 N m at
+0.1 m/s, as ``lash_creep``): the worst closing over eMPC's once the
+learning has shrunk the margin, per sensor setting.
 
 The variants swap module constants or the traversal law of the Python spec
 loop in this process only (the C loop is not involved).
@@ -61,7 +69,7 @@ def _band_at_early_speed(self, P, state, d, y):
     return np.clip(sigma * t, sc.torque_min, sc.torque_max)
 
 
-def _measure(config):
+def _measure(config, robust=True):
     from calib.sweep import map_dataset, sweep
     from firmware_sim.evaluation.lash_goals import measure_goals
     from firmware_sim.evaluation.sim_checks import gate_shuffle_hz, lash_checks
@@ -69,15 +77,21 @@ def _measure(config):
 
     dataset = map_dataset(sweep(config))
     rows, _ = measure_goals(dataset)
-    scenario = load_scenario("thesis")
-    checks, _ = lash_checks(config, dataset, scenario, config.verification.sample_vehicles,
-                            gate_shuffle_hz(config, scenario))
-    ratios = {c.name: c.value for c in checks if c.name in ("sim_lash_impact_ratio", "sim_lash_wide_ratio")}
+    ratios = {"sim_lash_impact_ratio": None, "sim_lash_wide_ratio": None}
+    if robust:
+        scenario = load_scenario("thesis")
+        checks, _ = lash_checks(config, dataset, scenario, config.verification.sample_vehicles,
+                                gate_shuffle_hz(config, scenario))
+        ratios = {c.name: c.value for c in checks if c.name in ratios}
     late = [r.lash - r.limit for r in rows if r.metric == "shaft_time_to_demand" and not r.passed]
     other = [r for r in rows if not r.passed and r.metric != "shaft_time_to_demand"]
     impact = max(r.lash / r.empc for r in rows if r.metric == "impact_speed_max")
     return {"met": sum(r.passed for r in rows), "rows": len(rows), "late": late, "other": other,
             "impact": impact, **ratios}
+
+
+def _ratio(x):
+    return "-" if x is None else f"{x:.3f}"
 
 
 def main(argv=None) -> int:
@@ -96,6 +110,14 @@ def main(argv=None) -> int:
     law, band, early = S.SpecLoop._lash_law, S.LASH_BAND_SLACK, S.LASH_EARLY_SLACK
     variants = [("as built", base, None), ("slack 1/1", base, "slack"), ("band at early speed", base, "band")]
     variants += [(f"impact_torque {t:g}", faster(t), None) for t in (125.0, 135.0, 145.0)]
+    variants += [("gap learnt", base, "learnt")]
+    init = S.SpecLoop.init
+
+    def learnt(self, n, request, mass, gear):
+        state = init(self, n, request, mass, gear)
+        state.lash_mhat = np.full(n, S.LASH_MARGIN_FLOOR * self.tables.scalars.lash_margin)
+        return state
+
     print("| variant | goals met | time misses | latest miss [s] | other misses | worst impact ratio over eMPC, "
           "either sensors (goals 0.35 ideal, 0.5 realistic) | sim_lash_impact_ratio (<= 0.6) | sim_lash_wide_ratio (<= 1) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -105,9 +127,12 @@ def main(argv=None) -> int:
                 S.LASH_BAND_SLACK, S.LASH_EARLY_SLACK = 1.0, 1.0
             elif patch == "band":
                 S.SpecLoop._lash_law = _band_at_early_speed
-            m = _measure(config)
+            elif patch == "learnt":
+                S.SpecLoop.init = learnt
+            m = _measure(config, robust=patch != "learnt")
         finally:
             S.SpecLoop._lash_law, S.LASH_BAND_SLACK, S.LASH_EARLY_SLACK = law, band, early
+            S.SpecLoop.init = init
         counts = {}
         for r in m["other"]:
             key = f"{r.metric} ({r.sensors})"
@@ -115,8 +140,30 @@ def main(argv=None) -> int:
         other = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "-"
         print(f"| {name} | {m['met']} of {m['rows']} | {len(m['late'])} | "
               f"{max(m['late']) if m['late'] else 0.0:+.4f} | {other} | {m['impact']:.3f} | "
-              f"{m['sim_lash_impact_ratio']:.3f} | {m['sim_lash_wide_ratio']:.3f} |", flush=True)
+              f"{_ratio(m['sim_lash_impact_ratio'])} | {_ratio(m['sim_lash_wide_ratio'])} |", flush=True)
+    _creep_learning(base)
     return 0
+
+
+def _creep_learning(config):
+    """The worst impact ratio over 16 creep reversals, ideal and realistic sensors (as built)."""
+    from calib.sensor_config import sensors_preset
+    from calib.sweep import map_dataset, sweep
+    from firmware_sim.closed_loop.runs import run_controllers
+    from firmware_sim.vehicle.scenario import Scenario, ScenarioEvent
+
+    events = []
+    for k in range(8):
+        events += [ScenarioEvent(name=f"out{k}", time=1.0 + 3.0 * k, request=-10.0),
+                   ScenarioEvent(name=f"in{k}", time=2.5 + 3.0 * k, request=30.0)]
+    scenario = Scenario(name="creep_learning", duration=25.0, initial_speed=0.1, initial_request=30.0, events=events)
+    dataset = map_dataset(sweep(config))
+    for setting in ("ideal", "realistic"):
+        _, m = run_controllers(dataset, scenario, ("empc", "empc_lash"), sensors=sensors_preset(setting))
+        ratios = [m["empc_lash"][e.name]["impact_speed_max"] / m["empc"][e.name]["impact_speed_max"] for e in events
+                  if m["empc"][e.name]["impact_speed_max"] and m["empc_lash"][e.name]["impact_speed_max"]]
+        print(f"16 creep reversals, {setting} sensors: worst closing {max(ratios):.3f} x eMPC's "
+              f"(last four: {', '.join(f'{r:.2f}' for r in ratios[-4:])})", flush=True)
 
 
 if __name__ == "__main__":
