@@ -18,6 +18,10 @@ van:
   speed itself starts only three floor margins before the expected stop;
 * ``impact_torque 125|135|145``: every approach speed 1.19, 1.29 or 1.38 x
   faster (the config's ``lash.impact_torque`` instead of 105 N m);
+* ``push past the stop``: once the position estimate has passed the
+  expected far stop, the law aims at the early zone's speed with up to the
+  request (a contact there builds the twist with the whole request at
+  once; a later stop closes at most at the early speed);
 * ``gap learnt``: the loop starts with the learnt margin at its floor (as
   if many traversals had already measured the map's own gap): the goal
   table only, since the robust checks' vehicles have other gaps, which a
@@ -69,6 +73,24 @@ def _band_at_early_speed(self, P, state, d, y):
     return np.clip(sigma * t, sc.torque_min, sc.torque_max)
 
 
+def _push_past_the_stop(law):
+    """The traversal law ``law`` with the request pushed once the estimate passed the far stop (variant)."""
+    import firmware_sim.ecu.spec_loop as S
+
+    def variant(self, P, state, d, y):
+        sc = self.tables.scalars
+        sigma = np.where(d >= 0, 1.0, -1.0)
+        dist = state.lash_ahat - sigma * state.lash_q
+        vb = np.minimum(P[:, S._LASH_RATE] * np.sqrt(np.maximum(np.abs(d), sc.lash_floor)), P[:, S._LASH_SPEED])
+        far = np.where(sigma > 0, state.lash_from < 0, state.lash_from > 0)
+        t = P[:, S._LASH_GAIN] * (sc.lash_early * vb - sigma * y)
+        t = np.where(~np.isfinite(t), 0.0, np.clip(t, -sc.lash_torque, np.clip(np.abs(d), sc.lash_detect,
+                                                                                    sc.lash_torque)))
+        return np.where(far & (dist <= 0), np.clip(sigma * t, sc.torque_min, sc.torque_max), law(self, P, state, d, y))
+
+    return variant
+
+
 def _measure(config, robust=True):
     from calib.sweep import map_dataset, sweep
     from firmware_sim.evaluation.lash_goals import measure_goals
@@ -108,7 +130,8 @@ def main(argv=None) -> int:
         return parse_config(data)
 
     law, band, early = S.SpecLoop._lash_law, S.LASH_BAND_SLACK, S.LASH_EARLY_SLACK
-    variants = [("as built", base, None), ("slack 1/1", base, "slack"), ("band at early speed", base, "band")]
+    variants = [("as built", base, None), ("slack 1/1", base, "slack"), ("band at early speed", base, "band"),
+                ("push past the stop", base, "push")]
     variants += [(f"impact_torque {t:g}", faster(t), None) for t in (125.0, 135.0, 145.0)]
     variants += [("gap learnt", base, "learnt")]
     init = S.SpecLoop.init
@@ -127,6 +150,8 @@ def main(argv=None) -> int:
                 S.LASH_BAND_SLACK, S.LASH_EARLY_SLACK = 1.0, 1.0
             elif patch == "band":
                 S.SpecLoop._lash_law = _band_at_early_speed
+            elif patch == "push":
+                S.SpecLoop._lash_law = _push_past_the_stop(law)
             elif patch == "learnt":
                 S.SpecLoop.init = learnt
             m = _measure(config, robust=patch != "learnt")
