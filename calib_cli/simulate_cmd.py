@@ -86,13 +86,15 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
 
     mass = scenario.mass if scenario.mass is not None else config.vehicle.mass_nominal
     gear = scenario.gear_ratio if scenario.gear_ratio is not None else config.vehicle.gear_ratio
-    makers = {f"{c}{OPTIMAL_SUFFIX}": (lambda c=c: fitted_law_loop(config, dataset, c, mass, gear))
-              for c in controllers if c in LAW_CONTROLLERS}
-    try:
-        more, more_metrics = run_loops(dataset, scenario, makers, sensors,
-                                       progress=lambda name: ProgressBar(f"simulate {name:>4}"))
-    except ValueError as exc:  # no feasible law at that point
-        raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
+    loops = {}
+    for c in controllers:
+        if c in LAW_CONTROLLERS:
+            try:
+                loops[f"{c}{OPTIMAL_SUFFIX}"] = fitted_law_loop(config, dataset, c, mass, gear)
+            except ValueError as exc:  # no feasible law at that point
+                raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
+    more, more_metrics = run_loops(dataset, scenario, {k: (lambda v=v: v) for k, v in loops.items()}, sensors,
+                                   progress=lambda name: ProgressBar(f"simulate {name:>4}"))
     results.update(more)
     metrics.update(more_metrics)
     mg, gg = nearest_grid_point(dataset, mass, gear)
@@ -202,7 +204,7 @@ def run(args) -> int:
     notes = [f"map: {args.config}, its own tables (hash {dataset.hash[:16]}...)" if from_map
              else f"map: swept from {args.config or 'the built-in default'} in memory"]
     notes += [f"engine: {args.engine}" + (f" ({args.precision or 'float'})" if args.engine != "python" else "")
-             + f"; controllers: {', '.join(controllers)}"
+             + f"; runs: {', '.join(results)}"
              + (f"; impc has no {args.engine} engine, not run" if args.engine != "python" and args.controller == "all"
                 else "")]
     notes += [f"sensors: {describe_sensors(sensors)}"]

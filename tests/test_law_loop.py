@@ -21,6 +21,7 @@ from firmware_sim.ecu.spec_loop import FLAG_FAULT, MAX_MOTOR_SPEED, MAX_WHEEL_SP
 from firmware_sim.evaluation.feedforward_front import fitted_law_loop, nearest_grid_point
 
 from conftest import run_cli
+from test_loop_properties import _rule_fault  # the input-validation rule, written out
 
 MASS, GEAR = 1800.0, 8.658
 
@@ -41,7 +42,8 @@ def _laws(loop):
     return [SimpleNamespace(slope=s, taps=t) for s, t in zip(loop._slopes, loop._taps)]
 
 
-@pytest.mark.parametrize("d0, d1", [(10.0, 80.0), (80.0, -20.0), (-20.0, 200.0), (0.0, 5.0), (150.0, 140.0)])
+@pytest.mark.parametrize("d0, d1", [(10.0, 80.0), (80.0, -20.0), (-20.0, 200.0), (0.0, 5.0), (150.0, 140.0),
+                                    (10.0, 250.0), (0.0, -250.0)])
 def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
     """On a request step the loop's d_ff is calib.feedforward_law.law_profile of the step's class
     (the rate limiter at the class's slope, then the FIR filter) to rounding."""
@@ -57,6 +59,7 @@ def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
     law = _laws(loop)[cls]
     want = np.clip(law_profile(law, d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * max(abs(d0), abs(d1), 1.0))
+    assert np.all((np.array(got) >= sc.torque_min) & (np.array(got) <= sc.torque_max))
     assert got[-1] == pytest.approx(d1, abs=1e-9)  # the taps sum to 1: the law ends at the request
     # and it is not the rate limiter (the taps shape the ramp)
     rl = SpecLoop(default_dataset.tables("ff"), "ff")
@@ -118,8 +121,60 @@ def test_invariants_and_recovery_over_the_input_space(default_dataset, loops, da
     assert np.all(np.isfinite(torque)) and np.all(np.isfinite(d_ff))
     assert np.all((torque >= sc.torque_min) & (torque <= sc.torque_max))
     assert np.all((d_ff >= sc.torque_min) & (d_ff <= sc.torque_max))
-    assert faults[0] == faults[1]
+    assert faults[0] == faults[1] == [_rule_fault(r, sc, "double") for r in list(rows) + [clean] * HOLD]
     assert np.abs(d_ff[-20:] - hold).max() <= 1e-9 * abs(hold)
+
+
+def _run_law(loop, d0, rows):
+    """d_ff per sample of ``loop`` from a settled ``d0`` through ``rows`` of (omega_m, omega_w, request, mass, gear)
+    arrays (one value per vehicle)."""
+    state = loop.init(len(np.atleast_1d(d0)), d0, MASS, GEAR)
+    out = []
+    for row in rows:
+        o, state = loop.step(state, *row)
+        out.append(o.d_ff.copy())
+    return np.array(out)
+
+
+def test_a_batch_is_its_vehicles_run_alone(loops):
+    """Three vehicles with different steps in one batch: each d_ff is its run alone, bit for bit."""
+    loop = loops["empc"]
+    speed = 20.0 / 0.33
+    d0, d1 = np.array([10.0, 80.0, -20.0]), np.array([80.0, -20.0, 200.0])
+    row = lambda r: (np.full(r.size, GEAR * speed), np.full(r.size, speed), r, np.full(r.size, MASS),  # noqa: E731
+                     np.full(r.size, GEAR))
+    batch = _run_law(loop, d0, [row(d1)] * 120)
+    for v in range(3):
+        alone = _run_law(loop, d0[v:v + 1], [row(d1[v:v + 1])] * 120)
+        np.testing.assert_array_equal(batch[:, v], alone[:, 0])
+
+
+@pytest.mark.parametrize("field, bad", [(0, math.nan), (0, 5000.0), (1, -math.inf), (3, 1.0), (4, 0.0), (2, math.nan)])
+def test_faults_on_any_input(default_dataset, loops, field, bad):
+    """A faulty speed, mass or gear ratio leaves the request valid: the law goes on as without the fault
+    (the rate limiter does). A non-finite request holds d_ff; the law then restarts there: afterwards
+    d_ff is law_profile of the step from the held value (the oracle of test_a_step_gives_the_laws_own_profile)."""
+    loop = loops["ff"]
+    sc = default_dataset.scalars
+    speed = 20.0 / 0.33
+    clean_row = [np.array([GEAR * speed]), np.array([speed]), np.array([200.0]), np.array([MASS]), np.array([GEAR])]
+    k0, length, n = 30, 4, 200  # a burst shorter than the filter: the law must restart, not settle
+    rows = []
+    for k in range(n):
+        row = list(clean_row)
+        if k0 <= k < k0 + length:
+            row[field] = np.array([bad])
+        rows.append(row)
+    got = _run_law(loop, 10.0, rows)[:, 0]
+    clean = _run_law(loop, 10.0, [clean_row] * n)[:, 0]
+    if field != 2:
+        np.testing.assert_array_equal(got, clean)
+        return
+    held = got[k0 - 1]
+    assert np.all(got[k0:k0 + length] == held)
+    cls = step_class(held, 200.0, sc.K_ff, sc.d_min, loop._period)
+    want = law_profile(_laws(loop)[cls], held, 200.0, sc.K_ff, sc.d_min, sc.ts, n - k0 - length)
+    np.testing.assert_allclose(got[k0 + length:], np.clip(want, sc.torque_min, sc.torque_max), rtol=0, atol=1e-10)
 
 
 def test_a_fault_holds_and_a_hand_over_restarts_the_law_where_the_loop_is(default_dataset, loops):

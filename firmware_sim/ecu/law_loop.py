@@ -44,12 +44,21 @@ class LawLoop(SpecLoop):
     class's slope factor times the rate limiter's slope; the output is the
     class's FIR of the last ``r`` values, within the motor limits.
 
-    A sample with a faulty input holds ``d_ff``, as the rate limiter does.
-    Wherever the loop's ``d_ff`` ends a sample elsewhere than the law put
-    it (a fault's hold or safe state, a reset, ``empc_lash``'s hand-over
-    restart) the law restarts there: ``r`` and the filter's history take that
-    value, and the next sample chooses the class again. The hand-over's
-    restart itself is the rate limiter's, as in the spec loop.
+    Faults: a non-finite request is replaced by ``d_ff`` (the spec's
+    rule), so the rate limiter stays where it is; the law holds ``d_ff``
+    there too and restarts from it. A faulty speed, mass or gear ratio
+    leaves the request valid: the law goes on towards it, as the rate
+    limiter does. Wherever the loop's ``d_ff`` ends a sample elsewhere than
+    the law put it (a reset's safe state, ``empc_lash``'s hand-over) the
+    law restarts there: ``r`` and the filter's history take that value,
+    and the next sample chooses the class again. The hand-over's restart
+    point is the spec's (from the rate limiter, then half the step left to
+    the law's ``d_ff``).
+
+    The class is chosen whenever the request changes, so a request that
+    changes every sample (a pedal ramp, noise) is a run of small steps in
+    class 0, whose taps amplify it (docs/optimal_feedforward.md, "On
+    requests that are not steps").
 
     The law's state is held in this object (one run at a time), not in
     :class:`~firmware_sim.ecu.ecu_loop.EcuState`.
@@ -66,7 +75,7 @@ class LawLoop(SpecLoop):
         self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws])
         self._slopes = np.array([float(law.slope) for law in laws])
         self._restarting = False
-        self._fault = np.zeros(0, dtype=bool)
+        self._held = np.zeros(0, dtype=bool)
 
     def init(self, n, request, mass, gear):
         state = super().init(n, request, mass, gear)
@@ -92,9 +101,9 @@ class LawLoop(SpecLoop):
         return out, new
 
     def _validate(self, state, omega_m, omega_w, request, mass, gear):
-        out = super()._validate(state, omega_m, omega_w, request, mass, gear)
-        self._fault = out[3]
-        return out
+        # A non-finite request is replaced by d_ff (the spec's rule): the law then holds there.
+        self._held = ~np.isfinite(np.asarray(request, dtype=float))
+        return super()._validate(state, omega_m, omega_w, request, mass, gear)
 
     def _lash_restart(self, P, state, twist, d, d_ff):
         # The spec's restart (from the rate limiter); the law then restarts from its result (step).
@@ -116,8 +125,11 @@ class LawLoop(SpecLoop):
         self._r = np.clip(d, self._r - step, self._r + step)
         self._hist = np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1)
         out = np.clip(np.sum(self._taps[self._cls] * self._hist, axis=1), sc.torque_min, sc.torque_max)
-        # A faulty input holds d_ff, as the rate limiter does (its request is then d_ff itself);
-        # the law restarts there (step).
-        out = np.where(self._fault, state.d_ff, out)
+        # A non-finite request: the spec feeds d_ff back as the request, so the rate limiter stays
+        # where it is; the law holds there too and restarts from there (its own r and history moved).
+        held = self._held & np.isfinite(state.d_ff)
+        if held.any():
+            out = np.where(held, state.d_ff, out)
+            self._restart(held, np.where(held, state.d_ff, 0.0))
         self._out = out
         return out

@@ -76,14 +76,20 @@ def _style_legend(ax, keys, extra=()):
 
 
 def _controller_legend(fig, results, title):
-    """Title and the controller colours (one line each, as drawn) on top of ``fig``."""
+    """Title and the controller colours (one line each, as drawn) on top of ``fig``; returns the
+    figure fraction the panels may use up to (``tight_layout``'s top)."""
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], color=CONTROLLER_COLORS.get(c, "black"), lw=4.5 if c in _UNDERLAY else 2.0,
                       alpha=0.35 if c in _UNDERLAY else 1.0, label=f"{c} (wide band)" if c in _UNDERLAY else c)
                for c in results]
     fig.suptitle(title, y=0.995)
-    fig.legend(handles=handles, loc="upper center", ncol=len(handles), bbox_to_anchor=(0.5, 0.975), frameon=False)
+    # One row for the six controllers; more runs (calib simulate --feedforward both) take two rows,
+    # and the panels start lower so the second row stays clear of them.
+    rows = 1 if len(handles) <= 6 else 2
+    fig.legend(handles=handles, loc="upper center", ncol=-(-len(handles) // rows), bbox_to_anchor=(0.5, 0.975),
+               frameon=False, fontsize=None if rows == 1 else 8.0)
+    return 0.955 if rows == 1 else 0.955 - 0.32 / fig.get_figheight()
 
 
 def response_figure(plt, results: dict, title: str, t0: float, t1: float):
@@ -128,8 +134,8 @@ def response_figure(plt, results: dict, title: str, t0: float, t1: float):
         ax.set_ylabel(lab)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time, s")
-    _controller_legend(fig, results, title)
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    top = _controller_legend(fig, results, title)
+    fig.tight_layout(rect=(0, 0, 1, top))
     return fig
 
 
@@ -186,8 +192,8 @@ def traversal_figure(plt, results: dict, title: str, t0: float, t1: float):
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time, s")
     axes[-1].set_xlim(t0, t1)
-    _controller_legend(fig, results, title)
-    fig.tight_layout(rect=(0, 0, 1, 0.955))
+    top = _controller_legend(fig, results, title)
+    fig.tight_layout(rect=(0, 0, 1, top))
     return fig
 
 
@@ -308,9 +314,11 @@ def comparison_table(metrics: dict) -> str:
 
     labels = {m: f"{m} [{METRIC_UNITS.get(m, '-')}]" for m in names}
     width = max([18] + [len(x) for x in labels.values()])
-    head = f"{'event':<12} {'metric [unit]':<{width}} " + " ".join(f"{c:>10}" for c in ctls)
+    cols = {c: max(10, len(c)) for c in ctls}  # run names such as empc_lash_optimal are wider than a value
+    head = f"{'event':<12} {'metric [unit]':<{width}} " + " ".join(f"{c:>{cols[c]}}" for c in ctls)
     lines = [head, "-" * len(head)]
     for ev in events:
         for m in names:
-            lines.append(f"{ev:<12} {labels[m]:<{width}} " + " ".join(f"{_fmt(metrics[c][ev][m]):>10}" for c in ctls))
+            lines.append(f"{ev:<12} {labels[m]:<{width}} "
+                         + " ".join(f"{_fmt(metrics[c][ev][m]):>{cols[c]}}" for c in ctls))
     return "\n".join(lines)
