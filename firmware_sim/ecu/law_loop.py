@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.feedforward_law import step_class
+from calib.feedforward_law import CLASS_BOUNDS
 from firmware_sim.ecu.spec_loop import SpecLoop
 
 __all__ = ["LawLoop", "LAW_CONTROLLERS"]
@@ -117,9 +117,12 @@ class LawLoop(SpecLoop):
         if self._restarting:
             return super()._feedforward(state, d)
         sc = self.tables.scalars
-        changed = ~(d == self._d_prev)
-        for v in np.nonzero(changed & np.isfinite(d) & np.isfinite(self._r))[0]:
-            self._cls[v] = step_class(float(self._r[v]), float(d[v]), sc.K_ff, sc.d_min, self._period)
+        changed = ~(d == self._d_prev) & np.isfinite(d) & np.isfinite(self._r)
+        if changed.any():
+            # calib.feedforward_law.step_class, vectorised (the same operations in the same order).
+            periods = np.abs(d - self._r) / (sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min))) / self._period
+            cls = np.searchsorted(CLASS_BOUNDS, np.where(changed, periods, 0.0), side="right")
+            self._cls = np.where(changed, cls, self._cls)
         self._d_prev = d.copy()
         step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
         self._r = np.clip(d, self._r - step, self._r + step)
