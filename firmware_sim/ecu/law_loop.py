@@ -57,8 +57,8 @@ class LawLoop(SpecLoop):
 
     The class is chosen whenever the request changes, so a request that
     changes every sample (a pedal ramp, noise) is a run of small steps in
-    class 0, whose taps amplify it (docs/optimal_feedforward.md, "On
-    requests that are not steps").
+    class 0; the taps of every class amplify such a signal (their 2-norm is
+    about 3: docs/optimal_feedforward.md, "On requests that are not steps").
 
     The law's state is held in this object (one run at a time), not in
     :class:`~firmware_sim.ecu.ecu_loop.EcuState`.
