@@ -5,6 +5,7 @@ changes every sample is then a run of small steps, all in class 0, whose
 taps are the most aggressive. Two measurements on the built-in van, the law
 fitted at the nominal grid point (as ``calib simulate --feedforward``):
 
+* **taps**: each class's slope factor, sum of |taps| and 2-norm;
 * **noise**: a request of 100 N m plus white noise of 1 N m RMS (seeded),
   the loop alone (``ff``): the RMS of ``d_ff`` about its mean and of its
   sample-to-sample change, law against rate limiter;
@@ -51,6 +52,9 @@ def main(argv=None) -> int:
     config = load_config(None)
     dataset = map_dataset(sweep(config))
     law = fitted_law_loop(config, dataset, "ff", MASS, GEAR)
+    for k, (slope, taps) in enumerate(zip(law._slopes, law._taps)):
+        print(f"class {k}: slope factor {slope:g}, sum of |taps| {np.abs(taps).sum():.2f}, "
+              f"2-norm (RMS gain on white noise) {np.sqrt(np.sum(taps ** 2)):.2f}")
     noise = _noise(config, dataset, law, SpecLoop(dataset.tables("ff"), "ff"))
     print("request 100 N m + 1 N m RMS white noise, ff, the loop alone:")
     for name, (rms, step) in noise.items():
