@@ -246,9 +246,12 @@ def _qp(H, g, A, lba, uba):
     return np.array(r["x"]).ravel(), bool(S.stats()["success"])
 
 
-def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_response=None):
+def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_response=None,
+             tap_bound=None):
     """The law's taps for ``cases`` (list of :class:`StepCase`): the QP of the module docstring,
-    with the motor torque within ``torque_limits`` (N m) on every step.
+    with the motor torque within ``torque_limits`` (N m) on every step; ``tap_bound`` (optional)
+    bounds every tap's magnitude, and with it the filter's noise gain (its 2-norm is at most
+    ``tap_bound sqrt(ntaps)``).
 
     Returns ``(taps, success)``.
     """
@@ -278,6 +281,10 @@ def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_
     rows.append(np.tril(np.ones((ntaps, ntaps)))[:-1])
     lo.append(np.full(ntaps - 1, step_response[0]))
     hi.append(np.full(ntaps - 1, step_response[1]))
+    if tap_bound is not None:
+        rows.append(np.eye(ntaps))
+        lo.append(np.full(ntaps, -float(tap_bound)))
+        hi.append(np.full(ntaps, float(tap_bound)))
     return _qp(H, g, np.vstack(rows), np.concatenate(lo), np.concatenate(hi))
 
 
@@ -386,12 +393,14 @@ def law_profile(law: ClassLaw, d0: float, d1: float, K_ff: float, d_min: float, 
 
 
 def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps: int = TAPS,
-            bounds=CLASS_BOUNDS, slopes=SLOPE_FACTORS, optimum: bool = True, step_response=None):
+            bounds=CLASS_BOUNDS, slopes=SLOPE_FACTORS, optimum: bool = True, step_response=None,
+            tap_bound=None):
     """The law of every class at one grid point: for each slope factor the taps of :func:`fit_taps` on
     the class's training steps, the factor with the least training cost kept.
 
     Returns a list of :class:`ClassLaw`, one per class (``optimum``: also solve the held-out steps'
-    per-step optima). Raises ValueError when no slope factor gives a feasible fit.
+    per-step optima). ``step_response`` and ``tap_bound``: as :func:`fit_taps`. Raises ValueError
+    when no slope factor gives a feasible fit.
     """
     period = shuffle_period(model.p)
     laws = []
@@ -399,7 +408,7 @@ def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps
         best = None
         for slope in slopes:
             cases = _slope_cases(model, train, K_ff, d_min, slope)
-            taps, ok = fit_taps(model, cases, torque_limits, ntaps, step_response)
+            taps, ok = fit_taps(model, cases, torque_limits, ntaps, step_response, tap_bound)
             if not ok:
                 continue
             cost = [model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)) for c in cases]

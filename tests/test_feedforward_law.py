@@ -196,3 +196,21 @@ def test_rate_limited_and_fir_are_the_definitions():
     x = np.arange(5.0)
     np.testing.assert_array_equal(fir(np.array([1.0, 0.0]), x, -1.0), x)
     np.testing.assert_array_equal(fir(np.array([0.0, 1.0]), x, -1.0), [-1.0, 0.0, 1.0, 2.0, 3.0])
+
+
+def test_a_tap_bound_bounds_the_noise_gain_and_one_keeps_the_rate_limiter_feasible(setup, laws):
+    """``tap_bound``: every tap within it, so the filter's RMS gain on white noise (its 2-norm) is at most
+    ``bound sqrt(TAPS)``; a bound of 1 keeps the rate limiter (taps 1, 0, ...) feasible, so the fit succeeds
+    and its training cost is still at most the rate limiter's; the unbounded law's taps exceed 1 (the bound
+    binds). Measured trade: bench/ff_law_noise.py."""
+    config, tables, models, limits = setup
+    sc = tables.scalars
+    assert max(np.abs(law.taps).max() for law in laws["ff"]) > 1.0
+    for bound in (1.0, 0.5):
+        bounded = fit_law(models["ff"], sc.K_ff, sc.d_min, limits, optimum=False, tap_bound=bound)
+        for law in bounded:
+            assert np.abs(law.taps).max() <= bound + 1e-9
+            assert np.sqrt(np.sum(law.taps ** 2)) <= bound * np.sqrt(TAPS) + 1e-9
+            assert law.taps.sum() == pytest.approx(1.0, abs=1e-9)
+            if bound == 1.0:
+                assert sum(r * r for r in law.train) <= len(law.train) + 1e-9
