@@ -70,7 +70,8 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
 
 
 def _runs(args, config, dataset, scenario, controllers, library, sensors):
-    """The runs of ``--feedforward``: ``(results, metrics, note)``; the optimal law's runs are named
+    """The runs of ``--feedforward``: ``(results, metrics, note, fitted)``, ``fitted`` the law of each
+    optimal run (:func:`~firmware_sim.evaluation.feedforward_front.law_summary`); those runs are named
     ``<controller>_optimal``, after the rate limiter's (``both``) or after the controllers without a
     feedforward (``optimal``: ``none`` and ``impc`` run as they are)."""
     from firmware_sim.closed_loop.runs import run_loops
@@ -80,7 +81,7 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
     results, metrics = run_controllers(dataset, scenario, plain, library, allow_unverified=args.allow_unstable,
                                        sensors=sensors)
     if args.feedforward == "rate_limiter":
-        return results, metrics, None
+        return results, metrics, None, None
     from calib_cli.progress import ProgressBar
     from firmware_sim.evaluation.feedforward_front import fitted_law_loop, nearest_grid_point
 
@@ -101,7 +102,7 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
             f"compact law (runs *{OPTIMAL_SUFFIX}), fitted at the grid point {mg:g} kg, gear {gg:g} "
             "(docs/optimal_feedforward.md; Python engine: the C loop does not run it yet)")
-    return results, metrics, note
+    return results, metrics, note, {name: loop.summary for name, loop in loops.items()}
 
 
 def _arm_target(dataset, name, precision):
@@ -184,8 +185,12 @@ def run(args) -> int:
     from calib.sensor_config import describe_sensors, sensors_option
 
     sensors = sensors_option(args.sensors, config.sensors)
-    results, metrics, law_note = _runs(args, config, dataset, scenario, controllers, library, sensors)
+    results, metrics, law_note, fitted = _runs(args, config, dataset, scenario, controllers, library, sensors)
     files = {"metrics.json": metrics_json(metrics)}
+    if fitted:
+        import json
+
+        files["feedforward.json"] = (json.dumps({"runs": fitted}, indent=2, allow_nan=False) + "\n").encode()
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)
     if args.mdf4:

@@ -236,6 +236,23 @@ def test_simulate_feedforward_both(capsys, tmp_path):
                            "-o", tmp_path / "plain")
     assert code == 0, err
     assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["ff"] == m["ff"]
+    assert not (tmp_path / "plain" / "feedforward.json").exists()  # the rate limiter alone fits nothing
+    # the law it ran, as fitted at that grid point (the same fit again: deterministic)
+    fitted = json.loads((tmp_path / "both" / "feedforward.json").read_text())["runs"]
+    assert set(fitted) == {"ff_optimal"}
+    law = fitted["ff_optimal"]
+    assert law["grid_point"] == {"mass": 1800.0, "gear_ratio": 8.658}
+    assert [c["ramp_periods"] for c in law["classes"]] == [[0.0, 0.5], [0.5, 1.0], [1.0, None]]
+    from firmware_sim.evaluation.feedforward_front import fitted_law_loop
+    from calib.config import load_config
+    from calib.sweep import map_dataset, sweep
+
+    config = load_config(None)
+    again = fitted_law_loop(config, map_dataset(sweep(config)), "ff", 1800.0, 8.658)
+    for c, slope, taps in zip(law["classes"], again._slopes, again._taps):
+        assert c["slope_factor"] == slope and c["taps"] == list(taps) and sum(c["taps"]) == pytest.approx(1.0)
+        assert c["training_steps"] > 0 and c["held_out_steps"] > 0
+        assert 0 < c["held_out_jerk_ratio"]["median"] <= c["held_out_jerk_ratio"]["max"]
     a, b = m["ff"]["tip_in_80"], m["ff_optimal"]["tip_in_80"]
     assert b["jerk_rms"] <= 0.8 * a["jerk_rms"] and b["shaft_time_to_demand"] <= a["shaft_time_to_demand"] + 1e-9
     # optimal alone: the law's run only

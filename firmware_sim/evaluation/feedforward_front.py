@@ -24,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from calib.feedforward_law import START_SPEED, ContactModel, fit_law, shuffle_period
+from calib.feedforward_law import CLASS_BOUNDS, START_SPEED, ContactModel, fit_law, shuffle_period
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
 from firmware_sim.closed_loop.metrics import event_metrics
@@ -215,7 +215,28 @@ def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) 
     model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
     laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
                    optimum=False)
-    return LawLoop(dataset.tables(controller), controller, laws, shuffle_period(p))
+    loop = LawLoop(dataset.tables(controller), controller, laws, shuffle_period(p))
+    loop.summary = law_summary(laws, mg, gg, shuffle_period(p))
+    return loop
+
+
+def law_summary(laws, mass: float, gear: float, period: float) -> dict:
+    """What was fitted, as ``calib simulate`` writes it (``feedforward.json``; pinned keys): the grid
+    point (``mass`` kg, ``gear_ratio``), the ``shuffle_period`` (s) the classes are counted in, and per
+    class its ``ramp_periods`` range (the rate limiter's ramp in shuffle periods, ``null``: no upper
+    end), ``slope_factor``, ``taps``, the number of ``training_steps`` and ``held_out_steps``, and
+    ``held_out_jerk_ratio`` (``median``, ``max``: jerk RMS over the rate limiter's on the contact model)."""
+    edges = [0.0, *CLASS_BOUNDS, None]
+    classes = []
+    for k, law in enumerate(laws):
+        held = np.asarray(law.held_out, dtype=float)
+        classes.append({"class": k, "ramp_periods": [edges[k], edges[k + 1]], "slope_factor": float(law.slope),
+                        "taps": [float(w) for w in law.taps], "training_steps": len(law.train),
+                        "held_out_steps": int(held.size),
+                        "held_out_jerk_ratio": {"median": float(np.median(held)), "max": float(held.max())}
+                        if held.size else None})
+    return {"grid_point": {"mass": float(mass), "gear_ratio": float(gear)}, "shuffle_period": float(period),
+            "classes": classes}
 
 
 def law_point(config, dataset, part: Scenario, controller: str, hz: float, step_response=None) -> FrontPoint:
