@@ -27,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 #: Tap bounds tried (None: the fit as it is).
-BOUNDS = (None, 1.5, 1.0, 0.7, 0.5, 0.35, 0.3)
+BOUNDS = (None, 1.5, 1.0, 0.7, 0.5, 0.45, 0.4, 0.36, 0.35, 0.3)
 MASS, GEAR = 1800.0, 8.658
 
 

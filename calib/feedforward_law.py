@@ -249,13 +249,16 @@ def _qp(H, g, A, lba, uba):
 def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_response=None,
              tap_bound=None):
     """The law's taps for ``cases`` (list of :class:`StepCase`): the QP of the module docstring,
-    with the motor torque within ``torque_limits`` (N m) on every step; ``tap_bound`` (optional)
-    bounds every tap's magnitude, and with it the filter's noise gain (its 2-norm is at most
-    ``tap_bound sqrt(ntaps)``).
+    with the motor torque within ``torque_limits`` (N m) on every step; ``tap_bound`` (optional,
+    a positive number, else ValueError) bounds every tap's magnitude, and with it the filter's
+    noise gain (its 2-norm is at most ``tap_bound sqrt(ntaps)``; below ``1 / ntaps`` no taps
+    summing to 1 exist and the fit is infeasible).
 
     Returns ``(taps, success)``.
     """
     step_response = STEP_RESPONSE if step_response is None else step_response
+    if tap_bound is not None and not (np.isfinite(tap_bound) and tap_bound > 0):
+        raise ValueError(f"tap_bound must be a positive number (got {tap_bound!r})")
     h = model.ts / SUBSTEPS
     a_dem = model.p.demand_coefficients()[0]
     H, g, rows, lo, hi = np.zeros((ntaps, ntaps)), np.zeros(ntaps), [], [], []

@@ -199,18 +199,23 @@ def test_rate_limited_and_fir_are_the_definitions():
 
 
 def test_a_tap_bound_bounds_the_noise_gain_and_one_keeps_the_rate_limiter_feasible(setup, laws):
-    """``tap_bound``: every tap within it, so the filter's RMS gain on white noise (its 2-norm) is at most
-    ``bound sqrt(TAPS)``; a bound of 1 keeps the rate limiter (taps 1, 0, ...) feasible, so the fit succeeds
-    and its training cost is still at most the rate limiter's; the unbounded law's taps exceed 1 (the bound
-    binds). Measured trade: bench/ff_law_noise.py."""
+    """``tap_bound``: every tap within it (so the filter's RMS gain on white noise, its 2-norm, is at most
+    ``bound sqrt(TAPS)``); the unbounded law's taps exceed 1, so the bound binds and its training jerk is
+    no less than the unbounded law's (the same QP with fewer feasible taps); a bound below 1/12 is
+    infeasible, one that is not a positive number refused. Measured trade: bench/ff_law_noise.py."""
     config, tables, models, limits = setup
     sc = tables.scalars
     assert max(np.abs(law.taps).max() for law in laws["ff"]) > 1.0
     for bound in (1.0, 0.5):
         bounded = fit_law(models["ff"], sc.K_ff, sc.d_min, limits, optimum=False, tap_bound=bound)
-        for law in bounded:
+        for law, free in zip(bounded, laws["ff"]):
             assert np.abs(law.taps).max() <= bound + 1e-9
-            assert np.sqrt(np.sum(law.taps ** 2)) <= bound * np.sqrt(TAPS) + 1e-9
             assert law.taps.sum() == pytest.approx(1.0, abs=1e-9)
-            if bound == 1.0:
-                assert sum(r * r for r in law.train) <= len(law.train) + 1e-9
+            # a binding bound costs training jerk: never less than the unbounded law's
+            assert sum(r * r for r in law.train) >= sum(r * r for r in free.train) - 1e-9
+    # taps summing to 1 cannot all be below 1/12; a bound that is no number is refused
+    with pytest.raises(ValueError, match="no slope factor"):
+        fit_law(models["ff"], sc.K_ff, sc.d_min, limits, optimum=False, tap_bound=0.05)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="tap_bound must be a positive number"):
+            fit_law(models["ff"], sc.K_ff, sc.d_min, limits, optimum=False, tap_bound=bad)

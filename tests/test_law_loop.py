@@ -249,10 +249,9 @@ def test_simulate_feedforward_both(capsys, tmp_path):
 
     config = load_config(None)
     again = fitted_law_loop(config, map_dataset(sweep(config)), "ff", 1800.0, 8.658)
-    for c, slope, taps in zip(law["classes"], again._slopes, again._taps):
-        assert c["slope_factor"] == slope and c["taps"] == list(taps) and sum(c["taps"]) == pytest.approx(1.0)
-        assert c["training_steps"] > 0 and c["held_out_steps"] > 0
-        assert 0 < c["held_out_jerk_ratio"]["median"] <= c["held_out_jerk_ratio"]["max"]
+    assert law == json.loads(json.dumps(again.summary))
+    for c in law["classes"]:
+        assert sum(c["taps"]) == pytest.approx(1.0) and c["training_steps"] > 0 and c["held_out_steps"] > 0
     a, b = m["ff"]["tip_in_80"], m["ff_optimal"]["tip_in_80"]
     assert b["jerk_rms"] <= 0.8 * a["jerk_rms"] and b["shaft_time_to_demand"] <= a["shaft_time_to_demand"] + 1e-9
     # optimal alone: the law's run only
@@ -260,6 +259,11 @@ def test_simulate_feedforward_both(capsys, tmp_path):
                            "optimal", "--no-plots", "-o", tmp_path / "opt")
     assert code == 0, err
     assert json.loads((tmp_path / "opt" / "metrics.json").read_text()) == {"ff_optimal": m["ff_optimal"]}
+    # a later rate-limiter run in the same folder removes the law it no longer ran
+    code, _, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "--controller", "ff", "--no-plots",
+                           "-o", tmp_path / "opt")
+    assert code == 0, err
+    assert not (tmp_path / "opt" / "feedforward.json").exists() and (tmp_path / "opt" / "ff.csv").exists()
 
 
 @pytest.mark.parametrize("args, msg", [
