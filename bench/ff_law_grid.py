@@ -23,7 +23,7 @@ nominal plant): the worst jerk RMS ratio to the rate limiter on the same
 corner, the corner-steps later than the rate limiter there, and those with
 more gap openings.
 
-    python bench/ff_law_grid.py [--config CONFIG] [--no-box] [--step-response LO,HI|none]
+    python bench/ff_law_grid.py [--config CONFIG] [--no-box] [--step-response LO,HI|none] [--tap-bound B]
 """
 
 from __future__ import annotations
@@ -41,6 +41,9 @@ def main(argv=None) -> int:
     ap.add_argument("--step-response", default=None, metavar="LO,HI",
                     help="bounds of the filter's step response (default: calib.feedforward_law.STEP_RESPONSE; "
                          "'none' for no bound)")
+    ap.add_argument("--tap-bound", type=float, default=None, metavar="B",
+                    help="bound every tap's magnitude (fit_law's tap_bound, the noise gain; default: none); "
+                         "grid points where no slope factor is then feasible are counted and left out")
     args = ap.parse_args(argv)
 
     from calib.config import load_config
@@ -85,14 +88,20 @@ def main(argv=None) -> int:
         stats = [dict(law=[], opt=[], err=[], late=0, model=0.0, slopes=set(), n_train=0, n_held=0)
                  for _ in range(n_classes)]
         box = [dict(worst=0.0, late=0, opened=0, n=0) for _ in range(n_classes)]
-        fit_s = []
+        fit_s, norms, infeasible = [], [], 0
         for mass in masses:
             for gear in gears:
                 p = Drivetrain.from_config(config, mass, gear)
                 model = ContactModel(p, ts, START_SPEED / p.r_w, None if ctrl == "ff" else ecu_law(tables, mass, gear))
                 t0 = time.perf_counter()
-                laws = fit_law(model, sc.K_ff, sc.d_min, limits, step_response=step_response)
+                try:
+                    laws = fit_law(model, sc.K_ff, sc.d_min, limits, step_response=step_response,
+                                   tap_bound=args.tap_bound)
+                except ValueError:
+                    infeasible += 1
+                    continue
                 fit_s.append(time.perf_counter() - t0)
+                norms += [float(np.sqrt(np.sum(np.asarray(law.taps) ** 2))) for law in laws]
                 plant = HybridPlant(plant_for(config, mass, gear), ts)
                 splits = class_steps(limits[1], sc.K_ff, sc.d_min, shuffle_period(p))
                 for k, (law, (train, held)) in enumerate(zip(laws, splits)):
@@ -133,7 +142,9 @@ def main(argv=None) -> int:
             b = box[k]
             if b["n"]:
                 box_rows.append(f"| {ctrl} | {k} | {b['worst']:.2f} | {b['late']} of {b['n']} | {b['opened']} of {b['n']} |")
-        print(f"  {ctrl}: fit {np.median(fit_s):.2f} s per grid point (median, with the held-out optima)", flush=True)
+        print(f"  {ctrl}: fit {np.median(fit_s):.2f} s per grid point (median, with the held-out optima); taps' "
+              f"2-norm (RMS gain on white noise) median {np.median(norms):.2f}, max {max(norms):.2f}; no feasible "
+              f"law at {infeasible} of {len(masses) * len(gears)} grid points", flush=True)
     print("| controller | class | training / held-out steps (all points) | slope factors | law held-out jerk RMS "
           "(min / median / max) | per-step optimum (model) | law / optimum (max) | later than the rate limiter | "
           "model error (max) |")
