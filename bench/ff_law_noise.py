@@ -36,45 +36,38 @@ def main(argv=None) -> int:
 
     from calib.config import load_config
     from calib.design import design_point
-    from calib.feedforward_law import START_SPEED, ContactModel, fit_law, shuffle_period
-    from calib.feedforward_ocp import Drivetrain
     from calib.sweep import map_dataset, sweep
     from firmware_sim.closed_loop.metrics import event_metrics
     from firmware_sim.closed_loop.simulate import scenario_plant, simulate
     from firmware_sim.ecu.law_loop import LawLoop
     from firmware_sim.ecu.spec_loop import SpecLoop
-    from firmware_sim.evaluation.feedforward_front import ecu_law
+    from firmware_sim.evaluation.feedforward_front import point_laws
     from firmware_sim.vehicle.scenario import load_scenario
 
     config = load_config(None)
     dataset = map_dataset(sweep(config))
     hz = float(design_point(config).shuffle_hz)
     scenario = load_scenario("tip_in_80")
-    p = Drivetrain.from_config(config, MASS, GEAR)
-    limits = (config.motor.torque_min, config.motor.torque_max)
     print("| controller | tap bound | largest 2-norm | held-out jerk RMS / rate limiter (median, max; model) | "
           "tip_in_80 jerk RMS / rate limiter | tip_in_80 shaft time to demand - rate limiter's [s] | "
           "noise RMS gain (rate limiter 1.02) |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for ctl in ("ff", "empc"):
         tables = dataset.tables(ctl)
-        model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w,
-                             None if ctl == "ff" else ecu_law(dataset.tables("empc"), MASS, GEAR))
         plain = simulate(scenario, SpecLoop(tables, ctl), scenario_plant(config, scenario))
         ref = event_metrics(plain, scenario, hz)["tip_in_80"]
         for bound in BOUNDS:
             try:
-                laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, limits, optimum=False,
-                               tap_bound=bound)
+                laws, period = point_laws(config, dataset, ctl, MASS, GEAR, tap_bound=bound)
             except ValueError as exc:
                 print(f"| {ctl} | {bound} | infeasible: {exc} | | | | |", flush=True)
                 continue
-            loop = LawLoop(tables, ctl, laws, shuffle_period(p))
+            loop = LawLoop(tables, ctl, laws, period)
             run = simulate(scenario, loop, scenario_plant(config, scenario))
             m = event_metrics(run, scenario, hz)["tip_in_80"]
             held = np.concatenate([law.held_out for law in laws])
             norm = max(float(np.sqrt(np.sum(np.asarray(law.taps) ** 2))) for law in laws)
-            rms = _noise(config, dataset, LawLoop(tables, ctl, laws, shuffle_period(p)), SpecLoop(tables, ctl))
+            rms = _noise(config, dataset, LawLoop(tables, ctl, laws, period), SpecLoop(tables, ctl))
             gain = rms["law"][0] / rms["rate limiter"][0]
             print(f"| {ctl} | {'none' if bound is None else bound} | {norm:.2f} | {np.median(held):.3f}, "
                   f"{held.max():.3f} | {m['jerk_rms'] / ref['jerk_rms']:.3f} | "

@@ -344,14 +344,20 @@ def shuffle_period(p: Drivetrain) -> float:
     return float(2.0 * np.pi / np.sqrt(p.k * (1.0 / p.J_w + 1.0 / (p.i * p.i * p.J_m))))
 
 
-def ramp_periods(d0: float, d1: float, K_ff: float, d_min: float, period: float) -> float:
-    """The rate limiter's ramp d0 -> d1 (N m) in shuffle periods: ``|d1 - d0| / (K_ff sqrt(max(|d1|, d_min))) / period``."""
-    return abs(d1 - d0) / (K_ff * np.sqrt(max(abs(d1), d_min))) / period
+def ramp_periods(d0, d1, K_ff: float, d_min: float, period: float):
+    """The rate limiter's ramp d0 -> d1 (N m; numbers or arrays) in shuffle periods:
+    ``|d1 - d0| / (K_ff sqrt(max(|d1|, d_min))) / period``."""
+    return np.abs(d1 - d0) / (K_ff * np.sqrt(np.maximum(np.abs(d1), d_min))) / period
+
+
+def step_classes(d0, d1, K_ff: float, d_min: float, period: float, bounds=CLASS_BOUNDS) -> np.ndarray:
+    """The class of each step d0 -> d1 (arrays, N m): 0 (shortest ramps) to ``len(bounds)``."""
+    return np.searchsorted(bounds, ramp_periods(d0, d1, K_ff, d_min, period), side="right")
 
 
 def step_class(d0: float, d1: float, K_ff: float, d_min: float, period: float, bounds=CLASS_BOUNDS) -> int:
-    """The class of a step: 0 (shortest ramps) to ``len(bounds)``."""
-    return int(np.searchsorted(bounds, ramp_periods(d0, d1, K_ff, d_min, period), side="right"))
+    """The class of one step: 0 (shortest ramps) to ``len(bounds)``."""
+    return int(step_classes(d0, d1, K_ff, d_min, period, bounds))
 
 
 def class_steps(torque_max: float, K_ff: float, d_min: float, period: float, bounds=CLASS_BOUNDS):

@@ -83,10 +83,9 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
     if args.feedforward == "rate_limiter":
         return results, metrics, None, None
     from calib_cli.progress import ProgressBar
-    from firmware_sim.evaluation.feedforward_front import fitted_law_loop, nearest_grid_point
+    from firmware_sim.evaluation.feedforward_front import fitted_law_loop, part_point
 
-    mass = scenario.mass if scenario.mass is not None else config.vehicle.mass_nominal
-    gear = scenario.gear_ratio if scenario.gear_ratio is not None else config.vehicle.gear_ratio
+    mass, gear = part_point(scenario, config)
     loops = {}
     for c in controllers:
         if c in LAW_CONTROLLERS:
@@ -94,13 +93,14 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
                 loops[f"{c}{OPTIMAL_SUFFIX}"] = fitted_law_loop(config, dataset, c, mass, gear)
             except ValueError as exc:  # no feasible law at that point
                 raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
-    more, more_metrics = run_loops(dataset, scenario, {k: (lambda v=v: v) for k, v in loops.items()}, sensors,
+    more, more_metrics = run_loops(dataset, scenario, loops, sensors,
                                    progress=lambda name: ProgressBar(f"simulate {name:>4}"))
     results.update(more)
     metrics.update(more_metrics)
-    mg, gg = nearest_grid_point(dataset, mass, gear)
+    point = next(iter(loops.values())).summary["grid_point"]
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
-            f"compact law (runs *{OPTIMAL_SUFFIX}), fitted at the grid point {mg:g} kg, gear {gg:g} "
+            f"compact law (runs *{OPTIMAL_SUFFIX}), fitted at the grid point {point['mass']:g} kg, gear "
+            f"{point['gear_ratio']:g} "
             "(docs/optimal_feedforward.md; Python engine: the C loop does not run it yet)")
     return results, metrics, note, {name: loop.summary for name, loop in loops.items()}
 
@@ -133,7 +133,8 @@ def run(args) -> int:
     from calib_cli.inputs import SIDECAR, source_kind
     from codegen.files import write_files_atomic
     from codegen.sidecar import load_sidecar
-    from firmware_sim.outputs.run_files import comparison_table, event_figures, metrics_json, timeseries_csv
+    from firmware_sim.outputs.run_files import (comparison_table, event_figures, feedforward_json, metrics_json,
+                                                timeseries_csv)
     from firmware_sim.vehicle.scenario import beyond_motor_limits, load_scenario, outside_grid
     from codegen.files import check_output_dir
 
@@ -188,9 +189,7 @@ def run(args) -> int:
     results, metrics, law_note, fitted = _runs(args, config, dataset, scenario, controllers, library, sensors)
     files = {"metrics.json": metrics_json(metrics)}
     if fitted:
-        import json
-
-        files["feedforward.json"] = (json.dumps({"runs": fitted}, indent=2, allow_nan=False) + "\n").encode()
+        files["feedforward.json"] = feedforward_json(fitted)
     for ctl, res in results.items():
         files[f"{ctl}.csv"] = timeseries_csv(res)
     if args.mdf4:

@@ -76,16 +76,21 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
     metrics : dict
         ``{controller: {event: {metric: value}}}``.
     """
-    config = dataset.config
-    makers = {ctl: (lambda ctl=ctl: ecu_loop(config, dataset, ctl, library, allow_unverified)) for ctl in controllers}
-    return run_loops(dataset, scenario, makers, sensors, progress)
+    makers = [(ctl, lambda ctl=ctl: ecu_loop(dataset.config, dataset, ctl, library, allow_unverified))
+              for ctl in controllers]  # each built when its run starts
+    return _run_each(dataset, scenario, makers, sensors, progress)
 
 
-def run_loops(dataset, scenario, makers: dict, sensors=None, progress=None):
-    """Run ``scenario`` in closed loop with each ECU loop of ``makers`` (name -> a callable that builds
-    the loop, called when its run starts) on the map ``dataset``'s vehicle: the scenario's plant, the
-    given sensors (default: the config's). Returns ``(results, metrics)`` keyed by those names, as
-    :func:`run_controllers`."""
+def run_loops(dataset, scenario, loops: dict, sensors=None, progress=None):
+    """Run ``scenario`` in closed loop with each ECU loop of ``loops`` (name -> loop) on the map
+    ``dataset``'s vehicle, as :func:`run_controllers` runs its controllers: the scenario's plant, the
+    given sensors (default: the config's). Returns ``(results, metrics)`` keyed by those names."""
+    return _run_each(dataset, scenario, [(name, lambda loop=loop: loop) for name, loop in loops.items()], sensors,
+                     progress)
+
+
+def _run_each(dataset, scenario, makers, sensors, progress):
+    """``(results, metrics)`` of ``makers``: ``(name, callable building the loop)`` pairs."""
     from calib.design import design_point
     from firmware_sim.closed_loop.metrics import event_metrics
     from firmware_sim.closed_loop.simulate import scenario_plant, simulate
@@ -94,7 +99,7 @@ def run_loops(dataset, scenario, makers: dict, sensors=None, progress=None):
     sensors = config.sensors if sensors is None else sensors
     hz = float(design_point(config).shuffle_hz)
     results, metrics = {}, {}
-    for name, make in makers.items():
+    for name, make in makers:
         res = simulate(scenario, make(), scenario_plant(config, scenario),
                        progress=None if progress is None else progress(name), sensors=sensors)
         results[name] = res

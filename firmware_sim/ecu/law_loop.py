@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.feedforward_law import CLASS_BOUNDS
+from calib.feedforward_law import step_classes
 from firmware_sim.ecu.spec_loop import SpecLoop
 
 __all__ = ["LawLoop", "LAW_CONTROLLERS"]
@@ -79,25 +79,24 @@ class LawLoop(SpecLoop):
 
     def init(self, n, request, mass, gear):
         state = super().init(n, request, mass, gear)
-        self._restart(np.ones(n, dtype=bool), np.array(state.d_ff, dtype=float), n)
+        d_ff = np.array(state.d_ff, dtype=float)
+        # Settled at d_ff; the first sample chooses the class (d_prev NaN).
+        self._r, self._d_prev = d_ff.copy(), np.full(n, np.nan)
+        self._cls = np.zeros(n, dtype=np.int64)
+        self._hist = np.repeat(d_ff[:, None], self._taps.shape[1], axis=1)
         return state
 
-    def _restart(self, where, value, n=None):
+    def _restart(self, where, value):
         """The law's state at ``value`` (N m) where ``where``; the class is chosen again."""
-        if n is not None:
-            self._r = np.zeros(n)
-            self._d_prev = np.full(n, np.nan)
-            self._cls = np.zeros(n, dtype=np.int64)
-            self._hist = np.zeros((n, self._taps.shape[1]))
         self._r = np.where(where, value, self._r)
         self._d_prev = np.where(where, np.nan, self._d_prev)
         self._hist = np.where(where[:, None], value[:, None], self._hist)
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
         out, new = super().step(state, omega_m, omega_w, request, mass, gear)
-        moved = ~(new.d_ff == self._out) | ~np.isfinite(self._r)
+        moved = new.d_ff != self._out
         if moved.any():
-            self._restart(moved, np.where(np.isfinite(new.d_ff), new.d_ff, 0.0))
+            self._restart(moved, new.d_ff)
         return out, new
 
     def _validate(self, state, omega_m, omega_w, request, mass, gear):
@@ -117,12 +116,9 @@ class LawLoop(SpecLoop):
         if self._restarting:
             return super()._feedforward(state, d)
         sc = self.tables.scalars
-        changed = ~(d == self._d_prev) & np.isfinite(d) & np.isfinite(self._r)
+        changed = ~(d == self._d_prev)  # d_prev is NaN after a restart: the class is chosen again
         if changed.any():
-            # calib.feedforward_law.step_class, vectorised (the same operations in the same order).
-            periods = np.abs(d - self._r) / (sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min))) / self._period
-            cls = np.searchsorted(CLASS_BOUNDS, np.where(changed, periods, 0.0), side="right")
-            self._cls = np.where(changed, cls, self._cls)
+            self._cls = np.where(changed, step_classes(self._r, d, sc.K_ff, sc.d_min, self._period), self._cls)
         self._d_prev = d.copy()
         step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
         self._r = np.clip(d, self._r - step, self._r + step)
@@ -130,9 +126,8 @@ class LawLoop(SpecLoop):
         out = np.clip(np.sum(self._taps[self._cls] * self._hist, axis=1), sc.torque_min, sc.torque_max)
         # A non-finite request: the spec feeds d_ff back as the request, so the rate limiter stays
         # where it is; the law holds there too and restarts from there (its own r and history moved).
-        held = self._held & np.isfinite(state.d_ff)
-        if held.any():
-            out = np.where(held, state.d_ff, out)
-            self._restart(held, np.where(held, state.d_ff, 0.0))
+        if self._held.any():
+            out = np.where(self._held, state.d_ff, out)
+            self._restart(self._held, state.d_ff)
         self._out = out
         return out

@@ -207,17 +207,25 @@ def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) 
     if controller not in LAW_CONTROLLERS:
         raise ValueError(f"controller {controller!r}: the optimal feedforward runs under "
                          f"{', '.join(LAW_CONTROLLERS)}")
-    kind = "lqr" if controller == "lqr" else "empc"
-    tables = dataset.tables(kind)
     mg, gg = nearest_grid_point(dataset, mass, gear)
-    p = Drivetrain.from_config(config, mg, gg)
-    ecu = None if controller == "ff" else ecu_law(tables, mg, gg)
-    model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
-    laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
-                   optimum=False)
-    loop = LawLoop(dataset.tables(controller), controller, laws, shuffle_period(p))
-    loop.summary = law_summary(laws, mg, gg, shuffle_period(p))
+    laws, period = point_laws(config, dataset, controller, mg, gg)
+    loop = LawLoop(dataset.tables(controller), controller, laws, period)
+    loop.summary = law_summary(laws, mg, gg, period)
     return loop
+
+
+def point_laws(config, dataset, controller: str, mass: float, gear: float, step_response=None, tap_bound=None):
+    """The compact law of every class at ``(mass, gear)`` (:func:`calib.feedforward_law.fit_law`, no
+    per-step optima) on the contact model with the map's observer, gain and filter there (the LQR's for
+    ``lqr``, the eMPC's otherwise; none for ``ff``), and the shuffle period its classes count in (s).
+    ``step_response`` and ``tap_bound``: as :func:`calib.feedforward_law.fit_taps`."""
+    tables = dataset.tables("lqr" if controller == "lqr" else "empc")
+    p = Drivetrain.from_config(config, mass, gear)
+    model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w,
+                         None if controller == "ff" else ecu_law(tables, mass, gear))
+    laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
+                   optimum=False, step_response=step_response, tap_bound=tap_bound)
+    return laws, shuffle_period(p)
 
 
 def law_summary(laws, mass: float, gear: float, period: float) -> dict:
@@ -242,13 +250,8 @@ def law_summary(laws, mass: float, gear: float, period: float) -> dict:
 def law_point(config, dataset, part: Scenario, controller: str, hz: float, step_response=None) -> FrontPoint:
     """The compact law fitted at the part's grid point (:func:`calib.feedforward_law.fit_law`), run by
     :class:`LawLoop` on the exact nominal plant."""
-    ts = config.controller.ts
     mass, gear = part_point(part, config)
-    tables = dataset.tables("empc")
-    p = Drivetrain.from_config(config, mass, gear)
-    model = ContactModel(p, ts, START_SPEED / p.r_w, None if controller == "ff" else ecu_law(tables, mass, gear))
-    laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
-                   optimum=False, step_response=step_response)
-    plant = HybridPlant(plant_for(config, mass, gear), ts)
-    run = simulate(part, LawLoop(tables, controller, laws, shuffle_period(p)), plant)
+    laws, period = point_laws(config, dataset, controller, mass, gear, step_response)
+    plant = HybridPlant(plant_for(config, mass, gear), config.controller.ts)
+    run = simulate(part, LawLoop(dataset.tables("empc"), controller, laws, period), plant)
     return FrontPoint("law", None, _point(run, part, hz))

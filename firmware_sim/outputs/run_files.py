@@ -10,13 +10,23 @@ import numpy as np
 from firmware_sim.vehicle.plant import GAP
 from firmware_sim.closed_loop.simulate import SIGNALS
 
-__all__ = ["CONTROLLER_COLORS", "metrics_json", "timeseries_csv", "response_figure", "traversal_figure", "batch_figure",
-           "event_figures", "traversal_figures", "comparison_table"]
+__all__ = ["CONTROLLER_COLORS", "metrics_json", "feedforward_json", "timeseries_csv", "response_figure",
+           "traversal_figure", "batch_figure", "event_figures", "traversal_figures", "comparison_table"]
+
+
+def _json_bytes(doc: dict) -> bytes:
+    return (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode()
 
 
 def metrics_json(metrics: dict) -> bytes:
     """``{controller: {event: {metric: value}}}`` as JSON (``null`` for n/a)."""
-    return (json.dumps(metrics, indent=2, allow_nan=False) + "\n").encode()
+    return _json_bytes(metrics)
+
+
+def feedforward_json(fitted: dict) -> bytes:
+    """``feedforward.json``: ``{"runs": {run: law}}``, each law as
+    :func:`firmware_sim.evaluation.feedforward_front.law_summary` gives it (docs/cli.md)."""
+    return _json_bytes({"runs": fitted})
 
 
 def timeseries_csv(result, vehicle: int = 0) -> bytes:
