@@ -368,25 +368,29 @@ def fit_windows(windows, config, *, max_nfev: int = 60) -> FitResult:
     sigma = {"motor_speed": 0.5, "wheel_speed": 0.5 / mean_gear}
     x0 = _grid_start(model, start, sigma)
     lo, hi = model.bounds()
+    # One batched simulation gives the residuals at x and at its finite-difference neighbours
+    # for about the cost of x alone (the plant's per-sample overhead dominates), so every
+    # evaluation also computes the Jacobian there: trust-region-reflective asks for it at each
+    # step it accepts, and a vehicle's result does not depend on the batch it runs in.
     cache = {}
 
-    def fun(x):
+    def evaluate(x):
         key = x.tobytes()
         if key not in cache:
+            steps = np.full(x.size, 1e-6)
+            steps[len(model.free):] = 1e-5  # rad/s on the start speeds
+            # Step inward at an upper bound, so every perturbed set is feasible.
+            steps = np.where(x + steps > hi, -steps, steps)
+            R = model.residuals(np.vstack([x, x + np.diag(steps)]), sigma)
             cache.clear()
-            cache[key] = model.residuals(x[None], sigma)[0]
+            cache[key] = (R[0], ((R[1:] - R[0]) / steps[:, None]).T)
         return cache[key]
 
+    def fun(x):
+        return evaluate(x)[0]
+
     def jac(x):
-        steps = np.full(x.size, 1e-6)
-        steps[len(model.free):] = 1e-5  # rad/s on the start speeds
-        # Step inward at an upper bound, so every perturbed set is feasible.
-        steps = np.where(x + steps > hi, -steps, steps)
-        X = np.vstack([x, x + np.diag(steps)])
-        R = model.residuals(X, sigma)
-        cache.clear()
-        cache[x.tobytes()] = R[0]
-        return ((R[1:] - R[0]) / steps[:, None]).T
+        return evaluate(x)[1]
 
     x = np.clip(x0, lo + 1e-12, hi - 1e-12)
     for _ in range(2):
