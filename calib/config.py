@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
 from pydantic import (
@@ -304,10 +304,21 @@ class Feedforward(StrictModel):
         N m^0.5 / s.
     d_min : float
         N m, floor of |d| in the rate.
+    kind : {"rate_limiter", "optimal"}
+        ``rate_limiter`` (Eq. 21 alone), or ``optimal``: ``calib sweep`` also fits the
+        compact optimal-feedforward law (:mod:`calib.feedforward_law`) at every grid point
+        and stores it in the sidecar (``feedforward_law``), and ``calib simulate`` runs it
+        by default. The C loop runs the rate limiter either way (the law's C
+        implementation is not done: docs/optimal_feedforward.md).
+    tap_bound : float or None
+        -, bound on the magnitude of every tap of the law's filter (its noise gain is at
+        most ``tap_bound sqrt(12)``); None: unbounded.
     """
 
     K_ff: Positive
     d_min: Positive
+    kind: Literal["rate_limiter", "optimal"] = "rate_limiter"
+    tap_bound: Optional[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = None
 
 
 class AxisSpec(StrictModel):

@@ -41,6 +41,8 @@ CONFIG_UNITS = {
     "observer.damping": "-",
     "feedforward.K_ff": "N m^0.5/s",
     "feedforward.d_min": "N m",
+    "feedforward.kind": "-",
+    "feedforward.tap_bound": "-",
     "grid.mass": "kg",
     "grid.gear_ratio": "-",
     "verification.stability_margin": "-",

@@ -403,13 +403,14 @@ def law_profile(law: ClassLaw, d0: float, d1: float, K_ff: float, d_min: float, 
 
 def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps: int = TAPS,
             bounds=CLASS_BOUNDS, slopes=SLOPE_FACTORS, optimum: bool = True, step_response=None,
-            tap_bound=None):
+            tap_bound=None, strict: bool = True):
     """The law of every class at one grid point: for each slope factor the taps of :func:`fit_taps` on
     the class's training steps, the factor with the least training cost kept.
 
     Returns a list of :class:`ClassLaw`, one per class (``optimum``: also solve the held-out steps'
-    per-step optima). ``step_response`` and ``tap_bound``: as :func:`fit_taps`. Raises ValueError
-    when no slope factor gives a feasible fit.
+    per-step optima). ``step_response`` and ``tap_bound``: as :func:`fit_taps`. When no slope factor
+    gives a feasible fit of a class (or the class has no training step), ``strict`` raises
+    ValueError, else that class's entry is None.
     """
     period = shuffle_period(model.p)
     laws = []
@@ -423,7 +424,10 @@ def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps
             cost = [model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)) for c in cases]
             if best is None or sum(cost) < sum(best[2]):
                 best = (slope, taps, cost)
-        if best is None:
+        if best is None or not train:
+            if not strict:
+                laws.append(None)
+                continue
             raise ValueError(f"feedforward fit: no slope factor of {slopes} gives a feasible law for class {k}")
         slope, taps, cost = best
         law = ClassLaw(slope, taps, [float(np.sqrt(c)) for c in cost], [], [])

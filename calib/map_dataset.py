@@ -19,7 +19,7 @@ import numpy as np
 from calib.config import Config
 from calib.controllers import controller_gains
 
-__all__ = ["TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset",
+__all__ = ["checked_array", "TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset",
            "ROUNDING_TOLERANCE", "rounding_difference"]
 
 #: Per-point design tables, in sidecar order.
@@ -158,6 +158,26 @@ class MapTables:
     scalars: MapScalars
 
 
+def checked_array(value, where: str, shape, source: str) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (None: any one-dimensional), every element finite.
+
+    Raises
+    ------
+    ValueError
+        ``"<source>: <where> ..."``: not numbers, the wrong shape, or a non-finite value.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}: {where} is not an array of numbers") from None
+    if (arr.ndim != 1) if shape is None else (arr.shape != shape):
+        expected = "one dimension" if shape is None else shape
+        raise ValueError(f"{source}: {where} has shape {arr.shape}, expected {expected}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{source}: {where} holds a non-finite value")
+    return arr
+
+
 @dataclass(frozen=True)
 class MapDataset:
     """A complete map: resolved config, axes, per-point tables, scalars, verification.
@@ -184,6 +204,10 @@ class MapDataset:
     hash : str or None
         SHA-256 content hash when the dataset was read from a sidecar; None
         for a dataset computed in this process (``codegen`` computes it).
+    feedforward_law : dict or None
+        The optimal-feedforward law at every grid point
+        (:mod:`calib.feedforward_map`), in maps of ``feedforward.kind:
+        optimal``; None otherwise (and the sidecar has no such key).
     """
 
     name: str
@@ -206,6 +230,7 @@ class MapDataset:
     scalars: MapScalars
     verification: dict
     hash: str | None = None
+    feedforward_law: dict | None = None
 
     @property
     def passed(self) -> bool:
@@ -235,6 +260,7 @@ class MapDataset:
             "axes": {"mass": self.mass_axis, "gear_ratio": self.gear_axis},
             **{key: getattr(self, key) for key in TABLE_KEYS + RADIUS_KEYS},
             "scalars": asdict(self.scalars),
+            **({} if self.feedforward_law is None else {"feedforward_law": self.feedforward_law}),
             "verification": self.verification,
         }
 
@@ -262,16 +288,7 @@ class MapDataset:
             raise ValueError(f"{source}: not a map sidecar: missing {', '.join(missing)}")
 
         def array(value, where, shape):
-            try:
-                arr = np.asarray(value, dtype=float)
-            except (TypeError, ValueError):
-                raise ValueError(f"{source}: {where} is not an array of numbers") from None
-            if (arr.ndim != 1) if shape is None else (arr.shape != shape):
-                expected = "one dimension" if shape is None else shape
-                raise ValueError(f"{source}: {where} has shape {arr.shape}, expected {expected}")
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{source}: {where} holds a non-finite value")
-            return arr
+            return checked_array(value, where, shape, source)
 
         axes = data["axes"] if isinstance(data["axes"], dict) else {}
         axis = {}
@@ -295,9 +312,14 @@ class MapDataset:
         scalars = MapScalars(**{k: float(array(scal[k], f"scalars.{k}", ())) for k in SCALAR_KEYS})
         if not isinstance(data["verification"], dict) or "passed" not in data["verification"]:
             raise ValueError(f"{source}: verification is not a verification record")
+        law = None
+        if "feedforward_law" in data:
+            from calib.feedforward_map import parse_law_map
+
+            law = parse_law_map(data["feedforward_law"], grid, source)
         return cls(name=str(data["name"]), tool_version=str(data.get("tool_version", "")), config=config,
                    mass_axis=axis["mass"], gear_axis=axis["gear_ratio"], **arrays, scalars=scalars,
-                   verification=data["verification"], hash=data.get("hash"))
+                   verification=data["verification"], hash=data.get("hash"), feedforward_law=law)
 
 
 #: Largest difference, relative to each table's largest magnitude, that
@@ -329,8 +351,10 @@ def rounding_difference(a: MapDataset, b: MapDataset) -> float:
     da, db = a.as_dict(), b.as_dict()
     if any(_plain(da[k]) != _plain(db[k]) for k in _EXACT_KEYS):
         return float("inf")
+    if ("feedforward_law" in da) != ("feedforward_law" in db):
+        return float("inf")
     worst = 0.0
-    for key in (*TABLE_KEYS, *RADIUS_KEYS, "verification"):
+    for key in (*TABLE_KEYS, *RADIUS_KEYS, "verification", *(("feedforward_law",) if "feedforward_law" in da else ())):
         worst = max(worst, _relative_difference(da[key], db[key]))
     return worst
 

@@ -48,10 +48,11 @@ def register(sub) -> None:
     p.add_argument("--sensors", metavar="ideal|realistic|FILE",
                    help="what the ECU reads: the ideal or realistic preset, or a YAML file holding a sensors "
                    "section (default: the config's sensors section, ideal unless it says otherwise)")
-    p.add_argument("--feedforward", default="rate_limiter", choices=FEEDFORWARDS,
-                   help="feedforward of ff, lqr, empc and empc_lash: the rate limiter (default), the optimal "
-                   "feedforward's compact law fitted at the scenario's nearest grid point (runs named "
-                   f"<controller>{OPTIMAL_SUFFIX}; Python engine only), or both side by side")
+    p.add_argument("--feedforward", default=None, choices=FEEDFORWARDS,
+                   help="feedforward of ff, lqr, empc and empc_lash: the rate limiter, the optimal "
+                   "feedforward's compact law at the scenario's nearest grid point (the map's feedforward_law, "
+                   f"else fitted there as calib sweep fits it; runs named <controller>{OPTIMAL_SUFFIX}; Python "
+                   "engine only), or both side by side (default: the config's feedforward.kind)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--mdf4", action="store_true",
                    help="also write OUTDIR/traces.mf4 (MDF4: one channel group per controller, every CSV signal)")
@@ -93,13 +94,17 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
                 loops[f"{c}{OPTIMAL_SUFFIX}"] = fitted_law_loop(config, dataset, c, mass, gear)
             except ValueError as exc:  # no feasible law at that point
                 raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
+    if not loops:  # feedforward.kind optimal with --controller none or impc: nothing the law replaces
+        return results, metrics, None, None
     more, more_metrics = run_loops(dataset, scenario, loops, sensors,
                                    progress=lambda name: ProgressBar(f"simulate {name:>4}"))
     results.update(more)
     metrics.update(more_metrics)
-    point = next(iter(loops.values())).summary["grid_point"]
+    summary = next(iter(loops.values())).summary
+    point = summary["grid_point"]
+    where = "the map's law" if summary["source"] == "map" else "fitted"
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
-            f"compact law (runs *{OPTIMAL_SUFFIX}), fitted at the grid point {point['mass']:g} kg, gear "
+            f"compact law (runs *{OPTIMAL_SUFFIX}), {where} at the grid point {point['mass']:g} kg, gear "
             f"{point['gear_ratio']:g} "
             "(docs/optimal_feedforward.md; Python engine: the C loop does not run it yet)")
     return results, metrics, note, {name: loop.summary for name, loop in loops.items()}
@@ -144,10 +149,10 @@ def run(args) -> int:
     if args.engine == "arm" and args.precision == "double":
         raise ConfigError("--precision double: --engine arm runs the float build (the Cortex-M4F FPU is single "
                           "precision)")
-    if args.engine != "python" and args.feedforward != "rate_limiter":
+    if args.engine != "python" and args.feedforward not in (None, "rate_limiter"):
         raise ConfigError(f"--feedforward {args.feedforward}: the optimal feedforward runs in the Python spec loop "
                           f"only (the C loop has the rate limiter); use --engine python")
-    if args.feedforward != "rate_limiter" and args.controller in ("none", "impc"):
+    if args.feedforward not in (None, "rate_limiter") and args.controller in ("none", "impc"):
         raise ConfigError(f"--feedforward {args.feedforward}: controller {args.controller} has no feedforward the "
                           "optimal law replaces (ff, lqr, empc, empc_lash have)")
     if args.engine != "python" and args.controller == "impc":
@@ -173,6 +178,14 @@ def run(args) -> int:
         result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable)
         if not result.ok and not args.allow_unstable:
             raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
+    if args.feedforward is None:
+        # The config's kind; an optimal map asked for on the C loop is refused rather than run with
+        # the rate limiter unannounced.
+        args.feedforward = config.feedforward.kind
+        if args.engine != "python" and args.feedforward != "rate_limiter":
+            raise ConfigError(f"feedforward.kind {args.feedforward}: the C loop runs the rate limiter only (the "
+                              "optimal feedforward's C implementation is not done); pass --feedforward rate_limiter "
+                              "to run it with the rate limiter, or --engine python")
     library = None
     if args.engine == "c":
         from codegen.render import render_map

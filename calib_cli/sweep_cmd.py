@@ -221,7 +221,8 @@ def run(args) -> int:
     result = sweep(config, progress=bar, allow_large=args.allow_large)
     # The one release gate: every check of calib verify, simulations included.
     dataset, gate = release_gate(result, allow_unstable=args.allow_unstable,
-                                 progress=ProgressBar("sweep gate simulation"))
+                                 progress=ProgressBar("sweep gate simulation"),
+                                 law_progress=ProgressBar("sweep feedforward law"))
     # The design's own stability checks first: when one fails, the
     # simulation checks fail because of it, and it is what to change.
     design = {c.name for c in result.checks}
@@ -269,4 +270,16 @@ def run(args) -> int:
             raise CalibError(f"{folder}: cannot write {what} ({exc.strerror or exc}); "
                              f"{'nothing' if not written else 'the map was not'} written") from None
     print(summary_table(result, written, gate.checks, dataset.verification.get("lash_approach")))
+    if dataset.feedforward_law is not None:
+        print(law_lines(dataset))
     return 0
+
+
+def law_lines(dataset) -> str:
+    """What ``feedforward.kind: optimal`` added to the map: the law per feedback, and what runs it."""
+    from calib.feedforward_map import law_map_summary
+
+    n = dataset.mass_axis.size * dataset.gear_axis.size
+    lines = [f"feedforward law: fitted at {n} grid points x 3 request classes, in the sidecar's feedforward_law "
+             "(calib simulate runs it; the C loop runs the rate limiter: its C implementation is not done)"]
+    return "\n".join(lines + [f"  {line}" for line in law_map_summary(dataset.feedforward_law)])

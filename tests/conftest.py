@@ -165,6 +165,7 @@ ONE_WORKER_MODULES = {
     "test_a2l.py": "the firmware ELF of each target (gcc, arm-none-eabi-gcc) and its a2ltool update",
     "test_c_sanitizers.py": "sanitized stress drivers (clang and gcc) and the libFuzzer builds",
     "test_c_static.py": "cppcheck's MISRA run over both precisions",
+    "test_feedforward_map.py": "a sweep that fits the optimal feedforward's law at every grid point",
     "test_lash.py": "the goal scenarios' closed-loop runs",
     "test_mc_campaign.py": "a Dask LocalCluster with two worker processes",
     "test_qp_peers.py": "the bench's C driver with OSQP's generated code",

@@ -72,6 +72,11 @@ feedforward:
   # the 80 N m tip-in from 10 N m 0.13 s (thesis: 0.15 s).
   K_ff: 60.0             # N m^0.5 / s
   d_min: 60.0            # N m, floor of |d| in the rate (keeps small requests responsive)
+  # rate_limiter, or optimal: calib sweep also fits the compact optimal-feedforward
+  # law at every grid point into the sidecar (docs/optimal_feedforward.md; the C
+  # loop still runs the rate limiter).
+  kind: rate_limiter
+  tap_bound: null        # -, bound on every tap of the law's filter (its noise gain); null: none
 
 grid:
   # Curb (1650 kg) to gross (3150 kg) weight of the van, 150 kg steps so the

@@ -24,7 +24,8 @@ from typing import Optional
 
 import numpy as np
 
-from calib.feedforward_law import CLASS_BOUNDS, START_SPEED, ContactModel, fit_law, shuffle_period
+from calib.feedforward_law import CLASS_BOUNDS, START_SPEED, ContactModel, class_steps, fit_law, shuffle_period
+from calib.feedforward_map import STATUS, feedback_of, grid_ecu_law, map_point_laws, point_law_set
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
 from firmware_sim.closed_loop.metrics import event_metrics
@@ -185,33 +186,64 @@ def on_box(config, dataset, part: Scenario, controller: str, hz: float, profile:
     return [(scales, _point(run, part, hz, v)) for v, (scales, _) in enumerate(corners)]
 
 
-def nearest_grid_point(dataset, mass: float, gear: float):
-    """The map's grid point nearest to ``(mass, gear)`` (kg, -), each axis on its own: where a law
-    stored per grid point would be read without blending."""
+def nearest_grid_index(dataset, mass: float, gear: float):
+    """``(i, j)``: the indices of the map's grid point nearest to ``(mass, gear)`` (kg, -), each axis on
+    its own: where a law stored per grid point is read without blending."""
     m = np.asarray(dataset.mass_axis, dtype=float)
     g = np.asarray(dataset.gear_axis, dtype=float)
-    return float(m[np.argmin(np.abs(m - mass))]), float(g[np.argmin(np.abs(g - gear))])
+    return int(np.argmin(np.abs(m - mass))), int(np.argmin(np.abs(g - gear)))
+
+
+def nearest_grid_point(dataset, mass: float, gear: float):
+    """The map's grid point nearest to ``(mass, gear)`` (kg, -), as :func:`nearest_grid_index` finds it."""
+    i, j = nearest_grid_index(dataset, mass, gear)
+    return float(dataset.mass_axis[i]), float(dataset.gear_axis[j])
 
 
 def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) -> LawLoop:
-    """:class:`~firmware_sim.ecu.law_loop.LawLoop` of ``controller`` with the compact law fitted at the
-    grid point nearest to ``(mass, gear)`` (:func:`calib.feedforward_law.fit_law`, no per-step optima):
-    on the contact model with the map's observer, gain and filter there (the LQR's for ``lqr``, the
-    eMPC's for ``empc`` and ``empc_lash``), on the feedforward alone for ``ff``.
+    """:class:`~firmware_sim.ecu.law_loop.LawLoop` of ``controller`` with the compact law at the grid
+    point nearest to ``(mass, gear)``: the map's own (``feedforward_law``, written by ``calib sweep``
+    with ``feedforward.kind: optimal``), else fitted there for the run exactly as the sweep fits it
+    (:func:`calib.feedforward_map.point_law_set`: the map's record there as the feedback, the LQR's
+    for ``lqr``, the eMPC's for ``empc`` and ``empc_lash``, none for ``ff``; a class whose law is worse
+    than the rate limiter on a held-out step keeps the rate limiter). ``loop.summary`` is what
+    ``feedforward.json`` holds of it (:func:`law_summary`).
 
     Raises
     ------
     ValueError
-        ``controller`` has no feedforward the law replaces, or no slope factor gives a feasible fit.
+        ``controller`` has no feedforward the law replaces.
     """
     if controller not in LAW_CONTROLLERS:
         raise ValueError(f"controller {controller!r}: the optimal feedforward runs under "
                          f"{', '.join(LAW_CONTROLLERS)}")
-    mg, gg = nearest_grid_point(dataset, mass, gear)
-    laws, period = point_laws(config, dataset, controller, mg, gg)
+    i, j = nearest_grid_index(dataset, mass, gear)
+    mg, gg = float(dataset.mass_axis[i]), float(dataset.gear_axis[j])
+    fb = feedback_of(controller)
+    if dataset.feedforward_law is not None:
+        laws, period = map_point_laws(dataset.feedforward_law, controller, i, j)
+        arr = dataset.feedforward_law[fb]
+        status = [int(st) for st in arr["status"][i, j]]
+        # Status 2 and 3: no law was fitted or none was tried on a held-out step (the map holds 1 there).
+        figures = [{"status": st, "held_out_jerk_ratio": None if st in (2, 3) else
+                    {"median": float(arr["held_out_jerk_ratio_median"][i, j, k]),
+                     "max": float(arr["held_out_jerk_ratio_max"][i, j, k])}}
+                   for k, st in enumerate(status)]
+        source = "map"
+    else:
+        laws, fitted, status, period = point_law_set(config, dataset.scalars, mg, gg, grid_ecu_law(dataset, fb, i, j))
+        figures = [{"status": st, "held_out_jerk_ratio": _held_out(fit)} for fit, st in zip(fitted, status)]
+        source = "fitted for the run"
     loop = LawLoop(dataset.tables(controller), controller, laws, period)
-    loop.summary = law_summary(laws, mg, gg, period)
+    loop.summary = law_summary(laws, figures, config, dataset.scalars, mg, gg, period, source)
     return loop
+
+
+def _held_out(fit):
+    if fit is None or not fit.held_out:
+        return None
+    held = np.asarray(fit.held_out, dtype=float)
+    return {"median": float(np.median(held)), "max": float(held.max())}
 
 
 def point_laws(config, dataset, controller: str, mass: float, gear: float, step_response=None, tap_bound=None):
@@ -228,23 +260,26 @@ def point_laws(config, dataset, controller: str, mass: float, gear: float, step_
     return laws, shuffle_period(p)
 
 
-def law_summary(laws, mass: float, gear: float, period: float) -> dict:
-    """What was fitted, as ``calib simulate`` writes it (``feedforward.json``; pinned keys): the grid
-    point (``mass`` kg, ``gear_ratio``), the ``shuffle_period`` (s) the classes are counted in, and per
-    class its ``ramp_periods`` range (the rate limiter's ramp in shuffle periods, ``null``: no upper
-    end), ``slope_factor``, ``taps``, the number of ``training_steps`` and ``held_out_steps``, and
-    ``held_out_jerk_ratio`` (``median``, ``max``: jerk RMS over the rate limiter's on the contact model)."""
+def law_summary(laws, figures, config, scalars, mass: float, gear: float, period: float, source: str) -> dict:
+    """What a run's law is, as ``calib simulate`` writes it (``feedforward.json``; pinned keys): its
+    ``source`` (``map``: the sidecar's ``feedforward_law``; ``fitted for the run``), the grid point
+    (``mass`` kg, ``gear_ratio``), the ``shuffle_period`` (s) the classes are counted in, and per class
+    its ``ramp_periods`` range (the rate limiter's ramp in shuffle periods, ``null``: no upper end),
+    ``slope_factor`` and ``taps`` (what runs), ``status`` (:data:`calib.feedforward_map.STATUS`: ``law``,
+    or why the class keeps the rate limiter), the number of ``training_steps`` and ``held_out_steps``,
+    and ``held_out_jerk_ratio`` of the law as fitted (``median``, ``max``: jerk RMS over the rate
+    limiter's on the contact model; ``null`` where no law was fitted)."""
     edges = [0.0, *CLASS_BOUNDS, None]
+    counts = class_steps(config.motor.torque_max, scalars.K_ff, scalars.d_min, period)
     classes = []
-    for k, law in enumerate(laws):
-        held = np.asarray(law.held_out, dtype=float)
+    for k, (law, fig) in enumerate(zip(laws, figures)):
+        train, held = counts[k]
         classes.append({"class": k, "ramp_periods": [edges[k], edges[k + 1]], "slope_factor": float(law.slope),
-                        "taps": [float(w) for w in law.taps], "training_steps": len(law.train),
-                        "held_out_steps": int(held.size),
-                        "held_out_jerk_ratio": {"median": float(np.median(held)), "max": float(held.max())}
-                        if held.size else None})
-    return {"grid_point": {"mass": float(mass), "gear_ratio": float(gear)}, "shuffle_period": float(period),
-            "classes": classes}
+                        "taps": [float(w) for w in law.taps], "status": STATUS[fig["status"]],
+                        "training_steps": len(train), "held_out_steps": len(held),
+                        "held_out_jerk_ratio": fig["held_out_jerk_ratio"]})
+    return {"source": source, "grid_point": {"mass": float(mass), "gear_ratio": float(gear)},
+            "shuffle_period": float(period), "classes": classes}
 
 
 def law_point(config, dataset, part: Scenario, controller: str, hz: float, step_response=None) -> FrontPoint:

@@ -96,7 +96,7 @@ def verification(dataset: MapDataset, label: str, scenario, n_vehicles=None, pro
     return VerifyRun(checks, report, sim.result, robust)
 
 
-def release_gate(result, *, allow_unstable: bool = False, progress=None):
+def release_gate(result, *, allow_unstable: bool = False, progress=None, law_progress=None):
     """The one release gate of a swept map: every check of ``calib verify``.
 
     The map is marked verified (sidecar ``verification.passed``, the
@@ -113,6 +113,9 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None):
     allow_unstable : bool
         Record that the map is written although it failed.
     progress : callable, optional
+    law_progress : callable, optional
+        Progress of the optimal-feedforward fit (``feedforward.kind: optimal``), which runs
+        only for a map that is written (it passed, or ``allow_unstable``).
 
     Returns
     -------
@@ -154,7 +157,12 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None):
                               for c in run.checks]}
     if approach is not None:
         ver["lash_approach"] = approach
-    return replace(dataset, verification=ver), run
+    dataset = replace(dataset, verification=ver)
+    if dataset.config.feedforward.kind == "optimal" and (passed or allow_unstable):
+        from calib.feedforward_map import law_map
+
+        dataset = replace(dataset, feedforward_law=law_map(dataset, law_progress))
+    return dataset, run
 
 
 def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = False):

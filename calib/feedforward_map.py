@@ -1,0 +1,245 @@
+"""The optimal-feedforward law over the map's grid (issue 27, item 2): what ``calib sweep`` stores.
+
+With ``feedforward.kind: optimal`` the sweep fits the compact law of
+:mod:`calib.feedforward_law` at every grid point (mass x gear ratio), for
+each feedback it can run under, and stores it in the sidecar under
+``feedforward_law`` (:func:`law_map`; layout in :func:`parse_law_map`).
+The feedbacks (:data:`FEEDBACKS`): ``ff`` none (the feedforward alone),
+``lqr`` the LQR's observer and gain, ``empc`` the eMPC's (``empc`` and
+``empc_lash`` run it).
+
+Every class of every point is checked on its held-out steps (the steps of
+the class the fit did not see): where the fitted law's jerk is above the
+rate limiter's on any of them, or no law is feasible, or the class has no
+step, the point keeps the rate limiter for that class (slope factor 1, the
+filter a unit tap): a law is stored only where it is no worse on every
+held-out step (``status``, :data:`STATUS`). The held-out figures are those
+of the law as fitted, before that choice.
+
+The gain's design at a grid point is the map's own record there (the
+eMPC's ``K``, ``gamma`` or the LQR's, the observer's ``A``, ``B``, ``L``,
+``F0``), which is what the ECU's bilinear blend gives at a breakpoint.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import numpy as np
+
+from calib.controllers import controller_gains
+from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, TAPS, ClassLaw, ContactModel, fit_law,
+                                   shuffle_period)
+from calib.feedforward_ocp import Drivetrain, EcuLaw
+from calib.map_dataset import checked_array
+
+__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "feedback_of", "grid_ecu_law", "point_law_set", "law_map",
+           "parse_law_map", "map_point_laws", "law_map_summary"]
+
+#: Sidecar key of the law (present only in maps of ``feedforward.kind: optimal``).
+LAW_KEY = "feedforward_law"
+#: The feedbacks a law is fitted with, in sidecar order.
+FEEDBACKS = ("ff", "lqr", "empc")
+#: ``status`` of a class at a point: the fitted law is stored (0), or the rate limiter is, because the
+#: law's jerk is above the rate limiter's on a held-out step (1), no slope factor gives a feasible law
+#: (2), or the class holds no step at this point (3).
+STATUS = {0: "law", 1: "worse on a held-out step", 2: "infeasible", 3: "no steps"}
+#: Per-feedback arrays and their trailing shapes after (n_mass, n_gear, classes).
+_FIELDS = {"slope_factor": (), "taps": (TAPS,), "held_out_jerk_ratio_median": (), "held_out_jerk_ratio_max": (),
+           "status": ()}
+
+
+def feedback_of(controller: str) -> str:
+    """The feedback whose law ``controller`` runs (``ff``, ``lqr``, ``empc``; ``empc_lash`` -> ``empc``).
+
+    Raises
+    ------
+    ValueError
+        ``controller`` has no feedforward the law replaces (``none``, ``impc``).
+    """
+    out = {"ff": "ff", "lqr": "lqr", "empc": "empc", "empc_lash": "empc"}.get(controller)
+    if out is None:
+        raise ValueError(f"controller {controller!r}: the optimal feedforward runs under ff, lqr, empc, empc_lash")
+    return out
+
+
+def grid_ecu_law(dataset, feedback: str, i: int, j: int) -> Optional[EcuLaw]:
+    """The map's linear feedback at grid point ``(i, j)`` (None for ``ff``)."""
+    if feedback == "ff":
+        return None
+    gains = controller_gains(dataset, feedback)
+    return EcuLaw(A=np.asarray(dataset.A[i, j], float), B=np.asarray(dataset.B[i, j], float),
+                  L=np.asarray(dataset.L[i, j], float), F0=np.asarray(dataset.F0[i, j], float),
+                  K=np.asarray(gains.K[i, j], float), gamma=float(gains.gamma[i, j]))
+
+
+def _identity(train=(), held_out=()) -> ClassLaw:
+    """The rate limiter as a law: slope factor 1, one unit tap."""
+    taps = np.zeros(TAPS)
+    taps[0] = 1.0
+    return ClassLaw(1.0, taps, list(train), list(held_out), [])
+
+
+def point_law_set(config, scalars, mass: float, gear: float, ecu: Optional[EcuLaw]):
+    """The law of every class at ``(mass, gear)`` with the feedback ``ecu`` (None: the feedforward alone),
+    after the held-out choice of the module docstring.
+
+    Parameters
+    ----------
+    config : Config
+        Drivetrain, motor limits, sample time and ``feedforward.tap_bound``.
+    scalars : MapScalars or Feedforward
+        ``K_ff`` (N m^0.5/s) and ``d_min`` (N m) of the rate limiter.
+    mass, gear : float
+        kg, -.
+    ecu : EcuLaw or None
+
+    Returns
+    -------
+    laws : list of ClassLaw
+        What the point runs, one per class.
+    fitted : list of (ClassLaw or None)
+        The law as fitted (None: no feasible law, or no step in the class).
+    status : list of int
+        :data:`STATUS` per class.
+    period : float
+        The shuffle period the classes count in, s.
+    """
+    p = Drivetrain.from_config(config, mass, gear)
+    model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
+    fitted = fit_law(model, scalars.K_ff, scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
+                     optimum=False, tap_bound=config.feedforward.tap_bound, strict=False)
+    laws, status = [], []
+    for law in fitted:
+        if law is None:
+            laws.append(_identity())
+            status.append(2)
+        elif not law.held_out:
+            laws.append(_identity(law.train))
+            status.append(3)
+        elif max(law.held_out) > 1.0:
+            laws.append(_identity(law.train, law.held_out))
+            status.append(1)
+        else:
+            laws.append(law)
+            status.append(0)
+    return laws, fitted, status, shuffle_period(p)
+
+
+def law_map(dataset, progress: Optional[Callable[[int, int], None]] = None) -> dict:
+    """The law at every grid point and feedback of ``dataset`` (a MapDataset), in the sidecar layout.
+
+    ``progress(done, total)`` is called after each point and feedback.
+    """
+    config = dataset.config
+    nm, ng, nc = dataset.mass_axis.size, dataset.gear_axis.size, len(CLASS_BOUNDS) + 1
+    out = {"class_bounds": [float(b) for b in CLASS_BOUNDS], "tap_bound": config.feedforward.tap_bound,
+           "shuffle_period": np.zeros((nm, ng))}
+    for fb in FEEDBACKS:
+        out[fb] = {key: np.zeros((nm, ng, nc) + shape, dtype=np.int64 if key == "status" else float)
+                   for key, shape in _FIELDS.items()}
+    total, done = nm * ng * len(FEEDBACKS), 0
+    for i, mass in enumerate(dataset.mass_axis):
+        for j, gear in enumerate(dataset.gear_axis):
+            for fb in FEEDBACKS:
+                laws, fitted, status, period = point_law_set(config, dataset.scalars, float(mass), float(gear),
+                                                              grid_ecu_law(dataset, fb, i, j))
+                out["shuffle_period"][i, j] = period
+                arr = out[fb]
+                for k, (law, fit, st) in enumerate(zip(laws, fitted, status)):
+                    held = np.asarray(fit.held_out if fit is not None and fit.held_out else [1.0], float)
+                    arr["slope_factor"][i, j, k] = law.slope
+                    arr["taps"][i, j, k] = law.taps
+                    arr["held_out_jerk_ratio_median"][i, j, k] = float(np.median(held))
+                    arr["held_out_jerk_ratio_max"][i, j, k] = float(held.max())
+                    arr["status"][i, j, k] = st
+                done += 1
+                if progress is not None:
+                    progress(done, total)
+    return out
+
+
+def parse_law_map(data, grid: tuple, source: str) -> dict:
+    """The ``feedforward_law`` of a sidecar, every array checked (shape, finite, status codes).
+
+    Parameters
+    ----------
+    data : dict
+        As written (JSON-decoded).
+    grid : (int, int)
+        ``(n_mass, n_gear)`` of the map.
+    source : str
+        Named in error messages.
+
+    Raises
+    ------
+    ValueError
+        Naming the first missing key or bad value (``feedforward_law.<feedback>.<key>``).
+    """
+    where = LAW_KEY
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}: {where} is not a mapping")
+    missing = [k for k in ("class_bounds", "tap_bound", "shuffle_period", *FEEDBACKS) if k not in data]
+    if missing:
+        raise ValueError(f"{source}: {where}: missing {', '.join(missing)}")
+
+    def array(value, name, shape):
+        return checked_array(value, f"{where}.{name}", shape, source)
+
+    bounds = array(data["class_bounds"], "class_bounds", (len(CLASS_BOUNDS),))
+    if not np.array_equal(bounds, np.asarray(CLASS_BOUNDS, float)):
+        raise ValueError(f"{source}: {where}.class_bounds must be {list(CLASS_BOUNDS)} (this tool's classes), "
+                         f"got {bounds.tolist()}")
+    tb = data["tap_bound"]
+    if tb is not None and not (isinstance(tb, (int, float)) and not isinstance(tb, bool) and np.isfinite(tb) and tb > 0):
+        raise ValueError(f"{source}: {where}.tap_bound must be null or a positive number")
+    nc = len(CLASS_BOUNDS) + 1
+    out = {"class_bounds": bounds.tolist(), "tap_bound": None if tb is None else float(tb),
+           "shuffle_period": array(data["shuffle_period"], "shuffle_period", grid)}
+    if not np.all(out["shuffle_period"] > 0):
+        raise ValueError(f"{source}: {where}.shuffle_period must be positive")
+    for fb in FEEDBACKS:
+        part = data[fb]
+        if not isinstance(part, dict):
+            raise ValueError(f"{source}: {where}.{fb} is not a mapping")
+        lost = [k for k in _FIELDS if k not in part]
+        if lost:
+            raise ValueError(f"{source}: {where}.{fb}: missing {', '.join(lost)}")
+        arrs = {k: array(part[k], f"{fb}.{k}", grid + (nc,) + shape) for k, shape in _FIELDS.items()}
+        if not np.all(arrs["slope_factor"] > 0):
+            raise ValueError(f"{source}: {where}.{fb}.slope_factor must be positive")
+        if not np.all(np.isin(arrs["status"], list(STATUS))):
+            raise ValueError(f"{source}: {where}.{fb}.status must be one of {sorted(STATUS)}")
+        if not np.allclose(arrs["taps"].sum(axis=-1), 1.0, rtol=0.0, atol=1e-9):
+            raise ValueError(f"{source}: {where}.{fb}.taps: the taps of every class must sum to 1")
+        arrs["status"] = arrs["status"].astype(np.int64)
+        out[fb] = arrs
+    return out
+
+
+def map_point_laws(law: dict, controller: str, i: int, j: int):
+    """``(laws, period)``: the stored law of ``controller``'s feedback at grid point ``(i, j)``, as
+    :class:`~calib.feedforward_law.ClassLaw` per class (no figures), and the shuffle period, s."""
+    arr = law[feedback_of(controller)]
+    laws = [ClassLaw(float(arr["slope_factor"][i, j, k]), np.array(arr["taps"][i, j, k], float), [], [], [])
+            for k in range(arr["slope_factor"].shape[2])]
+    return laws, float(law["shuffle_period"][i, j])
+
+
+def law_map_summary(law: dict) -> list[str]:
+    """One line per feedback: classes keeping a law, and the held-out jerk ratio of the stored laws."""
+    lines = []
+    for fb in FEEDBACKS:
+        arr = law[fb]
+        st = np.asarray(arr["status"])
+        kept = st == 0
+        counts = ", ".join(f"{int(np.sum(st == code))} {name}" for code, name in STATUS.items() if code and np.any(st == code))
+        if kept.any():
+            med, worst = arr["held_out_jerk_ratio_median"][kept], arr["held_out_jerk_ratio_max"][kept]
+            fig = (f"held-out jerk RMS / rate limiter's: median of medians {np.median(med):.3f}, "
+                   f"worst {worst.max():.3f}")
+        else:
+            fig = "every class keeps the rate limiter"
+        lines.append(f"{fb}: law kept in {int(kept.sum())} of {st.size} classes"
+                     + (f" (rate limiter: {counts})" if counts else "") + f"; {fig}")
+    return lines

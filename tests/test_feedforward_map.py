@@ -1,0 +1,222 @@
+"""``feedforward.kind: optimal``: the optimal feedforward's law fitted at every grid point by
+``calib sweep`` and stored in the sidecar (calib/feedforward_map.py), read back, run by
+``calib simulate`` and refitted by ``calib import-dcm``.
+
+Oracles: the law fitted for a run through the spec loop's own interpolation of the map
+(``feedforward_front.point_laws``, the path ``calib simulate`` took before the law was in the
+map), the law's definition (taps summing to 1, the rate limiter as a unit tap), and the
+sidecar rules (every bad value named, nothing accepted that is not finite).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from calib.feedforward_law import TAPS
+from calib.feedforward_map import FEEDBACKS, STATUS, parse_law_map, point_law_set
+from conftest import run_cli
+
+#: A small grid (6 points) so the law is fitted in a few seconds; the nominal 1800 kg / 8.658 is on it.
+CONFIG = {"name": "opt_van", "feedforward": {"kind": "optimal"},
+          "grid": {"mass": [1650.0, 1800.0, 2400.0], "gear_ratio": [7.5, 8.658]}}
+
+
+@pytest.fixture(scope="module")
+def optimal_map(tmp_path_factory):
+    """``(config path, map folder, sidecar data)`` of a sweep with ``feedforward.kind: optimal``."""
+    import contextlib
+    import io
+
+    from calib_cli.main import main
+
+    root = tmp_path_factory.mktemp("optimal")
+    cfg = root / "opt.yaml"
+    cfg.write_text(yaml.safe_dump(CONFIG))
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["sweep", str(cfg), "-o", str(root / "m")]) == 0
+    return cfg, root / "m", json.loads((root / "m" / "opt_van.json").read_text()), out.getvalue()
+
+
+def test_sweep_stores_a_law_per_point_feedback_and_class(optimal_map):
+    _, _, side, printed = optimal_map
+    law = side["feedforward_law"]
+    assert law["class_bounds"] == [0.5, 1.0] and law["tap_bound"] is None
+    assert np.asarray(law["shuffle_period"]).shape == (3, 2) and np.all(np.asarray(law["shuffle_period"]) > 0)
+    for fb in FEEDBACKS:
+        arr = {k: np.asarray(v) for k, v in law[fb].items()}
+        assert arr["taps"].shape == (3, 2, 3, TAPS) and arr["slope_factor"].shape == (3, 2, 3)
+        assert np.allclose(arr["taps"].sum(axis=-1), 1.0, rtol=0, atol=1e-12)
+        kept = arr["status"] == 0
+        # a law is stored only where it is no worse than the rate limiter on every held-out step ...
+        assert np.all(arr["held_out_jerk_ratio_max"][kept] <= 1.0)
+        assert np.all(arr["held_out_jerk_ratio_median"] <= arr["held_out_jerk_ratio_max"])
+        # ... and everywhere else the rate limiter itself: slope factor 1, one unit tap
+        unit = np.zeros(TAPS)
+        unit[0] = 1.0
+        assert np.all(arr["slope_factor"][~kept] == 1.0) and np.all(arr["taps"][~kept] == unit)
+        assert np.all(arr["held_out_jerk_ratio_max"][arr["status"] == 1] > 1.0)
+    # without the eMPC the law is kept in most classes and lowers the jerk (measured: median 0.77 x)
+    ff = law["ff"]
+    assert np.mean(np.asarray(ff["status"]) == 0) >= 0.5
+    assert np.median(np.asarray(ff["held_out_jerk_ratio_median"])[np.asarray(ff["status"]) == 0]) < 0.9
+    assert "feedforward law: fitted at 6 grid points" in printed and "the C loop runs the rate limiter" in printed
+    for fb in FEEDBACKS:
+        assert f"  {fb}: law kept in " in printed
+
+
+@pytest.mark.parametrize("controller", ["ff", "lqr", "empc"])
+def test_the_stored_law_is_the_fit_through_the_loops_own_blend(optimal_map, controller):
+    """At grid points the stored law equals the law fitted on the map as the spec loop interpolates it
+    (``point_laws``: the feedback taken from SpecLoop's bilinear blend at that point)."""
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.evaluation.feedforward_front import point_laws
+
+    _, folder, side, _ = optimal_map
+    ds = load_sidecar(folder / "opt_van.json")
+    arr = ds.feedforward_law[controller]
+    for i, j in ((1, 1), (2, 0)):
+        laws, period = point_laws(ds.config, ds, controller, float(ds.mass_axis[i]), float(ds.gear_axis[j]))
+        assert period == pytest.approx(ds.feedforward_law["shuffle_period"][i, j], rel=1e-15)
+        for k, law in enumerate(laws):
+            if arr["status"][i, j, k] == 0:
+                np.testing.assert_allclose(arr["taps"][i, j, k], law.taps, rtol=0, atol=1e-12)
+                assert arr["slope_factor"][i, j, k] == law.slope
+                assert arr["held_out_jerk_ratio_max"][i, j, k] == pytest.approx(max(law.held_out), rel=1e-12)
+
+
+def test_a_second_sweep_is_byte_identical(optimal_map, capsys):
+    cfg, folder, _, _ = optimal_map
+    code, out, err = run_cli(capsys, "sweep", cfg, "--check", "-o", folder)
+    assert code == 0, err
+    assert "up to date" in out
+
+
+def test_a_rate_limiter_map_has_no_law(capsys, tmp_path):
+    """The default kind writes no ``feedforward_law`` (the committed maps are such maps)."""
+    from calib.config import load_config
+
+    assert load_config(None).feedforward.kind == "rate_limiter"
+    from pathlib import Path
+
+    side = json.loads((Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json").read_text())
+    assert "feedforward_law" not in side and side["config"]["feedforward"]["kind"] == "rate_limiter"
+
+
+def _corrupt(law, path, value):
+    bad = copy.deepcopy(law)
+    node = bad
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return bad
+
+
+@pytest.mark.parametrize("path, value, named", [
+    (("ff",), KeyError, "feedforward_law: missing ff"),
+    (("lqr", "taps"), KeyError, "feedforward_law.lqr: missing taps"),
+    (("empc", "taps"), [[0.0]], "feedforward_law.empc.taps has shape"),
+    (("ff", "slope_factor", 0, 0, 0), float("nan"), "feedforward_law.ff.slope_factor holds a non-finite value"),
+    (("ff", "slope_factor", 0, 0, 0), float("inf"), "feedforward_law.ff.slope_factor holds a non-finite value"),
+    (("ff", "slope_factor", 0, 0, 0), 0.0, "feedforward_law.ff.slope_factor must be positive"),
+    (("ff", "slope_factor", 0, 0, 0), -0.0, "feedforward_law.ff.slope_factor must be positive"),
+    (("ff", "status", 0, 0, 0), 7, "feedforward_law.ff.status must be one of"),
+    (("lqr", "taps", 1, 1, 2, 0), 5.0, "feedforward_law.lqr.taps: the taps of every class must sum to 1"),
+    (("ff", "taps", 0, 0, 0, 3), "x", "feedforward_law.ff.taps is not an array of numbers"),
+    (("class_bounds",), [0.5, 2.0], "feedforward_law.class_bounds must be [0.5, 1.0]"),
+    (("tap_bound",), -1.0, "feedforward_law.tap_bound must be null or a positive number"),
+    (("tap_bound",), True, "feedforward_law.tap_bound must be null or a positive number"),
+    (("shuffle_period", 0, 0), 0.0, "feedforward_law.shuffle_period must be positive"),
+    (("shuffle_period",), [1.0], "feedforward_law.shuffle_period has shape"),
+])
+def test_a_bad_law_is_named(optimal_map, path, value, named):
+    _, _, side, _ = optimal_map
+    with pytest.raises(ValueError, match=None) as exc:
+        parse_law_map(_corrupt(side["feedforward_law"], path, value), (3, 2), "m.json")
+    assert str(exc.value).startswith("m.json: ") and named in str(exc.value), str(exc.value)
+
+
+def test_the_law_reads_back_as_written(optimal_map):
+    from calib.map_dataset import MapDataset
+    from codegen.serialize import to_plain
+    from codegen.sidecar import load_sidecar
+
+    _, folder, side, _ = optimal_map
+    ds = load_sidecar(folder / "opt_van.json")
+    again = MapDataset.from_dict(to_plain(ds.as_dict()), ds.config, "again")
+    assert to_plain(again.as_dict()) == {k: v for k, v in side.items() if k != "hash"}
+
+
+def test_a_tap_bound_below_one_over_the_taps_keeps_the_rate_limiter(default_dataset):
+    """No taps summing to 1 are each below 1/12: every class is infeasible and keeps the rate limiter."""
+    from calib.config import parse_config
+    from calib.feedforward_map import grid_ecu_law
+
+    data = yaml.safe_load(__import__("calib.config", fromlist=["x"]).default_config_text())
+    data["feedforward"]["tap_bound"] = 0.05
+    config = parse_config(data)
+    ds = default_dataset
+    laws, fitted, status, _ = point_law_set(config, ds.scalars, 1800.0, 8.658, grid_ecu_law(ds, "ff", 1, 2))
+    assert status == [2, 2, 2] and fitted == [None, None, None]
+    for law in laws:
+        assert law.slope == 1.0 and law.taps[0] == 1.0 and not np.any(law.taps[1:])
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("kind", "fast", "feedforward.kind"),
+    ("kind", None, "feedforward.kind"),
+    ("tap_bound", 0.0, "feedforward.tap_bound"),
+    ("tap_bound", -0.4, "feedforward.tap_bound"),
+    ("tap_bound", float("nan"), "feedforward.tap_bound"),
+    ("tap_bound", float("inf"), "feedforward.tap_bound"),
+    ("tap_bound", "0.4x", "feedforward.tap_bound"),
+])
+def test_bad_feedforward_settings_exit_2(capsys, tmp_path, key, value, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump({"feedforward": {key: value}}))
+    code, _, err = run_cli(capsys, "sweep", path, "-o", tmp_path / "m")
+    assert code == 2 and message in err and "Traceback" not in err, err
+    assert not (tmp_path / "m").exists()
+
+
+def test_simulate_runs_the_maps_law_and_the_c_loop_refuses_it(optimal_map, capsys, tmp_path):
+    """On an optimal map ``calib simulate`` runs the stored law by default (``source: map``, the taps of the
+    nearest grid point); ``--engine c`` without ``--feedforward rate_limiter`` is refused, nothing written."""
+    _, folder, side, _ = optimal_map
+    code, out, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
+                             "--controller", "ff", "--no-plots", "-o", tmp_path / "s")
+    assert code == 0, err
+    assert "the map's law at the grid point 1800 kg, gear 8.658" in out
+    run = json.loads((tmp_path / "s" / "feedforward.json").read_text())["runs"]["ff_optimal"]
+    assert run["source"] == "map" and run["grid_point"] == {"mass": 1800.0, "gear_ratio": 8.658}
+    for k, c in enumerate(run["classes"]):
+        assert c["taps"] == side["feedforward_law"]["ff"]["taps"][1][1][k]
+        assert c["status"] == STATUS[side["feedforward_law"]["ff"]["status"][1][1][k]]
+        assert c["training_steps"] > 0 and c["held_out_steps"] > 0
+    assert set(json.loads((tmp_path / "s" / "metrics.json").read_text())) == {"ff_optimal"}
+    code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--engine", "c", "--no-plots",
+                           "-o", tmp_path / "c")
+    assert code == 2 and "feedforward.kind optimal: the C loop runs the rate limiter only" in err
+    assert not (tmp_path / "c").exists()
+    # --controller none: nothing the law replaces, the run as it is
+    code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
+                           "--controller", "none", "--no-plots", "-o", tmp_path / "n")
+    assert code == 0, err
+    assert not (tmp_path / "n" / "feedforward.json").exists()
+
+
+def test_import_of_the_unedited_dcm_refits_the_same_law(optimal_map, capsys, tmp_path):
+    _, folder, side, _ = optimal_map
+    code, _, err = run_cli(capsys, "import-dcm", folder / "opt_van.dcm", "--map", folder / "opt_van.json",
+                           "--vehicles", "2", "-o", tmp_path / "imp")
+    assert code == 0, err
+    imported = json.loads((tmp_path / "imp" / "opt_van.json").read_text())
+    assert imported["feedforward_law"] == side["feedforward_law"]
