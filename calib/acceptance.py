@@ -51,6 +51,10 @@ CHECK_HINTS = {
     "sim_lash_impact_torque": "lower lash.impact_torque / lash.impact_torque_max",
     "sim_lash_settling_time": "raise lash.impact_torque (a faster approach) or retune controller.Q / controller.R",
     "sim_lash_gap_time": "raise lash.impact_request_min (the slowest approach) or narrow lash.plausible",
+    "sim_ff_law_jerk_ratio": ("set feedforward.kind: rate_limiter (the law is not robust on this box), bound the "
+                              "law with feedforward.tap_bound, or raise verification.max_ff_law_jerk_ratio"),
+    "sim_ff_law_delay": ("set feedforward.kind: rate_limiter (the law is not robust on this box) or raise "
+                         "verification.max_ff_law_delay"),
     "map_bands": "a table value or scalar is outside the ECU's plausible band: check the config value it comes from",
 }
 

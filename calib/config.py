@@ -426,6 +426,14 @@ class Verification(StrictModel):
     max_lash_impact_torque : float
         N m, the shaft-torque spike of ``empc_lash``'s hardest gap closing
         over the box, ``v sqrt(k J_eq)``: an absolute limit beside the ratio.
+    max_ff_law_jerk_ratio : float
+        -, maps with the optimal feedforward's law (``feedforward.kind:
+        optimal``): the worst ratio of the law's jerk RMS to the rate
+        limiter's on the same vehicle and event, over the box corners at the
+        grid's corners and nominal point, under ff, lqr and empc.
+    max_ff_law_delay : float
+        s, the same runs: the law's shaft time to demand at most this much
+        later than the rate limiter's.
     """
 
     stability_margin: Margin = 0.001
@@ -441,6 +449,8 @@ class Verification(StrictModel):
     max_lash_impact_ratio: Positive = 0.6
     max_lash_wide_ratio: Positive = 1.0
     max_lash_impact_torque: Positive = 600.0
+    max_ff_law_jerk_ratio: Positive = 1.05
+    max_ff_law_delay: Positive = 0.05
 
 
 #: Default plausibility bands: the grid's axis widened by this factor at each

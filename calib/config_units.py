@@ -58,6 +58,8 @@ CONFIG_UNITS = {
     "verification.max_lash_impact_ratio": "-",
     "verification.max_lash_wide_ratio": "-",
     "verification.max_lash_impact_torque": "N m",
+    "verification.max_ff_law_jerk_ratio": "-",
+    "verification.max_ff_law_delay": "s",
     "ecu.mass_plausible": "kg",
     "ecu.gear_plausible": "-",
     "lash.impact_torque": "N m",

@@ -47,7 +47,7 @@ traversal; ``empc_lash`` has its own traversal law for those.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -117,25 +117,82 @@ class ContactModel:
         """Responses to feedforward deviations ``V`` (samples, columns), N m: as
         :meth:`simulate_direct`, by convolution with the model's pulse response
         (the model is linear and time-invariant; cached per length).
+
+        Each output sub-step is a causal convolution of ``V`` with one pulse
+        response; all nine (four sub-steps of the acceleration and of the
+        shaft torque, the motor torque) are done with one forward transform
+        of ``V`` and the responses' transforms cached with the pulse.
         """
+        from scipy import fft
+
         V = np.atleast_2d(np.asarray(V, dtype=float).T).T
         n = V.shape[0]
         cache = self._pulses
         if n not in cache:
-            pulse = np.zeros((n, 1))
-            pulse[0] = 1.0
-            cache[n] = self.simulate_direct(pulse)
-        acc1, err1, torque1 = cache[n]
+            # Sub-step s of sample k: sum_j h[(k - j) SUBSTEPS + s] V[j], per response (n, 9).
+            resp = self._pulse(n)
+            nfft = fft.next_fast_len(2 * n - 1, real=True)
+            cache[n] = (nfft, fft.rfft(resp, nfft, axis=0), resp)
+        nfft, H, _ = cache[n]
+        out = fft.irfft(H[:, :, None] * fft.rfft(V, nfft, axis=0)[:, None, :], nfft, axis=0)[:n]  # (n, 9, m)
+        m = V.shape[1]
+        acc = out[:, :SUBSTEPS].reshape(n * SUBSTEPS, m)
+        err = out[:, SUBSTEPS:2 * SUBSTEPS].reshape(n * SUBSTEPS, m)
+        return acc, err, out[:, 2 * SUBSTEPS]
 
-        def conv(h, per):
-            # Sub-step s of sample k: sum_j h[(k - j) per + s] V[j].
-            hs = h[:, 0].reshape(n, per)
-            out = np.empty((n, per, V.shape[1]))
-            for s in range(per):
-                out[:, s, :] = _causal_convolve(hs[:, s], V)
-            return out.reshape(n * per, V.shape[1])
+    def _pulse(self, n: int) -> np.ndarray:
+        """The responses to a unit pulse at sample 0, ``(n, 9)``: the filtered acceleration and the
+        shaft output at each of the four sub-steps of every sample, then the motor torque. The
+        recursion of :meth:`simulate_direct` for one column, in plain floats (a few ms instead of a
+        NumPy call per operation; :meth:`simulate_direct` stays the reference it is tested against)."""
+        Ad, Bd, acc_row, dem_row = (np.asarray(a, dtype=float).tolist() for a in self._plant())
+        b0, b1, b2, _, a1, a2 = (float(c) for c in jerk_sos(self.ts / SUBSTEPS))
+        e, i = self.ecu, float(self.p.i)
+        if e is not None:
+            K0, K1, F0, F1, g1 = float(e.K[0]), float(e.K[1]), float(e.F0[0]), float(e.F0[1]), 1.0 + float(e.gamma)
+            (A00, A01), (A10, A11) = np.asarray(e.A, dtype=float).tolist()
+            B0, B1, L0, L1 = float(e.B[0]), float(e.B[1]), float(e.L[0]), float(e.L[1])
+        x0 = x1 = x2 = z0 = z1 = xh0 = xh1 = u_prev = 0.0
+        out = np.empty((n, 2 * SUBSTEPS + 1))
+        for k in range(n):
+            v = 1.0 if k == 0 else 0.0
+            if e is None:
+                T = v
+            else:
+                u = K0 * (F0 * v - xh0) + K1 * (F1 * v - xh1) + g1 * u_prev
+                T = v + u
+                innov = (x1 / i - x2) - xh1
+                xh0, xh1 = (A00 * xh0 + A01 * xh1 + B0 * T + L0 * innov,
+                            A10 * xh0 + A11 * xh1 + B1 * T + L1 * innov)
+                u_prev = u
+            out[k, 2 * SUBSTEPS] = T
+            for s in range(SUBSTEPS):
+                x0, x1, x2 = (Ad[0][0] * x0 + Ad[0][1] * x1 + Ad[0][2] * x2 + Bd[0] * T,
+                              Ad[1][0] * x0 + Ad[1][1] * x1 + Ad[1][2] * x2 + Bd[1] * T,
+                              Ad[2][0] * x0 + Ad[2][1] * x1 + Ad[2][2] * x2 + Bd[2] * T)
+                a = acc_row[0] * x0 + acc_row[1] * x1 + acc_row[2] * x2
+                y = b0 * a + z0
+                z0, z1 = b1 * a - a1 * y + z1, b2 * a - a2 * y
+                out[k, s] = y
+                out[k, SUBSTEPS + s] = dem_row[0] * x0 + dem_row[1] * x1 + dem_row[2] * x2
+        return out
 
-        return conv(acc1, SUBSTEPS), conv(err1, SUBSTEPS), conv(torque1, 1)
+    def shaft_at(self, x: np.ndarray, row: int, ntaps: int) -> np.ndarray:
+        """The shaft output of :meth:`simulate` at sub-step ``row`` for each of ``ntaps`` inputs, ``x``
+        delayed by 0 .. ``ntaps - 1`` samples (:func:`_delays`), N m: one row of the QP, by direct
+        sums over the pulse response instead of the whole run of every column."""
+        x = np.asarray(x, dtype=float)
+        n = x.size
+        if n not in self._pulses:
+            self.simulate(np.zeros((n, 1)))  # fills the cache
+        resp = self._pulses[n][2]
+        k, sub = divmod(int(row), SUBSTEPS)
+        h = resp[:, SUBSTEPS + sub]  # the shaft response at this sub-step, per sample of delay
+        out = np.zeros(ntaps)
+        for t in range(min(ntaps, k + 1)):
+            q = k - t  # y_t = sum_{i <= q} h[q - i] x[i]
+            out[t] = np.dot(h[q::-1], x[:q + 1])
+        return out
 
     def simulate_direct(self, V: np.ndarray):
         """Responses to feedforward deviations ``V`` (samples, columns), N m, step by step.
@@ -177,13 +234,6 @@ class ContactModel:
         return acc, err, torque
 
 
-def _causal_convolve(h: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """``y[k] = sum_{j <= k} h[k - j] V[j]`` for every column of ``V`` (the first ``len(h)`` rows)."""
-    from scipy.signal import fftconvolve
-
-    return fftconvolve(h[:, None], V, axes=0)[:V.shape[0]]
-
-
 def jerk_of(acc: np.ndarray, h: float) -> np.ndarray:
     """The metric's jerk of a filtered acceleration (``np.gradient`` along the rows), m/s^3."""
     return np.gradient(acc, h, axis=0)
@@ -202,6 +252,16 @@ def fir(taps: np.ndarray, x: np.ndarray, x0: float) -> np.ndarray:
     out = np.zeros_like(x)
     for j, w in enumerate(taps):
         out += w * np.concatenate([np.full(j, x0), x[:x.size - j]])
+    return out
+
+
+def _delays(x: np.ndarray, ntaps: int) -> np.ndarray:
+    """``(len(x), ntaps)``: column ``j`` is ``x`` delayed by ``j`` samples (zeros before), the response of
+    :func:`fir` to a unit tap ``j`` with ``x0 = 0``."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros((x.size, ntaps))
+    for j in range(ntaps):
+        out[j:, j] = x[:x.size - j]
     return out
 
 
@@ -240,19 +300,22 @@ def _qp(H, g, A, lba, uba):
 
     H = 0.5 * (H + H.T) + 1e-10 * np.trace(H) / H.shape[0] * np.eye(H.shape[0])
     # DAQP: a dense active-set solver for small QPs, silent (qpOASES prints a banner).
-    S = ca.conic("law", "daqp", {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
-                 {"error_on_fail": False})
-    r = S(h=ca.DM(H), g=ca.DM(g), a=ca.DM(A), lba=ca.DM(lba), uba=ca.DM(uba))
+    Hd, Ad = ca.DM(H), ca.DM(A)  # built once: A holds a row per sample of every step
+    S = ca.conic("law", "daqp", {"h": Hd.sparsity(), "a": Ad.sparsity()}, {"error_on_fail": False})
+    r = S(h=Hd, g=ca.DM(g), a=Ad, lba=ca.DM(lba), uba=ca.DM(uba))
     return np.array(r["x"]).ravel(), bool(S.stats()["success"])
 
 
 def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_response=None,
-             tap_bound=None):
+             tap_bound=None, corners=()):
     """The law's taps for ``cases`` (list of :class:`StepCase`): the QP of the module docstring,
     with the motor torque within ``torque_limits`` (N m) on every step; ``tap_bound`` (optional,
     a positive number, else ValueError) bounds every tap's magnitude, and with it the filter's
     noise gain (its 2-norm is at most ``tap_bound sqrt(ntaps)``; below ``1 / ntaps`` no taps
-    summing to 1 exist and the fit is infeasible).
+    summing to 1 exist and the fit is infeasible). ``corners``: ``(model, cases)`` pairs of other
+    plants (the verification box's corners) whose steps must also be within their settling band
+    at their own rate limiter's shaft time to demand (so the law is no later there either); the
+    cost stays ``model``'s.
 
     Returns ``(taps, success)``.
     """
@@ -263,7 +326,7 @@ def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_
     a_dem = model.p.demand_coefficients()[0]
     H, g, rows, lo, hi = np.zeros((ntaps, ntaps)), np.zeros(ntaps), [], [], []
     for c in cases:
-        cols = np.stack([fir(np.eye(ntaps)[j], c.rl - c.d0, 0.0) for j in range(ntaps)], 1)
+        cols = _delays(c.rl - c.d0, ntaps)
         acc, err, torque = model.simulate(cols)
         J = jerk_of(acc, h)
         dv = np.diff(np.vstack([np.zeros((1, ntaps)), cols]), axis=0)
@@ -275,6 +338,13 @@ def fit_taps(model: ContactModel, cases, torque_limits, ntaps: int = TAPS, step_
         target = a_dem * (c.d1 - c.d0)
         lo.append([target - BAND_SHARE * c.band])
         hi.append([target + BAND_SHARE * c.band])
+    for cm, ccases in corners:
+        ca_dem = cm.p.demand_coefficients()[0]
+        for c in ccases:
+            rows.append(cm.shaft_at(c.rl - c.d0, c.entry, ntaps)[None, :])
+            target = ca_dem * (c.d1 - c.d0)
+            lo.append([target - c.band])
+            hi.append([target + c.band])
     rows.append(np.ones((1, ntaps)))
     lo.append([1.0])
     hi.append([1.0])
@@ -385,15 +455,11 @@ class ClassLaw:
     optimum: list
 
 
-def _slope_cases(model, steps, K_ff, d_min, slope):
+def _slope_cases(model, steps, K_ff, d_min, slope, refs=None):
     """Step cases whose profile is the law's rate limiter (``slope K_ff``) but whose time to demand,
-    band and reference jerk are the rate limiter's at ``K_ff``."""
-    out = []
-    for d0, d1 in steps:
-        ref = step_case(model, d0, d1, K_ff, d_min)
-        ref.rl = rate_limited(d0, d1, K_ff * slope, d_min, model.ts, ref.rl.size)
-        out.append(ref)
-    return out
+    band and reference jerk are the rate limiter's at ``K_ff`` (``refs``: those cases, if computed)."""
+    refs = [step_case(model, d0, d1, K_ff, d_min) for d0, d1 in steps] if refs is None else refs
+    return [replace(ref, rl=rate_limited(ref.d0, ref.d1, K_ff * slope, d_min, model.ts, ref.rl.size)) for ref in refs]
 
 
 def law_profile(law: ClassLaw, d0: float, d1: float, K_ff: float, d_min: float, ts: float, n: int) -> np.ndarray:
@@ -403,22 +469,27 @@ def law_profile(law: ClassLaw, d0: float, d1: float, K_ff: float, d_min: float, 
 
 def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps: int = TAPS,
             bounds=CLASS_BOUNDS, slopes=SLOPE_FACTORS, optimum: bool = True, step_response=None,
-            tap_bound=None, strict: bool = True):
+            tap_bound=None, strict: bool = True, corners=()):
     """The law of every class at one grid point: for each slope factor the taps of :func:`fit_taps` on
     the class's training steps, the factor with the least training cost kept.
 
     Returns a list of :class:`ClassLaw`, one per class (``optimum``: also solve the held-out steps'
     per-step optima). ``step_response`` and ``tap_bound``: as :func:`fit_taps`. When no slope factor
     gives a feasible fit of a class (or the class has no training step), ``strict`` raises
-    ValueError, else that class's entry is None.
+    ValueError, else that class's entry is None. ``corners``: other plants' contact models (the
+    verification box's corners), on which the training steps must reach their demand no later
+    than the rate limiter does there (:func:`fit_taps`).
     """
     period = shuffle_period(model.p)
     laws = []
     for k, (train, held) in enumerate(class_steps(torque_limits[1], K_ff, d_min, period, bounds)):
         best = None
+        refs = [step_case(model, d0, d1, K_ff, d_min) for d0, d1 in train]  # the same for every slope
+        corner_refs = [(cm, [step_case(cm, d0, d1, K_ff, d_min) for d0, d1 in train]) for cm in corners]
         for slope in slopes:
-            cases = _slope_cases(model, train, K_ff, d_min, slope)
-            taps, ok = fit_taps(model, cases, torque_limits, ntaps, step_response, tap_bound)
+            cases = _slope_cases(model, train, K_ff, d_min, slope, refs)
+            at_corners = [(cm, _slope_cases(cm, train, K_ff, d_min, slope, r)) for cm, r in corner_refs]
+            taps, ok = fit_taps(model, cases, torque_limits, ntaps, step_response, tap_bound, at_corners)
             if not ok:
                 continue
             cost = [model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)) for c in cases]

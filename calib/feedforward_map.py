@@ -31,9 +31,9 @@ from calib.controllers import controller_gains
 from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, TAPS, ClassLaw, ContactModel, fit_law,
                                    shuffle_period)
 from calib.feedforward_ocp import Drivetrain, EcuLaw
-from calib.map_dataset import checked_array
+from calib.sidecar_values import checked_array
 
-__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "feedback_of", "grid_ecu_law", "point_law_set", "law_map",
+__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "feedback_of", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
            "parse_law_map", "map_point_laws", "law_map_summary"]
 
 #: Sidecar key of the law (present only in maps of ``feedforward.kind: optimal``).
@@ -80,6 +80,27 @@ def _identity(train=(), held_out=()) -> ClassLaw:
     return ClassLaw(1.0, taps, list(train), list(held_out), [])
 
 
+def box_corner_models(config, mass: float, gear: float, ecu: Optional[EcuLaw]) -> list:
+    """The contact models of the verification box's corners at ``(mass, gear)``: the vehicle's mass,
+    stiffness and damping each ``1 -/+`` its ``verification.robust_*_fraction`` (8 plants; the
+    backlash does not matter in contact), each with the point's feedback ``ecu`` (the ECU is told
+    the point's mass). The law must reach every training step's demand on each no later than the
+    rate limiter does there (:func:`calib.feedforward_law.fit_taps`): without it the law fitted on
+    the nominal plant alone was up to 0.11 s later on the stiff corners (``sim_ff_law_delay``)."""
+    from dataclasses import replace
+
+    ver, veh = config.verification, config.vehicle
+    out = []
+    for sm in (-1.0, 1.0):
+        for sk in (-1.0, 1.0):
+            for sc in (-1.0, 1.0):
+                p = Drivetrain.from_config(config, mass * (1.0 + sm * ver.robust_mass_fraction), gear)
+                p = replace(p, k=veh.k * (1.0 + sk * ver.robust_stiffness_fraction),
+                            c=veh.c * (1.0 + sc * ver.robust_damping_fraction))
+                out.append(ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu))
+    return out
+
+
 def point_law_set(config, scalars, mass: float, gear: float, ecu: Optional[EcuLaw]):
     """The law of every class at ``(mass, gear)`` with the feedback ``ecu`` (None: the feedforward alone),
     after the held-out choice of the module docstring.
@@ -108,7 +129,8 @@ def point_law_set(config, scalars, mass: float, gear: float, ecu: Optional[EcuLa
     p = Drivetrain.from_config(config, mass, gear)
     model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
     fitted = fit_law(model, scalars.K_ff, scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
-                     optimum=False, tap_bound=config.feedforward.tap_bound, strict=False)
+                     optimum=False, tap_bound=config.feedforward.tap_bound, strict=False,
+                     corners=box_corner_models(config, mass, gear, ecu))
     laws, status = [], []
     for law in fitted:
         if law is None:

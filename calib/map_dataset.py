@@ -16,10 +16,12 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from calib.sidecar_values import checked_array
+
 from calib.config import Config
 from calib.controllers import controller_gains
 
-__all__ = ["checked_array", "TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset",
+__all__ = ["TABLE_KEYS", "RADIUS_KEYS", "SCALAR_KEYS", "SIDECAR_KEYS", "MapScalars", "MapTables", "MapDataset",
            "ROUNDING_TOLERANCE", "rounding_difference"]
 
 #: Per-point design tables, in sidecar order.
@@ -156,26 +158,6 @@ class MapTables:
     lash_speed: np.ndarray
     lash_rate: np.ndarray
     scalars: MapScalars
-
-
-def checked_array(value, where: str, shape, source: str) -> np.ndarray:
-    """``value`` as a float array of ``shape`` (None: any one-dimensional), every element finite.
-
-    Raises
-    ------
-    ValueError
-        ``"<source>: <where> ..."``: not numbers, the wrong shape, or a non-finite value.
-    """
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{source}: {where} is not an array of numbers") from None
-    if (arr.ndim != 1) if shape is None else (arr.shape != shape):
-        expected = "one dimension" if shape is None else shape
-        raise ValueError(f"{source}: {where} has shape {arr.shape}, expected {expected}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{source}: {where} holds a non-finite value")
-    return arr
 
 
 @dataclass(frozen=True)

@@ -74,16 +74,8 @@ def imported_map(result, dcm_name: str):
             "changes": [c.as_dict() for c in result.changes],
         },
     }
-    out = MapDataset.from_dict(side, config, dcm_name)
-    if config.feedforward.kind == "optimal":
-        # The law is fitted on the tables it runs with: an edited gain, observer or K_ff moves it.
-        from dataclasses import replace
-
-        from calib.feedforward_map import law_map
-        from calib_cli.progress import ProgressBar
-
-        out = replace(out, feedforward_law=law_map(out, ProgressBar("import feedforward law")))
-    return out
+    # result.edited holds the law fitted on the edited tables (verify_dcm), which its checks verified.
+    return MapDataset.from_dict(side, config, dcm_name)
 
 
 def run(args) -> int:

@@ -220,3 +220,91 @@ def test_import_of_the_unedited_dcm_refits_the_same_law(optimal_map, capsys, tmp
     assert code == 0, err
     imported = json.loads((tmp_path / "imp" / "opt_van.json").read_text())
     assert imported["feedforward_law"] == side["feedforward_law"]
+
+
+def test_the_gate_verifies_the_law_and_refuses_one_it_does_not_meet(optimal_map, capsys, tmp_path):
+    """The sweep's gate runs the law's robust checks: the written map records them passing at the default
+    limits (measured: jerk ratio 1, the rate limiter's own where a class keeps it; delay 0.0025 s); with
+    stricter limits than the law meets the sweep names both checks, says what to change and writes nothing."""
+    _, _, side, _ = optimal_map
+    gate = {c["name"]: c for c in side["verification"]["gate"]["checks"]}
+    assert gate["sim_ff_law_jerk_ratio"]["passed"] and gate["sim_ff_law_delay"]["passed"]
+    assert gate["sim_ff_law_jerk_ratio"]["limit"] == "<= 1.05" and gate["sim_ff_law_delay"]["limit"] == "<= 0.05 s"
+    assert gate["sim_ff_law_jerk_ratio"]["value"] <= 1.0 + 1e-9 and 0.0 < gate["sim_ff_law_delay"]["value"] <= 0.01
+    strict = dict(CONFIG, verification={"max_ff_law_jerk_ratio": 0.9, "max_ff_law_delay": 0.001})
+    path = tmp_path / "strict.yaml"
+    path.write_text(yaml.safe_dump(strict))
+    code, _, err = run_cli(capsys, "sweep", path, "-o", tmp_path / "m")
+    assert code == 1 and not (tmp_path / "m").exists()
+    assert "map verification failed: sim_ff_law_" in err and "nothing written" in err
+    assert "to change: sim_ff_law_jerk_ratio: set feedforward.kind: rate_limiter" in err
+    assert "to change: sim_ff_law_delay: " in err
+
+
+def test_the_law_check_of_a_rate_limiter_law_finds_the_rate_limiter(optimal_map):
+    """A law that is the rate limiter in every class (slope 1, one unit tap) runs exactly as the rate limiter
+    over the whole box: jerk ratio 1 and no delay, so the check compares the two runs vehicle by vehicle."""
+    from dataclasses import replace
+
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.evaluation.sim_checks import ff_law_checks, gate_shuffle_hz
+    from firmware_sim.vehicle.scenario import load_scenario
+
+    _, folder, _, _ = optimal_map
+    ds = load_sidecar(folder / "opt_van.json")
+    law = copy.deepcopy(ds.feedforward_law)
+    for fb in FEEDBACKS:
+        law[fb]["slope_factor"][...] = 1.0
+        law[fb]["taps"][...] = 0.0
+        law[fb]["taps"][..., 0] = 1.0
+    sc = load_scenario("thesis")
+    checks, summary = ff_law_checks(ds.config, replace(ds, feedforward_law=law), sc, gate_shuffle_hz(ds.config, sc))
+    by = {c.name: c for c in checks}
+    assert set(by) == {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"}
+    assert by["sim_ff_law_jerk_ratio"].value == pytest.approx(1.0, abs=1e-9)
+    assert by["sim_ff_law_delay"].value == pytest.approx(0.0, abs=1e-12)
+    assert summary["box_corners"] == 16 and len(summary["points"]) == 5 and summary["events"] == [
+        "tip_in_80", "tip_out", "tip_in_200"]
+
+
+@pytest.mark.parametrize("feedback", ["ff", "lqr"])
+def test_the_law_is_no_later_than_the_rate_limiter_on_every_box_corner(default_dataset, feedback):
+    """The fit's corner constraint, checked on the models themselves: on each of the 8 (mass, stiffness,
+    damping) corners of the verification box every training step of a kept class is within its settling
+    band at that corner's own rate-limiter shaft time to demand; and the nominal-only fit is not (the
+    constraint is what makes sim_ff_law_delay pass: 0.11 s late before it)."""
+    from calib.feedforward_law import class_steps, law_profile, step_case
+    from calib.feedforward_map import box_corner_models, grid_ecu_law
+
+    ds = default_dataset
+    config, sc = ds.config, ds.scalars
+    ecu = grid_ecu_law(ds, feedback, 1, 2)  # 1800 kg, gear 8.658
+    laws, _, status, period = point_law_set(config, sc, 1800.0, 8.658, ecu)
+    corners = box_corner_models(config, 1800.0, 8.658, ecu)
+    assert len(corners) == 8
+    n = 300
+    for k, (train, _) in enumerate(class_steps(config.motor.torque_max, sc.K_ff, sc.d_min, period)):
+        if status[k] != 0:
+            continue
+        for cm in corners:
+            a_dem = cm.p.demand_coefficients()[0]
+            for d0, d1 in train:
+                ref = step_case(cm, d0, d1, sc.K_ff, sc.d_min)
+                _, err, _ = cm.simulate((law_profile(laws[k], d0, d1, sc.K_ff, sc.d_min, sc.ts, n) - d0)[:, None])
+                assert abs(err[ref.entry, 0] - a_dem * (d1 - d0)) <= ref.band * (1 + 1e-9), (k, d0, d1)
+    # the nominal-only fit misses the band on some corner: the constraint is not idle
+    from calib.feedforward_law import ContactModel, START_SPEED, fit_law
+    from calib.feedforward_ocp import Drivetrain
+
+    p = Drivetrain.from_config(config, 1800.0, 8.658)
+    plain = fit_law(ContactModel(p, sc.ts, START_SPEED / p.r_w, ecu), sc.K_ff, sc.d_min,
+                    (config.motor.torque_min, config.motor.torque_max), optimum=False)
+    late = 0
+    for k, (train, _) in enumerate(class_steps(config.motor.torque_max, sc.K_ff, sc.d_min, period)):
+        for cm in corners:
+            a_dem = cm.p.demand_coefficients()[0]
+            for d0, d1 in train:
+                ref = step_case(cm, d0, d1, sc.K_ff, sc.d_min)
+                _, err, _ = cm.simulate((law_profile(plain[k], d0, d1, sc.K_ff, sc.d_min, sc.ts, n) - d0)[:, None])
+                late += abs(err[ref.entry, 0] - a_dem * (d1 - d0)) > ref.band
+    assert late > 0

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from calib.feedforward_law import law_profile, step_class
+from calib.feedforward_law import law_profile, rate_limited, step_class
 from firmware_sim.ecu.law_loop import LAW_CONTROLLERS, LawLoop
 from firmware_sim.ecu.spec_loop import FLAG_FAULT, MAX_MOTOR_SPEED, MAX_WHEEL_SPEED, SpecLoop
 from firmware_sim.evaluation.feedforward_front import fitted_law_loop, nearest_grid_point
@@ -39,7 +39,8 @@ def _laws(loop):
     """The ClassLaw-like (slope, taps) of a LawLoop, to build another loop with the same law."""
     from types import SimpleNamespace
 
-    return [SimpleNamespace(slope=s, taps=t) for s, t in zip(loop._slopes, loop._taps)]
+    n = loop._reversal  # the rows after the classes' are the reversals' rate limiter
+    return [SimpleNamespace(slope=s, taps=t) for s, t in zip(loop._slopes[:n], loop._taps[:n])]
 
 
 @pytest.mark.parametrize("d0, d1", [(10.0, 80.0), (80.0, -20.0), (-20.0, 200.0), (0.0, 5.0), (150.0, 140.0),
@@ -55,9 +56,13 @@ def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
     for _ in range(n):
         out, state = loop.step(state, [0.0], [0.0], [d1], [MASS], [GEAR])
         got.append(out.d_ff[0])
-    cls = step_class(d0, d1, sc.K_ff, sc.d_min, loop._period)
-    law = _laws(loop)[cls]
-    want = np.clip(law_profile(law, d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
+    if d0 * d1 < 0:
+        # a reversal (through the gap): the rate limiter itself, not a class's law
+        want = np.clip(rate_limited(d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
+    else:
+        cls = step_class(d0, d1, sc.K_ff, sc.d_min, loop._period)
+        law = _laws(loop)[cls]
+        want = np.clip(law_profile(law, d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * max(abs(d0), abs(d1), 1.0))
     assert np.all((np.array(got) >= sc.torque_min) & (np.array(got) <= sc.torque_max))
     assert got[-1] == pytest.approx(d1, abs=1e-9)  # the taps sum to 1: the law ends at the request
@@ -68,7 +73,11 @@ def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
     for _ in range(n):
         o, s = rl.step(s, [0.0], [0.0], [d1], [MASS], [GEAR])
         plain.append(o.d_ff[0])
-    assert np.abs(np.array(got) - np.array(plain)).max() > 1e-3 * abs(d1 - d0)
+    gap = np.abs(np.array(got) - np.array(plain)).max()
+    if d0 * d1 < 0:
+        assert gap <= 1e-12 * max(abs(d0), abs(d1))  # a reversal: the spec's own rate limiter, to rounding
+    else:
+        assert gap > 1e-3 * abs(d1 - d0)
 
 
 EDGES = [0.0, -0.0, 5e-324, -5e-324, 1e-40, 1e-20, 1e30, -1e30, 1e308, -1e308, math.nan, math.inf, -math.inf]

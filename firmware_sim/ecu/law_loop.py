@@ -55,6 +55,12 @@ class LawLoop(SpecLoop):
     point is the spec's (from the rate limiter, then half the step left to
     the law's ``d_ff``).
 
+    A step whose request has the other sign than ``r`` (a reversal, through
+    the backlash gap) runs the rate limiter itself (slope factor 1, one unit
+    tap): the law is fitted on steps in contact only, and through the gap it
+    was measured worse than the rate limiter over the verification box (up
+    to 1.11 x the jerk RMS: docs/optimal_feedforward.md, "The law in the map").
+
     The class is chosen whenever the request changes, so a request that
     changes every sample (a pedal ramp, noise) is a run of small steps in
     class 0; the taps of every class amplify such a signal (their 2-norm is
@@ -72,8 +78,12 @@ class LawLoop(SpecLoop):
             raise ValueError(f"LawLoop: period must be a positive number of seconds (got {period!r})")
         super().__init__(tables, controller)
         self._period = float(period)
-        self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws])
-        self._slopes = np.array([float(law.slope) for law in laws])
+        # The classes' laws, then the rate limiter for reversals (index len(laws)).
+        unit = np.zeros(np.asarray(laws[0].taps).size)
+        unit[0] = 1.0
+        self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws] + [unit])
+        self._slopes = np.array([float(law.slope) for law in laws] + [1.0])
+        self._reversal = len(laws)
         self._restarting = False
         self._held = np.zeros(0, dtype=bool)
 
@@ -118,7 +128,9 @@ class LawLoop(SpecLoop):
         sc = self.tables.scalars
         changed = ~(d == self._d_prev)  # d_prev is NaN after a restart: the class is chosen again
         if changed.any():
-            self._cls = np.where(changed, step_classes(self._r, d, sc.K_ff, sc.d_min, self._period), self._cls)
+            cls = np.where(np.sign(self._r) * np.sign(d) < 0, self._reversal,
+                           step_classes(self._r, d, sc.K_ff, sc.d_min, self._period))
+            self._cls = np.where(changed, cls, self._cls)
         self._d_prev = d.copy()
         step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
         self._r = np.clip(d, self._r - step, self._r + step)

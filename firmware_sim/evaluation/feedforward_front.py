@@ -25,7 +25,7 @@ from typing import Optional
 import numpy as np
 
 from calib.feedforward_law import CLASS_BOUNDS, START_SPEED, ContactModel, class_steps, fit_law, shuffle_period
-from calib.feedforward_map import STATUS, feedback_of, grid_ecu_law, map_point_laws, point_law_set
+from calib.feedforward_map import STATUS, box_corner_models, feedback_of, grid_ecu_law, map_point_laws, point_law_set
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
 from firmware_sim.closed_loop.metrics import event_metrics
@@ -246,17 +246,21 @@ def _held_out(fit):
     return {"median": float(np.median(held)), "max": float(held.max())}
 
 
-def point_laws(config, dataset, controller: str, mass: float, gear: float, step_response=None, tap_bound=None):
+def point_laws(config, dataset, controller: str, mass: float, gear: float, step_response=None, tap_bound=None,
+               robust: bool = True):
     """The compact law of every class at ``(mass, gear)`` (:func:`calib.feedforward_law.fit_law`, no
-    per-step optima) on the contact model with the map's observer, gain and filter there (the LQR's for
-    ``lqr``, the eMPC's otherwise; none for ``ff``), and the shuffle period its classes count in (s).
+    per-step optima) on the contact model with the map's observer, gain and filter there as the spec
+    loop blends them (the LQR's for ``lqr``, the eMPC's otherwise; none for ``ff``), and the shuffle
+    period its classes count in (s). ``robust``: no later than the rate limiter on the verification
+    box's corners too, as ``calib sweep`` fits it (:func:`calib.feedforward_map.box_corner_models`).
     ``step_response`` and ``tap_bound``: as :func:`calib.feedforward_law.fit_taps`."""
     tables = dataset.tables("lqr" if controller == "lqr" else "empc")
     p = Drivetrain.from_config(config, mass, gear)
-    model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w,
-                         None if controller == "ff" else ecu_law(tables, mass, gear))
+    ecu = None if controller == "ff" else ecu_law(tables, mass, gear)
+    model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
     laws = fit_law(model, tables.scalars.K_ff, tables.scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
-                   optimum=False, step_response=step_response, tap_bound=tap_bound)
+                   optimum=False, step_response=step_response, tap_bound=tap_bound,
+                   corners=box_corner_models(config, mass, gear, ecu) if robust else ())
     return laws, shuffle_period(p)
 
 

@@ -9,7 +9,7 @@ EDITED.dcm`` and ``calib report`` all call :func:`verification`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -114,8 +114,9 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None, law_pro
         Record that the map is written although it failed.
     progress : callable, optional
     law_progress : callable, optional
-        Progress of the optimal-feedforward fit (``feedforward.kind: optimal``), which runs
-        only for a map that is written (it passed, or ``allow_unstable``).
+        Progress of the optimal-feedforward fit (``feedforward.kind: optimal``: the law at
+        every grid point, before the checks, which verify it too; not for a map whose
+        design is unstable).
 
     Returns
     -------
@@ -127,7 +128,6 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None, law_pro
         record.
     run : VerifyRun
     """
-    from dataclasses import replace
 
     from calib.acceptance import failed
     from calib.sweep import map_dataset
@@ -135,13 +135,17 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None, law_pro
 
     scenario = load_scenario(GATE_SCENARIO)
     dataset = map_dataset(result, allow_unstable=allow_unstable)
+    # The optimal feedforward's law is part of what the gate verifies; it depends on the
+    # contact tables only, which the approach choice below leaves as they are.
+    law = _feedforward_law(dataset, law_progress) if result.ok else None
+    dataset = replace(dataset, feedforward_law=law)
     run = verification(dataset, "calib sweep", scenario, None, progress)
     approach = None
     if result.config.lash.approach_scale == "auto" and result.ok:
         # The vehicle's own approach speed (approach_design): the gate's run
         # is the first try; a slower factor, if needed, is verified again.
         result, approach = resolve_approach(result, scenario, run.checks)
-        dataset = map_dataset(result, allow_unstable=allow_unstable)
+        dataset = replace(map_dataset(result, allow_unstable=allow_unstable), feedforward_law=law)
         if approach["scale"] != APPROACH_LADDER[0]:
             run = verification(dataset, "calib sweep", scenario, None, progress)
         else:  # the same tables: only the config (and so the hash) now records the factor
@@ -157,12 +161,16 @@ def release_gate(result, *, allow_unstable: bool = False, progress=None, law_pro
                               for c in run.checks]}
     if approach is not None:
         ver["lash_approach"] = approach
-    dataset = replace(dataset, verification=ver)
-    if dataset.config.feedforward.kind == "optimal" and (passed or allow_unstable):
-        from calib.feedforward_map import law_map
+    return replace(dataset, verification=ver), run
 
-        dataset = replace(dataset, feedforward_law=law_map(dataset, law_progress))
-    return dataset, run
+
+def _feedforward_law(dataset, progress=None):
+    """The map's optimal-feedforward law (``feedforward.kind: optimal``), else None."""
+    if dataset.config.feedforward.kind != "optimal":
+        return None
+    from calib.feedforward_map import law_map
+
+    return law_map(dataset, progress)
 
 
 def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = False):
@@ -180,7 +188,6 @@ def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = Fa
         Its ``verification`` the sweep's stability record (plus
         ``lash_approach`` where ``auto`` was resolved).
     """
-    from dataclasses import replace
 
     from calib.sweep import map_dataset, sweep
     from firmware_sim.vehicle.scenario import load_scenario
@@ -188,10 +195,12 @@ def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = Fa
     result = sweep(config, allow_large=allow_large)
     # An unstable design fails the gate whatever its approach: nothing to choose.
     if config.lash.approach_scale != "auto" or not result.ok:
-        return result, map_dataset(result, allow_unstable=allow_unstable)
+        dataset = map_dataset(result, allow_unstable=allow_unstable)
+        return result, replace(dataset, feedforward_law=_feedforward_law(dataset) if result.ok else None)
     result, approach = resolve_approach(result, load_scenario(GATE_SCENARIO))
     dataset = map_dataset(result, allow_unstable=allow_unstable)
-    return result, replace(dataset, verification={**dataset.verification, "lash_approach": approach})
+    return result, replace(dataset, verification={**dataset.verification, "lash_approach": approach},
+                           feedforward_law=_feedforward_law(dataset))
 
 
 @dataclass
@@ -275,5 +284,10 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> 
         dataset = MapDataset.from_dict(edited, config, str(dcm_path))
     except ValueError as exc:
         raise CalibError(str(exc)) from None
+    # The law is fitted on the tables it runs with (an edited gain, observer or K_ff moves it): the
+    # edited map is verified, and imported, with its own.
+    dataset = replace(dataset, feedforward_law=_feedforward_law(dataset))
+    if dataset.feedforward_law is not None:
+        edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)
     return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])

@@ -33,7 +33,8 @@ from firmware_sim.ecu.stacked_loop import StackedLoop
 from firmware_sim.evaluation import side_process
 
 __all__ = ["gate_shuffle_hz", "SimulationChecks", "simulation_checks", "lash_checks", "reversal_scenarios", "LIMITED_METRICS",
-           "LASH_CHECKS", "GapWatch", "lash_points", "lash_vehicles", "wide_factors"]
+           "LASH_CHECKS", "GapWatch", "lash_points", "lash_vehicles", "wide_factors", "FF_LAW_CHECKS",
+           "ff_law_checks"]
 
 #: (check name, metric, verification limit key, limit format): what the batch run checks.
 LIMITED_METRICS = (
@@ -128,7 +129,10 @@ def simulation_checks(config: Config, dataset: MapDataset, scenario: Scenario, n
     summary = {"scenario": scenario.name, "controller": "empc", "n_vehicles": n_vehicles, "seed": ver.seed,
                "sensors": config.sensors.preset,
                "assumed_mass": float(m0), "gear_ratio": float(i0), "worst": worst, "lash": lash_summary}
-    return SimulationChecks(checks + lash, summary, res)
+    law = []
+    if dataset.feedforward_law is not None:
+        law, summary["feedforward_law"] = ff_law_checks(config, dataset, scenario, hz)
+    return SimulationChecks(checks + lash + law, summary, res)
 
 
 def _scenario_point(config: Config, scenario: Scenario):
@@ -405,4 +409,111 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_rando
                          "by_sensors": {s: (None if worst[(name, s)][1] is None else
                                             {"value": float(worst[(name, s)][0]), **worst[(name, s)][1]})
                                         for s in settings}}
+    return checks, summary
+
+
+#: Checks of the optimal feedforward's law (pinned names), in report order: only in maps that hold one.
+FF_LAW_CHECKS = ("sim_ff_law_jerk_ratio", "sim_ff_law_delay")
+#: The controllers whose law the check runs, one per feedback of calib.feedforward_map.FEEDBACKS.
+FF_LAW_CONTROLLERS = ("ff", "lqr", "empc")
+
+
+def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: float):
+    """The robust checks of the map's optimal-feedforward law (``feedforward_law``).
+
+    Every event of ``scenario`` (:func:`event_parts`) runs, at every point of
+    :func:`lash_points` (the grid's corners and the nominal point) and on the
+    16 corners of the verification box there (:func:`box_corner_factors`:
+    mass, stiffness, damping, backlash), each controller of
+    :data:`FF_LAW_CONTROLLERS` twice: with the rate limiter (the spec loop)
+    and with the map's law at that grid point (:class:`~firmware_sim.ecu.law_loop.LawLoop`),
+    the ECU told the point's mass and gear ratio, with the config's sensors.
+    Checks, over every controller, point, corner and event:
+
+    ``sim_ff_law_jerk_ratio``
+        The law's jerk RMS over the rate limiter's on the same vehicle and
+        event, at most ``verification.max_ff_law_jerk_ratio``.
+    ``sim_ff_law_delay``
+        The law's shaft time to demand minus the rate limiter's (s; a
+        demand the rate limiter reaches and the law does not counts as
+        infinite), at most ``verification.max_ff_law_delay``.
+
+    Returns
+    -------
+    checks : list of Check
+        In :data:`FF_LAW_CHECKS` order.
+    summary : dict
+        The runs' description, and per check its worst case with controller,
+        event and vehicle.
+    """
+    from calib.feedforward_map import map_point_laws
+    from firmware_sim.ecu.law_loop import LawLoop
+
+    ver, veh = config.verification, config.vehicle
+    parts = event_parts(scenario)
+    points = lash_points(config)
+    corners = box_corner_factors(config)
+    nc = len(corners)
+    index = [(int(np.argmin(np.abs(dataset.mass_axis - m))), int(np.argmin(np.abs(dataset.gear_axis - g))))
+             for m, g in points]
+    worst = {name: (-np.inf, None) for name in FF_LAW_CHECKS}
+    ts = config.controller.ts
+    groups = {}
+    for part in parts:
+        groups.setdefault(part.duration, []).append(part)
+    for group in groups.values():
+        G = len(group)
+        # Batch order: controller, then the rate limiter's block (every point) and each point's law block,
+        # then the event part, then the box corner.
+        rows, loops = [], []
+        for ctl in FF_LAW_CONTROLLERS:
+            tables = dataset.tables(ctl)
+            loops.append((SpecLoop(tables, ctl), len(points) * G * nc))
+            for (i, j) in index:
+                laws, period = map_point_laws(dataset.feedforward_law, ctl, i, j)
+                loops.append((LawLoop(tables, ctl, laws, period), G * nc))
+            for kind in ("rate_limiter", "law"):
+                for p, (mass, gear) in enumerate(points):
+                    for part in group:
+                        for fm, fk, fc, fa in corners:
+                            rows.append((ctl, kind, p, part, mass * fm, veh.k * fk, veh.c * fc, fa, mass, gear))
+        # The law blocks come point by point after the rate limiter's: the row order above matches.
+        cols = list(zip(*rows))
+        params = PlantParams.from_config(config, mass=np.array(cols[4]), gear_ratio=np.array(cols[9]),
+                                         k=np.array(cols[5]), c=np.array(cols[6]))
+        params = replace(params, alpha=params.alpha * np.array(cols[7]))
+        segments = [(part, nc) for ctl in FF_LAW_CONTROLLERS for kind in (0, 1) for _ in points for part in group]
+        runs = simulate_metrics(segments, StackedLoop(loops), HybridPlant(params, ts), hz,
+                                ecu_mass=np.array(cols[8]), ecu_gear=np.array(cols[9]), sensors=config.sensors)
+        half = len(points) * G * nc  # one controller's rate-limiter (or law) vehicles
+        for c, ctl in enumerate(FF_LAW_CONTROLLERS):
+            for r in range(half):
+                a_row, b_row = 2 * c * half + r, (2 * c + 1) * half + r
+                _, _, p, part, mass, k, cc, fa, _, gear = rows[a_row]
+                ev = part.events[0].name
+                a, b = runs[a_row][ev], runs[b_row][ev]
+                where = {"controller": ctl, "event": ev, "point": list(points[p]), "mass": float(mass),
+                         "gear_ratio": float(gear), "k": float(k), "c": float(cc), "alpha_factor": float(fa)}
+                if a["jerk_rms"]:
+                    ratio = b["jerk_rms"] / a["jerk_rms"]
+                    if ratio > worst["sim_ff_law_jerk_ratio"][0]:
+                        worst["sim_ff_law_jerk_ratio"] = (ratio, where)
+                ta, tb = a["shaft_time_to_demand"], b["shaft_time_to_demand"]
+                if ta is not None:
+                    delay = np.inf if tb is None else tb - ta
+                    if delay > worst["sim_ff_law_delay"][0]:
+                        worst["sim_ff_law_delay"] = (delay, where)
+    limits = {"sim_ff_law_jerk_ratio": (ver.max_ff_law_jerk_ratio, f"<= {ver.max_ff_law_jerk_ratio:g}"),
+              "sim_ff_law_delay": (ver.max_ff_law_delay, f"<= {ver.max_ff_law_delay:g} s")}
+    summary = {"controllers": list(FF_LAW_CONTROLLERS), "compared_with": "rate_limiter",
+               "points": [list(p) for p in points], "box_corners": nc, "sensors": config.sensors.preset,
+               "events": [p.events[0].name for p in parts]}
+    checks = []
+    for name in FF_LAW_CHECKS:
+        value, where = worst[name]
+        if where is None:
+            continue
+        limit, text = limits[name]
+        checks.append(upper_limit_check(name, value, limit, text, where))
+        summary[name] = {"value": None if not np.isfinite(value) else float(value), "limit": float(limit), **where}
     return checks, summary
