@@ -64,10 +64,9 @@ def main(argv=None) -> int:
           "samples against the ramp |")
     print("| --- | --- | --- | --- | --- | --- |")
     for ctl in ("ff", "empc", "empc_lash"):
-        makers = {"rl": lambda ctl=ctl: SpecLoop(dataset.tables(ctl), ctl),
-                  "law": lambda ctl=ctl: fitted_law_loop(config, dataset, ctl, scenario.mass or MASS,
-                                                         scenario.gear_ratio or GEAR)}
-        results, metrics = run_loops(dataset, scenario, makers)
+        loops = {"rl": SpecLoop(dataset.tables(ctl), ctl),
+                 "law": fitted_law_loop(config, dataset, ctl, scenario.mass or MASS, scenario.gear_ratio or GEAR)}
+        results, metrics = run_loops(dataset, scenario, loops)
         prev = scenario.initial_request
         for ev in scenario.events:
             direction = np.sign(ev.request - prev)
