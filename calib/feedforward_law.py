@@ -484,8 +484,15 @@ def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps
     laws = []
     for k, (train, held) in enumerate(class_steps(torque_limits[1], K_ff, d_min, period, bounds)):
         best = None
-        refs = [step_case(model, d0, d1, K_ff, d_min) for d0, d1 in train]  # the same for every slope
-        corner_refs = [(cm, [step_case(cm, d0, d1, K_ff, d_min) for d0, d1 in train]) for cm in corners]
+        try:
+            refs = [step_case(model, d0, d1, K_ff, d_min) for d0, d1 in train]  # the same for every slope
+            corner_refs = [(cm, [step_case(cm, d0, d1, K_ff, d_min) for d0, d1 in train]) for cm in corners]
+            held_refs = [step_case(model, d0, d1, K_ff, d_min) for d0, d1 in held]
+        except ValueError:  # the rate limiter itself never reaches a step's demand: nothing to hold the law to
+            if strict:
+                raise
+            laws.append(None)
+            continue
         for slope in slopes:
             cases = _slope_cases(model, train, K_ff, d_min, slope, refs)
             at_corners = [(cm, _slope_cases(cm, train, K_ff, d_min, slope, r)) for cm, r in corner_refs]
@@ -502,7 +509,7 @@ def fit_law(model: ContactModel, K_ff: float, d_min: float, torque_limits, ntaps
             raise ValueError(f"feedforward fit: no slope factor of {slopes} gives a feasible law for class {k}")
         slope, taps, cost = best
         law = ClassLaw(slope, taps, [float(np.sqrt(c)) for c in cost], [], [])
-        for c in _slope_cases(model, held, K_ff, d_min, slope):
+        for c in _slope_cases(model, held, K_ff, d_min, slope, held_refs):
             law.held_out.append(float(np.sqrt(model_jerk(model, c, c.d0 + fir(taps, c.rl - c.d0, 0.0)))))
             if optimum:
                 # c's time, band and reference jerk are the rate limiter's at K_ff (only its rl is the law's).

@@ -28,8 +28,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from calib.controllers import controller_gains
-from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, TAPS, ClassLaw, ContactModel, fit_law,
-                                   shuffle_period)
+from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, STEP_RESPONSE, TAPS, ClassLaw, ContactModel,
+                                   class_steps, fit_law, shuffle_period)
 from calib.feedforward_ocp import Drivetrain, EcuLaw
 from calib.sidecar_values import checked_array
 
@@ -42,8 +42,9 @@ LAW_KEY = "feedforward_law"
 FEEDBACKS = ("ff", "lqr", "empc")
 #: ``status`` of a class at a point: the fitted law is stored (0), or the rate limiter is, because the
 #: law's jerk is above the rate limiter's on a held-out step (1), no slope factor gives a feasible law
-#: (2), or the class holds no step at this point (3).
-STATUS = {0: "law", 1: "worse on a held-out step", 2: "infeasible", 3: "no steps"}
+#: or the rate limiter itself never reaches a step's demand (2), or the class holds no held-out step
+#: to try a law on (3: fewer than two steps at this point).
+STATUS = {0: "law", 1: "worse on a held-out step", 2: "infeasible", 3: "no held-out step"}
 #: Per-feedback arrays and their trailing shapes after (n_mass, n_gear, classes).
 _FIELDS = {"slope_factor": (), "taps": (TAPS,), "held_out_jerk_ratio_median": (), "held_out_jerk_ratio_max": (),
            "status": ()}
@@ -131,14 +132,15 @@ def point_law_set(config, scalars, mass: float, gear: float, ecu: Optional[EcuLa
     fitted = fit_law(model, scalars.K_ff, scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
                      optimum=False, tap_bound=config.feedforward.tap_bound, strict=False,
                      corners=box_corner_models(config, mass, gear, ecu))
+    steps = class_steps(config.motor.torque_max, scalars.K_ff, scalars.d_min, shuffle_period(p))
     laws, status = [], []
-    for law in fitted:
-        if law is None:
+    for law, (_, held) in zip(fitted, steps):
+        if not held:
+            laws.append(_identity(law.train if law is not None else ()))
+            status.append(3)
+        elif law is None:
             laws.append(_identity())
             status.append(2)
-        elif not law.held_out:
-            laws.append(_identity(law.train))
-            status.append(3)
         elif max(law.held_out) > 1.0:
             laws.append(_identity(law.train, law.held_out))
             status.append(1)
@@ -235,6 +237,19 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
         if not np.allclose(arrs["taps"].sum(axis=-1), 1.0, rtol=0.0, atol=1e-9):
             raise ValueError(f"{source}: {where}.{fb}.taps: the taps of every class must sum to 1")
         arrs["status"] = arrs["status"].astype(np.int64)
+        kept = arrs["status"] == 0
+        unit = np.zeros(TAPS)
+        unit[0] = 1.0
+        if not (np.all(arrs["slope_factor"][~kept] == 1.0) and np.all(arrs["taps"][~kept] == unit)):
+            raise ValueError(f"{source}: {where}.{fb}: a class whose status is not 0 must hold the rate limiter "
+                             "(slope_factor 1, taps [1, 0, ...])")
+        partial = np.cumsum(arrs["taps"][kept], axis=-1)[..., :-1]
+        lo, hi = STEP_RESPONSE
+        if not np.all((partial >= lo - 1e-9) & (partial <= hi + 1e-9)):
+            raise ValueError(f"{source}: {where}.{fb}.taps: the filter's step response (the taps' partial sums) "
+                             f"must stay within [{lo:g}, {hi:g}]")
+        if tb is not None and not np.all(np.abs(arrs["taps"][kept]) <= tb * (1 + 1e-9)):
+            raise ValueError(f"{source}: {where}.{fb}.taps: a tap exceeds tap_bound {tb:g}")
         out[fb] = arrs
     return out
 

@@ -298,6 +298,9 @@ class MapDataset:
         if "feedforward_law" in data:
             from calib.feedforward_map import parse_law_map
 
+            if config.feedforward.kind != "optimal":
+                raise ValueError(f"{source}: feedforward_law: present, but the map's config says feedforward.kind "
+                                 f"{config.feedforward.kind} (only an optimal map holds a law)")
             law = parse_law_map(data["feedforward_law"], grid, source)
         return cls(name=str(data["name"]), tool_version=str(data.get("tool_version", "")), config=config,
                    mass_axis=axis["mass"], gear_axis=axis["gear_ratio"], **arrays, scalars=scalars,

@@ -165,6 +165,14 @@ def run(args) -> int:
         config = dataset.config
     else:
         config = load_config(args.config)
+    if args.feedforward is None:
+        # The config's kind; an optimal map asked for on the C loop is refused rather than run with
+        # the rate limiter unannounced.
+        args.feedforward = config.feedforward.kind
+        if args.engine != "python" and args.feedforward != "rate_limiter":
+            raise ConfigError(f"feedforward.kind {args.feedforward}: the C loop runs the rate limiter only (the "
+                              "optimal feedforward's C implementation is not done); pass --feedforward rate_limiter "
+                              "to run it with the rate limiter, or --engine python")
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, config)
     if extrapolated and not args.allow_extrapolation:
@@ -175,17 +183,12 @@ def run(args) -> int:
                                      "(verification.passed is false); nothing simulated (--allow-unstable runs anyway)")
     else:
         # The tables calib sweep writes (lash.approach_scale resolved as its gate does).
-        result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable)
+        # Without the law over the whole grid (about a minute on the built-in one): an optimal run fits
+        # it at its own grid point, with the function the sweep fits every point with (the same law).
+        result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable,
+                                       law=False)
         if not result.ok and not args.allow_unstable:
             raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
-    if args.feedforward is None:
-        # The config's kind; an optimal map asked for on the C loop is refused rather than run with
-        # the rate limiter unannounced.
-        args.feedforward = config.feedforward.kind
-        if args.engine != "python" and args.feedforward != "rate_limiter":
-            raise ConfigError(f"feedforward.kind {args.feedforward}: the C loop runs the rate limiter only (the "
-                              "optimal feedforward's C implementation is not done); pass --feedforward rate_limiter "
-                              "to run it with the rate limiter, or --engine python")
     library = None
     if args.engine == "c":
         from codegen.render import render_map

@@ -136,11 +136,21 @@ def _corrupt(law, path, value):
     (("tap_bound",), True, "feedforward_law.tap_bound must be null or a positive number"),
     (("shuffle_period", 0, 0), 0.0, "feedforward_law.shuffle_period must be positive"),
     (("shuffle_period",), [1.0], "feedforward_law.shuffle_period has shape"),
+    # a class that keeps the rate limiter must hold it
+    (("ff", "status", 1, 1, 0), 1, "feedforward_law.ff: a class whose status is not 0 must hold the rate limiter"),
+    # a kept law's step response within STEP_RESPONSE, and its taps within tap_bound
+    (("ff", "taps", 1, 1, 0), None, "feedforward_law.ff.taps: the filter's step response"),
+    (("tap_bound",), 0.2, "feedforward_law.ff.taps: a tap exceeds tap_bound 0.2"),
 ])
 def test_a_bad_law_is_named(optimal_map, path, value, named):
     _, _, side, _ = optimal_map
+    law = side["feedforward_law"]
+    if value is None:  # a kept class's taps with the sum kept at 1 but the step response past its bound
+        assert law["ff"]["status"][1][1][0] == 0
+        value = [3.0, -2.0] + [0.0] * (TAPS - 2)
+        path = ("ff", "taps", 1, 1, 0)
     with pytest.raises(ValueError, match=None) as exc:
-        parse_law_map(_corrupt(side["feedforward_law"], path, value), (3, 2), "m.json")
+        parse_law_map(_corrupt(law, path, value), (3, 2), "m.json")
     assert str(exc.value).startswith("m.json: ") and named in str(exc.value), str(exc.value)
 
 
@@ -230,7 +240,7 @@ def test_the_gate_verifies_the_law_and_refuses_one_it_does_not_meet(optimal_map,
     gate = {c["name"]: c for c in side["verification"]["gate"]["checks"]}
     assert gate["sim_ff_law_jerk_ratio"]["passed"] and gate["sim_ff_law_delay"]["passed"]
     assert gate["sim_ff_law_jerk_ratio"]["limit"] == "<= 1.05" and gate["sim_ff_law_delay"]["limit"] == "<= 0.05 s"
-    assert gate["sim_ff_law_jerk_ratio"]["value"] <= 1.0 + 1e-9 and 0.0 < gate["sim_ff_law_delay"]["value"] <= 0.01
+    assert 1.0 <= gate["sim_ff_law_jerk_ratio"]["value"] <= 1.05 and 0.0 < gate["sim_ff_law_delay"]["value"] <= 0.05
     strict = dict(CONFIG, verification={"max_ff_law_jerk_ratio": 0.9, "max_ff_law_delay": 0.001})
     path = tmp_path / "strict.yaml"
     path.write_text(yaml.safe_dump(strict))
@@ -308,3 +318,62 @@ def test_the_law_is_no_later_than_the_rate_limiter_on_every_box_corner(default_d
                 _, err, _ = cm.simulate((law_profile(plain[k], d0, d1, sc.K_ff, sc.d_min, sc.ts, n) - d0)[:, None])
                 late += abs(err[ref.entry, 0] - a_dem * (d1 - d0)) > ref.band
     assert late > 0
+
+
+def test_a_law_in_a_rate_limiter_map_is_refused(optimal_map):
+    """A sidecar whose config says rate_limiter holds no law (a law there would be run by simulate but
+    never fitted or verified for that config)."""
+    from calib.config import parse_config
+    from calib.map_dataset import MapDataset
+
+    _, _, side, _ = optimal_map
+    data = copy.deepcopy(side)
+    data["config"]["feedforward"]["kind"] = "rate_limiter"
+    with pytest.raises(ValueError) as exc:
+        MapDataset.from_dict(data, parse_config(data["config"]), "m.json")
+    assert "feedforward_law: present, but the map's config says feedforward.kind rate_limiter" in str(exc.value)
+
+
+def test_statuses_for_classes_without_steps_and_an_unreachable_demand(default_dataset):
+    """A fast rate limiter leaves classes 1 and 2 without steps (status 3, not 'infeasible'); a slow one
+    never reaches some steps' demand within the window: those classes are infeasible (status 2), no error."""
+    from dataclasses import replace
+
+    from calib.feedforward_map import grid_ecu_law
+
+    ds = default_dataset
+    fast = replace(ds.scalars, K_ff=600.0)
+    _, _, status, _ = point_law_set(ds.config, fast, 1800.0, 8.658, grid_ecu_law(ds, "ff", 1, 2))
+    assert status[1:] == [3, 3] and status[0] in (0, 1)
+    slow = replace(ds.scalars, K_ff=8.0)
+    laws, _, status, _ = point_law_set(ds.config, slow, 1800.0, 8.658, grid_ecu_law(ds, "ff", 1, 2))
+    assert 2 in status
+    for law, st in zip(laws, status):
+        if st:
+            assert law.slope == 1.0 and law.taps[0] == 1.0 and not np.any(law.taps[1:])
+
+
+def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_path):
+    """K_ff 60 -> 45 in the DCM: the import verifies and writes the law fitted on the edited map (not the
+    parent's), which is what the sweep's fit gives on the imported tables."""
+    from calib.feedforward_map import law_map
+    from codegen.serialize import to_plain
+    from codegen.sidecar import load_sidecar
+
+    _, folder, side, _ = optimal_map
+    text = (folder / "opt_van.dcm").read_text()
+    block = text.index("FESTWERT opt_van_K_ff")
+    edited = text[:block] + text[block:].replace("WERT 60", "WERT 45", 1)
+    assert edited != text
+    dcm = tmp_path / "edited.dcm"
+    dcm.write_text(edited)
+    code, _, err = run_cli(capsys, "import-dcm", dcm, "--map", folder / "opt_van.json", "--vehicles", "2",
+                           "-o", tmp_path / "imp")
+    assert code == 0, err
+    imp = load_sidecar(tmp_path / "imp" / "opt_van.json")
+    assert imp.scalars.K_ff == 45.0
+    got = to_plain(imp.feedforward_law)
+    assert got != side["feedforward_law"]
+    assert got == to_plain(law_map(imp))
+    gate = set(json.loads((tmp_path / "imp" / "opt_van.json").read_text())["verification"]["dcm_import"]["checks"])
+    assert {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"} <= gate

@@ -44,7 +44,7 @@ def _laws(loop):
 
 
 @pytest.mark.parametrize("d0, d1", [(10.0, 80.0), (80.0, -20.0), (-20.0, 200.0), (0.0, 5.0), (150.0, 140.0),
-                                    (10.0, 250.0), (0.0, -250.0)])
+                                    (10.0, 250.0), (0.0, -250.0), (-50.0, 0.0), (-20.0, -0.0), (-30.0, -120.0)])
 def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
     """On a request step the loop's d_ff is calib.feedforward_law.law_profile of the step's class
     (the rate limiter at the class's slope, then the FIR filter) to rounding."""
@@ -56,8 +56,8 @@ def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
     for _ in range(n):
         out, state = loop.step(state, [0.0], [0.0], [d1], [MASS], [GEAR])
         got.append(out.d_ff[0])
-    if d0 * d1 < 0:
-        # a reversal (through the gap): the rate limiter itself, not a class's law
+    if (d0 >= 0) != (d1 >= 0):
+        # a reversal (through the gap; 0 is on the positive side): the rate limiter itself, not a class's law
         want = np.clip(rate_limited(d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
     else:
         cls = step_class(d0, d1, sc.K_ff, sc.d_min, loop._period)
@@ -74,7 +74,7 @@ def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
         o, s = rl.step(s, [0.0], [0.0], [d1], [MASS], [GEAR])
         plain.append(o.d_ff[0])
     gap = np.abs(np.array(got) - np.array(plain)).max()
-    if d0 * d1 < 0:
+    if (d0 >= 0) != (d1 >= 0):
         assert gap <= 1e-12 * max(abs(d0), abs(d1))  # a reversal: the spec's own rate limiter, to rounding
     else:
         assert gap > 1e-3 * abs(d1 - d0)

@@ -111,6 +111,11 @@ verification:
   max_lash_impact_ratio: 0.6
   max_lash_wide_ratio: 1.0
   max_lash_impact_torque: 600.0  # N m
+  # Maps with the optimal feedforward's law (feedforward.kind: optimal): over the box's
+  # corners at the grid's corners and nominal point, the law's jerk RMS at most this
+  # times the rate limiter's, and its shaft time to demand at most this much later.
+  max_ff_law_jerk_ratio: 1.05
+  max_ff_law_delay: 0.05         # s
 
 ecu:
   # Input plausibility of the ECU loop: a mass estimate or gear ratio outside

@@ -55,9 +55,10 @@ class LawLoop(SpecLoop):
     point is the spec's (from the rate limiter, then half the step left to
     the law's ``d_ff``).
 
-    A step whose request has the other sign than ``r`` (a reversal, through
-    the backlash gap) runs the rate limiter itself (slope factor 1, one unit
-    tap): the law is fitted on steps in contact only, and through the gap it
+    A step whose request is on the other side of zero than ``r`` (a
+    reversal, through the backlash gap; zero counts as the positive side,
+    as in :func:`~firmware_sim.evaluation.sim_checks.event_parts`) runs the
+    rate limiter itself (slope factor 1, one unit tap): the law is fitted on steps in contact only, and through the gap it
     was measured worse than the rate limiter over the verification box (up
     to 1.11 x the jerk RMS: docs/optimal_feedforward.md, "The law in the map").
 
@@ -128,7 +129,7 @@ class LawLoop(SpecLoop):
         sc = self.tables.scalars
         changed = ~(d == self._d_prev)  # d_prev is NaN after a restart: the class is chosen again
         if changed.any():
-            cls = np.where(np.sign(self._r) * np.sign(d) < 0, self._reversal,
+            cls = np.where((self._r >= 0.0) != (d >= 0.0), self._reversal,
                            step_classes(self._r, d, sc.K_ff, sc.d_min, self._period))
             self._cls = np.where(changed, cls, self._cls)
         self._d_prev = d.copy()

@@ -173,13 +173,16 @@ def _feedforward_law(dataset, progress=None):
     return law_map(dataset, progress)
 
 
-def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = False):
+def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = False, law: bool = True):
     """The map ``calib sweep`` would write for ``config``, without the rest of its gate.
 
     The sweep, with ``lash.approach_scale: auto`` resolved exactly as
     :func:`release_gate` resolves it (the same tries, the same choice), so
     ``calib verify CONFIG``, ``calib simulate CONFIG`` and the other
     commands that take a config run the tables the sweep writes.
+
+    ``law``: with ``feedforward.kind: optimal``, fit the law as the sweep does
+    (False: leave it out, for a caller that runs the rate limiter only).
 
     Returns
     -------
@@ -196,11 +199,11 @@ def designed_map(config, *, allow_large: bool = False, allow_unstable: bool = Fa
     # An unstable design fails the gate whatever its approach: nothing to choose.
     if config.lash.approach_scale != "auto" or not result.ok:
         dataset = map_dataset(result, allow_unstable=allow_unstable)
-        return result, replace(dataset, feedforward_law=_feedforward_law(dataset) if result.ok else None)
+        return result, replace(dataset, feedforward_law=_feedforward_law(dataset) if result.ok and law else None)
     result, approach = resolve_approach(result, load_scenario(GATE_SCENARIO))
     dataset = map_dataset(result, allow_unstable=allow_unstable)
     return result, replace(dataset, verification={**dataset.verification, "lash_approach": approach},
-                           feedforward_law=_feedforward_law(dataset))
+                           feedforward_law=_feedforward_law(dataset) if law else None)
 
 
 @dataclass

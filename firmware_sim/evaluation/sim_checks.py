@@ -414,25 +414,50 @@ def lash_checks(config: Config, dataset: MapDataset, scenario: Scenario, n_rando
 
 #: Checks of the optimal feedforward's law (pinned names), in report order: only in maps that hold one.
 FF_LAW_CHECKS = ("sim_ff_law_jerk_ratio", "sim_ff_law_delay")
-#: The controllers whose law the check runs, one per feedback of calib.feedforward_map.FEEDBACKS.
-FF_LAW_CONTROLLERS = ("ff", "lqr", "empc")
+#: The controllers whose law the check runs (empc_lash runs the eMPC's law outside the gap).
+FF_LAW_CONTROLLERS = ("ff", "lqr", "empc", "empc_lash")
+
+
+def class_parts(config, dataset, scenario: Scenario, i: int, j: int) -> list:
+    """In-contact steps of every request class of the law at grid point ``(i, j)``: of each class's
+    held-out steps (:func:`calib.feedforward_law.class_steps`) the shortest and the longest ramp, each a
+    short scenario like :func:`event_parts` (settled at the step's start, ``REVERSAL_LEAD`` s before
+    it, over the metric window), at ``scenario``'s start speed. Named ``class<k>_<d0>_<d1>``."""
+    from calib.feedforward_law import class_steps
+    from firmware_sim.closed_loop.metrics import WINDOW_MAX
+
+    law, sc = dataset.feedforward_law, dataset.scalars
+    out = []
+    steps = [held[:1] + held[-1:] for _, held in class_steps(config.motor.torque_max, sc.K_ff, sc.d_min,
+                                                               float(law["shuffle_period"][i, j]))]
+    for k, pairs in enumerate(steps):
+        for d0, d1 in dict.fromkeys(pairs):
+            name = f"class{k}_{d0:g}_{d1:g}"
+            out.append(Scenario(name=name, duration=REVERSAL_LEAD + WINDOW_MAX, initial_speed=scenario.initial_speed,
+                                initial_request=float(d0), mass=None, gear_ratio=None,
+                                events=[ScenarioEvent(name=name, time=REVERSAL_LEAD, request=float(d1))]))
+    return out
 
 
 def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: float):
     """The robust checks of the map's optimal-feedforward law (``feedforward_law``).
 
-    Every event of ``scenario`` (:func:`event_parts`) runs, at every point of
-    :func:`lash_points` (the grid's corners and the nominal point) and on the
-    16 corners of the verification box there (:func:`box_corner_factors`:
-    mass, stiffness, damping, backlash), each controller of
-    :data:`FF_LAW_CONTROLLERS` twice: with the rate limiter (the spec loop)
-    and with the map's law at that grid point (:class:`~firmware_sim.ecu.law_loop.LawLoop`),
-    the ECU told the point's mass and gear ratio, with the config's sensors.
-    Checks, over every controller, point, corner and event:
+    At every point of :func:`lash_points` (the grid's corners and the nominal
+    point), on the 16 corners of the verification box there
+    (:func:`box_corner_factors`: mass, stiffness, damping, backlash), every
+    event of ``scenario`` (:func:`event_parts`) and two in-contact steps of
+    every request class of that point's law (:func:`class_parts`) run under
+    each controller of :data:`FF_LAW_CONTROLLERS` twice: with the rate
+    limiter (the spec loop) and with the map's law at that grid point
+    (:class:`~firmware_sim.ecu.law_loop.LawLoop`), the ECU told the point's
+    mass and gear ratio, with the config's sensors. The other grid points'
+    laws are held to their held-out steps on the model and to the box's
+    corners by the fit (:mod:`calib.feedforward_map`), not run here. Checks,
+    over every controller, point, corner and step:
 
     ``sim_ff_law_jerk_ratio``
         The law's jerk RMS over the rate limiter's on the same vehicle and
-        event, at most ``verification.max_ff_law_jerk_ratio``.
+        step, at most ``verification.max_ff_law_jerk_ratio``.
     ``sim_ff_law_delay``
         The law's shaft time to demand minus the rate limiter's (s; a
         demand the rate limiter reaches and the law does not counts as
@@ -444,48 +469,49 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
         In :data:`FF_LAW_CHECKS` order.
     summary : dict
         The runs' description, and per check its worst case with controller,
-        event and vehicle.
+        step and vehicle.
     """
     from calib.feedforward_map import map_point_laws
     from firmware_sim.ecu.law_loop import LawLoop
 
     ver, veh = config.verification, config.vehicle
-    parts = event_parts(scenario)
     points = lash_points(config)
     corners = box_corner_factors(config)
     nc = len(corners)
     index = [(int(np.argmin(np.abs(dataset.mass_axis - m))), int(np.argmin(np.abs(dataset.gear_axis - g))))
              for m, g in points]
+    events = event_parts(scenario)
+    cases = [(p, part) for p, (i, j) in enumerate(index) for part in events + class_parts(config, dataset, scenario, i, j)]
     worst = {name: (-np.inf, None) for name in FF_LAW_CHECKS}
     ts = config.controller.ts
     groups = {}
-    for part in parts:
-        groups.setdefault(part.duration, []).append(part)
+    for case in cases:  # point by point within each group: a point's law loop is one block
+        groups.setdefault(case[1].duration, []).append(case)
     for group in groups.values():
-        G = len(group)
-        # Batch order: controller, then the rate limiter's block (every point) and each point's law block,
-        # then the event part, then the box corner.
+        per_point = [sum(1 for p, _ in group if p == q) for q in range(len(points))]
+        # Batch order: controller; its rate-limiter block, then its law blocks (one per point); the
+        # group's (point, step) cases; the box corners.
         rows, loops = [], []
         for ctl in FF_LAW_CONTROLLERS:
             tables = dataset.tables(ctl)
-            loops.append((SpecLoop(tables, ctl), len(points) * G * nc))
-            for (i, j) in index:
-                laws, period = map_point_laws(dataset.feedforward_law, ctl, i, j)
-                loops.append((LawLoop(tables, ctl, laws, period), G * nc))
+            loops.append((SpecLoop(tables, ctl), len(group) * nc))
+            for q, (i, j) in enumerate(index):
+                if per_point[q]:
+                    laws, period = map_point_laws(dataset.feedforward_law, ctl, i, j)
+                    loops.append((LawLoop(tables, ctl, laws, period), per_point[q] * nc))
             for kind in ("rate_limiter", "law"):
-                for p, (mass, gear) in enumerate(points):
-                    for part in group:
-                        for fm, fk, fc, fa in corners:
-                            rows.append((ctl, kind, p, part, mass * fm, veh.k * fk, veh.c * fc, fa, mass, gear))
-        # The law blocks come point by point after the rate limiter's: the row order above matches.
+                for p, part in group:
+                    mass, gear = points[p]
+                    for fm, fk, fc, fa in corners:
+                        rows.append((ctl, kind, p, part, mass * fm, veh.k * fk, veh.c * fc, fa, mass, gear))
         cols = list(zip(*rows))
         params = PlantParams.from_config(config, mass=np.array(cols[4]), gear_ratio=np.array(cols[9]),
                                          k=np.array(cols[5]), c=np.array(cols[6]))
         params = replace(params, alpha=params.alpha * np.array(cols[7]))
-        segments = [(part, nc) for ctl in FF_LAW_CONTROLLERS for kind in (0, 1) for _ in points for part in group]
+        segments = [(part, nc) for _ in FF_LAW_CONTROLLERS for _ in (0, 1) for _, part in group]
         runs = simulate_metrics(segments, StackedLoop(loops), HybridPlant(params, ts), hz,
                                 ecu_mass=np.array(cols[8]), ecu_gear=np.array(cols[9]), sensors=config.sensors)
-        half = len(points) * G * nc  # one controller's rate-limiter (or law) vehicles
+        half = len(group) * nc  # one controller's rate-limiter (or law) vehicles
         for c, ctl in enumerate(FF_LAW_CONTROLLERS):
             for r in range(half):
                 a_row, b_row = 2 * c * half + r, (2 * c + 1) * half + r
@@ -507,7 +533,7 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
               "sim_ff_law_delay": (ver.max_ff_law_delay, f"<= {ver.max_ff_law_delay:g} s")}
     summary = {"controllers": list(FF_LAW_CONTROLLERS), "compared_with": "rate_limiter",
                "points": [list(p) for p in points], "box_corners": nc, "sensors": config.sensors.preset,
-               "events": [p.events[0].name for p in parts]}
+               "events": [part.events[0].name for part in events], "class_steps": 2}
     checks = []
     for name in FF_LAW_CHECKS:
         value, where = worst[name]
