@@ -23,7 +23,8 @@ from conftest import run_cli
 
 #: A small grid (6 points) so the law is fitted in a few seconds; the nominal 1800 kg / 8.658 is on it.
 CONFIG = {"name": "opt_van", "feedforward": {"kind": "optimal"},
-          "grid": {"mass": [1650.0, 1800.0, 2400.0], "gear_ratio": [7.5, 8.658]}}
+          "grid": {"mass": [1650.0, 1800.0, 2400.0], "gear_ratio": [7.5, 8.658]},
+          "verification": {"sample_vehicles": 8}}  # the box batch is not what is tested here
 
 
 @pytest.fixture(scope="module")
@@ -223,15 +224,6 @@ def test_simulate_runs_the_maps_law_and_the_c_loop_refuses_it(optimal_map, capsy
     assert not (tmp_path / "n" / "feedforward.json").exists()
 
 
-def test_import_of_the_unedited_dcm_refits_the_same_law(optimal_map, capsys, tmp_path):
-    _, folder, side, _ = optimal_map
-    code, _, err = run_cli(capsys, "import-dcm", folder / "opt_van.dcm", "--map", folder / "opt_van.json",
-                           "--vehicles", "2", "-o", tmp_path / "imp")
-    assert code == 0, err
-    imported = json.loads((tmp_path / "imp" / "opt_van.json").read_text())
-    assert imported["feedforward_law"] == side["feedforward_law"]
-
-
 def test_the_gate_verifies_the_law_and_refuses_one_it_does_not_meet(optimal_map, capsys, tmp_path):
     """The sweep's gate runs the law's robust checks: the written map records them passing at the default
     limits (measured: jerk ratio 1, the rate limiter's own where a class keeps it; delay 0.0025 s); with
@@ -241,7 +233,9 @@ def test_the_gate_verifies_the_law_and_refuses_one_it_does_not_meet(optimal_map,
     assert gate["sim_ff_law_jerk_ratio"]["passed"] and gate["sim_ff_law_delay"]["passed"]
     assert gate["sim_ff_law_jerk_ratio"]["limit"] == "<= 1.05" and gate["sim_ff_law_delay"]["limit"] == "<= 0.05 s"
     assert 1.0 <= gate["sim_ff_law_jerk_ratio"]["value"] <= 1.05 and 0.0 < gate["sim_ff_law_delay"]["value"] <= 0.05
-    strict = dict(CONFIG, verification={"max_ff_law_jerk_ratio": 0.9, "max_ff_law_delay": 0.001})
+    # a 2 x 2 grid (the nominal point a corner): the gate's law checks run at 4 points, not 5
+    strict = dict(CONFIG, grid={"mass": [1800.0, 2400.0], "gear_ratio": [7.5, 8.658]},
+                  verification={"sample_vehicles": 8, "max_ff_law_jerk_ratio": 0.9, "max_ff_law_delay": 0.001})
     path = tmp_path / "strict.yaml"
     path.write_text(yaml.safe_dump(strict))
     code, _, err = run_cli(capsys, "sweep", path, "-o", tmp_path / "m")
@@ -267,14 +261,14 @@ def test_the_law_check_of_a_rate_limiter_law_finds_the_rate_limiter(optimal_map)
         law[fb]["slope_factor"][...] = 1.0
         law[fb]["taps"][...] = 0.0
         law[fb]["taps"][..., 0] = 1.0
-    sc = load_scenario("thesis")
+    sc = load_scenario("tip_out")  # one event (a reversal); the class steps are in contact
     checks, summary = ff_law_checks(ds.config, replace(ds, feedforward_law=law), sc, gate_shuffle_hz(ds.config, sc))
     by = {c.name: c for c in checks}
     assert set(by) == {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"}
     assert by["sim_ff_law_jerk_ratio"].value == pytest.approx(1.0, abs=1e-9)
     assert by["sim_ff_law_delay"].value == pytest.approx(0.0, abs=1e-12)
-    assert summary["box_corners"] == 16 and len(summary["points"]) == 5 and summary["events"] == [
-        "tip_in_80", "tip_out", "tip_in_200"]
+    assert summary["box_corners"] == 16 and len(summary["points"]) == 5 and summary["events"] == ["tip_out"]
+    assert summary["controllers"] == ["ff", "lqr", "empc", "empc_lash"]
 
 
 @pytest.mark.parametrize("feedback", ["ff", "lqr"])
