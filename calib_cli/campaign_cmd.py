@@ -98,12 +98,14 @@ def run(args) -> int:
     if foreign:
         raise CalibError(foreign)
     check_campaign_dir(outdir)
-    from calib_cli.inputs import load_map
+    from calib_cli.inputs import load_map, rate_limiter_note
     from campaign.spec import build_spec
     from firmware_sim.vehicle.scenario import load_scenario
 
     label = str(args.source) if args.source is not None else "built-in default"
-    spec = build_spec(load_map(args.source, "campaign"), load_scenario(args.scenario), args.distribution, args.engine,
+    dataset = load_map(args.source, "campaign", law=False)
+    rate_limiter_note(dataset.config, "calib campaign runs")
+    spec = build_spec(dataset, load_scenario(args.scenario), args.distribution, args.engine,
                       args.precision, args.sensors)
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:

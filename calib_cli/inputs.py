@@ -23,6 +23,8 @@ Only reading and deciding here; the loaders stay where they are
 
 from __future__ import annotations
 
+import sys
+
 import json
 from pathlib import Path
 from typing import Optional
@@ -183,8 +185,10 @@ def source_kind(path, command: str, accepts=MAP_INPUTS) -> str:
     raise _refuse(path, what, command, accepts)
 
 
-def load_map(path, command: str, allow_large: bool = False):
-    """The map of a sidecar, or the map a config (or None, the default) sweeps to.
+def load_map(path, command: str, allow_large: bool = False, law: bool = True):
+    """The map of a sidecar, or the map a config (or None, the default) sweeps to
+    (``law``: with the optimal feedforward's law of ``feedforward.kind: optimal``, as the
+    sweep writes it; False for a command that runs the rate limiter only).
 
     Returns
     -------
@@ -200,4 +204,13 @@ def load_map(path, command: str, allow_large: bool = False):
     from firmware_sim.evaluation.map_checks import designed_map
 
     # The tables calib sweep writes (lash.approach_scale resolved as its gate does).
-    return designed_map(load_config(path), allow_large=allow_large, allow_unstable=True)[1]
+    return designed_map(load_config(path), allow_large=allow_large, allow_unstable=True, law=law)[1]
+
+
+def rate_limiter_note(config, subject: str) -> None:
+    """On stderr, for a map of ``feedforward.kind: optimal``: ``subject`` (e.g. ``"calib campaign runs"``)
+    the rate limiter, as the law runs in ``calib simulate``'s Python engine only: the law is never
+    replaced unannounced."""
+    if config.feedforward.kind == "optimal":
+        print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter (the optimal "
+              "feedforward's law runs in calib simulate's Python engine only)", file=sys.stderr)

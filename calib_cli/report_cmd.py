@@ -123,6 +123,9 @@ def run(args) -> int:
     check_vehicles(args.vehicles)
     verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"), keep_batch=True)
     checks, verify = verified.checks, verified.report
+    from calib_cli.inputs import rate_limiter_note
+
+    rate_limiter_note(config, "calib report's responses run")
     metrics, response_figures, traversal_figures = _responses(dataset, scenario)
     inputs = ReportInputs(
         dataset=dataset,

@@ -371,3 +371,26 @@ def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_
     assert got == to_plain(law_map(imp))
     gate = set(json.loads((tmp_path / "imp" / "opt_van.json").read_text())["verification"]["dcm_import"]["checks"])
     assert {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"} <= gate
+
+
+def test_commands_that_run_the_rate_limiter_say_so(optimal_map, default_config, capsys):
+    """calib campaign, sil and report run the rate limiter on an optimal map: one note on stderr (nothing
+    for a rate-limiter map)."""
+    from calib_cli.inputs import rate_limiter_note
+    from codegen.sidecar import load_sidecar
+
+    _, folder, _, _ = optimal_map
+    rate_limiter_note(load_sidecar(folder / "opt_van.json").config, "calib campaign runs")
+    err = capsys.readouterr().err
+    assert err == ("calib: note: feedforward.kind optimal: calib campaign runs the rate limiter (the optimal "
+                   "feedforward's law runs in calib simulate's Python engine only)\n")
+    rate_limiter_note(default_config, "calib campaign runs")
+    assert capsys.readouterr().err == ""
+    import inspect
+
+    import calib_cli.campaign_cmd as campaign
+    import calib_cli.report_cmd as report
+    import calib_cli.sil_cmd as sil
+
+    for module in (campaign, sil, report):
+        assert "rate_limiter_note(" in inspect.getsource(module.run), module.__name__
