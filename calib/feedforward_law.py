@@ -462,6 +462,13 @@ def _slope_cases(model, steps, K_ff, d_min, slope, refs=None):
     return [replace(ref, rl=rate_limited(ref.d0, ref.d1, K_ff * slope, d_min, model.ts, ref.rl.size)) for ref in refs]
 
 
+def rate_limiter_law(ntaps: int = TAPS) -> ClassLaw:
+    """The rate limiter itself as a law: slope factor 1 and one unit tap (no figures)."""
+    taps = np.zeros(ntaps)
+    taps[0] = 1.0
+    return ClassLaw(1.0, taps, [], [], [])
+
+
 def law_profile(law: ClassLaw, d0: float, d1: float, K_ff: float, d_min: float, ts: float, n: int) -> np.ndarray:
     """The law's d_ff (N m per sample) for a request step d0 -> d1 at sample 0."""
     return d0 + fir(law.taps, rate_limited(d0, d1, K_ff * law.slope, d_min, ts, n) - d0, 0.0)

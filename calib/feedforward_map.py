@@ -29,11 +29,11 @@ import numpy as np
 
 from calib.controllers import controller_gains
 from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, STEP_RESPONSE, TAPS, ClassLaw, ContactModel,
-                                   class_steps, fit_law, shuffle_period)
+                                   class_steps, fit_law, rate_limiter_law, shuffle_period)
 from calib.feedforward_ocp import Drivetrain, EcuLaw
 from calib.sidecar_values import checked_array
 
-__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "feedback_of", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
+__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
            "parse_law_map", "map_point_laws", "law_map_summary"]
 
 #: Sidecar key of the law (present only in maps of ``feedforward.kind: optimal``).
@@ -64,6 +64,14 @@ def feedback_of(controller: str) -> str:
     return out
 
 
+def nearest_grid_index(dataset, mass: float, gear: float):
+    """``(i, j)``: the indices of the map's grid point nearest to ``(mass, gear)`` (kg, -), each axis on
+    its own: where a law stored per grid point is read without blending."""
+    m = np.asarray(dataset.mass_axis, dtype=float)
+    g = np.asarray(dataset.gear_axis, dtype=float)
+    return int(np.argmin(np.abs(m - mass))), int(np.argmin(np.abs(g - gear)))
+
+
 def grid_ecu_law(dataset, feedback: str, i: int, j: int) -> Optional[EcuLaw]:
     """The map's linear feedback at grid point ``(i, j)`` (None for ``ff``)."""
     if feedback == "ff":
@@ -72,13 +80,6 @@ def grid_ecu_law(dataset, feedback: str, i: int, j: int) -> Optional[EcuLaw]:
     return EcuLaw(A=np.asarray(dataset.A[i, j], float), B=np.asarray(dataset.B[i, j], float),
                   L=np.asarray(dataset.L[i, j], float), F0=np.asarray(dataset.F0[i, j], float),
                   K=np.asarray(gains.K[i, j], float), gamma=float(gains.gamma[i, j]))
-
-
-def _identity(train=(), held_out=()) -> ClassLaw:
-    """The rate limiter as a law: slope factor 1, one unit tap."""
-    taps = np.zeros(TAPS)
-    taps[0] = 1.0
-    return ClassLaw(1.0, taps, list(train), list(held_out), [])
 
 
 def box_corner_models(config, mass: float, gear: float, ecu: Optional[EcuLaw]) -> list:
@@ -128,26 +129,16 @@ def point_law_set(config, scalars, mass: float, gear: float, ecu: Optional[EcuLa
         The shuffle period the classes count in, s.
     """
     p = Drivetrain.from_config(config, mass, gear)
+    period = shuffle_period(p)
     model = ContactModel(p, config.controller.ts, START_SPEED / p.r_w, ecu)
     fitted = fit_law(model, scalars.K_ff, scalars.d_min, (config.motor.torque_min, config.motor.torque_max),
                      optimum=False, tap_bound=config.feedforward.tap_bound, strict=False,
                      corners=box_corner_models(config, mass, gear, ecu))
-    steps = class_steps(config.motor.torque_max, scalars.K_ff, scalars.d_min, shuffle_period(p))
-    laws, status = [], []
-    for law, (_, held) in zip(fitted, steps):
-        if not held:
-            laws.append(_identity(law.train if law is not None else ()))
-            status.append(3)
-        elif law is None:
-            laws.append(_identity())
-            status.append(2)
-        elif max(law.held_out) > 1.0:
-            laws.append(_identity(law.train, law.held_out))
-            status.append(1)
-        else:
-            laws.append(law)
-            status.append(0)
-    return laws, fitted, status, shuffle_period(p)
+    steps = class_steps(config.motor.torque_max, scalars.K_ff, scalars.d_min, period)
+    status = [3 if not held else 2 if law is None else 1 if max(law.held_out) > 1.0 else 0
+              for law, (_, held) in zip(fitted, steps)]
+    laws = [law if st == 0 else rate_limiter_law() for law, st in zip(fitted, status)]
+    return laws, fitted, status, period
 
 
 def law_map(dataset, progress: Optional[Callable[[int, int], None]] = None) -> dict:
@@ -238,9 +229,8 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
             raise ValueError(f"{source}: {where}.{fb}.taps: the taps of every class must sum to 1")
         arrs["status"] = arrs["status"].astype(np.int64)
         kept = arrs["status"] == 0
-        unit = np.zeros(TAPS)
-        unit[0] = 1.0
-        if not (np.all(arrs["slope_factor"][~kept] == 1.0) and np.all(arrs["taps"][~kept] == unit)):
+        rl = rate_limiter_law()
+        if not (np.all(arrs["slope_factor"][~kept] == rl.slope) and np.all(arrs["taps"][~kept] == rl.taps)):
             raise ValueError(f"{source}: {where}.{fb}: a class whose status is not 0 must hold the rate limiter "
                              "(slope_factor 1, taps [1, 0, ...])")
         partial = np.cumsum(arrs["taps"][kept], axis=-1)[..., :-1]

@@ -117,15 +117,15 @@ def run(args) -> int:
     outdir = check_output_dir(args.output)
     dataset = load_sidecar(args.map)
     config = dataset.config
+    from calib_cli.inputs import rate_limiter_note
+
+    rate_limiter_note(config, "calib report's responses run")
     abi = loop_abi_version()
     scenario = load_checked_scenario(args, config)
     source = Path(args.map).name
     check_vehicles(args.vehicles)
     verified = verification(dataset, source, scenario, args.vehicles, ProgressBar("verify simulation"), keep_batch=True)
     checks, verify = verified.checks, verified.report
-    from calib_cli.inputs import rate_limiter_note
-
-    rate_limiter_note(config, "calib report's responses run")
     metrics, response_figures, traversal_figures = _responses(dataset, scenario)
     inputs = ReportInputs(
         dataset=dataset,

@@ -373,24 +373,22 @@ def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_
     assert {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"} <= gate
 
 
-def test_commands_that_run_the_rate_limiter_say_so(optimal_map, default_config, capsys):
-    """calib campaign, sil and report run the rate limiter on an optimal map: one note on stderr (nothing
-    for a rate-limiter map)."""
-    from calib_cli.inputs import rate_limiter_note
-    from codegen.sidecar import load_sidecar
+def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path):
+    """calib campaign, sil and report run the rate limiter on an optimal map: each says so in one note on
+    stderr before anything runs (here each then stops at a bad argument, exit 2), and says nothing of
+    the kind for a rate-limiter map."""
+    from pathlib import Path
 
     _, folder, _, _ = optimal_map
-    rate_limiter_note(load_sidecar(folder / "opt_van.json").config, "calib campaign runs")
-    err = capsys.readouterr().err
-    assert err == ("calib: note: feedforward.kind optimal: calib campaign runs the rate limiter (the optimal "
-                   "feedforward's law runs in calib simulate's Python engine only)\n")
-    rate_limiter_note(default_config, "calib campaign runs")
-    assert capsys.readouterr().err == ""
-    import inspect
-
-    import calib_cli.campaign_cmd as campaign
-    import calib_cli.report_cmd as report
-    import calib_cli.sil_cmd as sil
-
-    for module in (campaign, sil, report):
-        assert "rate_limiter_note(" in inspect.getsource(module.run), module.__name__
+    note = ("calib: note: feedforward.kind optimal: {} the rate limiter (the optimal feedforward's law runs in "
+            "calib simulate's Python engine only)")
+    plain = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
+    calls = {"calib campaign runs": ["campaign", "{map}", "--vehicles", "1", "--scenario", tmp_path / "nope.yaml",
+                                     "-o", tmp_path / "c"],
+             "calib sil runs": ["sil", "{map}", "--xcp", "127.0.0.1:5555", "--duration", "0"],
+             "calib report's responses run": ["report", "{map}", "--vehicles", "0", "-o", tmp_path / "r"]}
+    for subject, argv in calls.items():
+        for sidecar, noted in ((folder / "opt_van.json", True), (plain, False)):
+            code, _, err = run_cli(capsys, *[sidecar if a == "{map}" else a for a in argv])
+            assert code == 2, (subject, err)
+            assert (note.format(subject) in err) is noted, (subject, err)

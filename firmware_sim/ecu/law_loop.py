@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.feedforward_law import step_classes
+from calib.feedforward_law import rate_limiter_law, step_classes
 from firmware_sim.ecu.spec_loop import SpecLoop
 
 __all__ = ["LawLoop", "LAW_CONTROLLERS"]
@@ -80,11 +80,10 @@ class LawLoop(SpecLoop):
         super().__init__(tables, controller)
         self._period = float(period)
         # The classes' laws, then the rate limiter for reversals (index len(laws)).
-        unit = np.zeros(np.asarray(laws[0].taps).size)
-        unit[0] = 1.0
-        self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws] + [unit])
-        self._slopes = np.array([float(law.slope) for law in laws] + [1.0])
-        self._reversal = len(laws)
+        laws = [*laws, rate_limiter_law(np.asarray(laws[0].taps).size)]
+        self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws])
+        self._slopes = np.array([float(law.slope) for law in laws])
+        self._reversal = len(laws) - 1
         self._restarting = False
         self._held = np.zeros(0, dtype=bool)
 

@@ -25,7 +25,8 @@ from typing import Optional
 import numpy as np
 
 from calib.feedforward_law import CLASS_BOUNDS, START_SPEED, ContactModel, class_steps, fit_law, shuffle_period
-from calib.feedforward_map import STATUS, box_corner_models, feedback_of, grid_ecu_law, map_point_laws, point_law_set
+from calib.feedforward_map import (STATUS, box_corner_models, feedback_of, grid_ecu_law, map_point_laws,
+                                   nearest_grid_index, point_law_set)
 from calib.feedforward_ocp import SUBSTEPS, Drivetrain, EcuLaw, Profile, solve_step
 from calib.map_record import FIELD
 from firmware_sim.closed_loop.metrics import event_metrics
@@ -186,16 +187,9 @@ def on_box(config, dataset, part: Scenario, controller: str, hz: float, profile:
     return [(scales, _point(run, part, hz, v)) for v, (scales, _) in enumerate(corners)]
 
 
-def nearest_grid_index(dataset, mass: float, gear: float):
-    """``(i, j)``: the indices of the map's grid point nearest to ``(mass, gear)`` (kg, -), each axis on
-    its own: where a law stored per grid point is read without blending."""
-    m = np.asarray(dataset.mass_axis, dtype=float)
-    g = np.asarray(dataset.gear_axis, dtype=float)
-    return int(np.argmin(np.abs(m - mass))), int(np.argmin(np.abs(g - gear)))
-
-
 def nearest_grid_point(dataset, mass: float, gear: float):
-    """The map's grid point nearest to ``(mass, gear)`` (kg, -), as :func:`nearest_grid_index` finds it."""
+    """The map's grid point nearest to ``(mass, gear)`` (kg, -), as
+    :func:`calib.feedforward_map.nearest_grid_index` finds it."""
     i, j = nearest_grid_index(dataset, mass, gear)
     return float(dataset.mass_axis[i]), float(dataset.gear_axis[j])
 

@@ -471,15 +471,14 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
         The runs' description, and per check its worst case with controller,
         step and vehicle.
     """
-    from calib.feedforward_map import map_point_laws
+    from calib.feedforward_map import map_point_laws, nearest_grid_index
     from firmware_sim.ecu.law_loop import LawLoop
 
     ver, veh = config.verification, config.vehicle
     points = lash_points(config)
     corners = box_corner_factors(config)
     nc = len(corners)
-    index = [(int(np.argmin(np.abs(dataset.mass_axis - m))), int(np.argmin(np.abs(dataset.gear_axis - g))))
-             for m, g in points]
+    index = [nearest_grid_index(dataset, m, g) for m, g in points]
     events = event_parts(scenario)
     cases = [(p, part) for p, (i, j) in enumerate(index) for part in events + class_parts(config, dataset, scenario, i, j)]
     worst = {name: (-np.inf, None) for name in FF_LAW_CHECKS}
