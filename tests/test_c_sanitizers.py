@@ -119,7 +119,9 @@ def test_stress_driver_under_sanitizers(build_dir, precision):
         # Every mode and every kind of operation was exercised, not just some.
         assert min(c["none"], c["ff"], c["empc"], c["lqr"], c["lash"]) > STEPS // 20, line
         assert c["none"] + c["ff"] + c["empc"] + c["lqr"] + c["lash"] == STEPS
-        assert c["lash_gap"] > STEPS // 1000, line  # the traversal law ran, not only its contact mode
+        # The traversal law ran, not only its contact mode. The drive has no plant: the motor never follows
+        # the law's torque, so each gap phase ends at the stall test within a few samples.
+        assert c["lash_gap"] > STEPS // 2000, line
         assert c["faults"] > STEPS // 50 and c["saturated"] > 0, line
         assert c["inits"] > 100 and c["refused"] > 10 and c["resets"] > 100 and c["null_calls"] > 10, line
         assert c["corrupt_accepted"] > 0 and c["corrupt_inits"] > c["corrupt_accepted"], line

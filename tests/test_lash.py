@@ -448,6 +448,12 @@ def test_learning_converges_to_the_true_gap(default_config, dataset, factor):
 # observer, the side is taken wrongly, and the law pushed 150 N m against the true stop until the time-out
 @example(engine="python", factor=2.0084, plant_request=4.883, ecu_request=-58.47, r1=13.035, burst=(3, 5, 0, 0.0))
 @example(engine="double", factor=2.4981, plant_request=30.376, ecu_request=-41.012, r1=167.054, burst=(5, 6, 0, -5.0))
+# found by this property: a NaN request at start-up, the ECU initialised at 99 N m on a drivetrain at rest at
+# -1 N m with 2.75 x the backlash: the start-up torque crosses the gap unseen, the side is taken as the negative
+# stop, and the law, slowed to v_b in the early zone, pushed 49.5 N m against the positive stop until the time-out
+# (3.49 s): below the stall test's 75 N m (half lash_torque). Now the stall is half min(push, lash_gain v_b).
+@example(engine="python", factor=2.75, plant_request=-1.0, ecu_request=99.0, r1=12.0, burst=(1, 10, 2, math.nan))
+@example(engine="double", factor=2.75, plant_request=-1.0, ecu_request=99.0, r1=12.0, burst=(1, 10, 2, math.nan))
 @given(engine=st.sampled_from(["python", "double"]), factor=st.floats(0.3, 3.0),
        plant_request=st.floats(-60.0, 120.0), ecu_request=st.floats(-60.0, 120.0),
        r1=st.one_of(st.floats(-100.0, -5.0), st.floats(5.0, 200.0)),

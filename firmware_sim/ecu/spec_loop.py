@@ -85,13 +85,14 @@ LASH_BRAKE_SHARE = 0.8
 #: (docs/empc_lash.md, "Hand-over").
 LASH_RESTART_SHARE = 0.5
 
-#: Share of ``lash_torque`` that, held back from the motor's speed (the
-#: contact test's residual above it), is a contact anywhere in the gap
-#: (``AJ_LASH_STALL_SHARE``): outside the approach band the law pushes with
-#: ``lash_torque`` and a free motor follows it, so half of it not followed is
-#: a stop where the estimate put none (a side taken wrongly from corrupted
-#: speeds, a gap far smaller than the map's). Nothing is learnt from it and
-#: the margin doubles.
+#: Share of the least torque the traversal law pushes a stalled motor with
+#: (``min(push, lash_gain v_b)``: the law aims at ``v_b`` or faster) that,
+#: held back from the motor's speed (the contact test's residual above it),
+#: is a contact anywhere in the gap (``AJ_LASH_STALL_SHARE``): a free motor
+#: follows the law's torque, so half of it not followed is a stop where the
+#: estimate put none (a side taken wrongly from corrupted speeds, a gap far
+#: smaller or larger than the map's). Nothing is learnt from it and the
+#: margin doubles.
 LASH_STALL_SHARE = 0.5
 
 #: Plausibility limits, rad/s: beyond them a speed signal is treated as faulty.
@@ -269,6 +270,21 @@ class SpecLoop:
         flags |= np.where(finite, 0, FLAG_STATE_RESET)
         return np.where(finite, np.clip(total, sc.torque_min, sc.torque_max), d_ff)
 
+    def _lash_vb(self, P, mag):
+        """Approach speed ``v_b`` for a request of magnitude ``mag`` (``aj_lash_vb``), rad/s."""
+        sc = self.tables.scalars
+        vb = P[:, _LASH_RATE] * np.sqrt(np.where(mag > sc.lash_floor, mag, sc.lash_floor))
+        return np.where(vb > P[:, _LASH_SPEED], P[:, _LASH_SPEED], vb)
+
+    def _lash_push(self, mag, outside):
+        """Most torque the law pushes towards the stop with (``aj_lash_push``), N m:
+        ``lash_torque`` outside the band, in it the request (at least
+        ``lash_detect``), within ``lash_torque``."""
+        sc = self.tables.scalars
+        push = np.where(mag < sc.lash_detect, sc.lash_detect, mag)
+        push = np.where(push > sc.lash_torque, sc.lash_torque, push)
+        return np.where(outside, sc.lash_torque, push)
+
     def _lash_mode(self, P, state, d, y):
         """Mode estimator (``aj_lash_mode``).
 
@@ -330,8 +346,13 @@ class SpecLoop:
         frm = np.where(from_ > 0, 1.0, -1.0)
         travelled = ahat - frm * q
         plausible = np.where(sigma * frm < 0, travelled >= 2.0 * sc.lash_alpha_min - m_floor, travelled <= mhat)
-        # Anywhere, a stall: half the traversal torque held back (LASH_STALL_SHARE).
-        found = ~beyond & (res > det) & (plausible | (res > LASH_STALL_SHARE * sc.lash_torque))
+        # Anywhere, a stall: LASH_STALL_SHARE of the least torque the law pushes a
+        # stalled motor with held back (min(push, lash_gain v_b): it aims at v_b or faster).
+        mag = np.abs(d)
+        stall = P[:, _LASH_GAIN] * self._lash_vb(P, mag)
+        push = self._lash_push(mag, (ahat - sigma * q) > mhat)
+        stall = LASH_STALL_SHARE * np.where(push < stall, push, stall)
+        found = ~beyond & (res > det) & (plausible | (res > stall))
         timeout = ~beyond & ~found & (n >= sc.lash_timeout)
         hit = np.where(beyond_pos, 1, np.where(beyond_neg, -1, np.where(sigma > 0, 1, -1)))
         close = in_gap & (beyond | found)
@@ -369,8 +390,7 @@ class SpecLoop:
         dist = state.lash_ahat - sigma * state.lash_q
         v = sigma * y
         mag = np.abs(d)
-        vb = P[:, _LASH_RATE] * np.sqrt(np.where(mag > sc.lash_floor, mag, sc.lash_floor))
-        vb = np.where(vb > P[:, _LASH_SPEED], P[:, _LASH_SPEED], vb)
+        vb = self._lash_vb(P, mag)
         h = (LASH_BRAKE_SHARE * sc.lash_torque) / gain
         hh = (0.25 * h) * h
         # The curve ends at v_b LASH_BAND_SLACK floor margins before the band: the
@@ -392,11 +412,7 @@ class SpecLoop:
         c = np.where(far & (ce < c), ce, c)
         outside = dist > mh
         vn = np.where(outside & (c > vb), c, vb)
-        # In the band: push at most with the request (at least lash_detect), within lash_torque.
-        push = np.abs(d)
-        push = np.where(push < sc.lash_detect, sc.lash_detect, push)
-        push = np.where(push > sc.lash_torque, sc.lash_torque, push)
-        push = np.where(outside, sc.lash_torque, push)
+        push = self._lash_push(mag, outside)
         t = gain * (vn - v)
         t = np.where(~np.isfinite(t), 0.0, np.where(t > push, push, np.where(t < -sc.lash_torque, -sc.lash_torque, t)))
         return np.clip(sigma * t, sc.torque_min, sc.torque_max)

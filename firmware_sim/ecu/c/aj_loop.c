@@ -58,13 +58,14 @@
  * demand late, all of it gives more jerk and shaft-torque peak than eMPC at
  * a high gear; half keeps both below eMPC's (docs/empc_lash.md). */
 #define AJ_LASH_RESTART_SHARE AJ_R(0.5f, 0.5)
-/* Share of lash_torque that, not followed by the motor's speed (lash_res
- * above it), is a contact anywhere in the gap: outside the approach band the
- * law pushes with lash_torque and a free motor follows it (the residual stays
- * near zero), so half of it held back is a stop where the position estimate
- * put none (a side taken wrongly from corrupted speeds, a gap far smaller
- * than the map's). The stop is then taken as found, nothing is learnt, and
- * the margin doubles. */
+/* Share of the least torque the traversal law pushes a stalled motor with
+ * (aj_lash_stall: min(push, lash_gain v_b), as the law aims at v_b or
+ * faster) that, not followed by the motor's speed (lash_res above it), is a
+ * contact anywhere in the gap: a free motor follows the law's torque (the
+ * residual stays near zero), so half of it held back is a stop where the
+ * position estimate put none (a side taken wrongly from corrupted speeds, a
+ * gap far smaller or larger than the map's). The stop is then taken as
+ * found, nothing is learnt, and the margin doubles. */
 #define AJ_LASH_STALL_SHARE AJ_R(0.5f, 0.5)
 /* Smallest learnt approach margin, as a share of lash_margin: the position
  * estimate is never trusted closer. It is also the unit of the estimate's
@@ -362,6 +363,42 @@ static void aj_lash_learn(aj_ctx_t *ctx, aj_real_t err)
                              m_floor, m_max);
 }
 
+/* The approach speed v_b of AJ_CTRL_LASH for a request of magnitude mag,
+ * rad/s: lash_rate sqrt(max(mag, lash_floor)), at most lash_speed. */
+static AJ_INLINE aj_real_t aj_lash_vb(const aj_map_t *m, const aj_point_t *p, aj_real_t mag)
+{
+    aj_real_t vb = p->v[AJ_P_LASH_RATE] * AJ_SQRT((mag > m->lash_floor) ? mag : m->lash_floor);
+    return (vb > p->v[AJ_P_LASH_SPEED]) ? p->v[AJ_P_LASH_SPEED] : vb;
+}
+
+/* The most torque the traversal law pushes towards the stop with, N m:
+ * lash_torque outside the band (outside != 0), in it the request (at
+ * least lash_detect), within lash_torque. */
+static AJ_INLINE aj_real_t aj_lash_push(const aj_map_t *m, aj_real_t mag, uint32_t outside)
+{
+    aj_real_t push = m->lash_torque;
+    if (outside == 0u) {
+        push = (mag < m->lash_detect) ? m->lash_detect : mag;
+        if (push > m->lash_torque) {
+            push = m->lash_torque;
+        }
+    }
+    return push;
+}
+
+/* The residual that is a stall anywhere in the gap, N m:
+ * AJ_LASH_STALL_SHARE of the least torque the law pushes a stalled motor
+ * with, min(push, lash_gain v_b) (it aims at v_b or faster); dist is the
+ * distance left to the target stop, rad. */
+static AJ_INLINE aj_real_t aj_lash_stall(const aj_map_t *m, const aj_point_t *p, aj_real_t d, aj_real_t dist,
+                                         aj_real_t mhat)
+{
+    aj_real_t mag = AJ_FABS(d);
+    aj_real_t stall = p->v[AJ_P_LASH_GAIN] * aj_lash_vb(m, p, mag);
+    aj_real_t push = aj_lash_push(m, mag, (dist > mhat) ? 1u : 0u);
+    return AJ_LASH_STALL_SHARE * ((push < stall) ? push : stall);
+}
+
 /*
  * Mode estimator of AJ_CTRL_LASH (docs/empc_lash.md). lash_q estimates theta_d measured from the gap's centre
  * (the stops at +/- lash_ahat, the learnt half gap).
@@ -380,8 +417,8 @@ static void aj_lash_learn(aj_ctx_t *ctx, aj_real_t err)
  *    lash_res above min(lash_detect, |d| / 2) where a stop can be (towards
  *    the far stop from the smallest plausible gap on, less a floor margin;
  *    back towards the start stop within lash_mhat of it), or anywhere with
- *    lash_res above AJ_LASH_STALL_SHARE lash_torque (a stall: the margin
- *    doubles); a plausible contact on the far stop also teaches the gap
+ *    lash_res above AJ_LASH_STALL_SHARE of the least torque the law pushes
+ *    a stalled motor with (aj_lash_stall; a stall: the margin doubles); a plausible contact on the far stop also teaches the gap
  *    size; (b) beyond the farthest plausible
  *    stop, 2 lash_alpha_max - lash_ahat + lash_mhat from the centre; (c)
  *    after lash_timeout samples (the side is then unknown). At (a) and (b)
@@ -448,7 +485,7 @@ static AJ_INLINE uint32_t aj_lash_mode(aj_ctx_t *ctx, const aj_point_t *p, aj_re
         } else if (q <= -reach) {
             aj_lash_distrust(ctx);
             aj_lash_contact(ctx, AJ_LASH_NEGATIVE, AJ_ZERO, y);
-        } else if ((res > det) && ((plausible != 0u) || (res > (AJ_LASH_STALL_SHARE * m->lash_torque)))) {
+        } else if ((res > det) && ((plausible != 0u) || (res > aj_lash_stall(m, p, d, ahat - (sigma * q), mhat)))) {
             /* The twist beyond the stop: the shaft-torque estimate times F0_0,
              * plus what the drivetrain moved during the filter's lag. */
             aj_real_t lag = ((AJ_ONE - m->lash_filter) / m->lash_filter) * m->ts;
@@ -531,14 +568,10 @@ static AJ_INLINE aj_real_t aj_lash_law(const aj_ctx_t *ctx, const aj_point_t *p,
     aj_real_t dist = ctx->lash_ahat - (sigma * ctx->lash_q);
     aj_real_t v = sigma * y;
     aj_real_t mag = AJ_FABS(d);
-    aj_real_t vb = p->v[AJ_P_LASH_RATE] * AJ_SQRT((mag > m->lash_floor) ? mag : m->lash_floor);
-    aj_real_t vn;
-    aj_real_t push = m->lash_torque;
+    aj_real_t vb = aj_lash_vb(m, p, mag);
+    aj_real_t vn = vb;
+    aj_real_t push = aj_lash_push(m, mag, (dist > mh) ? 1u : 0u);
     aj_real_t t;
-    if (vb > p->v[AJ_P_LASH_SPEED]) {
-        vb = p->v[AJ_P_LASH_SPEED];
-    }
-    vn = vb;
     if (dist > mh) {
         aj_real_t h = (AJ_LASH_BRAKE_SHARE * m->lash_torque) / gain;
         aj_real_t hh = (AJ_R(0.25f, 0.25) * h) * h;
@@ -568,14 +601,6 @@ static AJ_INLINE aj_real_t aj_lash_law(const aj_ctx_t *ctx, const aj_point_t *p,
         }
         if (c > vb) {
             vn = c;
-        }
-    } else {
-        push = mag;
-        if (push < m->lash_detect) {
-            push = m->lash_detect;
-        }
-        if (push > m->lash_torque) {
-            push = m->lash_torque;
         }
     }
     t = gain * (vn - v);
