@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     config = load_config(None)
     dataset = map_dataset(sweep(config))
     law = fitted_law_loop(config, dataset, "ff", MASS, GEAR)
-    for k, (slope, taps) in enumerate(zip(law._slopes[:law._reversal], law._taps[:law._reversal])):
+    for k, (slope, taps) in enumerate((c.slope, c.taps) for c in law.point_laws()[0]):
         print(f"class {k}: slope factor {slope:g}, sum of |taps| {np.abs(taps).sum():.2f}, "
               f"2-norm (RMS gain on white noise) {np.sqrt(np.sum(taps ** 2)):.2f}")
     noise = _noise(config, dataset, law, SpecLoop(dataset.tables("ff"), "ff"))

@@ -27,6 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from calib.map_bands import LAW_BANDS
 from calib.controllers import controller_gains
 from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, STEP_RESPONSE, TAPS, ClassLaw, ContactModel,
                                    class_steps, fit_law, rate_limiter_law, shuffle_period)
@@ -211,8 +212,10 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
     nc = len(CLASS_BOUNDS) + 1
     out = {"class_bounds": bounds.tolist(), "tap_bound": None if tb is None else float(tb),
            "shuffle_period": array(data["shuffle_period"], "shuffle_period", grid)}
-    if not np.all(out["shuffle_period"] > 0):
-        raise ValueError(f"{source}: {where}.shuffle_period must be positive")
+    plo, phi = LAW_BANDS["ff_period"]
+    if not np.all((out["shuffle_period"] >= plo) & (out["shuffle_period"] <= phi)):
+        raise ValueError(f"{source}: {where}.shuffle_period must be within [{plo:g}, {phi:g}] s (the ECU's band, "
+                         "AJ_B_FF_PERIOD)")
     for fb in FEEDBACKS:
         part = data[fb]
         if not isinstance(part, dict):
@@ -221,8 +224,14 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
         if lost:
             raise ValueError(f"{source}: {where}.{fb}: missing {', '.join(lost)}")
         arrs = {k: array(part[k], f"{fb}.{k}", grid + (nc,) + shape) for k, shape in _FIELDS.items()}
-        if not np.all(arrs["slope_factor"] > 0):
-            raise ValueError(f"{source}: {where}.{fb}.slope_factor must be positive")
+        slo, shi = LAW_BANDS["ff_slope"]
+        if not np.all((arrs["slope_factor"] >= slo) & (arrs["slope_factor"] <= shi)):
+            raise ValueError(f"{source}: {where}.{fb}.slope_factor must be within [{slo:g}, {shi:g}] (the ECU's "
+                             "band, AJ_B_FF_SLOPE)")
+        tlo, thi = LAW_BANDS["ff_tap"]
+        if not np.all((arrs["taps"] >= tlo) & (arrs["taps"] <= thi)):
+            raise ValueError(f"{source}: {where}.{fb}.taps: every tap must be within [{tlo:g}, {thi:g}] (the ECU's "
+                             "band, AJ_B_FF_TAP)")
         if not np.all(np.isin(arrs["status"], list(STATUS))):
             raise ValueError(f"{source}: {where}.{fb}.status must be one of {sorted(STATUS)}")
         if not np.allclose(arrs["taps"].sum(axis=-1), 1.0, rtol=0.0, atol=1e-9):

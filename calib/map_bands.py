@@ -18,7 +18,7 @@ import numpy as np
 from calib.acceptance import Check
 from calib.map_record import RECORD_FIELDS
 
-__all__ = ["SCALAR_BANDS", "GAP_TIME_MAX", "band_problems", "band_check"]
+__all__ = ["SCALAR_BANDS", "GAP_TIME_MAX", "LAW_BANDS", "band_problems", "band_check"]
 
 #: ``{scalar: (low, high)}`` in the map's units (``aj_map.h``); the AJ_B_*
 #: macros of ``aj_loop.h``.
@@ -50,6 +50,11 @@ SCALAR_BANDS = {
 
 #: Longest gap phase a map may allow, s (``AJ_B_LASH_GAP_MAX_S``): ``lash_timeout ts`` at most.
 GAP_TIME_MAX = 10.0
+
+#: The optimal feedforward's law (``feedforward_law``), ``{value: (low, high)}``: the shuffle period
+#: per grid point (s), the slope factor per class (-) and every FIR tap (-); ``AJ_B_FF_PERIOD_*``,
+#: ``AJ_B_FF_SLOPE_*``, ``AJ_B_FF_TAP_*``.
+LAW_BANDS = {"ff_period": (1e-3, 10.0), "ff_slope": (1e-2, 1e2), "ff_tap": (-1e3, 1e3)}
 
 
 def band_problems(scalars: dict, tables) -> list[str]:

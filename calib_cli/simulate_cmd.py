@@ -70,7 +70,7 @@ def run_controllers(dataset, scenario, controllers, library=None, allow_unverifi
                progress=lambda ctl: ProgressBar(f"simulate {ctl:>4}"))
 
 
-def _runs(args, config, dataset, scenario, controllers, library, sensors):
+def _runs(args, config, dataset, scenario, controllers, library, sensors, law_library=None):
     """The runs of ``--feedforward``: ``(results, metrics, note, fitted)``, ``fitted`` the law of each
     optimal run (:func:`~firmware_sim.evaluation.feedforward_front.law_summary`); those runs are named
     ``<controller>_optimal``, after the rate limiter's (``both``) or after the controllers without a
@@ -96,17 +96,25 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors):
                 raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
     if not loops:  # feedforward.kind optimal with --controller none or impc: nothing the law replaces
         return results, metrics, None, None
-    more, more_metrics = run_loops(dataset, scenario, loops, sensors,
+    run = loops
+    if law_library is not None:
+        # The map's C build of the law (AJ_FF_LAW): the spec loops above give feedforward.json.
+        from firmware_sim.ecu.c_binding import CLoop
+
+        run = {name: CLoop(law_library, name.removesuffix(OPTIMAL_SUFFIX), allow_unverified=args.allow_unstable)
+               for name in loops}
+    more, more_metrics = run_loops(dataset, scenario, run, sensors,
                                    progress=lambda name: ProgressBar(f"simulate {name:>4}"))
     results.update(more)
     metrics.update(more_metrics)
     summary = next(iter(loops.values())).summary
     point = summary["grid_point"]
     where = "the map's law" if summary["source"] == "map" else "fitted"
+    engine = "the C loop's aj_ff_law, the map's C build" if law_library is not None else "Python engine"
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
             f"compact law (runs *{OPTIMAL_SUFFIX}), {where} at the grid point {point['mass']:g} kg, gear "
             f"{point['gear_ratio']:g} "
-            "(docs/optimal_feedforward.md; Python engine: the C loop does not run it yet)")
+            f"(docs/optimal_feedforward.md; {engine})")
     return results, metrics, note, {name: loop.summary for name, loop in loops.items()}
 
 
@@ -129,7 +137,7 @@ def _arm_target(dataset, name, precision):
     from firmware_sim.ecu.cross_build import cross_build
 
     with tempfile.TemporaryDirectory(prefix="aj_arm_") as tmp:
-        return ArmTarget(cross_build({**render_map(dataset), **c_sources()}, name, "float", workdir=tmp))
+        return ArmTarget(cross_build({**render_map(dataset, law=False), **c_sources()}, name, "float", workdir=tmp))
 
 
 def run(args) -> int:
@@ -149,9 +157,10 @@ def run(args) -> int:
     if args.engine == "arm" and args.precision == "double":
         raise ConfigError("--precision double: --engine arm runs the float build (the Cortex-M4F FPU is single "
                           "precision)")
-    if args.engine != "python" and args.feedforward not in (None, "rate_limiter"):
-        raise ConfigError(f"--feedforward {args.feedforward}: the optimal feedforward runs in the Python spec loop "
-                          f"only (the C loop has the rate limiter); use --engine python")
+    if args.engine == "arm" and args.feedforward not in (None, "rate_limiter"):
+        raise ConfigError(f"--feedforward {args.feedforward}: --engine arm runs the rate limiter's build only "
+                          "(the emulated target does not run the optimal feedforward's build yet); use --engine c "
+                          "or python")
     if args.feedforward not in (None, "rate_limiter") and args.controller in ("none", "impc"):
         raise ConfigError(f"--feedforward {args.feedforward}: controller {args.controller} has no feedforward the "
                           "optimal law replaces (ff, lqr, empc, empc_lash have)")
@@ -169,10 +178,14 @@ def run(args) -> int:
         # The config's kind; an optimal map asked for on the C loop is refused rather than run with
         # the rate limiter unannounced.
         args.feedforward = config.feedforward.kind
-        if args.engine != "python" and args.feedforward != "rate_limiter":
-            raise ConfigError(f"feedforward.kind {args.feedforward}: the C loop runs the rate limiter only (the "
-                              "optimal feedforward's C implementation is not done); pass --feedforward rate_limiter "
-                              "to run it with the rate limiter, or --engine python")
+        if args.engine == "arm" and args.feedforward != "rate_limiter":
+            raise ConfigError(f"feedforward.kind {args.feedforward}: --engine arm runs the rate limiter's build "
+                              "only (the emulated target does not run the optimal feedforward's build yet); pass "
+                              "--feedforward rate_limiter to run it with the rate limiter, or --engine c|python")
+    if args.engine == "c" and args.feedforward != "rate_limiter" and config.feedforward.kind != "optimal":
+        raise ConfigError(f"--feedforward {args.feedforward} --engine c: the C loop runs the law of a map whose "
+                          "feedforward.kind is optimal (this one's is rate_limiter): set feedforward: {kind: "
+                          "optimal} and sweep, or use --engine python (it fits the law for the run)")
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, config)
     if extrapolated and not args.allow_extrapolation:
@@ -185,16 +198,22 @@ def run(args) -> int:
         # The tables calib sweep writes (lash.approach_scale resolved as its gate does).
         # Without the law over the whole grid (about a minute on the built-in one): an optimal run fits
         # it at its own grid point, with the function the sweep fits every point with (the same law).
+        # --engine c runs the map's C build of the law, so it needs the law at every grid point: fitted
+        # as the sweep fits it (about a minute on the built-in grid).
+        c_law = args.engine == "c" and args.feedforward != "rate_limiter"
         result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable,
-                                       law=False)
+                                       law=c_law)
         if not result.ok and not args.allow_unstable:
             raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
-    library = None
+    library = law_library = None
     if args.engine == "c":
         from codegen.render import render_map
         from firmware_sim.ecu.c_binding import CLibrary
 
-        library = CLibrary(render_map(dataset), config.name, args.precision or "float")
+        # The rate limiter's runs: the build without the law; the optimal runs: the map's C build of it.
+        library = CLibrary(render_map(dataset, law=False), config.name, args.precision or "float")
+        if args.feedforward != "rate_limiter" and dataset.feedforward_law is not None:
+            law_library = CLibrary(render_map(dataset), config.name, args.precision or "float")
     elif args.engine == "arm":
         library = _arm_target(dataset, config.name, args.precision or "float")
     every = C_CONTROLLERS if args.engine != "python" else CHOICES
@@ -202,7 +221,8 @@ def run(args) -> int:
     from calib.sensor_config import describe_sensors, sensors_option
 
     sensors = sensors_option(args.sensors, config.sensors)
-    results, metrics, law_note, fitted = _runs(args, config, dataset, scenario, controllers, library, sensors)
+    results, metrics, law_note, fitted = _runs(args, config, dataset, scenario, controllers, library, sensors,
+                                               law_library)
     files = {"metrics.json": metrics_json(metrics)}
     if fitted:
         files["feedforward.json"] = feedforward_json(fitted)

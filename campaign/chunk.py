@@ -108,7 +108,8 @@ def _loop(spec: CampaignSpec):
 
     key = (spec.dataset.hash, spec.dataset.name, spec.precision)
     if key not in _C_LIBRARIES:
-        _C_LIBRARIES[key] = CLibrary(render_map(spec.dataset), spec.dataset.name, spec.precision)
+        _C_LIBRARIES[key] = CLibrary(render_map(spec.dataset, law=False), spec.dataset.name,  # the rate limiter
+                                     spec.precision)
     return CLoop(_C_LIBRARIES[key], spec.controller)
 
 

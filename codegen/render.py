@@ -19,6 +19,7 @@ from codegen.cdfx import cdfx_text
 from codegen.dcm import dcm_text
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
+from codegen.law_tables import law_tables
 from codegen.records import record_layout, table_sets
 from codegen.serialize import content_hash, sidecar_text, to_plain
 
@@ -59,7 +60,7 @@ def environment() -> jinja2.Environment:
     return env
 
 
-def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str, bytes]:
+def render_map(dataset: MapDataset, abi_version: int | None = None, law: bool = True) -> dict[str, bytes]:
     """All files of one map, by file name.
 
     Parameters
@@ -69,6 +70,10 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
     abi_version : int, optional
         Loop ABI version written into the map and its EPK string (default:
         that of the shipped loop, :func:`codegen.epk.loop_abi_version`).
+    law : bool
+        Build the optimal feedforward's law of a ``feedforward.kind: optimal`` map into the C
+        files (``AJ_FF_LAW``: the loop runs it in place of the rate limiter). False: the C files
+        run the rate limiter (the tables, the EPK and the other files are the same).
 
     Returns
     -------
@@ -98,6 +103,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None) -> dict[str,
         "verification": plain["verification"],
         "record": record_layout(),
         "tables": table_sets(dataset),
+        "ff_law": law_tables(dataset) if law else None,
         "config": plain["config"],
     }
     env = environment()

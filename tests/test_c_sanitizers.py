@@ -56,11 +56,12 @@ def _defines(precision):
     return ["-DAJ_REAL_IS_DOUBLE"] if precision == "double" else []
 
 
-def _compile(cc, out, main_source, precision, extra=()):
+def _compile(cc, out, main_source, precision, extra=(), maps=MAPS):
     """cc with the loop's required and warning flags (firmware_sim/ecu/build.py),
-    the sanitizers and ``extra``; the harness, the loop and the map."""
+    the sanitizers and ``extra``; the harness, the loop and the map (of the folder ``maps``)."""
     cmd = [cc, *REQUIRED_CFLAGS, *WARNING_CFLAGS, *DEBUG, *extra, *_defines(precision),
-           f"-I{LOOP}", f"-I{MAPS}", str(main_source), str(LOOP / "aj_loop.c"), str(MAP_SOURCE), "-lm", "-o", str(out)]
+           f"-I{maps}", f"-I{LOOP}", str(main_source), str(LOOP / "aj_loop.c"), str(Path(maps) / MAP_SOURCE.name),
+           "-lm", "-o", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stderr}"
     return out
@@ -90,25 +91,43 @@ def build_dir(tmp_path_factory):
 _BUILDS: dict = {}
 
 
-def _stress(build_dir, cc, precision, extra=(), tag=""):
+def _stress(build_dir, cc, precision, extra=(), tag="", maps=MAPS):
     """The sanitized stress driver built with cc (cached per module run)."""
-    key = (cc, precision, tuple(extra))
+    key = (cc, precision, tuple(extra), str(maps))
     if key not in _BUILDS:
         out = build_dir / f"aj_stress_{cc}_{precision}{tag}"
-        _BUILDS[key] = _compile(cc, out, HARNESS / "aj_stress.c", precision, (*SANITIZE, *extra))
+        _BUILDS[key] = _compile(cc, out, HARNESS / "aj_stress.c", precision, (*SANITIZE, *extra), maps=maps)
     return _BUILDS[key]
 
 
+@pytest.fixture(scope="module")
+def law_maps(tmp_path_factory):
+    """The default map's C files with an optimal feedforward law (``AJ_FF_LAW``), as a folder."""
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+    from law_maps import with_synthetic_law
+
+    folder = tmp_path_factory.mktemp("law_maps")
+    for name, data in render_map(with_synthetic_law(load_sidecar(MAPS / "thesis_van.json"))).items():
+        (folder / name).write_bytes(data)
+    assert b"#define AJ_FF_LAW 1" in (folder / "aj_record.h").read_bytes()
+    return folder
+
+
+@pytest.mark.parametrize("build", ["rate_limiter", "optimal"])
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_stress_driver_under_sanitizers(build_dir, precision):
+def test_stress_driver_under_sanitizers(request, build_dir, precision, build):
     """10^6 steps, clang and gcc: exit 0, 0 violations in every class, every
     controller and map, faults, inits, refusals, resets and corrupted maps all
-    exercised; no sanitizer report; both compilers print the same summary."""
+    exercised; no sanitizer report; both compilers print the same summary. Both
+    builds: the rate limiter's (the default map) and the optimal feedforward's
+    (AJ_FF_LAW, the law in place of the rate limiter in every mode but none)."""
     require_tool("clang", "the sanitizer stress run (ASan/UBSan runtimes: libclang-rt-14-dev)")
+    maps = MAPS if build == "rate_limiter" else request.getfixturevalue("law_maps")
     lines = {}
     for cc in ("clang", "gcc"):
         require_tool(cc, "the sanitizer stress run")
-        proc = _run([_stress(build_dir, cc, precision), STEPS, SEED])
+        proc = _run([_stress(build_dir, cc, precision, tag=f"_{build}", maps=maps), STEPS, SEED])
         assert not SANITIZER_REPORT.search(proc.stderr), proc.stderr[-4000:]
         assert proc.returncode == 0, proc.stderr[-4000:]
         assert proc.stderr == ""
@@ -126,7 +145,7 @@ def test_stress_driver_under_sanitizers(build_dir, precision):
         assert c["inits"] > 100 and c["refused"] > 10 and c["resets"] > 100 and c["null_calls"] > 10, line
         assert c["corrupt_accepted"] > 0 and c["corrupt_inits"] > c["corrupt_accepted"], line
         lines[cc] = line
-        record_figure(f"sanitizer stress {cc} {precision} (seed {SEED}): steps, violations, sanitizer reports; "
+        record_figure(f"sanitizer stress {cc} {precision} {build} (seed {SEED}): steps, violations, sanitizer reports; "
                       "steps none/ff/empc/lqr/empc_lash (in the gap); faults; inits, refused, resets; corrupted maps accepted",
                       f"{c['steps']}, {c['violations']}, 0; {c['none']}/{c['ff']}/{c['empc']}/{c['lqr']}/{c['lash']} "
                       f"({c['lash_gap']}); "

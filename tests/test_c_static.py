@@ -109,15 +109,19 @@ def staged(tmp_path_factory):
     return folder
 
 
-def cppcheck_messages(precision, folder, build_dir):
+def cppcheck_messages(precision, folder, build_dir, law=False):
     """Messages of cppcheck with the MISRA addon for one precision over the
-    staged ``folder`` (its dump files go to ``build_dir``), with repository paths."""
+    staged ``folder`` (its dump files go to ``build_dir``), with repository paths
+    (the symbol read from the staged file). ``law``: the folder holds an
+    optimal map (its aj_record.h defines AJ_FF_LAW); else the configuration
+    without it is the one analysed (the law's build is analysed on its own)."""
     from cppcheck import get_executable  # cppcheck-py
 
     define = "-DAJ_REAL_IS_DOUBLE" if precision == "double" else "-UAJ_REAL_IS_DOUBLE"
+    law_define = [] if law else ["-UAJ_FF_LAW"]
     run = subprocess.run([str(get_executable("cppcheck")), "--addon=misra", f"--addon-python={sys.executable}",
                           "--enable=style", "--std=c99", "--language=c", "-q", f"--cppcheck-build-dir={build_dir}",
-                          define, "--template={file}\t{line}\t{column}\t{id}\t{message}", *SOURCES],
+                          define, *law_define, "--template={file}\t{line}\t{column}\t{id}\t{message}", *SOURCES],
                          cwd=folder, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     out, cache = [], {}
@@ -128,10 +132,30 @@ def cppcheck_messages(precision, folder, build_dir):
         name, line, column, check, text = parts
         file = FILES[name]
         if file not in cache:
-            cache[file] = (REPO / file).read_text().splitlines()
+            cache[file] = (Path(folder) / name).read_text().splitlines()
         out.append(Message(check.removeprefix("misra-c2012-"), file, int(line), int(column),
                            symbol_at(cache[file], int(line)), text))
     return out
+
+
+@pytest.fixture(scope="module")
+def staged_law(tmp_path_factory):
+    """The analysed files with the default map's C files rendered with an optimal feedforward law
+    (``AJ_FF_LAW``; a synthetic law at every point and class: the code is analysed, not the values),
+    as one folder."""
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+    from law_maps import with_synthetic_law
+
+    files = render_map(with_synthetic_law(load_sidecar(REPO / "maps" / "thesis_van.json")))
+    assert b"#define AJ_FF_LAW 1" in files["aj_record.h"]
+    folder = tmp_path_factory.mktemp("c_static_law")
+    for name, path in FILES.items():
+        if name in files:
+            (folder / name).write_bytes(files[name])
+        else:
+            shutil.copyfile(REPO / path, folder / name)
+    return folder
 
 
 @pytest.fixture(scope="module")
@@ -161,6 +185,22 @@ def test_every_misra_message_is_a_documented_deviation(misra):
                                  f"it says {e['count']} messages, cppcheck gives {n}")
 
 
+def test_the_optimal_feedforwards_build_adds_no_misra_message(misra, staged_law, tmp_path_factory):
+    """The AJ_FF_LAW build (aj_ff_law and its tables, both precisions): every message a documented
+    deviation, and the loop's sources give no message the rate limiter's build does not give (rule,
+    file, symbol): the law's code adds none."""
+    messages, table = misra
+    law = {m for p in PRECISIONS
+           for m in cppcheck_messages(p, staged_law, tmp_path_factory.mktemp(f"cppcheck_law_{p}"), law=True)}
+    undocumented = [m for m in law if not any(_covers(e, m) for e in table)]
+    assert not undocumented, "\n".join(f"  rule {m.rule} {m.file}:{m.line} in {m.symbol}" for m in undocumented)
+
+    def loop_keys(found):
+        return {(m.rule, m.file, m.symbol) for m in found if not m.file.startswith("maps/")}
+
+    assert loop_keys(law) <= loop_keys(messages), loop_keys(law) - loop_keys(messages)
+
+
 def test_deviations_table_is_complete():
     """Each entry names an existing file, a rule, a symbol and a reason."""
     for e in yaml.safe_load(DEVIATIONS.read_text())["deviations"]:
@@ -177,10 +217,13 @@ def test_symbol_of_a_message_is_stable_against_line_shifts():
     assert symbol_at(shifted, 8) == "f" and symbol_at(shifted, 10) == "t"
 
 
+@pytest.mark.parametrize("build", ["rate_limiter", "optimal"])
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("source", SOURCES)
-def test_clang_weverything_is_clean(staged, precision, source):
+def test_clang_weverything_is_clean(request, precision, source, build):
+    """Both builds: the rate limiter's (the default map) and the optimal feedforward's (AJ_FF_LAW)."""
     clang = require_tool("clang", "clang -Weverything over the loop and the map")
+    staged = request.getfixturevalue("staged" if build == "rate_limiter" else "staged_law")
     define = ["-DAJ_REAL_IS_DOUBLE"] if precision == "double" else []
     cmd = [clang, *REQUIRED_CFLAGS, "-Weverything", "-Werror", *CLANG_EXCLUDED, *define, "-fsyntax-only", source]
     run = subprocess.run(cmd, cwd=staged, capture_output=True, text=True)

@@ -66,7 +66,7 @@ def test_sweep_stores_a_law_per_point_feedback_and_class(optimal_map):
     ff = law["ff"]
     assert np.mean(np.asarray(ff["status"]) == 0) >= 0.5
     assert np.median(np.asarray(ff["held_out_jerk_ratio_median"])[np.asarray(ff["status"]) == 0]) < 0.9
-    assert "feedforward law: fitted at 6 grid points" in printed and "the C loop runs the rate limiter" in printed
+    assert "feedforward law: fitted at 6 grid points" in printed and "in the C files (AJ_FF_LAW" in printed
     for fb in FEEDBACKS:
         assert f"  {fb}: law kept in " in printed
 
@@ -127,16 +127,22 @@ def _corrupt(law, path, value):
     (("empc", "taps"), [[0.0]], "feedforward_law.empc.taps has shape"),
     (("ff", "slope_factor", 0, 0, 0), float("nan"), "feedforward_law.ff.slope_factor holds a non-finite value"),
     (("ff", "slope_factor", 0, 0, 0), float("inf"), "feedforward_law.ff.slope_factor holds a non-finite value"),
-    (("ff", "slope_factor", 0, 0, 0), 0.0, "feedforward_law.ff.slope_factor must be positive"),
-    (("ff", "slope_factor", 0, 0, 0), -0.0, "feedforward_law.ff.slope_factor must be positive"),
+    (("ff", "slope_factor", 0, 0, 0), 0.0, "feedforward_law.ff.slope_factor must be within [0.01, 100]"),
+    (("ff", "slope_factor", 0, 0, 0), -0.0, "feedforward_law.ff.slope_factor must be within [0.01, 100]"),
+    # just outside the ECU's bands (aj_init refuses them: tests/test_c_law.py)
+    (("ff", "slope_factor", 0, 0, 0), 0.0099, "feedforward_law.ff.slope_factor must be within [0.01, 100]"),
+    (("lqr", "slope_factor", 2, 1, 2), 100.01, "feedforward_law.lqr.slope_factor must be within [0.01, 100]"),
     (("ff", "status", 0, 0, 0), 7, "feedforward_law.ff.status must be one of"),
     (("lqr", "taps", 1, 1, 2, 0), 5.0, "feedforward_law.lqr.taps: the taps of every class must sum to 1"),
     (("ff", "taps", 0, 0, 0, 3), "x", "feedforward_law.ff.taps is not an array of numbers"),
     (("class_bounds",), [0.5, 2.0], "feedforward_law.class_bounds must be [0.5, 1.0]"),
     (("tap_bound",), -1.0, "feedforward_law.tap_bound must be null or a positive number"),
     (("tap_bound",), True, "feedforward_law.tap_bound must be null or a positive number"),
-    (("shuffle_period", 0, 0), 0.0, "feedforward_law.shuffle_period must be positive"),
+    (("shuffle_period", 0, 0), 0.0, "feedforward_law.shuffle_period must be within [0.001, 10] s"),
+    (("shuffle_period", 2, 1), 10.001, "feedforward_law.shuffle_period must be within [0.001, 10] s"),
     (("shuffle_period",), [1.0], "feedforward_law.shuffle_period has shape"),
+    (("ff", "taps", 1, 1, 0), [1001.0, -1000.0] + [0.0] * (TAPS - 2), "feedforward_law.ff.taps: every tap must be "
+                                                                        "within [-1000, 1000]"),
     # a class that keeps the rate limiter must hold it
     (("ff", "status", 1, 1, 0), 1, "feedforward_law.ff: a class whose status is not 0 must hold the rate limiter"),
     # a kept law's step response within STEP_RESPONSE, and its taps within tap_bound
@@ -198,9 +204,11 @@ def test_bad_feedforward_settings_exit_2(capsys, tmp_path, key, value, message):
     assert not (tmp_path / "m").exists()
 
 
-def test_simulate_runs_the_maps_law_and_the_c_loop_refuses_it(optimal_map, capsys, tmp_path):
+def test_simulate_runs_the_maps_law_in_python_and_c(optimal_map, capsys, tmp_path):
     """On an optimal map ``calib simulate`` runs the stored law by default (``source: map``, the taps of the
-    nearest grid point); ``--engine c`` without ``--feedforward rate_limiter`` is refused, nothing written."""
+    nearest grid point); ``--engine c --precision double`` runs the map's C build of it and writes the same
+    time series bit for bit; ``--engine arm`` without ``--feedforward rate_limiter`` is refused, nothing
+    written."""
     _, folder, side, _ = optimal_map
     code, out, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
                              "--controller", "ff", "--no-plots", "-o", tmp_path / "s")
@@ -213,10 +221,15 @@ def test_simulate_runs_the_maps_law_and_the_c_loop_refuses_it(optimal_map, capsy
         assert c["status"] == STATUS[side["feedforward_law"]["ff"]["status"][1][1][k]]
         assert c["training_steps"] > 0 and c["held_out_steps"] > 0
     assert set(json.loads((tmp_path / "s" / "metrics.json").read_text())) == {"ff_optimal"}
-    code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--engine", "c", "--no-plots",
-                           "-o", tmp_path / "c")
-    assert code == 2 and "feedforward.kind optimal: the C loop runs the rate limiter only" in err
-    assert not (tmp_path / "c").exists()
+    code, out, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80", "--controller",
+                             "ff", "--engine", "c", "--precision", "double", "--no-plots", "-o", tmp_path / "c")
+    assert code == 0, err
+    assert "the C loop's aj_ff_law" in out
+    assert (tmp_path / "c" / "ff_optimal.csv").read_bytes() == (tmp_path / "s" / "ff_optimal.csv").read_bytes()
+    code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--engine", "arm", "--no-plots",
+                           "-o", tmp_path / "a")
+    assert code == 2 and "feedforward.kind optimal: --engine arm runs the rate limiter's build only" in err
+    assert not (tmp_path / "a").exists()
     # --controller none: nothing the law replaces, the run as it is
     code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
                            "--controller", "none", "--no-plots", "-o", tmp_path / "n")

@@ -31,16 +31,13 @@ def loops(default_dataset):
     """The law fitted at the nominal grid point, per controller (the eMPC's fit serves empc_lash too)."""
     ds = default_dataset
     out = {c: fitted_law_loop(ds.config, ds, c, MASS, GEAR) for c in ("ff", "lqr", "empc")}
-    out["empc_lash"] = LawLoop(ds.tables("empc_lash"), "empc_lash", _laws(out["empc"]), out["empc"]._period)
+    out["empc_lash"] = LawLoop(ds.tables("empc_lash"), "empc_lash", *out["empc"].point_laws())
     return out
 
 
 def _laws(loop):
-    """The ClassLaw-like (slope, taps) of a LawLoop, to build another loop with the same law."""
-    from types import SimpleNamespace
-
-    n = loop._reversal  # the rows after the classes' are the reversals' rate limiter
-    return [SimpleNamespace(slope=s, taps=t) for s, t in zip(loop._slopes[:n], loop._taps[:n])]
+    """The classes' laws of a LawLoop (its one grid point)."""
+    return loop.point_laws()[0]
 
 
 @pytest.mark.parametrize("d0, d1", [(10.0, 80.0), (80.0, -20.0), (-20.0, 200.0), (0.0, 5.0), (150.0, 140.0),
@@ -60,7 +57,7 @@ def test_a_step_gives_the_laws_own_profile(default_dataset, loops, d0, d1):
         # a reversal (through the gap; 0 is on the positive side): the rate limiter itself, not a class's law
         want = np.clip(rate_limited(d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
     else:
-        cls = step_class(d0, d1, sc.K_ff, sc.d_min, loop._period)
+        cls = step_class(d0, d1, sc.K_ff, sc.d_min, loop.point_laws()[1])
         law = _laws(loop)[cls]
         want = np.clip(law_profile(law, d0, d1, sc.K_ff, sc.d_min, sc.ts, n), sc.torque_min, sc.torque_max)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * max(abs(d0), abs(d1), 1.0))
@@ -181,7 +178,7 @@ def test_faults_on_any_input(default_dataset, loops, field, bad):
         return
     held = got[k0 - 1]
     assert np.all(got[k0:k0 + length] == held)
-    cls = step_class(held, 200.0, sc.K_ff, sc.d_min, loop._period)
+    cls = step_class(held, 200.0, sc.K_ff, sc.d_min, loop.point_laws()[1])
     want = law_profile(_laws(loop)[cls], held, 200.0, sc.K_ff, sc.d_min, sc.ts, n - k0 - length)
     np.testing.assert_allclose(got[k0 + length:], np.clip(want, sc.torque_min, sc.torque_max), rtol=0, atol=1e-10)
 
@@ -219,7 +216,7 @@ def test_a_fault_holds_and_a_hand_over_restarts_the_law_where_the_loop_is(defaul
     lash = loops["empc_lash"]
     config = default_dataset.config
     scenario = load_scenario("tip_in_200")
-    simulate(scenario, Watched(lash.tables, "empc_lash", _laws(lash), lash._period), scenario_plant(config, scenario))
+    simulate(scenario, Watched(lash.tables, "empc_lash", *lash.point_laws()), scenario_plant(config, scenario))
     assert Watched.restarts >= 1
 
 
@@ -276,8 +273,10 @@ def test_simulate_feedforward_both(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("args, msg", [
-    (["--engine", "c", "--feedforward", "optimal"], "--feedforward optimal: the optimal feedforward runs in the "
-                                                    "Python spec loop only"),
+    (["--engine", "c", "--feedforward", "optimal"], "--feedforward optimal --engine c: the C loop runs the law of "
+                                                    "a map whose feedforward.kind is optimal"),
+    (["--engine", "arm", "--feedforward", "both"], "--feedforward both: --engine arm runs the rate limiter's build "
+                                                   "only"),
     (["--controller", "none", "--feedforward", "both"], "--feedforward both: controller none has no feedforward"),
     (["--controller", "impc", "--feedforward", "optimal"], "controller impc has no feedforward"),
 ])

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from calib.errors import CalibError
-from calib.map_bands import GAP_TIME_MAX, SCALAR_BANDS
+from calib.map_bands import GAP_TIME_MAX, LAW_BANDS, SCALAR_BANDS
 from calib.map_record import FIELD, POINT_LEN
 from calib.sweep import map_dataset, sweep
 from codegen.render import render_map
@@ -357,7 +357,9 @@ def test_the_python_bands_are_the_c_header_bands():
              "gear_min": "GEAR", "gear_max": "GEAR", "lash_alpha_min": "LASH_ALPHA", "lash_alpha_max": "LASH_ALPHA"}
     for key, band in SCALAR_BANDS.items():
         assert header[macro.get(key, key.upper())] == band, key
-    assert set(header) == {macro.get(k, k.upper()) for k in SCALAR_BANDS}
+    for key, band in LAW_BANDS.items():
+        assert header[key.upper()] == band, key
+    assert set(header) == {macro.get(k, k.upper()) for k in SCALAR_BANDS} | {k.upper() for k in LAW_BANDS}
     text = (Path(__file__).parents[1] / "firmware_sim" / "ecu" / "c" / "aj_loop.h").read_text()
     assert float(re.search(r"#define AJ_B_LASH_GAP_MAX_S ([0-9.e]+)", text).group(1)) == GAP_TIME_MAX
 

@@ -32,7 +32,12 @@ INIT_ERRORS = {-1: "NULL context, unknown controller or option, or an unusable m
                -2: "the map failed verification (verified != 1); --allow-unstable runs it anyway"}
 
 
-def _structs(real):
+#: aj_ctx_t's fields of the optimal feedforward's law (AJ_FF_LAW builds), after torque_prev.
+LAW_TAPS_FIELD = "law_hist"
+
+
+def _structs(real, law_taps: int = 0):
+    """ctypes mirrors of the public structs; ``law_taps`` > 0: a build with ``AJ_FF_LAW`` (that many taps)."""
     class Inputs(ctypes.Structure):
         _fields_ = [("omega_m", real), ("omega_w", real), ("request", real), ("mass", real), ("gear", real)]
 
@@ -45,14 +50,18 @@ def _structs(real):
                     ("n_gear", ctypes.c_uint32)] + [(f, ctypes.POINTER(real)) for f in (
                         "mass_axis", "gear_axis")] + [("tables", ctypes.POINTER(real) * RECORD_USED),
                                                       ("points", ctypes.POINTER(real))] + [
-                    (f, real) for f in SCALAR_KEYS] + [("verified", ctypes.c_uint32)]
+                    (f, real) for f in SCALAR_KEYS] + [("verified", ctypes.c_uint32)] + (
+                    [("ff_law", ctypes.c_void_p)] if law_taps else [])
 
     class Ctx(ctypes.Structure):
         _fields_ = [("map", ctypes.POINTER(Map)), ("ctrl", ctypes.c_uint32), ("d_ff", real), ("u_prev", real),
                     ("xh", real * 2), ("mass", real), ("gear", real), ("mass_idx", ctypes.c_uint32),
                     ("gear_idx", ctypes.c_uint32), ("lash_mode", ctypes.c_int32), ("lash_from", ctypes.c_int32),
                     ("lash_q", real), ("lash_n", real), ("lash_res", real), ("lash_ahat", real), ("lash_mhat", real),
-                    ("y_prev", real), ("torque_prev", real)]
+                    ("y_prev", real), ("torque_prev", real)] + (
+                    [("law_r", real), ("law_prev", real), ("law_out", real), ("law_hist", real * law_taps),
+                     ("law_point", ctypes.c_uint32), ("law_class", ctypes.c_uint32),
+                     ("law_choose", ctypes.c_uint32)] if law_taps else [])
 
     return Inputs, Outputs, Map, Ctx
 
@@ -81,6 +90,8 @@ def expected_abi(structs, real) -> list[int]:
                                                                "mass_idx", "gear_idx", "lash_mode", "lash_from",
                                                                "lash_q", "lash_n", "lash_res", "lash_ahat",
                                                                "lash_mhat", "y_prev", "torque_prev")),
+            *((getattr(C, "law_r").offset, getattr(C, "law_hist").offset, getattr(C, "law_choose").offset,
+               getattr(M, "ff_law").offset) if hasattr(C, "law_r") else ()),
             ctypes.sizeof(M), *(getattr(M, f).offset for f in ("n_mass", "mass_axis", "tables", "points")), RECORD_USED,
             POINT_LEN * ctypes.sizeof(real),
             *(getattr(M, f).offset for f in ("ts", "d_min", "mass_min", "gear_max", "lash_detect", "lash_timeout",
@@ -113,7 +124,9 @@ class CLibrary:
         if coverage_dir() is None:
             atexit.register(shutil.rmtree, self.path.parent, True)
         self.real = ctypes.c_double if precision == "double" else ctypes.c_float
-        self.Inputs, self.Outputs, self.Map, self.Ctx = _structs(self.real)
+        #: Taps of the optimal feedforward's law the build runs (0: the rate limiter).
+        self.law_taps = _law_taps(map_files)
+        self.Inputs, self.Outputs, self.Map, self.Ctx = _structs(self.real, self.law_taps)
         lib, real = self.lib, self.real
         lib.aj_abi_count.argtypes, lib.aj_abi_count.restype = [], ctypes.c_uint32
         lib.aj_abi_info.argtypes, lib.aj_abi_info.restype = [ctypes.c_uint32], ctypes.c_uint32
@@ -140,6 +153,16 @@ class CLibrary:
         got = [self.lib.aj_abi_info(k) for k in range(self.lib.aj_abi_count())]
         if got != expected:
             raise ToolError(f"{self.path.name}: struct layout mismatch between C and ctypes: C {got}, Python {expected}")
+
+
+def _law_taps(map_files: dict) -> int:
+    """``AJ_FF_TAPS`` of a map's ``aj_record.h`` (0 without ``AJ_FF_LAW``)."""
+    import re
+
+    text = map_files.get("aj_record.h", b"").decode("utf-8")
+    if not re.search(r"^#define AJ_FF_LAW\b", text, re.MULTILINE):
+        return 0
+    return int(re.search(r"^#define AJ_FF_TAPS (\d+)u", text, re.MULTILINE).group(1))
 
 
 class CLoop:

@@ -5,15 +5,17 @@ request class, a rate limiter with its own slope factor followed by a FIR
 filter of its output. :class:`LawLoop` runs it on any request signal, under
 every controller that has a feedforward (``ff``, ``lqr``, ``empc``,
 ``empc_lash``), with the spec loop's faults, resets and ``empc_lash``
-hand-overs. It is the Python reference of the law: the C loop does not run
-it yet (``calib simulate --feedforward optimal`` is a Python-engine run).
+hand-overs. It is the Python reference of the law: the C loop's ``aj_ff_law``
+(``AJ_FF_LAW`` builds of an optimal map) does the same, bit for bit in double
+with ``law_map=`` (tests/test_c_law.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from calib.feedforward_law import rate_limiter_law, step_classes
+from calib.feedforward_law import CLASS_BOUNDS, ClassLaw, rate_limiter_law
+from calib.feedforward_map import feedback_of
 from firmware_sim.ecu.spec_loop import SpecLoop
 
 __all__ = ["LawLoop", "LAW_CONTROLLERS"]
@@ -35,6 +37,10 @@ class LawLoop(SpecLoop):
     period : float
         Shuffle period the classes are counted in, s
         (:func:`calib.feedforward_law.shuffle_period`).
+    law_map : dict, optional
+        Instead of ``laws`` and ``period``: a map's ``feedforward_law`` (sidecar layout). The law is
+        then read at the grid point nearest the validated mass and gear (each axis on its own),
+        chosen with the class, as the C loop's ``aj_ff_law`` does.
 
     Notes
     -----
@@ -68,24 +74,47 @@ class LawLoop(SpecLoop):
     about 3: docs/optimal_feedforward.md, "On requests that are not steps").
 
     The law's state is held in this object (one run at a time), not in
-    :class:`~firmware_sim.ecu.ecu_loop.EcuState`.
+    :class:`~firmware_sim.ecu.ecu_loop.EcuState` (the C loop holds it in
+    ``aj_ctx_t``). The FIR is summed in tap order, as in C.
     """
 
-    def __init__(self, tables, controller: str, laws, period: float):
+    def __init__(self, tables, controller: str, laws=None, period: float = None, law_map=None):
         if controller not in LAW_CONTROLLERS:
             raise ValueError(f"LawLoop: controller {controller!r} has no feedforward the law replaces "
                              f"(one of {', '.join(LAW_CONTROLLERS)})")
-        if not (np.isfinite(period) and period > 0):
-            raise ValueError(f"LawLoop: period must be a positive number of seconds (got {period!r})")
         super().__init__(tables, controller)
-        self._period = float(period)
-        # The classes' laws, then the rate limiter for reversals (index len(laws)).
-        laws = [*laws, rate_limiter_law(np.asarray(laws[0].taps).size)]
-        self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws])
-        self._slopes = np.array([float(law.slope) for law in laws])
-        self._reversal = len(laws) - 1
+        if law_map is not None:
+            arr = law_map[feedback_of(controller)]
+            slopes = np.asarray(arr["slope_factor"], dtype=float)
+            nm, ng, nc = slopes.shape
+            self._slopes = slopes.reshape(nm * ng, nc)
+            self._taps = np.asarray(arr["taps"], dtype=float).reshape(nm * ng, nc, -1)
+            self._periods = np.asarray(law_map["shuffle_period"], dtype=float).reshape(nm * ng)
+            self._axes = (np.asarray(tables.mass_axis, dtype=float), np.asarray(tables.gear_axis, dtype=float))
+        else:
+            if laws is None or period is None:
+                raise ValueError("LawLoop: give laws and period (one grid point), or law_map")
+            if not (np.isfinite(period) and period > 0):
+                raise ValueError(f"LawLoop: period must be a positive number of seconds (got {period!r})")
+            self._slopes = np.array([[float(law.slope) for law in laws]])
+            self._taps = np.stack([np.asarray(law.taps, dtype=float) for law in laws])[None]
+            self._periods = np.array([float(period)])
+            self._axes = None
+        # The reversal's law (index nc): the rate limiter, slope factor 1 and one unit tap.
+        rl = rate_limiter_law(self._taps.shape[2])
+        n_pts = self._slopes.shape[0]
+        self._slopes = np.concatenate([self._slopes, np.ones((n_pts, 1))], axis=1)
+        self._taps = np.concatenate([self._taps, np.broadcast_to(rl.taps, (n_pts, 1, rl.taps.size))], axis=1)
+        self._reversal = self._slopes.shape[1] - 1
         self._restarting = False
         self._held = np.zeros(0, dtype=bool)
+
+    def point_laws(self, point: int = 0):
+        """``(laws, period)``: the classes' laws at ``point`` (row-major grid index, 0 for a one-point
+        loop) as :class:`~calib.feedforward_law.ClassLaw` (no figures), and the shuffle period, s."""
+        n = self._reversal  # the row after the classes' is the reversals' rate limiter
+        laws = [ClassLaw(float(self._slopes[point, k]), self._taps[point, k].copy(), [], [], []) for k in range(n)]
+        return laws, float(self._periods[point])
 
     def init(self, n, request, mass, gear):
         state = super().init(n, request, mass, gear)
@@ -93,7 +122,8 @@ class LawLoop(SpecLoop):
         # Settled at d_ff; the first sample chooses the class (d_prev NaN).
         self._r, self._d_prev = d_ff.copy(), np.full(n, np.nan)
         self._cls = np.zeros(n, dtype=np.int64)
-        self._hist = np.repeat(d_ff[:, None], self._taps.shape[1], axis=1)
+        self._pt = np.zeros(n, dtype=np.int64)
+        self._hist = np.repeat(d_ff[:, None], self._taps.shape[2], axis=1)
         return state
 
     def _restart(self, where, value):
@@ -112,7 +142,9 @@ class LawLoop(SpecLoop):
     def _validate(self, state, omega_m, omega_w, request, mass, gear):
         # A non-finite request is replaced by d_ff (the spec's rule): the law then holds there.
         self._held = ~np.isfinite(np.asarray(request, dtype=float))
-        return super()._validate(state, omega_m, omega_w, request, mass, gear)
+        valid = super()._validate(state, omega_m, omega_w, request, mass, gear)
+        self._mass, self._gear = valid[1], valid[2]
+        return valid
 
     def _lash_restart(self, P, state, twist, d, d_ff):
         # The spec's restart (from the rate limiter); the law then restarts from its result (step).
@@ -128,14 +160,33 @@ class LawLoop(SpecLoop):
         sc = self.tables.scalars
         changed = ~(d == self._d_prev)  # d_prev is NaN after a restart: the class is chosen again
         if changed.any():
-            cls = np.where((self._r >= 0.0) != (d >= 0.0), self._reversal,
-                           step_classes(self._r, d, sc.K_ff, sc.d_min, self._period))
+            if self._axes is not None:
+                # The grid point nearest the validated mass and gear, each axis on its own (aj_ff_law_point).
+                i = np.argmin(np.abs(self._axes[0][None, :] - self._mass[:, None]), axis=1)
+                j = np.argmin(np.abs(self._axes[1][None, :] - self._gear[:, None]), axis=1)
+                self._pt = np.where(changed, i * self._axes[1].size + j, self._pt)
+            period = self._periods[self._pt]
+            # The rate limiter's ramp from r to d in shuffle periods (calib.feedforward_law.ramp_periods),
+            # counted against the class bounds as aj_ff_law does (NaN: class 0).
+            mag = np.abs(d)
+            ramp = (np.abs(d - self._r) / (sc.K_ff * np.sqrt(np.where(mag > sc.d_min, mag, sc.d_min)))) / period
+            cls = np.zeros(d.shape, dtype=np.int64)
+            for bound in CLASS_BOUNDS:
+                cls = cls + (ramp >= bound)
+            cls = np.where((self._r >= 0.0) != (d >= 0.0), self._reversal, cls)
             self._cls = np.where(changed, cls, self._cls)
         self._d_prev = d.copy()
-        step = self._slopes[self._cls] * sc.K_ff * np.sqrt(np.maximum(np.abs(d), sc.d_min)) * sc.ts
-        self._r = np.clip(d, self._r - step, self._r + step)
+        mag = np.abs(d)
+        step = ((self._slopes[self._pt, self._cls] * sc.K_ff) * np.sqrt(np.where(mag > sc.d_min, mag, sc.d_min))) * sc.ts
+        lo, hi = self._r - step, self._r + step
+        self._r = np.where(d < lo, lo, np.where(d > hi, hi, d))
         self._hist = np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1)
-        out = np.clip(np.sum(self._taps[self._cls] * self._hist, axis=1), sc.torque_min, sc.torque_max)
+        taps = self._taps[self._pt, self._cls]
+        acc = taps[:, 0] * self._hist[:, 0]
+        for k in range(1, taps.shape[1]):  # in tap order, as aj_ff_law (a bit-identical sum)
+            acc = acc + taps[:, k] * self._hist[:, k]
+        acc = np.where(self._cls == self._reversal, self._r, acc)  # a reversal: the rate limiter's output
+        out = np.where(acc < sc.torque_min, sc.torque_min, np.where(acc > sc.torque_max, sc.torque_max, acc))
         # A non-finite request: the spec feeds d_ff back as the request, so the rate limiter stays
         # where it is; the law holds there too and restarts from there (its own r and history moved).
         if self._held.any():

@@ -56,7 +56,7 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     """
     plain = to_plain(dataset.as_dict())
     digest = content_hash(plain)
-    library = CLibrary(render_map(dataset), dataset.name, precision, xcp=True)
+    library = CLibrary(render_map(dataset, law=False), dataset.name, precision, xcp=True)  # the rate limiter
     # The EPK the built map holds: what the slave serves and the A2L names are the binary's.
     epk = library.maps["empc"].epk.decode("ascii")
     # The loop must take the map before anything is served (a sidecar that says "passed" may still fail

@@ -74,6 +74,24 @@ deviations:
       Public function of the XCP protocol layer (aj_xcp.h): called by the transport after every loop sample to send the DAQ lists, outside the
       analysed translation units (the UDP layer is host-only and not analysed).
   - rule: "2.5"
+    file: firmware_sim/ecu/c/aj_loop.c
+    symbol: AJ_FF_(CHOOSE|SETTLE)
+    count: 2
+    reason: >-
+      States of the optimal feedforward's law (aj_ff_law), used only in the
+      AJ_FF_LAW build of an optimal map; the addon's unused-macro check reads
+      every definition, also in the rate limiter's build, where the law is
+      not compiled. The AJ_FF_LAW build uses both (test_c_static.py analyses it).
+  - rule: "2.5"
+    file: firmware_sim/ecu/c/aj_loop.h
+    symbol: AJ_B_FF_\w+
+    count: 6
+    reason: >-
+      Plausible bands of the optimal feedforward's law tables (aj_init's
+      refusals, stated in the public header with the other bands): used only
+      in the AJ_FF_LAW build, not in the rate limiter's, which the addon's
+      unused-macro check also reads.
+  - rule: "2.5"
     file: firmware_sim/ecu/c/aj_loop.h
     symbol: AJ_CTRL_FF
     count: 1
