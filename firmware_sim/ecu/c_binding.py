@@ -59,7 +59,9 @@ def _structs(real, law_taps: int = 0):
                     ("gear_idx", ctypes.c_uint32), ("lash_mode", ctypes.c_int32), ("lash_from", ctypes.c_int32),
                     ("lash_q", real), ("lash_n", real), ("lash_res", real), ("lash_ahat", real), ("lash_mhat", real),
                     ("y_prev", real), ("torque_prev", real)] + (
-                    [("law_r", real), ("law_prev", real), ("law_out", real), ("law_hist", real * law_taps),
+                    [("law_r", real), ("law_prev", real), ("law_out", real), ("law_hist", real * (2 * law_taps)),
+                     ("law_pos", ctypes.c_uint32), ("law_still", ctypes.c_uint32),
+                     ("law_taps", ctypes.c_void_p), ("law_slope", real),
                      ("law_point", ctypes.c_uint32), ("law_class", ctypes.c_uint32),
                      ("law_choose", ctypes.c_uint32)] if law_taps else [])
 

@@ -205,6 +205,7 @@ static AJ_INLINE uint32_t aj_equal(aj_real_t x, aj_real_t y)
 
 #define AJ_FF_CHOOSE 1u /* law_choose: choose point and class at the next sample */
 #define AJ_FF_SETTLE 2u /* law_choose: hold d_ff (aj_reset's settling sample) */
+#define AJ_TWO_TAPS (2u * AJ_FF_TAPS) /* the history twice over: the FIR reads one contiguous window */
 
 /* The law's state at value (N m): its rate limiter and FIR history there,
  * point and class chosen at the next sample. */
@@ -214,7 +215,9 @@ static void aj_ff_law_restart(aj_ctx_t *ctx, aj_real_t value, uint32_t choose)
     ctx->law_r = value;
     ctx->law_out = value;
     ctx->law_choose = choose;
-    for (k = 0u; k < AJ_FF_TAPS; ++k) {
+    ctx->law_pos = 0u;
+    ctx->law_still = 0u;
+    for (k = 0u; k < (AJ_TWO_TAPS); ++k) {
         ctx->law_hist[k] = value;
     }
 }
@@ -251,21 +254,26 @@ static uint32_t aj_ff_law_nearest(const aj_real_t *axis, uint32_t n, aj_real_t x
 static AJ_INLINE aj_real_t aj_ff_law(aj_ctx_t *ctx, const aj_inputs_t *in, const aj_valid_t *v, aj_real_t d)
 {
     const aj_map_t *m = ctx->map;
-    const aj_ff_law_t *law = m->ff_law;
     aj_real_t out = ctx->d_ff;
+    uint32_t same = ((ctx->law_choose == 0u) && (aj_equal(d, ctx->law_prev) != 0u)) ? 1u : 0u;
     if ((aj_is_finite(in->request) == 0u) || (ctx->law_choose == AJ_FF_SETTLE)) {
         aj_ff_law_restart(ctx, out, AJ_FF_CHOOSE);
+    } else if ((same != 0u) && (ctx->law_still >= AJ_FF_TAPS)) {
+        /* Settled: law_r stood still for AJ_FF_TAPS samples (so law_r = d: its step is never 0) under
+         * the same taps and d has not changed, so law_r stays and the window holds it alone, as in the
+         * previous sample: the output is that sample's, bit for bit. */
+        out = ctx->law_out;
     } else {
-        uint32_t set = (ctx->ctrl == AJ_CTRL_FF) ? 0u : 1u;
         aj_real_t mag = AJ_FABS(d);
         aj_real_t sq = AJ_SQRT((mag > m->d_min) ? mag : m->d_min);
-        aj_real_t slope = AJ_ONE; /* a reversal: the rate limiter itself */
         aj_real_t step;
         aj_real_t lo;
         aj_real_t hi;
         aj_real_t r;
         uint32_t k;
-        if ((ctx->law_choose != 0u) || (aj_equal(d, ctx->law_prev) == 0u)) {
+        if (same == 0u) {
+            const aj_ff_law_t *law = m->ff_law;
+            uint32_t set = (ctx->ctrl == AJ_CTRL_FF) ? 0u : 1u;
             uint32_t pt = (aj_ff_law_nearest(m->mass_axis, m->n_mass, v->mass) * m->n_gear) +
                           aj_ff_law_nearest(m->gear_axis, m->n_gear, v->gear);
             aj_real_t ramp = (AJ_FABS(d - ctx->law_r) / (m->K_ff * sq)) / law->period[pt];
@@ -281,30 +289,50 @@ static AJ_INLINE aj_real_t aj_ff_law(aj_ctx_t *ctx, const aj_inputs_t *in, const
             }
             ctx->law_point = pt;
             ctx->law_class = cls;
+            if (cls < AJ_FF_CLASSES) {
+                uint32_t row = (pt * AJ_FF_CLASSES) + cls;
+                ctx->law_slope = law->slope[set][row];
+                ctx->law_taps = &law->taps[set][row * AJ_FF_TAPS];
+            } else {
+                ctx->law_slope = AJ_ONE; /* a reversal: the rate limiter itself */
+                ctx->law_taps = NULL;
+            }
             ctx->law_choose = 0u;
+            ctx->law_still = 0u; /* other taps: the output is computed again */
+            ctx->law_prev = d;
         }
-        ctx->law_prev = d;
-        if (ctx->law_class < AJ_FF_CLASSES) {
-            slope = law->slope[set][(ctx->law_point * AJ_FF_CLASSES) + ctx->law_class];
-        }
-        step = ((slope * m->K_ff) * sq) * m->ts;
+        step = ((ctx->law_slope * m->K_ff) * sq) * m->ts;
         lo = ctx->law_r - step;
         hi = ctx->law_r + step;
         r = (d < lo) ? lo : ((d > hi) ? hi : d);
+        if (aj_equal(r, ctx->law_r) == 0u) {
+            ctx->law_still = 0u;
+        }
         ctx->law_r = r;
-        for (k = AJ_FF_TAPS - 1u; k > 0u; --k) {
-            ctx->law_hist[k] = ctx->law_hist[k - 1u];
-        }
-        ctx->law_hist[0] = r;
-        out = r; /* a reversal: the rate limiter's output */
-        if (ctx->law_class < AJ_FF_CLASSES) {
-            const aj_real_t *taps = &law->taps[set][((ctx->law_point * AJ_FF_CLASSES) + ctx->law_class) * AJ_FF_TAPS];
-            out = taps[0] * r;
-            for (k = 1u; k < AJ_FF_TAPS; ++k) {
-                out = out + (taps[k] * ctx->law_hist[k]);
+        if (ctx->law_still >= AJ_FF_TAPS) {
+            /* r stood still for AJ_FF_TAPS samples under the same taps (d changed to where r is):
+             * the window holds r alone, as in the previous sample, so the sum is that sample's. */
+            out = ctx->law_out;
+        } else {
+            uint32_t pos = (ctx->law_pos == 0u) ? (AJ_FF_TAPS - 1u) : (ctx->law_pos - 1u);
+            const aj_real_t *win = &ctx->law_hist[pos]; /* win[j] = law_r j samples ago */
+            const aj_real_t *taps = ctx->law_taps;
+            ctx->law_pos = pos;
+            ctx->law_still++;
+            ctx->law_hist[pos] = r;
+            ctx->law_hist[pos + AJ_FF_TAPS] = r;
+            out = r; /* a reversal: the rate limiter's output */
+            if (taps != NULL) {
+                out = taps[0] * win[0];
+#if defined(__GNUC__)
+#pragma GCC unroll 32 /* AJ_FF_TAPS is a constant: the sum in tap order, without a loop counter */
+#endif
+                for (k = 1u; k < AJ_FF_TAPS; ++k) {
+                    out = out + (taps[k] * win[k]);
+                }
             }
+            out = (out < m->torque_min) ? m->torque_min : ((out > m->torque_max) ? m->torque_max : out);
         }
-        out = (out < m->torque_min) ? m->torque_min : ((out > m->torque_max) ? m->torque_max : out);
     }
     ctx->law_out = out;
     return out;

@@ -75,10 +75,10 @@ deviations:
       analysed translation units (the UDP layer is host-only and not analysed).
   - rule: "2.5"
     file: firmware_sim/ecu/c/aj_loop.c
-    symbol: AJ_FF_(CHOOSE|SETTLE)
-    count: 2
+    symbol: AJ_FF_(CHOOSE|SETTLE)|AJ_TWO_TAPS
+    count: 3
     reason: >-
-      States of the optimal feedforward's law (aj_ff_law), used only in the
+      States and the history length of the optimal feedforward's law (aj_ff_law), used only in the
       AJ_FF_LAW build of an optimal map; the addon's unused-macro check reads
       every definition, also in the rate limiter's build, where the law is
       not compiled. The AJ_FF_LAW build uses both (test_c_static.py analyses it).
