@@ -241,6 +241,9 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
         if t.constant:
             L.append("      READ_ONLY")
         L += [f"      SYMBOL_LINK {_q(f'{name}_{t.suffix}')} 0", "    /end CHARACTERISTIC"]
+    law_names = []
+    if plain.get("feedforward_law") is not None:
+        L, law_names = _law_characteristics(L, plain, axes)
     for meas, (_, _, dtype, unit, text, lo, hi) in zip(measurement_names(symbols), MEASUREMENTS):
         lo, hi = (bounds.get(v, v) if isinstance(v, str) else v for v in (lo, hi))
         L += [f"    /begin MEASUREMENT {meas} {_q(text)} {dtype} {_cm(unit)} 0 0 {_num(lo)} {_num(hi)}",
@@ -252,12 +255,49 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
               f"      BIT_MASK 0x{mask:X}", "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q(out_flags)} 0",
               "    /end MEASUREMENT"]
     groups = [f"{name}_epk", f"{name}_mass_axis", f"{name}_gear_axis"] + \
-        [f"{p}_{s}" for p in (name, f"{name}_lqr") for s, _, _ in _SCALARS] + [f"{name}_{t.suffix}" for t in TABLE_SPECS]
+        [f"{p}_{s}" for p in (name, f"{name}_lqr") for s, _, _ in _SCALARS] + [f"{name}_{t.suffix}" for t in TABLE_SPECS] + \
+        law_names
     L += [f"    /begin GROUP {name} {_q(f'calibration of the map {name}')}", "      ROOT",
           "      /begin REF_CHARACTERISTIC", *[f"        {g}" for g in groups], "      /end REF_CHARACTERISTIC",
           "    /end GROUP"]
     L += ["  /end MODULE", "/end PROJECT", ""]
     return "\n".join(L)
+
+
+def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
+    """The optimal feedforward's law (``AJ_FF_LAW`` maps), read-only (the law is fitted by ``calib
+    sweep`` and refitted by ``calib import-dcm``, never edited): the shuffle period as a MAP over the
+    shared axes, and per feedback set the slope factors and taps as VAL_BLKs in the C layout
+    (``MATRIX_DIM`` n_mass n_gear width, the C array's dimensions in declaration order, the last
+    fastest; width: the classes, for the taps class x 12 + tap).
+    Returns ``(L, names)``."""
+    from calib.feedforward_law import TAPS
+    from calib.map_bands import LAW_BANDS
+
+    name, law = plain["name"], plain["feedforward_law"]
+    nm, ng = len(plain["axes"]["mass"]), len(plain["axes"]["gear_ratio"])
+    nc = len(law["class_bounds"]) + 1
+    lo, hi = LAW_BANDS["ff_period"]
+    names = [f"{name}_ff_law_period"]
+    L += [f"    /begin CHARACTERISTIC {name}_ff_law_period "
+          f"{_q('optimal feedforward: shuffle period per grid point, s [mass][gear] (not editable: re-run calib sweep)')} "
+          f"MAP 0x0 AJ_RL_MAP_F32 0 {_cm('s')} {_num(lo)} {_num(hi)}"]
+    for ref, quantity, unit, axis in axes:
+        L += [f"      /begin AXIS_DESCR COM_AXIS {quantity} {_cm(unit)} {len(axis)} {_num(axis[0])} "
+              f"{_num(axis[-1])}", f"        AXIS_PTS_REF {ref}", "      /end AXIS_DESCR"]
+    L += ["      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_ff_law_period')} 0", "    /end CHARACTERISTIC"]
+    for fb in ("ff", "lqr", "empc"):
+        for key, band, width, text in (("slope", "ff_slope", nc, "slope factor per grid point and class"),
+                                       ("taps", "ff_tap", nc * TAPS, "FIR taps per grid point and class")):
+            lo, hi = LAW_BANDS[band]
+            obj = f"{name}_ff_law_{fb}_{key}"
+            names.append(obj)
+            L += [f"    /begin CHARACTERISTIC {obj} "
+                  f"{_q(f'optimal feedforward ({fb} set): {text}, - [mass][gear][class]' + ('[tap]' if key == 'taps' else '') + ' (not editable: re-run calib sweep)')} "
+                  f"VAL_BLK 0x0 AJ_RL_VALUE_F32 0 {_cm('-')} {_num(lo)} {_num(hi)}",
+                  f"      MATRIX_DIM {nm} {ng} {width}", "      READ_ONLY", f"      SYMBOL_LINK {_q(obj)} 0",
+                  "    /end CHARACTERISTIC"]
+    return L, names
 
 
 def set_addr_epk(a2l: str, name: str) -> str:

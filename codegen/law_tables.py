@@ -26,9 +26,18 @@ _PER_LINE = 4
 
 
 def _lines(values) -> str:
-    """``values`` (any shape) as ``AJ_R`` literals, row-major, ``_PER_LINE`` to a line."""
-    lits = c_real_array(np.asarray(values, dtype=float).ravel())
-    return ",\n    ".join(", ".join(lits[k:k + _PER_LINE]) for k in range(0, len(lits), _PER_LINE))
+    """``values`` (2 or 3 dimensions: ``[mass][gear]`` or ``[mass][gear][...]``) as the body of a C
+    initialiser with a brace per row (no brace elision: -Wmissing-braces), ``AJ_R`` literals."""
+    arr = np.asarray(values, dtype=float)
+    lits = np.array(c_real_array(arr.ravel()), dtype=object).reshape(arr.shape)
+
+    def row(x):
+        flat = list(x)
+        return ",\n      ".join(", ".join(flat[k:k + _PER_LINE]) for k in range(0, len(flat), _PER_LINE))
+
+    if arr.ndim == 2:
+        return ",\n    ".join("{ " + row(r) + " }" for r in lits)
+    return ",\n    ".join("{ " + ", ".join("{ " + row(c) + " }" for c in r) + " }" for r in lits)
 
 
 def law_tables(dataset: MapDataset) -> Optional[dict]:
@@ -49,7 +58,9 @@ def law_tables(dataset: MapDataset) -> Optional[dict]:
     # aj_ff_law counts a ramp against two bounds (short, medium, long); another count is another loop.
     assert len(CLASS_BOUNDS) == 2, CLASS_BOUNDS
     fbs = ["ff", *MAP_KINDS]
-    sets = [{"fb": fb, "slope": _lines(law[fb]["slope_factor"]), "taps": _lines(law[fb]["taps"])} for fb in fbs]
+    shape = np.asarray(law["shuffle_period"]).shape
+    sets = [{"fb": fb, "slope": _lines(law[fb]["slope_factor"]),
+             "taps": _lines(np.asarray(law[fb]["taps"], dtype=float).reshape(shape + (-1,)))} for fb in fbs]
     return {"classes": len(CLASS_BOUNDS) + 1, "taps": TAPS, "bounds": [c_real(float(b)) for b in CLASS_BOUNDS],
             "period": _lines(law["shuffle_period"]), "sets": sets,
             "maps": [{"kind": k, "sets": ["ff", k]} for k in MAP_KINDS]}

@@ -363,3 +363,55 @@ def test_a2l_symbols_are_checked(capsys, tmp_path, value, rule):
     code, _, err = run_cli(capsys, "sweep", cfg, "-o", out)
     assert code == 2 and err.count("\n") == 1 and rule in err, err
     assert not out.exists()
+
+
+@pytest.fixture(scope="module", params=list(TARGETS))
+def law_firmware(request, tmp_path_factory):
+    """The default map with an optimal feedforward law (synthetic values, tests/law_maps.py) built as the
+    bundle (AJ_FF_LAW) for each target, its A2L updated from the ELF with STRICT: ``(work, elf, a2l,
+    law, target)``."""
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.ecu.build import c_sources
+    from law_maps import with_synthetic_law
+
+    ds = with_synthetic_law(load_sidecar(MAPS / f"{NAME}.json"))
+    work = tmp_path_factory.mktemp(f"law_fw_{request.param}")
+    for name, data in {**c_sources(), **render_map(ds)}.items():
+        (work / name).write_bytes(data)
+    shutil.copy(MAPS / "aj_example.c", work / "aj_example.c")
+    check = subprocess.run([a2ltool(), f"{NAME}.a2l", "--check", "--strict"], cwd=work, capture_output=True, text=True)
+    assert check.returncode == 0 and "No problems found" in check.stdout, check.stdout + check.stderr
+    elf = build_elf(request.param, work, ["aj_example.c", f"{NAME}.c", "aj_loop.c"], entry="aj_example_init")
+    proc = update_strict(f"{NAME}.a2l", elf, "fw.a2l", work)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return work, elf, work / "fw.a2l", ds.feedforward_law, request.param
+
+
+def test_the_optimal_feedforwards_law_round_trips_through_the_elf(law_firmware):
+    """An AJ_FF_LAW map's A2L describes the law read-only (the period a MAP over the shared axes, each
+    set's slopes and taps a VAL_BLK in the C layout); after the STRICT update every value at its
+    address is the law's float32, and every other object still is where it was named."""
+    work, elf, a2l, law, target = law_firmware
+    db, model = _load(a2l)
+    read, (symbols, sizes), fh = _reader(elf)
+    side = json.loads((MAPS / f"{NAME}.json").read_text())
+    n_mass, n_gear = len(side["axes"]["mass"]), len(side["axes"]["gear_ratio"])
+    expected = {f"{NAME}_ff_law_period": np.asarray(law["shuffle_period"])}
+    for fb in ("ff", "lqr", "empc"):
+        expected[f"{NAME}_ff_law_{fb}_slope"] = np.asarray(law[fb]["slope_factor"])
+        expected[f"{NAME}_ff_law_{fb}_taps"] = np.asarray(law[fb]["taps"]).reshape(n_mass, n_gear, -1)
+    found = {ch.name: ch for ch in db.query(model.Characteristic).all() if "_ff_law_" in ch.name}
+    assert set(found) == set(expected)
+    for name, want in expected.items():
+        ch = found[name]
+        assert ch.read_only is not None, name  # fitted by calib sweep, not edited
+        assert ch.type == ("MAP" if name.endswith("period") else "VAL_BLK"), name
+        if ch.type == "VAL_BLK":
+            assert list(ch.matrix_dim.numbers) == list(want.shape), name
+        assert ch.address == symbols[name] != 0 and sizes[name] == 4 * want.size, name
+        got = np.frombuffer(read(ch.address, 4 * want.size), dtype="<f4").reshape(want.shape)
+        assert got.tobytes() == want.astype(np.float32).tobytes(), name
+    fh.close()
+    record_figure(f"A2L ELF round trip of the optimal feedforward's law, {target} (float32 values equal to the law)",
+                  sum(v.size for v in expected.values()))

@@ -180,6 +180,8 @@ def test_every_misra_message_is_a_documented_deviation(misra):
         f"{DEVIATIONS.relative_to(REPO)}):\n" + "\n".join(
             f"  rule {m.rule} {m.file}:{m.line}:{m.column} in {m.symbol}: {m.text}" for m in undocumented)
     for e in table:
+        if e.get("build") == "optimal":
+            continue  # counted in the AJ_FF_LAW build (test_the_optimal_feedforwards_build_adds_no_misra_message)
         n = sum(1 for m in messages if _covers(e, m))
         assert n == e["count"], (f"stale deviation (rule {e['rule']}, {e['file']}, {e['symbol']}): "
                                  f"it says {e['count']} messages, cppcheck gives {n}")
@@ -194,6 +196,10 @@ def test_the_optimal_feedforwards_build_adds_no_misra_message(misra, staged_law,
            for m in cppcheck_messages(p, staged_law, tmp_path_factory.mktemp(f"cppcheck_law_{p}"), law=True)}
     undocumented = [m for m in law if not any(_covers(e, m) for e in table)]
     assert not undocumented, "\n".join(f"  rule {m.rule} {m.file}:{m.line} in {m.symbol}" for m in undocumented)
+    for e in table:
+        if e.get("build") == "optimal":
+            n = sum(1 for m in law if _covers(e, m))
+            assert n == e["count"], f"stale deviation ({e['rule']}, {e['symbol']}): says {e['count']}, gives {n}"
 
     def loop_keys(found):
         return {(m.rule, m.file, m.symbol) for m in found if not m.file.startswith("maps/")}
@@ -204,7 +210,8 @@ def test_the_optimal_feedforwards_build_adds_no_misra_message(misra, staged_law,
 def test_deviations_table_is_complete():
     """Each entry names an existing file, a rule, a symbol and a reason."""
     for e in yaml.safe_load(DEVIATIONS.read_text())["deviations"]:
-        assert set(e) == {"rule", "file", "symbol", "count", "reason"}, e
+        assert set(e) - {"build"} == {"rule", "file", "symbol", "count", "reason"} and e.get("build", "optimal") == \
+            "optimal", e
         assert (REPO / e["file"]).is_file() and re.fullmatch(r"\d+\.\d+|[A-Za-z]\w*", e["rule"]), e
         assert e["count"] >= 1 and len(e["reason"].split()) >= 8, e
 

@@ -9,6 +9,10 @@
 # exactly `count` messages: an undocumented message fails the test, and so
 # does an entry that no longer matches (a stale deviation).
 #
+# An entry with `build: optimal` covers messages of the AJ_FF_LAW build of
+# the same map (the optimal feedforward's law compiled in) and is counted
+# there; the others are counted in the rate limiter's build.
+#
 # Fields: rule (MISRA C:2012 rule; a cppcheck check of its own by its id),
 # file (repository path of the file the message is in), symbol (the
 # function the message is in, or the macro or object declared on its line:
@@ -99,6 +103,17 @@ deviations:
       Public controller selector (pinned API): the caller passes it to aj_init;
       the loop itself only tests for AJ_CTRL_NONE and AJ_CTRL_FEEDBACK, since
       feedforward runs in every mode but AJ_CTRL_NONE.
+  - rule: "8.7"
+    file: maps/thesis_van.c
+    symbol: thesis_van_ff_law_(lqr|empc)_(slope|taps)
+    count: 4
+    build: optimal
+    reason: >-
+      The optimal feedforward's law tables of an AJ_FF_LAW map: the A2L names
+      them by symbol (SYMBOL_LINK, read-only VAL_BLKs) so a calibration tool
+      shows them from the linker map; they need external linkage though only
+      the map's aj_ff_law_t refer to them in this translation unit. Counted in
+      the optimal map's build (test_c_static.py, staged_law).
   - rule: "8.7"
     file: maps/thesis_van.c
     symbol: thesis_van_(K0|K1|gamma|K_lqr0|K_lqr1|lqr_gamma)
