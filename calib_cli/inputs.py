@@ -209,8 +209,8 @@ def load_map(path, command: str, allow_large: bool = False, law: bool = True):
 
 def rate_limiter_note(config, subject: str) -> None:
     """On stderr, for a map of ``feedforward.kind: optimal``: ``subject`` (e.g. ``"calib campaign runs"``)
-    the rate limiter, as the law runs in ``calib simulate``'s Python engine only: the law is never
+    the rate limiter, as the law runs in ``calib simulate`` and the map's C build only: the law is never
     replaced unannounced."""
     if config.feedforward.kind == "optimal":
         print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter (the optimal "
-              "feedforward's law runs in calib simulate's Python engine only)", file=sys.stderr)
+              "feedforward's law runs in calib simulate and in the map's C build only)", file=sys.stderr)

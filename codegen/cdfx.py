@@ -33,7 +33,8 @@ import math
 import re
 from xml.sax.saxutils import escape
 
-from codegen.dcm import _NUMBER, AXES, SCALARS, TABLES, DcmBlock, DcmError, f32_text, f32_texts, table_values
+from codegen.dcm import (_NUMBER, AXES, LAW_NOTE, SCALARS, TABLES, DcmBlock, DcmError, f32_text, f32_texts, law_tables,
+                         table_values)
 
 __all__ = ["CS_STATE", "cdfx_text", "parse_cdfx"]
 
@@ -101,8 +102,10 @@ def cdfx_text(plain: dict, digest: str) -> str:
         out += instance(f"{name}_{suffix}", text, "COM_AXIS", unit,
                         [f"<SW-ARRAYSIZE>{_t('V', len(values))}</SW-ARRAYSIZE>",
                          f"<SW-VALUES-PHYS>{vs(values)}</SW-VALUES-PHYS>"])
-    for suffix, key, index, unit, text in TABLES:
-        table = table_values(plain, key, index)
+    law = law_tables(plain)
+    if law:
+        out[3:3] = [f"<!-- {LAW_NOTE[0].upper()}{LAW_NOTE[1:]}. -->"]
+    for suffix, table, unit, text in [(s, table_values(plain, k, i), u, t) for s, k, i, u, t in TABLES] + law:
         body = [f"<SW-ARRAYSIZE>{_t('V', len(mass))}{_t('V', len(gear))}</SW-ARRAYSIZE>", "<SW-VALUES-PHYS>"]
         # As ASAM's own example files hold a MAP: one VG per Y breakpoint (gear ratio, the
         # second SW-AXIS-CONT), LABEL its value, one V per X breakpoint (mass) in it.

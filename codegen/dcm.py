@@ -27,7 +27,7 @@ import numpy as np
 from calib.errors import ConfigError
 
 __all__ = ["TABLES", "SCALARS", "LASH_SCALARS", "LASH_DERIVED", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "f32_texts",
-           "table_values"]
+           "table_values", "law_tables", "LAW_NOTE"]
 
 #: Calibratable tables: (suffix, sidecar key, index into the per-point array, unit, description).
 #: The eMPC map's K and gamma, the LQR map's K, and the model tables both maps share.
@@ -163,6 +163,34 @@ def f32_texts(values) -> list[str]:
     return (("%.9g\0" * v.size) % tuple(v.astype(np.float32).astype(float).tolist())).split("\0")[:-1]
 
 
+#: What a DCM or CDFX says of the optimal feedforward's law objects (``<name>_ff_law_*``).
+LAW_NOTE = ("the optimal feedforward's law (ff_law_*) is fitted by calib sweep and read-only here: "
+            "calib import-dcm and calib verify fit it again from the edited tables")
+
+
+def law_tables(plain: dict) -> list:
+    """The optimal feedforward's law of an optimal map as [mass][gear] tables over the shared axes,
+    ``[(suffix, values, unit, description), ...]`` (empty without a law): the shuffle period, and per
+    feedback set (``ff``, ``lqr``, ``empc``) the slope factor of each class (``<fb>_slope_c<k>``) and
+    each tap of each class (``<fb>_tap_c<k>_<jj>``). Read-only in the DCM and the CDFX (:data:`LAW_NOTE`)."""
+    law = plain.get("feedforward_law")
+    if law is None:
+        return []
+    out = [("ff_law_period", np.asarray(law["shuffle_period"], dtype=float), "s",
+            "optimal feedforward: shuffle period the request classes count ramps in (read-only)")]
+    for fb in ("ff", "lqr", "empc"):
+        slope = np.asarray(law[fb]["slope_factor"], dtype=float)
+        taps = np.asarray(law[fb]["taps"], dtype=float)
+        for k in range(slope.shape[2]):
+            out.append((f"ff_law_{fb}_slope_c{k}", slope[:, :, k], "-",
+                        f"optimal feedforward ({fb} set): slope factor of class {k} (read-only)"))
+        for k in range(taps.shape[2]):
+            for j in range(taps.shape[3]):
+                out.append((f"ff_law_{fb}_tap_c{k}_{j:02d}", taps[:, :, k, j], "-",
+                            f"optimal feedforward ({fb} set): tap {j} of class {k} (read-only)"))
+    return out
+
+
 def table_values(plain: dict, key: str, index: tuple) -> np.ndarray:
     """The [mass][gear] table of one field of a per-point sidecar array (float64)."""
     arr = np.asarray(plain[key], dtype=float)
@@ -209,8 +237,10 @@ def dcm_text(plain: dict, digest: str) -> str:
         values = plain["axes"][key]
         out += [f"STUETZSTELLENVERTEILUNG {name}_{suffix} {len(values)}", f"   LANGNAME {_quote(text)}",
                 f"   EINHEIT_X {_quote(unit)}", *_rows("ST/X", values), "END", ""]
-    for suffix, key, index, unit, text in TABLES:
-        table = table_values(plain, key, index)
+    law = law_tables(plain)
+    if law:
+        out[6:6] = [f"* {LAW_NOTE[0].upper()}{LAW_NOTE[1:]}."]
+    for suffix, table, unit, text in [(s, table_values(plain, k, i), u, t) for s, k, i, u, t in TABLES] + law:
         out += [f"GRUPPENKENNFELD {name}_{suffix} {len(mass)} {len(gear)}", f"   LANGNAME {_quote(text)}",
                 '   EINHEIT_X "kg"', '   EINHEIT_Y "-"', f"   EINHEIT_W {_quote(unit)}",
                 f"*SSTX {name}_mass_axis", f"*SSTY {name}_gear_axis", *_rows("ST/X", mass)]

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.dcm import _F32_OVERFLOW, AXES, LASH_DERIVED, SCALARS, TABLES, DcmError, parse_dcm, table_values
+from codegen.dcm import (_F32_OVERFLOW, AXES, LASH_DERIVED, LAW_NOTE, SCALARS, TABLES, DcmError, law_tables, parse_dcm,
+                         table_values)
 
 __all__ = ["CellChange", "apply_dcm", "read_dcm_edits", "EDIT_SUFFIXES"]
 
@@ -121,6 +122,9 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
         expected[f"{name}_{suffix}"] = ("STUETZSTELLENVERTEILUNG", unit)
     for suffix, key, index, unit, _ in TABLES:
         expected[f"{name}_{suffix}"] = ("GRUPPENKENNFELD", unit)
+    law = law_tables(plain)
+    for suffix, _, unit, _ in law:
+        expected[f"{name}_{suffix}"] = ("GRUPPENKENNFELD", unit)
     shown = (lambda kind: _CDFX_KIND[kind]) if cdfx else (lambda kind: kind)  # noqa: E731
     for bname, block in blocks.items():
         where = _where(source, block)
@@ -162,7 +166,9 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
         edited["config"][section][key] = new
         changes.append(CellChange(block.name, None, None, (), float(np.float32(old)), float(np.float32(new))))
 
-    for suffix, key, index, unit, _ in TABLES:
+    def table_block(suffix, old):
+        """The file's [mass][gear] values of the table ``suffix`` (checked against the map's axes), and
+        where they differ from ``old`` (float32)."""
         block = blocks[f"{name}_{suffix}"]
         where = _where(source, block)
         if (block.nx, block.ny) != (mass.size, gear.size):
@@ -175,8 +181,17 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
         if not _same_axis(block.y, gear):
             raise DcmError(f"{where}: ST/Y differs from the map's gear axis")
         new = np.asarray(block.values, dtype=float).T  # rows are ST/Y (gear): transpose to [mass][gear]
+        return block, new, _f32(new) != _f32(old)
+
+    for suffix, old, _, _ in law:
+        block, _, diff = table_block(suffix, old)
+        if diff.any():
+            a, b = (int(v[0]) for v in np.nonzero(diff))
+            raise DcmError(f"{_where(source, block)}: edited at mass {mass[a]:g} kg, gear {gear[b]:g}: {LAW_NOTE} "
+                           "(re-run calib sweep to change how it is fitted)")
+    for suffix, key, index, unit, _ in TABLES:
         old = table_values(plain, key, index)
-        diff = _f32(new) != _f32(old)
+        block, new, diff = table_block(suffix, old)
         if not diff.any():
             continue
         arr = np.asarray(edited[key], dtype=float)

@@ -386,6 +386,38 @@ def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_
     assert {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"} <= gate
 
 
+def test_the_dcm_and_the_cdfx_carry_the_law_read_only(optimal_map, capsys, tmp_path):
+    """An optimal map's DCM and CDFX hold the law as [mass][gear] maps over the shared axes (the shuffle
+    period, each set's slope factor per class and each tap per class: 118 objects), the law's float32;
+    an edited law cell is refused (exit 2, the object and the cell named, nothing written), the
+    unedited file verifies."""
+    from codegen.cdfx import parse_cdfx
+    from codegen.dcm import law_tables, parse_dcm
+
+    _, folder, side, _ = optimal_map
+    tables = law_tables(side)
+    assert len(tables) == 1 + 3 * (3 + 3 * TAPS)
+    for ext, parse in (("dcm", parse_dcm), ("cdfx", parse_cdfx)):
+        text = (folder / f"opt_van.{ext}").read_text()
+        blocks = parse(text)
+        for suffix, values, _, _ in tables:
+            got = np.asarray(blocks[f"opt_van_{suffix}"].values, dtype=float).T
+            assert got.astype(np.float32).tobytes() == values.astype(np.float32).tobytes(), (ext, suffix)
+        # one tap of the lqr set, class 2, edited (the first value of its table)
+        name = "opt_van_ff_law_lqr_tap_c2_05"
+        start = text.index(name)
+        old = f"{np.float32(side['feedforward_law']['lqr']['taps'][0][0][2][5]):.9g}"
+        at = text.index(old, start)
+        edited = text[:at] + "0.25" + text[at + len(old):]
+        path = tmp_path / f"edited.{ext}"
+        path.write_text(edited)
+        code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "-o", tmp_path / ext)
+        assert code == 2 and name in err and "mass 1650 kg, gear 7.5" in err and "read-only" in err, err
+        assert err.count("\n") == 1 and not (tmp_path / ext).exists()
+    code, _, err = run_cli(capsys, "verify", folder / "opt_van.cdfx", "--map", folder / "opt_van.json")
+    assert code == 0, err
+
+
 def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path):
     """calib campaign, sil and report run the rate limiter on an optimal map: each says so in one note on
     stderr before anything runs (here each then stops at a bad argument, exit 2), and says nothing of
@@ -394,7 +426,7 @@ def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path
 
     _, folder, _, _ = optimal_map
     note = ("calib: note: feedforward.kind optimal: {} the rate limiter (the optimal feedforward's law runs in "
-            "calib simulate's Python engine only)")
+            "calib simulate and in the map's C build only)")
     plain = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
     calls = {"calib campaign runs": ["campaign", "{map}", "--vehicles", "1", "--scenario", tmp_path / "nope.yaml",
                                      "-o", tmp_path / "c"],
