@@ -36,6 +36,7 @@ MAKERS = {
     "blend_layout_target": "python -m bench.record blend_layout_target -- python bench/blend_layout_target.py "
                            "--json {json}",
     "xcp_figures": "python -m bench.record xcp_figures -- python bench/xcp_figures.py --json {json}",
+    "ff_law_step": "python -m bench.record ff_law_step -- python bench/ff_law_step.py --json {json}",
 }
 
 
@@ -722,6 +723,28 @@ def xcp_figures(res: Results) -> str:
 
 
 #: Block name -> function. The pages place them with <!-- bench:NAME:begin/end -->.
+def ff_law_step(res: Results) -> str:
+    """The optimal feedforward's instructions per step against the rate limiter (docs/optimal_feedforward.md)."""
+    rec = res.file("ff_law_step")
+    rows = rec["figures"]["rows"]
+    table = _table(["scenario", "controller", "samples (busy)", "rate limiter [instr/step]", "optimal law [instr/step]",
+                    "more", "busy samples: rate limiter / law / more"],
+                   [[r["scenario"], r["controller"], f"{r['samples']} ({r['busy']})", instr(r["rate_limiter"]),
+                     instr(r["law"]), f"{r['more']:+.1f}",
+                     f"{instr(r['rate_limiter_busy'])} / {instr(r['law_busy'])} / {r['more_busy']:+.1f}"]
+                    for r in rows])
+    more = [r["more"] for r in rows]
+    busy = [r["more_busy"] for r in rows]
+    empc = next((r for r in rows if r["controller"] == "empc" and r["scenario"] == rows[0]["scenario"]), None)
+    tail = (f" FF + eMPC with the law is {instr(empc['law'])} instructions per step on {empc['scenario']} (the rate "
+            f"limiter's build: {instr(empc['rate_limiter'])}, its budget 300)." if empc else "")
+    return (f"`{rec['command']}` ({when(rec)}):\n\n{table}\n"
+            f"The goal (at most 60 more than the rate limiter) is "
+            f"{'met' if max(more) <= 60 else 'not met'} on the mean over each run "
+            f"({min(more):+.1f} to {max(more):+.1f}) and {'met' if max(busy) <= 60 else 'not met'} in the busy "
+            f"samples ({min(busy):+.1f} to {max(busy):+.1f}).{tail}\n")
+
+
 BLOCKS = {
     "run-conditions": run_conditions,
     "run-table": run_table,
@@ -745,6 +768,7 @@ BLOCKS = {
     "campaign-1e5": campaign_1e5,
     "campaign-1e7": campaign_1e7,
     "xcp-figures": xcp_figures,
+    "ff-law-step": ff_law_step,
 }
 
 

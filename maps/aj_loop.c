@@ -6,6 +6,8 @@
  *   aj_validate       input validation: finite and plausible, else AJ_FLAG_FAULT;
  *   aj_limit_request  request clipped to the motor limits;
  *   aj_feedforward    rate-limiting feedforward (Eq. 21);
+ *   aj_ff_law         AJ_FF_LAW maps: the optimal feedforward's compact law
+ *                     in its place (docs/optimal_feedforward.md);
  *   aj_interpolate    prelookup + bilinear interpolation of one record per point;
  *   aj_control_law    reference r = F0 d_ff and u = K (r - xh) + (1 + gamma) u(k-1)
  *                     (Eqs. 36-44; Eq. 44 is the filter form of the eMPC law);
@@ -193,6 +195,175 @@ static AJ_INLINE aj_real_t aj_feedforward(const aj_ctx_t *ctx, aj_real_t d)
     }
     return d_ff;
 }
+
+#ifdef AJ_FF_LAW
+/* x == y as IEEE 754 has it (false for NaN), without -Wfloat-equal's operator. */
+static AJ_INLINE uint32_t aj_equal(aj_real_t x, aj_real_t y)
+{
+    return ((x <= y) && (x >= y)) ? 1u : 0u;
+}
+
+#define AJ_FF_CHOOSE 1u /* law_choose: choose point and class at the next sample */
+#define AJ_FF_SETTLE 2u /* law_choose: hold d_ff (aj_reset's settling sample) */
+#define AJ_TWO_TAPS (2u * AJ_FF_TAPS) /* the history twice over: the FIR reads one contiguous window */
+
+/* The law's state at value (N m): its rate limiter and FIR history there,
+ * point and class chosen at the next sample. */
+static void aj_ff_law_restart(aj_ctx_t *ctx, aj_real_t value, uint32_t choose)
+{
+    uint32_t k;
+    ctx->law_r = value;
+    ctx->law_out = value;
+    ctx->law_choose = choose;
+    ctx->law_pos = 0u;
+    ctx->law_still = 0u;
+    for (k = 0u; k < (AJ_TWO_TAPS); ++k) {
+        ctx->law_hist[k] = value;
+    }
+}
+
+/* Index of the breakpoint of axis[0 .. n-1] nearest x (the lower at a tie). */
+static uint32_t aj_ff_law_nearest(const aj_real_t *axis, uint32_t n, aj_real_t x)
+{
+    uint32_t best = 0u;
+    aj_real_t dist = AJ_FABS(axis[0] - x);
+    uint32_t k;
+    for (k = 1u; k < n; ++k) {
+        aj_real_t e = AJ_FABS(axis[k] - x);
+        if (e < dist) {
+            dist = e;
+            best = k;
+        }
+    }
+    return best;
+}
+
+/*
+ * The optimal feedforward's law in place of the rate limiter
+ * (docs/optimal_feedforward.md; the spec is firmware_sim/ecu/law_loop.py).
+ * Whenever d changes (and after a restart) the grid point nearest the
+ * validated mass and gear and the class of the step from law_r to d are
+ * chosen: the rate limiter's ramp in shuffle periods against the class
+ * bounds, or AJ_FF_CLASSES (the rate limiter itself) when d is on the other
+ * side of zero than law_r (zero counts as positive). law_r then moves
+ * towards d at the class's slope factor times the rate limiter's slope; the
+ * output is the class's FIR of the last AJ_FF_TAPS values of law_r (a
+ * reversal: law_r itself), within the motor limits. A non-finite request holds the previous d_ff and
+ * restarts the law there.
+ */
+static AJ_INLINE aj_real_t aj_ff_law(aj_ctx_t *ctx, const aj_inputs_t *in, const aj_valid_t *v, aj_real_t d)
+{
+    const aj_map_t *m = ctx->map;
+    aj_real_t out = ctx->d_ff;
+    uint32_t same = ((ctx->law_choose == 0u) && (aj_equal(d, ctx->law_prev) != 0u)) ? 1u : 0u;
+    if ((aj_is_finite(in->request) == 0u) || (ctx->law_choose == AJ_FF_SETTLE)) {
+        aj_ff_law_restart(ctx, out, AJ_FF_CHOOSE);
+    } else if ((same != 0u) && (ctx->law_still >= AJ_FF_TAPS)) {
+        /* Settled: law_r stood still for AJ_FF_TAPS samples (so law_r = d: its step is never 0) under
+         * the same taps and d has not changed, so law_r stays and the window holds it alone, as in the
+         * previous sample: the output is that sample's, bit for bit. */
+        out = ctx->law_out;
+    } else {
+        aj_real_t mag = AJ_FABS(d);
+        aj_real_t sq = AJ_SQRT((mag > m->d_min) ? mag : m->d_min);
+        aj_real_t step;
+        aj_real_t lo;
+        aj_real_t hi;
+        aj_real_t r;
+        uint32_t k;
+        if (same == 0u) {
+            const aj_ff_law_t *law = m->ff_law;
+            uint32_t set = (ctx->ctrl == AJ_CTRL_FF) ? 0u : 1u;
+            uint32_t pt = (aj_ff_law_nearest(m->mass_axis, m->n_mass, v->mass) * m->n_gear) +
+                          aj_ff_law_nearest(m->gear_axis, m->n_gear, v->gear);
+            aj_real_t ramp = (AJ_FABS(d - ctx->law_r) / (m->K_ff * sq)) / law->period[pt];
+            uint32_t cls = 0u;
+            if ((ctx->law_r >= AJ_ZERO) != (d >= AJ_ZERO)) {
+                cls = AJ_FF_CLASSES;
+            } else if (ramp >= AJ_FF_BOUND_LONG) {
+                cls = 2u;
+            } else if (ramp >= AJ_FF_BOUND_SHORT) {
+                cls = 1u;
+            } else {
+                /* the shortest ramps (and NaN) */
+            }
+            ctx->law_point = pt;
+            ctx->law_class = cls;
+            if (cls < AJ_FF_CLASSES) {
+                uint32_t row = (pt * AJ_FF_CLASSES) + cls;
+                ctx->law_slope = law->slope[set][row];
+                ctx->law_taps = &law->taps[set][row * AJ_FF_TAPS];
+            } else {
+                ctx->law_slope = AJ_ONE; /* a reversal: the rate limiter itself */
+                ctx->law_taps = NULL;
+            }
+            ctx->law_choose = 0u;
+            ctx->law_still = 0u; /* other taps: the output is computed again */
+            ctx->law_prev = d;
+        }
+        step = ((ctx->law_slope * m->K_ff) * sq) * m->ts;
+        lo = ctx->law_r - step;
+        hi = ctx->law_r + step;
+        r = (d < lo) ? lo : ((d > hi) ? hi : d);
+        if (aj_equal(r, ctx->law_r) == 0u) {
+            ctx->law_still = 0u;
+        }
+        ctx->law_r = r;
+        if (ctx->law_still >= AJ_FF_TAPS) {
+            /* r stood still for AJ_FF_TAPS samples under the same taps (d changed to where r is):
+             * the window holds r alone, as in the previous sample, so the sum is that sample's. */
+            out = ctx->law_out;
+        } else {
+            uint32_t pos = (ctx->law_pos == 0u) ? (AJ_FF_TAPS - 1u) : (ctx->law_pos - 1u);
+            const aj_real_t *win = &ctx->law_hist[pos]; /* win[j] = law_r j samples ago */
+            const aj_real_t *taps = ctx->law_taps;
+            ctx->law_pos = pos;
+            ctx->law_still++;
+            ctx->law_hist[pos] = r;
+            ctx->law_hist[pos + AJ_FF_TAPS] = r;
+            out = r; /* a reversal: the rate limiter's output */
+            if (taps != NULL) {
+                out = taps[0] * win[0];
+#if defined(__GNUC__)
+#pragma GCC unroll 32 /* AJ_FF_TAPS is a constant: the sum in tap order, without a loop counter */
+#endif
+                for (k = 1u; k < AJ_FF_TAPS; ++k) {
+                    out = out + (taps[k] * win[k]);
+                }
+            }
+            out = (out < m->torque_min) ? m->torque_min : ((out > m->torque_max) ? m->torque_max : out);
+        }
+    }
+    ctx->law_out = out;
+    return out;
+}
+
+/* The law's tables within their bands (aj_loop.h AJ_B_FF_*), every pointer set. */
+static uint32_t aj_ff_law_usable(const aj_map_t *m)
+{
+    const aj_ff_law_t *law = m->ff_law;
+    uint32_t count = m->n_mass * m->n_gear;
+    uint32_t in = ((law != NULL) && (law->period != NULL)) ? 1u : 0u;
+    uint32_t set;
+    uint32_t k;
+    for (k = 0u; (in != 0u) && (k < count); ++k) {
+        in &= aj_in_band(law->period[k], (aj_real_t)AJ_B_FF_PERIOD_MIN, (aj_real_t)AJ_B_FF_PERIOD_MAX);
+    }
+    for (set = 0u; (in != 0u) && (set < 2u); ++set) {
+        if ((law->slope[set] == NULL) || (law->taps[set] == NULL)) {
+            in = 0u;
+        } else {
+            for (k = 0u; k < (count * AJ_FF_CLASSES); ++k) {
+                in &= aj_in_band(law->slope[set][k], (aj_real_t)AJ_B_FF_SLOPE_MIN, (aj_real_t)AJ_B_FF_SLOPE_MAX);
+            }
+            for (k = 0u; k < (count * AJ_FF_CLASSES * AJ_FF_TAPS); ++k) {
+                in &= aj_in_band(law->taps[set][k], (aj_real_t)AJ_B_FF_TAP_MIN, (aj_real_t)AJ_B_FF_TAP_MAX);
+            }
+        }
+    }
+    return in;
+}
+#endif
 
 /*
  * Prelookup without a hint: index j in [0, n-2] with axis[j] <= x < axis[j+1]
@@ -808,6 +979,11 @@ static int aj_map_usable(const aj_map_t *m)
     if (ok != 0) {
         ok = (aj_tables_usable(m) != 0u) ? 1 : 0;
     }
+#ifdef AJ_FF_LAW
+    if (ok != 0) {
+        ok = (aj_ff_law_usable(m) != 0u) ? 1 : 0;
+    }
+#endif
     return ok;
 }
 
@@ -860,6 +1036,13 @@ void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
         in.request = ctx->d_ff; /* d_ff stays: d - d_ff = 0 */
         in.mass = mass;
         in.gear = gear;
+#ifdef AJ_FF_LAW
+        /* The law holds d_ff in the settling sample, then restarts there. */
+        aj_ff_law_restart(ctx, ctx->d_ff, AJ_FF_SETTLE);
+        ctx->law_point = 0u;
+        ctx->law_class = 0u;
+        ctx->law_prev = ctx->d_ff;
+#endif
         aj_step(ctx, &in, &out);
     }
 }
@@ -914,6 +1097,10 @@ int aj_set_map(aj_ctx_t *ctx, const aj_map_t *map, uint32_t options)
         ctx->mass_idx = 0u;
         ctx->gear_idx = 0u;
         ctx->map = map;
+#ifdef AJ_FF_LAW
+        /* The law restarts where d_ff is, on the new map's tables. */
+        aj_ff_law_restart(ctx, ctx->d_ff, AJ_FF_CHOOSE);
+#endif
     }
     return rc;
 }
@@ -933,7 +1120,11 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
 
     aj_validate(ctx, in, &v, &flags);
     d = aj_limit_request(m, v.request, &flags);
+#ifdef AJ_FF_LAW
+    d_ff = (ctx->ctrl == AJ_CTRL_NONE) ? aj_feedforward(ctx, d) : aj_ff_law(ctx, in, &v, d);
+#else
     d_ff = aj_feedforward(ctx, d);
+#endif
     mass = v.mass; /* copies: the interpolation clips them, the measurement needs the gear unclipped */
     gear = v.gear;
     aj_interpolate(ctx, &mass, &gear, &p, &flags);
@@ -976,6 +1167,13 @@ void aj_step(aj_ctx_t *ctx, const aj_inputs_t *in, aj_outputs_t *out)
     out->flags = flags;
     aj_fault_handling(ctx, &p, d, out);
     ctx->torque_prev = out->torque; /* every controller: cheaper than testing for AJ_CTRL_LASH */
+#ifdef AJ_FF_LAW
+    /* d_ff ended elsewhere than the law put it (a fault's safe state, an
+     * AJ_CTRL_LASH hand-over): the law restarts there. */
+    if (aj_equal(ctx->d_ff, ctx->law_out) == 0u) {
+        aj_ff_law_restart(ctx, ctx->d_ff, AJ_FF_CHOOSE);
+    }
+#endif
 }
 
 /* Sizes and offsets (bytes) of the public structs, checked by the ctypes binding. */
@@ -1013,6 +1211,12 @@ static const uint32_t aj_abi[] = {
     (uint32_t)offsetof(aj_ctx_t, lash_mhat),
     (uint32_t)offsetof(aj_ctx_t, y_prev),
     (uint32_t)offsetof(aj_ctx_t, torque_prev),
+#ifdef AJ_FF_LAW
+    (uint32_t)offsetof(aj_ctx_t, law_r),
+    (uint32_t)offsetof(aj_ctx_t, law_hist),
+    (uint32_t)offsetof(aj_ctx_t, law_choose),
+    (uint32_t)offsetof(aj_map_t, ff_law),
+#endif
     (uint32_t)sizeof(aj_map_t),
     (uint32_t)offsetof(aj_map_t, n_mass),
     (uint32_t)offsetof(aj_map_t, mass_axis),

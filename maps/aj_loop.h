@@ -104,6 +104,14 @@
 #define AJ_B_LASH_TIMEOUT_MIN 1.0 /* samples, a whole number; also lash_timeout ts <= AJ_B_LASH_GAP_MAX_S */
 #define AJ_B_LASH_TIMEOUT_MAX 1e4
 #define AJ_B_LASH_GAP_MAX_S 10.0 /* s, longest gap phase a map may allow */
+/* The optimal feedforward's law (AJ_FF_LAW maps): shuffle period (s), slope
+ * factor (-) and every FIR tap (-). */
+#define AJ_B_FF_PERIOD_MIN 1e-3
+#define AJ_B_FF_PERIOD_MAX 10.0
+#define AJ_B_FF_SLOPE_MIN 1e-2
+#define AJ_B_FF_SLOPE_MAX 1e2
+#define AJ_B_FF_TAP_MIN (-1e3)
+#define AJ_B_FF_TAP_MAX 1e3
 
 typedef struct aj_inputs {
     aj_real_t omega_m; /* motor speed, rad/s */
@@ -140,6 +148,21 @@ typedef struct aj_ctx {
     aj_real_t lash_mhat; /* AJ_CTRL_LASH: learnt approach margin, rad */
     aj_real_t y_prev;    /* AJ_CTRL_LASH: relative speed omega_m / i - omega_w of the previous sample, rad/s */
     aj_real_t torque_prev; /* AJ_CTRL_LASH: motor torque command of the previous sample, N m */
+#ifdef AJ_FF_LAW
+    /* The optimal feedforward's law (aj_map.h, aj_ff_law_t): */
+    aj_real_t law_r;       /* output of the law's own rate limiter, N m */
+    aj_real_t law_prev;    /* limited request of the previous sample, N m */
+    aj_real_t law_out;     /* the law's d_ff of this sample, N m (another d_ff at the end restarts the law) */
+    aj_real_t law_hist[2u * AJ_FF_TAPS]; /* law_r of the last AJ_FF_TAPS samples, twice over, N m:
+                                          * law_hist[law_pos + j] is law_r j samples ago */
+    uint32_t law_pos;      /* where the newest law_r is, 0 .. AJ_FF_TAPS - 1 */
+    uint32_t law_still;    /* samples law_r stood still under the same taps (the sum is then the last one) */
+    const aj_real_t *law_taps; /* the class's taps (NULL: a reversal, the rate limiter itself) */
+    aj_real_t law_slope;   /* the class's slope factor, - */
+    uint32_t law_point;    /* grid point of the class (row-major index) */
+    uint32_t law_class;    /* request class, 0 .. AJ_FF_CLASSES - 1; AJ_FF_CLASSES: a reversal (rate limiter) */
+    uint32_t law_choose;   /* 1: choose point and class at the next sample; 2: hold d_ff (settling) */
+#endif
 } aj_ctx_t;
 
 /*

@@ -39,6 +39,22 @@ typedef struct aj_point {
     aj_real_t v[AJ_POINT_LEN];
 } aj_point_t;
 
+#ifdef AJ_FF_LAW
+/* The optimal feedforward's compact law (docs/optimal_feedforward.md), in a
+ * map whose config says feedforward.kind: optimal (aj_record.h defines
+ * AJ_FF_LAW, AJ_FF_CLASSES, AJ_FF_TAPS and the class bounds). Per grid point
+ * and request class: the slope factor of the law's own rate limiter (times
+ * K_ff) and the FIR taps of its output. Set 0 is AJ_CTRL_FF's, set 1 the
+ * map's feedback's (eMPC for AJ_CTRL_FEEDBACK and AJ_CTRL_LASH on the eMPC
+ * map, LQR on the LQR map). Read at the grid point nearest the validated
+ * mass and gear, never blended. */
+typedef struct aj_ff_law {
+    const aj_real_t *period;   /* [n_mass][n_gear] s, shuffle period the classes count ramps in */
+    const aj_real_t *slope[2]; /* [n_mass][n_gear][AJ_FF_CLASSES] -, slope factor */
+    const aj_real_t *taps[2];  /* [n_mass][n_gear][AJ_FF_CLASSES][AJ_FF_TAPS] -, FIR taps, summing to 1 */
+} aj_ff_law_t;
+#endif
+
 /* One calibration: gains over vehicle mass x gear ratio. */
 typedef struct aj_map {
     uint32_t abi_version;        /* AJ_ABI_VERSION the map was generated for; aj_init refuses another.
@@ -84,6 +100,9 @@ typedef struct aj_map {
     aj_real_t lash_timeout;      /* samples (a whole number), longest gap phase */
     uint32_t verified;           /* 1 when every point and cell midpoint passed; aj_init
                                     refuses any other value unless AJ_INIT_ALLOW_UNVERIFIED */
+#ifdef AJ_FF_LAW
+    const aj_ff_law_t *ff_law;   /* the optimal feedforward's law, in place of the rate limiter */
+#endif
 } aj_map_t;
 
 #endif /* AJ_MAP_H */
