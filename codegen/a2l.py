@@ -43,7 +43,7 @@ from calib.map_bands import SCALAR_BANDS
 from codegen.dcm import LASH_DERIVED, LASH_SCALARS
 from codegen.records import TABLE_SPECS
 
-__all__ = ["MAP_LAYOUT", "READ_ONLY_SCALARS", "SCALAR_OBJECTS", "MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
+__all__ = ["MAP_LAYOUT", "READ_ONLY_SCALARS", "SCALAR_OBJECTS", "MEASUREMENTS", "LAW_MEASUREMENTS", "measurement_names", "a2l_text", "set_addr_epk", "parse_flags",
            "loop_header"]
 
 _BIG = 3.4e38
@@ -88,6 +88,26 @@ MEASUREMENTS = (
     ("context", "torque_prev", "FLOAT32_IEEE", "N m", "state: motor torque of the previous sample", "tmin", "tmax"),
 )
 
+#: The optimal feedforward's state in ``aj_ctx_t`` (``AJ_FF_LAW`` builds; the taps pointer aside): measured
+#: in the A2L of an optimal map after :data:`MEASUREMENTS`.
+LAW_MEASUREMENTS = (
+    ("context", "law_r", "FLOAT32_IEEE", "N m", "state: optimal feedforward's own rate-limiter output", "tmin", "tmax"),
+    ("context", "law_prev", "FLOAT32_IEEE", "N m", "state: optimal feedforward's request at the last class choice",
+     "tmin", "tmax"),
+    ("context", "law_out", "FLOAT32_IEEE", "N m", "state: optimal feedforward's d_ff of the last sample", "tmin",
+     "tmax"),
+    *(("context", f"law_hist[{k}]", "FLOAT32_IEEE", "N m", f"state: optimal feedforward's history ring, value {k}",
+       "tmin", "tmax") for k in range(2 * 12)),
+    ("context", "law_pos", "ULONG", "-", "state: where the ring's newest value is", 0, 11),
+    ("context", "law_still", "ULONG", "-", "state: samples the law's rate limiter stood still (12 or more: settled)",
+     0, 4294967295),
+    ("context", "law_slope", "FLOAT32_IEEE", "-", "state: slope factor of the chosen class", 0.0, 100.0),
+    ("context", "law_point", "ULONG", "-", "state: grid point of the chosen class (row-major)", 0, "np"),
+    ("context", "law_class", "ULONG", "-", "state: request class (0, 1, 2; 3 a reversal: the rate limiter)", 0, 3),
+    ("context", "law_choose", "ULONG", "-", "state: 1 choose the class at the next sample, 2 hold d_ff (settling)",
+     0, 2),
+)
+
 _SCALARS = (
     ("ts", "s", "sample time the tables were designed for (not editable: the tables are discretised at it)"),
     ("torque_min", "N m", "motor torque limit, lower"),
@@ -106,10 +126,12 @@ READ_ONLY_SCALARS = ("ts", *LASH_DERIVED)
 SCALAR_OBJECTS = _SCALARS
 
 
-def measurement_names(symbols: dict) -> list[str]:
-    """MEASUREMENT names (= SYMBOL_LINK paths) of :data:`MEASUREMENTS` for the config's ``a2l`` section
-    ``symbols`` (``{"inputs": ..., "outputs": ..., "context": ...}``), in order."""
-    return [f"{symbols[struct]}.{member}" for struct, member, *_ in MEASUREMENTS]
+def measurement_names(symbols: dict, law: bool = False) -> list[str]:
+    """MEASUREMENT names (= SYMBOL_LINK paths) of :data:`MEASUREMENTS` (and with ``law`` of
+    :data:`LAW_MEASUREMENTS`) for the config's ``a2l`` section ``symbols`` (``{"inputs": ..., "outputs":
+    ..., "context": ...}``), in order."""
+    rows = MEASUREMENTS + (LAW_MEASUREMENTS if law else ())
+    return [f"{symbols[struct]}.{member}" for struct, member, *_ in rows]
 
 
 def loop_header() -> str:
@@ -158,7 +180,8 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
     mass, gear = plain["axes"]["mass"], plain["axes"]["gear_ratio"]
     tmin, tmax = plain["scalars"]["torque_min"], plain["scalars"]["torque_max"]
     bounds = {"tmin": tmin, "tmax": tmax, "-dt": tmin - tmax, "dt": tmax - tmin, "m0": mass[0], "m1": mass[-1],
-              "g0": gear[0], "g1": gear[-1], "nm": len(mass) - 1, "ng": len(gear) - 1}
+              "g0": gear[0], "g1": gear[-1], "nm": len(mass) - 1, "ng": len(gear) - 1,
+              "np": len(mass) * len(gear) - 1}
     flags = parse_flags(loop_header)
     units = sorted({t.unit for t in TABLE_SPECS} | {u for _, u, _ in _SCALARS} | {"kg", "-"}
                    | {m[3] for m in MEASUREMENTS})
@@ -244,7 +267,9 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
     law_names = []
     if plain.get("feedforward_law") is not None:
         L, law_names = _law_characteristics(L, plain, axes)
-    for meas, (_, _, dtype, unit, text, lo, hi) in zip(measurement_names(symbols), MEASUREMENTS):
+    has_law = plain.get("feedforward_law") is not None
+    for meas, (_, _, dtype, unit, text, lo, hi) in zip(measurement_names(symbols, has_law),
+                                                        MEASUREMENTS + (LAW_MEASUREMENTS if has_law else ())):
         lo, hi = (bounds.get(v, v) if isinstance(v, str) else v for v in (lo, hi))
         L += [f"    /begin MEASUREMENT {meas} {_q(text)} {dtype} {_cm(unit)} 0 0 {_num(lo)} {_num(hi)}",
               "      ECU_ADDRESS 0x0", f"      SYMBOL_LINK {_q(meas)} 0", "    /end MEASUREMENT"]

@@ -149,19 +149,32 @@ def test_pya2ldb_reads_every_table_as_a_map_over_the_shared_axes(side):
         assert meas[f"aj_example_out.flags.{f}"].bit_mask.mask == mask
 
 
-def test_measurements_cover_the_loop_structs():
-    # oracle: the members of aj_inputs_t, aj_outputs_t and aj_ctx_t in aj_loop.h (the map pointer aside)
-    header = (MAPS / "aj_loop.h").read_text()
+def _struct_members(header: str, law: bool) -> set:
+    """Every member of aj_inputs_t, aj_outputs_t and aj_ctx_t in aj_loop.h as the example's measurement
+    names (the map and the taps pointers aside); ``law``: the AJ_FF_LAW build's (its block included,
+    ``AJ_FF_TAPS`` = 12), else without it."""
+    if not law:
+        header = re.sub(r"#ifdef AJ_FF_LAW.*?#endif", "", header, flags=re.S)
+    header = header.replace("2u * AJ_FF_TAPS", "24")
     names = set()
     for struct_name, inst in (("aj_inputs", "aj_example_in"), ("aj_outputs", "aj_example_out"),
                               ("aj_ctx", "aj_example_ctx")):
         body = re.search(rf"typedef struct {struct_name} \{{(.*?)\}}", header, re.S).group(1)
         for typ, member, dim in re.findall(r"^\s*(?:const\s+)?(\w+)\s*\*?\s*(\w+)(?:\[(\d+)\])?;", body, re.M):
-            if typ == "aj_map_t":
+            if typ == "aj_map_t" or member == "law_taps":
                 continue
             names |= {f"{inst}.{member}[{k}]" for k in range(int(dim))} if dim else {f"{inst}.{member}"}
+    return names
+
+
+def test_measurements_cover_the_loop_structs():
+    # oracle: the members of aj_inputs_t, aj_outputs_t and aj_ctx_t in aj_loop.h (the map pointer aside),
+    # the rate limiter's build and the optimal feedforward's (AJ_FF_LAW)
+    header = (MAPS / "aj_loop.h").read_text()
+    symbols = load_config().a2l.model_dump()
     # the default symbols are the example's variables (config a2l.inputs, a2l.outputs, a2l.context)
-    assert names == set(measurement_names(load_config().a2l.model_dump()))
+    assert _struct_members(header, law=False) == set(measurement_names(symbols))
+    assert _struct_members(header, law=True) == set(measurement_names(symbols, law=True))
     assert (MAPS / "aj_example.c").read_text().count("static aj_inputs_t aj_example_in;") == 1
 
 
@@ -412,6 +425,11 @@ def test_the_optimal_feedforwards_law_round_trips_through_the_elf(law_firmware):
         assert ch.address == symbols[name] != 0 and sizes[name] == 4 * want.size, name
         got = np.frombuffer(read(ch.address, 4 * want.size), dtype="<f4").reshape(want.shape)
         assert got.tobytes() == want.astype(np.float32).tobytes(), name
+    ctx = symbols["aj_example_ctx"]
+    law_meas = [m for m in db.query(model.Measurement).all() if ".law_" in m.name]
+    assert len(law_meas) == 33
+    for m in law_meas:  # the STRICT update placed every one inside the example's context
+        assert ctx <= m.ecu_address.address < ctx + sizes["aj_example_ctx"], m.name
     fh.close()
     record_figure(f"A2L ELF round trip of the optimal feedforward's law, {target} (float32 values equal to the law)",
                   sum(v.size for v in expected.values()))

@@ -8,9 +8,7 @@ runs); the bands of ``aj_loop.h`` (``AJ_B_FF_*``) for ``aj_init``'s refusals.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
-import io
 import math
 import shutil
 import zlib
@@ -18,16 +16,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import yaml
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is required")
 pytestmark = needs_gcc
 
-#: A small grid (6 points) so the law is fitted in a few seconds.
-CONFIG = {"name": "opt_c", "feedforward": {"kind": "optimal"},
-          "grid": {"mass": [1650.0, 1800.0, 2400.0], "gear_ratio": [7.5, 8.658]},
-          "verification": {"sample_vehicles": 8}}
 CONTROLLERS = ("ff", "lqr", "empc", "empc_lash")
 FLOAT_TOL = 1e-3  # N m
 #: empc_lash's command in the gap: the rate limiter's float build differs by as much on the same
@@ -36,22 +29,20 @@ FLOAT_TOL_LASH = 3e-3  # N m
 
 
 @pytest.fixture(scope="module")
-def law_map(tmp_path_factory):
-    """``(dataset, {"double": CLibrary, "float": CLibrary}, rate-limiter double CLibrary)``."""
-    from calib_cli.main import main
+def law_map(default_dataset, tmp_path_factory):
+    """``(dataset, {"double": CLibrary, "float": CLibrary}, rate-limiter double CLibrary)``: the built-in
+    map with a synthetic law that differs by point and class (tests/law_maps.py; the fitted law of
+    ``calib sweep`` runs through the C loop in tests/test_feedforward_map.py)."""
     from codegen.render import render_map
-    from codegen.sidecar import load_sidecar
     from firmware_sim.ecu.c_binding import CLibrary
+    from law_maps import with_synthetic_law
 
     root = tmp_path_factory.mktemp("c_law")
-    (root / "opt.yaml").write_text(yaml.safe_dump(CONFIG))
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        assert main(["sweep", str(root / "opt.yaml"), "-o", str(root / "m")]) == 0
-    ds = load_sidecar(root / "m" / "opt_c.json")
+    ds = with_synthetic_law(default_dataset)
     files = render_map(ds)
     assert b"#define AJ_FF_LAW 1" in files["aj_record.h"]
     libs = {p: CLibrary(files, ds.name, p, workdir=root) for p in ("double", "float")}
-    plain = CLibrary(render_map(replace(ds, feedforward_law=None)), ds.name, "double", workdir=root)
+    plain = CLibrary(render_map(ds, law=False), ds.name, "double", workdir=root)
     return ds, libs, plain
 
 
