@@ -109,7 +109,8 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors, law_li
     metrics.update(more_metrics)
     summary = next(iter(loops.values())).summary
     point = summary["grid_point"]
-    where = "the map's law" if summary["source"] == "map" else "fitted"
+    where = ("the map's law (read at the grid point nearest the ECU's mass and gear at each request change), "
+             "here" if summary["source"] == "map" else "fitted")
     engine = "the C loop's aj_ff_law, the map's C build" if law_library is not None else "Python engine"
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
             f"compact law (runs *{OPTIMAL_SUFFIX}), {where} at the grid point {point['mass']:g} kg, gear "

@@ -39,6 +39,7 @@ from importlib import resources
 
 import numpy as np
 
+from calib.feedforward_law import TAPS
 from calib.map_bands import SCALAR_BANDS
 from codegen.dcm import LASH_DERIVED, LASH_SCALARS
 from codegen.records import TABLE_SPECS
@@ -97,10 +98,10 @@ LAW_MEASUREMENTS = (
     ("context", "law_out", "FLOAT32_IEEE", "N m", "state: optimal feedforward's d_ff of the last sample", "tmin",
      "tmax"),
     *(("context", f"law_hist[{k}]", "FLOAT32_IEEE", "N m", f"state: optimal feedforward's history ring, value {k}",
-       "tmin", "tmax") for k in range(2 * 12)),
-    ("context", "law_pos", "ULONG", "-", "state: where the ring's newest value is", 0, 11),
-    ("context", "law_still", "ULONG", "-", "state: samples the law's rate limiter stood still (12 or more: settled)",
-     0, 4294967295),
+       "tmin", "tmax") for k in range(2 * TAPS)),
+    ("context", "law_pos", "ULONG", "-", "state: where the ring's newest value is", 0, TAPS - 1),
+    ("context", "law_still", "ULONG", "-", f"state: samples the law's rate limiter stood still ({TAPS}: settled)",
+     0, TAPS),
     ("context", "law_slope", "FLOAT32_IEEE", "-", "state: slope factor of the chosen class", 0.0, 100.0),
     ("context", "law_point", "ULONG", "-", "state: grid point of the chosen class (row-major)", 0, "np"),
     ("context", "law_class", "ULONG", "-", "state: request class (0, 1, 2; 3 a reversal: the rate limiter)", 0, 3),
@@ -296,7 +297,6 @@ def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
     (``MATRIX_DIM`` n_mass n_gear width, the C array's dimensions in declaration order, the last
     fastest; width: the classes, for the taps class x 12 + tap).
     Returns ``(L, names)``."""
-    from calib.feedforward_law import TAPS
     from calib.map_bands import LAW_BANDS
 
     name, law = plain["name"], plain["feedforward_law"]

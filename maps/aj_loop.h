@@ -151,12 +151,12 @@ typedef struct aj_ctx {
 #ifdef AJ_FF_LAW
     /* The optimal feedforward's law (aj_map.h, aj_ff_law_t): */
     aj_real_t law_r;       /* output of the law's own rate limiter, N m */
-    aj_real_t law_prev;    /* limited request of the previous sample, N m */
+    aj_real_t law_prev;    /* limited request at the last class choice, N m */
     aj_real_t law_out;     /* the law's d_ff of this sample, N m (another d_ff at the end restarts the law) */
     aj_real_t law_hist[2u * AJ_FF_TAPS]; /* law_r of the last AJ_FF_TAPS samples, twice over, N m:
                                           * law_hist[law_pos + j] is law_r j samples ago */
     uint32_t law_pos;      /* where the newest law_r is, 0 .. AJ_FF_TAPS - 1 */
-    uint32_t law_still;    /* samples law_r stood still under the same taps (the sum is then the last one) */
+    uint32_t law_still;    /* samples law_r stood still under the same taps, 0 .. AJ_FF_TAPS (then settled) */
     const aj_real_t *law_taps; /* the class's taps (NULL: a reversal, the rate limiter itself) */
     aj_real_t law_slope;   /* the class's slope factor, - */
     uint32_t law_point;    /* grid point of the class (row-major index) */

@@ -98,7 +98,7 @@ def test_c_law_is_the_spec_in_closed_loop(law_map, controller, mass, gear):
     double = _run(ds, CLoop(libs["double"], controller), req, mass, gear, faults)
     single = _run(ds, CLoop(libs["float"], controller), req, mass, gear, faults)
     rate = _run(ds, CLoop(plain, controller), req, mass, gear, faults)
-    assert np.array_equal(double[0], spec[0]) and np.array_equal(double[1], spec[1])
+    assert np.array_equal(_bits(double[0]), _bits(spec[0])) and np.array_equal(_bits(double[1]), _bits(spec[1]))
     assert np.abs(single[1] - spec[1]).max() <= FLOAT_TOL  # the law's d_ff
     assert np.abs(single[0] - spec[0]).max() <= (FLOAT_TOL_LASH if controller == "empc_lash" else FLOAT_TOL)
     assert np.abs(rate[1] - spec[1]).max() > 1.0  # N m: the law, not the rate limiter
@@ -118,7 +118,42 @@ def test_point_is_the_nearest_grid_point_at_the_class_choice(law_map):
     req, _ = _drive(3)
     one = _run(ds, LawLoop(ds.tables("ff"), "ff", laws, period), req, 1700.0, 7.9, {})
     c = _run(ds, CLoop(libs["double"], "ff"), req, 1700.0, 7.9, {})
-    assert np.array_equal(one[1], c[1])
+    assert np.array_equal(_bits(one[1]), _bits(c[1]))
+
+
+def _bits(x):
+    """The float64 bits of ``x`` (signed zeros told apart, which ``np.array_equal`` is not)."""
+    return np.asarray(x, dtype=np.float64).view(np.uint64)
+
+
+@pytest.mark.parametrize("controller", ["ff", "empc"])
+def test_signed_zero_requests_give_the_specs_bits(law_map, controller):
+    """Found by review: a request switching between 0.0 and -0.0 while the law is settled. The C loop
+    repeats its last sum (settled), and so does the spec: the same bits, signs of zero included."""
+    from firmware_sim.ecu.c_binding import CLoop
+    from firmware_sim.ecu.law_loop import LawLoop
+
+    ds, libs, _ = law_map
+    req = np.array([0.0] * 20 + [-0.0] * 20 + [0.0] * 20 + [-0.0, 0.0] * 10 + [30.0] * 30 + [-0.0] * 40)
+    spec = _run(ds, LawLoop(ds.tables(controller), controller, law_map=ds.feedforward_law), req, 1800.0, 8.658, {})
+    c = _run(ds, CLoop(libs["double"], controller), req, 1800.0, 8.658, {})
+    assert np.array_equal(_bits(spec[1]), _bits(c[1])) and np.array_equal(_bits(spec[0]), _bits(c[0]))
+
+
+def test_simulate_reads_the_law_where_the_ecu_does(law_map):
+    """Found by review: with a mass estimate off the scenario's (a sensor model), the law the Python
+    engine runs for a map (feedforward_front.fitted_law_loop) is read at the grid point nearest the
+    ECU's mass, as the C loop reads it: 2300 kg (nearest 2250) while the scenario's point is 1800 kg."""
+    from firmware_sim.ecu.c_binding import CLoop
+    from firmware_sim.evaluation.feedforward_front import fitted_law_loop
+
+    ds, libs, _ = law_map
+    loop = fitted_law_loop(ds.config, ds, "ff", 1800.0, 8.658)
+    assert loop.summary["grid_point"] == {"mass": 1800.0, "gear_ratio": 8.658}
+    req, faults = _drive(11)
+    spec = _run(ds, loop, req, 2300.0, 8.658, faults)
+    c = _run(ds, CLoop(libs["double"], "ff"), req, 2300.0, 8.658, faults)
+    assert np.array_equal(_bits(spec[1]), _bits(c[1]))
 
 
 EDGE = [0.0, -0.0, 5e-324, -5e-324, 1e-310, 1e300, -1e300, math.nan, math.inf, -math.inf]
@@ -150,7 +185,8 @@ def test_any_input_sequence_is_finite_within_limits_and_the_spec(law_map, contro
         for out in outs:
             assert np.isfinite(out.torque).all() and np.isfinite(out.d_ff).all()
             assert sc.torque_min <= out.torque[0] <= sc.torque_max and sc.torque_min <= out.d_ff[0] <= sc.torque_max
-        assert np.array_equal(outs[0].torque, outs[1].torque) and np.array_equal(outs[0].d_ff, outs[1].d_ff), row
+        assert np.array_equal(_bits(outs[0].torque), _bits(outs[1].torque)), row
+        assert np.array_equal(_bits(outs[0].d_ff), _bits(outs[1].d_ff)), row
 
 
 class _Law(ctypes.Structure):

@@ -124,6 +124,8 @@ class LawLoop(SpecLoop):
         self._cls = np.zeros(n, dtype=np.int64)
         self._pt = np.zeros(n, dtype=np.int64)
         self._hist = np.repeat(d_ff[:, None], self._taps.shape[2], axis=1)
+        self._still = np.zeros(n, dtype=np.int64)
+        self._last = d_ff.copy()
         return state
 
     def _restart(self, where, value):
@@ -131,6 +133,8 @@ class LawLoop(SpecLoop):
         self._r = np.where(where, value, self._r)
         self._d_prev = np.where(where, np.nan, self._d_prev)
         self._hist = np.where(where[:, None], value[:, None], self._hist)
+        self._still = np.where(where, 0, self._still)
+        self._last = np.where(where, value, self._last)
 
     def step(self, state, omega_m, omega_w, request, mass, gear):
         out, new = super().step(state, omega_m, omega_w, request, mass, gear)
@@ -158,10 +162,14 @@ class LawLoop(SpecLoop):
         if self._restarting:
             return super()._feedforward(state, d)
         sc = self.tables.scalars
+        ntaps = self._taps.shape[2]
         changed = ~(d == self._d_prev)  # d_prev is NaN after a restart: the class is chosen again
+        # Settled: r stood still for ntaps samples under the same taps and d is where it was, so the
+        # window holds r alone: the output is the last one (aj_ff_law repeats it, to the sign of a zero).
+        settled = ~changed & (self._still >= ntaps)
         if changed.any():
             if self._axes is not None:
-                # The grid point nearest the validated mass and gear, each axis on its own (aj_ff_law_point).
+                # The grid point nearest the validated mass and gear, each axis on its own (aj_ff_law_nearest).
                 i = np.argmin(np.abs(self._axes[0][None, :] - self._mass[:, None]), axis=1)
                 j = np.argmin(np.abs(self._axes[1][None, :] - self._gear[:, None]), axis=1)
                 self._pt = np.where(changed, i * self._axes[1].size + j, self._pt)
@@ -175,18 +183,25 @@ class LawLoop(SpecLoop):
                 cls = cls + (ramp >= bound)
             cls = np.where((self._r >= 0.0) != (d >= 0.0), self._reversal, cls)
             self._cls = np.where(changed, cls, self._cls)
-        self._d_prev = d.copy()
+            self._still = np.where(changed, 0, self._still)
+            self._d_prev = np.where(changed, d, self._d_prev)  # as aj_ff_law: the request of the class choice
         mag = np.abs(d)
         step = ((self._slopes[self._pt, self._cls] * sc.K_ff) * np.sqrt(np.where(mag > sc.d_min, mag, sc.d_min))) * sc.ts
         lo, hi = self._r - step, self._r + step
-        self._r = np.where(d < lo, lo, np.where(d > hi, hi, d))
-        self._hist = np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1)
+        r = np.where(d < lo, lo, np.where(d > hi, hi, d))
+        self._still = np.where(~settled & (r != self._r), 0, self._still)
+        self._r = np.where(settled, self._r, r)
+        self._hist = np.where(settled[:, None], self._hist,
+                              np.concatenate([self._r[:, None], self._hist[:, :-1]], axis=1))
         taps = self._taps[self._pt, self._cls]
         acc = taps[:, 0] * self._hist[:, 0]
         for k in range(1, taps.shape[1]):  # in tap order, as aj_ff_law (a bit-identical sum)
             acc = acc + taps[:, k] * self._hist[:, k]
         acc = np.where(self._cls == self._reversal, self._r, acc)  # a reversal: the rate limiter's output
         out = np.where(acc < sc.torque_min, sc.torque_min, np.where(acc > sc.torque_max, sc.torque_max, acc))
+        out = np.where(settled, self._last, out)
+        self._still = np.where(settled, self._still, self._still + 1)
+        self._last = out
         # A non-finite request: the spec feeds d_ff back as the request, so the rate limiter stays
         # where it is; the law holds there too and restarts from there (its own r and history moved).
         if self._held.any():

@@ -195,9 +195,11 @@ def nearest_grid_point(dataset, mass: float, gear: float):
 
 
 def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) -> LawLoop:
-    """:class:`~firmware_sim.ecu.law_loop.LawLoop` of ``controller`` with the compact law at the grid
-    point nearest to ``(mass, gear)``: the map's own (``feedforward_law``, written by ``calib sweep``
-    with ``feedforward.kind: optimal``), else fitted there for the run exactly as the sweep fits it
+    """:class:`~firmware_sim.ecu.law_loop.LawLoop` of ``controller`` with the compact law: the map's own
+    (``feedforward_law``, written by ``calib sweep`` with ``feedforward.kind: optimal``), read as the
+    ECU reads it (at the grid point nearest the validated mass and gear whenever the request changes;
+    ``loop.summary`` describes the point nearest to ``(mass, gear)``), else fitted at the grid point
+    nearest to ``(mass, gear)`` for the run exactly as the sweep fits it
     (:func:`calib.feedforward_map.point_law_set`: the map's record there as the feedback, the LQR's
     for ``lqr``, the eMPC's for ``empc`` and ``empc_lash``, none for ``ff``; a class whose law is worse
     than the rate limiter on a held-out step keeps the rate limiter). ``loop.summary`` is what
@@ -228,7 +230,13 @@ def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) 
         laws, fitted, status, period = point_law_set(config, dataset.scalars, mg, gg, grid_ecu_law(dataset, fb, i, j))
         figures = [{"status": st, "held_out_jerk_ratio": _held_out(fit)} for fit, st in zip(fitted, status)]
         source = "fitted for the run"
-    loop = LawLoop(dataset.tables(controller), controller, laws, period)
+    if source == "map":
+        # The map's law as the ECU reads it (the C loop's aj_ff_law): at the grid point nearest the
+        # validated mass and gear whenever the request changes, which with a sensor model can be another
+        # point than the scenario's (the summary describes the scenario's).
+        loop = LawLoop(dataset.tables(controller), controller, law_map=dataset.feedforward_law)
+    else:
+        loop = LawLoop(dataset.tables(controller), controller, laws, period)
     loop.summary = law_summary(laws, figures, config, dataset.scalars, mg, gg, period, source)
     return loop
 

@@ -270,6 +270,9 @@ static AJ_INLINE aj_real_t aj_ff_law(aj_ctx_t *ctx, const aj_inputs_t *in, const
         aj_real_t lo;
         aj_real_t hi;
         aj_real_t r;
+        uint32_t pos;
+        const aj_real_t *win;
+        const aj_real_t *taps;
         uint32_t k;
         if (same == 0u) {
             const aj_ff_law_t *law = m->ff_law;
@@ -301,6 +304,7 @@ static AJ_INLINE aj_real_t aj_ff_law(aj_ctx_t *ctx, const aj_inputs_t *in, const
             ctx->law_still = 0u; /* other taps: the output is computed again */
             ctx->law_prev = d;
         }
+        taps = ctx->law_taps;
         step = ((ctx->law_slope * m->K_ff) * sq) * m->ts;
         lo = ctx->law_r - step;
         hi = ctx->law_r + step;
@@ -309,30 +313,23 @@ static AJ_INLINE aj_real_t aj_ff_law(aj_ctx_t *ctx, const aj_inputs_t *in, const
             ctx->law_still = 0u;
         }
         ctx->law_r = r;
-        if (ctx->law_still >= AJ_FF_TAPS) {
-            /* r stood still for AJ_FF_TAPS samples under the same taps (d changed to where r is):
-             * the window holds r alone, as in the previous sample, so the sum is that sample's. */
-            out = ctx->law_out;
-        } else {
-            uint32_t pos = (ctx->law_pos == 0u) ? (AJ_FF_TAPS - 1u) : (ctx->law_pos - 1u);
-            const aj_real_t *win = &ctx->law_hist[pos]; /* win[j] = law_r j samples ago */
-            const aj_real_t *taps = ctx->law_taps;
-            ctx->law_pos = pos;
-            ctx->law_still++;
-            ctx->law_hist[pos] = r;
-            ctx->law_hist[pos + AJ_FF_TAPS] = r;
-            out = r; /* a reversal: the rate limiter's output */
-            if (taps != NULL) {
-                out = taps[0] * win[0];
+        pos = (ctx->law_pos == 0u) ? (AJ_FF_TAPS - 1u) : (ctx->law_pos - 1u);
+        win = &ctx->law_hist[pos]; /* win[j] = law_r j samples ago */
+        ctx->law_pos = pos;
+        ctx->law_still++; /* at most AJ_FF_TAPS: from there on the law is settled (above) */
+        ctx->law_hist[pos] = r;
+        ctx->law_hist[pos + AJ_FF_TAPS] = r;
+        out = r; /* a reversal: the rate limiter's output */
+        if (taps != NULL) {
+            out = taps[0] * win[0];
 #if defined(__GNUC__)
 #pragma GCC unroll 32 /* AJ_FF_TAPS is a constant: the sum in tap order, without a loop counter */
 #endif
-                for (k = 1u; k < AJ_FF_TAPS; ++k) {
-                    out = out + (taps[k] * win[k]);
-                }
+            for (k = 1u; k < AJ_FF_TAPS; ++k) {
+                out = out + (taps[k] * win[k]);
             }
-            out = (out < m->torque_min) ? m->torque_min : ((out > m->torque_max) ? m->torque_max : out);
         }
+        out = (out < m->torque_min) ? m->torque_min : ((out > m->torque_max) ? m->torque_max : out);
     }
     ctx->law_out = out;
     return out;
