@@ -109,7 +109,7 @@ def staged(tmp_path_factory):
     return folder
 
 
-def cppcheck_messages(precision, folder, build_dir, law=False):
+def cppcheck_messages(precision, folder, build_dir, law=False, sources=SOURCES):
     """Messages of cppcheck with the MISRA addon for one precision over the
     staged ``folder`` (its dump files go to ``build_dir``), with repository paths
     (the symbol read from the staged file). ``law``: the folder holds an
@@ -121,7 +121,7 @@ def cppcheck_messages(precision, folder, build_dir, law=False):
     law_define = [] if law else ["-UAJ_FF_LAW"]
     run = subprocess.run([str(get_executable("cppcheck")), "--addon=misra", f"--addon-python={sys.executable}",
                           "--enable=style", "--std=c99", "--language=c", "-q", f"--cppcheck-build-dir={build_dir}",
-                          define, *law_define, "--template={file}\t{line}\t{column}\t{id}\t{message}", *SOURCES],
+                          define, *law_define, "--template={file}\t{line}\t{column}\t{id}\t{message}", *sources],
                          cwd=folder, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     out, cache = [], {}
@@ -187,13 +187,19 @@ def test_every_misra_message_is_a_documented_deviation(misra):
                                  f"it says {e['count']} messages, cppcheck gives {n}")
 
 
-def test_the_optimal_feedforwards_build_adds_no_misra_message(misra, staged_law, tmp_path_factory):
-    """The AJ_FF_LAW build (aj_ff_law and its tables, both precisions): every message a documented
-    deviation, and the loop's sources give no message the rate limiter's build does not give (rule,
-    file, symbol): the law's code adds none."""
+#: The sources AJ_FF_LAW changes: the loop and the map (the XCP slave and the batch entry point do not
+#: read it).
+LAW_SOURCES = ("aj_loop.c", "thesis_van.c")
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_the_optimal_feedforwards_build_adds_no_misra_message(misra, staged_law, tmp_path_factory, precision):
+    """The AJ_FF_LAW build (aj_ff_law and its tables; the loop and the map, each precision): every
+    message a documented deviation, and the loop's sources give no message the rate limiter's build
+    does not give (rule, file, symbol): the law's code adds none."""
     messages, table = misra
-    law = {m for p in PRECISIONS
-           for m in cppcheck_messages(p, staged_law, tmp_path_factory.mktemp(f"cppcheck_law_{p}"), law=True)}
+    law = set(cppcheck_messages(precision, staged_law, tmp_path_factory.mktemp(f"cppcheck_law_{precision}"),
+                                law=True, sources=LAW_SOURCES))
     undocumented = [m for m in law if not any(_covers(e, m) for e in table)]
     assert not undocumented, "\n".join(f"  rule {m.rule} {m.file}:{m.line} in {m.symbol}" for m in undocumented)
     for e in table:
