@@ -297,6 +297,7 @@ def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
     (``MATRIX_DIM`` n_mass n_gear width, the C array's dimensions in declaration order, the last
     fastest; width: the classes, for the taps class x 12 + tap).
     Returns ``(L, names)``."""
+    from calib.feedforward_map import FEEDBACKS
     from calib.map_bands import LAW_BANDS
 
     name, law = plain["name"], plain["feedforward_law"]
@@ -311,7 +312,7 @@ def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
         L += [f"      /begin AXIS_DESCR COM_AXIS {quantity} {_cm(unit)} {len(axis)} {_num(axis[0])} "
               f"{_num(axis[-1])}", f"        AXIS_PTS_REF {ref}", "      /end AXIS_DESCR"]
     L += ["      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_ff_law_period')} 0", "    /end CHARACTERISTIC"]
-    for fb in ("ff", "lqr", "empc"):
+    for fb in FEEDBACKS:
         for key, band, width, text in (("slope", "ff_slope", nc, "slope factor per grid point and class"),
                                        ("taps", "ff_tap", nc * TAPS, "FIR taps per grid point and class")):
             lo, hi = LAW_BANDS[band]

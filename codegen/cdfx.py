@@ -33,7 +33,7 @@ import math
 import re
 from xml.sax.saxutils import escape
 
-from codegen.dcm import (_NUMBER, AXES, LAW_NOTE, SCALARS, TABLES, DcmBlock, DcmError, f32_text, f32_texts, law_tables,
+from codegen.dcm import (_NUMBER, AXES, LAW_HEADER, SCALARS, TABLES, DcmBlock, DcmError, f32_text, f32_texts, law_tables,
                          table_values)
 
 __all__ = ["CS_STATE", "cdfx_text", "parse_cdfx"]
@@ -67,10 +67,12 @@ def cdfx_text(plain: dict, digest: str) -> str:
         Its content hash (in every instance's ``CS-ENTRY``).
     """
     name = plain["name"]
+    law = law_tables(plain)
     mass, gear = plain["axes"]["mass"], plain["axes"]["gear_ratio"]
     i6, i8, i10, i12 = " " * 6, " " * 8, " " * 10, " " * 12
     out = ['<?xml version="1.0" encoding="UTF-8"?>', _DOCTYPE,
            f"<!-- {name}.cdfx - calibration data of the anti-jerk map {name} (calib {plain['tool_version']}). -->",
+           *([f"<!-- {LAW_HEADER} -->"] if law else []),
            # (An XML comment cannot hold two hyphens in a row, so the option is named, not written.)
            f"<!-- Values are the float32 of the C tables (%.9g). Re-verify an edited file with calib verify "
            f"EDITED.cdfx and its map {name}.json (option map) or calib import-dcm. -->",
@@ -102,9 +104,6 @@ def cdfx_text(plain: dict, digest: str) -> str:
         out += instance(f"{name}_{suffix}", text, "COM_AXIS", unit,
                         [f"<SW-ARRAYSIZE>{_t('V', len(values))}</SW-ARRAYSIZE>",
                          f"<SW-VALUES-PHYS>{vs(values)}</SW-VALUES-PHYS>"])
-    law = law_tables(plain)
-    if law:
-        out[3:3] = [f"<!-- {LAW_NOTE[0].upper()}{LAW_NOTE[1:]}. -->"]
     for suffix, table, unit, text in [(s, table_values(plain, k, i), u, t) for s, k, i, u, t in TABLES] + law:
         body = [f"<SW-ARRAYSIZE>{_t('V', len(mass))}{_t('V', len(gear))}</SW-ARRAYSIZE>", "<SW-VALUES-PHYS>"]
         # As ASAM's own example files hold a MAP: one VG per Y breakpoint (gear ratio, the

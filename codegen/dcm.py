@@ -27,7 +27,7 @@ import numpy as np
 from calib.errors import ConfigError
 
 __all__ = ["TABLES", "SCALARS", "LASH_SCALARS", "LASH_DERIVED", "AXES", "DcmError", "DcmBlock", "dcm_text", "parse_dcm", "f32_text", "f32_texts",
-           "table_values", "law_tables", "LAW_NOTE"]
+           "table_values", "law_tables", "LAW_NOTE", "LAW_HEADER"]
 
 #: Calibratable tables: (suffix, sidecar key, index into the per-point array, unit, description).
 #: The eMPC map's K and gamma, the LQR map's K, and the model tables both maps share.
@@ -163,9 +163,11 @@ def f32_texts(values) -> list[str]:
     return (("%.9g\0" * v.size) % tuple(v.astype(np.float32).astype(float).tolist())).split("\0")[:-1]
 
 
-#: What a DCM or CDFX says of the optimal feedforward's law objects (``<name>_ff_law_*``).
+#: What a DCM or CDFX says of the optimal feedforward's law objects (``<name>_ff_law_*``): in the
+#: refusal of an edited cell, and (:data:`LAW_HEADER`) in the file's header comment.
 LAW_NOTE = ("the optimal feedforward's law (ff_law_*) is fitted by calib sweep and read-only here: "
             "calib import-dcm and calib verify fit it again from the edited tables")
+LAW_HEADER = LAW_NOTE[0].upper() + LAW_NOTE[1:] + "."
 
 
 def law_tables(plain: dict) -> list:
@@ -176,9 +178,11 @@ def law_tables(plain: dict) -> list:
     law = plain.get("feedforward_law")
     if law is None:
         return []
+    from calib.feedforward_map import FEEDBACKS
+
     out = [("ff_law_period", np.asarray(law["shuffle_period"], dtype=float), "s",
             "optimal feedforward: shuffle period the request classes count ramps in (read-only)")]
-    for fb in ("ff", "lqr", "empc"):
+    for fb in FEEDBACKS:
         slope = np.asarray(law[fb]["slope_factor"], dtype=float)
         taps = np.asarray(law[fb]["taps"], dtype=float)
         for k in range(slope.shape[2]):
@@ -217,6 +221,7 @@ def dcm_text(plain: dict, digest: str) -> str:
         Its content hash, written in the header comment.
     """
     name = plain["name"]
+    law = law_tables(plain)
     mass = plain["axes"]["mass"]
     gear = plain["axes"]["gear_ratio"]
     out = [
@@ -226,6 +231,7 @@ def dcm_text(plain: dict, digest: str) -> str:
         f"* Maps: X = vehicle mass ({name}_mass_axis, kg), Y = gear ratio ({name}_gear_axis, -);",
         "* the C tables are indexed [mass][gear]. Observer gains are for the predictor form (Eq. 45).",
         f"* Re-verify an edited file: calib verify EDITED.dcm --map {name}.json",
+        *([f"* {LAW_HEADER}"] if law else []),
         "",
         "KONSERVIERUNG_FORMAT 2.0",
         "",
@@ -237,9 +243,6 @@ def dcm_text(plain: dict, digest: str) -> str:
         values = plain["axes"][key]
         out += [f"STUETZSTELLENVERTEILUNG {name}_{suffix} {len(values)}", f"   LANGNAME {_quote(text)}",
                 f"   EINHEIT_X {_quote(unit)}", *_rows("ST/X", values), "END", ""]
-    law = law_tables(plain)
-    if law:
-        out[6:6] = [f"* {LAW_NOTE[0].upper()}{LAW_NOTE[1:]}."]
     for suffix, table, unit, text in [(s, table_values(plain, k, i), u, t) for s, k, i, u, t in TABLES] + law:
         out += [f"GRUPPENKENNFELD {name}_{suffix} {len(mass)} {len(gear)}", f"   LANGNAME {_quote(text)}",
                 '   EINHEIT_X "kg"', '   EINHEIT_Y "-"', f"   EINHEIT_W {_quote(unit)}",

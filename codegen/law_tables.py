@@ -19,7 +19,7 @@ from calib.feedforward_law import CLASS_BOUNDS, TAPS
 from calib.map_dataset import MapDataset
 from codegen.literals import c_real, c_real_array
 
-__all__ = ["law_tables"]
+__all__ = ["law_context"]
 
 #: Literals per line in the generated tables.
 _PER_LINE = 4
@@ -40,8 +40,8 @@ def _lines(values) -> str:
     return ",\n    ".join("{ " + ", ".join("{ " + row(c) + " }" for c in r) + " }" for r in lits)
 
 
-def law_tables(dataset: MapDataset) -> Optional[dict]:
-    """The law's tables for the templates, or None for a rate-limiter map.
+def law_context(dataset: MapDataset) -> Optional[dict]:
+    """The law's tables for the templates (their ``ff_law``), or None for a rate-limiter map.
 
     Returns
     -------
@@ -57,7 +57,7 @@ def law_tables(dataset: MapDataset) -> Optional[dict]:
         return None
     # aj_ff_law counts a ramp against two bounds (short, medium, long); another count is another loop.
     assert len(CLASS_BOUNDS) == 2, CLASS_BOUNDS
-    fbs = ["ff", *MAP_KINDS]
+    fbs = ["ff", *MAP_KINDS]  # the ff set, then each map kind's (the order of the tables in <name>.c)
     shape = np.asarray(law["shuffle_period"]).shape
     sets = [{"fb": fb, "slope": _lines(law[fb]["slope_factor"]),
              "taps": _lines(np.asarray(law[fb]["taps"], dtype=float).reshape(shape + (-1,)))} for fb in fbs]

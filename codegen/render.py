@@ -19,7 +19,7 @@ from codegen.cdfx import cdfx_text
 from codegen.dcm import dcm_text
 from codegen.epk import epk_string, loop_abi_version
 from codegen.literals import c_double, c_float, c_real
-from codegen.law_tables import law_tables
+from codegen.law_tables import law_context
 from codegen.records import record_layout, table_sets
 from codegen.serialize import content_hash, sidecar_text, to_plain
 
@@ -103,7 +103,7 @@ def render_map(dataset: MapDataset, abi_version: int | None = None, law: bool = 
         "verification": plain["verification"],
         "record": record_layout(),
         "tables": table_sets(dataset),
-        "ff_law": law_tables(dataset) if law else None,
+        "ff_law": law_context(dataset) if law else None,
         "config": plain["config"],
     }
     env = environment()

@@ -32,10 +32,6 @@ INIT_ERRORS = {-1: "NULL context, unknown controller or option, or an unusable m
                -2: "the map failed verification (verified != 1); --allow-unstable runs it anyway"}
 
 
-#: aj_ctx_t's fields of the optimal feedforward's law (AJ_FF_LAW builds), after torque_prev.
-LAW_TAPS_FIELD = "law_hist"
-
-
 def _structs(real, law_taps: int = 0):
     """ctypes mirrors of the public structs; ``law_taps`` > 0: a build with ``AJ_FF_LAW`` (that many taps)."""
     class Inputs(ctypes.Structure):

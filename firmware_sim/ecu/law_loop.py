@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.feedforward_law import CLASS_BOUNDS, ClassLaw, rate_limiter_law
+from calib.feedforward_law import ClassLaw, rate_limiter_law, step_classes
 from calib.feedforward_map import feedback_of
 from firmware_sim.ecu.spec_loop import SpecLoop
 
@@ -173,14 +173,8 @@ class LawLoop(SpecLoop):
                 i = np.argmin(np.abs(self._axes[0][None, :] - self._mass[:, None]), axis=1)
                 j = np.argmin(np.abs(self._axes[1][None, :] - self._gear[:, None]), axis=1)
                 self._pt = np.where(changed, i * self._axes[1].size + j, self._pt)
-            period = self._periods[self._pt]
-            # The rate limiter's ramp from r to d in shuffle periods (calib.feedforward_law.ramp_periods),
-            # counted against the class bounds as aj_ff_law does (NaN: class 0).
-            mag = np.abs(d)
-            ramp = (np.abs(d - self._r) / (sc.K_ff * np.sqrt(np.where(mag > sc.d_min, mag, sc.d_min)))) / period
-            cls = np.zeros(d.shape, dtype=np.int64)
-            for bound in CLASS_BOUNDS:
-                cls = cls + (ramp >= bound)
+            # The class of the ramp from r to d (d is finite: a non-finite request is replaced by d_ff).
+            cls = step_classes(self._r, d, sc.K_ff, sc.d_min, self._periods[self._pt])
             cls = np.where((self._r >= 0.0) != (d >= 0.0), self._reversal, cls)
             self._cls = np.where(changed, cls, self._cls)
             self._still = np.where(changed, 0, self._still)

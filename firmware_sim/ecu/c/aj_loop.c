@@ -105,10 +105,10 @@ static AJ_INLINE uint32_t aj_in_band(aj_real_t x, aj_real_t lo, aj_real_t hi)
     return ((x >= lo) && (x <= hi)) ? 1u : 0u;
 }
 
-/* x equals y, for finite values (a usable map's scalars): neither is below the other. */
-static AJ_INLINE uint32_t aj_same(aj_real_t x, aj_real_t y)
+/* x == y as IEEE 754 has it (false for NaN), without -Wfloat-equal's operator. */
+static AJ_INLINE uint32_t aj_equal(aj_real_t x, aj_real_t y)
 {
-    return ((x < y) || (x > y)) ? 0u : 1u;
+    return ((x <= y) && (x >= y)) ? 1u : 0u;
 }
 
 static AJ_INLINE aj_real_t aj_clip(aj_real_t x, aj_real_t lo, aj_real_t hi)
@@ -197,12 +197,6 @@ static AJ_INLINE aj_real_t aj_feedforward(const aj_ctx_t *ctx, aj_real_t d)
 }
 
 #ifdef AJ_FF_LAW
-/* x == y as IEEE 754 has it (false for NaN), without -Wfloat-equal's operator. */
-static AJ_INLINE uint32_t aj_equal(aj_real_t x, aj_real_t y)
-{
-    return ((x <= y) && (x >= y)) ? 1u : 0u;
-}
-
 #define AJ_FF_CHOOSE 1u /* law_choose: choose point and class at the next sample */
 #define AJ_FF_SETTLE 2u /* law_choose: hold d_ff (aj_reset's settling sample) */
 #define AJ_TWO_TAPS (2u * AJ_FF_TAPS) /* the history twice over: the FIR reads one contiguous window */
@@ -1036,9 +1030,11 @@ void aj_reset(aj_ctx_t *ctx, aj_real_t request, aj_real_t mass, aj_real_t gear)
 #ifdef AJ_FF_LAW
         /* The law holds d_ff in the settling sample, then restarts there. */
         aj_ff_law_restart(ctx, ctx->d_ff, AJ_FF_SETTLE);
-        ctx->law_point = 0u;
+        ctx->law_point = 0u; /* the choice is made at the next sample; set for a defined context */
         ctx->law_class = 0u;
         ctx->law_prev = ctx->d_ff;
+        ctx->law_slope = AJ_ONE;
+        ctx->law_taps = NULL;
 #endif
         aj_step(ctx, &in, &out);
     }
@@ -1082,8 +1078,8 @@ int aj_set_map(aj_ctx_t *ctx, const aj_map_t *map, uint32_t options)
         aj_pack(map);
         /* The learnt gap is relative to the map's backlash: another backlash
          * calibration starts learning again from its own values. */
-        if ((aj_same(old->lash_alpha, map->lash_alpha) & aj_same(old->lash_margin, map->lash_margin) &
-             aj_same(old->lash_alpha_min, map->lash_alpha_min) & aj_same(old->lash_alpha_max, map->lash_alpha_max)) ==
+        if ((aj_equal(old->lash_alpha, map->lash_alpha) & aj_equal(old->lash_margin, map->lash_margin) &
+             aj_equal(old->lash_alpha_min, map->lash_alpha_min) & aj_equal(old->lash_alpha_max, map->lash_alpha_max)) ==
             0u) {
             ctx->lash_ahat = map->lash_alpha;
             ctx->lash_mhat = map->lash_margin;
