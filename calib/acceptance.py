@@ -46,7 +46,7 @@ CHECK_HINTS = {
     "sim_gap_openings": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
     "sim_overshoot_pct": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
     "sim_lash_impact_ratio": ("lower lash.impact_torque (the approach speed; lash.approach_scale: auto already tried "
-                              "down to x 0.5 of it) or raise lash.size_tolerance"),
+                              "down to x {slowest:g} of it) or raise lash.size_tolerance"),
     "sim_lash_wide_ratio": "lower lash.early_ratio, or narrow lash.plausible to the real backlash spread",
     "sim_lash_impact_torque": "lower lash.impact_torque / lash.impact_torque_max",
     "sim_lash_settling_time": "raise lash.impact_torque (a faster approach) or retune controller.Q / controller.R",
@@ -59,9 +59,28 @@ CHECK_HINTS = {
 }
 
 
-def check_hint(name: str) -> str:
-    """What to change when the check ``name`` fails (one phrase; empty when unknown)."""
-    return CHECK_HINTS.get(name, "")
+#: The impact hint when the config fixes ``lash.approach_scale`` (auto did not search).
+_FIXED_SCALE_HINT = ("lower lash.impact_torque or lash.approach_scale (fixed at {scale:g} here; auto tries the "
+                     "factors down to x {slowest:g} and takes the first that passes) or raise lash.size_tolerance")
+
+
+def check_hint(name: str, config=None) -> str:
+    """What to change when the check ``name`` fails (one phrase; empty when unknown).
+
+    Parameters
+    ----------
+    name : str
+    config : calib.config.Config, optional
+        The swept config: the hint of ``sim_lash_impact_ratio`` depends on
+        whether ``lash.approach_scale`` was searched (``auto``) or fixed.
+    """
+    from calib.lash import APPROACH_LADDER
+
+    slowest = min(APPROACH_LADDER)
+    scale = getattr(getattr(config, "lash", None), "approach_scale", "auto")
+    if name == "sim_lash_impact_ratio" and scale != "auto":
+        return _FIXED_SCALE_HINT.format(scale=scale, slowest=slowest)
+    return CHECK_HINTS.get(name, "").format(slowest=slowest)
 
 
 @dataclass(frozen=True)

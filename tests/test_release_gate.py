@@ -29,7 +29,10 @@ FEWER = {"verification": {"sample_vehicles": 8}}
 NEW_VEHICLE = {"name": "k8000_van", "vehicle": {"k": 8000.0, "gear_ratio": 9.73},
                "grid": {"mass": {"start": 1400.0, "stop": 2400.0, "count": 6}, "gear_ratio": [8.0, 9.0, 9.73, 11.0]},
                **FEWER}
-TOO_STRICT = {"name": "strict_van", "verification": {"max_lash_impact_ratio": 0.2, "sample_vehicles": 8}}
+#: The approach scale fixed (auto would try all six factors in vain: 5 x the time; the search is
+#: tests/test_approach_design.py's), and the hint says so.
+TOO_STRICT = {"name": "strict_van", "verification": {"max_lash_impact_ratio": 0.2, "sample_vehicles": 8},
+              "lash": {"approach_scale": 1.0}}
 CASES = {"thesis_van": (FEWER, True), "k8000_van": (NEW_VEHICLE, True), "strict_van": (TOO_STRICT, False)}
 
 
@@ -52,7 +55,7 @@ def test_one_verdict_everywhere(capsys, tmp_path, name):
         # the gate refuses the map: nothing written, the failed check named with what to change
         assert code == 1 and not out.exists()
         assert "map verification failed: sim_lash_impact_ratio" in err and "nothing written" in err
-        assert "to change: sim_lash_impact_ratio: " in err
+        assert "to change: sim_lash_impact_ratio: lower lash.impact_torque or lash.approach_scale (fixed at 1 here" in err
         code, text, err = run_cli(capsys, "sweep", *args, "-o", out, "--allow-unstable")
         assert code == 0 and "writing a map that failed verification" in err
     else:
@@ -106,3 +109,16 @@ def test_the_gate_record_names_every_check_with_its_limit(capsys, tmp_path):
     assert {"sim_lash_impact_ratio", "sim_lash_wide_ratio", "sim_lash_impact_torque", "sim_lash_gap_time"} <= set(names)
     assert all(set(c) == {"name", "passed", "value", "limit"} and c["passed"] for c in gate["checks"])
     assert side["verification"]["violations"] == [] and side["verification"]["allow_unstable"] is False
+
+
+def test_the_impact_hint_says_whether_the_approach_scale_was_searched():
+    """With ``auto`` the gate already slowed the approach to the ladder's end; a fixed scale is a knob left."""
+    from calib.acceptance import check_hint
+    from calib.config import load_config, parse_config
+    from calib.lash import APPROACH_LADDER
+
+    auto = check_hint("sim_lash_impact_ratio", load_config(None))
+    assert f"auto already tried down to x {min(APPROACH_LADDER):g}" in auto
+    fixed = check_hint("sim_lash_impact_ratio", parse_config({"lash": {"approach_scale": 0.7}}))
+    assert "lash.approach_scale (fixed at 0.7 here" in fixed and "already tried" not in fixed
+    assert check_hint("sim_lash_impact_ratio") == auto and check_hint("no_such_check") == ""
