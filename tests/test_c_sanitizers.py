@@ -12,7 +12,9 @@ UBSan (``SANITIZE``), float and double, together with
   same summary;
 * the libFuzzer harness ``tests/c/aj_fuzz.c`` (clang only), run for
   ``AJ_FUZZ_SECONDS`` in total (default 40 under CI=true, 10 otherwise),
-  split between the precisions, with a fixed seed and a generated seed corpus.
+  split between the precisions and the two builds (the rate limiter's and the
+  optimal feedforward's, ``AJ_FF_LAW``), with a fixed seed and a generated seed
+  corpus.
 
 Every run must end with 0 violations and no sanitizer report. The checks are
 shown to bite: sabotaged outputs and states, a wrong fault rule, an
@@ -216,11 +218,27 @@ def seed_corpus(precision):
     return {"drive": drive, "bursts": bursts, "specials": specials, "reset": reset, "corrupt": corrupt, "null": null}
 
 
+#: The builds libFuzzer runs: the default map's (the rate limiter) and the same map with a law (AJ_FF_LAW).
+FUZZ_BUILDS = ("rate_limiter", "optimal")
+_FUZZ_FLAGS = (f"-fsanitize=fuzzer,{SANITIZERS}", "-fno-sanitize-recover=all")
+
+
 @pytest.fixture(scope="module")
 def fuzzers(build_dir):
     require_tool("clang", "the libFuzzer harness (clang -fsanitize=fuzzer, libclang-rt-14-dev)")
-    flags = (f"-fsanitize=fuzzer,{SANITIZERS}", "-fno-sanitize-recover=all")
-    return {p: _compile("clang", build_dir / f"aj_fuzz_{p}", HARNESS / "aj_fuzz.c", p, flags) for p in PRECISIONS}
+    return {p: _compile("clang", build_dir / f"aj_fuzz_{p}", HARNESS / "aj_fuzz.c", p, _FUZZ_FLAGS) for p in PRECISIONS}
+
+
+def _fuzzer(request, build, precision):
+    """The libFuzzer executable of ``build`` and ``precision`` (the law's compiled when first asked for)."""
+    if build == "rate_limiter":
+        return request.getfixturevalue("fuzzers")[precision]
+    require_tool("clang", "the libFuzzer harness (clang -fsanitize=fuzzer, libclang-rt-14-dev)")
+    key = ("fuzz", precision, "optimal")
+    if key not in _BUILDS:
+        _BUILDS[key] = _compile("clang", request.getfixturevalue("build_dir") / f"aj_fuzz_{precision}_optimal",
+                                HARNESS / "aj_fuzz.c", precision, _FUZZ_FLAGS, maps=request.getfixturevalue("law_maps"))
+    return _BUILDS[key]
 
 
 def _fuzz(exe, corpus, seconds, artifacts, env=None, runs=None):
@@ -231,17 +249,18 @@ def _fuzz(exe, corpus, seconds, artifacts, env=None, runs=None):
     return _run(cmd, env=env or {}, timeout=seconds + 120)
 
 
+@pytest.mark.parametrize("build", FUZZ_BUILDS)
 @pytest.mark.parametrize("precision", PRECISIONS)
-def test_fuzzer_finds_nothing(fuzzers, tmp_path, precision):
-    """libFuzzer for half of AJ_FUZZ_SECONDS per precision: executions > 0,
-    exit 0, no crash artifact, no sanitizer report."""
-    seconds = max(1, FUZZ_SECONDS // len(PRECISIONS))
+def test_fuzzer_finds_nothing(request, tmp_path, precision, build):
+    """libFuzzer for a quarter of AJ_FUZZ_SECONDS per precision and build (the rate limiter's, the
+    optimal feedforward's law): executions > 0, exit 0, no crash artifact, no sanitizer report."""
+    seconds = max(1, FUZZ_SECONDS // (len(PRECISIONS) * len(FUZZ_BUILDS)))
     corpus, artifacts = tmp_path / "corpus", tmp_path / "artifacts"
     corpus.mkdir()
     artifacts.mkdir()
     for name, data in seed_corpus(precision).items():
         (corpus / name).write_bytes(data)
-    proc = _fuzz(fuzzers[precision], corpus, seconds, artifacts)
+    proc = _fuzz(_fuzzer(request, build, precision), corpus, seconds, artifacts)
     log = proc.stderr
     assert proc.returncode == 0, log[-4000:]
     assert not SANITIZER_REPORT.search(log) and "aj_fuzz: invariant violated" not in log, log[-4000:]
@@ -250,7 +269,7 @@ def test_fuzzer_finds_nothing(fuzzers, tmp_path, precision):
     rate = int(re.search(r"stat::average_exec_per_sec:\s*(\d+)", log).group(1))
     done = re.search(r"DONE\s+cov: (\d+) ft: (\d+) corp: (\d+)", log)
     assert runs > 0 and done, log[-2000:]
-    record_figure(f"libFuzzer {precision} ({seconds} s, -seed=1): executions, exec/s, cov, ft, corpus, crashes",
+    record_figure(f"libFuzzer {precision} {build} ({seconds} s, -seed=1): executions, exec/s, cov, ft, corpus, crashes",
                   f"{runs}, {rate}, {done.group(1)}, {done.group(2)}, {done.group(3)}, 0")
 
 
