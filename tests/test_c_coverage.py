@@ -26,8 +26,9 @@ from conftest import record_figure, require_tool
 from firmware_sim.ecu.build import COVERAGE_ENV, c_source_path
 
 REPO = Path(__file__).resolve().parent.parent
-#: The tests whose coverage of aj_loop.c is measured: every module that runs the C loop through ctypes.
-MODULES = ("tests/test_c_loop.py", "tests/test_loop_properties.py", "tests/test_loop_safety.py")
+#: The tests whose coverage of aj_loop.c is measured: every module that runs the C loop through ctypes
+#: (test_c_law.py: the optimal feedforward's build, AJ_FF_LAW, counted in the same file).
+MODULES = ("tests/test_c_loop.py", "tests/test_loop_properties.py", "tests/test_loop_safety.py", "tests/test_c_law.py")
 #: Branch coverage CI asserts (issue 9), percent.
 BRANCH_MIN = 95.0
 

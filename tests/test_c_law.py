@@ -104,6 +104,46 @@ def test_c_law_is_the_spec_in_closed_loop(law_map, controller, mass, gear):
     assert np.abs(rate[1] - spec[1]).max() > 1.0  # N m: the law, not the rate limiter
 
 
+def test_without_feedback_the_law_build_runs_the_rate_limiter(law_map):
+    """Controller none (feedforward only, no feedback, AJ_CTRL_NONE) keeps the rate limiter in the
+    AJ_FF_LAW build: torque and d_ff bit for bit the rate limiter's build of the same tables."""
+    from firmware_sim.ecu.c_binding import CLoop
+
+    ds, libs, plain = law_map
+    req, faults = _drive(5)
+    law = _run(ds, CLoop(libs["double"], "none"), req, 1800.0, 8.658, faults)
+    rate = _run(ds, CLoop(plain, "none"), req, 1800.0, 8.658, faults)
+    assert np.array_equal(_bits(law[0]), _bits(rate[0])) and np.array_equal(_bits(law[1]), _bits(rate[1]))
+
+
+def test_an_overshooting_law_is_held_within_the_motor_limits(law_map, tmp_path):
+    """A law whose taps overshoot (1.5 now, -0.5 eleven samples ago: gain 1) rises above a request inside the limits,
+    and stays at the motor's limit, never beyond, for a request at the limit (either sign); the C
+    loop's clipped output is the spec's, bit for bit."""
+    from codegen.render import render_map
+    from firmware_sim.ecu.c_binding import CLibrary, CLoop
+    from firmware_sim.ecu.law_loop import LawLoop
+
+    ds, _, _ = law_map
+    law = {k: (dict(v) if isinstance(v, dict) else v) for k, v in ds.feedforward_law.items()}
+    for fb in ("ff", "lqr", "empc"):
+        taps = np.zeros_like(law[fb]["taps"])
+        taps[..., 0], taps[..., -1] = 1.5, -0.5
+        law[fb]["taps"] = taps
+    over = replace(ds, feedforward_law=law)
+    lib = CLibrary(render_map(over), over.name, "double", workdir=tmp_path)
+    t_min, t_max = float(over.config.motor.torque_min), float(over.config.motor.torque_max)
+    for d, bound in ((t_max - 40.0, None), (t_max, t_max), (t_min, t_min)):
+        req = np.array([0.0] * 20 + [d] * 200)
+        spec = _run(over, LawLoop(over.tables("ff"), "ff", law_map=law), req, 1800.0, 8.658, {})
+        c = _run(over, CLoop(lib, "ff"), req, 1800.0, 8.658, {})
+        assert np.array_equal(_bits(spec[1]), _bits(c[1])) and np.array_equal(_bits(spec[0]), _bits(c[0]))
+        if bound is None:
+            assert c[1].max() > d + 5.0  # N m: the taps overshoot the request
+        else:
+            assert np.abs(c[1]).max() == abs(bound) and (c[1] == bound).sum() > 3
+
+
 def test_point_is_the_nearest_grid_point_at_the_class_choice(law_map):
     """A one-point LawLoop (the law read at the grid point nearest 1700 kg / 7.9: 1650 kg, 7.5)
     gives the C loop's d_ff while the mass stays nearest that point."""
@@ -197,7 +237,7 @@ class _Law(ctypes.Structure):
     ("period", 0, 0.0), ("period", 3, math.nan), ("period", 5, 11.0),
     ("slope0", 0, 0.0), ("slope1", 17, math.inf), ("slope0", 4, 1e3),
     ("taps0", 0, math.nan), ("taps1", 100, 2e3), ("taps1", 215, -math.inf),
-    ("null", 0, 0.0), ("null_taps", 0, 0.0)])
+    ("null", 0, 0.0), ("null_taps", 0, 0.0), ("null_period", 0, 0.0), ("null_slope", 0, 0.0)])
 def test_aj_init_refuses_a_law_outside_its_bands(law_map, where, index, value):
     """aj_init refuses (AJ_INIT_EINVAL) a law table value outside AJ_B_FF_* (period 1e-3-10 s, slope
     factor 1e-2-1e2, |tap| <= 1e3; NaN and Inf outside every band) or a missing table; the
@@ -227,6 +267,10 @@ def test_aj_init_refuses_a_law_outside_its_bands(law_map, where, index, value):
                 m.ff_law = None
             elif where == "null_taps":
                 law.taps[1] = None
+            elif where == "null_period":
+                law.period = None
+            elif where == "null_slope":
+                law.slope[0] = None
             else:
                 arrays[where][index] = value
         m.ff_law = None if (edit and where == "null") else ctypes.addressof(law)
