@@ -11,7 +11,12 @@ FIR: its rate limiter moved or its class was chosen in the last 12 samples; othe
 repeats the last sum, which is the same bits). The goal of issue 27: at most 60 more than the rate
 limiter.
 
-    python bench/ff_law_step.py [--scenario tip_in_80 thesis ...] [--json FILE]
+The same inputs run on the emulated Cortex-M4F too (``--no-target`` skips it): both builds
+cross-compiled (arm-none-eabi-gcc -Os, firmware_sim/ecu/cross_build.py), every executed instruction of
+``aj_step`` counted in the Unicorn emulator (firmware_sim/ecu/arm_emulator.py, its cycle estimate
+beside it); the same statistics.
+
+    python bench/ff_law_step.py [--scenario tip_in_80 thesis ...] [--no-target] [--json FILE]
 """
 
 from __future__ import annotations
@@ -125,6 +130,33 @@ def _count(files: dict, name: str, controller: str, inputs, busy, folder: Path) 
     return (busy_total + quiet_total) / len(inputs), busy_total / max(n_busy, 1)
 
 
+def _target_count(target, controller: str, inputs, busy) -> dict:
+    """Emulated Cortex-M4F ``aj_step`` instructions and cycle estimate per step of the loaded build
+    ``target`` on ``inputs``: the mean over every sample and over the ``busy`` ones."""
+    import numpy as np
+
+    from firmware_sim.ecu.arm_emulator import ArmLoop
+
+    loop = ArmLoop(target, controller, count=True)
+    state = loop.init(1, inputs[0, 2], inputs[0, 3], inputs[0, 4])
+    for row in inputs:
+        _, state = loop.step(state, *([x] for x in row))
+    ins = np.array([c.instructions for c in loop.counts], dtype=float)
+    cyc = np.array([c.cycles for c in loop.counts], dtype=float)
+    return {"instructions": float(ins.mean()), "instructions_busy": float(ins[busy].mean()),
+            "cycles": float(cyc.mean()), "cycles_busy": float(cyc[busy].mean())}
+
+
+def _targets(law_files: dict, rl_files: dict, name: str, folder: Path):
+    """The two builds cross-compiled and loaded in the emulator: ``(rate limiter, law)``."""
+    from firmware_sim.ecu.arm_emulator import ArmTarget
+    from firmware_sim.ecu.build import c_sources
+    from firmware_sim.ecu.cross_build import cross_build
+
+    return tuple(ArmTarget(cross_build({**files, **c_sources()}, name, "float", workdir=folder))
+                 for files in (rl_files, law_files))
+
+
 def main(argv=None) -> int:
     from calib.config import load_config
     from codegen.render import render_map
@@ -133,6 +165,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", nargs="+", default=["tip_in_80", "thesis"])
     ap.add_argument("--controller", nargs="+", default=["ff", "empc", "empc_lash"])
+    ap.add_argument("--no-target", action="store_true", help="skip the emulated Cortex-M4F counts")
     ap.add_argument("--json", help="write the figures to this file")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
@@ -145,6 +178,8 @@ def main(argv=None) -> int:
     law_files = render_map(dataset)
     rl_files = render_map(dataset, law=False)
     rows = []
+    work = tempfile.TemporaryDirectory()
+    targets = None if args.no_target else _targets(law_files, rl_files, config.name, Path(work.name))
     print("| scenario | controller | samples (busy) | rate limiter [instr/step] | optimal law [instr/step] | more "
           "| busy samples: rate limiter / law / more | goal <= +60 |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -158,9 +193,23 @@ def main(argv=None) -> int:
             rows.append({"scenario": scenario, "controller": ctl, "samples": len(inputs), "busy": int(busy.sum()),
                          "rate_limiter": rl, "law": law, "more": more, "rate_limiter_busy": rl_busy,
                          "law_busy": law_busy, "more_busy": more_busy})
+            if targets is not None:
+                m4 = [_target_count(t, ctl, inputs, busy) for t in targets]
+                rows[-1]["cortex_m4f"] = {"rate_limiter": m4[0], "law": m4[1]}
             print(f"| {scenario} | {ctl} | {len(inputs)} ({int(busy.sum())}) | {rl:.1f} | {law:.1f} | {more:+.1f} | "
                   f"{rl_busy:.1f} / {law_busy:.1f} / {more_busy:+.1f} | mean: {'met' if more <= 60 else 'NOT met'}, "
                   f"busy: {'met' if more_busy <= 60 else 'NOT met'} |")
+    if targets is not None:
+        print("\n| scenario | controller | Cortex-M4F rate limiter [instr/step] | law | more | busy: rate limiter / "
+              "law / more | cycles (estimate): rate limiter / law |")
+        print("| --- | --- | --- | --- | --- | --- | --- |")
+        for r in rows:
+            a, b = r["cortex_m4f"]["rate_limiter"], r["cortex_m4f"]["law"]
+            print(f"| {r['scenario']} | {r['controller']} | {a['instructions']:.1f} | {b['instructions']:.1f} | "
+                  f"{b['instructions'] - a['instructions']:+.1f} | {a['instructions_busy']:.1f} / "
+                  f"{b['instructions_busy']:.1f} / {b['instructions_busy'] - a['instructions_busy']:+.1f} | "
+                  f"{a['cycles']:.1f} / {b['cycles']:.1f} |")
+    work.cleanup()
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows}, indent=1) + "\n")
     return 0

@@ -738,11 +738,29 @@ def ff_law_step(res: Results) -> str:
     empc = next((r for r in rows if r["controller"] == "empc" and r["scenario"] == rows[0]["scenario"]), None)
     tail = (f" FF + eMPC with the law is {instr(empc['law'])} instructions per step on {empc['scenario']} (the rate "
             f"limiter's build: {instr(empc['rate_limiter'])}, its budget 300)." if empc else "")
-    return (f"`{rec['command']}` ({when(rec)}):\n\n{table}\n"
+    text = (f"`{rec['command']}` ({when(rec)}):\n\n{table}\n"
             f"The goal (at most 60 more than the rate limiter) is "
             f"{'met' if max(more) <= 60 else 'not met'} on the mean over each run "
             f"({min(more):+.1f} to {max(more):+.1f}) and {'met' if max(busy) <= 60 else 'not met'} in the busy "
             f"samples ({min(busy):+.1f} to {max(busy):+.1f}).{tail}\n")
+    target = [r for r in rows if "cortex_m4f" in r]
+    if not target:
+        return text
+    m4 = [(r, r["cortex_m4f"]["rate_limiter"], r["cortex_m4f"]["law"]) for r in target]
+    table = _table(["scenario", "controller", "rate limiter [instr/step]", "optimal law [instr/step]", "more",
+                    "busy samples: rate limiter / law / more", "cycles (estimate): rate limiter / law"],
+                   [[r["scenario"], r["controller"], instr(a["instructions"]), instr(b["instructions"]),
+                     f"{b['instructions'] - a['instructions']:+.1f}",
+                     f"{instr(a['instructions_busy'])} / {instr(b['instructions_busy'])} / "
+                     f"{b['instructions_busy'] - a['instructions_busy']:+.1f}",
+                     f"{instr(a['cycles'])} / {instr(b['cycles'])}"] for r, a, b in m4])
+    more = [b["instructions"] - a["instructions"] for _, a, b in m4]
+    busy = [b["instructions_busy"] - a["instructions_busy"] for _, a, b in m4]
+    return (text + f"\nOn the emulated Cortex-M4F (the same inputs; both builds cross-compiled with "
+            f"arm-none-eabi-gcc -Os, every executed instruction of `aj_step` counted, cycles by the "
+            f"emulator's estimate):\n\n{table}\nThere the law adds {min(more):+.1f} to {max(more):+.1f} "
+            f"instructions per step on the mean and {min(busy):+.1f} to {max(busy):+.1f} in the busy "
+            f"samples.\n")
 
 
 BLOCKS = {

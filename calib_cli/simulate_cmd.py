@@ -51,8 +51,9 @@ def register(sub) -> None:
     p.add_argument("--feedforward", default=None, choices=FEEDFORWARDS,
                    help="feedforward of ff, lqr, empc and empc_lash: the rate limiter, the optimal "
                    "feedforward's compact law at the scenario's nearest grid point (the map's feedforward_law, "
-                   f"else fitted there as calib sweep fits it; runs named <controller>{OPTIMAL_SUFFIX}; Python "
-                   "engine only), or both side by side (default: the config's feedforward.kind)")
+                   f"else fitted there as calib sweep fits it; runs named <controller>{OPTIMAL_SUFFIX}; with "
+                   "--engine c or arm the map's C build of the law, AJ_FF_LAW), or both side by side (default: the "
+                   "config's feedforward.kind)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--mdf4", action="store_true",
                    help="also write OUTDIR/traces.mf4 (MDF4: one channel group per controller, every CSV signal)")
@@ -98,10 +99,11 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors, law_li
         return results, metrics, None, None
     run = loops
     if law_library is not None:
-        # The map's C build of the law (AJ_FF_LAW): the spec loops above give feedforward.json.
-        from firmware_sim.ecu.c_binding import CLoop
+        # The map's C build of the law (AJ_FF_LAW), on the host or the emulated target: the spec loops
+        # above give feedforward.json.
+        from firmware_sim.closed_loop.runs import ecu_loop
 
-        run = {name: CLoop(law_library, name.removesuffix(OPTIMAL_SUFFIX), allow_unverified=args.allow_unstable)
+        run = {name: ecu_loop(config, dataset, name.removesuffix(OPTIMAL_SUFFIX), law_library, args.allow_unstable)
                for name in loops}
     more, more_metrics = run_loops(dataset, scenario, run, sensors,
                                    progress=lambda name: ProgressBar(f"simulate {name:>4}"))
@@ -111,7 +113,8 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors, law_li
     point = summary["grid_point"]
     where = ("the map's law (read at the grid point nearest the ECU's mass and gear at each request change), "
              "here" if summary["source"] == "map" else "fitted")
-    engine = "the C loop's aj_ff_law, the map's C build" if law_library is not None else "Python engine"
+    engine = ("Python engine" if law_library is None else "the C loop's aj_ff_law, the map's C build"
+              + (" on the emulated Cortex-M4F" if args.engine == "arm" else ""))
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
             f"compact law (runs *{OPTIMAL_SUFFIX}), {where} at the grid point {point['mass']:g} kg, gear "
             f"{point['gear_ratio']:g} "
@@ -119,8 +122,9 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors, law_li
     return results, metrics, note, {name: loop.summary for name, loop in loops.items()}
 
 
-def _arm_target(dataset, name, precision):
-    """The float build cross-compiled for the Cortex-M4F, loaded in the emulator."""
+def _arm_target(dataset, name, precision, law=False):
+    """The float build cross-compiled for the Cortex-M4F, loaded in the emulator (``law``: the map's
+    build with its optimal feedforward law, ``AJ_FF_LAW``; else the rate limiter's)."""
     import tempfile
 
     if precision != "float":
@@ -138,7 +142,7 @@ def _arm_target(dataset, name, precision):
     from firmware_sim.ecu.cross_build import cross_build
 
     with tempfile.TemporaryDirectory(prefix="aj_arm_") as tmp:
-        return ArmTarget(cross_build({**render_map(dataset, law=False), **c_sources()}, name, "float", workdir=tmp))
+        return ArmTarget(cross_build({**render_map(dataset, law=law), **c_sources()}, name, "float", workdir=tmp))
 
 
 def run(args) -> int:
@@ -158,10 +162,6 @@ def run(args) -> int:
     if args.engine == "arm" and args.precision == "double":
         raise ConfigError("--precision double: --engine arm runs the float build (the Cortex-M4F FPU is single "
                           "precision)")
-    if args.engine == "arm" and args.feedforward not in (None, "rate_limiter"):
-        raise ConfigError(f"--feedforward {args.feedforward}: --engine arm runs the rate limiter's build only "
-                          "(the emulated target does not run the optimal feedforward's build yet); use --engine c "
-                          "or python")
     if args.feedforward not in (None, "rate_limiter") and args.controller in ("none", "impc"):
         raise ConfigError(f"--feedforward {args.feedforward}: controller {args.controller} has no feedforward the "
                           "optimal law replaces (ff, lqr, empc, empc_lash have)")
@@ -179,12 +179,9 @@ def run(args) -> int:
         # The config's kind; an optimal map asked for on the C loop is refused rather than run with
         # the rate limiter unannounced.
         args.feedforward = config.feedforward.kind
-        if args.engine == "arm" and args.feedforward != "rate_limiter":
-            raise ConfigError(f"feedforward.kind {args.feedforward}: --engine arm runs the rate limiter's build "
-                              "only (the emulated target does not run the optimal feedforward's build yet); pass "
-                              "--feedforward rate_limiter to run it with the rate limiter, or --engine c|python")
-    if args.engine == "c" and args.feedforward != "rate_limiter" and config.feedforward.kind != "optimal":
-        raise ConfigError(f"--feedforward {args.feedforward} --engine c: the C loop runs the law of a map whose "
+    if args.engine != "python" and args.feedforward != "rate_limiter" and config.feedforward.kind != "optimal":
+        raise ConfigError(f"--feedforward {args.feedforward} --engine {args.engine}: the C loop runs the law of a "
+                          "map whose "
                           "feedforward.kind is optimal (this one's is rate_limiter): set feedforward: {kind: "
                           "optimal} and sweep, or use --engine python (it fits the law for the run)")
     scenario = load_scenario(args.scenario)
@@ -199,9 +196,9 @@ def run(args) -> int:
         # The tables calib sweep writes (lash.approach_scale resolved as its gate does).
         # Without the law over the whole grid (about a minute on the built-in one): an optimal run fits
         # it at its own grid point, with the function the sweep fits every point with (the same law).
-        # --engine c runs the map's C build of the law, so it needs the law at every grid point: fitted
+        # --engine c|arm runs the map's C build of the law, so it needs the law at every grid point: fitted
         # as the sweep fits it (about a minute on the built-in grid).
-        c_law = args.engine == "c" and args.feedforward != "rate_limiter"
+        c_law = args.engine != "python" and args.feedforward != "rate_limiter"
         result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable,
                                        law=c_law)
         if not result.ok and not args.allow_unstable:
@@ -217,6 +214,8 @@ def run(args) -> int:
             law_library = CLibrary(render_map(dataset), config.name, args.precision or "float")
     elif args.engine == "arm":
         library = _arm_target(dataset, config.name, args.precision or "float")
+        if args.feedforward != "rate_limiter" and dataset.feedforward_law is not None:
+            law_library = _arm_target(dataset, config.name, "float", law=True)
     every = C_CONTROLLERS if args.engine != "python" else CHOICES
     controllers = every if args.controller == "all" else (args.controller,)
     from calib.sensor_config import describe_sensors, sensors_option

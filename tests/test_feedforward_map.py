@@ -19,7 +19,7 @@ import yaml
 
 from calib.feedforward_law import TAPS
 from calib.feedforward_map import FEEDBACKS, STATUS, parse_law_map, point_law_set
-from conftest import run_cli
+from conftest import require_tool, run_cli
 
 #: A small grid (6 points) so the law is fitted in a few seconds; the nominal 1800 kg / 8.658 is on it.
 CONFIG = {"name": "opt_van", "feedforward": {"kind": "optimal"},
@@ -207,8 +207,8 @@ def test_bad_feedforward_settings_exit_2(capsys, tmp_path, key, value, message):
 def test_simulate_runs_the_maps_law_in_python_and_c(optimal_map, capsys, tmp_path):
     """On an optimal map ``calib simulate`` runs the stored law by default (``source: map``, the taps of the
     nearest grid point); ``--engine c --precision double`` runs the map's C build of it and writes the same
-    time series bit for bit; ``--engine arm`` without ``--feedforward rate_limiter`` is refused, nothing
-    written."""
+    time series bit for bit; ``--engine arm`` runs it on the emulated Cortex-M4F and writes the time series
+    of ``--engine c --precision float`` bit for bit."""
     _, folder, side, _ = optimal_map
     code, out, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
                              "--controller", "ff", "--no-plots", "-o", tmp_path / "s")
@@ -227,10 +227,16 @@ def test_simulate_runs_the_maps_law_in_python_and_c(optimal_map, capsys, tmp_pat
     assert code == 0, err
     assert "the C loop's aj_ff_law" in out
     assert (tmp_path / "c" / "ff_optimal.csv").read_bytes() == (tmp_path / "s" / "ff_optimal.csv").read_bytes()
-    code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--engine", "arm", "--no-plots",
-                           "-o", tmp_path / "a")
-    assert code == 2 and "feedforward.kind optimal: --engine arm runs the rate limiter's build only" in err
-    assert not (tmp_path / "a").exists()
+    require_tool("arm-none-eabi-gcc", "the Cortex-M4F cross build (gcc-arm-none-eabi, libnewlib-arm-none-eabi)")
+    pytest.importorskip("unicorn", reason="pip install '.[test]' installs the emulator")
+    for engine in ("c", "arm"):
+        code, out, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
+                                 "--controller", "ff", "--engine", engine, "--precision", "float", "--no-plots",
+                                 "-o", tmp_path / f"{engine}_float")
+        assert code == 0, err
+    assert "the C loop's aj_ff_law, the map's C build on the emulated Cortex-M4F" in out
+    for name in ("ff_optimal.csv", "metrics.json"):
+        assert (tmp_path / "arm_float" / name).read_bytes() == (tmp_path / "c_float" / name).read_bytes(), name
     # --controller none: nothing the law replaces, the run as it is
     code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
                            "--controller", "none", "--no-plots", "-o", tmp_path / "n")

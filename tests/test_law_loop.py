@@ -275,8 +275,8 @@ def test_simulate_feedforward_both(capsys, tmp_path):
 @pytest.mark.parametrize("args, msg", [
     (["--engine", "c", "--feedforward", "optimal"], "--feedforward optimal --engine c: the C loop runs the law of "
                                                     "a map whose feedforward.kind is optimal"),
-    (["--engine", "arm", "--feedforward", "both"], "--feedforward both: --engine arm runs the rate limiter's build "
-                                                   "only"),
+    (["--engine", "arm", "--feedforward", "both"], "--feedforward both --engine arm: the C loop runs the law of a "
+                                                   "map whose feedforward.kind is optimal"),
     (["--controller", "none", "--feedforward", "both"], "--feedforward both: controller none has no feedforward"),
     (["--controller", "impc", "--feedforward", "optimal"], "controller impc has no feedforward"),
 ])

@@ -66,3 +66,30 @@ def test_loop_text_and_step_stack_within_budget(builds):
     assert loop[".data"] == 0 and loop[".bss"] == 0  # all state is in the caller's aj_ctx_t
     assert data[".text"] == 0 and data[".data"] == 0 and data[".rodata"] > 0  # the map is const data only
     assert qualifier == "static" and stack <= STACK_BUDGET
+
+
+#: The optimal feedforward's build (AJ_FF_LAW, issue 27) adds the law (grid point and class choice,
+#: the class's slope, the FIR of AJ_FF_TAPS taps, its restarts and aj_init's bands of its tables):
+#: measured 6832 B of .text and the same 224 B aj_step frame.
+LAW_TEXT_BUDGET = 7168  # B, .text of aj_loop.o with AJ_FF_LAW
+
+
+def test_the_optimal_feedforwards_build_within_budget(bundle_files, tmp_path):
+    """The bundle's loop with a map that holds a law (tests/law_maps.py): clean under -Werror, no double
+    soft-float, its .text within LAW_TEXT_BUDGET and the aj_step stack within STACK_BUDGET."""
+    require_tool("arm-none-eabi-gcc", "the Cortex-M4F cross build (gcc-arm-none-eabi, libnewlib-arm-none-eabi)")
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+    from law_maps import with_synthetic_law
+
+    (tmp_path / "thesis_van.json").write_bytes(bundle_files["thesis_van.json"])
+    law = render_map(with_synthetic_law(load_sidecar(tmp_path / "thesis_van.json")))
+    assert b"#define AJ_FF_LAW 1" in law["aj_record.h"]
+    b = cross_build({**bundle_files, **law}, "thesis_van", "float", workdir=tmp_path)
+    assert b.law_taps > 0 and b.double_helpers() == []
+    loop = b.section_sizes("aj_loop.c")
+    stack, qualifier = b.stack["aj_step"]
+    record_figure("Cortex-M4F -Os aj_loop.o .text with AJ_FF_LAW [B]", loop[".text"])
+    record_figure("Cortex-M4F -Os aj_step stack with AJ_FF_LAW [B]", f"{stack} ({qualifier})")
+    assert loop[".text"] <= LAW_TEXT_BUDGET and loop[".data"] == 0 and loop[".bss"] == 0
+    assert qualifier == "static" and stack <= STACK_BUDGET

@@ -152,6 +152,35 @@ _ROW = st.tuples(_signal(-3500.0, 3500.0), _signal(-600.0, 600.0), _signal(-400.
 
 
 @pytest.fixture(scope="module")
+def law_pair(dataset, tmp_path_factory):
+    """(target, host library) of the map with a law (AJ_FF_LAW, tests/law_maps.py), float: the optimal
+    feedforward's build on the emulated Cortex-M4F and on x86-64."""
+    require_tool("arm-none-eabi-gcc", "the Cortex-M4F cross build (gcc-arm-none-eabi, libnewlib-arm-none-eabi)")
+    from firmware_sim.ecu.c_binding import CLibrary
+    from law_maps import with_synthetic_law
+
+    files = render_map(with_synthetic_law(dataset))
+    work = tmp_path_factory.mktemp("arm_law")
+    build = cross_build({**files, **c_sources()}, "thesis_van", workdir=work)
+    assert build.law_taps > 0
+    return ArmTarget(build), CLibrary(files, "thesis_van", "float", workdir=work)
+
+
+@pytest.mark.parametrize("controller", ["ff", "lqr", "empc", "empc_lash"])
+def test_the_law_build_is_bit_identical_to_x86(law_pair, target, controller):
+    """The optimal feedforward's build over random sequences with faults (steps and ramps of the
+    request, mass and gear across and beyond the axes): every output bit the x86-64 build's, and the
+    law is what runs (its d_ff is not the rate limiter's)."""
+    law_target, lib = law_pair
+    inputs = _random_inputs(3)
+    arm = _replay(ArmLoop(law_target, controller), inputs)
+    x86 = _replay(CLoop(lib, controller), inputs)
+    _assert_same_bits(arm, x86, f"law/{controller}")
+    rate = _replay(ArmLoop(target, controller), inputs)  # the rate limiter's build of the same map
+    assert (rate[:, 1] != arm[:, 1]).mean() > 0.05
+
+
+@pytest.fixture(scope="module")
 def loop_pairs(target, host):
     """(target loop, host loop) per controller; loops hold no state, so they are reused."""
     return {c: (ArmLoop(target, c), CLoop(host, c)) for c in ("none", "ff", "lqr", "empc")}
@@ -231,3 +260,27 @@ def test_simulate_engine_arm_equals_engine_c_float(target_build, tmp_path, capsy
     assert main(["simulate", "--engine", "arm", "--precision", "double", "-o", str(tmp_path / "d")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "single precision" in err and not (tmp_path / "d").exists()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(controller=st.sampled_from(["ff", "lqr", "empc", "empc_lash"]),
+       init=st.tuples(_signal(-400.0, 400.0), _signal(1000.0, 4000.0), _signal(4.0, 14.0)),
+       rows=st.lists(_ROW, min_size=1, max_size=40))
+def test_any_input_sequence_gives_the_same_law_bits_on_target_and_host(law_pair, controller, init, rows):
+    """The same invariant for the optimal feedforward's build (its choice of point and class, the FIR,
+    the restarts on non-finite requests): target and host agree bit for bit on any float32 inputs."""
+    law_target, lib = law_pair
+    inputs = np.array(rows, dtype=float)
+    init = tuple(float(x) for x in init)
+    _assert_same_bits(_replay(ArmLoop(law_target, controller), inputs, init), _replay(CLoop(lib, controller), inputs, init),
+                      f"law {controller} init {init}")
+
+
+def test_closed_loop_with_the_law_on_the_target_equals_x86_float(default_config, law_pair):
+    """Processor in the loop with the law: the thesis scenario against the plant under empc_lash, the
+    motor torque of the emulated target's run the x86-64 float build's, sample for sample."""
+    law_target, lib = law_pair
+    sc = load_scenario("thesis")
+    runs = [simulate(sc, loop, scenario_plant(default_config, sc))
+            for loop in (ArmLoop(law_target, "empc_lash"), CLoop(lib, "empc_lash"))]
+    np.testing.assert_array_equal(runs[0].signals["motor_torque"], runs[1].signals["motor_torque"])

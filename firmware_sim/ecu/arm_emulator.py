@@ -48,13 +48,14 @@ _CPACR_CP10_CP11 = 0xF << 20
 CYCLE_MODEL = {"divide_sqrt": 13, "load_store": 1, "per_register": 1, "taken_branch": 2}
 
 
-def _target_structs(real):
-    """The public structs as laid out on the 32-bit target: pointers are 4 bytes."""
+def _target_structs(real, law_taps: int = 0):
+    """The public structs as laid out on the 32-bit target: pointers are 4 bytes (``law_taps`` > 0: a
+    build with ``AJ_FF_LAW``, its law state in the context and its tables' pointer in the map)."""
     out = []
-    for host in _structs(real):
+    for host in _structs(real, law_taps):
         fields = []
         for name, typ in host._fields_:
-            if typ is ctypes.c_char_p or (isinstance(typ, type) and issubclass(typ, ctypes._Pointer)):
+            if typ in (ctypes.c_char_p, ctypes.c_void_p) or (isinstance(typ, type) and issubclass(typ, ctypes._Pointer)):
                 typ = ctypes.c_uint32
             elif issubclass(typ, ctypes.Array) and issubclass(typ._type_, ctypes._Pointer):
                 typ = ctypes.c_uint32 * typ._length_  # an array of pointers (aj_map_t.tables)
@@ -221,8 +222,10 @@ class ArmLoop:
     Parameters
     ----------
     target : ArmTarget
-        A float build (the FPU is single precision).
-    controller : {"none", "ff", "lqr", "empc"}
+        A float build (the FPU is single precision); a map built with
+        ``AJ_FF_LAW`` runs the optimal feedforward's law (its context holds
+        the law's state).
+    controller : {"none", "ff", "lqr", "empc", "empc_lash"}
     count : bool
         Count instructions and cycles of every ``aj_step`` (slow);
         :attr:`counts` collects them.
@@ -236,7 +239,8 @@ class ArmLoop:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
         self.target = target
         self.controller = controller
-        self.Inputs, self.Outputs, self.Map, self.Ctx = _target_structs(ctypes.c_float)
+        self.law_taps = target.build.law_taps
+        self.Inputs, self.Outputs, self.Map, self.Ctx = _target_structs(ctypes.c_float, self.law_taps)
         got = target.abi()
         want = expected_abi((self.Inputs, self.Outputs, self.Map, self.Ctx), ctypes.c_float)
         if got != want:

@@ -19,7 +19,7 @@ from calib.errors import ToolError
 
 __all__ = ["CFLAGS", "COVERAGE_CFLAGS", "COVERAGE_ENV", "REQUIRED_CFLAGS", "WARNING_CFLAGS", "PRECISIONS",
            "SIM_SOURCES", "XCP_SOURCES", "c_source_path", "c_sources", "build_shared", "compile_object", "coverage_dir",
-           "stage_sources"]
+           "law_taps", "stage_sources"]
 
 #: Flags every build of the loop needs, also in the firmware (the bundle's
 #: build files list them): C99, and no contraction of a * b + c into a fused
@@ -160,3 +160,19 @@ def compile_object(source: str, folder: Path, precision: str = "float") -> Path:
     obj = folder / (Path(source).stem + f"_{precision}.o")
     _run([_gcc(), *CFLAGS, *_defines(precision), "-c", source, "-o", obj.name], folder)
     return obj
+
+
+def law_taps(map_files: dict) -> int:
+    """``AJ_FF_TAPS`` of a map's ``aj_record.h`` (0 without ``AJ_FF_LAW``: the rate limiter's build).
+
+    Parameters
+    ----------
+    map_files : dict
+        File name -> bytes, as :func:`codegen.render.render_map` returns.
+    """
+    import re
+
+    text = map_files.get("aj_record.h", b"").decode("utf-8")
+    if not re.search(r"^#define AJ_FF_LAW\b", text, re.MULTILINE):
+        return 0
+    return int(re.search(r"^#define AJ_FF_TAPS (\d+)u", text, re.MULTILINE).group(1))

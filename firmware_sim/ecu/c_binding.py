@@ -18,7 +18,7 @@ from calib.map_dataset import SCALAR_KEYS
 from calib.errors import ToolError
 from calib.map_record import POINT_LEN, RECORD_USED
 from codegen.epk import loop_abi_version
-from firmware_sim.ecu.build import build_shared, coverage_dir
+from firmware_sim.ecu.build import build_shared, coverage_dir, law_taps
 from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
 from firmware_sim.ecu.spec_loop import CONTROLLERS
 
@@ -123,7 +123,7 @@ class CLibrary:
             atexit.register(shutil.rmtree, self.path.parent, True)
         self.real = ctypes.c_double if precision == "double" else ctypes.c_float
         #: Taps of the optimal feedforward's law the build runs (0: the rate limiter).
-        self.law_taps = _law_taps(map_files)
+        self.law_taps = law_taps(map_files)
         self.Inputs, self.Outputs, self.Map, self.Ctx = _structs(self.real, self.law_taps)
         lib, real = self.lib, self.real
         lib.aj_abi_count.argtypes, lib.aj_abi_count.restype = [], ctypes.c_uint32
@@ -151,16 +151,6 @@ class CLibrary:
         got = [self.lib.aj_abi_info(k) for k in range(self.lib.aj_abi_count())]
         if got != expected:
             raise ToolError(f"{self.path.name}: struct layout mismatch between C and ctypes: C {got}, Python {expected}")
-
-
-def _law_taps(map_files: dict) -> int:
-    """``AJ_FF_TAPS`` of a map's ``aj_record.h`` (0 without ``AJ_FF_LAW``)."""
-    import re
-
-    text = map_files.get("aj_record.h", b"").decode("utf-8")
-    if not re.search(r"^#define AJ_FF_LAW\b", text, re.MULTILINE):
-        return 0
-    return int(re.search(r"^#define AJ_FF_TAPS (\d+)u", text, re.MULTILINE).group(1))
 
 
 class CLoop:

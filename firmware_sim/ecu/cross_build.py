@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.errors import ToolError
-from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS
+from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS, law_taps
 
 __all__ = ["CORTEX_M4F", "TARGET_CFLAGS", "TargetBuild", "arm_gcc", "cross_build", "section_sizes"]
 
@@ -72,6 +72,9 @@ class TargetBuild:
         object; qualifier ``static`` means the figure is exact.
     flags : tuple of str
         The compiler flags used.
+    law_taps : int
+        ``AJ_FF_TAPS`` of a map built with ``AJ_FF_LAW`` (the optimal
+        feedforward's law), 0 for the rate limiter's build.
     """
 
     folder: Path
@@ -80,6 +83,7 @@ class TargetBuild:
     elf: Path
     stack: dict = field(default_factory=dict)
     flags: tuple = ()
+    law_taps: int = 0
 
     def section_sizes(self, source: str) -> dict[str, int]:
         """Bytes per allocated section kind of one object: ``.text``, ``.rodata``, ``.data``, ``.bss``."""
@@ -171,4 +175,4 @@ def cross_build(files: dict[str, bytes], map_name: str, precision: str = "float"
           *(f"-Wl,--undefined={s}" for s in keep), objects["aj_loop.c"].name, objects[f"{map_name}.c"].name,
           "-lm", "-o", elf.name], folder)
     return TargetBuild(folder=folder, map_name=map_name, objects=objects, elf=elf, stack=_stack_usage(folder),
-                       flags=tuple(flags))
+                       flags=tuple(flags), law_taps=law_taps(files))
