@@ -98,15 +98,17 @@ def run(args) -> int:
     if foreign:
         raise CalibError(foreign)
     check_campaign_dir(outdir)
-    from calib_cli.inputs import load_map, rate_limiter_note
+    from calib_cli.inputs import load_map
     from campaign.spec import build_spec
     from firmware_sim.vehicle.scenario import load_scenario
 
     label = str(args.source) if args.source is not None else "built-in default"
-    dataset = load_map(args.source, "campaign", law=False)
-    rate_limiter_note(dataset.config, "calib campaign runs")
+    dataset = load_map(args.source, "campaign")  # a config of kind optimal: its law fitted as the sweep does
     spec = build_spec(dataset, load_scenario(args.scenario), args.distribution, args.engine,
                       args.precision, args.sensors)
+    if spec.feedforward == "optimal":
+        print(f"campaign: feedforward: the map's optimal feedforward law ({spec.controller}, read at the grid "
+              "point nearest each ECU's mass and gear)", file=sys.stderr)
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:
         n_workers = len(client.scheduler_info().get("workers", {}))

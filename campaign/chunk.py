@@ -45,6 +45,11 @@ class CampaignSpec:
         What the ECU reads (None: ideal); variant ``j`` draws its sensor
         noise from its own stream (key ``j``), so its metrics do not depend
         on the chunking either.
+
+    The feedforward is the map's (:attr:`feedforward`): the optimal
+    feedforward's law of a map that holds one (``feedforward.kind:
+    optimal``) under every controller with a feedforward, else the rate
+    limiter.
     """
 
     config: object
@@ -56,6 +61,15 @@ class CampaignSpec:
     shuffle_hz: float = 5.0
     controller: str = "empc"
     sensors: object = None
+
+    @property
+    def feedforward(self) -> str:
+        """``optimal`` when the ECU runs the map's law (it holds one and the controller has a
+        feedforward: ff, lqr, empc, empc_lash), else ``rate_limiter``."""
+        from firmware_sim.ecu.law_loop import LAW_CONTROLLERS
+
+        law = getattr(self.dataset, "feedforward_law", None)
+        return "optimal" if law is not None and self.controller in LAW_CONTROLLERS else "rate_limiter"
 
     @property
     def events(self) -> list[str]:
@@ -98,18 +112,25 @@ _C_LIBRARIES: dict = {}
 
 
 def _loop(spec: CampaignSpec):
-    """A constructed ECU loop of the spec's engine (the C build cached per process)."""
+    """A constructed ECU loop of the spec's engine (the C build cached per process); with the map's
+    optimal feedforward law where :attr:`CampaignSpec.feedforward` says so (the spec's ``LawLoop``, or
+    the map's ``AJ_FF_LAW`` build: the same law, bit for bit in double)."""
     if spec.engine == "python":
+        if spec.feedforward == "optimal":
+            from firmware_sim.ecu.law_loop import LawLoop
+
+            return LawLoop(spec.dataset.tables(spec.controller), spec.controller,
+                           law_map=spec.dataset.feedforward_law)
         from firmware_sim.ecu.spec_loop import SpecLoop
 
         return SpecLoop(spec.dataset.tables(spec.controller), spec.controller)
     from codegen.render import render_map
     from firmware_sim.ecu.c_binding import CLibrary, CLoop
 
-    key = (spec.dataset.hash, spec.dataset.name, spec.precision)
+    law = spec.feedforward == "optimal"
+    key = (spec.dataset.hash, spec.dataset.name, spec.precision, law)
     if key not in _C_LIBRARIES:
-        _C_LIBRARIES[key] = CLibrary(render_map(spec.dataset, law=False), spec.dataset.name,  # the rate limiter
-                                     spec.precision)
+        _C_LIBRARIES[key] = CLibrary(render_map(spec.dataset, law=law), spec.dataset.name, spec.precision)
     return CLoop(_C_LIBRARIES[key], spec.controller)
 
 

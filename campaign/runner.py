@@ -123,6 +123,8 @@ def campaign_key(spec: CampaignSpec, chunk_size: int) -> dict:
         "distributions": spec.distributions.as_plain(),
         "chunk_size": chunk_size,
         **({} if spec.sensors is None or spec.sensors.ideal else {"sensors": spec.sensors.model_dump(mode="json")}),
+        # Only when the law runs: the keys of the rate limiter's campaigns are the earlier versions'.
+        **({"feedforward": "optimal"} if spec.feedforward == "optimal" else {}),
     }
 
 

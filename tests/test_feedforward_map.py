@@ -424,8 +424,44 @@ def test_the_dcm_and_the_cdfx_carry_the_law_read_only(optimal_map, capsys, tmp_p
     # DCM that holds them)
 
 
+def test_a_campaign_on_an_optimal_map_runs_its_law(optimal_map, capsys, tmp_path):
+    """``calib campaign`` of an optimal map runs the map's law (the spec's LawLoop, or the map's AJ_FF_LAW
+    build with ``--engine c``): the Python and C double rows are the same, bit for bit; with a law that
+    is not the rate limiter under empc (the fitted one keeps the rate limiter in most empc classes, and
+    this grid's point 1800 kg / 8.658 in all: docs/optimal_feedforward.md) they differ from the rate
+    limiter's run of the same variants; the campaign key and stderr say ``optimal``."""
+    import dataclasses
+
+    import pyarrow.parquet as pq
+
+    from campaign.chunk import run_chunk
+    from campaign.spec import build_spec
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.vehicle.scenario import load_scenario
+    from law_maps import with_synthetic_law
+
+    _, folder, _, _ = optimal_map
+    ds, sc = load_sidecar(folder / "opt_van.json"), load_scenario("tip_in_80")
+    jerk = "tip_in_80.jerk_rms"
+    plain = build_spec(dataclasses.replace(ds, feedforward_law=None), sc)
+    assert build_spec(ds, sc).feedforward == "optimal" and plain.feedforward == "rate_limiter"
+    for law_ds in (ds, dataclasses.replace(with_synthetic_law(ds), hash=None)):  # its own hash: its own C build
+        rows = {e: run_chunk(build_spec(law_ds, sc, engine=e, precision="double"), 0, 6) for e in ("python", "c")}
+        assert rows["python"].equals(rows["c"])
+    assert rows["python"].column(jerk).to_pylist() != run_chunk(plain, 0, 6).column(jerk).to_pylist()
+    rows = {"python": run_chunk(build_spec(ds, sc), 0, 6)}
+    code, _, err = run_cli(capsys, "campaign", folder / "opt_van.json", "--vehicles", "4", "--scenario", "tip_in_80",
+                           "--workers", "1", "--no-plots", "-o", tmp_path / "camp")
+    assert code == 0, err
+    assert "campaign: feedforward: the map's optimal feedforward law (empc" in err and "rate limiter" not in err
+    key = json.loads((tmp_path / "camp" / "campaign.json").read_text())["key"]
+    assert key["feedforward"] == "optimal"
+    assert pq.read_table(tmp_path / "camp" / "variants").column(jerk).to_pylist() == \
+        rows["python"].column(jerk).to_pylist()[:4]
+
+
 def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path):
-    """calib campaign, sil and report run the rate limiter on an optimal map: each says so in one note on
+    """calib sil and report run the rate limiter on an optimal map: each says so in one note on
     stderr before anything runs (here each then stops at a bad argument, exit 2), and says nothing of
     the kind for a rate-limiter map."""
     from pathlib import Path
@@ -434,9 +470,7 @@ def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path
     note = ("calib: note: feedforward.kind optimal: {} the rate limiter (the optimal feedforward's law runs in "
             "calib simulate and in the map's C build only)")
     plain = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
-    calls = {"calib campaign runs": ["campaign", "{map}", "--vehicles", "1", "--scenario", tmp_path / "nope.yaml",
-                                     "-o", tmp_path / "c"],
-             "calib sil runs": ["sil", "{map}", "--xcp", "127.0.0.1:5555", "--duration", "0"],
+    calls = {"calib sil runs": ["sil", "{map}", "--xcp", "127.0.0.1:5555", "--duration", "0"],
              "calib report's responses run": ["report", "{map}", "--vehicles", "0", "-o", tmp_path / "r"]}
     for subject, argv in calls.items():
         for sidecar, noted in ((folder / "opt_van.json", True), (plain, False)):
