@@ -73,9 +73,6 @@ def run(args) -> int:
     if not dataset.passed:
         raise VerificationFailed(f"{args.map}: the map failed verification (verification.passed is false); "
                                  "calib sil serves verified maps only")
-    from calib_cli.inputs import rate_limiter_note
-
-    rate_limiter_note(dataset.config, "calib sil runs")
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         if not 0.0 < args.duration <= scenario.duration:

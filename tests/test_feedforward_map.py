@@ -461,7 +461,7 @@ def test_a_campaign_on_an_optimal_map_runs_its_law(optimal_map, capsys, tmp_path
 
 
 def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path):
-    """calib sil and report run the rate limiter on an optimal map: each says so in one note on
+    """calib report's responses run the rate limiter on an optimal map: it says so in one note on
     stderr before anything runs (here each then stops at a bad argument, exit 2), and says nothing of
     the kind for a rate-limiter map."""
     from pathlib import Path
@@ -470,8 +470,7 @@ def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path
     note = ("calib: note: feedforward.kind optimal: {} the rate limiter (the optimal feedforward's law runs in "
             "calib simulate and in the map's C build only)")
     plain = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
-    calls = {"calib sil runs": ["sil", "{map}", "--xcp", "127.0.0.1:5555", "--duration", "0"],
-             "calib report's responses run": ["report", "{map}", "--vehicles", "0", "-o", tmp_path / "r"]}
+    calls = {"calib report's responses run": ["report", "{map}", "--vehicles", "0", "-o", tmp_path / "r"]}
     for subject, argv in calls.items():
         for sidecar, noted in ((folder / "opt_van.json", True), (plain, False)):
             code, _, err = run_cli(capsys, *[sidecar if a == "{map}" else a for a in argv])

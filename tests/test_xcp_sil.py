@@ -43,10 +43,10 @@ def _scenario():
 class Server:
     """``calib sil`` in a subprocess; ``port`` and ``a2l`` once it serves, ``summary()`` after it ended."""
 
-    def __init__(self, outdir: Path, *extra):
+    def __init__(self, outdir: Path, *extra, sidecar: Path = SIDECAR):
         self.outdir = outdir
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "calib_cli.main", "sil", str(SIDECAR), "--xcp", "127.0.0.1:0", "--scenario",
+            [sys.executable, "-m", "calib_cli.main", "sil", str(sidecar), "--xcp", "127.0.0.1:0", "--scenario",
              "tip_in_80", "--duration", str(DURATION), "--realtime", "--wait", "30", "--linger", "10", "-o",
              str(outdir), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline()
@@ -371,3 +371,73 @@ def test_an_edit_made_before_the_run_runs_from_its_first_sample(tmp_path):
     spec = _spec_run(ds, [(0, dataclasses.replace(ds, K=K).tables("empc"))])
     assert summary["trace"]["torque"] == spec["torque"]
     assert summary["trace"]["torque"] != _spec_run(ds, [])["torque"]
+
+
+def _law_sidecar(folder: Path) -> Path:
+    """The built-in map with a synthetic optimal feedforward law (tests/law_maps.py) and
+    ``feedforward.kind: optimal``, its files written to ``folder``: the sidecar's path."""
+    from codegen.render import render_map
+    from law_maps import with_synthetic_law
+
+    ds = with_synthetic_law(load_sidecar(SIDECAR))
+    cfg = ds.config.model_copy(update={"feedforward": ds.config.feedforward.model_copy(update={"kind": "optimal"})})
+    folder.mkdir()
+    for name, data in render_map(dataclasses.replace(ds, config=cfg, hash=None)).items():
+        (folder / name).write_bytes(data)
+    return folder / f"{NAME}.json"
+
+
+def test_the_optimal_feedforwards_law_is_served_read_only_and_runs(tmp_path):
+    """A map with the optimal feedforward's law (AJ_FF_LAW), double build: the A2L passes a2ltool --check
+    --strict; every law table uploaded from its A2L address is the sidecar's, bit for bit; a download
+    there is ERR_ACCESS_DENIED (the law is not calibratable); the law's state is measurable; the run's
+    outputs are the spec's LawLoop, bit for bit."""
+    from pyxcp.types import XcpResponseError
+
+    from firmware_sim.ecu.law_loop import LawLoop
+
+    path = _law_sidecar(tmp_path / "law_map")
+    server = Server(tmp_path / "out", "--precision", "double", sidecar=path)
+    a2ltool = Path(sys.executable).with_name("a2ltool")
+    check = subprocess.run([str(a2ltool), str(server.a2l), "--check", "--strict"], capture_output=True, text=True)
+    assert check.returncode == 0 and "No problems found" in check.stdout, check.stdout + check.stderr
+    objects = _objects(server.a2l)
+    law = json.loads(path.read_text())["feedforward_law"]
+    tables = {f"{NAME}_ff_law_period": law["shuffle_period"]}
+    for fb in ("ff", "lqr", "empc"):
+        tables[f"{NAME}_ff_law_{fb}_slope"] = law[fb]["slope_factor"]
+        tables[f"{NAME}_ff_law_{fb}_taps"] = law[fb]["taps"]
+    with _master(server.port) as x:
+        x.connect()
+        for obj, values in tables.items():
+            values = np.asarray(values, dtype="<f8")
+            assert _upload(x, objects[obj][0], values.nbytes) == values.tobytes(), obj
+        with pytest.raises(XcpResponseError) as err:
+            x.shortDownload(objects[f"{NAME}_ff_law_empc_taps"][0], 0, bytes(8))
+        assert _error_code(err.value) == 0x24  # ERR_ACCESS_DENIED
+        law_class = objects["aj_example_ctx.law_class"][0]
+        assert int.from_bytes(_upload(x, law_class, 4), "little") <= 3
+        x.disconnect()
+    summary = server.summary()
+    assert summary["feedforward"] == "optimal" and summary["precision"] == "double"
+    ds = load_sidecar(path)
+
+    class Law:
+        controller = "empc"
+
+        def __init__(self):
+            self.loop, self.torque = LawLoop(ds.tables("empc"), "empc", law_map=ds.feedforward_law), []
+
+        def init(self, n, request, mass, gear):
+            return self.loop.init(n, request, mass, gear)
+
+        def step(self, state, *inputs):
+            out, state = self.loop.step(state, *inputs)
+            self.torque.append(float(out.torque[0]))
+            return out, state
+
+    spec = Law()
+    scenario = _scenario()
+    simulate(scenario, spec, scenario_plant(ds.config, scenario))
+    assert summary["trace"]["torque"] == spec.torque
+

@@ -56,7 +56,7 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     """
     plain = to_plain(dataset.as_dict())
     digest = content_hash(plain)
-    library = CLibrary(render_map(dataset, law=False), dataset.name, precision, xcp=True)  # the rate limiter
+    library = CLibrary(render_map(dataset), dataset.name, precision, xcp=True)  # with the map's law if it has one
     # The EPK the built map holds: what the slave serves and the A2L names are the binary's.
     epk = library.maps["empc"].epk.decode("ascii")
     # The loop must take the map before anything is served (a sidecar that says "passed" may still fail
@@ -68,7 +68,8 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     server = XcpServer(library, epk, host, port)
     try:
         a2l_name = f"{dataset.name}_sil.a2l"
-        a2l = sil_a2l(plain, digest, epk, server.layout, server.structs, host, server.port, precision)
+        a2l = sil_a2l(plain, digest, epk, server.layout, server.structs, host, server.port, precision,
+                      server.law_offsets)
         write_files_atomic(outdir, {a2l_name: a2l.encode("utf-8")}, run="sil-a2l")
         if announce is not None:
             announce(server.port, outdir / a2l_name)
@@ -80,7 +81,9 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
         server.linger(linger)
     finally:
         server.close()
+    law = library.law_taps > 0 and controller != "none"
     summary = {"map": dataset.name, "hash": digest, "epk": epk, "controller": controller, "precision": precision,
+               "feedforward": "optimal" if law else "rate_limiter",
                "scenario": scenario.name, "start": start,
                "sensors": "ideal" if sensors is None else describe_sensors(sensors), "duration_s": scenario.duration,
                "samples": loop.k, "xcp": f"{host}:{server.port}",

@@ -30,8 +30,8 @@ from calib.controllers import map_kind
 from calib.map_record import POINT_LEN
 from calib.errors import ConfigError, ToolError
 from firmware_sim.ecu.c_binding import CLoop, INIT_ALLOW_UNVERIFIED
-from firmware_sim.sil.xcp_memory import (AXES_ADDRESS, CAL_ADDRESS, CAL_STATUS, EPK_ADDRESS, MEAS_ADDRESS, XCP,
-                                         CalLayout, status_address)
+from firmware_sim.sil.xcp_memory import (AXES_ADDRESS, CAL_ADDRESS, CAL_STATUS, EPK_ADDRESS, LAW_ADDRESS, MEAS_ADDRESS,
+                                         XCP, CalLayout, law_region, status_address)
 
 __all__ = ["XcpServer", "XcpLoop", "Activation"]
 
@@ -103,12 +103,21 @@ class XcpServer:
         self.axes = (ctypes.c_uint8 * len(axes)).from_buffer_copy(axes)
         self.structs = (library.Inputs, library.Outputs, library.Ctx)
         self.meas = (ctypes.c_uint8 * (status_address(self.structs) - MEAS_ADDRESS + 4))()
-        self.regions = (Region * 4)(
-            Region(EPK_ADDRESS, len(self.epk), None, ctypes.addressof(self.epk), 0),
-            Region(CAL_ADDRESS, len(self.working), ctypes.addressof(self.working), ctypes.addressof(self.reference),
-                   WRITABLE),
-            Region(AXES_ADDRESS, len(self.axes), None, ctypes.addressof(self.axes), 0),
-            Region(MEAS_ADDRESS, len(self.meas), ctypes.addressof(self.meas), None, 0))
+        regions = [Region(EPK_ADDRESS, len(self.epk), None, ctypes.addressof(self.epk), 0),
+                   Region(CAL_ADDRESS, len(self.working), ctypes.addressof(self.working),
+                          ctypes.addressof(self.reference), WRITABLE),
+                   Region(AXES_ADDRESS, len(self.axes), None, ctypes.addressof(self.axes), 0),
+                   Region(MEAS_ADDRESS, len(self.meas), ctypes.addressof(self.meas), None, 0)]
+        #: A2L name -> offset in the law region (a build with the optimal feedforward's law), else None.
+        self.law_offsets = None
+        if library.law_taps:
+            from calib.feedforward_law import CLASS_BOUNDS
+
+            data, self.law_offsets = law_region(maps["empc"].name.decode(), maps, real, n_cells,
+                                                len(CLASS_BOUNDS) + 1, library.law_taps)
+            self.law = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
+            regions.append(Region(LAW_ADDRESS, len(self.law), None, ctypes.addressof(self.law), 0))
+        self.regions = (Region * len(regions))(*regions)
         self._slave_buf = ctypes.create_string_buffer(lib.aj_xcp_sizeof())
         self.slave = Slave.from_buffer(self._slave_buf)  # the fields Python reads, at the start of aj_xcp_t
         lib.aj_xcp_init(ctypes.byref(self.slave), self.regions, len(self.regions), EPK_ADDRESS, len(text))

@@ -15,6 +15,10 @@ address                   region         bytes
 :data:`MEAS_ADDRESS`      measurements   the loop's inputs, outputs and context, and the
                                          calibration status, refreshed every sample
                                          (read-only)
+:data:`LAW_ADDRESS`       law            a map with the optimal feedforward's law only
+                                         (``AJ_FF_LAW``): the shuffle period, then per
+                                         feedback set (ff, lqr, empc) the slope factors
+                                         and the taps, as the C tables (read-only)
 ========================  =============  =================================================
 
 The A2L of the running build is the map's A2L (:func:`codegen.a2l.a2l_text`)
@@ -33,8 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.controllers import MAP_KINDS
-from codegen.a2l import (a2l_text, loop_header, measurement_names, MEASUREMENTS, READ_ONLY_SCALARS, SCALAR_OBJECTS,
-                         set_addr_epk)
+from codegen.a2l import (a2l_text, LAW_MEASUREMENTS, loop_header, measurement_names, MEASUREMENTS, READ_ONLY_SCALARS,
+                         SCALAR_OBJECTS, set_addr_epk)
 from codegen.records import KIND_TABLES, TABLE_OWNER, TABLE_SPECS
 
 
@@ -48,12 +52,14 @@ def xcp_constants() -> dict[str, int]:
 
 XCP = xcp_constants()
 
-__all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "CAL_STATUS", "CalLayout", "sil_a2l"]
+__all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "LAW_ADDRESS", "CAL_STATUS", "CalLayout",
+           "law_region", "sil_a2l"]
 
 EPK_ADDRESS = 0x0001_0000
 CAL_ADDRESS = 0x0010_0000
 AXES_ADDRESS = 0x0020_0000
 MEAS_ADDRESS = 0x0030_0000
+LAW_ADDRESS = 0x0040_0000
 #: Values of the ``<name>_sil_cal_status`` measurement.
 CAL_STATUS = {"working": 0, "reference": 1, "rejected": 2}
 
@@ -144,6 +150,34 @@ class CalLayout:
         return self.offsets[f"{self.name}_{KIND_TABLES[kind][e]}"]
 
 
+class _Law(ctypes.Structure):
+    """``aj_ff_law_t`` (aj_map.h): the period table, and set 0 (ff) and set 1 (the map kind's) of the slope
+    factors and taps."""
+    _fields_ = [("period", ctypes.c_void_p), ("slope", ctypes.c_void_p * 2), ("taps", ctypes.c_void_p * 2)]
+
+
+def law_region(name: str, maps: dict, real, n_cells: int, classes: int, taps: int) -> tuple[bytes, dict]:
+    """The law region's bytes and the A2L name -> byte offset of each law object in it, read from the
+    tables the build's maps point at (``aj_map_t.ff_law``): ``<name>_ff_law_period``, then for ff, lqr and
+    empc ``<name>_ff_law_<set>_slope`` and ``..._taps`` (the eMPC map's set 0 is the ff set)."""
+    size = ctypes.sizeof(real)
+    laws = {kind: _Law.from_address(maps[kind].ff_law) for kind in MAP_KINDS}
+
+    def read(address, count):
+        return ctypes.string_at(address, count * size)
+
+    parts = [(f"{name}_ff_law_period", read(laws["empc"].period, n_cells))]
+    sets = {"ff": (laws["empc"], 0), "lqr": (laws["lqr"], 1), "empc": (laws["empc"], 1)}
+    for fb, (law, k) in sets.items():
+        parts.append((f"{name}_ff_law_{fb}_slope", read(law.slope[k], n_cells * classes)))
+        parts.append((f"{name}_ff_law_{fb}_taps", read(law.taps[k], n_cells * classes * taps)))
+    offsets, pos = {}, 0
+    for obj, data in parts:
+        offsets[obj] = pos
+        pos += len(data)
+    return b"".join(data for _, data in parts), offsets
+
+
 def _field_offset(struct, member: str) -> int:
     m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", member)
     field = getattr(struct, m.group(1))
@@ -153,13 +187,15 @@ def _field_offset(struct, member: str) -> int:
     return field.offset + index * ctypes.sizeof(elem)
 
 
-def measurement_layout(symbols: dict, structs) -> dict:
-    """MEASUREMENT name -> address in the measurement region for the ctypes (Inputs, Outputs, Ctx)."""
+def measurement_layout(symbols: dict, structs, law: bool = False) -> dict:
+    """MEASUREMENT name -> address in the measurement region for the ctypes (Inputs, Outputs, Ctx)
+    (``law``: the law's state too, :data:`codegen.a2l.LAW_MEASUREMENTS`, in an ``AJ_FF_LAW`` context)."""
     inputs, outputs, ctx = structs
     base = {"inputs": 0, "outputs": ctypes.sizeof(inputs), "context": ctypes.sizeof(inputs) + ctypes.sizeof(outputs)}
     kinds = {"inputs": inputs, "outputs": outputs, "context": ctx}
     out = {}
-    for meas, (struct, member, *_) in zip(measurement_names(symbols), MEASUREMENTS):
+    rows = MEASUREMENTS + (LAW_MEASUREMENTS if law else ())
+    for meas, (struct, member, *_) in zip(measurement_names(symbols, law), rows):
         out[meas] = MEAS_ADDRESS + base[struct] + _field_offset(kinds[struct], member)
     return out
 
@@ -173,8 +209,9 @@ _OBJECT = re.compile(r"^\s*/begin (CHARACTERISTIC|AXIS_PTS|MEASUREMENT) (\S+)")
 
 
 def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host: str, port: int,
-            precision: str) -> str:
-    """The A2L of the running SIL build: every object at its XCP address, ``ADDR_EPK``, ``IF_DATA XCP``.
+            precision: str, law_offsets=None) -> str:
+    """The A2L of the running SIL build: every object at its XCP address, ``ADDR_EPK``, ``IF_DATA XCP``
+    (``law_offsets``: of a map with the law, its objects' offsets in the law region, :func:`law_region`).
 
     Raises
     ------
@@ -186,7 +223,8 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
     addresses = {f"{name}_epk": EPK_ADDRESS, f"{name}_mass_axis": AXES_ADDRESS,
                  f"{name}_gear_axis": AXES_ADDRESS + layout.real_size * n_mass}
     addresses.update({k: CAL_ADDRESS + v for k, v in layout.offsets.items()})
-    meas = measurement_layout(plain["config"]["a2l"], structs)
+    addresses.update({k: LAW_ADDRESS + v for k, v in (law_offsets or {}).items()})
+    meas = measurement_layout(plain["config"]["a2l"], structs, law=plain.get("feedforward_law") is not None)
     addresses.update(meas)
     out_flags = f"{plain['config']['a2l']['outputs']}.flags"
     text = a2l_text(plain, digest, epk, loop_header())
@@ -210,7 +248,9 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
         lines.append(line)
     text = set_addr_epk("\n".join(lines) + "\n", name)  # ADDR_EPK: the EPK's XCP address, set above
     if precision == "double":
-        text = text.replace("FLOAT32_IEEE", "FLOAT64_IEEE")
+        # Every real of the build is 8 bytes; MOD_COMMON's ALIGNMENT_FLOAT32_IEEE stays beside the
+        # ALIGNMENT_FLOAT64_IEEE it already has (a second one is an error for a2ltool --strict).
+        text = re.sub(r"(?<!ALIGNMENT_)FLOAT32_IEEE", "FLOAT64_IEEE", text)
     status = (f"    /begin MEASUREMENT {name}_sil_cal_status "
               f"\"calib sil: 0 the working page runs, 1 the reference page, 2 the last working page was "
               f"refused by the map rules (the loop keeps the last good page)\" ULONG AJ_CM_none 0 0 0 2\n"
