@@ -28,6 +28,8 @@ from typing import Callable
 
 import numpy as np
 
+from calib.lash import APPROACH_LADDER
+
 __all__ = ["Check", "worst_check", "stability_limit", "radius_check", "filter_pole_check", "upper_limit_check",
            "map_stability_checks", "failed", "CHECK_HINTS", "check_hint"]
 
@@ -46,7 +48,7 @@ CHECK_HINTS = {
     "sim_gap_openings": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
     "sim_overshoot_pct": "lower feedforward.K_ff or retune controller.Q / controller.R (more damping)",
     "sim_lash_impact_ratio": ("lower lash.impact_torque (the approach speed; lash.approach_scale: auto already tried "
-                              "down to x {slowest:g} of it) or raise lash.size_tolerance"),
+                              f"down to x {min(APPROACH_LADDER):g} of it) or raise lash.size_tolerance"),
     "sim_lash_wide_ratio": "lower lash.early_ratio, or narrow lash.plausible to the real backlash spread",
     "sim_lash_impact_torque": "lower lash.impact_torque / lash.impact_torque_max",
     "sim_lash_settling_time": "raise lash.impact_torque (a faster approach) or retune controller.Q / controller.R",
@@ -74,13 +76,10 @@ def check_hint(name: str, config=None) -> str:
         The swept config: the hint of ``sim_lash_impact_ratio`` depends on
         whether ``lash.approach_scale`` was searched (``auto``) or fixed.
     """
-    from calib.lash import APPROACH_LADDER
-
-    slowest = min(APPROACH_LADDER)
     scale = getattr(getattr(config, "lash", None), "approach_scale", "auto")
     if name == "sim_lash_impact_ratio" and scale != "auto":
-        return _FIXED_SCALE_HINT.format(scale=scale, slowest=slowest)
-    return CHECK_HINTS.get(name, "").format(slowest=slowest)
+        return _FIXED_SCALE_HINT.format(scale=scale, slowest=min(APPROACH_LADDER))
+    return CHECK_HINTS.get(name, "")
 
 
 @dataclass(frozen=True)

@@ -307,9 +307,9 @@ class Feedforward(StrictModel):
     kind : {"rate_limiter", "optimal"}
         ``rate_limiter`` (Eq. 21 alone), or ``optimal``: ``calib sweep`` also fits the
         compact optimal-feedforward law (:mod:`calib.feedforward_law`) at every grid point
-        and stores it in the sidecar (``feedforward_law``), and ``calib simulate`` runs it
-        by default. The C loop runs the rate limiter either way (the law's C
-        implementation is not done: docs/optimal_feedforward.md).
+        and stores it in the sidecar (``feedforward_law``) and the C files (``AJ_FF_LAW``:
+        the C loop runs it in place of the rate limiter); ``calib simulate``, ``calib
+        campaign`` and ``calib sil`` run it (docs/optimal_feedforward.md).
     tap_bound : float or None
         -, bound on the magnitude of every tap of the law's filter (its noise gain is at
         most ``tap_bound sqrt(12)``); None: unbounded.

@@ -207,10 +207,11 @@ def load_map(path, command: str, allow_large: bool = False, law: bool = True):
     return designed_map(load_config(path), allow_large=allow_large, allow_unstable=True, law=law)[1]
 
 
-def rate_limiter_note(config, subject: str) -> None:
-    """On stderr, for a map of ``feedforward.kind: optimal``: ``subject`` (e.g. ``"calib campaign runs"``)
-    the rate limiter, as the law runs in ``calib simulate`` and the map's C build only: the law is never
+def rate_limiter_note(config, subject: str, why: str = None) -> None:
+    """On stderr, for a map of ``feedforward.kind: optimal``: ``subject`` (e.g. ``"calib report's responses
+    run"``) the rate limiter, ``why`` (default: the command does not run the law): the law is never
     replaced unannounced."""
     if config.feedforward.kind == "optimal":
-        print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter (the optimal "
-              "feedforward's law runs in calib simulate and in the map's C build only)", file=sys.stderr)
+        why = why or ("the optimal feedforward's law runs in calib simulate, calib campaign, calib sil and the "
+                      "map's C build")
+        print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter ({why})", file=sys.stderr)

@@ -184,6 +184,9 @@ def run(args) -> int:
                           "map whose "
                           "feedforward.kind is optimal (this one's is rate_limiter): set feedforward: {kind: "
                           "optimal} and sweep, or use --engine python (it fits the law for the run)")
+    from firmware_sim.ecu.law_loop import LAW_CONTROLLERS
+
+    uses_law = args.controller == "all" or args.controller in LAW_CONTROLLERS  # a run the law can replace
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, config)
     if extrapolated and not args.allow_extrapolation:
@@ -198,11 +201,16 @@ def run(args) -> int:
         # it at its own grid point, with the function the sweep fits every point with (the same law).
         # --engine c|arm runs the map's C build of the law, so it needs the law at every grid point: fitted
         # as the sweep fits it (about a minute on the built-in grid).
-        c_law = args.engine != "python" and args.feedforward != "rate_limiter"
+        c_law = args.engine != "python" and args.feedforward != "rate_limiter" and uses_law
         result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable,
                                        law=c_law)
         if not result.ok and not args.allow_unstable:
             raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
+    if args.engine != "python" and args.feedforward != "rate_limiter" and uses_law and dataset.feedforward_law is None:
+        # A map of kind optimal written with --allow-unstable: no law was fitted on a design that failed.
+        raise ConfigError(f"--engine {args.engine}: feedforward.kind optimal, but the map holds no law (its design "
+                          "failed the stability checks, so none was fitted); use --feedforward rate_limiter, or "
+                          "--engine python (it fits the law for the run)")
     library = law_library = None
     if args.engine == "c":
         from codegen.render import render_map
@@ -210,11 +218,11 @@ def run(args) -> int:
 
         # The rate limiter's runs: the build without the law; the optimal runs: the map's C build of it.
         library = CLibrary(render_map(dataset, law=False), config.name, args.precision or "float")
-        if args.feedforward != "rate_limiter" and dataset.feedforward_law is not None:
+        if args.feedforward != "rate_limiter" and uses_law and dataset.feedforward_law is not None:
             law_library = CLibrary(render_map(dataset), config.name, args.precision or "float")
     elif args.engine == "arm":
         library = _arm_target(dataset, config.name, args.precision or "float")
-        if args.feedforward != "rate_limiter" and dataset.feedforward_law is not None:
+        if args.feedforward != "rate_limiter" and uses_law and dataset.feedforward_law is not None:
             law_library = _arm_target(dataset, config.name, "float", law=True)
     every = C_CONTROLLERS if args.engine != "python" else CHOICES
     controllers = every if args.controller == "all" else (args.controller,)

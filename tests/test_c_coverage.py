@@ -78,6 +78,14 @@ def test_branch_coverage_of_the_loop(tmp_path):
     record_figure("aj_loop.c line coverage [%]", f"{s['line_percent']} ({s['line_covered']}/{s['line_total']})")
     record_figure("aj_loop.c branch coverage [%]",
                   f"{s['branch_percent']} ({s['branch_covered']}/{s['branch_total']}, goal >= {BRANCH_MIN})")
-    missing = _uncovered(json.loads(full.read_text()), src.read_text().splitlines())
+    report = json.loads(full.read_text())
+    # The law build's counters are in the sum (its code is compiled under AJ_FF_LAW only): the law's
+    # FIR is run, its bands in aj_init checked.
+    lines = src.read_text().splitlines()
+    counts = {ln["line_number"]: ln["count"] for f in report["files"] for ln in f["lines"]}
+    for needle in ("out = out + (taps[k] * win[k]);", "ok = (aj_ff_law_usable(m) != 0u) ? 1 : 0;"):
+        at = [k + 1 for k, text in enumerate(lines) if needle in text]
+        assert at and all(counts.get(k, 0) > 0 for k in at), f"the law build's line {needle!r} was not counted"
+    missing = _uncovered(report, lines)
     assert s["branch_total"] > 100 and s["branch_percent"] >= BRANCH_MIN, (
         f"branch coverage {s['branch_percent']} % < {BRANCH_MIN} %; not covered:\n" + "\n".join(missing))

@@ -445,19 +445,53 @@ def test_a_campaign_on_an_optimal_map_runs_its_law(optimal_map, capsys, tmp_path
     jerk = "tip_in_80.jerk_rms"
     plain = build_spec(dataclasses.replace(ds, feedforward_law=None), sc)
     assert build_spec(ds, sc).feedforward == "optimal" and plain.feedforward == "rate_limiter"
-    for law_ds in (ds, dataclasses.replace(with_synthetic_law(ds), hash=None)):  # its own hash: its own C build
+    synthetic = dataclasses.replace(with_synthetic_law(ds), hash=None)  # its own hash: its own C build
+    for law_ds in (ds, synthetic):
         rows = {e: run_chunk(build_spec(law_ds, sc, engine=e, precision="double"), 0, 6) for e in ("python", "c")}
         assert rows["python"].equals(rows["c"])
     assert rows["python"].column(jerk).to_pylist() != run_chunk(plain, 0, 6).column(jerk).to_pylist()
-    rows = {"python": run_chunk(build_spec(ds, sc), 0, 6)}
-    code, _, err = run_cli(capsys, "campaign", folder / "opt_van.json", "--vehicles", "4", "--scenario", "tip_in_80",
-                           "--workers", "1", "--no-plots", "-o", tmp_path / "camp")
+    # The command on the synthetic law's map (written as the sweep writes a map): its rows are the law's.
+    from codegen.render import render_map
+
+    (tmp_path / "syn").mkdir()
+    for name, data in render_map(synthetic).items():
+        (tmp_path / "syn" / name).write_bytes(data)
+    code, _, err = run_cli(capsys, "campaign", tmp_path / "syn" / "opt_van.json", "--vehicles", "4", "--scenario",
+                           "tip_in_80", "--workers", "1", "--no-plots", "-o", tmp_path / "camp")
     assert code == 0, err
     assert "campaign: feedforward: the map's optimal feedforward law (empc" in err and "rate limiter" not in err
     key = json.loads((tmp_path / "camp" / "campaign.json").read_text())["key"]
     assert key["feedforward"] == "optimal"
     assert pq.read_table(tmp_path / "camp" / "variants").column(jerk).to_pylist() == \
         rows["python"].column(jerk).to_pylist()[:4]
+
+
+def test_an_optimal_map_without_a_law_is_refused_by_the_c_loop_and_noted_by_campaign(optimal_map, capsys, tmp_path):
+    """A map of kind optimal that holds no law (``calib sweep --allow-unstable`` writes one when the design
+    fails: no law is fitted on it): ``--engine c`` refuses its optimal runs (exit 2, one line, nothing
+    written) rather than run another feedforward unannounced, ``--controller none`` (nothing the law
+    replaces) runs; ``calib campaign`` runs the rate limiter and says why."""
+    import dataclasses
+
+    from codegen.render import render_map
+    from codegen.sidecar import load_sidecar
+
+    _, folder, _, _ = optimal_map
+    (tmp_path / "m").mkdir()
+    for name, data in render_map(dataclasses.replace(load_sidecar(folder / "opt_van.json"), feedforward_law=None,
+                                                     hash=None)).items():
+        (tmp_path / "m" / name).write_bytes(data)
+    path = tmp_path / "m" / "opt_van.json"
+    common = ["--scenario", "tip_in_80", "--no-plots"]
+    code, _, err = run_cli(capsys, "simulate", path, "--engine", "c", "--controller", "ff", *common, "-o", tmp_path / "s")
+    assert code == 2 and "feedforward.kind optimal, but the map holds no law" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "s").exists()
+    code, _, err = run_cli(capsys, "simulate", path, "--engine", "c", "--controller", "none", *common, "-o", tmp_path / "n")
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "campaign", path, "--vehicles", "2", "--workers", "1", *common, "-o", tmp_path / "c")
+    assert code == 0, err
+    assert "calib campaign runs the rate limiter (the map holds no law" in err
+    assert "feedforward" not in json.loads((tmp_path / "c" / "campaign.json").read_text())["key"]
 
 
 def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path):
@@ -468,7 +502,7 @@ def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path
 
     _, folder, _, _ = optimal_map
     note = ("calib: note: feedforward.kind optimal: {} the rate limiter (the optimal feedforward's law runs in "
-            "calib simulate and in the map's C build only)")
+            "calib simulate, calib campaign, calib sil and the map's C build)")
     plain = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
     calls = {"calib report's responses run": ["report", "{map}", "--vehicles", "0", "-o", tmp_path / "r"]}
     for subject, argv in calls.items():

@@ -415,10 +415,19 @@ def test_the_optimal_feedforwards_law_is_served_read_only_and_runs(tmp_path):
         with pytest.raises(XcpResponseError) as err:
             x.shortDownload(objects[f"{NAME}_ff_law_empc_taps"][0], 0, bytes(8))
         assert _error_code(err.value) == 0x24  # ERR_ACCESS_DENIED
-        law_class = objects["aj_example_ctx.law_class"][0]
-        assert int.from_bytes(_upload(x, law_class, 4), "little") <= 3
+        # After the run (2 s from the CONNECT, paced in real time; the server lingers while connected):
+        # the law's state of the last sample, read at its A2L addresses.
+        time.sleep(DURATION + 1.0)
+        state = {m: _upload(x, objects[f"aj_example_ctx.{m}"][0], 8 if m == "law_out" else 4)
+                 for m in ("law_out", "law_class", "law_still")}
         x.disconnect()
     summary = server.summary()
+    assert summary["samples"] == round(DURATION / load_sidecar(path).config.controller.ts)
+    # Settled on the tip-in's request: the law's last output is the run's last d_ff, its class one of the
+    # three (not a reversal's), its rate limiter still for at least a window.
+    assert np.frombuffer(state["law_out"], "<f8")[0] == summary["trace"]["d_ff"][-1]
+    assert int.from_bytes(state["law_class"], "little") < 3
+    assert int.from_bytes(state["law_still"], "little") >= 12
     assert summary["feedforward"] == "optimal" and summary["precision"] == "double"
     ds = load_sidecar(path)
 
