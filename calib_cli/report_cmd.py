@@ -76,13 +76,26 @@ def _robust_figures(dataset, scenario, verified):
 
 def _responses(dataset, scenario):
     """Metrics, response figures (per event and of the whole run) and backlash-traversal figures
-    (per event after which the gap opens) of every controller of :data:`REPORT_CONTROLLERS`."""
-    from firmware_sim.closed_loop.runs import run_controllers
+    (per event after which the gap opens) of every controller of :data:`REPORT_CONTROLLERS`; a map with
+    the optimal feedforward's law also runs each controller the law replaces with it, as ``calib
+    simulate --feedforward both`` does (runs ``<controller>_optimal``, the law read as the ECU reads it)."""
+    from firmware_sim.closed_loop.runs import run_controllers, run_loops
     from codegen.figure_io import figure_bytes, style
     from codegen.report_html import Figure
     from firmware_sim.outputs.run_files import response_figure, traversal_figures
 
     results, metrics = run_controllers(dataset, scenario, REPORT_CONTROLLERS)
+    if dataset.feedforward_law is not None:
+        from firmware_sim.ecu.law_loop import LAW_CONTROLLERS
+        from firmware_sim.closed_loop.runs import OPTIMAL_SUFFIX
+        from firmware_sim.evaluation.feedforward_front import fitted_law_loop, part_point
+
+        mass, gear = part_point(scenario, dataset.config)
+        loops = {f"{c}{OPTIMAL_SUFFIX}": fitted_law_loop(dataset.config, dataset, c, mass, gear)
+                 for c in REPORT_CONTROLLERS if c in LAW_CONTROLLERS}
+        more, more_metrics = run_loops(dataset, scenario, loops)
+        results.update(more)
+        metrics.update(more_metrics)
     names = ", ".join(results)
     spans = [(f"event {e.name} at {e.time:g} s", e.time - 0.25, e.time + 2.0) for e in scenario.events]
     spans.append(("whole scenario", 0.0, scenario.duration))
@@ -117,9 +130,11 @@ def run(args) -> int:
     outdir = check_output_dir(args.output)
     dataset = load_sidecar(args.map)
     config = dataset.config
-    from calib_cli.inputs import rate_limiter_note
+    if config.feedforward.kind == "optimal" and dataset.feedforward_law is None:
+        from calib_cli.inputs import rate_limiter_note
 
-    rate_limiter_note(config, "calib report's responses run")
+        rate_limiter_note(config, "calib report's responses run", "the map holds no law: its design failed the "
+                          "stability checks, so none was fitted")
     abi = loop_abi_version()
     scenario = load_checked_scenario(args, config)
     source = Path(args.map).name

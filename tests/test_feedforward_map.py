@@ -470,7 +470,7 @@ def test_an_optimal_map_without_a_law_is_refused_by_the_c_loop_and_noted_by_camp
     """A map of kind optimal that holds no law (``calib sweep --allow-unstable`` writes one when the design
     fails: no law is fitted on it): ``--engine c`` refuses its optimal runs (exit 2, one line, nothing
     written) rather than run another feedforward unannounced, ``--controller none`` (nothing the law
-    replaces) runs; ``calib campaign`` runs the rate limiter and says why."""
+    replaces) runs; ``calib campaign`` and ``calib report`` run the rate limiter and say why."""
     import dataclasses
 
     from codegen.render import render_map
@@ -492,21 +492,26 @@ def test_an_optimal_map_without_a_law_is_refused_by_the_c_loop_and_noted_by_camp
     assert code == 0, err
     assert "calib campaign runs the rate limiter (the map holds no law" in err
     assert "feedforward" not in json.loads((tmp_path / "c" / "campaign.json").read_text())["key"]
+    code, _, err = run_cli(capsys, "report", path, "--vehicles", "0", "-o", tmp_path / "r")  # stops at --vehicles
+    assert code == 2 and "calib report's responses run the rate limiter (the map holds no law" in err, err
 
 
-def test_commands_that_run_the_rate_limiter_say_so(optimal_map, capsys, tmp_path):
-    """calib report's responses run the rate limiter on an optimal map: it says so in one note on
-    stderr before anything runs (here each then stops at a bad argument, exit 2), and says nothing of
-    the kind for a rate-limiter map."""
-    from pathlib import Path
+def test_report_runs_the_maps_law_beside_the_rate_limiter(optimal_map, capsys, tmp_path):
+    """``calib report`` of an optimal map shows each controller the law replaces with it too (runs
+    ``<controller>_optimal``, as ``calib simulate --feedforward both``): its metrics are those of
+    ``calib simulate``'s run of the map's law, and no rate-limiter note is printed."""
+    from calib_cli.report_cmd import _responses
+    from codegen.sidecar import load_sidecar
+    from firmware_sim.vehicle.scenario import load_scenario
 
     _, folder, _, _ = optimal_map
-    note = ("calib: note: feedforward.kind optimal: {} the rate limiter (the optimal feedforward's law runs in "
-            "calib simulate, calib campaign, calib sil and the map's C build)")
-    plain = Path(__file__).resolve().parents[1] / "maps" / "thesis_van.json"
-    calls = {"calib report's responses run": ["report", "{map}", "--vehicles", "0", "-o", tmp_path / "r"]}
-    for subject, argv in calls.items():
-        for sidecar, noted in ((folder / "opt_van.json", True), (plain, False)):
-            code, _, err = run_cli(capsys, *[sidecar if a == "{map}" else a for a in argv])
-            assert code == 2, (subject, err)
-            assert (note.format(subject) in err) is noted, (subject, err)
+    metrics, figures, _ = _responses(load_sidecar(folder / "opt_van.json"), load_scenario("tip_in_80"))
+    assert {"ff_optimal", "lqr_optimal", "empc_optimal", "empc_lash_optimal", "ff", "empc"} <= set(metrics)
+    assert all("ff_optimal" in f.caption for f in figures)
+    code, _, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80", "--controller",
+                           "ff", "--no-plots", "-o", tmp_path / "s")
+    assert code == 0, err
+    ran = json.loads((tmp_path / "s" / "metrics.json").read_text())["ff_optimal"]
+    assert json.loads(json.dumps(metrics["ff_optimal"])) == ran
+    code, _, err = run_cli(capsys, "report", folder / "opt_van.json", "--vehicles", "0", "-o", tmp_path / "r")
+    assert code == 2 and "calib: note:" not in err, err
