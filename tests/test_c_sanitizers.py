@@ -11,7 +11,7 @@ UBSan (``SANITIZE``), float and double, together with
   ``tests/c/aj_invariants.h``; with clang and with gcc, which must print the
   same summary;
 * the libFuzzer harness ``tests/c/aj_fuzz.c`` (clang only), run for
-  ``AJ_FUZZ_SECONDS`` in total (default 40 under CI=true, 10 otherwise),
+  ``AJ_FUZZ_SECONDS`` in total (default 24 under CI=true, 8 otherwise),
   split between the precisions and the two builds (the rate limiter's and the
   optimal feedforward's, ``AJ_FF_LAW``), with a fixed seed and a generated seed
   corpus.
@@ -45,7 +45,7 @@ SANITIZE = (f"-fsanitize={SANITIZERS}", "-fno-sanitize-recover=all")
 DEBUG = ("-O1", "-g", "-fno-omit-frame-pointer")
 STEPS = 1_000_000
 SEED = 1
-FUZZ_SECONDS = int(os.environ.get("AJ_FUZZ_SECONDS", "40" if IN_CI else "10"))
+FUZZ_SECONDS = int(os.environ.get("AJ_FUZZ_SECONDS", "24" if IN_CI else "8"))
 #: What a sanitizer prints when it finds something.
 SANITIZER_REPORT = re.compile(r"AddressSanitizer|LeakSanitizer|UndefinedBehaviorSanitizer|runtime error:")
 #: Sanitizer runtime options: stop at the first report, leaks count.

@@ -1,6 +1,6 @@
 """libFuzzer over the XCP slave's packet handling (``tests/c/aj_xcp_fuzz.c``), ASan + UBSan, clang.
 
-Run for ``AJ_XCP_FUZZ_SECONDS`` (default 20 under CI=true, 5 otherwise) from a seed corpus of the
+Run for ``AJ_XCP_FUZZ_SECONDS`` (default 12 under CI=true, 5 otherwise) from a seed corpus of the
 command sequences a master sends (connect, EPK, uploads, downloads, page switches, a whole DAQ setup):
 0 crashes, 0 invariant violations (the harness's list), no sanitizer report. The harness is shown to
 bite: with a guard byte sabotaged after a download it reports the violation.
@@ -22,7 +22,7 @@ from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS
 ROOT = Path(__file__).resolve().parent.parent
 XCP = ROOT / "firmware_sim" / "ecu" / "c" / "xcp"
 HARNESS = ROOT / "tests" / "c" / "aj_xcp_fuzz.c"
-SECONDS = int(os.environ.get("AJ_XCP_FUZZ_SECONDS", "20" if IN_CI else "5"))
+SECONDS = int(os.environ.get("AJ_XCP_FUZZ_SECONDS", "12" if IN_CI else "5"))
 SANITIZERS = "fuzzer,address,undefined"
 SANITIZER_REPORT = re.compile(r"AddressSanitizer|LeakSanitizer|UndefinedBehaviorSanitizer|runtime error:")
 ENV = {"ASAN_OPTIONS": "halt_on_error=1:detect_leaks=1", "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}

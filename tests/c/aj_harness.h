@@ -6,7 +6,8 @@
  * Maps: the eMPC and the LQR map of one generated calibration (default the
  * committed maps/thesis_van.c; -DAJ_HARNESS_EMPC=<sym> -DAJ_HARNESS_LQR=<sym>
  * for another), and corrupted copies of them (one scalar, axis value, table
- * value, size, version or verified field replaced), which aj_init must refuse
+ * value, size, version or verified field replaced; in an AJ_FF_LAW build also
+ * one value of the optimal feedforward's law or one of its table pointers), which aj_init must refuse
  * or, when still usable by the rule, run without breaking any invariant
  * except that a state reset is allowed (a usable but absurd map can
  * overflow the loop's arithmetic; that is what AJ_FLAG_STATE_RESET is for).
@@ -50,16 +51,28 @@ extern const aj_map_t AJ_HARNESS_LQR;
 
 /* Fields a corruption can replace (aj_h_corrupt): 0-8 the scalars up to
  * gear_max, 9-10 an axis value, 11 a table value, 12 a size, 13 the
- * verification or ABI version, 14-27 the lash scalars, 28 a NULL map. */
+ * verification or ABI version, 14-27 the lash scalars, 28 a NULL map; with
+ * AJ_FF_LAW 29 a law value (a period, a slope factor or a tap of either set)
+ * and 30 a NULL law or law table. */
+#ifdef AJ_FF_LAW
+#define AJ_H_N_FIELDS 31u
+#else
 #define AJ_H_N_FIELDS 29u
+#endif
 
-/* A corrupted copy of a map, with its own axes, tables and RAM records. */
+/* A corrupted copy of a map, with its own axes, tables and RAM records (and law tables). */
 typedef struct aj_h_slot {
     aj_map_t map;
     aj_real_t mass_axis[AJ_H_MAX_AXIS];
     aj_real_t gear_axis[AJ_H_MAX_AXIS];
     aj_real_t tables[AJ_N_TABLES][AJ_H_MAX_POINTS];
     aj_point_t points[AJ_H_MAX_POINTS];
+#ifdef AJ_FF_LAW
+    aj_ff_law_t law;
+    aj_real_t law_period[AJ_H_MAX_POINTS];
+    aj_real_t law_slope[2][AJ_H_MAX_POINTS * AJ_FF_CLASSES];
+    aj_real_t law_taps[2][AJ_H_MAX_POINTS * AJ_FF_CLASSES * AJ_FF_TAPS];
+#endif
 } aj_h_slot_t;
 
 typedef struct aj_harness {
@@ -173,6 +186,41 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
     s->map.mass_axis = s->mass_axis;
     s->map.gear_axis = s->gear_axis;
     s->map.points = s->points;
+#ifdef AJ_FF_LAW
+    if (base->ff_law != NULL) { /* the law's tables copied too, so that one value can be replaced */
+        memcpy(s->law_period, base->ff_law->period, n_points * sizeof s->law_period[0]);
+        s->law.period = s->law_period;
+        for (v = 0u; v < 2u; ++v) {
+            memcpy(s->law_slope[v], base->ff_law->slope[v], n_points * AJ_FF_CLASSES * sizeof s->law_slope[v][0]);
+            memcpy(s->law_taps[v], base->ff_law->taps[v],
+                   n_points * AJ_FF_CLASSES * AJ_FF_TAPS * sizeof s->law_taps[v][0]);
+            s->law.slope[v] = s->law_slope[v];
+            s->law.taps[v] = s->law_taps[v];
+        }
+        s->map.ff_law = &s->law;
+    }
+    if ((field % AJ_H_N_FIELDS) == 29u) { /* a law value: a period, a slope factor or a tap (either set) */
+        uint32_t set = (index >> 2) & 1u;
+        switch (index % 3u) {
+        case 0u: s->law_period[(index * 37u) % n_points] = value; break;
+        case 1u: s->law_slope[set][(index * 37u) % (n_points * AJ_FF_CLASSES)] = value; break;
+        default: s->law_taps[set][(index * 37u) % (n_points * AJ_FF_CLASSES * AJ_FF_TAPS)] = value; break;
+        }
+        field = 0u; /* ts: replaced by itself below (the law value is the only change) */
+        value = s->map.ts;
+    } else if ((field % AJ_H_N_FIELDS) == 30u) { /* a NULL law or one of its tables */
+        switch (index % 4u) {
+        case 0u: s->map.ff_law = NULL; break;
+        case 1u: s->law.period = NULL; break;
+        case 2u: s->law.slope[(index >> 2) & 1u] = NULL; break;
+        default: s->law.taps[(index >> 2) & 1u] = NULL; break;
+        }
+        field = 0u;
+        value = s->map.ts;
+    } else {
+        /* a field of the map itself */
+    }
+#endif
     switch (field % AJ_H_N_FIELDS) {
     case 0u: s->map.ts = value; break;
     case 1u: s->map.torque_min = value; break;
@@ -221,7 +269,9 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
     case 25u: s->map.lash_floor = value; break;
     case 26u: s->map.lash_confirm = value; break;
     case 27u: s->map.lash_timeout = value; break;
-    default: /* a NULL map */
+    case 28u: /* a NULL map */
+        return aj_h_init_map(h, NULL, which, 0, ctrl, options, request, mass, gear);
+    default: /* not reached: 29 and 30 (AJ_FF_LAW) are handled above */
         return aj_h_init_map(h, NULL, which, 0, ctrl, options, request, mass, gear);
     }
     v = aj_h_init_map(h, &s->map, which, 0, ctrl, options, request, mass, gear);

@@ -253,6 +253,37 @@ static inline int aj_inv_map_usable(const aj_map_t *m)
     if (m->points == NULL) {
         return 0;
     }
+#ifdef AJ_FF_LAW
+    /* the optimal feedforward's law (AJ_B_FF_* bands, aj_loop.h): every table there, every value in band */
+    count = m->n_mass * m->n_gear;
+    if ((m->ff_law == NULL) || (m->ff_law->period == NULL)) {
+        return 0;
+    }
+    for (k = 0u; k < count; ++k) {
+        if (!aj_inv_in((double)m->ff_law->period[k], (double)(aj_real_t)AJ_B_FF_PERIOD_MIN,
+                       (double)(aj_real_t)AJ_B_FF_PERIOD_MAX)) {
+            return 0;
+        }
+    }
+    for (k = 0u; k < 2u; ++k) {
+        uint32_t j;
+        if ((m->ff_law->slope[k] == NULL) || (m->ff_law->taps[k] == NULL)) {
+            return 0;
+        }
+        for (j = 0u; j < count * AJ_FF_CLASSES; ++j) {
+            if (!aj_inv_in((double)m->ff_law->slope[k][j], (double)(aj_real_t)AJ_B_FF_SLOPE_MIN,
+                           (double)(aj_real_t)AJ_B_FF_SLOPE_MAX)) {
+                return 0;
+            }
+        }
+        for (j = 0u; j < count * AJ_FF_CLASSES * AJ_FF_TAPS; ++j) {
+            if (!aj_inv_in((double)m->ff_law->taps[k][j], (double)(aj_real_t)AJ_B_FF_TAP_MIN,
+                           (double)(aj_real_t)AJ_B_FF_TAP_MAX)) {
+                return 0;
+            }
+        }
+    }
+#endif
     count = m->n_mass * m->n_gear;
     for (k = 0u; k < AJ_N_TABLES; ++k) {
         uint32_t j;
