@@ -93,6 +93,15 @@ def run(args) -> int:
 
     sensors = sensors_option(args.sensors, dataset.config.sensors)
     outdir = Path(args.output) if args.output else Path(f"{dataset.name}_sil")
+    from codegen.files import check_output_dir, foreign_files
+
+    # Every file the run will write, checked before the A2L is written or the port bound: a file of the
+    # user's of one of these names stops the run with nothing written (not after the scenario ran).
+    outdir = check_output_dir(outdir)
+    foreign = foreign_files(outdir, {f"{dataset.name}_sil.a2l": None, "sil.json": None,
+                                     f"{args.controller}.csv": None})
+    if foreign:
+        raise CalibError(foreign)
     from firmware_sim.sil.run import run_sil
 
     def announce(port_, a2l_path):

@@ -111,13 +111,17 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors, law_li
     metrics.update(more_metrics)
     summary = next(iter(loops.values())).summary
     point = summary["grid_point"]
-    where = ("the map's law (read at the grid point nearest the ECU's mass and gear at each request change), "
-             "here" if summary["source"] == "map" else "fitted")
+    at = f"{point['mass']:g} kg, gear {point['gear_ratio']:g}"
+    # feedforward.json shows the law at the scenario's nearest point; the map's law is read where the
+    # ECU's own mass and gear are nearest, which a sensor model can move to another point.
+    where = (f"the map's law (read at the grid point nearest the ECU's mass and gear at each request change; "
+             f"feedforward.json shows the scenario's nearest, {at})" if summary["source"] == "map"
+             else f"fitted at the scenario's nearest grid point {at} for the run (used whatever the ECU's mass "
+                  "estimate: the map's law and the C engine read the point nearest it)")
     engine = ("Python engine" if law_library is None else "the C loop's aj_ff_law, the map's C build"
               + (" on the emulated Cortex-M4F" if args.engine == "arm" else ""))
     note = (f"feedforward: {'the rate limiter and ' if args.feedforward == 'both' else ''}the optimal feedforward's "
-            f"compact law (runs *{OPTIMAL_SUFFIX}), {where} at the grid point {point['mass']:g} kg, gear "
-            f"{point['gear_ratio']:g} "
+            f"compact law (runs *{OPTIMAL_SUFFIX}), {where} "
             f"(docs/optimal_feedforward.md; {engine})")
     return results, metrics, note, {name: loop.summary for name, loop in loops.items()}
 

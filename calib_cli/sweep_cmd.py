@@ -272,6 +272,9 @@ def run(args) -> int:
     print(summary_table(result, written, gate.checks, dataset.verification.get("lash_approach")))
     if dataset.feedforward_law is not None:
         print(law_lines(dataset))
+    elif config.feedforward.kind == "optimal":
+        print("feedforward law: not fitted (feedforward.kind optimal, but the design failed its stability checks); "
+              "the map runs the rate limiter")
     return 0
 
 

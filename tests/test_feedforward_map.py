@@ -213,8 +213,8 @@ def test_simulate_runs_the_maps_law_in_python_and_c(optimal_map, capsys, tmp_pat
     code, out, err = run_cli(capsys, "simulate", folder / "opt_van.json", "--scenario", "tip_in_80",
                              "--controller", "ff", "--no-plots", "-o", tmp_path / "s")
     assert code == 0, err
-    assert ("the map's law (read at the grid point nearest the ECU's mass and gear at each request change), here "
-            "at the grid point 1800 kg, gear 8.658") in out
+    assert ("the map's law (read at the grid point nearest the ECU's mass and gear at each request change; "
+            "feedforward.json shows the scenario's nearest, 1800 kg, gear 8.658)") in out
     run = json.loads((tmp_path / "s" / "feedforward.json").read_text())["runs"]["ff_optimal"]
     assert run["source"] == "map" and run["grid_point"] == {"mass": 1800.0, "gear_ratio": 8.658}
     for k, c in enumerate(run["classes"]):

@@ -450,3 +450,19 @@ def test_the_optimal_feedforwards_law_is_served_read_only_and_runs(tmp_path):
     simulate(scenario, spec, scenario_plant(ds.config, scenario))
     assert summary["trace"]["torque"] == spec.torque
 
+
+
+@pytest.mark.parametrize("name", [f"{NAME}_sil.a2l", "sil.json", "empc.csv"])
+def test_a_foreign_file_of_an_output_name_stops_the_run_before_anything_is_written(tmp_path, name):
+    """Found by a user check: a file of the user's named like one the run writes stopped the run only
+    after the A2L was written and the scenario had run. Now it is refused first: exit 2, one line, the
+    folder as it was (no A2L, no manifest)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / name).write_text("mine")
+    proc = subprocess.run([sys.executable, "-m", "calib_cli.main", "sil", str(SIDECAR), "--xcp", "127.0.0.1:0",
+                           "--scenario", "tip_in_80", "--duration", str(DURATION), "--wait", "0", "--linger", "0",
+                           "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "exists and calib did not write it" in proc.stderr, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stdout == ""
+    assert sorted(p.name for p in out.iterdir()) == [name] and (out / name).read_text() == "mine"

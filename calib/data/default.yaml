@@ -73,8 +73,8 @@ feedforward:
   K_ff: 60.0             # N m^0.5 / s
   d_min: 60.0            # N m, floor of |d| in the rate (keeps small requests responsive)
   # rate_limiter, or optimal: calib sweep also fits the compact optimal-feedforward
-  # law at every grid point into the sidecar (docs/optimal_feedforward.md; the C
-  # loop still runs the rate limiter).
+  # law at every grid point into the sidecar and the C files (docs/optimal_feedforward.md;
+  # the C loop runs it in place of the rate limiter).
   kind: rate_limiter
   tap_bound: null        # -, bound on every tap of the law's filter (its noise gain); null: none
 
