@@ -66,7 +66,12 @@ _FIXED_SCALE_HINT = ("lower lash.impact_torque or lash.approach_scale (fixed at 
                      "factors down to x {slowest:g} and takes the first that passes) or raise lash.size_tolerance")
 
 
-def check_hint(name: str, config=None) -> str:
+#: The impact hint when ``auto`` did not search (the design's stability checks failed first).
+_UNSEARCHED_HINT = ("lower lash.impact_torque or raise lash.size_tolerance (lash.approach_scale: auto searched "
+                    "no slower factor: the design failed its stability checks first; fix those)")
+
+
+def check_hint(name: str, config=None, searched: bool = True) -> str:
     """What to change when the check ``name`` fails (one phrase; empty when unknown).
 
     Parameters
@@ -75,10 +80,15 @@ def check_hint(name: str, config=None) -> str:
     config : calib.config.Config, optional
         The swept config: the hint of ``sim_lash_impact_ratio`` depends on
         whether ``lash.approach_scale`` was searched (``auto``) or fixed.
+    searched : bool
+        With ``auto``: whether the gate searched the approach factors (it
+        does not when the design fails its stability checks).
     """
     scale = getattr(getattr(config, "lash", None), "approach_scale", "auto")
     if name == "sim_lash_impact_ratio" and scale != "auto":
         return _FIXED_SCALE_HINT.format(scale=scale, slowest=min(APPROACH_LADDER))
+    if name == "sim_lash_impact_ratio" and not searched:
+        return _UNSEARCHED_HINT
     return CHECK_HINTS.get(name, "")
 
 

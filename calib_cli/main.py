@@ -114,7 +114,11 @@ def main(argv=None) -> int:
     one_blas_thread()
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser({_command_of(argv)})
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        # Unknown words belong to the sub-command: its --help lists the flags it takes.
+        parser.exit(EXIT_BAD_INPUT, f"calib: error: unrecognized arguments: {' '.join(extra)} "
+                                    f"(see: calib {args.command} --help)\n")
     from codegen.files import producer
 
     # Every file a command writes belongs to that command's run (manifest).

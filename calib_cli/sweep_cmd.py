@@ -232,7 +232,9 @@ def run(args) -> int:
         worst = failed_checks[0]
         more = len(failed_checks) - 1
         detail = f"{worst}" + (f" [and {more} more failed check{'s' if more > 1 else ''}]" if more else "")
-        hints = [f"{c.name}: {check_hint(c.name, config)}" for c in failed_checks if check_hint(c.name, config)]
+        searched = dataset.verification.get("lash_approach") is not None  # auto ran its search
+        hints = [f"{c.name}: {check_hint(c.name, config, searched)}" for c in failed_checks
+                 if check_hint(c.name, config, searched)]
         if not args.allow_unstable:
             print(summary_table(result, [], gate.checks, dataset.verification.get("lash_approach")), file=sys.stderr)
             raise VerificationFailed([f"map verification failed: {detail}; nothing written "

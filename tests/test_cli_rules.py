@@ -103,6 +103,8 @@ def test_argument_errors_are_one_line(capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("calib: error: unrecognized arguments: --no-such-flag") and err.count("\n") == 1
+    # the sub-command's help lists the flags it takes (a user check found calib --help named instead)
+    assert "(see: calib sweep --help)" in err
 
 
 # --- 10. stale outputs: a run replaces its own earlier files -----------------------

@@ -122,3 +122,5 @@ def test_the_impact_hint_says_whether_the_approach_scale_was_searched():
     fixed = check_hint("sim_lash_impact_ratio", parse_config({"lash": {"approach_scale": 0.7}}))
     assert "lash.approach_scale (fixed at 0.7 here" in fixed and "already tried" not in fixed
     assert check_hint("sim_lash_impact_ratio") == auto and check_hint("no_such_check") == ""
+    unsearched = check_hint("sim_lash_impact_ratio", load_config(None), searched=False)
+    assert "auto searched no slower factor" in unsearched and "already tried" not in unsearched
