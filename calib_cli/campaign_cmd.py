@@ -110,10 +110,9 @@ def run(args) -> int:
         print(f"campaign: feedforward: the map's optimal feedforward law ({spec.controller}, read at the grid "
               "point nearest each ECU's mass and gear)", file=sys.stderr)
     else:
-        from calib_cli.inputs import rate_limiter_note
+        from calib_cli.inputs import no_law_note
 
-        rate_limiter_note(dataset.config, "calib campaign runs", "the map holds no law: its design failed the "
-                          "stability checks, so none was fitted")
+        no_law_note(dataset, "calib campaign runs")
     t0 = time.perf_counter()
     with dask_client(args.scheduler, workers) as client:
         n_workers = len(client.scheduler_info().get("workers", {}))

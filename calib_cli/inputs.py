@@ -207,11 +207,10 @@ def load_map(path, command: str, allow_large: bool = False, law: bool = True):
     return designed_map(load_config(path), allow_large=allow_large, allow_unstable=True, law=law)[1]
 
 
-def rate_limiter_note(config, subject: str, why: str = None) -> None:
-    """On stderr, for a map of ``feedforward.kind: optimal``: ``subject`` (e.g. ``"calib report's responses
-    run"``) the rate limiter, ``why`` (default: the command does not run the law): the law is never
-    replaced unannounced."""
-    if config.feedforward.kind == "optimal":
-        why = why or ("the optimal feedforward's law runs in calib simulate, calib campaign, calib sil and the "
-                      "map's C build")
-        print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter ({why})", file=sys.stderr)
+def no_law_note(dataset, subject: str) -> None:
+    """On stderr, for a map of ``feedforward.kind: optimal`` that holds no law (written with
+    ``--allow-unstable`` from a design that failed, so none was fitted): ``subject`` (e.g. ``"calib sil
+    runs"``) the rate limiter. The law is never replaced unannounced."""
+    if dataset.config.feedforward.kind == "optimal" and dataset.feedforward_law is None:
+        print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter (the map holds no law: its "
+              "design failed the stability checks, so none was fitted)", file=sys.stderr)

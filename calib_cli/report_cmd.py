@@ -86,14 +86,10 @@ def _responses(dataset, scenario):
 
     results, metrics = run_controllers(dataset, scenario, REPORT_CONTROLLERS)
     if dataset.feedforward_law is not None:
-        from firmware_sim.ecu.law_loop import LAW_CONTROLLERS
-        from firmware_sim.closed_loop.runs import OPTIMAL_SUFFIX
-        from firmware_sim.evaluation.feedforward_front import fitted_law_loop, part_point
+        from firmware_sim.evaluation.feedforward_front import law_loops
 
-        mass, gear = part_point(scenario, dataset.config)
-        loops = {f"{c}{OPTIMAL_SUFFIX}": fitted_law_loop(dataset.config, dataset, c, mass, gear)
-                 for c in REPORT_CONTROLLERS if c in LAW_CONTROLLERS}
-        more, more_metrics = run_loops(dataset, scenario, loops)
+        more, more_metrics = run_loops(dataset, scenario, law_loops(dataset.config, dataset, scenario,
+                                                                    REPORT_CONTROLLERS))
         results.update(more)
         metrics.update(more_metrics)
     names = ", ".join(results)
@@ -130,11 +126,9 @@ def run(args) -> int:
     outdir = check_output_dir(args.output)
     dataset = load_sidecar(args.map)
     config = dataset.config
-    if config.feedforward.kind == "optimal" and dataset.feedforward_law is None:
-        from calib_cli.inputs import rate_limiter_note
+    from calib_cli.inputs import no_law_note
 
-        rate_limiter_note(config, "calib report's responses run", "the map holds no law: its design failed the "
-                          "stability checks, so none was fitted")
+    no_law_note(dataset, "calib report's responses run")
     abi = loop_abi_version()
     scenario = load_checked_scenario(args, config)
     source = Path(args.map).name

@@ -73,11 +73,9 @@ def run(args) -> int:
     if not dataset.passed:
         raise VerificationFailed(f"{args.map}: the map failed verification (verification.passed is false); "
                                  "calib sil serves verified maps only")
-    if dataset.feedforward_law is None:
-        from calib_cli.inputs import rate_limiter_note
+    from calib_cli.inputs import no_law_note
 
-        rate_limiter_note(dataset.config, "calib sil runs", "the map holds no law: its design failed the "
-                          "stability checks, so none was fitted")
+    no_law_note(dataset, "calib sil runs")
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         if not 0.0 < args.duration <= scenario.duration:

@@ -85,16 +85,12 @@ def _runs(args, config, dataset, scenario, controllers, library, sensors, law_li
     if args.feedforward == "rate_limiter":
         return results, metrics, None, None
     from calib_cli.progress import ProgressBar
-    from firmware_sim.evaluation.feedforward_front import fitted_law_loop, part_point
+    from firmware_sim.evaluation.feedforward_front import law_loops
 
-    mass, gear = part_point(scenario, config)
-    loops = {}
-    for c in controllers:
-        if c in LAW_CONTROLLERS:
-            try:
-                loops[f"{c}{OPTIMAL_SUFFIX}"] = fitted_law_loop(config, dataset, c, mass, gear)
-            except ValueError as exc:  # no feasible law at that point
-                raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
+    try:
+        loops = law_loops(config, dataset, scenario, controllers)
+    except ValueError as exc:  # no feasible law at that point
+        raise CalibError(f"--feedforward {args.feedforward}: {exc}") from None
     if not loops:  # feedforward.kind optimal with --controller none or impc: nothing the law replaces
         return results, metrics, None, None
     run = loops
@@ -191,6 +187,8 @@ def run(args) -> int:
     from firmware_sim.ecu.law_loop import LAW_CONTROLLERS
 
     uses_law = args.controller == "all" or args.controller in LAW_CONTROLLERS  # a run the law can replace
+    # The map's C build of the law runs (--engine c|arm): it needs the law at every grid point.
+    law_build = args.engine != "python" and args.feedforward != "rate_limiter" and uses_law
     scenario = load_scenario(args.scenario)
     extrapolated = outside_grid(scenario, config)
     if extrapolated and not args.allow_extrapolation:
@@ -205,12 +203,11 @@ def run(args) -> int:
         # it at its own grid point, with the function the sweep fits every point with (the same law).
         # --engine c|arm runs the map's C build of the law, so it needs the law at every grid point: fitted
         # as the sweep fits it (about a minute on the built-in grid).
-        c_law = args.engine != "python" and args.feedforward != "rate_limiter" and uses_law
         result, dataset = designed_map(config, allow_large=args.allow_large, allow_unstable=args.allow_unstable,
-                                       law=c_law)
+                                       law=law_build)
         if not result.ok and not args.allow_unstable:
             raise VerificationFailed(f"map verification failed: {result.violations[0]}; nothing simulated (--allow-unstable runs anyway)")
-    if args.engine != "python" and args.feedforward != "rate_limiter" and uses_law and dataset.feedforward_law is None:
+    if law_build and dataset.feedforward_law is None:
         # A map of kind optimal written with --allow-unstable: no law was fitted on a design that failed.
         raise ConfigError(f"--engine {args.engine}: feedforward.kind optimal, but the map holds no law (its design "
                           "failed the stability checks, so none was fitted); use --feedforward rate_limiter, or "
@@ -222,11 +219,11 @@ def run(args) -> int:
 
         # The rate limiter's runs: the build without the law; the optimal runs: the map's C build of it.
         library = CLibrary(render_map(dataset, law=False), config.name, args.precision or "float")
-        if args.feedforward != "rate_limiter" and uses_law and dataset.feedforward_law is not None:
+        if law_build:
             law_library = CLibrary(render_map(dataset), config.name, args.precision or "float")
     elif args.engine == "arm":
         library = _arm_target(dataset, config.name, args.precision or "float")
-        if args.feedforward != "rate_limiter" and uses_law and dataset.feedforward_law is not None:
+        if law_build:
             law_library = _arm_target(dataset, config.name, "float", law=True)
     every = C_CONTROLLERS if args.engine != "python" else CHOICES
     controllers = every if args.controller == "all" else (args.controller,)

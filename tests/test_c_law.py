@@ -229,10 +229,6 @@ def test_any_input_sequence_is_finite_within_limits_and_the_spec(law_map, contro
         assert np.array_equal(_bits(outs[0].d_ff), _bits(outs[1].d_ff)), row
 
 
-class _Law(ctypes.Structure):
-    _fields_ = [("period", ctypes.c_void_p), ("slope", ctypes.c_void_p * 2), ("taps", ctypes.c_void_p * 2)]
-
-
 @pytest.mark.parametrize("where, index, value", [
     ("period", 0, 0.0), ("period", 3, math.nan), ("period", 5, 11.0),
     ("slope0", 0, 0.0), ("slope1", 17, math.inf), ("slope0", 4, 1e3),
@@ -243,12 +239,13 @@ def test_aj_init_refuses_a_law_outside_its_bands(law_map, where, index, value):
     factor 1e-2-1e2, |tap| <= 1e3; NaN and Inf outside every band) or a missing table; the
     unedited copy is accepted."""
     from calib.map_record import POINT_LEN
+    from firmware_sim.ecu.c_binding import FfLaw
 
     ds, libs, _ = law_map
     lib = libs["double"]
     real = lib.real
     n = ds.mass_axis.size * ds.gear_axis.size
-    orig = _Law.from_address(lib.maps["empc"].ff_law)
+    orig = FfLaw.from_address(lib.maps["empc"].ff_law)
     period = (real * n).from_address(orig.period)
     arrays = {"period": (real * n)(*period)}
     for s in (0, 1):
@@ -256,7 +253,7 @@ def test_aj_init_refuses_a_law_outside_its_bands(law_map, where, index, value):
         arrays[f"taps{s}"] = (real * (36 * n))(*(real * (36 * n)).from_address(orig.taps[s]))
 
     def accepted(edit):
-        law = _Law(ctypes.addressof(arrays["period"]),
+        law = FfLaw(ctypes.addressof(arrays["period"]),
                    (ctypes.c_void_p * 2)(ctypes.addressof(arrays["slope0"]), ctypes.addressof(arrays["slope1"])),
                    (ctypes.c_void_p * 2)(ctypes.addressof(arrays["taps0"]), ctypes.addressof(arrays["taps1"])))
         m = lib.Map.from_buffer_copy(lib.maps["empc"])

@@ -22,7 +22,7 @@ from firmware_sim.ecu.build import build_shared, coverage_dir, law_taps
 from firmware_sim.ecu.ecu_loop import EcuOutput, EcuState
 from firmware_sim.ecu.spec_loop import CONTROLLERS
 
-__all__ = ["CLibrary", "CLoop", "CTRL", "INIT_ALLOW_UNVERIFIED", "INIT_ERRORS"]
+__all__ = ["CLibrary", "CLoop", "CTRL", "FfLaw", "INIT_ALLOW_UNVERIFIED", "INIT_ERRORS"]
 
 CTRL = {"none": 0, "ff": 1, "lqr": 2, "empc": 2, "empc_lash": 3}
 #: aj_init option: accept a map that failed verification.
@@ -30,6 +30,13 @@ INIT_ALLOW_UNVERIFIED = 0x01
 #: aj_init return codes other than 0.
 INIT_ERRORS = {-1: "NULL context, unknown controller or option, or an unusable map",
                -2: "the map failed verification (verified != 1); --allow-unstable runs it anyway"}
+
+
+class FfLaw(ctypes.Structure):
+    """``aj_ff_law_t`` (aj_map.h) on the host, what ``aj_map_t.ff_law`` points at in an ``AJ_FF_LAW``
+    build: the period table, and set 0 (ff) and set 1 (the map kind's) of the slope factors and taps
+    (pointers to the build's reals)."""
+    _fields_ = [("period", ctypes.c_void_p), ("slope", ctypes.c_void_p * 2), ("taps", ctypes.c_void_p * 2)]
 
 
 def _structs(real, law_taps: int = 0):

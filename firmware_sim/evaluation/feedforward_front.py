@@ -194,6 +194,24 @@ def nearest_grid_point(dataset, mass: float, gear: float):
     return float(dataset.mass_axis[i]), float(dataset.gear_axis[j])
 
 
+def law_loops(config, dataset, scenario: Scenario, controllers) -> dict:
+    """``{"<controller>_optimal": LawLoop}`` for each of ``controllers`` the law replaces
+    (:data:`~firmware_sim.ecu.law_loop.LAW_CONTROLLERS`), by :func:`fitted_law_loop` at the scenario's
+    point (:func:`part_point`): the runs ``calib simulate --feedforward optimal|both`` and ``calib
+    report`` add.
+
+    Raises
+    ------
+    ValueError
+        No feasible law at that point (a config without the law's map).
+    """
+    from firmware_sim.closed_loop.runs import OPTIMAL_SUFFIX
+
+    mass, gear = part_point(scenario, config)
+    return {f"{c}{OPTIMAL_SUFFIX}": fitted_law_loop(config, dataset, c, mass, gear)
+            for c in controllers if c in LAW_CONTROLLERS}
+
+
 def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) -> LawLoop:
     """:class:`~firmware_sim.ecu.law_loop.LawLoop` of ``controller`` with the compact law: the map's own
     (``feedforward_law``, written by ``calib sweep`` with ``feedforward.kind: optimal``), read as the

@@ -150,18 +150,14 @@ class CalLayout:
         return self.offsets[f"{self.name}_{KIND_TABLES[kind][e]}"]
 
 
-class _Law(ctypes.Structure):
-    """``aj_ff_law_t`` (aj_map.h): the period table, and set 0 (ff) and set 1 (the map kind's) of the slope
-    factors and taps."""
-    _fields_ = [("period", ctypes.c_void_p), ("slope", ctypes.c_void_p * 2), ("taps", ctypes.c_void_p * 2)]
-
-
 def law_region(name: str, maps: dict, real, n_cells: int, classes: int, taps: int) -> tuple[bytes, dict]:
     """The law region's bytes and the A2L name -> byte offset of each law object in it, read from the
     tables the build's maps point at (``aj_map_t.ff_law``): ``<name>_ff_law_period``, then for ff, lqr and
     empc ``<name>_ff_law_<set>_slope`` and ``..._taps`` (the eMPC map's set 0 is the ff set)."""
     size = ctypes.sizeof(real)
-    laws = {kind: _Law.from_address(maps[kind].ff_law) for kind in MAP_KINDS}
+    from firmware_sim.ecu.c_binding import FfLaw
+
+    laws = {kind: FfLaw.from_address(maps[kind].ff_law) for kind in MAP_KINDS}
 
     def read(address, count):
         return ctypes.string_at(address, count * size)

@@ -199,27 +199,6 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
         }
         s->map.ff_law = &s->law;
     }
-    if ((field % AJ_H_N_FIELDS) == 29u) { /* a law value: a period, a slope factor or a tap (either set) */
-        uint32_t set = (index >> 2) & 1u;
-        switch (index % 3u) {
-        case 0u: s->law_period[(index * 37u) % n_points] = value; break;
-        case 1u: s->law_slope[set][(index * 37u) % (n_points * AJ_FF_CLASSES)] = value; break;
-        default: s->law_taps[set][(index * 37u) % (n_points * AJ_FF_CLASSES * AJ_FF_TAPS)] = value; break;
-        }
-        field = 0u; /* ts: replaced by itself below (the law value is the only change) */
-        value = s->map.ts;
-    } else if ((field % AJ_H_N_FIELDS) == 30u) { /* a NULL law or one of its tables */
-        switch (index % 4u) {
-        case 0u: s->map.ff_law = NULL; break;
-        case 1u: s->law.period = NULL; break;
-        case 2u: s->law.slope[(index >> 2) & 1u] = NULL; break;
-        default: s->law.taps[(index >> 2) & 1u] = NULL; break;
-        }
-        field = 0u;
-        value = s->map.ts;
-    } else {
-        /* a field of the map itself */
-    }
 #endif
     switch (field % AJ_H_N_FIELDS) {
     case 0u: s->map.ts = value; break;
@@ -269,9 +248,24 @@ static inline uint32_t aj_h_init_corrupt(aj_harness_t *h, uint32_t which, uint32
     case 25u: s->map.lash_floor = value; break;
     case 26u: s->map.lash_confirm = value; break;
     case 27u: s->map.lash_timeout = value; break;
-    case 28u: /* a NULL map */
-        return aj_h_init_map(h, NULL, which, 0, ctrl, options, request, mass, gear);
-    default: /* not reached: 29 and 30 (AJ_FF_LAW) are handled above */
+#ifdef AJ_FF_LAW
+    case 29u: /* a law value: a period, a slope factor or a tap (either set) */
+        switch (index % 3u) {
+        case 0u: s->law_period[(index * 37u) % n_points] = value; break;
+        case 1u: s->law_slope[(index >> 2) & 1u][(index * 37u) % (n_points * AJ_FF_CLASSES)] = value; break;
+        default: s->law_taps[(index >> 2) & 1u][(index * 37u) % (n_points * AJ_FF_CLASSES * AJ_FF_TAPS)] = value; break;
+        }
+        break;
+    case 30u: /* a NULL law or one of its tables */
+        switch (index % 4u) {
+        case 0u: s->map.ff_law = NULL; break;
+        case 1u: s->law.period = NULL; break;
+        case 2u: s->law.slope[(index >> 2) & 1u] = NULL; break;
+        default: s->law.taps[(index >> 2) & 1u] = NULL; break;
+        }
+        break;
+#endif
+    default: /* a NULL map (28) */
         return aj_h_init_map(h, NULL, which, 0, ctrl, options, request, mass, gear);
     }
     v = aj_h_init_map(h, &s->map, which, 0, ctrl, options, request, mass, gear);
