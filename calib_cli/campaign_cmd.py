@@ -98,7 +98,9 @@ def run(args) -> int:
     if foreign:
         raise CalibError(foreign)
     check_campaign_dir(outdir)
-    from calib_cli.inputs import load_map
+    from calib_cli.inputs import check_writable, load_map
+
+    check_writable(outdir, "the campaign")  # before the map is loaded (a CONFIG is swept) and the cluster starts
     from campaign.spec import build_spec
     from firmware_sim.vehicle.scenario import load_scenario
 

@@ -19,19 +19,24 @@ validator's list of unknown keys. The content decides, not only the name:
 
 Only reading and deciding here; the loaders stay where they are
 (:func:`calib.config.load_config`, :func:`codegen.sidecar.load_sidecar`).
+
+The output side has one check here too: :func:`check_writable`, run by
+``sweep``, ``simulate``, ``report`` and ``campaign`` before their work, so an
+output folder that cannot be written is one line up front, not after the run.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 
 import json
 from pathlib import Path
 from typing import Optional
 
-from calib.errors import ConfigError
+from calib.errors import CalibError, ConfigError
 
-__all__ = ["CONFIG", "SIDECAR", "DCM", "MAP_INPUTS", "source_kind", "load_map"]
+__all__ = ["CONFIG", "SIDECAR", "DCM", "MAP_INPUTS", "source_kind", "load_map", "check_writable"]
 
 CONFIG, SIDECAR, DCM = "config", "sidecar", "dcm"
 #: What a command that works on a map accepts.
@@ -214,3 +219,61 @@ def no_law_note(dataset, subject: str) -> None:
     if dataset.config.feedforward.kind == "optimal" and dataset.feedforward_law is None:
         print(f"calib: note: feedforward.kind optimal: {subject} the rate limiter (the map holds no law: its "
               "design failed the stability checks, so none was fitted)", file=sys.stderr)
+
+
+def check_writable(outdir, what: str) -> Path:
+    """Check, before any work, that the output folder ``outdir`` can be created and written.
+
+    The folders of ``outdir`` that do not exist are created (as the command
+    creates them when it writes), a temporary file is created and removed in
+    ``outdir``, and the folders created for the check are removed again: the
+    file system is left as it was, so an error found after this check (bad
+    input, a failed verification) still leaves nothing behind, and the
+    command creates the folder when it writes its files.
+
+    Parameters
+    ----------
+    outdir : path-like
+        The output folder (``-o OUTDIR``; already checked not to be a file,
+        :func:`codegen.files.check_output_dir`).
+    what : str
+        What the command writes there, for the message (``"the map"``,
+        ``"report.html"``).
+
+    Returns
+    -------
+    Path
+        ``outdir``.
+
+    Raises
+    ------
+    CalibError
+        ``"<outdir>: cannot write <what> (<strerror>); nothing written"``: a
+        folder on the way cannot be created (a regular file, no permission,
+        a read-only file system) or ``outdir`` cannot be written (exit 2).
+    """
+    import tempfile
+
+    outdir = Path(outdir)
+    missing = []
+    p = outdir
+    while not (p.exists() or p.is_symlink()) and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    created = []
+    try:
+        for folder in reversed(missing):
+            folder.mkdir()
+            created.append(folder)
+        fd, probe = tempfile.mkstemp(prefix=".calib-probe.", suffix=".tmp", dir=outdir)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise CalibError(f"{outdir}: cannot write {what} ({exc.strerror or exc}); nothing written") from None
+    finally:
+        for folder in reversed(created):
+            try:
+                folder.rmdir()
+            except OSError:  # pragma: no cover - another process wrote into it meanwhile: it stays
+                pass
+    return outdir

@@ -113,7 +113,7 @@ def run(args) -> int:
     from calib.report import design_record
     from calib_cli.design_cmd import table_rows
     from calib_cli.progress import ProgressBar
-    from calib_cli.inputs import SIDECAR, source_kind
+    from calib_cli.inputs import SIDECAR, check_writable, source_kind
     from calib_cli.verify_common import check_vehicles, load_checked_scenario
     from codegen.sidecar import load_sidecar
     from codegen.epk import epk_string, loop_abi_version
@@ -123,7 +123,7 @@ def run(args) -> int:
     from firmware_sim.closed_loop.metrics import METRIC_UNITS
 
     source_kind(args.map, "report", (SIDECAR,))
-    outdir = check_output_dir(args.output)
+    outdir = check_writable(check_output_dir(args.output), "report.html")  # before the simulations
     dataset = load_sidecar(args.map)
     config = dataset.config
     from calib_cli.inputs import no_law_note

@@ -148,7 +148,7 @@ def _arm_target(dataset, name, precision, law=False):
 def run(args) -> int:
     from calib.config import load_config
     from firmware_sim.evaluation.map_checks import designed_map
-    from calib_cli.inputs import SIDECAR, source_kind
+    from calib_cli.inputs import SIDECAR, check_writable, source_kind
     from codegen.files import write_files_atomic
     from codegen.sidecar import load_sidecar
     from firmware_sim.outputs.run_files import (comparison_table, event_figures, feedforward_json, metrics_json,
@@ -156,7 +156,7 @@ def run(args) -> int:
     from firmware_sim.vehicle.scenario import beyond_motor_limits, load_scenario, outside_grid
     from codegen.files import check_output_dir
 
-    outdir = check_output_dir(args.output)
+    outdir = check_writable(check_output_dir(args.output), "the results")  # before the sweep and the runs
     if args.engine == "python" and args.precision is not None:
         raise ConfigError(f"--precision {args.precision}: only applies with --engine c (the Python loop is float64)")
     if args.engine == "arm" and args.precision == "double":

@@ -214,6 +214,13 @@ def run(args) -> int:
     if args.plot_dir is not None and not args.plot:
         raise CalibError("--plot-dir: only applies with --plot")
     plot_dir = check_output_dir(figure_dir(outdir, args.plot_dir), "--plot-dir") if args.plot else None
+    if not args.check:  # --check writes nothing
+        from calib_cli.inputs import check_writable
+
+        # Before the sweep and its gate: an output folder that cannot be written is found now, not after.
+        check_writable(outdir, "the map")
+        if plot_dir is not None and not (plot_dir == outdir or _same_dir(plot_dir, outdir)):
+            check_writable(plot_dir, "the figures")
     source_kind(args.config, "sweep", (CONFIG,))
     config = load_config(args.config)
     n_points = config.grid.mass_values().size * config.grid.gear_values().size

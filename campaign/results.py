@@ -29,6 +29,14 @@ def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
     -------
     dict
         The summary.
+
+    Raises
+    ------
+    CalibError
+        A file of the results would replace a file the tool did not write
+        (nothing written), or a folder cannot be written: one line saying
+        what is left (``campaign.json``, the chunks in ``variants/``, the
+        files written before the failure) and what is not written.
     """
     from campaign.plots import metric_figures_png, worst_case_outputs
     from campaign.runner import campaign_key
@@ -51,9 +59,16 @@ def write_outputs(spec, run, outdir, n_variants, label, plots=True) -> dict:
     foreign = [line for folder, group in groups for line in foreign_files(folder, group)]
     if foreign:  # before any folder is written, so the results are all new or all old
         raise CalibError(foreign)
+    labels = [", ".join(sorted(group)) if not d else f"{d}/" for d, group in sorted(by_dir.items())]
+    done = 0
     try:
         for folder, group in groups:
             write_files_atomic(folder, group)
+            done += 1
     except OSError as exc:
-        raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc})") from None
+        # The chunks stay (they are the campaign's state), and the groups written before the failure.
+        left = [f"campaign.json, variants/ ({len(run.files)} chunk files: the same command resumes from them)",
+                *labels[:done]]
+        raise CalibError(f"{outdir}: cannot write the results ({exc.strerror or exc}); left: {', '.join(left)}; "
+                         f"not written: {', '.join(labels[done:])}") from None
     return summary

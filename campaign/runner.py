@@ -34,7 +34,7 @@ import os
 import re
 import tempfile
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
@@ -330,12 +330,24 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     key = campaign_key(spec, chunk_size)
     check_campaign_dir(outdir)
     variants = outdir / "variants"
+    new_dirs = []  # the folders mkdir creates, OUTDIR first
+    for folder in (outdir, *outdir.parents):
+        if folder.exists() or folder.is_symlink():
+            break
+        new_dirs.append(folder)
+    new_manifest = not (outdir / "campaign.json").exists()
     try:
         outdir.mkdir(parents=True, exist_ok=True)
         _manifest(outdir, key)
         variants.mkdir(exist_ok=True)
     except OSError as exc:
-        raise CalibError(f"{outdir}: cannot write ({exc.strerror or exc})") from None
+        # Undo what this call wrote, so nothing is left of it.
+        with suppress(OSError):
+            if new_manifest:
+                (outdir / "campaign.json").unlink(missing_ok=True)
+            for folder in new_dirs:
+                folder.rmdir()
+        raise CalibError(f"{outdir}: cannot write the campaign ({exc.strerror or exc}); nothing written") from None
     plan = plan_chunks(n_variants, chunk_size)
     files = chunk_files(outdir, plan)
     # Chunks of this campaign with another N (the manifest matched): not

@@ -296,3 +296,29 @@ def test_not_a_directory_is_said_the_same_everywhere(capsys, tmp_path, argv):
     assert code == 2 and out == ""
     assert err == f"calib: error: -o {f}: exists and is not a directory\n"
     assert f.read_text() == "x"
+
+
+def test_check_writable_leaves_the_file_system_as_it_was(tmp_path, monkeypatch):
+    """The up-front check of an output folder (calib_cli.inputs.check_writable): a missing folder
+    is created for the check and removed again (the command creates it when it writes); one that
+    cannot be written is one line, and the folders created for the check are removed."""
+    import errno
+    import tempfile
+
+    from calib.errors import CalibError
+    from calib_cli.inputs import check_writable
+
+    assert check_writable(tmp_path / "a" / "b", "the map") == tmp_path / "a" / "b"
+    (tmp_path / "kept").mkdir()
+    check_writable(tmp_path / "kept", "the map")
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["kept"]
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    with pytest.raises(CalibError) as exc:
+        check_writable(tmp_path / "a" / "b", "report.html")
+    assert str(exc.value) == f"{tmp_path / 'a' / 'b'}: cannot write report.html ({os.strerror(errno.EROFS)}); " \
+                             "nothing written"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["kept"]

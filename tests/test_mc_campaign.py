@@ -9,6 +9,7 @@ event with a gap traversal), 120 variants.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -20,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from calib.errors import ConfigError
+from calib.errors import CalibError, ConfigError
 from campaign.spec import build_spec as _build_spec
 from codegen.sidecar import load_sidecar
 from firmware_sim.vehicle.scenario import load_scenario
@@ -265,6 +266,90 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch, extra, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("calib: error: ") and message in err[0], err
     assert not out.exists()
+
+
+def _must_not_run(*args, **kwargs):
+    raise AssertionError("the campaign's work started before the output folder was checked")
+
+
+def test_cli_unwritable_outdir_fails_before_the_work(tmp_path, capsys, monkeypatch):
+    """-o under a regular file cannot be created, also for root: exit 2, one line naming the folder,
+    before the map is loaded (a CONFIG is swept) and the cluster starts (both replaced by failures here)."""
+    import calib_cli.inputs
+
+    monkeypatch.setattr(calib_cli.inputs, "load_map", _must_not_run)
+    monkeypatch.setattr(runner, "dask_client", _must_not_run)
+    blocked = tmp_path / "file"
+    blocked.write_text("x")
+    out = blocked / "out"
+    assert main(["campaign", MAP, "--vehicles", "10", "--scenario", SCENARIO, "-o", str(out)]) == 2
+    std = capsys.readouterr()
+    assert std.out == "" and "Traceback" not in std.err
+    assert std.err == (f"calib: error: {out}: cannot write the campaign ({os.strerror(errno.ENOTDIR)}); "
+                       "nothing written\n")
+    assert [p.name for p in tmp_path.iterdir()] == ["file"] and blocked.read_text() == "x"
+
+
+def test_run_campaign_that_cannot_write_leaves_nothing(spec, tmp_path, monkeypatch):
+    """The late check (a folder that fails after the CLI's check): what the run created is removed,
+    and the message says nothing is written."""
+    blocked = tmp_path / "file"
+    blocked.write_text("x")
+    with pytest.raises(CalibError, match=r"cannot write the campaign \(.+\); nothing written$"):
+        run_campaign(spec, 4, blocked / "out", None, chunk_size=2)
+    real = runner._atomic_write
+
+    def full_after_writing(path, data):  # campaign.json written, then the disk is full
+        real(path, data)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(runner, "_atomic_write", full_after_writing)
+    out = tmp_path / "a" / "b"
+    with pytest.raises(CalibError) as exc:
+        run_campaign(spec, 4, out, None, chunk_size=2)
+    assert str(exc.value) == f"{out}: cannot write the campaign ({os.strerror(errno.ENOSPC)}); nothing written"
+    assert [p.name for p in tmp_path.iterdir()] == ["file"]
+
+
+@pytest.mark.parametrize("fail_at, left, missing", [
+    (1, "", "summary.json, plots/, worst/"),
+    (2, ", summary.json", "plots/, worst/"),
+])
+def test_results_that_cannot_be_written_say_what_is_left(spec, reference, tmp_path, monkeypatch, fail_at, left,
+                                                          missing):
+    """The results fail after the chunks are written (the disk fills up): one line naming what is left
+    (the chunks, from which the same command resumes, and the results written before) and what is not."""
+    import campaign.plots
+    import codegen.files
+    from campaign.results import write_outputs
+
+    out = tmp_path / "c"
+    plan = plan_chunks(4, 2)
+    out.mkdir()
+    runner._manifest(out, runner.campaign_key(spec, 2))
+    (out / "variants").mkdir()
+    for f, c in zip(chunk_files(out, plan), plan):
+        pq.write_table(reference.slice(c.start, c.stop - c.start), f)
+    run_ = run_campaign(spec, 4, out, None, chunk_size=2)  # every chunk there: no cluster needed
+    assert (run_.computed, run_.skipped) == (0, 2)
+    # the figures and traces stand in for the real ones (seconds to draw and simulate)
+    monkeypatch.setattr(campaign.plots, "metric_figures_png", lambda spec, files: {"plots/m.png": b"png"})
+    monkeypatch.setattr(campaign.plots, "worst_case_outputs", lambda spec, summary: {"worst/w.csv": b"csv"})
+    real, calls = codegen.files.write_files_atomic, []
+
+    def fills_up(folder, files, run=None):
+        calls.append(folder)
+        if len(calls) == fail_at:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(folder, files, run)
+
+    monkeypatch.setattr(codegen.files, "write_files_atomic", fills_up)
+    with pytest.raises(CalibError) as exc:
+        write_outputs(spec, run_, out, 4, MAP, plots=True)
+    assert str(exc.value) == (f"{out}: cannot write the results ({os.strerror(errno.ENOSPC)}); left: campaign.json, "
+                              f"variants/ (2 chunk files: the same command resumes from them){left}; "
+                              f"not written: {missing}")
+    assert (out / "summary.json").exists() == (fail_at > 1) and not (out / "plots").exists()
 
 
 def test_c_engine_runs_the_shipped_loop(reference):

@@ -222,6 +222,26 @@ def test_bad_scenario_and_outdir(capsys, tmp_path, outdir):
     assert (outdir / "report.html").read_text() == "previous"
 
 
+def test_unwritable_outdir_fails_before_the_simulations(capsys, monkeypatch, tmp_path):
+    """-o under a regular file cannot be created, also for root: exit 2, one line naming the folder,
+    before the verification simulations (replaced by a failure here) or anything else is run."""
+    import errno
+    import os
+
+    import firmware_sim.evaluation.map_checks as map_checks
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the verification ran before the output folder was checked")
+
+    monkeypatch.setattr(map_checks, "verification", must_not_run)
+    blocked = _write(tmp_path / "file", "x")
+    code, out, err = run_cli(capsys, "report", MAPS / "thesis_van.json", "-o", blocked / "out")
+    assert code == 2 and out == "" and "Traceback" not in err
+    assert err == (f"calib: error: {blocked / 'out'}: cannot write report.html ({os.strerror(errno.ENOTDIR)}); "
+                   "nothing written\n")
+    assert [p.name for p in tmp_path.iterdir()] == ["file"] and blocked.read_text() == "x"
+
+
 def _write(path, text):
     path.write_text(text)
     return path

@@ -120,6 +120,27 @@ def test_output_is_a_file(capsys, tmp_path):
     assert code == 2 and "not a directory" in err
 
 
+def test_unwritable_output_fails_before_the_runs(capsys, monkeypatch, tmp_path):
+    """-o under a regular file cannot be created, also for root: exit 2, one line naming the folder,
+    before the map is swept (replaced by a failure here) and anything is simulated."""
+    import errno
+    import os
+
+    import firmware_sim.evaluation.map_checks as map_checks
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the sweep ran before the output folder was checked")
+
+    monkeypatch.setattr(map_checks, "designed_map", must_not_run)
+    f = tmp_path / "f"
+    f.write_text("x")
+    code, out, err = run_cli(capsys, "simulate", "--scenario", "tip_in_80", "-o", f / "sim")
+    assert code == 2 and out == "" and "Traceback" not in err
+    assert err == (f"calib: error: {f / 'sim'}: cannot write the results ({os.strerror(errno.ENOTDIR)}); "
+                   "nothing written\n")
+    assert [p.name for p in tmp_path.iterdir()] == ["f"] and f.read_text() == "x"
+
+
 def test_engine_c_matches_engine_python(capsys, tmp_path):
     """`--engine c` runs the C loop (float build) in the same closed loop."""
     assert run_cli(capsys, "simulate", "--scenario", "tip_out", "--controller", "empc", "--no-plots",

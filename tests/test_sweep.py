@@ -1,5 +1,6 @@
 """``calib sweep``: grid designs, verification, outputs and bad input."""
 
+import errno
 import json
 import os
 import shutil
@@ -315,6 +316,30 @@ def test_read_only_output_directory(capsys, populated):
     assert code == 2
     assert str(populated) in err and "cannot write the map" in err and err.count("\n") == 1
     assert snapshot(populated) == before
+
+
+def _must_not_run(*args, **kwargs):
+    raise AssertionError("the work ran before the output folder was checked")
+
+
+def test_unwritable_output_folder_fails_before_the_sweep(capsys, monkeypatch, tmp_path):
+    """An -o (or --plot-dir) under a regular file cannot be created, also for root: exit 2, one line
+    naming the folder, before the sweep runs (it is replaced by a failure here), nothing left behind."""
+    import calib.sweep
+
+    monkeypatch.setattr(calib.sweep, "sweep", _must_not_run)
+    blocked = tmp_path / "file"
+    blocked.write_text("x")
+    why = os.strerror(errno.ENOTDIR)
+    for argv, folder, what in [
+        (["-o", blocked / "maps"], blocked / "maps", "the map"),
+        (["-o", tmp_path / "new" / "maps", "--plot", "--plot-dir", blocked / "figs"], blocked / "figs", "the figures"),
+    ]:
+        code, out, err = run_cli(capsys, "sweep", *argv)
+        assert code == 2 and out == "" and "Traceback" not in err
+        assert err == f"calib: error: {folder}: cannot write {what} ({why}); nothing written\n"
+    # new/ (created for the check of -o) is gone again, the file is as it was
+    assert [p.name for p in tmp_path.iterdir()] == ["file"] and blocked.read_text() == "x"
 
 
 def test_failure_midway_leaves_no_partial_files(monkeypatch, capsys, populated):
