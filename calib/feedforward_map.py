@@ -34,7 +34,7 @@ from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, STEP_RESPONSE, TAP
 from calib.feedforward_ocp import Drivetrain, EcuLaw
 from calib.sidecar_values import checked_array
 
-__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
+__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "RUNS_LAW", "EDITED_TAP_SUM_TOL", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
            "parse_law_map", "map_point_laws", "law_map_summary"]
 
 #: Sidecar key of the law (present only in maps of ``feedforward.kind: optimal``).
@@ -44,8 +44,16 @@ FEEDBACKS = ("ff", "lqr", "empc")
 #: ``status`` of a class at a point: the fitted law is stored (0), or the rate limiter is, because the
 #: law's jerk is above the rate limiter's on a held-out step (1), no slope factor gives a feasible law
 #: or the rate limiter itself never reaches a step's demand (2), or the class holds no held-out step
-#: to try a law on (3: fewer than two steps at this point).
-STATUS = {0: "law", 1: "worse on a held-out step", 2: "infeasible", 3: "no held-out step"}
+#: to try a law on (3: fewer than two steps at this point), or the class's law was edited in a calibration
+#: tool and taken back by ``calib import-dcm`` (4: it runs as edited; its held-out figures are those of the
+#: law as fitted before the edit).
+STATUS = {0: "law", 1: "worse on a held-out step", 2: "infeasible", 3: "no held-out step",
+          4: "edited in a calibration tool"}
+#: ``status`` codes whose class runs a law of its own (not the rate limiter).
+RUNS_LAW = (0, 4)
+#: How far the taps of an edited class (status 4) may sum from 1: a calibration tool writes float32, so
+#: an edit that keeps the sum can only keep it to float32's precision (a fitted law sums to 1 within 1e-9).
+EDITED_TAP_SUM_TOL = 1e-6
 #: Per-feedback arrays and their trailing shapes after (n_mass, n_gear, classes).
 _FIELDS = {"slope_factor": (), "taps": (TAPS,), "held_out_jerk_ratio_median": (), "held_out_jerk_ratio_max": (),
            "status": ()}
@@ -234,10 +242,11 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
                              "band, AJ_B_FF_TAP)")
         if not np.all(np.isin(arrs["status"], list(STATUS))):
             raise ValueError(f"{source}: {where}.{fb}.status must be one of {sorted(STATUS)}")
-        if not np.allclose(arrs["taps"].sum(axis=-1), 1.0, rtol=0.0, atol=1e-9):
-            raise ValueError(f"{source}: {where}.{fb}.taps: the taps of every class must sum to 1")
         arrs["status"] = arrs["status"].astype(np.int64)
-        kept = arrs["status"] == 0
+        tol = np.where(arrs["status"] == 4, EDITED_TAP_SUM_TOL, 1e-9)
+        if not np.all(np.abs(arrs["taps"].sum(axis=-1) - 1.0) <= tol):
+            raise ValueError(f"{source}: {where}.{fb}.taps: the taps of every class must sum to 1")
+        kept = np.isin(arrs["status"], RUNS_LAW)
         rl = rate_limiter_law()
         if not (np.all(arrs["slope_factor"][~kept] == rl.slope) and np.all(arrs["taps"][~kept] == rl.taps)):
             raise ValueError(f"{source}: {where}.{fb}: a class whose status is not 0 must hold the rate limiter "
@@ -269,7 +278,9 @@ def law_map_summary(law: dict) -> list[str]:
         arr = law[fb]
         st = np.asarray(arr["status"])
         kept = st == 0
-        counts = ", ".join(f"{int(np.sum(st == code))} {name}" for code, name in STATUS.items() if code and np.any(st == code))
+        counts = ", ".join(f"{int(np.sum(st == code))} {name}" for code, name in STATUS.items()
+                           if code not in RUNS_LAW and np.any(st == code))
+        edited = int(np.sum(st == 4))
         if kept.any():
             med, worst = arr["held_out_jerk_ratio_median"][kept], arr["held_out_jerk_ratio_max"][kept]
             fig = (f"held-out jerk RMS / rate limiter's: median of medians {np.median(med):.3f}, "
@@ -277,5 +288,6 @@ def law_map_summary(law: dict) -> list[str]:
         else:
             fig = "every class keeps the rate limiter"
         lines.append(f"{fb}: law kept in {int(kept.sum())} of {st.size} classes"
+                     + (f", edited in {edited}" if edited else "")
                      + (f" (rate limiter: {counts})" if counts else "") + f"; {fig}")
     return lines

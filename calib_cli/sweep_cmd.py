@@ -293,6 +293,6 @@ def law_lines(dataset) -> str:
 
     n = dataset.mass_axis.size * dataset.gear_axis.size
     lines = [f"feedforward law: fitted at {n} grid points x 3 request classes, in the sidecar's feedforward_law "
-             "and in the C files (AJ_FF_LAW: the loop runs it in place of the rate limiter; read-only in the A2L, "
+             "and in the C files (AJ_FF_LAW: the loop runs it in place of the rate limiter; editable in the A2L, "
              "DCM and CDFX)"]
     return "\n".join(lines + [f"  {line}" for line in law_map_summary(dataset.feedforward_law)])

@@ -291,8 +291,10 @@ def a2l_text(plain: dict, digest: str, epk: str, loop_header: str) -> str:
 
 
 def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
-    """The optimal feedforward's law (``AJ_FF_LAW`` maps), read-only (the law is fitted by ``calib
-    sweep`` and refitted by ``calib import-dcm``, never edited): the shuffle period as a MAP over the
+    """The optimal feedforward's law (``AJ_FF_LAW`` maps), editable as the tables are (fitted by
+    ``calib sweep``; an edited law is verified by ``calib verify`` / ``calib import-dcm`` on the DCM or
+    CDFX a tool exports, and ``calib sil`` activates an edited one only if the loop's rules pass; each
+    class's taps must sum to 1): the shuffle period as a MAP over the
     shared axes, and per feedback set the slope factors and taps as VAL_BLKs in the C layout
     (``MATRIX_DIM`` n_mass n_gear width, the C array's dimensions in declaration order, the last
     fastest; width: the classes, for the taps class x 12 + tap).
@@ -306,12 +308,12 @@ def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
     lo, hi = LAW_BANDS["ff_period"]
     names = [f"{name}_ff_law_period"]
     L += [f"    /begin CHARACTERISTIC {name}_ff_law_period "
-          f"{_q('optimal feedforward: shuffle period per grid point, s [mass][gear] (not editable: re-run calib sweep)')} "
+          f"{_q('optimal feedforward: shuffle period per grid point, s [mass][gear]')} "
           f"MAP 0x0 AJ_RL_MAP_F32 0 {_cm('s')} {_num(lo)} {_num(hi)}"]
     for ref, quantity, unit, axis in axes:
         L += [f"      /begin AXIS_DESCR COM_AXIS {quantity} {_cm(unit)} {len(axis)} {_num(axis[0])} "
               f"{_num(axis[-1])}", f"        AXIS_PTS_REF {ref}", "      /end AXIS_DESCR"]
-    L += ["      READ_ONLY", f"      SYMBOL_LINK {_q(f'{name}_ff_law_period')} 0", "    /end CHARACTERISTIC"]
+    L += [f"      SYMBOL_LINK {_q(f'{name}_ff_law_period')} 0", "    /end CHARACTERISTIC"]
     for fb in FEEDBACKS:
         for key, band, width, text in (("slope", "ff_slope", nc, "slope factor per grid point and class"),
                                        ("taps", "ff_tap", nc * TAPS, "FIR taps per grid point and class")):
@@ -319,9 +321,9 @@ def _law_characteristics(L: list, plain: dict, axes) -> tuple[list, list]:
             obj = f"{name}_ff_law_{fb}_{key}"
             names.append(obj)
             L += [f"    /begin CHARACTERISTIC {obj} "
-                  f"{_q(f'optimal feedforward ({fb} set): {text}, - [mass][gear][class]' + ('[tap]' if key == 'taps' else '') + ' (not editable: re-run calib sweep)')} "
+                  f"{_q(f'optimal feedforward ({fb} set): {text}, - [mass][gear][class]' + ('[tap], the taps of a class summing to 1' if key == 'taps' else ''))} "
                   f"VAL_BLK 0x0 AJ_RL_VALUE_F32 0 {_cm('-')} {_num(lo)} {_num(hi)}",
-                  f"      MATRIX_DIM {nm} {ng} {width}", "      READ_ONLY", f"      SYMBOL_LINK {_q(obj)} 0",
+                  f"      MATRIX_DIM {nm} {ng} {width}", f"      SYMBOL_LINK {_q(obj)} 0",
                   "    /end CHARACTERISTIC"]
     return L, names
 

@@ -163,10 +163,11 @@ def f32_texts(values) -> list[str]:
     return (("%.9g\0" * v.size) % tuple(v.astype(np.float32).astype(float).tolist())).split("\0")[:-1]
 
 
-#: What a DCM or CDFX says of the optimal feedforward's law objects (``<name>_ff_law_*``): in the
-#: refusal of an edited cell, and (:data:`LAW_HEADER`) in the file's header comment.
-LAW_NOTE = ("the optimal feedforward's law (ff_law_*) is fitted by calib sweep and read-only here: "
-            "calib import-dcm and calib verify fit it again from the edited tables")
+#: What a DCM or CDFX says of the optimal feedforward's law objects (``<name>_ff_law_*``), in the
+#: file's header comment (:data:`LAW_HEADER`).
+LAW_NOTE = ("the optimal feedforward's law (ff_law_*) is fitted by calib sweep; calib import-dcm keeps edited law "
+            "cells as edited (each edited class's taps must still sum to 1) and fits the law again on the edited "
+            "tables when no law cell changed")
 LAW_HEADER = LAW_NOTE[0].upper() + LAW_NOTE[1:] + "."
 
 
@@ -174,24 +175,24 @@ def law_tables(plain: dict) -> list:
     """The optimal feedforward's law of an optimal map as [mass][gear] tables over the shared axes,
     ``[(suffix, values, unit, description), ...]`` (empty without a law): the shuffle period, and per
     feedback set (``ff``, ``lqr``, ``empc``) the slope factor of each class (``<fb>_slope_c<k>``) and
-    each tap of each class (``<fb>_tap_c<k>_<jj>``). Read-only in the DCM and the CDFX (:data:`LAW_NOTE`)."""
+    each tap of each class (``<fb>_tap_c<k>_<jj>``). Editable in the DCM and the CDFX (:data:`LAW_NOTE`)."""
     law = plain.get("feedforward_law")
     if law is None:
         return []
     from calib.feedforward_map import FEEDBACKS
 
     out = [("ff_law_period", np.asarray(law["shuffle_period"], dtype=float), "s",
-            "optimal feedforward: shuffle period the request classes count ramps in (read-only)")]
+            "optimal feedforward: shuffle period the request classes count ramps in")]
     for fb in FEEDBACKS:
         slope = np.asarray(law[fb]["slope_factor"], dtype=float)
         taps = np.asarray(law[fb]["taps"], dtype=float)
         for k in range(slope.shape[2]):
             out.append((f"ff_law_{fb}_slope_c{k}", slope[:, :, k], "-",
-                        f"optimal feedforward ({fb} set): slope factor of class {k} (read-only)"))
+                        f"optimal feedforward ({fb} set): slope factor of class {k}"))
         for k in range(taps.shape[2]):
             for j in range(taps.shape[3]):
                 out.append((f"ff_law_{fb}_tap_c{k}_{j:02d}", taps[:, :, k, j], "-",
-                            f"optimal feedforward ({fb} set): tap {j} of class {k} (read-only)"))
+                            f"optimal feedforward ({fb} set): tap {j} of class {k} (the taps of a class sum to 1)"))
     return out
 
 

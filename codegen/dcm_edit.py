@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.dcm import (_F32_OVERFLOW, AXES, LASH_DERIVED, LAW_NOTE, SCALARS, TABLES, DcmError, law_tables, parse_dcm,
+from codegen.dcm import (_F32_OVERFLOW, AXES, LASH_DERIVED, SCALARS, TABLES, DcmError, law_tables, parse_dcm,
                          table_values)
 
 __all__ = ["CellChange", "apply_dcm", "read_dcm_edits", "EDIT_SUFFIXES"]
@@ -183,12 +183,11 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
         new = np.asarray(block.values, dtype=float).T  # rows are ST/Y (gear): transpose to [mass][gear]
         return block, new, _f32(new) != _f32(old)
 
+    law_edits = []
     for suffix, old, _, _ in law:
-        block, _, diff = table_block(suffix, old)
+        block, new, diff = table_block(suffix, old)
         if diff.any():
-            a, b = (int(v[0]) for v in np.nonzero(diff))
-            raise DcmError(f"{_where(source, block)}: edited at mass {mass[a]:g} kg, gear {gear[b]:g}: {LAW_NOTE} "
-                           "(re-run calib sweep to change how it is fitted)")
+            law_edits.append((suffix, block, new, diff, old))
     for suffix, key, index, unit, _ in TABLES:
         old = table_values(plain, key, index)
         block, new, diff = table_block(suffix, old)
@@ -206,7 +205,78 @@ def apply_dcm(plain: dict, blocks: dict, source: str = "DCM", cdfx: bool = False
     moved = {f"{name}_{s}" for s in _SCALAR_CONFIG if s.startswith("lash_")} | {f"{name}_lash_rate"}
     if derived_edits or any(c.table in moved for c in changes):
         changes += _derived_scalars(plain, edited, derived_edits, source)
+    if law_edits:
+        changes += _edited_law(edited, law_edits, source)
     return edited, changes
+
+
+#: The ECU's band of each kind of law object (``calib.map_bands.LAW_BANDS``) and its macro in aj_loop.h.
+_LAW_BAND = {"period": ("ff_period", "AJ_B_FF_PERIOD"), "slope": ("ff_slope", "AJ_B_FF_SLOPE"),
+             "tap": ("ff_tap", "AJ_B_FF_TAP")}
+
+
+def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
+    """Write the edited law cells into ``edited["feedforward_law"]`` and check them as the ECU and the
+    sidecar do; the classes an edit touched get status 4 (:data:`calib.feedforward_map.STATUS`).
+
+    Each edited value must lie in its object's band (``aj_loop.h`` ``AJ_B_FF_*``); the taps of every
+    edited class must still sum to 1 within :data:`calib.feedforward_map.EDITED_TAP_SUM_TOL` (a law's
+    steady state is the request: edit two taps, not one) and keep the filter's step response in its
+    band; then the whole law must pass the sidecar's rules (:func:`calib.feedforward_map.parse_law_map`).
+
+    Raises
+    ------
+    DcmError
+        One line naming the block, the cell and the rule.
+    """
+    from calib.feedforward_law import STEP_RESPONSE
+    from calib.feedforward_map import EDITED_TAP_SUM_TOL, parse_law_map
+    from calib.map_bands import LAW_BANDS
+
+    name = edited["name"]
+    mass, gear = edited["axes"]["mass"], edited["axes"]["gear_ratio"]
+    law = edited["feedforward_law"]
+    changes, touched = [], set()
+    for suffix, block, new, diff, old in law_edits:
+        # ff_law_period | ff_law_<fb>_slope_c<k> | ff_law_<fb>_tap_c<k>_<jj>
+        parts = suffix.split("_")
+        kind = "period" if suffix == "ff_law_period" else parts[3]
+        band, macro = _LAW_BAND[kind]
+        lo, hi = LAW_BANDS[band]
+        for a, b in zip(*np.nonzero(diff)):
+            a, b, value = int(a), int(b), float(new[a, b])
+            at = f"{_where(source, block)}: mass {mass[a]:g} kg, gear {gear[b]:g}"
+            if not lo <= value <= hi:
+                raise DcmError(f"{at}: {value:.9g} is outside [{lo:g}, {hi:g}] (the ECU's band, {macro})")
+            if kind == "period":
+                law["shuffle_period"][a][b] = value
+            else:
+                fb, k = parts[2], int(parts[4][1:])
+                arr = law[fb]
+                if kind == "slope":
+                    arr["slope_factor"][a][b][k] = value
+                else:
+                    arr["taps"][a][b][k][int(parts[5])] = value
+                touched.add((fb, a, b, k))
+            changes.append(CellChange(block.name, float(mass[a]), float(gear[b]), (a, b),
+                                      float(np.float32(old[a, b])), float(np.float32(value))))
+    lo, hi = STEP_RESPONSE
+    for fb, a, b, k in sorted(touched):
+        law[fb]["status"][a][b][k] = 4
+        taps = np.asarray(law[fb]["taps"][a][b][k], dtype=float)
+        at = f"{name}_ff_law_{fb}_tap_c{k}_*: mass {mass[a]:g} kg, gear {gear[b]:g}"
+        if abs(float(taps.sum()) - 1.0) > EDITED_TAP_SUM_TOL:
+            raise DcmError(f"{source}: {at}: the taps of class {k} sum to {float(taps.sum()):.9g}; they must sum to 1 "
+                           f"(within {EDITED_TAP_SUM_TOL:g}: the law settles at the request; change another tap too)")
+        partial = np.cumsum(taps)[:-1]
+        if not np.all((partial >= lo - 1e-9) & (partial <= hi + 1e-9)):
+            raise DcmError(f"{source}: {at}: the filter's step response (the taps' partial sums) leaves "
+                           f"[{lo:g}, {hi:g}]")
+    try:
+        parse_law_map(law, (len(mass), len(gear)), source)
+    except ValueError as exc:
+        raise DcmError(str(exc)) from None
+    return changes
 
 
 def _derived_scalars(plain, edited, derived_edits, source) -> list[CellChange]:

@@ -402,7 +402,7 @@ def law_firmware(request, tmp_path_factory):
 
 
 def test_the_optimal_feedforwards_law_round_trips_through_the_elf(law_firmware):
-    """An AJ_FF_LAW map's A2L describes the law read-only (the period a MAP over the shared axes, each
+    """An AJ_FF_LAW map's A2L describes the law editable as the tables are (the period a MAP over the shared axes, each
     set's slopes and taps a VAL_BLK in the C layout); after the STRICT update every value at its
     address is the law's float32, and every other object still is where it was named."""
     work, elf, a2l, law, target = law_firmware
@@ -418,7 +418,7 @@ def test_the_optimal_feedforwards_law_round_trips_through_the_elf(law_firmware):
     assert set(found) == set(expected)
     for name, want in expected.items():
         ch = found[name]
-        assert ch.read_only is not None, name  # fitted by calib sweep, not edited
+        assert not ch.read_only, name  # editable: verified on the exported DCM or CDFX, as the tables
         assert ch.type == ("MAP" if name.endswith("period") else "VAL_BLK"), name
         if ch.type == "VAL_BLK":
             assert list(ch.matrix_dim.numbers) == list(want.shape), name

@@ -393,35 +393,61 @@ def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_
     assert {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"} <= gate
 
 
-def test_the_dcm_and_the_cdfx_carry_the_law_read_only(optimal_map, capsys, tmp_path):
+def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_map, capsys, tmp_path):
     """An optimal map's DCM and CDFX hold the law as [mass][gear] maps over the shared axes (the shuffle
-    period, each set's slope factor per class and each tap per class: 118 objects), the law's float32;
-    an edited law cell is refused (exit 2, the object and the cell named, nothing written)."""
+    period, each set's slope factor per class and each tap per class: 118 objects), the law's float32.
+    An edit that breaks a class's tap sum, or leaves the ECU's band, is refused (exit 2, one line naming
+    the object, the cell and the rule, nothing written); an edit of two taps that keeps the sum is
+    imported as edited (not refitted): those cells and status 4 (edited), everything else the map's."""
     from codegen.cdfx import parse_cdfx
     from codegen.dcm import law_tables, parse_dcm
 
     _, folder, side, _ = optimal_map
     tables = law_tables(side)
     assert len(tables) == 1 + 3 * (3 + 3 * TAPS)
+    law = side["feedforward_law"]
+    t5, t6 = (float(np.float32(law["lqr"]["taps"][0][0][2][j])) for j in (5, 6))
+
+    def edit(text, name, value):
+        """``text`` with the first value of the table ``name`` (mass 1650 kg, gear 7.5) set to ``value``."""
+        j = int(name[-2:]) if "_tap_" in name else None
+        old = f"{np.float32(law['lqr']['taps'][0][0][2][j] if j is not None else law['lqr']['slope_factor'][0][0][2]):.9g}"
+        start = text.index(name)
+        start = text.index("WERT" if "GRUPPENKENNFELD" in text else "SW-VALUES-PHYS", start)  # past the axes
+        at = text.index(old, start)
+        return text[:at] + value + text[at + len(old):]
+
     for ext, parse in (("dcm", parse_dcm), ("cdfx", parse_cdfx)):
         text = (folder / f"opt_van.{ext}").read_text()
         blocks = parse(text)
         for suffix, values, _, _ in tables:
             got = np.asarray(blocks[f"opt_van_{suffix}"].values, dtype=float).T
             assert got.astype(np.float32).tobytes() == values.astype(np.float32).tobytes(), (ext, suffix)
-        # one tap of the lqr set, class 2, edited (the first value of its table)
-        name = "opt_van_ff_law_lqr_tap_c2_05"
-        start = text.index(name)
-        old = f"{np.float32(side['feedforward_law']['lqr']['taps'][0][0][2][5]):.9g}"
-        at = text.index(old, start)
-        edited = text[:at] + "0.25" + text[at + len(old):]
-        path = tmp_path / f"edited.{ext}"
-        path.write_text(edited)
-        code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "-o", tmp_path / ext)
-        assert code == 2 and name in err and "mass 1650 kg, gear 7.5" in err and "read-only" in err, err
-        assert err.count("\n") == 1 and not (tmp_path / ext).exists()
-    # (the unedited law objects are accepted: test_an_edited_dcm_is_imported_with_a_refitted_law imports a
-    # DCM that holds them)
+        tap5, slope = "opt_van_ff_law_lqr_tap_c2_05", "opt_van_ff_law_lqr_slope_c2"
+        for edited, named in ((edit(text, tap5, f"{t5 + 0.25:.9g}"), ("opt_van_ff_law_lqr_tap_c2_*", "sum to")),
+                              (edit(text, slope, "1000"), (slope, "AJ_B_FF_SLOPE")),
+                              (edit(text, tap5, "2000"), (tap5, "AJ_B_FF_TAP"))):
+            path = tmp_path / f"bad.{ext}"
+            path.write_text(edited)
+            code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "-o", tmp_path / ext)
+            assert code == 2 and all(n in err for n in named) and "mass 1650 kg, gear 7.5" in err, err
+            assert err.count("\n") == 1 and not (tmp_path / ext).exists()
+    # two taps of the lqr set, class 2, moved by 0.125 with the sum kept: imported as edited
+    text = (folder / "opt_van.dcm").read_text()
+    text = edit(edit(text, "opt_van_ff_law_lqr_tap_c2_05", f"{t5 - 0.125:.9g}"),
+                "opt_van_ff_law_lqr_tap_c2_06", f"{t6 + 0.125:.9g}")
+    path = tmp_path / "edited.dcm"
+    path.write_text(text)
+    code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "--vehicles", "2",
+                             "-o", tmp_path / "imp")
+    assert code == 0, err
+    assert "opt_van_ff_law_lqr_tap_c2_05: 1 cell" in out and "opt_van_ff_law_lqr_tap_c2_06: 1 cell" in out, out
+    got = json.loads((tmp_path / "imp" / "opt_van.json").read_text())["feedforward_law"]
+    want = json.loads(json.dumps(law))
+    want["lqr"]["taps"][0][0][2][5] = float(f"{t5 - 0.125:.9g}")
+    want["lqr"]["taps"][0][0][2][6] = float(f"{t6 + 0.125:.9g}")
+    want["lqr"]["status"][0][0][2] = 4
+    assert got == want
 
 
 def test_a_campaign_on_an_optimal_map_runs_its_law(optimal_map, capsys, tmp_path):

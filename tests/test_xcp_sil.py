@@ -354,7 +354,7 @@ def test_an_edit_made_before_the_run_runs_from_its_first_sample(tmp_path):
     """With --start daq the run waits for the master; a K0 cell downloaded then, before any sample, is
     applied before the first one (activation at sample 0) and the loop's outputs are the spec's with the
     edit from the start, bit for bit (double build); the status reads 0 (the working page runs)."""
-    server = Server(tmp_path / "out", "--precision", "double", "--start", "daq", "--wait", "5")
+    server = Server(tmp_path / "out", "--precision", "double", "--start", "daq", "--wait", "30")
     objects = _objects(server.a2l)
     ds = load_sidecar(SIDECAR)
     side = json.loads(SIDECAR.read_text())
@@ -387,55 +387,15 @@ def _law_sidecar(folder: Path) -> Path:
     return folder / f"{NAME}.json"
 
 
-def test_the_optimal_feedforwards_law_is_served_read_only_and_runs(tmp_path):
-    """A map with the optimal feedforward's law (AJ_FF_LAW), double build: the A2L passes a2ltool --check
-    --strict; every law table uploaded from its A2L address is the sidecar's, bit for bit; a download
-    there is ERR_ACCESS_DENIED (the law is not calibratable); the law's state is measurable; the run's
-    outputs are the spec's LawLoop, bit for bit."""
-    from pyxcp.types import XcpResponseError
-
+def _law_spec_torque(ds, law_map) -> list:
+    """The spec's LawLoop (empc) with the law ``law_map`` run on the scenario: the torque of every sample."""
     from firmware_sim.ecu.law_loop import LawLoop
-
-    path = _law_sidecar(tmp_path / "law_map")
-    server = Server(tmp_path / "out", "--precision", "double", sidecar=path)
-    a2ltool = Path(sys.executable).with_name("a2ltool")
-    check = subprocess.run([str(a2ltool), str(server.a2l), "--check", "--strict"], capture_output=True, text=True)
-    assert check.returncode == 0 and "No problems found" in check.stdout, check.stdout + check.stderr
-    objects = _objects(server.a2l)
-    law = json.loads(path.read_text())["feedforward_law"]
-    tables = {f"{NAME}_ff_law_period": law["shuffle_period"]}
-    for fb in ("ff", "lqr", "empc"):
-        tables[f"{NAME}_ff_law_{fb}_slope"] = law[fb]["slope_factor"]
-        tables[f"{NAME}_ff_law_{fb}_taps"] = law[fb]["taps"]
-    with _master(server.port) as x:
-        x.connect()
-        for obj, values in tables.items():
-            values = np.asarray(values, dtype="<f8")
-            assert _upload(x, objects[obj][0], values.nbytes) == values.tobytes(), obj
-        with pytest.raises(XcpResponseError) as err:
-            x.shortDownload(objects[f"{NAME}_ff_law_empc_taps"][0], 0, bytes(8))
-        assert _error_code(err.value) == 0x24  # ERR_ACCESS_DENIED
-        # After the run (2 s from the CONNECT, paced in real time; the server lingers while connected):
-        # the law's state of the last sample, read at its A2L addresses.
-        time.sleep(DURATION + 1.0)
-        state = {m: _upload(x, objects[f"aj_example_ctx.{m}"][0], 8 if m == "law_out" else 4)
-                 for m in ("law_out", "law_class", "law_still")}
-        x.disconnect()
-    summary = server.summary()
-    assert summary["samples"] == round(DURATION / load_sidecar(path).config.controller.ts)
-    # Settled on the tip-in's request: the law's last output is the run's last d_ff, its class one of the
-    # three (not a reversal's), its rate limiter still for at least a window.
-    assert np.frombuffer(state["law_out"], "<f8")[0] == summary["trace"]["d_ff"][-1]
-    assert int.from_bytes(state["law_class"], "little") < 3
-    assert int.from_bytes(state["law_still"], "little") >= 12
-    assert summary["feedforward"] == "optimal" and summary["precision"] == "double"
-    ds = load_sidecar(path)
 
     class Law:
         controller = "empc"
 
         def __init__(self):
-            self.loop, self.torque = LawLoop(ds.tables("empc"), "empc", law_map=ds.feedforward_law), []
+            self.loop, self.torque = LawLoop(ds.tables("empc"), "empc", law_map=law_map), []
 
         def init(self, n, request, mass, gear):
             return self.loop.init(n, request, mass, gear)
@@ -448,7 +408,109 @@ def test_the_optimal_feedforwards_law_is_served_read_only_and_runs(tmp_path):
     spec = Law()
     scenario = _scenario()
     simulate(scenario, spec, scenario_plant(ds.config, scenario))
-    assert summary["trace"]["torque"] == spec.torque
+    return spec.torque
+
+
+def _download(x, address: int, data: bytes) -> None:
+    for at in range(0, len(data), 240):
+        x.shortDownload(address + at, 0, data[at:at + 240])
+
+
+def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
+    """A map with the optimal feedforward's law (AJ_FF_LAW), double build: the A2L passes a2ltool --check
+    --strict and describes the law's region as a memory segment of its size; every law table uploaded from
+    its A2L address is the sidecar's, bit for bit; a download of the law as it is is accepted, then one
+    of taps outside the ECU's band (AJ_B_FF_TAP) is refused by the loop's map rules (status 2, the loop
+    keeps the last good page, whose law is a copy the master's bytes do not reach); the law's state is
+    measurable; the run's outputs are the spec's LawLoop, bit for bit."""
+    from firmware_sim.sil.xcp_memory import law_size
+
+    path = _law_sidecar(tmp_path / "law_map")
+    server = Server(tmp_path / "out", "--precision", "double", sidecar=path)
+    a2ltool = Path(sys.executable).with_name("a2ltool")
+    check = subprocess.run([str(a2ltool), str(server.a2l), "--check", "--strict"], capture_output=True, text=True)
+    assert check.returncode == 0 and "No problems found" in check.stdout, check.stdout + check.stderr
+    objects = _objects(server.a2l)
+    law = json.loads(path.read_text())["feedforward_law"]
+    tables = {f"{NAME}_ff_law_period": law["shuffle_period"]}
+    for fb in ("ff", "lqr", "empc"):
+        tables[f"{NAME}_ff_law_{fb}_slope"] = law[fb]["slope_factor"]
+        tables[f"{NAME}_ff_law_{fb}_taps"] = law[fb]["taps"]
+    side = json.loads(path.read_text())
+    size = law_size(side, 8)
+    assert f"MEMORY_SEGMENT {NAME}_law " in server.a2l.read_text()
+    assert f"0x{0x400000:X} 0x{size:X} " in server.a2l.read_text()
+    with _master(server.port) as x:
+        x.connect()
+        # First (the run is 2 s from the CONNECT, one command answered per sample): the eMPC set's slopes
+        # downloaded as they are, a new page with the same law, accepted (the loop then runs on a copy of
+        # the working law region) ...
+        slopes = np.asarray(tables[f"{NAME}_ff_law_empc_slope"], dtype="<f8").tobytes()
+        _download(x, objects[f"{NAME}_ff_law_empc_slope"][0], slopes)
+        time.sleep(0.1)  # applied at a sample of its own
+        # ... then tap 0 of every class and point outside AJ_B_FF_TAP: refused, and never read by a sample
+        # (the loop reads its copy, not the bytes the master writes).
+        taps = np.array(tables[f"{NAME}_ff_law_empc_taps"], dtype="<f8")
+        taps[..., 0] = 2e3
+        _download(x, objects[f"{NAME}_ff_law_empc_taps"][0], taps.tobytes())
+        tables[f"{NAME}_ff_law_empc_taps"] = taps  # what the working page now holds
+        total = 0
+        for obj, values in tables.items():
+            values = np.asarray(values, dtype="<f8")
+            total += values.nbytes
+            assert _upload(x, objects[obj][0], values.nbytes) == values.tobytes(), obj
+        assert total == size
+        # After the run (2 s from the CONNECT, paced in real time; the server lingers while connected):
+        # the law's state of the last sample, read at its A2L addresses.
+        time.sleep(DURATION + 1.0)
+        state = {m: _upload(x, objects[f"aj_example_ctx.{m}"][0], 8 if m == "law_out" else 4)
+                 for m in ("law_out", "law_class", "law_still")}
+        status = _upload(x, objects[f"{NAME}_sil_cal_status"][0], 4)
+        x.disconnect()
+    summary = server.summary()
+    assert int.from_bytes(status, "little") == 2, summary["activations"]
+    # one activation per download command answered (a sample each): the slopes' accepted, then the taps' refused
+    accepted = [a["accepted"] for a in summary["activations"]]
+    n = accepted.index(False)
+    assert {a["page"] for a in summary["activations"]} == {"working"} and n > 0
+    assert accepted == [True] * n + [False] * (len(accepted) - n)
+    assert summary["samples"] == round(DURATION / load_sidecar(path).config.controller.ts)
+    # Settled on the tip-in's request: the law's last output is the run's last d_ff, its class one of the
+    # three (not a reversal's), its rate limiter still for at least a window.
+    assert np.frombuffer(state["law_out"], "<f8")[0] == summary["trace"]["d_ff"][-1]
+    assert int.from_bytes(state["law_class"], "little") < 3
+    assert int.from_bytes(state["law_still"], "little") >= 12
+    assert summary["feedforward"] == "optimal" and summary["precision"] == "double"
+    ds = load_sidecar(path)
+    assert summary["trace"]["torque"] == _law_spec_torque(ds, ds.feedforward_law)
+
+
+def test_an_edited_law_downloaded_before_the_run_runs_from_its_first_sample(tmp_path):
+    """The law is calibratable as the tables: the eMPC set's slope factors scaled by 0.8 and two taps of
+    every class moved by 0.01 (their sum kept), downloaded before the run (--start daq), are activated at
+    sample 0; the run's torque is the spec LawLoop's with the edited law, bit for bit, and not the
+    unedited law's."""
+    import copy
+
+    path = _law_sidecar(tmp_path / "law_map")
+    ds = load_sidecar(path)
+    law = copy.deepcopy(ds.feedforward_law)
+    law["empc"]["slope_factor"] = np.asarray(law["empc"]["slope_factor"]) * 0.8
+    taps = np.array(law["empc"]["taps"], dtype=float)
+    taps[..., 0] -= 0.01
+    taps[..., 1] += 0.01
+    law["empc"]["taps"] = taps
+    server = Server(tmp_path / "out", "--precision", "double", "--start", "daq", "--wait", "30", sidecar=path)
+    objects = _objects(server.a2l)
+    with _master(server.port) as x:
+        x.connect()
+        for key, obj in (("slope_factor", "slope"), ("taps", "taps")):
+            _download(x, objects[f"{NAME}_ff_law_empc_{obj}"][0], np.asarray(law["empc"][key], "<f8").tobytes())
+        x.disconnect()  # the master leaves without starting DAQ: the run starts now
+    summary = server.summary()
+    assert [(a["sample"], a["page"], a["accepted"]) for a in summary["activations"]] == [(0, "working", True)]
+    assert summary["trace"]["torque"] == _law_spec_torque(ds, law)
+    assert summary["trace"]["torque"] != _law_spec_torque(ds, ds.feedforward_law)
 
 
 

@@ -20,7 +20,7 @@ from calib.lash import APPROACH_LADDER
 from firmware_sim.evaluation.approach_design import resolve_approach
 from firmware_sim.evaluation.sim_checks import simulation_checks
 
-__all__ = ["VerifyRun", "verification", "release_gate", "DcmVerification", "verify_dcm", "GATE_SCENARIO",
+__all__ = ["VerifyRun", "verification", "release_gate", "DcmVerification", "verify_dcm", "law_edited", "GATE_SCENARIO",
            "designed_map"]
 
 #: The scenario of the release gate's batch simulation (``calib verify``'s default).
@@ -254,6 +254,12 @@ class DcmVerification:
         }
 
 
+def law_edited(changes, name: str) -> bool:
+    """A change (:class:`codegen.dcm_edit.CellChange`) is to a cell of the optimal feedforward's law
+    (``<name>_ff_law_*``)."""
+    return any(c.table.startswith(f"{name}_ff_law_") for c in changes)
+
+
 def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> DcmVerification:
     """Apply ``dcm_path`` to the map sidecar ``map_path`` and run every verify check.
 
@@ -288,9 +294,11 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> 
     except ValueError as exc:
         raise CalibError(str(exc)) from None
     # The law is fitted on the tables it runs with (an edited gain, observer or K_ff moves it): the
-    # edited map is verified, and imported, with its own.
-    dataset = replace(dataset, feedforward_law=_feedforward_law(dataset))
-    if dataset.feedforward_law is not None:
-        edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
+    # edited map is verified, and imported, with its own. An edited law cell keeps the law as edited
+    # (codegen.dcm_edit): the engineer's law is what is verified and imported, not refitted.
+    if not law_edited(changes, original["name"]):
+        dataset = replace(dataset, feedforward_law=_feedforward_law(dataset))
+        if dataset.feedforward_law is not None:
+            edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)
     return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])

@@ -4,8 +4,9 @@ Every sample, between two ``aj_step`` calls, the server answers every
 pending XCP command (``aj_xcp_udp_poll``: bounded, non-blocking), then
 applies what the commands asked of the loop:
 
-* a download to the working page, or ``SET_CAL_PAGE`` (ECU) to the working
-  page: the working page becomes a candidate map, activated by
+* a download to the working page (the calibration segment, or the optimal
+  feedforward's law region of a law build), or ``SET_CAL_PAGE`` (ECU) to the
+  working page: the working page becomes a candidate map, activated by
   ``aj_set_map`` only if it passes the loop's map rules and keeps the
   read-only objects (``ts``, the derived backlash scalars, the LQR gamma)
   of the reference; otherwise the loop keeps the last good page and the
@@ -29,7 +30,7 @@ import numpy as np
 from calib.controllers import map_kind
 from calib.map_record import POINT_LEN
 from calib.errors import ConfigError, ToolError
-from firmware_sim.ecu.c_binding import CLoop, INIT_ALLOW_UNVERIFIED
+from firmware_sim.ecu.c_binding import CLoop, FfLaw, INIT_ALLOW_UNVERIFIED
 from firmware_sim.sil.xcp_memory import (AXES_ADDRESS, CAL_ADDRESS, CAL_STATUS, EPK_ADDRESS, LAW_ADDRESS, MEAS_ADDRESS,
                                          XCP, CalLayout, law_region, status_address)
 
@@ -115,8 +116,11 @@ class XcpServer:
 
             data, self.law_offsets = law_region(maps["empc"].name.decode(), maps, real, n_cells,
                                                 len(CLASS_BOUNDS) + 1, library.law_taps)
+            # Calibratable as the tables: a working copy the master writes, the generated law as reference.
+            self.law_reference = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
             self.law = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
-            regions.append(Region(LAW_ADDRESS, len(self.law), None, ctypes.addressof(self.law), 0))
+            regions.append(Region(LAW_ADDRESS, len(self.law), ctypes.addressof(self.law),
+                                  ctypes.addressof(self.law_reference), WRITABLE))
         self.regions = (Region * len(regions))(*regions)
         self._slave_buf = ctypes.create_string_buffer(lib.aj_xcp_sizeof())
         self.slave = Slave.from_buffer(self._slave_buf)  # the fields Python reads, at the start of aj_xcp_t
@@ -214,6 +218,11 @@ class XcpLoop:
         # page is built in the other (double buffering).
         self.maps = [lib.Map() for _ in range(2)]  # filled from the reference by _candidate
         self.records = [(lib.real * (n * POINT_LEN))() for _ in range(2)]
+        # A law build: each map's law, and the copy of the working law region it points at (the master
+        # writes the region itself, which no sample reads).
+        self.laws = [FfLaw() for _ in range(2)]
+        law = getattr(server, "law", None)
+        self.law_copies = [(ctypes.c_uint8 * len(law))() for _ in range(2)] if law is not None else None
         self.next = 0
         self.status = "working"  # the working page starts as a copy of the reference
         self.activations: list[Activation] = []
@@ -242,6 +251,18 @@ class XcpLoop:
         for e in range(len(m.tables)):
             m.tables[e] = ctypes.cast(ctypes.addressof(page) + layout.table_offset(self.kind, e), real_p)
         m.points = ctypes.cast(self.records[self.next], real_p)
+        if self.law_copies is not None:
+            # The map kind's law (set 0 the feedforward alone's, set 1 the kind's feedback's), from a copy
+            # of the working law region; aj_set_map checks its bands as aj_init does.
+            copy = self.law_copies[self.next]
+            ctypes.memmove(copy, self.server.law, len(copy))
+            at = {obj.rsplit("_ff_law_", 1)[1]: ctypes.addressof(copy) + off
+                  for obj, off in self.server.law_offsets.items()}
+            law = self.laws[self.next]
+            law.period = at["period"]
+            for k, fb in enumerate(("ff", self.kind)):
+                law.slope[k], law.taps[k] = at[f"{fb}_slope"], at[f"{fb}_taps"]
+            m.ff_law = ctypes.addressof(law)
         return m, ""
 
     def _apply(self, contexts) -> None:

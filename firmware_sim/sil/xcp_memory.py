@@ -18,7 +18,9 @@ address                   region         bytes
 :data:`LAW_ADDRESS`       law            a map with the optimal feedforward's law only
                                          (``AJ_FF_LAW``): the shuffle period, then per
                                          feedback set (ff, lqr, empc) the slope factors
-                                         and the taps, as the C tables (read-only)
+                                         and the taps, as the C tables; page 0 a
+                                         working copy (writable), page 1 the generated
+                                         law (const), switched with segment 0
 ========================  =============  =================================================
 
 The A2L of the running build is the map's A2L (:func:`codegen.a2l.a2l_text`)
@@ -53,7 +55,7 @@ def xcp_constants() -> dict[str, int]:
 XCP = xcp_constants()
 
 __all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "LAW_ADDRESS", "CAL_STATUS", "CalLayout",
-           "law_region", "sil_a2l"]
+           "law_region", "law_size", "sil_a2l"]
 
 EPK_ADDRESS = 0x0001_0000
 CAL_ADDRESS = 0x0010_0000
@@ -174,6 +176,16 @@ def law_region(name: str, maps: dict, real, n_cells: int, classes: int, taps: in
     return b"".join(data for _, data in parts), offsets
 
 
+def law_size(plain: dict, real_size: int) -> int:
+    """Bytes of the law region of the map ``plain`` (a sidecar with ``feedforward_law``): the period,
+    then per feedback set the slope factors and the taps (:func:`law_region`)."""
+    law = plain["feedforward_law"]
+    n_cells = len(plain["axes"]["mass"]) * len(plain["axes"]["gear_ratio"])
+    classes = len(law["class_bounds"]) + 1
+    taps = len(law["ff"]["taps"][0][0][0])
+    return real_size * n_cells * (1 + 3 * classes * (1 + taps))
+
+
 def _field_offset(struct, member: str) -> int:
     m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", member)
     field = getattr(struct, m.group(1))
@@ -263,6 +275,13 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
                "          /end SEGMENT\n"
                "        /end IF_DATA\n"
                "      /end MEMORY_SEGMENT\n")
+    if law_offsets:
+        # The law's region: calibration memory too, switched with segment 0's page by the slave (its
+        # SET_CAL_PAGE acts on every region), so it carries no page description of its own.
+        size = law_size(plain, layout.real_size)
+        segment += (f"      /begin MEMORY_SEGMENT {name}_law \"optimal feedforward's law: working copy, on the "
+                    f"reference page the generated law (follows segment 0's page)\" DATA RAM INTERN "
+                    f"0x{LAW_ADDRESS:X} 0x{size:X} -1 -1 -1 -1 -1\n      /end MEMORY_SEGMENT\n")
     # The one event channel: the loop's sample, its cycle in ms (time unit 6).
     event_cycle = max(1, int(round(float(plain["scalars"]["ts"]) * 1e3)))
     if_data = ("    /begin IF_DATA XCP\n"
