@@ -20,7 +20,8 @@ def register(sub) -> None:
         "loopback address: a master (INCA, CANape, pyxcp) reads the EPK, uploads and downloads calibration "
         "data and switches between the RAM working page and the reference page while it runs. Writes "
         "OUTDIR/<name>_sil.a2l (this build's XCP addresses, IF_DATA XCP) before serving, and OUTDIR/sil.json "
-        "and OUTDIR/<controller>.csv at the end.",
+        "and OUTDIR/<controller>.csv at the end (<controller>_optimal.csv for a map with the optimal "
+        "feedforward's law, which the loop then runs).",
     )
     p.add_argument("map", metavar="MAP.json", help="map sidecar written by calib sweep or calib import-dcm")
     p.add_argument("--xcp", required=True, metavar="127.0.0.1:PORT",
@@ -96,11 +97,12 @@ def run(args) -> int:
     # Every file the run will write, checked before the A2L is written or the port bound: a file of the
     # user's of one of these names stops the run with nothing written (not after the scenario ran).
     outdir = check_output_dir(outdir)
+    from firmware_sim.sil.run import csv_name, run_sil
+
     foreign = foreign_files(outdir, {f"{dataset.name}_sil.a2l": None, "sil.json": None,
-                                     f"{args.controller}.csv": None})
+                                     csv_name(dataset, args.controller): None})
     if foreign:
         raise CalibError(foreign)
-    from firmware_sim.sil.run import run_sil
 
     def announce(port_, a2l_path):
         print(f"calib sil: serving XCP on UDP {host}:{port_}; A2L {a2l_path}", flush=True)

@@ -121,7 +121,9 @@ CASES = {
     "import-dcm": (["import-dcm", str(DCM), "--map", str(MAP), "--vehicles", "1", "-o", "OUT"], "sweep thesis_van",
                    {"thesis_van.json", "thesis_van.dcm", "CMakeLists.txt"},
                    {"thesis_van_gamma.png": b"an earlier sweep --plot"}),
-    "report": (["report", str(MAP), "--vehicles", "1", "-o", "OUT"], "report", {"report.html"}, {}),
+    # the short scenario: the rule is where the command writes, not what its responses are
+    "report": (["report", str(MAP), "--scenario", "SHORT", "--vehicles", "1", "-o", "OUT"], "report",
+               {"report.html"}, {}),
     "identify": (["identify", "TRACE", "-o", "OUT"], "identify",
                  {"vehicle.yaml", "identify.json", "fit_01_reversal_out_2.00s.png"},
                  {"fit_03_tip_in_9.00s.png": b"an earlier run with a third event"}),
@@ -162,10 +164,10 @@ def test_second_simulate_removes_only_its_own_stale_files(capsys, tmp_path, shor
     assert {n: after[n] for n in kept} == kept
 
 
-def test_campaign_leaves_foreign_files_alone_and_removes_its_own_stale_ones(capsys, tmp_path):
+def test_campaign_leaves_foreign_files_alone_and_removes_its_own_stale_ones(capsys, tmp_path, short_scenario):
     out = tmp_path / "out"
     kept, other = prefill(out, "campaign", {})
-    common = ["campaign", MAP, "--scenario", "tip_in_80", "--workers", "1", "-o", out]
+    common = ["campaign", MAP, "--scenario", short_scenario, "--workers", "1", "-o", out]
     code, _, err = run_cli(capsys, *common, "--vehicles", "2")
     assert code == 0, err
     first = snapshot(out)

@@ -481,6 +481,7 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
     assert int.from_bytes(state["law_class"], "little") < 3
     assert int.from_bytes(state["law_still"], "little") >= 12
     assert summary["feedforward"] == "optimal" and summary["precision"] == "double"
+    assert (tmp_path / "out" / "empc_optimal.csv").is_file() and not (tmp_path / "out" / "empc.csv").exists()
     ds = load_sidecar(path)
     assert summary["trace"]["torque"] == _law_spec_torque(ds, ds.feedforward_law)
 

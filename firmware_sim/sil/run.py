@@ -15,7 +15,7 @@ from firmware_sim.outputs.run_files import timeseries_csv
 from firmware_sim.sil.server import XcpLoop, XcpServer
 from firmware_sim.sil.xcp_memory import sil_a2l
 
-__all__ = ["run_sil"]
+__all__ = ["run_sil", "csv_name"]
 
 
 def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str = "empc", precision: str = "float",
@@ -90,8 +90,15 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
                "connected": connected, "activations": [a.as_dict() for a in loop.activations],
                "trace": _trace(result)}
     write_files_atomic(outdir, {"sil.json": (json.dumps(summary, indent=1) + "\n").encode("utf-8"),
-                                f"{controller}.csv": timeseries_csv(result)}, run="sil")
+                                csv_name(dataset, controller): timeseries_csv(result)}, run="sil")
     return summary
+
+
+def csv_name(dataset, controller: str) -> str:
+    """The run's time-series file: ``<controller>.csv``, or ``<controller>_optimal.csv`` when the map
+    holds the optimal feedforward's law (the loop runs it in place of the rate limiter: the name
+    ``calib simulate --feedforward optimal`` gives the same run)."""
+    return f"{controller}_optimal.csv" if dataset.feedforward_law is not None else f"{controller}.csv"
 
 
 def _trace(result) -> dict:
