@@ -35,7 +35,7 @@ from calib.feedforward_ocp import Drivetrain, EcuLaw
 from calib.sidecar_values import checked_array
 
 __all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "RUNS_LAW", "EDITED_TAP_SUM_TOL", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
-           "parse_law_map", "map_point_laws", "law_map_summary"]
+           "parse_law_map", "map_point_laws", "law_map_summary", "edited_points"]
 
 #: Sidecar key of the law (present only in maps of ``feedforward.kind: optimal``).
 LAW_KEY = "feedforward_law"
@@ -249,17 +249,26 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
         kept = np.isin(arrs["status"], RUNS_LAW)
         rl = rate_limiter_law()
         if not (np.all(arrs["slope_factor"][~kept] == rl.slope) and np.all(arrs["taps"][~kept] == rl.taps)):
-            raise ValueError(f"{source}: {where}.{fb}: a class whose status is not 0 must hold the rate limiter "
-                             "(slope_factor 1, taps [1, 0, ...])")
+            raise ValueError(f"{source}: {where}.{fb}: a class whose status is 1, 2 or 3 must hold the rate "
+                             "limiter (slope_factor 1, taps [1, 0, ...])")
         partial = np.cumsum(arrs["taps"][kept], axis=-1)[..., :-1]
+        slack = np.where(arrs["status"][kept] == 4, EDITED_TAP_SUM_TOL, 1e-9)[..., None]
         lo, hi = STEP_RESPONSE
-        if not np.all((partial >= lo - 1e-9) & (partial <= hi + 1e-9)):
+        if not np.all((partial >= lo - slack) & (partial <= hi + slack)):
             raise ValueError(f"{source}: {where}.{fb}.taps: the filter's step response (the taps' partial sums) "
                              f"must stay within [{lo:g}, {hi:g}]")
         if tb is not None and not np.all(np.abs(arrs["taps"][kept]) <= tb * (1 + 1e-9)):
             raise ValueError(f"{source}: {where}.{fb}.taps: a tap exceeds tap_bound {tb:g}")
         out[fb] = arrs
     return out
+
+
+def edited_points(law: dict) -> list:
+    """Grid points ``(i, j)`` where a class of any feedback holds an edited law (status 4), in order."""
+    st = np.zeros(np.asarray(law["shuffle_period"]).shape, dtype=bool)
+    for fb in FEEDBACKS:
+        st |= np.any(np.asarray(law[fb]["status"]) == 4, axis=-1)
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(st))]
 
 
 def map_point_laws(law: dict, controller: str, i: int, j: int):
@@ -287,6 +296,8 @@ def law_map_summary(law: dict) -> list[str]:
                    f"worst {worst.max():.3f}")
         else:
             fig = "every class keeps the rate limiter"
+        if edited and not kept.any():
+            fig = "no fitted law left (the edited ones are the gate's to verify)"
         lines.append(f"{fb}: law kept in {int(kept.sum())} of {st.size} classes"
                      + (f", edited in {edited}" if edited else "")
                      + (f" (rate limiter: {counts})" if counts else "") + f"; {fig}")

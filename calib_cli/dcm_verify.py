@@ -68,6 +68,10 @@ def print_result(result: DcmVerification) -> None:
     from calib_cli.verify_common import check_table
 
     print(changes_text(result.changes))
+    if result.law is not None:
+        print(f"feedforward law: {result.law}" + (
+            " (an engineer's edit, now or in an earlier import: not refitted on the edited tables; the gate's "
+            "law checks run every edited grid point)" if result.law == "kept as edited" else " on the edited tables"))
     print()
     print(check_table(result.checks))
     w = worst_check(result.checks)

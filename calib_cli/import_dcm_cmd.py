@@ -74,7 +74,8 @@ def imported_map(result, dcm_name: str):
             "changes": [c.as_dict() for c in result.changes],
         },
     }
-    # result.edited holds the law fitted on the edited tables (verify_dcm), which its checks verified.
+    # result.edited holds the law its checks verified (verify_dcm): refitted on the edited tables, or
+    # kept as the engineer edited it.
     return MapDataset.from_dict(side, config, dcm_name)
 
 

@@ -221,8 +221,10 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
 
     Each edited value must lie in its object's band (``aj_loop.h`` ``AJ_B_FF_*``); the taps of every
     edited class must still sum to 1 within :data:`calib.feedforward_map.EDITED_TAP_SUM_TOL` (a law's
-    steady state is the request: edit two taps, not one) and keep the filter's step response in its
-    band; then the whole law must pass the sidecar's rules (:func:`calib.feedforward_map.parse_law_map`).
+    steady state is the request: edit two taps, not one) and keep the filter's step response (the taps'
+    partial sums) in its band to the same precision; then the whole law must pass the sidecar's rules
+    (:func:`calib.feedforward_map.parse_law_map`). An edited period moves the class bounds of every
+    class at its point: all of them get status 4.
 
     Raises
     ------
@@ -230,7 +232,7 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
         One line naming the block, the cell and the rule.
     """
     from calib.feedforward_law import STEP_RESPONSE
-    from calib.feedforward_map import EDITED_TAP_SUM_TOL, parse_law_map
+    from calib.feedforward_map import EDITED_TAP_SUM_TOL, FEEDBACKS, parse_law_map
     from calib.map_bands import LAW_BANDS
 
     name = edited["name"]
@@ -249,7 +251,11 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
             if not lo <= value <= hi:
                 raise DcmError(f"{at}: {value:.9g} is outside [{lo:g}, {hi:g}] (the ECU's band, {macro})")
             if kind == "period":
+                # The period sets the class bounds of every class at the point: each one is edited.
                 law["shuffle_period"][a][b] = value
+                for fb in FEEDBACKS:
+                    for k in range(len(law[fb]["status"][a][b])):
+                        law[fb]["status"][a][b][k] = 4
             else:
                 fb, k = parts[2], int(parts[4][1:])
                 arr = law[fb]
@@ -269,9 +275,11 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
             raise DcmError(f"{source}: {at}: the taps of class {k} sum to {float(taps.sum()):.9g}; they must sum to 1 "
                            f"(within {EDITED_TAP_SUM_TOL:g}: the law settles at the request; change another tap too)")
         partial = np.cumsum(taps)[:-1]
-        if not np.all((partial >= lo - 1e-9) & (partial <= hi + 1e-9)):
-            raise DcmError(f"{source}: {at}: the filter's step response (the taps' partial sums) leaves "
-                           f"[{lo:g}, {hi:g}]")
+        out = ~((partial >= lo - EDITED_TAP_SUM_TOL) & (partial <= hi + EDITED_TAP_SUM_TOL))
+        if out.any():
+            n = int(np.argmax(out))
+            raise DcmError(f"{source}: {at}: the filter's step response leaves [{lo:g}, {hi:g}]: the sum of taps "
+                           f"00 .. {n:02d} is {float(partial[n]):.9g}")
     try:
         parse_law_map(law, (len(mass), len(gear)), source)
     except ValueError as exc:

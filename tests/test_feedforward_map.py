@@ -144,7 +144,7 @@ def _corrupt(law, path, value):
     (("ff", "taps", 1, 1, 0), [1001.0, -1000.0] + [0.0] * (TAPS - 2), "feedforward_law.ff.taps: every tap must be "
                                                                         "within [-1000, 1000]"),
     # a class that keeps the rate limiter must hold it
-    (("ff", "status", 1, 1, 0), 1, "feedforward_law.ff: a class whose status is not 0 must hold the rate limiter"),
+    (("ff", "status", 1, 1, 0), 1, "feedforward_law.ff: a class whose status is 1, 2 or 3 must hold the rate limiter"),
     # a kept law's step response within STEP_RESPONSE, and its taps within tap_bound
     (("ff", "taps", 1, 1, 0), None, "feedforward_law.ff.taps: the filter's step response"),
     (("tap_bound",), 0.2, "feedforward_law.ff.taps: a tap exceeds tap_bound 0.2"),
@@ -398,7 +398,8 @@ def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_
     period, each set's slope factor per class and each tap per class: 118 objects), the law's float32.
     An edit that breaks a class's tap sum, or leaves the ECU's band, is refused (exit 2, one line naming
     the object, the cell and the rule, nothing written); an edit of two taps that keeps the sum is
-    imported as edited (not refitted): those cells and status 4 (edited), everything else the map's."""
+    imported as edited (not refitted): those cells and status 4 (edited), everything else the map's; the
+    gate runs the edited interior point's law, and a later import keeps the edit."""
     from codegen.cdfx import parse_cdfx
     from codegen.dcm import law_tables, parse_dcm
 
@@ -432,22 +433,38 @@ def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_
             code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "-o", tmp_path / ext)
             assert code == 2 and all(n in err for n in named) and "mass 1650 kg, gear 7.5" in err, err
             assert err.count("\n") == 1 and not (tmp_path / ext).exists()
-    # two taps of the lqr set, class 2, moved by 0.125 with the sum kept: imported as edited
-    text = (folder / "opt_van.dcm").read_text()
-    text = edit(edit(text, "opt_van_ff_law_lqr_tap_c2_05", f"{t5 - 0.125:.9g}"),
-                "opt_van_ff_law_lqr_tap_c2_06", f"{t6 + 0.125:.9g}")
+    # Two taps of the lqr set, class 2, at grid point (1, 0) (1800 kg, 7.5: not one the gate runs unless
+    # edited, it is neither a corner nor the nominal point) moved by 0.125 with the sum kept
+    # (the file a tool exports with the two cells changed): verified and imported as edited.
+    from codegen.dcm import dcm_text
+    from firmware_sim.evaluation.map_checks import law_edited
+
+    edited_side = json.loads(json.dumps(side))
+    taps = edited_side["feedforward_law"]["lqr"]["taps"][1][0][2]
+    new5, new6 = (float(np.float32(np.float32(taps[j]) + dv)) for j, dv in ((5, 0.125), (6, -0.125)))
+    taps[5], taps[6] = new5, new6
     path = tmp_path / "edited.dcm"
-    path.write_text(text)
+    path.write_text(dcm_text(edited_side, side["hash"]))
+    code, out, err = run_cli(capsys, "verify", path, "--map", folder / "opt_van.json", "--vehicles", "2", "--json",
+                             "-o", tmp_path / "v")
+    assert code == 0, err
+    rep = json.loads((tmp_path / "v" / "verify.json").read_text())
+    assert rep["feedforward_law"] == "kept as edited"
+    assert {c["table"] for c in rep["changes"]} == {"opt_van_ff_law_lqr_tap_c2_05", "opt_van_ff_law_lqr_tap_c2_06"}
+    point = [side["axes"]["mass"][1], side["axes"]["gear_ratio"][0]]
+    assert point in rep["simulation"]["feedforward_law"]["points"]  # the gate ran the edited point's law
     code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "--vehicles", "2",
                              "-o", tmp_path / "imp")
     assert code == 0, err
-    assert "opt_van_ff_law_lqr_tap_c2_05: 1 cell" in out and "opt_van_ff_law_lqr_tap_c2_06: 1 cell" in out, out
-    got = json.loads((tmp_path / "imp" / "opt_van.json").read_text())["feedforward_law"]
+    assert "feedforward law: kept as edited" in out, out
+    got = json.loads((tmp_path / "imp" / "opt_van.json").read_text())
     want = json.loads(json.dumps(law))
-    want["lqr"]["taps"][0][0][2][5] = float(f"{t5 - 0.125:.9g}")
-    want["lqr"]["taps"][0][0][2][6] = float(f"{t6 + 0.125:.9g}")
-    want["lqr"]["status"][0][0][2] = 4
-    assert got == want
+    # the cells as the file says them (its float32 text, read as float64)
+    want["lqr"]["taps"][1][0][2][5], want["lqr"]["taps"][1][0][2][6] = (float(f"{np.float32(v):.9g}") for v in (new5, new6))
+    want["lqr"]["status"][1][0][2] = 4
+    assert got["feedforward_law"] == want
+    # Imported again from its own DCM, with nothing changed (or a gain edited): the edit stays, not refitted.
+    assert law_edited([], got) and not law_edited([], side)
 
 
 def test_a_campaign_on_an_optimal_map_runs_its_law(optimal_map, capsys, tmp_path):
@@ -541,3 +558,64 @@ def test_report_runs_the_maps_law_beside_the_rate_limiter(optimal_map, capsys, t
     assert json.loads(json.dumps(metrics["ff_optimal"])) == ran
     code, _, err = run_cli(capsys, "report", folder / "opt_van.json", "--vehicles", "0", "-o", tmp_path / "r")
     assert code == 2 and "calib: note:" not in err, err
+
+
+def test_edits_within_float32_precision_of_the_law_rules_and_a_period_edit(optimal_map, tmp_path):
+    """Found by a user check: the fitted laws have partial sums exactly on the step-response band's edge,
+    so two taps moved by a float32 tool (the sum kept to its precision) left the band by 1e-8 and were
+    refused; the band now has the same float32 slack as the sum. An edited period moves the class bounds
+    of its point: every class there, of every feedback, gets status 4, and no other."""
+    from calib.feedforward_law import STEP_RESPONSE
+    from codegen.dcm import dcm_text
+    from codegen.dcm_edit import read_dcm_edits
+
+    _, folder, side, _ = optimal_map
+    law = side["feedforward_law"]
+    found = None
+    for fb in ("ff", "lqr", "empc"):
+        for (i, j, k), st in np.ndenumerate(np.asarray(law[fb]["status"])):
+            partial = np.cumsum(law[fb]["taps"][i][j][k])[:-1]
+            edge = np.nonzero(np.isclose(partial, STEP_RESPONSE[0], rtol=0, atol=1e-12)
+                              | np.isclose(partial, STEP_RESPONSE[1], rtol=0, atol=1e-12))[0]
+            room = [n for n in range(int(edge[-1]) if edge.size else 0)
+                    if STEP_RESPONSE[0] + 0.1 < partial[n] < STEP_RESPONSE[1] - 0.1]
+            if st == 0 and room:
+                found = (fb, i, j, k, room[0], int(edge[-1]))
+                break
+        if found:
+            break
+    assert found, "no fitted class with a partial sum on the band's edge and room before it"
+    fb, i, j, k, n, e = found
+    edited = json.loads(json.dumps(side))
+    taps = edited["feedforward_law"][fb]["taps"][i][j][k]
+    outward = -1.0 if np.isclose(np.cumsum(taps)[e], STEP_RESPONSE[0], rtol=0, atol=1e-12) else 1.0
+
+    def text(v):  # a value in a tool's float32 cell, as the DCM then says it
+        return float(f"{np.float32(v):.9g}")
+
+    # two taps moved by 0.02, the sum kept to what an engineer types (2e-7 off, outwards: the partial sum
+    # on the edge leaves the band by about that, within float32's precision of the sum: the user check's case)
+    for delta in np.linspace(0.02, 0.03, 200):
+        a = text(taps[n] + delta)
+        b = text(taps[n] + taps[n + 1] - a + outward * 2e-7)
+        if 2e-9 < outward * ((a + b) - (taps[n] + taps[n + 1])) < 5e-7:
+            break
+    else:
+        raise AssertionError("no float32 pair moves the edge outwards")
+    taps[n], taps[n + 1] = a, b
+    assert outward * (np.cumsum(taps)[e] - STEP_RESPONSE[(outward > 0) * 1]) > 0  # outside by float32 rounding
+    dcm = tmp_path / "taps.dcm"
+    dcm.write_text(dcm_text(edited, side["hash"]))
+    got, changes = read_dcm_edits(dcm, side)
+    assert len(changes) == 2 and got["feedforward_law"][fb]["status"][i][j][k] == 4
+    # the period at (1, 0): every class there edited, nothing else
+    edited = json.loads(json.dumps(side))
+    edited["feedforward_law"]["shuffle_period"][1][0] = 0.25
+    dcm.write_text(dcm_text(edited, side["hash"]))
+    got, changes = read_dcm_edits(dcm, side)
+    assert [c.table for c in changes] == ["opt_van_ff_law_period"]
+    for f in ("ff", "lqr", "empc"):
+        st = np.asarray(got["feedforward_law"][f]["status"])
+        assert (st[1, 0] == 4).all() and (np.delete(st.reshape(-1, st.shape[-1]), 2, axis=0) ==
+                                          np.delete(np.asarray(law[f]["status"]).reshape(-1, st.shape[-1]), 2,
+                                                    axis=0)).all()

@@ -420,9 +420,9 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
     """A map with the optimal feedforward's law (AJ_FF_LAW), double build: the A2L passes a2ltool --check
     --strict and describes the law's region as a memory segment of its size; every law table uploaded from
     its A2L address is the sidecar's, bit for bit; a download of the law as it is is accepted, then one
-    of taps outside the ECU's band (AJ_B_FF_TAP) is refused by the loop's map rules (status 2, the loop
-    keeps the last good page, whose law is a copy the master's bytes do not reach); the law's state is
-    measurable; the run's outputs are the spec's LawLoop, bit for bit."""
+    of taps that no longer sum to 1 is refused (status 2, the loop keeps the last good page, whose law
+    is a copy the master's bytes do not reach); the law's state is measurable; the run's outputs are the
+    spec's LawLoop, bit for bit."""
     from firmware_sim.sil.xcp_memory import law_size
 
     path = _law_sidecar(tmp_path / "law_map")
@@ -448,10 +448,11 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
         slopes = np.asarray(tables[f"{NAME}_ff_law_empc_slope"], dtype="<f8").tobytes()
         _download(x, objects[f"{NAME}_ff_law_empc_slope"][0], slopes)
         time.sleep(0.1)  # applied at a sample of its own
-        # ... then tap 0 of every class and point outside AJ_B_FF_TAP: refused, and never read by a sample
-        # (the loop reads its copy, not the bytes the master writes).
+        # ... then tap 3 of every class and point 0.5 up (in AJ_B_FF_TAP, so aj_set_map would take it, but
+        # the taps no longer sum to 1): refused, and never read by a sample (the loop reads its copy, not
+        # the bytes the master writes).
         taps = np.array(tables[f"{NAME}_ff_law_empc_taps"], dtype="<f8")
-        taps[..., 0] = 2e3
+        taps[..., 3] += 0.5
         _download(x, objects[f"{NAME}_ff_law_empc_taps"][0], taps.tobytes())
         tables[f"{NAME}_ff_law_empc_taps"] = taps  # what the working page now holds
         total = 0
@@ -474,6 +475,7 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
     n = accepted.index(False)
     assert {a["page"] for a in summary["activations"]} == {"working"} and n > 0
     assert accepted == [True] * n + [False] * (len(accepted) - n)
+    assert "the law's empc taps of class 0 at grid point 0 sum to 1.5" in summary["activations"][n]["reason"]
     assert summary["samples"] == round(DURATION / load_sidecar(path).config.controller.ts)
     # Settled on the tip-in's request: the law's last output is the run's last d_ff, its class one of the
     # three (not a reversal's), its rate limiter still for at least a window.

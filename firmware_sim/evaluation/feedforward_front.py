@@ -238,8 +238,9 @@ def fitted_law_loop(config, dataset, controller: str, mass: float, gear: float) 
         laws, period = map_point_laws(dataset.feedforward_law, controller, i, j)
         arr = dataset.feedforward_law[fb]
         status = [int(st) for st in arr["status"][i, j]]
-        # Status 2 and 3: no law was fitted or none was tried on a held-out step (the map holds 1 there).
-        figures = [{"status": st, "held_out_jerk_ratio": None if st in (2, 3) else
+        # Status 2 and 3: no law was fitted or none was tried on a held-out step (the map holds 1 there);
+        # 4: edited in a calibration tool, the map's figures are of a fit that no longer runs.
+        figures = [{"status": st, "held_out_jerk_ratio": None if st in (2, 3, 4) else
                     {"median": float(arr["held_out_jerk_ratio_median"][i, j, k]),
                      "max": float(arr["held_out_jerk_ratio_max"][i, j, k])}}
                    for k, st in enumerate(status)]

@@ -10,7 +10,7 @@ EDITED.dcm`` and ``calib report`` all call :func:`verification`.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -223,6 +223,10 @@ class DcmVerification:
     checks : list of Check
     simulation : dict
         Summary of the batch simulation (as in ``verify.json``).
+    law : str or None
+        What happened to the optimal feedforward's law (a map with one): ``"refitted"`` on the edited
+        tables, or ``"kept as edited"`` (a law cell was edited, now or in a parent import); None
+        without a law.
     """
 
     config: object
@@ -231,6 +235,7 @@ class DcmVerification:
     changes: list
     checks: list
     simulation: dict
+    law: Optional[str] = None
 
     @property
     def passed(self) -> bool:
@@ -245,6 +250,7 @@ class DcmVerification:
             "source": str(source), "name": self.original["name"], "map_hash": self.original["hash"],
             "passed": self.passed,
             "changes": [c.as_dict() for c in self.changes],
+            **({"feedforward_law": self.law} if self.law is not None else {}),
             "worst_check": worst_check(self.checks).name,
             "checks": [c.as_dict() for c in self.checks],
             "robustness_box": {"mass_fraction": ver.robust_mass_fraction,
@@ -254,10 +260,16 @@ class DcmVerification:
         }
 
 
-def law_edited(changes, name: str) -> bool:
-    """A change (:class:`codegen.dcm_edit.CellChange`) is to a cell of the optimal feedforward's law
-    (``<name>_ff_law_*``)."""
-    return any(c.table.startswith(f"{name}_ff_law_") for c in changes)
+def law_edited(changes, plain: dict) -> bool:
+    """The map's optimal feedforward law holds an engineer's edit: a change
+    (:class:`codegen.dcm_edit.CellChange`) is to a law cell (``<name>_ff_law_*``), or the map
+    ``plain`` (the parent) already holds an edited class (status 4, from an earlier import)."""
+    from calib.feedforward_map import edited_points
+
+    law = plain.get("feedforward_law")
+    if law is None:
+        return False
+    return any(c.table.startswith(f"{plain['name']}_ff_law_") for c in changes) or bool(edited_points(law))
 
 
 def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> DcmVerification:
@@ -294,11 +306,14 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> 
     except ValueError as exc:
         raise CalibError(str(exc)) from None
     # The law is fitted on the tables it runs with (an edited gain, observer or K_ff moves it): the
-    # edited map is verified, and imported, with its own. An edited law cell keeps the law as edited
-    # (codegen.dcm_edit): the engineer's law is what is verified and imported, not refitted.
-    if not law_edited(changes, original["name"]):
+    # edited map is verified, and imported, with its own. A law that holds an engineer's edit (now or
+    # from an earlier import: codegen.dcm_edit) is kept as edited, never refitted over it.
+    law = None
+    if original.get("feedforward_law") is not None:
+        law = "kept as edited" if law_edited(changes, original) else "refitted"
+    if law == "refitted":
         dataset = replace(dataset, feedforward_law=_feedforward_law(dataset))
         if dataset.feedforward_law is not None:
             edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)
-    return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"])
+    return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"], law)

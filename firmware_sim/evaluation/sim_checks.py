@@ -443,7 +443,8 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
     """The robust checks of the map's optimal-feedforward law (``feedforward_law``).
 
     At every point of :func:`lash_points` (the grid's corners and the nominal
-    point), on the 16 corners of the verification box there
+    point) and every grid point holding an edited class (status 4: an engineer's
+    edit, :func:`calib.feedforward_map.edited_points`), on the 16 corners of the verification box there
     (:func:`box_corner_factors`: mass, stiffness, damping, backlash), every
     event of ``scenario`` (:func:`event_parts`) and two in-contact steps of
     every request class of that point's law (:func:`class_parts`) run under
@@ -452,7 +453,7 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
     (:class:`~firmware_sim.ecu.law_loop.LawLoop`), the ECU told the point's
     mass and gear ratio, with the config's sensors. The other grid points'
     laws are held to their held-out steps on the model and to the box's
-    corners by the fit (:mod:`calib.feedforward_map`), not run here. Checks,
+    corners by the fit (:mod:`calib.feedforward_map`), not run here (unless edited). Checks,
     over every controller, point, corner and step:
 
     ``sim_ff_law_jerk_ratio``
@@ -471,7 +472,7 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
         The runs' description, and per check its worst case with controller,
         step and vehicle.
     """
-    from calib.feedforward_map import map_point_laws, nearest_grid_index
+    from calib.feedforward_map import edited_points, map_point_laws, nearest_grid_index
     from firmware_sim.ecu.law_loop import LawLoop
 
     ver, veh = config.verification, config.vehicle
@@ -479,6 +480,11 @@ def ff_law_checks(config: Config, dataset: MapDataset, scenario: Scenario, hz: f
     corners = box_corner_factors(config)
     nc = len(corners)
     index = [nearest_grid_index(dataset, m, g) for m, g in points]
+    # A point whose law an engineer edited is not held by the fit: it runs here too.
+    for i, j in edited_points(dataset.feedforward_law):
+        if (i, j) not in index:
+            index.append((i, j))
+            points.append((float(dataset.mass_axis[i]), float(dataset.gear_axis[j])))
     events = event_parts(scenario)
     cases = [(p, part) for p, (i, j) in enumerate(index) for part in events + class_parts(config, dataset, scenario, i, j)]
     worst = {name: (-np.inf, None) for name in FF_LAW_CHECKS}

@@ -32,7 +32,7 @@ from calib.map_record import POINT_LEN
 from calib.errors import ConfigError, ToolError
 from firmware_sim.ecu.c_binding import CLoop, FfLaw, INIT_ALLOW_UNVERIFIED
 from firmware_sim.sil.xcp_memory import (AXES_ADDRESS, CAL_ADDRESS, CAL_STATUS, EPK_ADDRESS, LAW_ADDRESS, MEAS_ADDRESS,
-                                         XCP, CalLayout, law_region, status_address)
+                                         XCP, CalLayout, law_problem, law_region, status_address)
 
 __all__ = ["XcpServer", "XcpLoop", "Activation"]
 
@@ -263,6 +263,14 @@ class XcpLoop:
             for k, fb in enumerate(("ff", self.kind)):
                 law.slope[k], law.taps[k] = at[f"{fb}_slope"], at[f"{fb}_taps"]
             m.ff_law = ctypes.addressof(law)
+            from calib.feedforward_law import CLASS_BOUNDS
+
+            lib = self.inner.library
+            n_cells = self.reference.n_mass * self.reference.n_gear
+            reason = law_problem(copy, self.server.law_offsets, lib.real, n_cells, len(CLASS_BOUNDS) + 1,
+                                 lib.law_taps)
+            if reason:
+                return None, reason
         return m, ""
 
     def _apply(self, contexts) -> None:

@@ -55,7 +55,7 @@ def xcp_constants() -> dict[str, int]:
 XCP = xcp_constants()
 
 __all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "LAW_ADDRESS", "CAL_STATUS", "CalLayout",
-           "law_region", "law_size", "sil_a2l"]
+           "law_region", "law_size", "law_problem", "sil_a2l"]
 
 EPK_ADDRESS = 0x0001_0000
 CAL_ADDRESS = 0x0010_0000
@@ -174,6 +174,34 @@ def law_region(name: str, maps: dict, real, n_cells: int, classes: int, taps: in
         offsets[obj] = pos
         pos += len(data)
     return b"".join(data for _, data in parts), offsets
+
+
+def law_problem(region, offsets: dict, real, n_cells: int, classes: int, taps: int) -> str:
+    """Why the law region's bytes ``region`` (:func:`law_region`'s layout, ``offsets``) are not a law
+    the sidecar would hold, or ``""``: the taps of a class at a point do not sum to 1, or their partial
+    sums (the filter's step response) leave :data:`calib.feedforward_law.STEP_RESPONSE`, within
+    :data:`calib.feedforward_map.EDITED_TAP_SUM_TOL` plus the build's rounding of 12 taps. What
+    ``aj_set_map`` does not check (it checks the bands); the edited DCM or CDFX gets both checks
+    again from ``calib verify``."""
+    from calib.feedforward_law import STEP_RESPONSE
+    from calib.feedforward_map import EDITED_TAP_SUM_TOL, FEEDBACKS
+
+    dtype = np.float32 if ctypes.sizeof(real) == 4 else np.float64
+    tol = EDITED_TAP_SUM_TOL + 4 * taps * float(np.finfo(dtype).eps)
+    lo, hi = STEP_RESPONSE
+    data = np.frombuffer(bytes(region), dtype=dtype)
+    size = ctypes.sizeof(real)
+    for fb in FEEDBACKS:
+        off = offsets[next(k for k in offsets if k.endswith(f"_ff_law_{fb}_taps"))] // size
+        w = data[off:off + n_cells * classes * taps].astype(float).reshape(n_cells, classes, taps)
+        partial = np.cumsum(w, axis=-1)
+        bad = (np.abs(partial[..., -1] - 1.0) > tol) | np.any((partial[..., :-1] < lo - tol) |
+                                                             (partial[..., :-1] > hi + tol), axis=-1)
+        if bad.any():
+            p, k = (int(v[0]) for v in np.nonzero(bad))
+            return (f"the law's {fb} taps of class {k} at grid point {p} sum to {float(partial[p, k, -1]):.9g} "
+                    f"(they must sum to 1, their partial sums stay within [{lo:g}, {hi:g}])")
+    return ""
 
 
 def law_size(plain: dict, real_size: int) -> int:
