@@ -85,7 +85,9 @@ def run(args) -> int:
     from codegen.files import check_output_dir
     from codegen.sidecar import load_sidecar
 
-    outdir = None if args.output is None else check_output_dir(args.output)
+    from calib_cli.inputs import check_writable
+
+    outdir = None if args.output is None else check_writable(check_output_dir(args.output), "verify.json")
     check_inputs(args.source, args.map, "verify")
     scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = verify_dcm(args.source, args.map, scenario, args.vehicles)

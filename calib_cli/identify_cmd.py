@@ -86,7 +86,9 @@ def run(args) -> int:
                                                    verdict_problems)
     from firmware_sim.identification.fit import fit_windows
 
-    outdir = check_output_dir(args.output)
+    from calib_cli.inputs import check_writable
+
+    outdir = check_writable(check_output_dir(args.output), "the identification")  # before the fit
     # A user's vehicle.yaml or identify.json in OUTDIR stops the run before the fit, not after it.
     foreign = foreign_files(outdir, {"vehicle.yaml": None, "identify.json": None})
     if foreign:

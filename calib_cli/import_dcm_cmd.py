@@ -89,7 +89,9 @@ def run(args) -> int:
     from codegen.sidecar import load_sidecar
     from firmware_sim.ecu.build import REQUIRED_CFLAGS, WARNING_CFLAGS, c_sources
 
-    outdir = check_output_dir(args.output)
+    from calib_cli.inputs import check_writable
+
+    outdir = check_writable(check_output_dir(args.output), "the map")  # before the verification
     dcm_verify.check_inputs(args.source, args.map, "import-dcm")
     scenario = load_checked_scenario(args, load_sidecar(args.map).config)
     result = dcm_verify.verify_dcm(args.source, args.map, scenario, args.vehicles, "import-dcm")

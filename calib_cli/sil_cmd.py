@@ -96,7 +96,9 @@ def run(args) -> int:
 
     # Every file the run will write, checked before the A2L is written or the port bound: a file of the
     # user's of one of these names stops the run with nothing written (not after the scenario ran).
-    outdir = check_output_dir(outdir)
+    from calib_cli.inputs import check_writable
+
+    outdir = check_writable(check_output_dir(outdir), "the SIL run's files")  # before the port is bound
     from firmware_sim.sil.run import csv_name, run_sil
 
     foreign = foreign_files(outdir, {f"{dataset.name}_sil.a2l": None, "sil.json": None,

@@ -50,7 +50,10 @@ def run(args) -> int:
         return dcm_verify.run(args)
     if args.map is not None:
         raise CalibError("--map: only with an EDITED.dcm or EDITED.cdfx source")
-    outdir = None if args.output is None else check_output_dir(args.output)
+    from calib_cli.inputs import check_writable
+
+    # before the checks run (a verification takes its time): an unwritable -o is one line up front
+    outdir = None if args.output is None else check_writable(check_output_dir(args.output), "verify.json")
     check_vehicles(args.vehicles)
     dataset = load_map(args.source, "verify", args.allow_large)
     label = str(args.source) if args.source is not None else "built-in default"

@@ -322,3 +322,35 @@ def test_check_writable_leaves_the_file_system_as_it_was(tmp_path, monkeypatch):
     assert str(exc.value) == f"{tmp_path / 'a' / 'b'}: cannot write report.html ({os.strerror(errno.EROFS)}); " \
                              "nothing written"
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["kept"]
+
+
+@pytest.mark.parametrize("argv, what", [
+    (["verify", str(SIDECAR)], "verify.json"),
+    (["verify", str(SIDECAR.with_suffix(".dcm")), "--map", str(SIDECAR)], "verify.json"),
+    (["import-dcm", str(SIDECAR.with_suffix(".dcm")), "--map", str(SIDECAR)], "the map"),
+    (["identify", str(SIDECAR)], "the identification"),
+    (["sil", str(SIDECAR), "--xcp", "127.0.0.1:0"], "the SIL run's files"),
+])
+def test_an_unwritable_output_is_one_line_before_any_work(capsys, monkeypatch, tmp_path, argv, what):
+    """verify, import-dcm, identify and sil check -o up front as sweep, simulate, report and campaign do
+    (calib_cli.inputs.check_writable): -o under a regular file (unwritable also for root) is exit 2 and
+    one line naming the folder, before the work (the verification, the fit, the server: replaced by a
+    failure here), and nothing is left."""
+    import errno
+
+    import firmware_sim.evaluation.map_checks as map_checks
+    import firmware_sim.identification.fit as fit
+    import firmware_sim.sil.run as sil_run
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the work ran before the output folder was checked")
+
+    for module, name in ((map_checks, "verification"), (map_checks, "verify_dcm"), (fit, "fit_windows"),
+                         (sil_run, "run_sil")):
+        monkeypatch.setattr(module, name, must_not_run)
+    f = tmp_path / "f"
+    f.write_text("x")
+    code, out, err = run_cli(capsys, *argv, "-o", f / "out")
+    assert code == 2 and out == "" and "Traceback" not in err
+    assert err == f"calib: error: {f / 'out'}: cannot write {what} ({os.strerror(errno.ENOTDIR)}); nothing written\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["f"] and f.read_text() == "x"
