@@ -223,8 +223,9 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
     edited class must still sum to 1 within :data:`calib.feedforward_map.EDITED_TAP_SUM_TOL` (a law's
     steady state is the request: edit two taps, not one) and keep the filter's step response (the taps'
     partial sums) in its band to the same precision; then the whole law must pass the sidecar's rules
-    (:func:`calib.feedforward_map.parse_law_map`). An edited period moves the class bounds of every
-    class at its point: all of them get status 4.
+    (:func:`calib.feedforward_map.parse_law_map`). An edited period moves the class bounds at its
+    point: every class there that runs a law gets status 4 (at a point where none does, the period has
+    no effect and its edit is refused).
 
     Raises
     ------
@@ -251,11 +252,15 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
             if not lo <= value <= hi:
                 raise DcmError(f"{at}: {value:.9g} is outside [{lo:g}, {hi:g}] (the ECU's band, {macro})")
             if kind == "period":
-                # The period sets the class bounds of every class at the point: each one is edited.
+                # The period sets the class bounds at the point: each class there that runs a law is
+                # edited (a class keeping the rate limiter runs it whatever its bounds).
                 law["shuffle_period"][a][b] = value
-                for fb in FEEDBACKS:
-                    for k in range(len(law[fb]["status"][a][b])):
-                        law[fb]["status"][a][b][k] = 4
+                runs = [(fb, k) for fb in FEEDBACKS for k, st in enumerate(law[fb]["status"][a][b]) if st in (0, 4)]
+                if not runs:
+                    raise DcmError(f"{at}: no class at this point runs a law (each keeps the rate limiter), so "
+                                   "the period has no effect here: leave it as it is")
+                for fb, k in runs:
+                    law[fb]["status"][a][b][k] = 4
             else:
                 fb, k = parts[2], int(parts[4][1:])
                 arr = law[fb]

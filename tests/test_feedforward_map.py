@@ -369,21 +369,30 @@ def test_statuses_for_classes_without_steps_and_an_unreachable_demand(default_da
 
 def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_path):
     """K_ff 60 -> 45 in the DCM: the import verifies and writes the law fitted on the edited map (not the
-    parent's), which is what the sweep's fit gives on the imported tables."""
+    parent's), which is what the sweep's fit gives on the imported tables. The parent here is the optimal
+    map without its law (what --allow-unstable writes when the design fails): found by a review, such a
+    map was imported without a law; a parent with a law takes the same path (no law cell edited)."""
     from calib.feedforward_map import law_map
-    from codegen.serialize import to_plain
+    from codegen.dcm import dcm_text
+    from codegen.serialize import content_hash, to_plain
     from codegen.sidecar import load_sidecar
 
     _, folder, side, _ = optimal_map
-    text = (folder / "opt_van.dcm").read_text()
+    parent = {k: v for k, v in side.items() if k not in ("feedforward_law", "hash")}
+    parent["hash"] = content_hash(parent)
+    (tmp_path / "nolaw").mkdir()
+    (tmp_path / "nolaw" / "opt_van.json").write_text(json.dumps(parent, indent=1))
+    assert load_sidecar(tmp_path / "nolaw" / "opt_van.json").feedforward_law is None
+    text = dcm_text(parent, parent["hash"])
     block = text.index("FESTWERT opt_van_K_ff")
     edited = text[:block] + text[block:].replace("WERT 60", "WERT 45", 1)
-    assert edited != text
+    assert edited != text and "ff_law" not in edited
     dcm = tmp_path / "edited.dcm"
     dcm.write_text(edited)
-    code, _, err = run_cli(capsys, "import-dcm", dcm, "--map", folder / "opt_van.json", "--vehicles", "2",
-                           "-o", tmp_path / "imp")
+    code, out, err = run_cli(capsys, "import-dcm", dcm, "--map", tmp_path / "nolaw" / "opt_van.json",
+                             "--vehicles", "2", "-o", tmp_path / "imp")
     assert code == 0, err
+    assert "feedforward law: refitted on the edited tables" in out, out
     imp = load_sidecar(tmp_path / "imp" / "opt_van.json")
     assert imp.scalars.K_ff == 45.0
     got = to_plain(imp.feedforward_law)
@@ -564,7 +573,7 @@ def test_edits_within_float32_precision_of_the_law_rules_and_a_period_edit(optim
     """Found by a user check: the fitted laws have partial sums exactly on the step-response band's edge,
     so two taps moved by a float32 tool (the sum kept to its precision) left the band by 1e-8 and were
     refused; the band now has the same float32 slack as the sum. An edited period moves the class bounds
-    of its point: every class there, of every feedback, gets status 4, and no other."""
+    of its point: every class there that runs a law, of every feedback, gets status 4, and no other."""
     from calib.feedforward_law import STEP_RESPONSE
     from codegen.dcm import dcm_text
     from codegen.dcm_edit import read_dcm_edits
@@ -615,7 +624,7 @@ def test_edits_within_float32_precision_of_the_law_rules_and_a_period_edit(optim
     got, changes = read_dcm_edits(dcm, side)
     assert [c.table for c in changes] == ["opt_van_ff_law_period"]
     for f in ("ff", "lqr", "empc"):
-        st = np.asarray(got["feedforward_law"][f]["status"])
-        assert (st[1, 0] == 4).all() and (np.delete(st.reshape(-1, st.shape[-1]), 2, axis=0) ==
-                                          np.delete(np.asarray(law[f]["status"]).reshape(-1, st.shape[-1]), 2,
-                                                    axis=0)).all()
+        st, before = np.asarray(got["feedforward_law"][f]["status"]), np.asarray(law[f]["status"])
+        want = before.copy()
+        want[1, 0][np.isin(before[1, 0], (0, 4))] = 4  # the classes there that run a law, no other
+        assert (st == want).all(), (f, st[1, 0], before[1, 0])

@@ -448,6 +448,9 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
         slopes = np.asarray(tables[f"{NAME}_ff_law_empc_slope"], dtype="<f8").tobytes()
         _download(x, objects[f"{NAME}_ff_law_empc_slope"][0], slopes)
         time.sleep(0.1)  # applied at a sample of its own
+        # ... then a period of 20 s at the first point (outside AJ_B_FF_PERIOD: aj_set_map refuses it) ...
+        _download(x, objects[f"{NAME}_ff_law_period"][0], np.float64(20.0).tobytes())
+        time.sleep(0.1)
         # ... then tap 3 of every class and point 0.5 up (in AJ_B_FF_TAP, so aj_set_map would take it, but
         # the taps no longer sum to 1): refused, and never read by a sample (the loop reads its copy, not
         # the bytes the master writes).
@@ -455,6 +458,9 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
         taps[..., 3] += 0.5
         _download(x, objects[f"{NAME}_ff_law_empc_taps"][0], taps.tobytes())
         tables[f"{NAME}_ff_law_empc_taps"] = taps  # what the working page now holds
+        period = np.array(tables[f"{NAME}_ff_law_period"], dtype="<f8")
+        period.flat[0] = 20.0
+        tables[f"{NAME}_ff_law_period"] = period
         total = 0
         for obj, values in tables.items():
             values = np.asarray(values, dtype="<f8")
@@ -475,7 +481,9 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
     n = accepted.index(False)
     assert {a["page"] for a in summary["activations"]} == {"working"} and n > 0
     assert accepted == [True] * n + [False] * (len(accepted) - n)
-    assert "the law's empc taps of class 0 at grid point 0 sum to 1.5" in summary["activations"][n]["reason"]
+    assert summary["activations"][n]["reason"].startswith("the page fails the loop's map rules")  # the period
+    assert any("the law's empc taps of class 0 at mass 1650 kg, gear 6.5 sum to 1.5 (they must sum to 1)" ==
+               a["reason"] for a in summary["activations"][n:]), summary["activations"][n:]
     assert summary["samples"] == round(DURATION / load_sidecar(path).config.controller.ts)
     # Settled on the tip-in's request: the law's last output is the run's last d_ff, its class one of the
     # three (not a reversal's), its rate limiter still for at least a window.
@@ -531,3 +539,46 @@ def test_a_foreign_file_of_an_output_name_stops_the_run_before_anything_is_writt
     assert proc.returncode == 2 and "exists and calib did not write it" in proc.stderr, proc.stderr
     assert proc.stderr.count("\n") == 1 and proc.stdout == ""
     assert sorted(p.name for p in out.iterdir()) == [name] and (out / name).read_text() == "mine"
+
+
+@pytest.mark.parametrize("real", ["c_float", "c_double"])
+def test_the_servers_law_rule_in_both_precisions(real):
+    """``law_problem`` (what calib sil adds to aj_set_map's bands) on the law region of either build: the
+    synthetic law as the build holds it (float32 or float64) passes; a tap moved by 1e-4 (the sum off by
+    more than the float32 tool's 1e-6 plus the build's rounding) is named by its mass and gear; a pair of
+    taps moved so the sum stays but a partial sum leaves the step-response band is named as that."""
+    import ctypes
+
+    from calib.feedforward_law import CLASS_BOUNDS, TAPS
+    from firmware_sim.sil.xcp_memory import law_problem
+    from law_maps import with_synthetic_law
+
+    ds = with_synthetic_law(load_sidecar(SIDECAR))
+    law, c_real = ds.feedforward_law, getattr(ctypes, real)
+    dtype = np.float32 if real == "c_float" else np.float64
+    parts = [("period", law["shuffle_period"])]
+    for fb in ("ff", "lqr", "empc"):
+        parts += [(f"{fb}_slope", law[fb]["slope_factor"]), (f"{fb}_taps", law[fb]["taps"])]
+
+    def region(taps_empc):
+        data, offsets, pos = [], {}, 0
+        for name, values in parts:
+            values = taps_empc if name == "empc_taps" else values
+            arr = np.asarray(values, dtype=dtype).ravel()
+            offsets[f"{NAME}_ff_law_{name}"] = pos
+            pos += arr.nbytes
+            data.append(arr.tobytes())
+        return b"".join(data), offsets
+
+    args = (c_real, ds.mass_axis, ds.gear_axis, len(CLASS_BOUNDS) + 1, TAPS)
+    assert law_problem(*region(law["empc"]["taps"]), *args) == ""
+    taps = np.array(law["empc"]["taps"], dtype=float)
+    taps[2, 3, 1, 0] += 1e-4
+    where = f"the law's empc taps of class 1 at mass {ds.mass_axis[2]:g} kg, gear {ds.gear_axis[3]:g}"
+    assert law_problem(*region(taps), *args).startswith(f"{where} sum to 1.0001")
+    taps = np.array(law["empc"]["taps"], dtype=float)
+    taps[2, 3, 1, 0] += 2.0
+    taps[2, 3, 1, 1] -= 2.0
+    assert law_problem(*region(taps), *args) == (
+        f"{where}: the filter's step response leaves [-0.25, 1.5] (the sum of taps 00 .. 00 is "
+        f"{float(np.float32(taps[2, 3, 1, 0]) if real == 'c_float' else taps[2, 3, 1, 0]):.9g})")

@@ -308,11 +308,11 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> 
     # The law is fitted on the tables it runs with (an edited gain, observer or K_ff moves it): the
     # edited map is verified, and imported, with its own. A law that holds an engineer's edit (now or
     # from an earlier import: codegen.dcm_edit) is kept as edited, never refitted over it.
-    law = None
-    if original.get("feedforward_law") is not None:
-        law = "kept as edited" if law_edited(changes, original) else "refitted"
-    if law == "refitted":
+    if law_edited(changes, original):
+        law = "kept as edited"
+    else:  # also a kind-optimal map that holds no law (written with --allow-unstable) gets one fitted
         dataset = replace(dataset, feedforward_law=_feedforward_law(dataset))
+        law = None if dataset.feedforward_law is None else "refitted"
         if dataset.feedforward_law is not None:
             edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)

@@ -266,8 +266,10 @@ class XcpLoop:
             from calib.feedforward_law import CLASS_BOUNDS
 
             lib = self.inner.library
-            n_cells = self.reference.n_mass * self.reference.n_gear
-            reason = law_problem(copy, self.server.law_offsets, lib.real, n_cells, len(CLASS_BOUNDS) + 1,
+            ref = self.reference
+            reason = law_problem(copy, self.server.law_offsets, lib.real,
+                                 np.ctypeslib.as_array(ref.mass_axis, shape=(ref.n_mass,)),
+                                 np.ctypeslib.as_array(ref.gear_axis, shape=(ref.n_gear,)), len(CLASS_BOUNDS) + 1,
                                  lib.law_taps)
             if reason:
                 return None, reason

@@ -176,7 +176,7 @@ def law_region(name: str, maps: dict, real, n_cells: int, classes: int, taps: in
     return b"".join(data for _, data in parts), offsets
 
 
-def law_problem(region, offsets: dict, real, n_cells: int, classes: int, taps: int) -> str:
+def law_problem(region, offsets: dict, real, mass_axis, gear_axis, classes: int, taps: int) -> str:
     """Why the law region's bytes ``region`` (:func:`law_region`'s layout, ``offsets``) are not a law
     the sidecar would hold, or ``""``: the taps of a class at a point do not sum to 1, or their partial
     sums (the filter's step response) leave :data:`calib.feedforward_law.STEP_RESPONSE`, within
@@ -186,6 +186,8 @@ def law_problem(region, offsets: dict, real, n_cells: int, classes: int, taps: i
     from calib.feedforward_law import STEP_RESPONSE
     from calib.feedforward_map import EDITED_TAP_SUM_TOL, FEEDBACKS
 
+    n_gear = len(gear_axis)
+    n_cells = len(mass_axis) * n_gear
     dtype = np.float32 if ctypes.sizeof(real) == 4 else np.float64
     tol = EDITED_TAP_SUM_TOL + 4 * taps * float(np.finfo(dtype).eps)
     lo, hi = STEP_RESPONSE
@@ -195,12 +197,18 @@ def law_problem(region, offsets: dict, real, n_cells: int, classes: int, taps: i
         off = offsets[next(k for k in offsets if k.endswith(f"_ff_law_{fb}_taps"))] // size
         w = data[off:off + n_cells * classes * taps].astype(float).reshape(n_cells, classes, taps)
         partial = np.cumsum(w, axis=-1)
-        bad = (np.abs(partial[..., -1] - 1.0) > tol) | np.any((partial[..., :-1] < lo - tol) |
-                                                             (partial[..., :-1] > hi + tol), axis=-1)
+        off_sum = np.abs(partial[..., -1] - 1.0) > tol
+        off_band = (partial[..., :-1] < lo - tol) | (partial[..., :-1] > hi + tol)
+        bad = off_sum | np.any(off_band, axis=-1)
         if bad.any():
             p, k = (int(v[0]) for v in np.nonzero(bad))
-            return (f"the law's {fb} taps of class {k} at grid point {p} sum to {float(partial[p, k, -1]):.9g} "
-                    f"(they must sum to 1, their partial sums stay within [{lo:g}, {hi:g}])")
+            at = (f"the law's {fb} taps of class {k} at mass {float(mass_axis[p // n_gear]):g} kg, gear "
+                  f"{float(gear_axis[p % n_gear]):g}")
+            if off_sum[p, k]:
+                return f"{at} sum to {float(partial[p, k, -1]):.9g} (they must sum to 1)"
+            n = int(np.argmax(off_band[p, k]))
+            return (f"{at}: the filter's step response leaves [{lo:g}, {hi:g}] (the sum of taps 00 .. {n:02d} is "
+                    f"{float(partial[p, k, n]):.9g})")
     return ""
 
 
