@@ -35,7 +35,8 @@ from calib.feedforward_ocp import Drivetrain, EcuLaw
 from calib.sidecar_values import checked_array
 
 __all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "RUNS_LAW", "EDITED_TAP_SUM_TOL", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
-           "parse_law_map", "map_point_laws", "law_map_summary", "edited_points"]
+           "parse_law_map", "map_point_laws", "law_map_summary", "edited_points",
+           "keep_edited_points"]
 
 #: Sidecar key of the law (present only in maps of ``feedforward.kind: optimal``).
 LAW_KEY = "feedforward_law"
@@ -269,6 +270,23 @@ def edited_points(law: dict) -> list:
     for fb in FEEDBACKS:
         st |= np.any(np.asarray(law[fb]["status"]) == 4, axis=-1)
     return [(int(i), int(j)) for i, j in zip(*np.nonzero(st))]
+
+
+def keep_edited_points(fitted: dict, edited: dict) -> dict:
+    """``fitted`` (a law over the grid, as :func:`parse_law_map` gives it) with every grid point where
+    ``edited`` holds an edited class (status 4, :func:`edited_points`) taken whole from ``edited``: the
+    shuffle period and every class of every feedback there. A point is one law (its period sets the
+    bounds of its classes), so an edited point stays as the engineer left it and the others follow the
+    fit."""
+    import copy
+
+    out = copy.deepcopy(fitted)
+    for i, j in edited_points(edited):
+        out["shuffle_period"][i, j] = edited["shuffle_period"][i, j]
+        for fb in FEEDBACKS:
+            for key in _FIELDS:
+                out[fb][key][i, j] = edited[fb][key][i, j]
+    return out
 
 
 def map_point_laws(law: dict, controller: str, i: int, j: int):

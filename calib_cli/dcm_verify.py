@@ -69,9 +69,13 @@ def print_result(result: DcmVerification) -> None:
 
     print(changes_text(result.changes))
     if result.law is not None:
-        print(f"feedforward law: {result.law}" + (
-            " (an engineer's edit, now or in an earlier import: not refitted on the edited tables; the gate's "
-            "law checks run every edited grid point)" if result.law == "kept as edited" else " on the edited tables"))
+        notes = {"kept as edited": " (an engineer's edit, now or in an earlier import, and no table changed: "
+                                   "not refitted; the gate's law checks run every edited grid point)",
+                 "refitted, edited points kept": " (the grid points holding an edited class as edited, the "
+                                                 "others refitted on the edited tables; the gate's law checks "
+                                                 "run every edited grid point)",
+                 "refitted": " on the edited tables"}
+        print(f"feedforward law: {result.law}{notes[result.law]}")
     print()
     print(check_table(result.checks))
     w = worst_check(result.checks)

@@ -44,6 +44,22 @@ def optimal_map(tmp_path_factory):
     return cfg, root / "m", json.loads((root / "m" / "opt_van.json").read_text()), out.getvalue()
 
 
+@pytest.fixture(scope="module")
+def k45_law(optimal_map):
+    """The law ``law_map`` fits on the optimal map with K_ff 60 -> 45 (scalar and config, as an edited DCM
+    sets them): what an import of that edit refits, computed once for the tests that need it."""
+    from calib.config import parse_config
+    from calib.feedforward_map import law_map
+    from calib.map_dataset import MapDataset
+    from codegen.serialize import to_plain
+
+    _, _, side, _ = optimal_map
+    plain = json.loads(json.dumps(side))
+    plain["scalars"]["K_ff"] = plain["config"]["feedforward"]["K_ff"] = 45.0
+    plain.pop("hash")
+    return to_plain(law_map(MapDataset.from_dict(plain, parse_config(plain["config"], "k45"), "k45")))
+
+
 def test_sweep_stores_a_law_per_point_feedback_and_class(optimal_map):
     _, _, side, printed = optimal_map
     law = side["feedforward_law"]
@@ -367,12 +383,11 @@ def test_statuses_for_classes_without_steps_and_an_unreachable_demand(default_da
             assert law.slope == 1.0 and law.taps[0] == 1.0 and not np.any(law.taps[1:])
 
 
-def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_path):
+def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, k45_law, capsys, tmp_path):
     """K_ff 60 -> 45 in the DCM: the import verifies and writes the law fitted on the edited map (not the
     parent's), which is what the sweep's fit gives on the imported tables. The parent here is the optimal
     map without its law (what --allow-unstable writes when the design fails): found by a review, such a
     map was imported without a law; a parent with a law takes the same path (no law cell edited)."""
-    from calib.feedforward_map import law_map
     from codegen.dcm import dcm_text
     from codegen.serialize import content_hash, to_plain
     from codegen.sidecar import load_sidecar
@@ -397,18 +412,19 @@ def test_an_edited_dcm_is_imported_with_a_refitted_law(optimal_map, capsys, tmp_
     assert imp.scalars.K_ff == 45.0
     got = to_plain(imp.feedforward_law)
     assert got != side["feedforward_law"]
-    assert got == to_plain(law_map(imp))
+    assert got == k45_law  # what law_map fits on the edited tables
     gate = set(json.loads((tmp_path / "imp" / "opt_van.json").read_text())["verification"]["dcm_import"]["checks"])
     assert {"sim_ff_law_jerk_ratio", "sim_ff_law_delay"} <= gate
 
 
-def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_map, capsys, tmp_path):
+def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_map, k45_law, capsys, tmp_path):
     """An optimal map's DCM and CDFX hold the law as [mass][gear] maps over the shared axes (the shuffle
     period, each set's slope factor per class and each tap per class: 118 objects), the law's float32.
     An edit that breaks a class's tap sum, or leaves the ECU's band, is refused (exit 2, one line naming
     the object, the cell and the rule, nothing written); an edit of two taps that keeps the sum is
-    imported as edited (not refitted): those cells and status 4 (edited), everything else the map's; the
-    gate runs the edited interior point's law, and a later import keeps the edit."""
+    verified as edited (not refitted; the gate runs the edited interior point's law) and, imported with
+    K_ff edited too, kept at its point while every other point is refitted on the imported tables; a
+    later import keeps the edit."""
     from codegen.cdfx import parse_cdfx
     from codegen.dcm import law_tables, parse_dcm
 
@@ -454,7 +470,7 @@ def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_
     taps[5], taps[6] = new5, new6
     path = tmp_path / "edited.dcm"
     path.write_text(dcm_text(edited_side, side["hash"]))
-    code, out, err = run_cli(capsys, "verify", path, "--map", folder / "opt_van.json", "--vehicles", "2", "--json",
+    code, out, err = run_cli(capsys, "verify", path, "--map", folder / "opt_van.json", "--vehicles", "2",
                              "-o", tmp_path / "v")
     assert code == 0, err
     rep = json.loads((tmp_path / "v" / "verify.json").read_text())
@@ -462,16 +478,28 @@ def test_the_dcm_and_the_cdfx_carry_the_law_and_take_an_edited_one_back(optimal_
     assert {c["table"] for c in rep["changes"]} == {"opt_van_ff_law_lqr_tap_c2_05", "opt_van_ff_law_lqr_tap_c2_06"}
     point = [side["axes"]["mass"][1], side["axes"]["gear_ratio"][0]]
     assert point in rep["simulation"]["feedforward_law"]["points"]  # the gate ran the edited point's law
+    assert "feedforward law: kept as edited" in out, out
+    # Imported with K_ff 60 -> 45 as well: the edited point stays as edited, every other point is the
+    # law fitted on the imported tables.
+    text = path.read_text()
+    block = text.index("FESTWERT opt_van_K_ff")
+    path.write_text(text[:block] + text[block:].replace("WERT 60", "WERT 45", 1))
     code, out, err = run_cli(capsys, "import-dcm", path, "--map", folder / "opt_van.json", "--vehicles", "2",
                              "-o", tmp_path / "imp")
     assert code == 0, err
-    assert "feedforward law: kept as edited" in out, out
+    assert "feedforward law: refitted, edited points kept" in out, out
     got = json.loads((tmp_path / "imp" / "opt_van.json").read_text())
-    want = json.loads(json.dumps(law))
+    want = json.loads(json.dumps(k45_law))  # the fit on the imported tables (K_ff 45)
+    assert want != law  # K_ff moved the fit
+    fitted_at = json.loads(json.dumps(want))
+    want["shuffle_period"][1][0] = law["shuffle_period"][1][0]
+    for fb in ("ff", "lqr", "empc"):
+        for key in want[fb]:
+            want[fb][key][1][0] = json.loads(json.dumps(law[fb][key][1][0]))  # a copy: side is the fixture's
     # the cells as the file says them (its float32 text, read as float64)
     want["lqr"]["taps"][1][0][2][5], want["lqr"]["taps"][1][0][2][6] = (float(f"{np.float32(v):.9g}") for v in (new5, new6))
     want["lqr"]["status"][1][0][2] = 4
-    assert got["feedforward_law"] == want
+    assert got["feedforward_law"] == want and want != fitted_at
     # Imported again from its own DCM, with nothing changed (or a gain edited): the edit stays, not refitted.
     assert law_edited([], got) and not law_edited([], side)
 

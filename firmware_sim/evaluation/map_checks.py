@@ -224,9 +224,11 @@ class DcmVerification:
     simulation : dict
         Summary of the batch simulation (as in ``verify.json``).
     law : str or None
-        What happened to the optimal feedforward's law (a map with one): ``"refitted"`` on the edited
-        tables, or ``"kept as edited"`` (a law cell was edited, now or in a parent import); None
-        without a law.
+        What happened to the optimal feedforward's law (a map of kind optimal): ``"refitted"`` on the
+        edited tables (no law cell edited, now or in a parent import); ``"kept as edited"`` (the law
+        holds an edit and no table or scalar changed); ``"refitted, edited points kept"`` (both: the
+        grid points holding an edited class stay as edited, the others are refitted); None without a
+        law.
     """
 
     config: object
@@ -307,13 +309,24 @@ def verify_dcm(dcm_path, map_path, scenario, n_vehicles=None, progress=None) -> 
         raise CalibError(str(exc)) from None
     # The law is fitted on the tables it runs with (an edited gain, observer or K_ff moves it): the
     # edited map is verified, and imported, with its own. A law that holds an engineer's edit (now or
-    # from an earlier import: codegen.dcm_edit) is kept as edited, never refitted over it.
+    # from an earlier import: codegen.dcm_edit) is never refitted over: its edited grid points stay as
+    # edited, and only when a table or scalar changed too are the other points refitted.
+    name = original["name"]
+    tables_changed = any(not c.table.startswith(f"{name}_ff_law_") for c in changes)
+    law = None
     if law_edited(changes, original):
         law = "kept as edited"
+        if tables_changed:
+            from calib.feedforward_map import keep_edited_points
+
+            fitted = _feedforward_law(dataset)
+            if fitted is not None:
+                dataset = replace(dataset, feedforward_law=keep_edited_points(fitted, dataset.feedforward_law))
+                law = "refitted, edited points kept"
     else:  # also a kind-optimal map that holds no law (written with --allow-unstable) gets one fitted
         dataset = replace(dataset, feedforward_law=_feedforward_law(dataset))
         law = None if dataset.feedforward_law is None else "refitted"
-        if dataset.feedforward_law is not None:
-            edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
+    if dataset.feedforward_law is not None and law != "kept as edited":
+        edited = {**edited, "feedforward_law": to_plain(dataset.feedforward_law)}
     run = verification(dataset, str(dcm_path), scenario, n_vehicles, progress)
     return DcmVerification(config, edited, original, changes, run.checks, run.report["simulation"], law)
