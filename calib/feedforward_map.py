@@ -34,7 +34,7 @@ from calib.feedforward_law import (CLASS_BOUNDS, START_SPEED, STEP_RESPONSE, TAP
 from calib.feedforward_ocp import Drivetrain, EcuLaw
 from calib.sidecar_values import checked_array
 
-__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "RUNS_LAW", "EDITED_TAP_SUM_TOL", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
+__all__ = ["LAW_KEY", "FEEDBACKS", "STATUS", "EDITED", "RUNS_LAW", "EDITED_TAP_SUM_TOL", "tap_rule_break", "feedback_of", "nearest_grid_index", "grid_ecu_law", "box_corner_models", "point_law_set", "law_map",
            "parse_law_map", "map_point_laws", "law_map_summary", "edited_points",
            "keep_edited_points"]
 
@@ -50,8 +50,10 @@ FEEDBACKS = ("ff", "lqr", "empc")
 #: law as fitted before the edit).
 STATUS = {0: "law", 1: "worse on a held-out step", 2: "infeasible", 3: "no held-out step",
           4: "edited in a calibration tool"}
+#: ``status`` of an edited class.
+EDITED = 4
 #: ``status`` codes whose class runs a law of its own (not the rate limiter).
-RUNS_LAW = (0, 4)
+RUNS_LAW = (0, EDITED)
 #: How far the taps of an edited class (status 4) may sum from 1: a calibration tool writes float32, so
 #: an edit that keeps the sum can only keep it to float32's precision (a fitted law sums to 1 within 1e-9).
 EDITED_TAP_SUM_TOL = 1e-6
@@ -244,18 +246,17 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
         if not np.all(np.isin(arrs["status"], list(STATUS))):
             raise ValueError(f"{source}: {where}.{fb}.status must be one of {sorted(STATUS)}")
         arrs["status"] = arrs["status"].astype(np.int64)
-        tol = np.where(arrs["status"] == 4, EDITED_TAP_SUM_TOL, 1e-9)
-        if not np.all(np.abs(arrs["taps"].sum(axis=-1) - 1.0) <= tol):
+        # A rate-limiter class (status 1-3, checked below to be [1, 0, ...]) passes the tap rule too.
+        broken = tap_rule_break(arrs["taps"], np.where(arrs["status"] == EDITED, EDITED_TAP_SUM_TOL, 1e-9))
+        if broken is not None and broken[1] == TAPS - 1:
             raise ValueError(f"{source}: {where}.{fb}.taps: the taps of every class must sum to 1")
         kept = np.isin(arrs["status"], RUNS_LAW)
         rl = rate_limiter_law()
         if not (np.all(arrs["slope_factor"][~kept] == rl.slope) and np.all(arrs["taps"][~kept] == rl.taps)):
             raise ValueError(f"{source}: {where}.{fb}: a class whose status is 1, 2 or 3 must hold the rate "
                              "limiter (slope_factor 1, taps [1, 0, ...])")
-        partial = np.cumsum(arrs["taps"][kept], axis=-1)[..., :-1]
-        slack = np.where(arrs["status"][kept] == 4, EDITED_TAP_SUM_TOL, 1e-9)[..., None]
-        lo, hi = STEP_RESPONSE
-        if not np.all((partial >= lo - slack) & (partial <= hi + slack)):
+        if broken is not None:
+            lo, hi = STEP_RESPONSE
             raise ValueError(f"{source}: {where}.{fb}.taps: the filter's step response (the taps' partial sums) "
                              f"must stay within [{lo:g}, {hi:g}]")
         if tb is not None and not np.all(np.abs(arrs["taps"][kept]) <= tb * (1 + 1e-9)):
@@ -264,11 +265,37 @@ def parse_law_map(data, grid: tuple, source: str) -> dict:
     return out
 
 
+def tap_rule_break(taps, tol):
+    """The first class of ``taps`` (shape ``[..., TAPS]``) that breaks the law's tap rule, or None: the
+    taps sum to 1 (every steady state is the request) and their partial sums, the filter's step
+    response, stay within :data:`calib.feedforward_law.STEP_RESPONSE`, each within ``tol`` (a number,
+    or one per class: shape ``[...]``).
+
+    Returns
+    -------
+    tuple or None
+        ``(index, n, value)``: the class's index into ``taps[..., 0]``; ``n = TAPS - 1`` and the sum when
+        the sum is off (checked first), else the first partial sum out of the band, of taps 0 .. ``n``.
+    """
+    taps = np.asarray(taps, dtype=float)
+    tol = np.broadcast_to(np.asarray(tol, dtype=float), taps.shape[:-1])
+    partial = np.cumsum(taps, axis=-1)
+    lo, hi = STEP_RESPONSE
+    off_sum = np.abs(partial[..., -1] - 1.0) > tol
+    off_band = (partial[..., :-1] < (lo - tol)[..., None]) | (partial[..., :-1] > (hi + tol)[..., None])
+    bad = off_sum | np.any(off_band, axis=-1)
+    if not bad.any():
+        return None
+    index = tuple(int(v) for v in np.unravel_index(int(np.argmax(bad)), bad.shape))  # the first, C order
+    n = taps.shape[-1] - 1 if off_sum[index] else int(np.argmax(off_band[index]))
+    return index, n, float(partial[index + (n,)])
+
+
 def edited_points(law: dict) -> list:
     """Grid points ``(i, j)`` where a class of any feedback holds an edited law (status 4), in order."""
     st = np.zeros(np.asarray(law["shuffle_period"]).shape, dtype=bool)
     for fb in FEEDBACKS:
-        st |= np.any(np.asarray(law[fb]["status"]) == 4, axis=-1)
+        st |= np.any(np.asarray(law[fb]["status"]) == EDITED, axis=-1)
     return [(int(i), int(j)) for i, j in zip(*np.nonzero(st))]
 
 
@@ -307,7 +334,7 @@ def law_map_summary(law: dict) -> list[str]:
         kept = st == 0
         counts = ", ".join(f"{int(np.sum(st == code))} {name}" for code, name in STATUS.items()
                            if code not in RUNS_LAW and np.any(st == code))
-        edited = int(np.sum(st == 4))
+        edited = int(np.sum(st == EDITED))
         if kept.any():
             med, worst = arr["held_out_jerk_ratio_median"][kept], arr["held_out_jerk_ratio_max"][kept]
             fig = (f"held-out jerk RMS / rate limiter's: median of medians {np.median(med):.3f}, "

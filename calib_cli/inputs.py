@@ -254,12 +254,10 @@ def check_writable(outdir, what: str) -> Path:
     """
     import tempfile
 
+    from codegen.files import missing_folders
+
     outdir = Path(outdir)
-    missing = []
-    p = outdir
-    while not (p.exists() or p.is_symlink()) and p != p.parent:
-        missing.append(p)
-        p = p.parent
+    missing = missing_folders(outdir)
     created = []
     try:
         for folder in reversed(missing):

@@ -330,11 +330,9 @@ def run_campaign(spec: CampaignSpec, n_variants: int, outdir, client, chunk_size
     key = campaign_key(spec, chunk_size)
     check_campaign_dir(outdir)
     variants = outdir / "variants"
-    new_dirs = []  # the folders mkdir creates, OUTDIR first
-    for folder in (outdir, *outdir.parents):
-        if folder.exists() or folder.is_symlink():
-            break
-        new_dirs.append(folder)
+    from codegen.files import missing_folders
+
+    new_dirs = missing_folders(outdir)  # what mkdir creates, OUTDIR first
     new_manifest = not (outdir / "campaign.json").exists()
     try:
         outdir.mkdir(parents=True, exist_ok=True)

@@ -232,8 +232,8 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
     DcmError
         One line naming the block, the cell and the rule.
     """
-    from calib.feedforward_law import STEP_RESPONSE
-    from calib.feedforward_map import EDITED_TAP_SUM_TOL, FEEDBACKS, parse_law_map
+    from calib.feedforward_law import STEP_RESPONSE, TAPS
+    from calib.feedforward_map import EDITED, EDITED_TAP_SUM_TOL, FEEDBACKS, RUNS_LAW, parse_law_map, tap_rule_break
     from calib.map_bands import LAW_BANDS
 
     name = edited["name"]
@@ -255,12 +255,12 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
                 # The period sets the class bounds at the point: each class there that runs a law is
                 # edited (a class keeping the rate limiter runs it whatever its bounds).
                 law["shuffle_period"][a][b] = value
-                runs = [(fb, k) for fb in FEEDBACKS for k, st in enumerate(law[fb]["status"][a][b]) if st in (0, 4)]
+                runs = [(fb, k) for fb in FEEDBACKS for k, st in enumerate(law[fb]["status"][a][b]) if st in RUNS_LAW]
                 if not runs:
                     raise DcmError(f"{at}: no class at this point runs a law (each keeps the rate limiter), so "
                                    "the period has no effect here: leave it as it is")
                 for fb, k in runs:
-                    law[fb]["status"][a][b][k] = 4
+                    law[fb]["status"][a][b][k] = EDITED
             else:
                 fb, k = parts[2], int(parts[4][1:])
                 arr = law[fb]
@@ -273,18 +273,17 @@ def _edited_law(edited: dict, law_edits: list, source: str) -> list[CellChange]:
                                       float(np.float32(old[a, b])), float(np.float32(value))))
     lo, hi = STEP_RESPONSE
     for fb, a, b, k in sorted(touched):
-        law[fb]["status"][a][b][k] = 4
-        taps = np.asarray(law[fb]["taps"][a][b][k], dtype=float)
+        law[fb]["status"][a][b][k] = EDITED
+        broken = tap_rule_break(law[fb]["taps"][a][b][k], EDITED_TAP_SUM_TOL)
+        if broken is None:
+            continue
+        _, n, value = broken
         at = f"{name}_ff_law_{fb}_tap_c{k}_*: mass {mass[a]:g} kg, gear {gear[b]:g}"
-        if abs(float(taps.sum()) - 1.0) > EDITED_TAP_SUM_TOL:
-            raise DcmError(f"{source}: {at}: the taps of class {k} sum to {float(taps.sum()):.9g}; they must sum to 1 "
+        if n == TAPS - 1:
+            raise DcmError(f"{source}: {at}: the taps of class {k} sum to {value:.9g}; they must sum to 1 "
                            f"(within {EDITED_TAP_SUM_TOL:g}: the law settles at the request; change another tap too)")
-        partial = np.cumsum(taps)[:-1]
-        out = ~((partial >= lo - EDITED_TAP_SUM_TOL) & (partial <= hi + EDITED_TAP_SUM_TOL))
-        if out.any():
-            n = int(np.argmax(out))
-            raise DcmError(f"{source}: {at}: the filter's step response leaves [{lo:g}, {hi:g}]: the sum of taps "
-                           f"00 .. {n:02d} is {float(partial[n]):.9g}")
+        raise DcmError(f"{source}: {at}: the filter's step response leaves [{lo:g}, {hi:g}]: the sum of taps "
+                       f"00 .. {n:02d} is {value:.9g}")
     try:
         parse_law_map(law, (len(mass), len(gear)), source)
     except ValueError as exc:

@@ -48,7 +48,7 @@ from pathlib import Path
 from calib.errors import ConfigError
 
 __all__ = ["write_files_atomic", "write_file_atomic", "foreign_files", "read_manifest", "check_output_dir",
-           "MANIFEST", "producer", "OutputDirError"]
+           "missing_folders", "MANIFEST", "producer", "OutputDirError"]
 
 #: File name of the manifest in an output directory.
 MANIFEST = ".calib-manifest.json"
@@ -60,6 +60,17 @@ producer: contextvars.ContextVar[str] = contextvars.ContextVar("calib_producer",
 class OutputDirError(ConfigError):
     """OUTDIR exists and is not a directory, or holds a file of the same name
     the tool did not write (the CLI reports it as bad input, exit 2)."""
+
+
+def missing_folders(path) -> list:
+    """The folders ``mkdir(parents=True)`` of ``path`` would create, ``path`` first: what to remove
+    again to leave the file system as it was."""
+    out = []
+    for folder in (Path(path), *Path(path).parents):
+        if folder.exists() or folder.is_symlink():
+            break
+        out.append(folder)
+    return out
 
 
 def check_output_dir(outdir, flag: str = "-o") -> Path:

@@ -423,8 +423,6 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
     of taps that no longer sum to 1 is refused (status 2, the loop keeps the last good page, whose law
     is a copy the master's bytes do not reach); the law's state is measurable; the run's outputs are the
     spec's LawLoop, bit for bit."""
-    from firmware_sim.sil.xcp_memory import law_size
-
     path = _law_sidecar(tmp_path / "law_map")
     server = Server(tmp_path / "out", "--precision", "double", sidecar=path)
     a2ltool = Path(sys.executable).with_name("a2ltool")
@@ -436,10 +434,11 @@ def test_the_optimal_feedforwards_law_is_served_and_runs(tmp_path):
     for fb in ("ff", "lqr", "empc"):
         tables[f"{NAME}_ff_law_{fb}_slope"] = law[fb]["slope_factor"]
         tables[f"{NAME}_ff_law_{fb}_taps"] = law[fb]["taps"]
-    side = json.loads(path.read_text())
-    size = law_size(side, 8)
-    assert f"MEMORY_SEGMENT {NAME}_law " in server.a2l.read_text()
-    assert f"0x{0x400000:X} 0x{size:X} " in server.a2l.read_text()
+    # the law's memory segment: at 0x400000, its size the bytes of every law table (asserted below)
+    segment = re.search(rf"MEMORY_SEGMENT {NAME}_law \"[^\"]*\" DATA RAM INTERN 0x400000 (0x[0-9A-F]+) ",
+                        server.a2l.read_text())
+    assert segment, "no law memory segment in the SIL A2L"
+    size = int(segment.group(1), 16)
     with _master(server.port) as x:
         x.connect()
         # First (the run is 2 s from the CONNECT, one command answered per sample): the eMPC set's slopes

@@ -69,7 +69,7 @@ def run_sil(dataset, scenario, outdir, *, host: str, port: int, controller: str 
     try:
         a2l_name = f"{dataset.name}_sil.a2l"
         a2l = sil_a2l(plain, digest, epk, server.layout, server.structs, host, server.port, precision,
-                      server.law_offsets)
+                      server.law_offsets, server.law_size)
         write_files_atomic(outdir, {a2l_name: a2l.encode("utf-8")}, run="sil-a2l")
         if announce is not None:
             announce(server.port, outdir / a2l_name)

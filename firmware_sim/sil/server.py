@@ -109,8 +109,9 @@ class XcpServer:
                           ctypes.addressof(self.reference), WRITABLE),
                    Region(AXES_ADDRESS, len(self.axes), None, ctypes.addressof(self.axes), 0),
                    Region(MEAS_ADDRESS, len(self.meas), ctypes.addressof(self.meas), None, 0)]
-        #: A2L name -> offset in the law region (a build with the optimal feedforward's law), else None.
-        self.law_offsets = None
+        #: A2L name -> offset in the law region (a build with the optimal feedforward's law), else None;
+        #: the region's bytes (0 without).
+        self.law_offsets, self.law_size = None, 0
         if library.law_taps:
             from calib.feedforward_law import CLASS_BOUNDS
 
@@ -119,6 +120,7 @@ class XcpServer:
             # Calibratable as the tables: a working copy the master writes, the generated law as reference.
             self.law_reference = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
             self.law = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
+            self.law_size = len(data)
             regions.append(Region(LAW_ADDRESS, len(self.law), ctypes.addressof(self.law),
                                   ctypes.addressof(self.law_reference), WRITABLE))
         self.regions = (Region * len(regions))(*regions)
@@ -221,8 +223,7 @@ class XcpLoop:
         # A law build: each map's law, and the copy of the working law region it points at (the master
         # writes the region itself, which no sample reads).
         self.laws = [FfLaw() for _ in range(2)]
-        law = getattr(server, "law", None)
-        self.law_copies = [(ctypes.c_uint8 * len(law))() for _ in range(2)] if law is not None else None
+        self.law_copies = [(ctypes.c_uint8 * server.law_size)() for _ in range(2)] if server.law_size else None
         self.next = 0
         self.status = "working"  # the working page starts as a copy of the reference
         self.activations: list[Activation] = []
@@ -265,8 +266,7 @@ class XcpLoop:
             m.ff_law = ctypes.addressof(law)
             from calib.feedforward_law import CLASS_BOUNDS
 
-            lib = self.inner.library
-            ref = self.reference
+            ref, lib = self.reference, self.inner.library
             reason = law_problem(copy, self.server.law_offsets, lib.real,
                                  np.ctypeslib.as_array(ref.mass_axis, shape=(ref.n_mass,)),
                                  np.ctypeslib.as_array(ref.gear_axis, shape=(ref.n_gear,)), len(CLASS_BOUNDS) + 1,

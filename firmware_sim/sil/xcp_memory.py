@@ -55,7 +55,7 @@ def xcp_constants() -> dict[str, int]:
 XCP = xcp_constants()
 
 __all__ = ["EPK_ADDRESS", "CAL_ADDRESS", "AXES_ADDRESS", "MEAS_ADDRESS", "LAW_ADDRESS", "CAL_STATUS", "CalLayout",
-           "law_region", "law_size", "law_problem", "sil_a2l"]
+           "law_region", "law_problem", "sil_a2l"]
 
 EPK_ADDRESS = 0x0001_0000
 CAL_ADDRESS = 0x0010_0000
@@ -184,10 +184,9 @@ def law_problem(region, offsets: dict, real, mass_axis, gear_axis, classes: int,
     ``aj_set_map`` does not check (it checks the bands); the edited DCM or CDFX gets both checks
     again from ``calib verify``."""
     from calib.feedforward_law import STEP_RESPONSE
-    from calib.feedforward_map import EDITED_TAP_SUM_TOL, FEEDBACKS
+    from calib.feedforward_map import EDITED_TAP_SUM_TOL, FEEDBACKS, tap_rule_break
 
-    n_gear = len(gear_axis)
-    n_cells = len(mass_axis) * n_gear
+    n_mass, n_gear = len(mass_axis), len(gear_axis)
     dtype = np.float32 if ctypes.sizeof(real) == 4 else np.float64
     tol = EDITED_TAP_SUM_TOL + 4 * taps * float(np.finfo(dtype).eps)
     lo, hi = STEP_RESPONSE
@@ -195,31 +194,16 @@ def law_problem(region, offsets: dict, real, mass_axis, gear_axis, classes: int,
     size = ctypes.sizeof(real)
     for fb in FEEDBACKS:
         off = offsets[next(k for k in offsets if k.endswith(f"_ff_law_{fb}_taps"))] // size
-        w = data[off:off + n_cells * classes * taps].astype(float).reshape(n_cells, classes, taps)
-        partial = np.cumsum(w, axis=-1)
-        off_sum = np.abs(partial[..., -1] - 1.0) > tol
-        off_band = (partial[..., :-1] < lo - tol) | (partial[..., :-1] > hi + tol)
-        bad = off_sum | np.any(off_band, axis=-1)
-        if bad.any():
-            p, k = (int(v[0]) for v in np.nonzero(bad))
-            at = (f"the law's {fb} taps of class {k} at mass {float(mass_axis[p // n_gear]):g} kg, gear "
-                  f"{float(gear_axis[p % n_gear]):g}")
-            if off_sum[p, k]:
-                return f"{at} sum to {float(partial[p, k, -1]):.9g} (they must sum to 1)"
-            n = int(np.argmax(off_band[p, k]))
+        w = data[off:off + n_mass * n_gear * classes * taps].reshape(n_mass, n_gear, classes, taps)
+        broken = tap_rule_break(w, tol)
+        if broken is not None:
+            (i, j, k), n, value = broken
+            at = f"the law's {fb} taps of class {k} at mass {float(mass_axis[i]):g} kg, gear {float(gear_axis[j]):g}"
+            if n == taps - 1:
+                return f"{at} sum to {value:.9g} (they must sum to 1)"
             return (f"{at}: the filter's step response leaves [{lo:g}, {hi:g}] (the sum of taps 00 .. {n:02d} is "
-                    f"{float(partial[p, k, n]):.9g})")
+                    f"{value:.9g})")
     return ""
-
-
-def law_size(plain: dict, real_size: int) -> int:
-    """Bytes of the law region of the map ``plain`` (a sidecar with ``feedforward_law``): the period,
-    then per feedback set the slope factors and the taps (:func:`law_region`)."""
-    law = plain["feedforward_law"]
-    n_cells = len(plain["axes"]["mass"]) * len(plain["axes"]["gear_ratio"])
-    classes = len(law["class_bounds"]) + 1
-    taps = len(law["ff"]["taps"][0][0][0])
-    return real_size * n_cells * (1 + 3 * classes * (1 + taps))
 
 
 def _field_offset(struct, member: str) -> int:
@@ -253,9 +237,10 @@ _OBJECT = re.compile(r"^\s*/begin (CHARACTERISTIC|AXIS_PTS|MEASUREMENT) (\S+)")
 
 
 def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host: str, port: int,
-            precision: str, law_offsets=None) -> str:
+            precision: str, law_offsets=None, law_size: int = 0) -> str:
     """The A2L of the running SIL build: every object at its XCP address, ``ADDR_EPK``, ``IF_DATA XCP``
-    (``law_offsets``: of a map with the law, its objects' offsets in the law region, :func:`law_region`).
+    (``law_offsets``, ``law_size``: of a map with the law, its objects' offsets in the law region and the
+    region's bytes, :func:`law_region`).
 
     Raises
     ------
@@ -314,10 +299,9 @@ def sil_a2l(plain: dict, digest: str, epk: str, layout: CalLayout, structs, host
     if law_offsets:
         # The law's region: calibration memory too, switched with segment 0's page by the slave (its
         # SET_CAL_PAGE acts on every region), so it carries no page description of its own.
-        size = law_size(plain, layout.real_size)
         segment += (f"      /begin MEMORY_SEGMENT {name}_law \"optimal feedforward's law: working copy, on the "
                     f"reference page the generated law (follows segment 0's page)\" DATA RAM INTERN "
-                    f"0x{LAW_ADDRESS:X} 0x{size:X} -1 -1 -1 -1 -1\n      /end MEMORY_SEGMENT\n")
+                    f"0x{LAW_ADDRESS:X} 0x{law_size:X} -1 -1 -1 -1 -1\n      /end MEMORY_SEGMENT\n")
     # The one event channel: the loop's sample, its cycle in ms (time unit 6).
     event_cycle = max(1, int(round(float(plain["scalars"]["ts"]) * 1e3)))
     if_data = ("    /begin IF_DATA XCP\n"
